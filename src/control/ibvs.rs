@@ -1,0 +1,222 @@
+//! `ibvs`: classic image-based visual servoing (Chaumette & Hutchinson 2006),
+//! `v = −λ L̂⁺ e`, with the interaction matrix built from the *believed* intrinsics and the
+//! assumed depth. On arms the law is applied in joint space, `q̇ = −λ (L̂ Ĵ_c)⁺ e`, with the
+//! camera Jacobian from the known kinematics and the believed mount.
+
+use super::{Command, ControlError, ControlOutput, Controller, Observation, Prior};
+use crate::camera::interaction_matrix;
+use crate::math::{pinv, DMat, DVec, Real, Twist, Vec2};
+use serde::Deserialize;
+
+/// Which interaction matrix approximation to use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum InteractionChoice {
+    /// L̂(s, Ẑ): current measured pixels, assumed depth.
+    Current,
+    /// L̂(s*, Ẑ): desired pixels, assumed depth (constant).
+    Desired,
+    /// ½ (L̂(s, Ẑ) + L̂(s*, Ẑ)).
+    Mean,
+}
+
+/// Adaptive gain as ViSP's `vpAdaptiveGain`: `λ(x) = a·exp(−b·x) + c` with `x = ‖e‖` in
+/// pixels, `λ(0) = gain_at_zero`, `λ(∞) = gain_at_infinity`, `λ'(0) = −slope_at_zero`.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AdaptiveGain {
+    /// λ at zero error, 1/s.
+    pub gain_at_zero: Real,
+    /// λ for very large errors, 1/s.
+    pub gain_at_infinity: Real,
+    /// Magnitude of the slope of λ at zero error, 1/(s·px).
+    pub slope_at_zero: Real,
+}
+
+impl AdaptiveGain {
+    /// λ at error norm `x_px`.
+    pub fn gain(&self, x_px: Real) -> Real {
+        let a = self.gain_at_zero - self.gain_at_infinity;
+        if a.abs() < 1e-12 {
+            return self.gain_at_infinity;
+        }
+        let b = self.slope_at_zero / a;
+        a * (-b * x_px).exp() + self.gain_at_infinity
+    }
+}
+
+/// Settings of [`Ibvs`] (scene table `[controllers.<name>]` with `kind = "ibvs"`).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IbvsSettings {
+    /// Constant gain λ, 1/s. Default 1.0. Ignored when `adaptive_gain` is set.
+    pub gain: Real,
+    /// Interaction matrix approximation. Default `current`.
+    pub interaction: InteractionChoice,
+    /// Optional adaptive gain λ(‖e‖). Default none.
+    pub adaptive_gain: Option<AdaptiveGain>,
+    /// Cap on the commanded camera linear speed, m/s (the whole command is scaled). Default ∞.
+    pub max_linear_speed_m_s: Real,
+    /// Cap on the commanded camera angular speed, rad/s. Default ∞.
+    pub max_angular_speed_rad_s: Real,
+    /// Cap on every commanded joint speed, rad/s (arms). Default: the robot's velocity limits.
+    pub max_joint_speed_rad_s: Option<Real>,
+}
+
+impl Default for IbvsSettings {
+    fn default() -> Self {
+        Self {
+            gain: 1.0,
+            interaction: InteractionChoice::Current,
+            adaptive_gain: None,
+            max_linear_speed_m_s: Real::INFINITY,
+            max_angular_speed_rad_s: Real::INFINITY,
+            max_joint_speed_rad_s: None,
+        }
+    }
+}
+
+impl IbvsSettings {
+    /// Checks gains and caps.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.gain.is_finite() && self.gain > 0.0) {
+            return Err(format!("gain must be > 0, got {}", self.gain));
+        }
+        if let Some(a) = &self.adaptive_gain {
+            if !(a.gain_at_zero > 0.0 && a.gain_at_infinity > 0.0 && a.slope_at_zero >= 0.0) {
+                return Err("adaptive_gain: gains must be > 0 and slope ≥ 0".into());
+            }
+        }
+        if !(self.max_linear_speed_m_s > 0.0 && self.max_angular_speed_rad_s > 0.0) {
+            return Err("speed caps must be > 0".into());
+        }
+        if let Some(c) = self.max_joint_speed_rad_s {
+            if !(c > 0.0) {
+                return Err("max_joint_speed_rad_s must be > 0".into());
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Classic IBVS.
+pub struct Ibvs {
+    settings: IbvsSettings,
+    prior: Prior,
+    /// L̂(s*, Ẑ), computed once.
+    l_desired: DMat,
+}
+
+impl Ibvs {
+    /// Builds the controller; fails when the settings are invalid. On torque-controlled arms
+    /// its joint velocities are tracked by the plant's joint servo.
+    pub fn new(name: &str, settings: IbvsSettings, prior: Prior) -> Result<Self, ControlError> {
+        settings.validate().map_err(|message| ControlError::Invalid {
+            name: name.to_string(),
+            message,
+        })?;
+        let depths = vec![prior.depth_m; prior.desired_px.len()];
+        let l_desired = interaction_matrix(&prior.intrinsics, &prior.desired_px, &depths);
+        Ok(Self {
+            settings,
+            prior,
+            l_desired,
+        })
+    }
+
+    fn gain(&self, error_norm_px: Real) -> Real {
+        match &self.settings.adaptive_gain {
+            Some(a) => a.gain(error_norm_px),
+            None => self.settings.gain,
+        }
+    }
+
+    /// Scales a camera twist uniformly so it respects the linear and angular caps.
+    fn twist_scale(&self, twist: &Twist) -> Real {
+        let lin = twist.fixed_rows::<3>(0).norm();
+        let ang = twist.fixed_rows::<3>(3).norm();
+        let mut s: Real = 1.0;
+        if lin > self.settings.max_linear_speed_m_s {
+            s = s.min(self.settings.max_linear_speed_m_s / lin);
+        }
+        if ang > self.settings.max_angular_speed_rad_s {
+            s = s.min(self.settings.max_angular_speed_rad_s / ang);
+        }
+        s
+    }
+}
+
+impl Controller for Ibvs {
+    fn step(&mut self, obs: &Observation) -> ControlOutput {
+        let m = self.prior.desired_px.len();
+        let n = self.prior.kinematics.dof();
+        let visible: Vec<usize> = (0..m).filter(|&i| obs.features_px[i].is_some()).collect();
+        let zero = if self.prior.kinematics.is_free_camera() {
+            Command::CameraTwist(Twist::zeros())
+        } else {
+            Command::JointVelocity(DVec::zeros(n))
+        };
+        if visible.is_empty() {
+            let mut out = ControlOutput::command(zero);
+            out.events
+                .push("no feature visible: holding still".to_string());
+            return out;
+        }
+
+        // Full 2m×6 matrix for the recording (rows of missing features stay zero) and the
+        // stacked error and matrix of the visible features for the law.
+        let mut l_full = DMat::zeros(2 * m, 6);
+        let mut l_vis = DMat::zeros(2 * visible.len(), 6);
+        let mut e_vis = DVec::zeros(2 * visible.len());
+        for (row, &i) in visible.iter().enumerate() {
+            let s: Vec2 = obs.features_px[i].unwrap_or(self.prior.desired_px[i]);
+            let s_star = self.prior.desired_px[i];
+            let l_cur = self
+                .prior
+                .intrinsics
+                .interaction_matrix_point(&s, self.prior.depth_m);
+            let l_des = self.l_desired.fixed_view::<2, 6>(2 * i, 0).into_owned();
+            let l_i = match self.settings.interaction {
+                super::InteractionChoice::Current => l_cur,
+                super::InteractionChoice::Desired => l_des,
+                super::InteractionChoice::Mean => (l_cur + l_des) * 0.5,
+            };
+            l_full.fixed_view_mut::<2, 6>(2 * i, 0).copy_from(&l_i);
+            l_vis.fixed_view_mut::<2, 6>(2 * row, 0).copy_from(&l_i);
+            e_vis[2 * row] = s.x - s_star.x;
+            e_vis[2 * row + 1] = s.y - s_star.y;
+        }
+        let lambda = self.gain(e_vis.norm());
+        let mut out;
+        if self.prior.kinematics.is_free_camera() {
+            let v = -(pinv(&l_vis) * &e_vis) * lambda;
+            let mut twist = Twist::from_column_slice(v.as_slice());
+            twist *= self.twist_scale(&twist);
+            out = ControlOutput::command(Command::CameraTwist(twist));
+            out.camera_twist = Some(twist);
+        } else {
+            let j_cam = self.prior.camera_jacobian(obs.q);
+            let j_cam = DMat::from_column_slice(6, n, j_cam.as_slice());
+            let j_feat = &l_vis * &j_cam;
+            let mut qd = -(pinv(&j_feat) * &e_vis) * lambda;
+            let twist_vec = &j_cam * &qd;
+            let twist = Twist::from_column_slice(twist_vec.as_slice());
+            let mut scale = self.twist_scale(&twist);
+            let limits = &self.prior.kinematics.limits().qd_max_rad_s;
+            for j in 0..n {
+                let cap = self.settings.max_joint_speed_rad_s.unwrap_or(limits[j]);
+                if qd[j].abs() * scale > cap {
+                    scale = cap / qd[j].abs();
+                }
+            }
+            qd *= scale;
+            out = ControlOutput::command(Command::JointVelocity(qd));
+            out.camera_twist = Some(twist * scale);
+        }
+        out.jacobian_used = Some(l_full);
+        out.scalars.push(("gain".to_string(), lambda));
+        out.scalars
+            .push(("visible_features".to_string(), visible.len() as Real));
+        out
+    }
+}

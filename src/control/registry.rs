@@ -1,0 +1,125 @@
+//! Controller registry: the catalogue of controller kinds, name resolution (bundled kinds
+//! and a scene's named presets) and construction from a TOML settings table.
+
+use super::{ControlError, Controller, Ibvs, IbvsSettings, NoControl, Prior};
+use std::collections::BTreeMap;
+
+/// One entry of the catalogue printed by `servoscope controllers`.
+#[derive(Debug, Clone, Copy)]
+pub struct ControllerInfo {
+    /// Kind name used in scenes and on the command line.
+    pub kind: &'static str,
+    /// One-line description.
+    pub summary: &'static str,
+    /// Which robots it applies to.
+    pub applies_to: &'static str,
+}
+
+/// Every controller kind servoscope knows.
+pub fn catalog() -> &'static [ControllerInfo] {
+    &[
+        ControllerInfo {
+            kind: "ibvs",
+            summary: "classic IBVS v = -λ L̂⁺ e (Chaumette & Hutchinson 2006) from believed intrinsics and depth; current/desired/mean L̂, adaptive gain, speed caps",
+            applies_to: "any robot (joint velocities on arms, camera twist on free_camera)",
+        },
+        ControllerInfo {
+            kind: "none",
+            summary: "zero command every step (passive run)",
+            applies_to: "any robot",
+        },
+    ]
+}
+
+/// A controller name resolved to its kind and settings.
+#[derive(Debug, Clone)]
+pub struct ResolvedController {
+    /// Name of the run (the preset or kind name as asked).
+    pub name: String,
+    /// Controller kind.
+    pub kind: String,
+    /// Settings table (without `kind`).
+    pub settings: toml::Table,
+}
+
+/// Resolves `name` against the scene's presets first, then the built-in kinds.
+pub fn resolve(
+    name: &str,
+    presets: &BTreeMap<String, toml::Table>,
+) -> Result<ResolvedController, ControlError> {
+    if let Some(table) = presets.get(name) {
+        let mut settings = table.clone();
+        let kind = match settings.remove("kind") {
+            Some(toml::Value::String(k)) => k,
+            _ => {
+                return Err(ControlError::Invalid {
+                    name: name.to_string(),
+                    message: "preset has no `kind`".to_string(),
+                })
+            }
+        };
+        if !catalog().iter().any(|c| c.kind == kind) {
+            return Err(ControlError::Unknown {
+                name: format!("{kind}` (kind of preset `{name}"),
+                valid: catalog().iter().map(|c| c.kind).collect::<Vec<_>>().join(", "),
+            });
+        }
+        return Ok(ResolvedController {
+            name: name.to_string(),
+            kind,
+            settings,
+        });
+    }
+    if catalog().iter().any(|c| c.kind == name) {
+        return Ok(ResolvedController {
+            name: name.to_string(),
+            kind: name.to_string(),
+            settings: toml::Table::new(),
+        });
+    }
+    let mut valid: Vec<String> = catalog().iter().map(|c| c.kind.to_string()).collect();
+    valid.extend(presets.keys().cloned());
+    Err(ControlError::Unknown {
+        name: name.to_string(),
+        valid: valid.join(", "),
+    })
+}
+
+fn settings<T: serde::de::DeserializeOwned>(
+    resolved: &ResolvedController,
+) -> Result<T, ControlError> {
+    resolved
+        .settings
+        .clone()
+        .try_into()
+        .map_err(|e: toml::de::Error| ControlError::Settings {
+            name: resolved.name.clone(),
+            message: e.message().trim().to_string(),
+        })
+}
+
+/// Builds a controller from a resolved name and its prior knowledge.
+pub fn build(
+    resolved: &ResolvedController,
+    prior: Prior,
+) -> Result<Box<dyn Controller>, ControlError> {
+    match resolved.kind.as_str() {
+        "ibvs" => {
+            let s: IbvsSettings = settings(resolved)?;
+            Ok(Box::new(Ibvs::new(&resolved.name, s, prior)?))
+        }
+        "none" => {
+            let _: EmptySettings = settings(resolved)?;
+            Ok(Box::new(NoControl::new(prior)))
+        }
+        other => Err(ControlError::Unknown {
+            name: other.to_string(),
+            valid: catalog().iter().map(|c| c.kind).collect::<Vec<_>>().join(", "),
+        }),
+    }
+}
+
+/// Controllers without settings reject any key.
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct EmptySettings {}

@@ -1,0 +1,304 @@
+//! The `servoscope` command line: parse, dispatch, map errors to exit codes
+//! (0 success, 1 runtime failure, 2 bad input, 130 interrupted).
+
+use anyhow::Context;
+use clap::{Args as ClapArgs, Parser, Subcommand};
+use servoscope::control;
+use servoscope::record::{Recorder, SinkOptions};
+use servoscope::report::{self, Results};
+use servoscope::scene::{self, Scene};
+use servoscope::sim::{self, RunSpec};
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+/// Scene run when `servoscope` is started without a subcommand.
+const DEFAULT_SCENE: &str = "han2024_2dof";
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "servoscope",
+    version,
+    about = "Visual debugger for uncalibrated image-based visual servoing: simulates an eye-in-hand robot with a controller and records everything to a Rerun .rrd",
+    long_about = "Visual debugger for uncalibrated image-based visual servoing.\n\nA simulation thread runs an eye-in-hand robot (camera on the end effector) with the chosen controller; image-plane features, joint states, torques, the interaction matrix used against the true one, solver statistics and visibility stream to a Rerun recording (.rrd) that you open with `rerun FILE` (install: pip install rerun-sdk==0.36.3).\n\nWithout a subcommand, runs the default scene (han2024_2dof) with its default controller and saves the recording in the current directory."
+)]
+struct Args {
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Run one controller on a scene and record it.
+    Run(RunArgs),
+    /// List the bundled scenes.
+    Scenes,
+    /// List the controllers (and, with --scene, that scene's presets).
+    Controllers {
+        /// Also list the named presets of this scene (path or bundled name).
+        #[arg(long)]
+        scene: Option<String>,
+    },
+}
+
+#[derive(ClapArgs, Debug, Clone)]
+struct RunArgs {
+    /// Scene: a TOML file path or a bundled scene name (see `servoscope scenes`).
+    #[arg(default_value = DEFAULT_SCENE)]
+    scene: String,
+    /// Controller or preset name (default: the scene's `default_controller`).
+    #[arg(long, short)]
+    controller: Option<String>,
+    /// Seed of the image noise (default: the scene's `task.seed`).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Simulated duration in seconds (default: the scene's `task.duration_secs`).
+    #[arg(long)]
+    duration: Option<f64>,
+    #[command(flatten)]
+    sinks: SinkArgs,
+    /// Write the results JSON here.
+    #[arg(long, value_name = "PATH")]
+    json: Option<PathBuf>,
+    /// Print nothing but errors.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+#[derive(ClapArgs, Debug, Clone, Default)]
+struct SinkArgs {
+    /// Save the recording to this .rrd file (default when no sink is given:
+    /// ./servoscope-<scene>-<controller>.rrd).
+    #[arg(long, value_name = "PATH")]
+    save: Option<PathBuf>,
+    /// Open the Rerun viewer (the `rerun` executable on PATH) and stream to it live.
+    #[arg(long)]
+    spawn: bool,
+    /// Stream to a running viewer (default URL rerun+http://127.0.0.1:9876/proxy).
+    #[arg(long, value_name = "URL", num_args = 0..=1, default_missing_value = "")]
+    connect: Option<String>,
+}
+
+/// An error with its exit code.
+struct Failure {
+    code: u8,
+    error: anyhow::Error,
+}
+
+fn input_error(error: impl Into<anyhow::Error>) -> Failure {
+    Failure {
+        code: 2,
+        error: error.into(),
+    }
+}
+
+fn runtime_error(error: impl Into<anyhow::Error>) -> Failure {
+    Failure {
+        code: 1,
+        error: error.into(),
+    }
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    match run(&args) {
+        Ok(code) => code,
+        Err(f) => {
+            eprintln!("error: {:#}", f.error);
+            ExitCode::from(f.code)
+        }
+    }
+}
+
+fn run(args: &Args) -> Result<ExitCode, Failure> {
+    match &args.command {
+        None => run_scene(&RunArgs {
+            scene: DEFAULT_SCENE.to_string(),
+            controller: None,
+            seed: None,
+            duration: None,
+            sinks: SinkArgs::default(),
+            json: None,
+            quiet: false,
+        }),
+        Some(Command::Run(r)) => run_scene(r),
+        Some(Command::Scenes) => {
+            let rows: Vec<Vec<String>> = scene::BUNDLED_SCENES
+                .iter()
+                .map(|(name, _)| {
+                    let description = scene::load(name)
+                        .map(|s| s.description)
+                        .unwrap_or_else(|e| format!("(invalid: {e})"));
+                    vec![name.to_string(), description]
+                })
+                .collect();
+            print!("{}", report::render(&["scene", "description"], &rows));
+            Ok(ExitCode::SUCCESS)
+        }
+        Some(Command::Controllers { scene }) => {
+            let rows: Vec<Vec<String>> = control::catalog()
+                .iter()
+                .map(|c| vec![c.kind.to_string(), c.applies_to.to_string(), c.summary.to_string()])
+                .collect();
+            print!("{}", report::render(&["controller", "applies to", "what it does"], &rows));
+            if let Some(name) = scene {
+                let scene = scene::load(name).map_err(input_error)?;
+                println!("\npresets of scene `{}`:", scene.name);
+                for (preset, table) in &scene.controller_presets {
+                    let settings: Vec<String> = table
+                        .iter()
+                        .filter(|(k, _)| *k != "kind")
+                        .map(|(k, v)| format!("{k} = {v}"))
+                        .collect();
+                    let kind = table.get("kind").and_then(|v| v.as_str()).unwrap_or("?");
+                    println!("  {preset:<16} {kind:<6} {}", settings.join(", "));
+                }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+/// Loads the scene and builds the controllers (all input errors surface here, before any
+/// file is created), then runs the session and reports.
+fn run_scene(args: &RunArgs) -> Result<ExitCode, Failure> {
+    let scene = scene::load(&args.scene).map_err(input_error)?;
+    let controller_name = args
+        .controller
+        .clone()
+        .unwrap_or_else(|| scene.default_controller.clone());
+    let seed = args.seed.unwrap_or(scene.task.seed);
+    let duration_secs = args.duration.unwrap_or(scene.task.duration_secs);
+    if !(duration_secs.is_finite() && duration_secs > 0.0) {
+        return Err(input_error(anyhow::anyhow!(
+            "--duration must be a number of seconds > 0, got {duration_secs}"
+        )));
+    }
+    let names = vec![controller_name];
+    let mut runs = Vec::new();
+    for name in &names {
+        let resolved = control::resolve(name, &scene.controller_presets).map_err(input_error)?;
+        let spec = RunSpec {
+            controller: resolved,
+            seed,
+            duration_secs,
+        };
+        let controller = sim::build_controller(&scene, &spec).map_err(input_error)?;
+        runs.push((spec, controller));
+    }
+    if let Some(json) = &args.json {
+        check_writable(json).map_err(input_error)?;
+    }
+
+    let sinks = sink_options(&args.sinks, &scene, &names);
+    if let Some(path) = &sinks.save {
+        check_writable(path).map_err(input_error)?;
+    }
+    let recorder = Recorder::open("servoscope", &format!("{} · {}", scene.name, names.join(" vs ")), &sinks)
+        .map_err(runtime_error)?;
+    for note in recorder.notes() {
+        eprintln!("note: {note}");
+    }
+
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        // A second Ctrl-C while flushing falls through to the default handler's effect.
+        let _ = ctrlc::set_handler(move || {
+            if stop.swap(true, Ordering::SeqCst) {
+                std::process::exit(130);
+            }
+        });
+    }
+    let progress = !args.quiet && std::io::stderr().is_terminal();
+    let outcome = report::run_session(&scene, runs, Some(recorder), &stop, progress);
+    let summaries: Vec<_> = outcome.traces.iter().map(report::summarize).collect();
+
+    if !args.quiet {
+        print_summary(&scene, &summaries, seed, &outcome.traces);
+        if let Some(path) = &sinks.save {
+            println!("recording saved to {}", path.display());
+            println!("open it with:  rerun {}", path.display());
+        }
+    }
+    if let Some(json) = &args.json {
+        Results {
+            scene: scene.name.clone(),
+            seed,
+            runs: summaries.clone(),
+            table: Vec::new(),
+        }
+        .write(json)
+        .map_err(runtime_error)?;
+    }
+    if let Some(e) = outcome.record_error {
+        return Err(runtime_error(anyhow::Error::new(e).context("recording failed")));
+    }
+    if stop.load(Ordering::SeqCst) {
+        eprintln!("interrupted: the recording holds every step up to the interruption");
+        return Ok(ExitCode::from(130));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_summary(
+    scene: &Scene,
+    summaries: &[report::RunSummary],
+    seed: u64,
+    traces: &[servoscope::telemetry::RunTrace],
+) {
+    println!(
+        "scene {} (seed {seed}, tolerance {} px)",
+        scene.name, scene.task.tolerance_px
+    );
+    print!("{}", report::summary_table(summaries));
+    for t in traces {
+        let sim_secs = t.rows.len() as f64 * t.dt_secs;
+        println!(
+            "{}: {:.1} s simulated in {:.2} s wall ({:.0}× real time)",
+            t.run_name,
+            sim_secs,
+            t.wall_time_secs,
+            sim_secs / t.wall_time_secs.max(1e-9)
+        );
+    }
+}
+
+/// Where the recording goes. No sink given ⇒ a default file in the current directory.
+fn sink_options(args: &SinkArgs, scene: &Scene, names: &[String]) -> SinkOptions {
+    let save = match (&args.save, args.spawn, &args.connect) {
+        (Some(p), _, _) => Some(p.clone()),
+        (None, false, None) => Some(PathBuf::from(format!(
+            "servoscope-{}-{}.rrd",
+            scene.name,
+            names.join("-")
+        ))),
+        _ => None,
+    };
+    SinkOptions {
+        save,
+        spawn: args.spawn,
+        connect: args.connect.clone(),
+    }
+}
+
+/// Fails early (before any simulation) when an output path cannot be written.
+fn check_writable(path: &std::path::Path) -> anyhow::Result<()> {
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(std::path::Path::new("."));
+    if !dir.is_dir() {
+        anyhow::bail!(
+            "cannot write {}: directory {} does not exist",
+            path.display(),
+            dir.display()
+        );
+    }
+    if path.is_dir() {
+        anyhow::bail!("cannot write {}: it is a directory", path.display());
+    }
+    Ok(()).context("output path")
+}

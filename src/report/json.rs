@@ -1,0 +1,47 @@
+//! The results JSON of every `run`, `compare` and `experiment` (`--json PATH`). Field names
+//! are a contract used by external checks: `scene`, `seed`, `runs[]` with the fields of
+//! [`RunSummary`], and an experiment-specific `table`.
+
+use super::metrics::RunSummary;
+use serde::Serialize;
+use std::path::Path;
+
+/// The whole results document.
+#[derive(Debug, Clone, Serialize)]
+pub struct Results {
+    /// Scene name.
+    pub scene: String,
+    /// Seed of the runs.
+    pub seed: u64,
+    /// One entry per run.
+    pub runs: Vec<RunSummary>,
+    /// Experiment rows (empty for `run` and `compare`).
+    pub table: Vec<serde_json::Value>,
+}
+
+/// Error writing the results file.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot write results JSON {path}: {source}")]
+pub struct JsonError {
+    path: String,
+    source: std::io::Error,
+}
+
+impl Results {
+    /// Pretty JSON text (non-finite numbers become `null`).
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).unwrap_or_else(|_| "{}".to_string())
+    }
+
+    /// Writes the document to `path` (through a temporary file, so a failure leaves no
+    /// partial output).
+    pub fn write(&self, path: &Path) -> Result<(), JsonError> {
+        let err = |source| JsonError {
+            path: path.display().to_string(),
+            source,
+        };
+        let tmp = path.with_extension("json.tmp");
+        std::fs::write(&tmp, self.to_json() + "\n").map_err(err)?;
+        std::fs::rename(&tmp, path).map_err(err)
+    }
+}

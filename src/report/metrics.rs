@@ -1,0 +1,122 @@
+//! Metrics of a finished run, computed from its [`RunTrace`]: convergence, settle time,
+//! torque peaks, saturations, constraint violations, visibility losses and step timing.
+
+use crate::math::Real;
+use crate::telemetry::{EndReason, RunTrace};
+use serde::Serialize;
+
+/// Median, 99th percentile and maximum of the controller's step time, microseconds.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct StepTimeUs {
+    /// Median.
+    pub median: Real,
+    /// 99th percentile (nearest rank).
+    pub p99: Real,
+    /// Maximum.
+    pub max: Real,
+}
+
+/// One row of the results JSON's `runs` (field names are a contract; see DESIGN.md).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RunSummary {
+    /// Run name (controller or preset).
+    pub controller: String,
+    /// Controller kind behind the name.
+    pub controller_kind: String,
+    /// ‖e‖₂ after the last step, noise-free, pixels.
+    pub final_error_px: Real,
+    /// Final error within the scene's tolerance.
+    pub converged: bool,
+    /// Time from which ‖e‖ stays within tolerance to the end, seconds; null if never.
+    pub settle_time_secs: Option<Real>,
+    /// Largest |τ| applied per joint, N·m (zeros on kinematic robots).
+    pub max_abs_torque: Vec<Real>,
+    /// Joint-steps clipped by the actuation layer (torque or velocity limits).
+    pub saturation_count: u32,
+    /// Steps in which a hard constraint was violated: a feature outside the image or
+    /// behind the camera, or a joint at its position limit.
+    pub constraint_violations: u32,
+    /// Times a feature went from visible to not visible.
+    pub visibility_losses: u32,
+    /// Controller step time.
+    pub step_time_us: StepTimeUs,
+    /// Steps executed.
+    pub steps: usize,
+    /// Simulated time divided by wall time of the loop.
+    pub realtime_factor: Real,
+    /// `completed`, `interrupted` or `non_finite`.
+    pub end_reason: String,
+}
+
+/// Percentile by nearest rank of sorted values (`q` in [0, 1]).
+fn percentile(sorted: &[Real], q: Real) -> Real {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    let rank = ((q * sorted.len() as Real).ceil() as usize).clamp(1, sorted.len());
+    sorted[rank - 1]
+}
+
+/// Summarises a run.
+pub fn summarize(trace: &RunTrace) -> RunSummary {
+    let tol = trace.tolerance_px;
+    let converged = trace.final_error_px.is_finite() && trace.final_error_px <= tol;
+    // Settle time: first step after which every later error (and the final one) is in tolerance.
+    let settle_time_secs = if converged {
+        let last_bad = trace
+            .rows
+            .iter()
+            .rposition(|r| !(r.error_norm_px <= tol));
+        Some(match last_bad {
+            None => 0.0,
+            Some(i) => trace
+                .rows
+                .get(i + 1)
+                .map_or(trace.rows.len() as Real * trace.dt_secs, |r| r.sim_time_secs),
+        })
+    } else {
+        None
+    };
+    let dof = trace.rows.first().map_or(0, |r| r.tau_nm.len());
+    let mut max_abs_torque = vec![0.0; dof];
+    for r in &trace.rows {
+        for (m, t) in max_abs_torque.iter_mut().zip(&r.tau_nm) {
+            *m = Real::max(*m, t.abs());
+        }
+    }
+    let mut times: Vec<Real> = trace.rows.iter().map(|r| r.step_time_us).collect();
+    times.sort_by(|a, b| a.total_cmp(b));
+    let sim_secs = trace.rows.len() as Real * trace.dt_secs;
+    RunSummary {
+        controller: trace.run_name.clone(),
+        controller_kind: trace.controller_kind.clone(),
+        final_error_px: trace.final_error_px,
+        converged,
+        settle_time_secs,
+        max_abs_torque,
+        saturation_count: trace.rows.iter().map(|r| r.saturated_joints).sum(),
+        constraint_violations: trace
+            .rows
+            .iter()
+            .filter(|r| r.features_out_of_view > 0 || r.joint_limit_hit)
+            .count() as u32,
+        visibility_losses: trace.visibility_losses,
+        step_time_us: StepTimeUs {
+            median: percentile(&times, 0.5),
+            p99: percentile(&times, 0.99),
+            max: times.last().copied().unwrap_or(0.0),
+        },
+        steps: trace.rows.len(),
+        realtime_factor: if trace.wall_time_secs > 0.0 {
+            sim_secs / trace.wall_time_secs
+        } else {
+            Real::INFINITY
+        },
+        end_reason: match trace.end_reason {
+            EndReason::Completed => "completed",
+            EndReason::Interrupted => "interrupted",
+            EndReason::NonFinite => "non_finite",
+        }
+        .to_string(),
+    }
+}

@@ -1,0 +1,114 @@
+//! A session: one simulation thread per controller on the same scene and seed (common
+//! random numbers), all sending telemetry over one bounded channel to one recorder thread.
+//! `run` is a session of one; `compare` a session of several.
+
+use crate::record::{RecordError, Recorder};
+use crate::scene::Scene;
+use crate::sim::{self, RunIo, RunSpec};
+use crate::telemetry::RunTrace;
+use crate::control::Controller;
+use indicatif::{ProgressBar, ProgressStyle};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::Duration;
+
+/// Capacity of the telemetry channel, in steps. Full ⇒ the simulation waits (back-pressure).
+pub const TELEMETRY_CHANNEL_CAPACITY: usize = 256;
+
+/// What a session produced.
+#[derive(Debug)]
+pub struct SessionOutcome {
+    /// One trace per run, in the order of the specs.
+    pub traces: Vec<RunTrace>,
+    /// The recorder's error, if recording failed part-way (the runs still completed).
+    pub record_error: Option<RecordError>,
+}
+
+/// Runs every `(spec, controller)` pair in its own thread. With a recorder, telemetry goes
+/// to it (its blueprint lists every run); the recording is flushed and closed before this
+/// returns. Shows a progress bar when `progress` is true.
+pub fn run_session(
+    scene: &Scene,
+    runs: Vec<(RunSpec, Box<dyn Controller>)>,
+    recorder: Option<Recorder>,
+    stop: &AtomicBool,
+    progress: bool,
+) -> SessionOutcome {
+    let total_steps: u64 = runs
+        .iter()
+        .map(|(spec, _)| sim::step_count(spec.duration_secs, scene.task.dt_secs))
+        .sum();
+    let steps_done = AtomicU64::new(0);
+    let (tx, rx) = crossbeam_channel::bounded(TELEMETRY_CHANNEL_CAPACITY);
+    let names: Vec<String> = runs.iter().map(|(s, _)| s.controller.name.clone()).collect();
+    let bar = progress.then(|| {
+        let bar = ProgressBar::new(total_steps);
+        bar.set_style(
+            ProgressStyle::with_template(
+                "{spinner} {msg} [{bar:40}] {pos}/{len} steps ({elapsed}, eta {eta})",
+            )
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+        );
+        bar.set_message(format!("{} on {}", names.join(", "), scene.name));
+        bar
+    });
+
+    std::thread::scope(|s| {
+        let recorder_thread = recorder.map(|mut recorder| {
+            let names = names.clone();
+            s.spawn(move || -> Result<(), RecordError> {
+                let mut first_error = recorder.send_blueprint(&names).err();
+                for msg in rx.iter() {
+                    if first_error.is_none() {
+                        if let Err(e) = recorder.log(&msg) {
+                            first_error = Some(e);
+                        }
+                    }
+                }
+                let closed = recorder.finish();
+                match first_error {
+                    Some(e) => Err(e),
+                    None => closed,
+                }
+            })
+        });
+        let recording = recorder_thread.is_some();
+        let steps_done = &steps_done;
+        let handles: Vec<_> = runs
+            .into_iter()
+            .map(|(spec, controller)| {
+                let tx = recording.then(|| tx.clone());
+                s.spawn(move || {
+                    let io = RunIo {
+                        telemetry: tx.as_ref(),
+                        stop,
+                        steps_done: Some(steps_done),
+                    };
+                    sim::run(scene, &spec, controller, io)
+                })
+            })
+            .collect();
+        // The recorder stops when the last simulation drops its sender.
+        drop(tx);
+        while !handles.iter().all(|h| h.is_finished()) {
+            if let Some(bar) = &bar {
+                bar.set_position(steps_done.load(Ordering::Relaxed));
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let traces: Vec<RunTrace> = handles
+            .into_iter()
+            .map(|h| h.join().expect("simulation thread panicked"))
+            .collect();
+        if let Some(bar) = &bar {
+            bar.set_position(steps_done.load(Ordering::Relaxed));
+            bar.finish_and_clear();
+        }
+        let record_error = recorder_thread
+            .and_then(|h| h.join().expect("recorder thread panicked").err());
+        SessionOutcome {
+            traces,
+            record_error,
+        }
+    })
+}

@@ -1,0 +1,89 @@
+//! Plain-text tables for the terminal: the run summary printed after `run` and `compare`.
+
+use super::metrics::RunSummary;
+use crate::math::Real;
+
+/// Formats rows as an aligned text table with a header.
+pub fn render(header: &[&str], rows: &[Vec<String>]) -> String {
+    let cols = header.len();
+    let mut width: Vec<usize> = header.iter().map(|h| h.chars().count()).collect();
+    for r in rows {
+        for (w, c) in width.iter_mut().zip(r) {
+            *w = (*w).max(c.chars().count());
+        }
+    }
+    let line = |cells: Vec<&str>| -> String {
+        let mut s = String::new();
+        for (i, c) in cells.iter().enumerate().take(cols) {
+            if i > 0 {
+                s.push_str("  ");
+            }
+            let pad = width[i].saturating_sub(c.chars().count());
+            if i == 0 {
+                s.push_str(c);
+                s.push_str(&" ".repeat(pad));
+            } else {
+                s.push_str(&" ".repeat(pad));
+                s.push_str(c);
+            }
+        }
+        s.trim_end().to_string()
+    };
+    let mut out = line(header.to_vec());
+    out.push('\n');
+    out.push_str(&width.iter().map(|w| "-".repeat(*w)).collect::<Vec<_>>().join("  "));
+    out.push('\n');
+    for r in rows {
+        out.push_str(&line(r.iter().map(String::as_str).collect()));
+        out.push('\n');
+    }
+    out
+}
+
+fn num(x: Real, digits: usize) -> String {
+    if x.is_finite() {
+        format!("{x:.digits$}")
+    } else {
+        "-".to_string()
+    }
+}
+
+/// The summary table of runs, sorted by final error (best first).
+pub fn summary_table(runs: &[RunSummary]) -> String {
+    let mut sorted: Vec<&RunSummary> = runs.iter().collect();
+    sorted.sort_by(|a, b| a.final_error_px.total_cmp(&b.final_error_px));
+    let rows: Vec<Vec<String>> = sorted
+        .iter()
+        .map(|r| {
+            vec![
+                r.controller.clone(),
+                if r.converged { "yes" } else { "no" }.to_string(),
+                num(r.final_error_px, 3),
+                r.settle_time_secs.map_or("-".to_string(), |t| num(t, 2)),
+                num(r.max_abs_torque.iter().copied().fold(0.0, Real::max), 2),
+                r.saturation_count.to_string(),
+                r.constraint_violations.to_string(),
+                r.visibility_losses.to_string(),
+                num(r.step_time_us.median, 1),
+                num(r.step_time_us.p99, 1),
+                format!("{}x", num(r.realtime_factor, 0)),
+            ]
+        })
+        .collect();
+    render(
+        &[
+            "controller",
+            "converged",
+            "final px",
+            "settle s",
+            "max|τ| N·m",
+            "saturations",
+            "violations",
+            "vis. losses",
+            "step µs med",
+            "step µs p99",
+            "speed",
+        ],
+        &rows,
+    )
+}

@@ -1,0 +1,200 @@
+//! Scene files: a TOML file (or a bundled scene name) parsed into private raw serde structs,
+//! then validated into a [`Scene`] with nalgebra poses, a built robot and checked limits.
+//! Errors name the file, line, column and key; invalid physics is rejected here, before a
+//! run starts.
+
+mod bundled;
+mod raw;
+mod validate;
+
+use crate::camera::{Intrinsics, Obstacle, PixelNoise, Sensor};
+use crate::math::{DVec, Iso3, Real, Vec2, Vec3};
+use crate::robot::Robot;
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::Arc;
+
+pub use bundled::{bundled_scene_names, bundled_scene_source, BUNDLED_SCENES};
+
+/// The true camera of the plant (ground truth: never given to a controller).
+#[derive(Debug, Clone)]
+pub struct CameraSetup {
+    /// True intrinsics.
+    pub intrinsics: Intrinsics,
+    /// Image size and clipping planes.
+    pub sensor: Sensor,
+    /// True mount of the camera on the end effector.
+    pub ee_from_camera: Iso3,
+    /// Pixel noise added to every measurement.
+    pub noise: PixelNoise,
+}
+
+/// What the controller is told about the camera: rough intrinsics, rough mount, assumed depth.
+#[derive(Debug, Clone)]
+pub struct Belief {
+    /// Believed intrinsics.
+    pub intrinsics: Intrinsics,
+    /// Believed mount of the camera on the end effector.
+    pub ee_from_camera: Iso3,
+    /// Assumed depth of every feature, metres.
+    pub depth_m: Real,
+}
+
+/// The servoing task.
+#[derive(Debug, Clone)]
+pub struct Task {
+    /// Initial joint positions (free camera: position and rotation vector of the camera).
+    pub q_init: DVec,
+    /// Desired pixels, one per target point.
+    pub desired_px: Vec<Vec2>,
+    /// Simulated duration, seconds.
+    pub duration_secs: Real,
+    /// Control period, seconds.
+    pub dt_secs: Real,
+    /// RK4 plant substeps per control period.
+    pub substeps: u32,
+    /// Convergence tolerance on ‖e‖₂, pixels.
+    pub tolerance_px: Real,
+    /// Default seed of every random draw.
+    pub seed: u64,
+}
+
+/// A validated scene: everything a run needs.
+#[derive(Debug, Clone)]
+pub struct Scene {
+    /// Scene name (from the file, or the file stem).
+    pub name: String,
+    /// One-line description.
+    pub description: String,
+    /// Where it came from: a path or `bundled:<name>`.
+    pub source: String,
+    /// The robot carrying the camera.
+    pub robot: Arc<dyn Robot>,
+    /// Gain of the joint-velocity servo of torque-controlled arms, 1/s.
+    pub velocity_servo_gain_per_s: Real,
+    /// The true camera.
+    pub camera: CameraSetup,
+    /// What controllers believe about the camera.
+    pub belief: Belief,
+    /// Target points in the world frame, metres.
+    pub target_points_world: Vec<Vec3>,
+    /// Obstacles that can occlude features.
+    pub obstacles: Vec<Obstacle>,
+    /// The task.
+    pub task: Task,
+    /// Controller used when none is named.
+    pub default_controller: String,
+    /// Named controller presets: name → table holding `kind` and the settings.
+    pub controller_presets: BTreeMap<String, toml::Table>,
+}
+
+/// Why a scene could not be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum SceneError {
+    /// The file could not be read.
+    #[error("cannot read scene file {path}: {source}")]
+    Io {
+        /// File path.
+        path: String,
+        /// Underlying error.
+        source: std::io::Error,
+    },
+    /// The TOML is malformed or a key has the wrong type.
+    #[error("{path}:{line}:{column}: {message} (key `{key}`)")]
+    Parse {
+        /// File path.
+        path: String,
+        /// 1-based line.
+        line: usize,
+        /// 1-based column.
+        column: usize,
+        /// Dotted key path, `.` for the document root.
+        key: String,
+        /// What went wrong.
+        message: String,
+    },
+    /// Neither a file nor a bundled scene of that name exists.
+    #[error("no scene file or bundled scene named `{name}`; bundled scenes: {available}")]
+    UnknownScene {
+        /// What was asked for.
+        name: String,
+        /// Comma-separated bundled names.
+        available: String,
+    },
+    /// The scene parses but describes something invalid (physics, dimensions, geometry).
+    #[error("{path}: invalid scene: `{key}`: {message}")]
+    Invalid {
+        /// File path.
+        path: String,
+        /// Dotted key path of the offending value.
+        key: String,
+        /// What is wrong with it.
+        message: String,
+    },
+}
+
+/// Loads a scene from a path, or from the bundled scenes when `name_or_path` is not a file.
+pub fn load(name_or_path: &str) -> Result<Scene, SceneError> {
+    let path = Path::new(name_or_path);
+    if path.is_file() {
+        let text = std::fs::read_to_string(path).map_err(|source| SceneError::Io {
+            path: name_or_path.to_string(),
+            source,
+        })?;
+        let stem = path
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| name_or_path.to_string());
+        return parse(&text, name_or_path, &stem);
+    }
+    match bundled_scene_source(name_or_path) {
+        Some(text) => parse(
+            text,
+            &format!("bundled:{name_or_path}"),
+            name_or_path,
+        ),
+        None => Err(SceneError::UnknownScene {
+            name: name_or_path.to_string(),
+            available: bundled_scene_names().join(", "),
+        }),
+    }
+}
+
+/// Parses and validates scene text; `path` is used in messages, `default_name` when the file
+/// has no `name`.
+pub fn parse(text: &str, path: &str, default_name: &str) -> Result<Scene, SceneError> {
+    let raw = parse_raw(text, path)?;
+    validate::validate(raw, path, default_name)
+}
+
+fn parse_raw(text: &str, path: &str) -> Result<raw::RawScene, SceneError> {
+    let de = toml::de::Deserializer::parse(text).map_err(|e| toml_error(text, path, e, None))?;
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let key = e.path().to_string();
+        toml_error(text, path, e.into_inner(), Some(key))
+    })
+}
+
+fn toml_error(text: &str, path: &str, err: toml::de::Error, key: Option<String>) -> SceneError {
+    let offset = err.span().map(|s| s.start).unwrap_or(0).min(text.len());
+    let before = &text[..offset];
+    let line = before.matches('\n').count() + 1;
+    let line_start = before.rfind('\n').map(|i| i + 1).unwrap_or(0);
+    let column = text[line_start..offset].chars().count() + 1;
+    // Without a serde path (a syntax error), name the key written on the offending line.
+    let key = key.filter(|k| k != ".").unwrap_or_else(|| {
+        let line_text = text[line_start..].lines().next().unwrap_or("");
+        line_text
+            .split_once('=')
+            .map(|(k, _)| k.trim().to_string())
+            .filter(|k| !k.is_empty())
+            .unwrap_or_else(|| line_text.trim().to_string())
+    });
+    SceneError::Parse {
+        path: path.to_string(),
+        line,
+        column,
+        key,
+        message: err.message().trim().to_string(),
+    }
+}

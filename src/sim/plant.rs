@@ -1,0 +1,252 @@
+//! The plant: robot state, the true camera, the target and obstacles, and the actuation
+//! layer. It is the only owner of ground truth during a run.
+
+use crate::camera::{interaction_matrix, Frustum, LinkCapsule, Visibility};
+use crate::control::Command;
+use crate::math::{DMat, DVec, Iso3, Real, Vec2, Vec3};
+use crate::robot::rk4_step;
+use crate::scene::Scene;
+use rand_chacha::rand_core::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+/// What the plant's sensors see at one instant, with the ground truth beside it.
+#[derive(Debug, Clone)]
+pub struct Sensed {
+    /// Noisy pixels handed to the controller; None when not visible.
+    pub measured_px: Vec<Option<Vec2>>,
+    /// Noise-free projections (None behind the camera).
+    pub true_px: Vec<Option<Vec2>>,
+    /// Visibility of each point.
+    pub visibility: Vec<Visibility>,
+    /// True depth of each point in the camera frame, metres.
+    pub depths_m: Vec<Real>,
+    /// True camera pose.
+    pub world_from_camera: Iso3,
+    /// Robot frames in the world, base first.
+    pub frames_world: Vec<Iso3>,
+}
+
+impl Sensed {
+    /// True interaction matrix when every point is in front of the camera.
+    pub fn true_interaction_matrix(&self, scene: &Scene) -> Option<DMat> {
+        let px: Option<Vec<Vec2>> = self.true_px.iter().copied().collect();
+        let px = px?;
+        if self.depths_m.iter().any(|&z| z <= 0.0) {
+            return None;
+        }
+        Some(interaction_matrix(
+            &scene.camera.intrinsics,
+            &px,
+            &self.depths_m,
+        ))
+    }
+}
+
+/// Result of applying a command for one control period.
+#[derive(Debug, Clone)]
+pub struct Actuated {
+    /// Torque applied (mean over the substeps for servoed commands), N·m; zeros when kinematic.
+    pub tau_nm: DVec,
+    /// Joints whose command was clipped at a limit.
+    pub saturated_joints: u32,
+    /// Joints that hit a position limit.
+    pub joint_limit_hits: Vec<usize>,
+    /// A message when the command does not fit the robot.
+    pub mismatch: Option<String>,
+}
+
+/// The simulated robot, camera and world.
+pub struct Plant<'s> {
+    scene: &'s Scene,
+    frustum: Frustum,
+    /// Joint positions.
+    pub q: DVec,
+    /// Joint velocities.
+    pub qd: DVec,
+    rng: ChaCha8Rng,
+}
+
+impl<'s> Plant<'s> {
+    /// A plant at the scene's initial configuration, at rest. The noise stream depends on the
+    /// seed only, so every controller run with the same seed sees the same noise sequence.
+    pub fn new(scene: &'s Scene, seed: u64) -> Self {
+        let n = scene.robot.dof();
+        Self {
+            scene,
+            frustum: Frustum::new(&scene.camera.intrinsics, &scene.camera.sensor),
+            q: scene.task.q_init.clone(),
+            qd: DVec::zeros(n),
+            rng: ChaCha8Rng::seed_from_u64(seed),
+        }
+    }
+
+    /// The frustum of the true camera.
+    pub fn frustum(&self) -> &Frustum {
+        &self.frustum
+    }
+
+    /// Link capsules of the arm at the current configuration (for occlusion).
+    fn link_capsules(&self, frames: &[Iso3]) -> Vec<LinkCapsule> {
+        let r = self.scene.robot.link_radius_m();
+        if r <= 0.0 {
+            return Vec::new();
+        }
+        frames
+            .windows(2)
+            .enumerate()
+            .filter_map(|(i, w)| {
+                let a = w[0].translation.vector;
+                let b = w[1].translation.vector;
+                ((a - b).norm() > 1e-9).then(|| LinkCapsule {
+                    name: format!("link{}", i + 1),
+                    a_world: a,
+                    b_world: b,
+                    radius_m: r,
+                })
+            })
+            .collect()
+    }
+
+    /// Takes an image: true projections, visibility, and noisy measurements. Draws one noise
+    /// sample per point whether or not it is visible (common random numbers).
+    pub fn sense(&mut self) -> Sensed {
+        let scene = self.scene;
+        let frames_world = scene.robot.frames(&self.q);
+        let world_from_camera = scene.robot.fk(&self.q) * scene.camera.ee_from_camera;
+        let links = self.link_capsules(&frames_world);
+        let visibility = crate::camera::visibility(
+            &self.frustum,
+            &world_from_camera,
+            &scene.target_points_world,
+            &scene.obstacles,
+            &links,
+        );
+        let mut true_px = Vec::new();
+        let mut depths_m = Vec::new();
+        let mut measured_px = Vec::new();
+        for (p, vis) in scene.target_points_world.iter().zip(&visibility) {
+            let p_cam: Vec3 = world_from_camera
+                .inverse_transform_point(&(*p).into())
+                .coords;
+            let px = scene.camera.intrinsics.project(&p_cam);
+            let noise = scene.camera.noise.sample(&mut self.rng);
+            depths_m.push(p_cam.z);
+            true_px.push(px);
+            measured_px.push(match (px, vis.is_visible()) {
+                (Some(px), true) => Some(px + noise),
+                _ => None,
+            });
+        }
+        Sensed {
+            measured_px,
+            true_px,
+            visibility,
+            depths_m,
+            world_from_camera,
+            frames_world,
+        }
+    }
+
+    /// Applies a command for one control period `dt_secs` in `substeps` RK4 substeps.
+    pub fn actuate(&mut self, command: &Command, dt_secs: Real, substeps: u32) -> Actuated {
+        let robot = &self.scene.robot;
+        let n = robot.dof();
+        let limits = robot.limits().clone();
+        let h = dt_secs / substeps as Real;
+        let mut saturated = vec![false; n];
+        let mut tau_sum = DVec::zeros(n);
+        let mut mismatch = None;
+
+        let clip = |v: &DVec, cap: &DVec, saturated: &mut [bool]| -> DVec {
+            DVec::from_iterator(
+                v.len(),
+                v.iter().zip(cap.iter()).enumerate().map(|(i, (&x, &c))| {
+                    if x.abs() > c {
+                        saturated[i] = true;
+                        x.signum() * c
+                    } else {
+                        x
+                    }
+                }),
+            )
+        };
+
+        match robot.dynamics() {
+            Some(dyn_model) => {
+                // Torque-controlled arm.
+                let qd_cmd = match command {
+                    Command::Torque(_) => None,
+                    Command::JointVelocity(qd) => Some(qd.clone()),
+                    Command::CameraTwist(_) => {
+                        mismatch = Some(
+                            "camera twist commanded on an arm: controllers must command joints; holding still".to_string(),
+                        );
+                        Some(DVec::zeros(n))
+                    }
+                };
+                for _ in 0..substeps {
+                    let tau_raw = match (&qd_cmd, command) {
+                        (None, Command::Torque(tau)) => tau.clone(),
+                        (Some(qd_cmd), _) => {
+                            // Joint servo of the robot itself (plant side, knows its own
+                            // model): computed-torque velocity tracking.
+                            let m = dyn_model.mass_matrix(&self.q);
+                            let bias = dyn_model.coriolis_torque(&self.q, &self.qd)
+                                + dyn_model.gravity_torque(&self.q);
+                            m * ((qd_cmd - &self.qd) * self.scene.velocity_servo_gain_per_s) + bias
+                        }
+                        _ => DVec::zeros(n),
+                    };
+                    let tau = clip(&tau_raw, &limits.tau_max_nm, &mut saturated);
+                    let (q, qd) = rk4_step(dyn_model, &self.q, &self.qd, &tau, h);
+                    self.q = q;
+                    self.qd = qd;
+                    tau_sum += tau;
+                }
+            }
+            None => {
+                let qd_cmd = match command {
+                    Command::JointVelocity(qd) => qd.clone(),
+                    Command::CameraTwist(t) if robot.kind() == "free_camera" => {
+                        DVec::from_column_slice(t.as_slice())
+                    }
+                    Command::CameraTwist(_) | Command::Torque(_) => {
+                        mismatch = Some(format!(
+                            "{} command on a kinematic {}: it takes joint velocities; holding still",
+                            if matches!(command, Command::Torque(_)) { "torque" } else { "camera twist" },
+                            robot.kind()
+                        ));
+                        DVec::zeros(n)
+                    }
+                };
+                let qd = clip(&qd_cmd, &limits.qd_max_rad_s, &mut saturated);
+                self.q = robot.integrate_velocity(&self.q, &qd, dt_secs);
+                self.qd = qd;
+            }
+        }
+
+        // Joint position limits: stop at the limit.
+        let mut joint_limit_hits = Vec::new();
+        if robot.kind() != "free_camera" {
+            for i in 0..n {
+                let (lo, hi) = (limits.q_min_rad[i], limits.q_max_rad[i]);
+                if self.q[i] < lo || self.q[i] > hi {
+                    self.q[i] = self.q[i].clamp(lo, hi);
+                    self.qd[i] = 0.0;
+                    joint_limit_hits.push(i);
+                }
+            }
+        }
+        Actuated {
+            tau_nm: tau_sum / substeps as Real,
+            saturated_joints: saturated.iter().filter(|&&s| s).count() as u32,
+            joint_limit_hits,
+            mismatch,
+        }
+    }
+
+    /// True when the state is finite.
+    pub fn is_finite(&self) -> bool {
+        self.q.iter().chain(self.qd.iter()).all(|x| x.is_finite())
+    }
+}

@@ -1,0 +1,8 @@
+//! The one integration-test binary: one module per area.
+
+mod camera;
+mod cli;
+mod record;
+mod robot;
+mod scene;
+mod sim;
