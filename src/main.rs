@@ -1,7 +1,6 @@
 //! The `servoscope` command line: parse, dispatch, map errors to exit codes
 //! (0 success, 1 runtime failure, 2 bad input, 130 interrupted).
 
-use anyhow::Context;
 use clap::{Args as ClapArgs, Parser, Subcommand};
 use servoscope::control;
 use servoscope::record::{Recorder, SinkOptions};
@@ -33,6 +32,8 @@ struct Args {
 enum Command {
     /// Run one controller on a scene and record it.
     Run(RunArgs),
+    /// Run several controllers on the same scene, seed and noise, side by side in one recording.
+    Compare(CompareArgs),
     /// List the bundled scenes.
     Scenes,
     /// List the controllers (and, with --scene, that scene's presets).
@@ -51,6 +52,25 @@ struct RunArgs {
     /// Controller or preset name (default: the scene's `default_controller`).
     #[arg(long, short)]
     controller: Option<String>,
+    #[command(flatten)]
+    common: CommonArgs,
+}
+
+#[derive(ClapArgs, Debug, Clone)]
+struct CompareArgs {
+    /// Scene: a TOML file path or a bundled scene name (see `servoscope scenes`).
+    #[arg(default_value = DEFAULT_SCENE)]
+    scene: String,
+    /// Comma-separated controller or preset names (default: every preset of the scene and
+    /// every controller kind that applies to its robot, except `none`).
+    #[arg(long, value_delimiter = ',')]
+    controllers: Vec<String>,
+    #[command(flatten)]
+    common: CommonArgs,
+}
+
+#[derive(ClapArgs, Debug, Clone, Default)]
+struct CommonArgs {
     /// Seed of the image noise (default: the scene's `task.seed`).
     #[arg(long)]
     seed: Option<u64>,
@@ -114,16 +134,24 @@ fn main() -> ExitCode {
 
 fn run(args: &Args) -> Result<ExitCode, Failure> {
     match &args.command {
-        None => run_scene(&RunArgs {
-            scene: DEFAULT_SCENE.to_string(),
-            controller: None,
-            seed: None,
-            duration: None,
-            sinks: SinkArgs::default(),
-            json: None,
-            quiet: false,
-        }),
-        Some(Command::Run(r)) => run_scene(r),
+        None => run_scene(DEFAULT_SCENE, Selection::Default, &CommonArgs::default()),
+        Some(Command::Run(r)) => run_scene(
+            &r.scene,
+            match &r.controller {
+                Some(c) => Selection::Named(vec![c.clone()]),
+                None => Selection::Default,
+            },
+            &r.common,
+        ),
+        Some(Command::Compare(c)) => run_scene(
+            &c.scene,
+            if c.controllers.is_empty() {
+                Selection::Applicable
+            } else {
+                Selection::Named(c.controllers.clone())
+            },
+            &c.common,
+        ),
         Some(Command::Scenes) => {
             let rows: Vec<Vec<String>> = scene::BUNDLED_SCENES
                 .iter()
@@ -161,14 +189,40 @@ fn run(args: &Args) -> Result<ExitCode, Failure> {
     }
 }
 
+/// Which controllers a session runs.
+enum Selection {
+    /// The scene's `default_controller`.
+    Default,
+    /// Every preset of the scene and every applicable kind (except `none`).
+    Applicable,
+    /// These names.
+    Named(Vec<String>),
+}
+
 /// Loads the scene and builds the controllers (all input errors surface here, before any
-/// file is created), then runs the session and reports.
-fn run_scene(args: &RunArgs) -> Result<ExitCode, Failure> {
-    let scene = scene::load(&args.scene).map_err(input_error)?;
-    let controller_name = args
-        .controller
-        .clone()
-        .unwrap_or_else(|| scene.default_controller.clone());
+/// file is created), then runs the session — one simulation thread per controller — and
+/// reports. `run` is a comparison of one. `names: None` means the scene's default
+/// controller for `run` (one name) or every applicable controller for `compare`.
+fn run_scene(
+    scene_arg: &str,
+    selection: Selection,
+    args: &CommonArgs,
+) -> Result<ExitCode, Failure> {
+    let scene = scene::load(scene_arg).map_err(input_error)?;
+    let names = match selection {
+        Selection::Default => vec![scene.default_controller.clone()],
+        Selection::Applicable => control::applicable(
+            &scene.controller_presets,
+            &control::Kinematics::new(scene.robot.clone()),
+        ),
+        Selection::Named(names) => names,
+    };
+    let mut seen = std::collections::BTreeSet::new();
+    if let Some(dup) = names.iter().find(|n| !seen.insert(n.as_str())) {
+        return Err(input_error(anyhow::anyhow!(
+            "controller `{dup}` is named twice; each run needs its own name (declare a preset)"
+        )));
+    }
     let seed = args.seed.unwrap_or(scene.task.seed);
     let duration_secs = args.duration.unwrap_or(scene.task.duration_secs);
     if !(duration_secs.is_finite() && duration_secs > 0.0) {
@@ -176,7 +230,6 @@ fn run_scene(args: &RunArgs) -> Result<ExitCode, Failure> {
             "--duration must be a number of seconds > 0, got {duration_secs}"
         )));
     }
-    let names = vec![controller_name];
     let mut runs = Vec::new();
     for name in &names {
         let resolved = control::resolve(name, &scene.controller_presets).map_err(input_error)?;
@@ -300,5 +353,5 @@ fn check_writable(path: &std::path::Path) -> anyhow::Result<()> {
     if path.is_dir() {
         anyhow::bail!("cannot write {}: it is a directory", path.display());
     }
-    Ok(()).context("output path")
+    Ok(())
 }

@@ -132,3 +132,33 @@ fn scenes_and_controllers_are_listed() {
     let o = servoscope(&["controllers"], dir.path());
     assert!(String::from_utf8_lossy(&o.stdout).contains("ibvs"));
 }
+
+#[test]
+fn ctrl_c_stops_the_run_keeps_the_recording_and_exits_130() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_servoscope"))
+        .args(["run", "han2024_2dof", "--duration", "3000", "--save", "long.rrd"])
+        .current_dir(dir.path())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait until the recording has started, then interrupt.
+    let path = dir.path().join("long.rrd");
+    let started = std::time::Instant::now();
+    while path.metadata().map_or(0, |m| m.len()) < 50_000 {
+        assert!(started.elapsed().as_secs() < 60, "recording never grew");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let killed = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(130), "{}", stderr(&out));
+    let contents = servoscope::record::read_rrd(&path).unwrap();
+    assert!(contents.entity_paths.contains("/runs/ibvs/error/norm_px"));
+    let last = contents.max_step.expect("steps recorded");
+    assert!(last > 10 && last < 299_999, "last step {last}");
+}

@@ -48,6 +48,7 @@ fn link(
 /// PUMA 560 kinematics (standard D-H, Corke's parameters) with made-up but physically valid
 /// inertias (with products of inertia), a tilted base and an offset tool.
 fn puma_standard() -> DhRobot {
+    #[rustfmt::skip]
     let links = vec![
         link(0.0, FRAC_PI_2, 0.0, 0.0, 2.0, [0.0, -0.05, 0.02], [0.35, 0.30, 0.20, 0.01, -0.02, 0.005]),
         link(0.4318, 0.0, 0.0, 0.0, 17.4, [-0.3638, 0.006, 0.2275], [0.13, 0.524, 0.539, 0.01, -0.02, 0.005]),
@@ -71,6 +72,7 @@ fn puma_standard() -> DhRobot {
 
 /// He 2022's arm (modified D-H, Table I, with −θ5) with made-up inertial parameters.
 fn he2022_modified() -> DhRobot {
+    #[rustfmt::skip]
     let mut links = vec![
         link(0.0, 0.0, 0.242, 0.0, 3.0, [0.0, 0.02, -0.05], [0.02, 0.025, 0.015, 0.001, 0.0, -0.002]),
         link(0.0, -FRAC_PI_2, 0.0, -FRAC_PI_2, 2.5, [0.11, 0.0, 0.01], [0.004, 0.02, 0.021, 0.0005, -0.001, 0.0]),
@@ -98,6 +100,7 @@ fn he2022_modified() -> DhRobot {
 fn planar_as_dh(convention: DhConvention) -> DhRobot {
     let p = Planar2RParams::default();
     let inertia = |h: Real| [h, h, h, 0.0, 0.0, 0.0];
+    #[rustfmt::skip]
     let (links, flange_from_ee) = match convention {
         DhConvention::Standard => (
             vec![
@@ -223,7 +226,11 @@ fn frames_run_from_base_to_end_effector() {
     for robot in &robots {
         let q = random_vec(&mut rng, robot.dof(), 1.0);
         let frames = robot.frames(&q);
-        let expected_len = if robot.kind() == "free_camera" { 2 } else { robot.dof() + 1 };
+        let expected_len = if robot.kind() == "free_camera" {
+            2
+        } else {
+            robot.dof() + 1
+        };
         assert_eq!(frames.len(), expected_len, "{}", robot.kind());
         let ee = robot.fk(&q);
         let last = frames[frames.len() - 1];
@@ -241,6 +248,121 @@ fn frames_run_from_base_to_end_effector() {
     let elbow_in_base = base.inverse_transform_point(&frames[1].translation.vector.into());
     let expected = Vec3::new(0.45 * 0.3_f64.sin(), -0.45 * 0.3_f64.cos(), 0.0);
     assert!((elbow_in_base.coords - expected).norm() < 1e-12);
+}
+
+#[test]
+fn standard_dh_puma_zero_pose_matches_reference() {
+    // Corke's Robotics Toolbox: p560.fkine(qz) = [I, (0.4521, -0.1500, 0.4318)].
+    let puma = puma_standard();
+    let bare = DhRobot::new(
+        DhConvention::Standard,
+        puma.links().to_vec(),
+        Iso3::identity(),
+        Iso3::identity(),
+        Vec3::zeros(),
+        false,
+        0.0,
+        JointLimits::unlimited(6),
+    )
+    .expect("valid");
+    let ee = bare.fk(&DVec::zeros(6));
+    let expected = Vec3::new(0.4521, -0.15005, 0.4318);
+    assert!(
+        (ee.translation.vector - expected).norm() < 1e-12,
+        "{}",
+        ee.translation.vector
+    );
+    assert!(ee.rotation.angle() < 1e-12);
+}
+
+/// The same arm as `arm` (standard D-H) in modified D-H: link `i` keeps `θ, d` and takes
+/// `a, α` of link `i−1`; the last link's `Tx(a) Rx(α)` goes into the tool transform; COM and
+/// inertia move from standard frame `i` to modified frame `i = standard_i · (Tx(a_i) Rx(α_i))⁻¹`.
+fn modified_from_standard(arm: &DhRobot) -> DhRobot {
+    let std_links = arm.links();
+    let n = std_links.len();
+    let mut links = Vec::with_capacity(n);
+    for (i, l) in std_links.iter().enumerate() {
+        let (a_prev, alpha_prev) = if i == 0 {
+            (0.0, 0.0)
+        } else {
+            (std_links[i - 1].a_m, std_links[i - 1].alpha_rad)
+        };
+        // modified_i_from_standard_i = Tx(a_i) Rx(α_i).
+        let mod_from_std =
+            Iso3::translation(l.a_m, 0.0, 0.0) * Iso3::rotation(Vec3::x() * l.alpha_rad);
+        let com = mod_from_std.transform_point(&l.com().into()).coords;
+        let r = mod_from_std.rotation.to_rotation_matrix().into_inner();
+        let inertia = r * l.inertia_matrix() * r.transpose();
+        links.push(DhLink {
+            a_m: a_prev,
+            alpha_rad: alpha_prev,
+            com_m: [com.x, com.y, com.z],
+            inertia_kgm2: [
+                inertia[(0, 0)],
+                inertia[(1, 1)],
+                inertia[(2, 2)],
+                inertia[(0, 1)],
+                inertia[(0, 2)],
+                inertia[(1, 2)],
+            ],
+            ..l.clone()
+        });
+    }
+    let last = &std_links[n - 1];
+    let flange = Iso3::translation(last.a_m, 0.0, 0.0)
+        * Iso3::rotation(Vec3::x() * last.alpha_rad)
+        * arm.flange_from_ee();
+    DhRobot::new(
+        DhConvention::Modified,
+        links,
+        *arm.world_from_base(),
+        flange,
+        arm.gravity_world_m_s2(),
+        true,
+        0.04,
+        JointLimits::unlimited(n),
+    )
+    .expect("valid converted arm")
+}
+
+#[test]
+fn standard_and_modified_dh_of_the_same_arm_agree() {
+    let mut standard = puma_standard().links().to_vec();
+    standard[4].joint_sign = -1.0;
+    standard[2].theta_offset_rad = 0.3;
+    standard[5].a_m = 0.05;
+    standard[5].alpha_rad = 0.4;
+    let p = puma_standard();
+    let standard = DhRobot::new(
+        DhConvention::Standard,
+        standard,
+        *p.world_from_base(),
+        *p.flange_from_ee(),
+        p.gravity_world_m_s2(),
+        true,
+        0.04,
+        JointLimits::unlimited(6),
+    )
+    .expect("valid");
+    let modified = modified_from_standard(&standard);
+    let mut rng = ChaCha8Rng::seed_from_u64(15);
+    for _ in 0..10 {
+        let q = random_vec(&mut rng, 6, PI);
+        let qd = random_vec(&mut rng, 6, 2.0);
+        let pose_err = (standard.fk(&q).to_homogeneous() - modified.fk(&q).to_homogeneous()).norm();
+        assert!(pose_err < 1e-12, "fk differs by {pose_err:e}");
+        assert!((standard.jacobian_world(&q) - modified.jacobian_world(&q)).norm() < 1e-12);
+        assert!(rel_err(&modified.mass_matrix(&q), &standard.mass_matrix(&q)) < 1e-12);
+        assert!(
+            rel_err_vec(
+                &modified.coriolis_torque(&q, &qd),
+                &standard.coriolis_torque(&q, &qd)
+            ) < 1e-12
+        );
+        assert!(rel_err_vec(&modified.gravity_torque(&q), &standard.gravity_torque(&q)) < 1e-12);
+        assert!((modified.energy(&q, &qd) - standard.energy(&q, &qd)).abs() < 1e-10);
+    }
 }
 
 // ---------------------------------------------------------------------------------------
@@ -298,7 +420,10 @@ fn planar2r_mdot_matches_finite_differences_and_mdot_minus_2c_is_skew() {
         let qd = random_vec(&mut rng, 2, 3.0);
         let mdot = arm.mass_matrix_derivative(&q, &qd);
         let fd = (arm.mass_matrix(&(&q + &qd * h)) - arm.mass_matrix(&(&q - &qd * h))) / (2.0 * h);
-        assert!((&mdot - &fd).abs().max() < 1e-7, "Ṁ {mdot} vs finite differences {fd}");
+        assert!(
+            (&mdot - &fd).abs().max() < 1e-7,
+            "Ṁ {mdot} vs finite differences {fd}"
+        );
         let n = &mdot - arm.coriolis_matrix(&q, &qd) * 2.0;
         let asym = (&n + n.transpose()).abs().max();
         assert!(asym < 1e-12, "Ṁ − 2C not skew-symmetric: {n}");
@@ -351,7 +476,11 @@ fn dh_mass_matrix_is_symmetric_positive_definite() {
             // disagreement with the COM-Jacobian form below; check symmetry and definiteness.
             assert!((&m - m.transpose()).abs().max() < 1e-12);
             let eig = m.clone().symmetric_eigen().eigenvalues;
-            assert!(eig.min() > 0.0, "{:?}: M not positive definite, eigenvalues {eig}", arm.convention());
+            assert!(
+                eig.min() > 0.0,
+                "{:?}: M not positive definite, eigenvalues {eig}",
+                arm.convention()
+            );
         }
     }
 }
@@ -362,8 +491,12 @@ fn mass_matrix_from_com_jacobians(arm: &DhRobot, q: &DVec) -> DMat {
     let n = arm.dof();
     let h = 1e-6;
     let frames = arm.link_frames(q);
-    let plus: Vec<Vec<Iso3>> = (0..n).map(|j| arm.link_frames(&(q + unit(n, j) * h))).collect();
-    let minus: Vec<Vec<Iso3>> = (0..n).map(|j| arm.link_frames(&(q - unit(n, j) * h))).collect();
+    let plus: Vec<Vec<Iso3>> = (0..n)
+        .map(|j| arm.link_frames(&(q + unit(n, j) * h)))
+        .collect();
+    let minus: Vec<Vec<Iso3>> = (0..n)
+        .map(|j| arm.link_frames(&(q - unit(n, j) * h)))
+        .collect();
     let mut m = DMat::zeros(n, n);
     for (k, link) in arm.links().iter().enumerate() {
         let com = link.com();
@@ -392,7 +525,11 @@ fn dh_mass_matrix_matches_com_jacobian_form() {
             let rnea = arm.mass_matrix(&q);
             let reference = mass_matrix_from_com_jacobians(&arm, &q);
             let err = rel_err(&rnea, &reference);
-            assert!(err < 1e-6, "{:?}: M by RNEA vs COM Jacobians, relative error {err:e}", arm.convention());
+            assert!(
+                err < 1e-6,
+                "{:?}: M by RNEA vs COM Jacobians, relative error {err:e}",
+                arm.convention()
+            );
         }
     }
 }
@@ -406,7 +543,11 @@ fn dh_gravity_matches_potential_gradient() {
             let g = arm.gravity_torque(&q);
             let fd = potential_gradient(&arm, &q);
             let err = rel_err_vec(&g, &fd);
-            assert!(err < 1e-6, "{:?}: G {g} vs ∇V {fd}, relative error {err:e}", arm.convention());
+            assert!(
+                err < 1e-6,
+                "{:?}: G {g} vs ∇V {fd}, relative error {err:e}",
+                arm.convention()
+            );
         }
     }
 }
@@ -419,7 +560,8 @@ fn dh_coriolis_matches_lagrangian() {
         for _ in 0..10 {
             let q = random_vec(&mut rng, 6, PI);
             let qd = random_vec(&mut rng, 6, 2.0);
-            let mdot = (arm.mass_matrix(&(&q + &qd * h)) - arm.mass_matrix(&(&q - &qd * h))) / (2.0 * h);
+            let mdot =
+                (arm.mass_matrix(&(&q + &qd * h)) - arm.mass_matrix(&(&q - &qd * h))) / (2.0 * h);
             let quad = |qq: &DVec| qd.dot(&(arm.mass_matrix(qq) * &qd));
             let grad = DVec::from_fn(6, |j, _| {
                 let e = unit(6, j) * h;
@@ -428,7 +570,11 @@ fn dh_coriolis_matches_lagrangian() {
             let lagrangian = &mdot * &qd - grad * 0.5;
             let rnea = arm.coriolis_torque(&q, &qd);
             let err = rel_err_vec(&rnea, &lagrangian);
-            assert!(err < 1e-6, "{:?}: C q̇ {rnea} vs Lagrangian {lagrangian}, relative error {err:e}", arm.convention());
+            assert!(
+                err < 1e-6,
+                "{:?}: C q̇ {rnea} vs Lagrangian {lagrangian}, relative error {err:e}",
+                arm.convention()
+            );
         }
     }
 }
@@ -445,7 +591,8 @@ fn dh_forward_dynamics_inverts_rnea() {
             let back = arm.rnea(&q, &qd, &qdd, true);
             assert!(rel_err_vec(&back, &tau) < 1e-9, "{back} vs {tau}");
             // The same through M, C q̇ and G separately.
-            let sum = arm.mass_matrix(&q) * &qdd + arm.coriolis_torque(&q, &qd) + arm.gravity_torque(&q);
+            let sum =
+                arm.mass_matrix(&q) * &qdd + arm.coriolis_torque(&q, &qd) + arm.gravity_torque(&q);
             assert!(rel_err_vec(&sum, &tau) < 1e-9);
         }
     }
@@ -464,8 +611,15 @@ fn dh_energy_conserved_with_zero_torque_rk4() {
             max_drift = max_drift.max((arm.energy(&q, &qd) - e0).abs());
         }
         let rel = max_drift / e0.abs();
-        println!("{:?} D-H: E0 = {e0:.6} J, max relative energy drift over 1 s = {rel:e}", arm.convention());
-        assert!(rel < 1e-5, "{:?}: relative energy drift {rel:e}", arm.convention());
+        println!(
+            "{:?} D-H: E0 = {e0:.6} J, max relative energy drift over 1 s = {rel:e}",
+            arm.convention()
+        );
+        assert!(
+            rel < 1e-5,
+            "{:?}: relative energy drift {rel:e}",
+            arm.convention()
+        );
     }
 }
 
@@ -479,10 +633,18 @@ fn dh_planar_chain_matches_planar2r_closed_form() {
             let q = random_vec(&mut rng, 2, PI);
             let qd = random_vec(&mut rng, 2, 3.0);
             let pose_err = (arm.fk(&q).to_homogeneous() - reference.fk(&q).to_homogeneous()).norm();
-            assert!(pose_err < 1e-12, "{convention:?}: fk differs by {pose_err:e}");
+            assert!(
+                pose_err < 1e-12,
+                "{convention:?}: fk differs by {pose_err:e}"
+            );
             assert!((arm.jacobian_world(&q) - reference.jacobian_world(&q)).norm() < 1e-12);
             assert!(rel_err(&arm.mass_matrix(&q), &reference.mass_matrix(&q)) < 1e-12);
-            assert!(rel_err_vec(&arm.coriolis_torque(&q, &qd), &reference.coriolis_torque(&q, &qd)) < 1e-12);
+            assert!(
+                rel_err_vec(
+                    &arm.coriolis_torque(&q, &qd),
+                    &reference.coriolis_torque(&q, &qd)
+                ) < 1e-12
+            );
             assert!(rel_err_vec(&arm.gravity_torque(&q), &reference.gravity_torque(&q)) < 1e-12);
             assert!((arm.energy(&q, &qd) - reference.energy(&q, &qd)).abs() < 1e-10);
         }
@@ -526,9 +688,16 @@ fn free_camera_integrates_a_constant_twist_exactly() {
     let mut two = cam.integrate_velocity(&q, &twist, 0.25);
     two = cam.integrate_velocity(&two, &twist, 0.25);
     let err = (cam.fk(&one).to_homogeneous() - cam.fk(&two).to_homogeneous()).norm();
-    assert!(err < 1e-12, "two half steps differ from one step by {err:e}");
+    assert!(
+        err < 1e-12,
+        "two half steps differ from one step by {err:e}"
+    );
     // A pure body-z translation moves along the camera's own z axis.
-    let fwd = cam.fk(&cam.integrate_velocity(&q, &DVec::from_column_slice(&[0.0, 0.0, 1.0, 0.0, 0.0, 0.0]), 0.1));
+    let fwd = cam.fk(&cam.integrate_velocity(
+        &q,
+        &DVec::from_column_slice(&[0.0, 0.0, 1.0, 0.0, 0.0, 0.0]),
+        0.1,
+    ));
     let expected = pose.translation.vector + pose.rotation * Vec3::new(0.0, 0.0, 0.1);
     assert!((fwd.translation.vector - expected).norm() < 1e-12);
 }
@@ -540,14 +709,23 @@ fn free_camera_integrates_a_constant_twist_exactly() {
 #[test]
 fn validate_rejects_non_positive_mass() {
     assert!(Planar2RParams::default().validate().is_ok());
-    let bad = Planar2RParams { m1_kg: 0.0, ..Planar2RParams::default() };
+    let bad = Planar2RParams {
+        m1_kg: 0.0,
+        ..Planar2RParams::default()
+    };
     let err = bad.validate().expect_err("zero mass must be rejected");
     assert!(err.contains("m1_kg"), "{err}");
-    let bad = Planar2RParams { m2_kg: -1.0, ..Planar2RParams::default() };
+    let bad = Planar2RParams {
+        m2_kg: -1.0,
+        ..Planar2RParams::default()
+    };
     assert!(bad.validate().is_err());
 
     assert!(DhLink::default().validate().is_ok());
-    let bad_link = DhLink { mass_kg: 0.0, ..DhLink::default() };
+    let bad_link = DhLink {
+        mass_kg: 0.0,
+        ..DhLink::default()
+    };
     assert!(bad_link.validate().is_err());
     let mut links = puma_standard().links().to_vec();
     links[2].mass_kg = -2.0;
@@ -568,22 +746,60 @@ fn validate_rejects_non_positive_mass() {
 #[test]
 fn validate_rejects_bad_geometry_inertia_and_limits() {
     let p = Planar2RParams::default();
-    assert!(Planar2RParams { lc1_m: 0.5, ..p.clone() }.validate().is_err());
-    assert!(Planar2RParams { h2_kgm2: 0.0, ..p.clone() }.validate().is_err());
-    assert!(Planar2RParams { gravity_m_s2: -9.81, ..p.clone() }.validate().is_err());
-    assert!(Planar2RParams { l2_m: Real::NAN, ..p.clone() }.validate().is_err());
+    assert!(Planar2RParams {
+        lc1_m: 0.5,
+        ..p.clone()
+    }
+    .validate()
+    .is_err());
+    assert!(Planar2RParams {
+        h2_kgm2: 0.0,
+        ..p.clone()
+    }
+    .validate()
+    .is_err());
+    assert!(Planar2RParams {
+        gravity_m_s2: -9.81,
+        ..p.clone()
+    }
+    .validate()
+    .is_err());
+    assert!(Planar2RParams {
+        l2_m: Real::NAN,
+        ..p.clone()
+    }
+    .validate()
+    .is_err());
 
     // Triangle inequality: 0.01 + 0.01 < 0.05.
-    let flat = DhLink { inertia_kgm2: [0.01, 0.01, 0.05, 0.0, 0.0, 0.0], ..DhLink::default() };
+    let flat = DhLink {
+        inertia_kgm2: [0.01, 0.01, 0.05, 0.0, 0.0, 0.0],
+        ..DhLink::default()
+    };
     assert!(flat.validate().is_err());
     // Not positive semi-definite.
-    let indefinite = DhLink { inertia_kgm2: [0.01, 0.01, 0.01, 0.02, 0.0, 0.0], ..DhLink::default() };
+    let indefinite = DhLink {
+        inertia_kgm2: [0.01, 0.01, 0.01, 0.02, 0.0, 0.0],
+        ..DhLink::default()
+    };
     assert!(indefinite.validate().is_err());
-    let half_sign = DhLink { joint_sign: 0.5, ..DhLink::default() };
+    let half_sign = DhLink {
+        joint_sign: 0.5,
+        ..DhLink::default()
+    };
     assert!(half_sign.validate().is_err());
 
     let make = |links: Vec<DhLink>, limits: JointLimits| {
-        DhRobot::new(DhConvention::Modified, links, Iso3::identity(), Iso3::identity(), Vec3::zeros(), false, 0.0, limits)
+        DhRobot::new(
+            DhConvention::Modified,
+            links,
+            Iso3::identity(),
+            Iso3::identity(),
+            Vec3::zeros(),
+            false,
+            0.0,
+            limits,
+        )
     };
     assert!(make(vec![], JointLimits::unlimited(0)).is_err());
     assert!(make(vec![DhLink::default(); 2], JointLimits::unlimited(3)).is_err());

@@ -31,7 +31,10 @@ impl Sensor {
             ));
         }
         if !self.near_m.is_finite() || self.near_m <= 0.0 {
-            return Err(format!("near_m must be finite and > 0, got {}", self.near_m));
+            return Err(format!(
+                "near_m must be finite and > 0, got {}",
+                self.near_m
+            ));
         }
         if !self.far_m.is_finite() || self.far_m <= self.near_m {
             return Err(format!(

@@ -19,7 +19,7 @@ use std::sync::Arc;
 
 pub use ibvs::{AdaptiveGain, Ibvs, IbvsSettings, InteractionChoice};
 pub use none::NoControl;
-pub use registry::{build, catalog, resolve, ControllerInfo, ResolvedController};
+pub use registry::{applicable, build, catalog, resolve, ControllerInfo, ResolvedController};
 
 /// The robot's kinematics as a controller may know them: forward kinematics, geometric
 /// Jacobian and limits. The dynamics of the plant are deliberately not reachable from here.

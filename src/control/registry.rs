@@ -1,7 +1,7 @@
 //! Controller registry: the catalogue of controller kinds, name resolution (bundled kinds
 //! and a scene's named presets) and construction from a TOML settings table.
 
-use super::{ControlError, Controller, Ibvs, IbvsSettings, NoControl, Prior};
+use super::{ControlError, Controller, Ibvs, IbvsSettings, Kinematics, NoControl, Prior};
 use std::collections::BTreeMap;
 
 /// One entry of the catalogue printed by `servoscope controllers`.
@@ -11,8 +11,35 @@ pub struct ControllerInfo {
     pub kind: &'static str,
     /// One-line description.
     pub summary: &'static str,
-    /// Which robots it applies to.
+    /// Which robots it applies to (human-readable).
     pub applies_to: &'static str,
+    /// Whether it can drive a robot with these kinematics.
+    pub applies: fn(&Kinematics) -> bool,
+}
+
+fn any_robot(_: &Kinematics) -> bool {
+    true
+}
+
+/// Names a comparison runs by default: every preset of the scene whose kind applies to the
+/// robot, then every applicable kind not already a preset name, except `none`.
+pub fn applicable(presets: &BTreeMap<String, toml::Table>, kinematics: &Kinematics) -> Vec<String> {
+    let applies = |kind: &str| {
+        catalog()
+            .iter()
+            .any(|c| c.kind == kind && (c.applies)(kinematics))
+    };
+    let mut names: Vec<String> = presets
+        .iter()
+        .filter(|(_, t)| t.get("kind").and_then(|k| k.as_str()).is_some_and(applies))
+        .map(|(n, _)| n.clone())
+        .collect();
+    for c in catalog() {
+        if c.kind != "none" && (c.applies)(kinematics) && !presets.contains_key(c.kind) {
+            names.push(c.kind.to_string());
+        }
+    }
+    names
 }
 
 /// Every controller kind servoscope knows.
@@ -22,11 +49,13 @@ pub fn catalog() -> &'static [ControllerInfo] {
             kind: "ibvs",
             summary: "classic IBVS v = -λ L̂⁺ e (Chaumette & Hutchinson 2006) from believed intrinsics and depth; current/desired/mean L̂, adaptive gain, speed caps",
             applies_to: "any robot (joint velocities on arms, camera twist on free_camera)",
+            applies: any_robot,
         },
         ControllerInfo {
             kind: "none",
             summary: "zero command every step (passive run)",
             applies_to: "any robot",
+            applies: any_robot,
         },
     ]
 }

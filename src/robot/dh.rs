@@ -19,8 +19,8 @@
 use serde::{Deserialize, Serialize};
 
 use super::{solve_mass, Dynamics, JointLimits, Robot};
-use crate::math::{DMat, DVec, Iso3, Jac6, Real, Vec3};
-use nalgebra::Matrix3;
+use crate::math::{DMat, DVec, Iso3, Jac6, Real, Rot3, Vec3};
+use nalgebra::{Matrix3, Rotation3, Translation3};
 
 /// Which Denavit–Hartenberg convention the link parameters follow.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
@@ -92,7 +92,12 @@ impl DhLink {
                 return Err(format!("{name} must be finite, got {value}"));
             }
         }
-        if self.com_m.iter().chain(&self.inertia_kgm2).any(|x| !x.is_finite()) {
+        if self
+            .com_m
+            .iter()
+            .chain(&self.inertia_kgm2)
+            .any(|x| !x.is_finite())
+        {
             return Err("com_m and inertia_kgm2 must be finite".to_string());
         }
         if self.joint_sign != 1.0 && self.joint_sign != -1.0 {
@@ -135,16 +140,24 @@ impl DhLink {
         Vec3::from(self.com_m)
     }
 
-    /// `T_{i−1,i}` for joint variable `q_rad` in the given convention.
-    fn transform(&self, convention: DhConvention, q_rad: Real) -> Iso3 {
+    /// `T_{i−1,i}` for joint variable `q_rad` in the given convention, as rotation matrix
+    /// and translation (closed form of the products in the module doc).
+    fn transform(&self, convention: DhConvention, q_rad: Real) -> (Matrix3<Real>, Vec3) {
         let theta = self.joint_sign * q_rad + self.theta_offset_rad;
-        let rz = Iso3::rotation(Vec3::z() * theta);
-        let tz = Iso3::translation(0.0, 0.0, self.d_m);
-        let tx = Iso3::translation(self.a_m, 0.0, 0.0);
-        let rx = Iso3::rotation(Vec3::x() * self.alpha_rad);
+        let (st, ct) = theta.sin_cos();
+        let (sa, ca) = self.alpha_rad.sin_cos();
+        let (a, d) = (self.a_m, self.d_m);
         match convention {
-            DhConvention::Standard => rz * tz * tx * rx,
-            DhConvention::Modified => rx * tx * rz * tz,
+            // Rz(θ) Tz(d) Tx(a) Rx(α)
+            DhConvention::Standard => (
+                Matrix3::new(ct, -st * ca, st * sa, st, ct * ca, -ct * sa, 0.0, sa, ca),
+                Vec3::new(a * ct, a * st, d),
+            ),
+            // Rx(α) Tx(a) Rz(θ) Tz(d)
+            DhConvention::Modified => (
+                Matrix3::new(ct, -st, 0.0, st * ca, ct * ca, -sa, st * sa, ct * sa, ca),
+                Vec3::new(a, -d * sa, d * ca),
+            ),
         }
     }
 }
@@ -165,8 +178,10 @@ pub struct DhRobot {
 
 /// Everything position-dependent the kinematics and the RNEA need, computed once per `q`.
 struct Kinematics {
-    /// `world_from_link_i`, i = 1..n.
-    link_frames: Vec<Iso3>,
+    /// Rotation of `world_from_link_i`, i = 1..n.
+    rotations: Vec<Matrix3<Real>>,
+    /// Origin of link frame `i` in world, m.
+    origins: Vec<Vec3>,
     /// Joint axis `i` in world times `joint_sign` (so `ω_i = ω_{i−1} + axis_i q̇_i`).
     axes: Vec<Vec3>,
     /// A point on joint axis `i`, world, m.
@@ -175,8 +190,21 @@ struct Kinematics {
     coms: Vec<Vec3>,
     /// Inertia of link `i` about its centre of mass, world axes, kg·m².
     inertias: Vec<Matrix3<Real>>,
-    /// `world_from_ee`.
-    world_from_ee: Iso3,
+}
+
+impl Kinematics {
+    /// `world_from_link_i` (0-based `i`) as an isometry.
+    fn link_frame(&self, i: usize) -> Iso3 {
+        iso_from_matrix(&self.rotations[i], &self.origins[i])
+    }
+}
+
+/// Isometry from a rotation matrix (orthonormal up to round-off) and a translation.
+fn iso_from_matrix(rotation: &Matrix3<Real>, translation: &Vec3) -> Iso3 {
+    Iso3::from_parts(
+        Translation3::from(*translation),
+        Rot3::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*rotation)),
+    )
 }
 
 impl DhRobot {
@@ -268,37 +296,48 @@ impl DhRobot {
 
     /// `world_from_link_i` for i = 1..n (the frame each link and its inertia are attached to).
     pub fn link_frames(&self, q: &DVec) -> Vec<Iso3> {
-        self.kinematics(q).link_frames
+        let kin = self.kinematics(q);
+        (0..self.links.len()).map(|i| kin.link_frame(i)).collect()
+    }
+
+    /// `world_from_ee` from precomputed kinematics.
+    fn world_from_ee(&self, kin: &Kinematics) -> Iso3 {
+        kin.link_frame(self.links.len() - 1) * self.flange_from_ee
     }
 
     fn kinematics(&self, q: &DVec) -> Kinematics {
         let n = self.links.len();
         let mut kin = Kinematics {
-            link_frames: Vec::with_capacity(n),
+            rotations: Vec::with_capacity(n),
+            origins: Vec::with_capacity(n),
             axes: Vec::with_capacity(n),
             joint_points: Vec::with_capacity(n),
             coms: Vec::with_capacity(n),
             inertias: Vec::with_capacity(n),
-            world_from_ee: Iso3::identity(),
         };
-        let mut world_from_prev = self.world_from_base;
+        let mut r_prev = self
+            .world_from_base
+            .rotation
+            .to_rotation_matrix()
+            .into_inner();
+        let mut p_prev = self.world_from_base.translation.vector;
         for (i, link) in self.links.iter().enumerate() {
-            let world_from_link = world_from_prev * link.transform(self.convention, q[i]);
-            let joint_frame = match self.convention {
-                DhConvention::Standard => &world_from_prev,
-                DhConvention::Modified => &world_from_link,
+            let (r_local, p_local) = link.transform(self.convention, q[i]);
+            let p = p_prev + r_prev * p_local;
+            let r = r_prev * r_local;
+            let (joint_rotation, joint_point) = match self.convention {
+                DhConvention::Standard => (&r_prev, p_prev),
+                DhConvention::Modified => (&r, p),
             };
-            kin.axes
-                .push(joint_frame.rotation * Vec3::z() * link.joint_sign);
-            kin.joint_points.push(joint_frame.translation.vector);
-            kin.coms
-                .push(world_from_link.transform_point(&link.com().into()).coords);
-            let r = world_from_link.rotation.to_rotation_matrix().into_inner();
+            kin.axes.push(joint_rotation.column(2) * link.joint_sign);
+            kin.joint_points.push(joint_point);
+            kin.coms.push(p + r * link.com());
             kin.inertias.push(r * link.inertia_matrix() * r.transpose());
-            kin.link_frames.push(world_from_link);
-            world_from_prev = world_from_link;
+            kin.rotations.push(r);
+            kin.origins.push(p);
+            r_prev = r;
+            p_prev = p;
         }
-        kin.world_from_ee = world_from_prev * self.flange_from_ee;
         kin
     }
 
@@ -346,7 +385,8 @@ impl DhRobot {
             let p = kin.joint_points[i];
             let r_com = kin.coms[i] - p;
             // Moment about the joint point exerted on link i by link i−1.
-            let n_i = moments[i] + r_com.cross(&forces[i]) + n_child + (p_child - p).cross(&f_child);
+            let n_i =
+                moments[i] + r_com.cross(&forces[i]) + n_child + (p_child - p).cross(&f_child);
             let f_i = forces[i] + f_child;
             tau[i] = kin.axes[i].dot(&n_i);
             f_child = f_i;
@@ -356,14 +396,33 @@ impl DhRobot {
         tau
     }
 
+    /// `M(q)` column by column: column `j` is the RNEA torque for `q̈ = e_j` with `q̇ = 0`
+    /// and no gravity. With zero velocity every link from `j` on has angular acceleration
+    /// `axis_j` and the links before `j` are at rest, so the forward pass reduces to
+    /// `ω̇_i = axis_j`, `a_com_i = axis_j × (c_i − p_j)`; the backward pass is the full one.
     fn mass_matrix_with(&self, kin: &Kinematics) -> DMat {
         let n = self.links.len();
-        let zero = DVec::zeros(n);
         let mut m = DMat::zeros(n, n);
         for j in 0..n {
-            let mut e = DVec::zeros(n);
-            e[j] = 1.0;
-            m.set_column(j, &self.rnea_with(kin, &zero, &e, false));
+            let axis_j = kin.axes[j];
+            let p_j = kin.joint_points[j];
+            let mut f_child = Vec3::zeros();
+            let mut n_child = Vec3::zeros();
+            let mut p_child = Vec3::zeros();
+            for i in (0..n).rev() {
+                let p = kin.joint_points[i];
+                let mut n_i = n_child + (p_child - p).cross(&f_child);
+                let mut f_i = f_child;
+                if i >= j {
+                    let force = axis_j.cross(&(kin.coms[i] - p_j)) * self.links[i].mass_kg;
+                    n_i += kin.inertias[i] * axis_j + (kin.coms[i] - p).cross(&force);
+                    f_i += force;
+                }
+                m[(i, j)] = kin.axes[i].dot(&n_i);
+                f_child = f_i;
+                n_child = n_i;
+                p_child = p;
+            }
         }
         // Symmetrise away round-off.
         (&m + m.transpose()) * 0.5
@@ -380,7 +439,7 @@ impl Robot for DhRobot {
     }
 
     fn fk(&self, q: &DVec) -> Iso3 {
-        self.kinematics(q).world_from_ee
+        self.world_from_ee(&self.kinematics(q))
     }
 
     fn frames(&self, q: &DVec) -> Vec<Iso3> {
@@ -388,15 +447,16 @@ impl Robot for DhRobot {
         let n = self.links.len();
         let mut frames = Vec::with_capacity(n + 1);
         frames.push(self.world_from_base);
-        frames.extend_from_slice(&kin.link_frames[..n - 1]);
-        frames.push(kin.world_from_ee);
+        frames.extend((0..n - 1).map(|i| kin.link_frame(i)));
+        frames.push(self.world_from_ee(&kin));
         frames
     }
 
     fn jacobian_world(&self, q: &DVec) -> Jac6 {
         let kin = self.kinematics(q);
         let n = self.links.len();
-        let p_ee = kin.world_from_ee.translation.vector;
+        let p_ee =
+            kin.origins[n - 1] + kin.rotations[n - 1] * self.flange_from_ee.translation.vector;
         let mut jac = Jac6::zeros(n);
         for j in 0..n {
             let z = kin.axes[j];

@@ -154,21 +154,13 @@ impl Planar2R {
     /// Coriolis/centrifugal matrix `C(q,q̇)` (Christoffel form, so `Ṁ − 2C` is skew).
     pub fn coriolis_matrix(&self, q: &DVec, qd: &DVec) -> DMat {
         let h = self.h(q);
-        DMat::from_row_slice(
-            2,
-            2,
-            &[-h * qd[1], -h * (qd[0] + qd[1]), h * qd[0], 0.0],
-        )
+        DMat::from_row_slice(2, 2, &[-h * qd[1], -h * (qd[0] + qd[1]), h * qd[0], 0.0])
     }
 
     /// Time derivative of the mass matrix, `Ṁ(q, q̇)`.
     pub fn mass_matrix_derivative(&self, q: &DVec, qd: &DVec) -> DMat {
         let h = self.h(q);
-        DMat::from_row_slice(
-            2,
-            2,
-            &[-2.0 * h * qd[1], -h * qd[1], -h * qd[1], 0.0],
-        )
+        DMat::from_row_slice(2, 2, &[-2.0 * h * qd[1], -h * qd[1], -h * qd[1], 0.0])
     }
 
     /// Elbow and end-effector positions in the base frame.
@@ -184,7 +176,10 @@ impl Planar2R {
 
 /// Frame at `point` (base coordinates) rotated by `angle_rad` about base z.
 fn planar_frame(point: Vec3, angle_rad: Real) -> Iso3 {
-    Iso3::from_parts(point.into(), Rot3::from_axis_angle(&Vec3::z_axis(), angle_rad))
+    Iso3::from_parts(
+        point.into(),
+        Rot3::from_axis_angle(&Vec3::z_axis(), angle_rad),
+    )
 }
 
 impl Robot for Planar2R {

@@ -93,7 +93,7 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
             .map_err(|m| cx.err("robot.links", m))?;
             (Arc::new(dh), n)
         }
-        "free_camera" => (Arc::new(FreeCamera::new()), 6),
+        "free_camera" => (Arc::new(FreeCamera::new(limits(&cx, &r.limits, 6)?)), 6),
         other => {
             return Err(cx.err(
                 "robot.kind",
@@ -234,8 +234,9 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
         }
     };
 
-    // The frustum is built here once so degenerate intrinsics fail before a run.
-    let _ = Frustum::new(&camera.intrinsics, &camera.sensor);
+    // The frustum is built here once so a degenerate camera fails before a run.
+    Frustum::try_new(&camera.intrinsics, &camera.sensor)
+        .map_err(|e| cx.err("camera", e.to_string()))?;
 
     let name = raw.name.clone().unwrap_or_else(|| default_name.to_string());
     let default_controller = raw

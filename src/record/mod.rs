@@ -1,0 +1,18 @@
+//! Rerun recording of a session: sinks (file, spawned viewer, running viewer), the entity
+//! layout of `DESIGN.md` (`/world/...`, `/runs/<run>/...`), per-run styling, the viewer
+//! blueprint, and a reader of saved `.rrd` files for tests and verification.
+//!
+//! The recorder knows a run only through [`crate::telemetry`]: it never imports `sim`.
+
+mod blueprint;
+mod error;
+mod paths;
+mod read;
+mod recorder;
+mod sinks;
+mod style;
+
+pub use error::RecordError;
+pub use read::{read_rrd, RrdContents};
+pub use recorder::{Recorder, FRUSTUM_DRAW_FAR_M, TRAIL_EVERY_STEPS, TRAIL_MAX_POINTS};
+pub use sinks::{SinkOptions, DEFAULT_CONNECT_URL, VIEWER_INSTALL_HINT};
