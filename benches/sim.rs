@@ -41,10 +41,7 @@ fn bench(c: &mut Criterion) {
     let path = dir.path().join("bench.rrd");
     session(&scene, Some(&path));
     let bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
-    eprintln!(
-        "han2024_2dof 6 s recording: {:.2} MB",
-        bytes as f64 / 1e6
-    );
+    eprintln!("han2024_2dof 6 s recording: {:.2} MB", bytes as f64 / 1e6);
     let mut g = c.benchmark_group("han2024_2dof_6s");
     g.sample_size(10).measurement_time(Duration::from_secs(10));
     g.bench_function("sim_only", |b| b.iter(|| session(&scene, None)));

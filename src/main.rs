@@ -168,9 +168,18 @@ fn run(args: &Args) -> Result<ExitCode, Failure> {
         Some(Command::Controllers { scene }) => {
             let rows: Vec<Vec<String>> = control::catalog()
                 .iter()
-                .map(|c| vec![c.kind.to_string(), c.applies_to.to_string(), c.summary.to_string()])
+                .map(|c| {
+                    vec![
+                        c.kind.to_string(),
+                        c.applies_to.to_string(),
+                        c.summary.to_string(),
+                    ]
+                })
                 .collect();
-            print!("{}", report::render(&["controller", "applies to", "what it does"], &rows));
+            print!(
+                "{}",
+                report::render(&["controller", "applies to", "what it does"], &rows)
+            );
             if let Some(name) = scene {
                 let scene = scene::load(name).map_err(input_error)?;
                 println!("\npresets of scene `{}`:", scene.name);
@@ -249,8 +258,12 @@ fn run_scene(
     if let Some(path) = &sinks.save {
         check_writable(path).map_err(input_error)?;
     }
-    let recorder = Recorder::open("servoscope", &format!("{} · {}", scene.name, names.join(" vs ")), &sinks)
-        .map_err(runtime_error)?;
+    let recorder = Recorder::open(
+        "servoscope",
+        &format!("{} · {}", scene.name, names.join(" vs ")),
+        &sinks,
+    )
+    .map_err(runtime_error)?;
     for note in recorder.notes() {
         eprintln!("note: {note}");
     }
@@ -287,7 +300,9 @@ fn run_scene(
         .map_err(runtime_error)?;
     }
     if let Some(e) = outcome.record_error {
-        return Err(runtime_error(anyhow::Error::new(e).context("recording failed")));
+        return Err(runtime_error(
+            anyhow::Error::new(e).context("recording failed"),
+        ));
     }
     if stop.load(Ordering::SeqCst) {
         eprintln!("interrupted: the recording holds every step up to the interruption");

@@ -85,10 +85,7 @@ pub fn twist_transform(a_from_b: &Iso3) -> na::Matrix6<Real> {
 /// velocity of the end-effector origin) and the mount `ee_from_camera`.
 pub fn camera_jacobian(world_from_ee: &Iso3, ee_from_camera: &Iso3, jac_world: &Jac6) -> Jac6 {
     let world_from_camera = world_from_ee * ee_from_camera;
-    let r_wc = world_from_camera
-        .rotation
-        .to_rotation_matrix()
-        .into_inner();
+    let r_wc = world_from_camera.rotation.to_rotation_matrix().into_inner();
     let r_cw = r_wc.transpose();
     // Lever arm from the end-effector origin to the camera centre, in world coordinates.
     let lever_world = world_from_camera.translation.vector - world_from_ee.translation.vector;
@@ -116,7 +113,8 @@ pub fn pinv(m: &DMat) -> DMat {
     let svd = m.clone().svd(true, true);
     let smax = svd.singular_values.max();
     let tol = smax * (r.max(c) as Real) * Real::EPSILON * 10.0;
-    svd.pseudo_inverse(tol.max(1e-300)).unwrap_or_else(|_| DMat::zeros(c, r))
+    svd.pseudo_inverse(tol.max(1e-300))
+        .unwrap_or_else(|_| DMat::zeros(c, r))
 }
 
 /// nalgebra (f64) vector to parry3d's glam (f32) vector.

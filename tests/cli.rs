@@ -39,7 +39,10 @@ fn malformed_scene_exits_2_names_the_place_and_writes_nothing() {
     assert!(err.contains(&format!("bad.toml:{line}:")), "{err}");
     assert!(err.contains("task.substeps"), "{err}");
     assert_eq!(err.lines().count(), 1, "one clear message: {err}");
-    assert!(dir_is_empty_but(dir.path(), &["bad.toml"]), "partial output left behind");
+    assert!(
+        dir_is_empty_but(dir.path(), &["bad.toml"]),
+        "partial output left behind"
+    );
 }
 
 #[test]
@@ -49,7 +52,11 @@ fn invalid_physics_exits_2_before_any_file() {
     std::fs::write(dir.path().join("heavy.toml"), text).unwrap();
     let o = servoscope(&["run", "heavy.toml"], dir.path());
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-    assert!(stderr(&o).contains("mass"), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(
+        err.contains("robot.planar2r") && err.contains("m2_kg"),
+        "{err}"
+    );
     assert!(dir_is_empty_but(dir.path(), &["heavy.toml"]));
 }
 
@@ -59,10 +66,16 @@ fn unknown_names_exit_2_and_list_the_valid_ones() {
     let o = servoscope(&["run", "nowhere"], dir.path());
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("free_camera_square"), "{}", stderr(&o));
-    let o = servoscope(&["run", "free_camera_square", "--controller", "magic"], dir.path());
+    let o = servoscope(
+        &["run", "free_camera_square", "--controller", "magic"],
+        dir.path(),
+    );
     assert_eq!(o.status.code(), Some(2));
     let err = stderr(&o);
-    assert!(err.contains("ibvs") && err.contains("none") && err.contains("ibvs_mean"), "{err}");
+    assert!(
+        err.contains("ibvs") && err.contains("none") && err.contains("ibvs_mean"),
+        "{err}"
+    );
     assert!(dir_is_empty_but(dir.path(), &[]));
 }
 
@@ -113,7 +126,10 @@ fn a_run_writes_the_recording_and_the_results_json() {
 #[test]
 fn without_a_sink_the_recording_goes_to_a_default_file() {
     let dir = tempfile::tempdir().unwrap();
-    let o = servoscope(&["run", "free_camera_square", "--duration", "0.5"], dir.path());
+    let o = servoscope(
+        &["run", "free_camera_square", "--duration", "0.5"],
+        dir.path(),
+    );
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
     let expected = "servoscope-free_camera_square-ibvs.rrd";
     assert!(dir.path().join(expected).is_file());
@@ -136,8 +152,15 @@ fn scenes_and_controllers_are_listed() {
 #[test]
 fn ctrl_c_stops_the_run_keeps_the_recording_and_exits_130() {
     let dir = tempfile::tempdir().unwrap();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_servoscope"))
-        .args(["run", "han2024_2dof", "--duration", "3000", "--save", "long.rrd"])
+    let child = Command::new(env!("CARGO_BIN_EXE_servoscope"))
+        .args([
+            "run",
+            "han2024_2dof",
+            "--duration",
+            "3000",
+            "--save",
+            "long.rrd",
+        ])
         .current_dir(dir.path())
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::piped())

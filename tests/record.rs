@@ -2,11 +2,12 @@
 //! with a live sink that is unreachable or breaks), and the error paths of the sinks.
 
 use servoscope::control;
+use servoscope::math::Iso3;
 use servoscope::record::{read_rrd, RecordError, Recorder, RrdContents, SinkOptions};
 use servoscope::report::{run_session, SessionOutcome};
 use servoscope::scene::{self, Scene};
 use servoscope::sim::{self, RunSpec};
-use servoscope::telemetry::EndReason;
+use servoscope::telemetry::{EndReason, StepTelemetry, Telemetry};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -101,8 +102,16 @@ fn assert_run_recorded(contents: &RrdContents, run: &str) {
 }
 
 fn assert_world_recorded(contents: &RrdContents) {
-    assert!(contents.has("/world/target"), "{:#?}", contents.entity_paths);
-    assert!(contents.has("/world/obstacles/ball"), "{:#?}", contents.entity_paths);
+    assert!(
+        contents.has("/world/target"),
+        "{:#?}",
+        contents.entity_paths
+    );
+    assert!(
+        contents.has("/world/obstacles/ball"),
+        "{:#?}",
+        contents.entity_paths
+    );
 }
 
 fn temp_rrd(dir: &tempfile::TempDir, name: &str) -> PathBuf {
@@ -114,7 +123,13 @@ fn a_recorded_run_holds_the_layout_and_a_blueprint() {
     let dir = tempfile::tempdir().unwrap();
     let path = temp_rrd(&dir, "one.rrd");
     let stop = AtomicBool::new(false);
-    let (outcome, notes) = record("free_camera_occlusion", &["ibvs"], 2.0, &save_to(&path), &stop);
+    let (outcome, notes) = record(
+        "free_camera_occlusion",
+        &["ibvs"],
+        2.0,
+        &save_to(&path),
+        &stop,
+    );
     assert!(notes.is_empty(), "{notes:?}");
     assert!(outcome.record_error.is_none(), "{:?}", outcome.record_error);
     assert_eq!(outcome.traces[0].rows.len(), 200);
@@ -173,7 +188,13 @@ fn an_interrupted_session_still_leaves_a_complete_file() {
             }
             stop.store(true, Ordering::SeqCst);
         });
-        record("free_camera_occlusion", &["ibvs"], 600.0, &save_to(&path), &stop)
+        record(
+            "free_camera_occlusion",
+            &["ibvs"],
+            600.0,
+            &save_to(&path),
+            &stop,
+        )
     });
     let trace = &outcome.traces[0];
     assert_eq!(trace.end_reason, EndReason::Interrupted);
@@ -182,8 +203,15 @@ fn an_interrupted_session_still_leaves_a_complete_file() {
     assert!(contents.complete, "interrupted file has no footer");
     assert_run_recorded(&contents, "ibvs");
     let last = contents.max_step.expect("steps on the timeline");
-    assert_eq!(last + 1, trace.rows.len() as i64, "every executed step is recorded");
-    assert!(last + 1 < requested_steps, "run was not interrupted: {last}");
+    assert_eq!(
+        last + 1,
+        trace.rows.len() as i64,
+        "every executed step is recorded"
+    );
+    assert!(
+        last + 1 < requested_steps,
+        "run was not interrupted: {last}"
+    );
 }
 
 #[test]
@@ -200,7 +228,11 @@ fn an_unreachable_viewer_with_save_records_to_the_file_and_says_so() {
     assert!(outcome.record_error.is_none(), "{:?}", outcome.record_error);
     assert_eq!(notes.len(), 1, "{notes:?}");
     assert!(notes[0].contains("127.0.0.1:1"), "{}", notes[0]);
-    assert!(notes[0].contains("pip install rerun-sdk==0.36.3"), "{}", notes[0]);
+    assert!(
+        notes[0].contains("pip install rerun-sdk==0.36.3"),
+        "{}",
+        notes[0]
+    );
     let contents = read_rrd(&path).unwrap();
     assert!(contents.complete);
     assert!(contents.has_blueprint);
@@ -229,7 +261,10 @@ fn a_live_sink_that_breaks_does_not_spoil_the_file() {
     };
     let stop = AtomicBool::new(false);
     let (outcome, notes) = record("free_camera_occlusion", &["ibvs"], 1.0, &opts, &stop);
-    assert!(notes.is_empty(), "the sink should have been set up: {notes:?}");
+    assert!(
+        notes.is_empty(),
+        "the sink should have been set up: {notes:?}"
+    );
     assert!(outcome.record_error.is_none(), "{:?}", outcome.record_error);
     let contents = read_rrd(&path).unwrap();
     assert!(contents.complete);
@@ -245,11 +280,19 @@ fn connect_without_save_to_an_unused_port_is_an_error_with_install_hint() {
         spawn: false,
         connect: Some("rerun+http://127.0.0.1:1/proxy".to_string()),
     };
-    let err = Recorder::open("servoscope-test", "test", &opts).err().expect("must fail");
-    assert!(matches!(err, RecordError::ViewerUnreachable { .. }), "{err:?}");
+    let err = Recorder::open("servoscope-test", "test", &opts)
+        .err()
+        .expect("must fail");
+    assert!(
+        matches!(err, RecordError::ViewerUnreachable { .. }),
+        "{err:?}"
+    );
     let msg = err.to_string();
     assert!(msg.contains("pip install rerun-sdk==0.36.3"), "{msg}");
-    assert!(msg.contains("cargo install rerun-cli --version 0.36.3 --locked"), "{msg}");
+    assert!(
+        msg.contains("cargo install rerun-cli --version 0.36.3 --locked"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -259,7 +302,9 @@ fn a_bad_viewer_url_is_rejected() {
         spawn: false,
         connect: Some("ftp://nowhere".to_string()),
     };
-    let err = Recorder::open("servoscope-test", "test", &opts).err().expect("must fail");
+    let err = Recorder::open("servoscope-test", "test", &opts)
+        .err()
+        .expect("must fail");
     assert!(matches!(err, RecordError::BadUrl { .. }), "{err:?}");
 }
 
@@ -275,14 +320,15 @@ fn no_destination_is_an_error() {
 fn a_missing_directory_is_an_error() {
     let dir = tempfile::tempdir().unwrap();
     let opts = save_to(&dir.path().join("no/such/dir/x.rrd"));
-    let err = Recorder::open("servoscope-test", "test", &opts).err().expect("must fail");
+    let err = Recorder::open("servoscope-test", "test", &opts)
+        .err()
+        .expect("must fail");
     assert!(matches!(err, RecordError::CreateFile { .. }), "{err:?}");
 }
 
 fn rerun_on_path() -> bool {
-    std::env::var_os("PATH").is_some_and(|paths| {
-        std::env::split_paths(&paths).any(|dir| dir.join("rerun").is_file())
-    })
+    std::env::var_os("PATH")
+        .is_some_and(|paths| std::env::split_paths(&paths).any(|dir| dir.join("rerun").is_file()))
 }
 
 #[test]
@@ -296,9 +342,14 @@ fn spawn_without_a_viewer_installed_falls_back_to_the_file_or_fails_with_install
         spawn: true,
         connect: None,
     };
-    let err = Recorder::open("servoscope-test", "test", &opts).err().expect("must fail");
+    let err = Recorder::open("servoscope-test", "test", &opts)
+        .err()
+        .expect("must fail");
     assert!(matches!(err, RecordError::ViewerNotFound), "{err:?}");
-    assert!(err.to_string().contains("pip install rerun-sdk==0.36.3"), "{err}");
+    assert!(
+        err.to_string().contains("pip install rerun-sdk==0.36.3"),
+        "{err}"
+    );
 
     let dir = tempfile::tempdir().unwrap();
     let path = temp_rrd(&dir, "spawn.rrd");
@@ -319,9 +370,12 @@ fn a_six_second_2dof_run_stays_small() {
     let dir = tempfile::tempdir().unwrap();
     let path = temp_rrd(&dir, "h.rrd");
     let stop = AtomicBool::new(false);
+    let started = std::time::Instant::now();
     let (outcome, _) = record("han2024_2dof", &["ibvs"], 6.0, &save_to(&path), &stop);
+    let wall = started.elapsed();
     assert!(outcome.record_error.is_none(), "{:?}", outcome.record_error);
     let bytes = path.metadata().unwrap().len();
+    eprintln!("han2024_2dof 6 s: {bytes} bytes, {wall:?} wall (debug build of the crate)");
     assert!(bytes < 10_000_000, "{bytes} bytes");
     let contents = read_rrd(&path).unwrap();
     assert_eq!(contents.max_step, Some(599));
@@ -332,10 +386,81 @@ fn a_six_second_2dof_run_stays_small() {
 fn reading_a_file_that_is_not_a_recording_fails() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("not.rrd");
-    std::fs::write(&path, "this is not a rerun recording, just text\n".repeat(10)).unwrap();
+    std::fs::write(
+        &path,
+        "this is not a rerun recording, just text\n".repeat(10),
+    )
+    .unwrap();
     let err = read_rrd(&path).err().expect("must fail");
     assert!(matches!(err, RecordError::Read { .. }), "{err:?}");
     assert!(err.to_string().contains("not.rrd"), "{err}");
-    let missing = read_rrd(&dir.path().join("missing.rrd")).err().expect("must fail");
+    let missing = read_rrd(&dir.path().join("missing.rrd"))
+        .err()
+        .expect("must fail");
     assert!(matches!(missing, RecordError::Read { .. }), "{missing:?}");
+}
+
+#[test]
+fn a_truncated_recording_is_not_complete() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = temp_rrd(&dir, "full.rrd");
+    let stop = AtomicBool::new(false);
+    let (outcome, _) = record(
+        "free_camera_occlusion",
+        &["ibvs"],
+        0.5,
+        &save_to(&path),
+        &stop,
+    );
+    assert!(outcome.record_error.is_none(), "{:?}", outcome.record_error);
+    assert!(read_rrd(&path).unwrap().complete);
+    let bytes = std::fs::read(&path).unwrap();
+    let cut = temp_rrd(&dir, "cut.rrd");
+    std::fs::write(&cut, &bytes[..bytes.len() * 6 / 10]).unwrap();
+    match read_rrd(&cut) {
+        Ok(contents) => assert!(!contents.complete, "a cut file reads as complete"),
+        Err(e) => assert!(matches!(e, RecordError::Read { .. }), "{e:?}"),
+    }
+}
+
+#[test]
+fn a_step_before_its_begin_is_an_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = temp_rrd(&dir, "orphan.rrd");
+    let mut recorder = Recorder::open("servoscope-test", "test", &save_to(&path)).unwrap();
+    let data = StepTelemetry {
+        step: 0,
+        sim_time_secs: 0.0,
+        q: vec![],
+        qd: vec![],
+        tau_nm: vec![],
+        frames_world: vec![],
+        world_from_camera: Iso3::identity(),
+        features_true_px: vec![],
+        features_measured_px: vec![],
+        visibility: vec![],
+        error_per_point_px: vec![],
+        error_norm_px: 0.0,
+        jacobian_true: None,
+        jacobian_used: None,
+        camera_twist_cmd: None,
+        controller_scalars: vec![],
+        solver: None,
+        saturated_joints: 0,
+        step_time_us: 0.0,
+        events: vec![],
+    };
+    let err = recorder
+        .log(&Telemetry::Step {
+            run_name: "ghost".to_string(),
+            data: Box::new(data),
+        })
+        .err()
+        .expect("must fail");
+    assert!(
+        matches!(&err, RecordError::UnknownRun(name) if name == "ghost"),
+        "{err:?}"
+    );
+    recorder.finish().unwrap();
+    assert!(read_rrd(&path).unwrap().complete);
 }

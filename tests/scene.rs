@@ -10,7 +10,9 @@ fn project_all(scene: &Scene, q: &DVec) -> Vec<Vec2> {
         .target_points_world
         .iter()
         .map(|p| {
-            let p_cam = world_from_camera.inverse_transform_point(&(*p).into()).coords;
+            let p_cam = world_from_camera
+                .inverse_transform_point(&(*p).into())
+                .coords;
             scene.camera.intrinsics.project(&p_cam).expect("in front")
         })
         .collect()
@@ -31,14 +33,27 @@ fn han2024_reproduces_the_paper_pixels_within_half_a_pixel() {
     let s = scene::load("han2024_2dof").unwrap();
     let a = 0.100759;
     let initial = [(529.5, 97.8), (729.5, 97.8), (729.5, 297.8), (529.5, 297.8)];
-    let desired = [(454.8, 377.7), (654.8, 377.7), (654.8, 577.7), (454.8, 577.7)];
+    let desired = [
+        (454.8, 377.7),
+        (654.8, 377.7),
+        (654.8, 577.7),
+        (454.8, 577.7),
+    ];
     let at_init = project_all(&s, &DVec::from_column_slice(&[-a, a]));
     let at_goal = project_all(&s, &DVec::from_column_slice(&[a, -a]));
     for i in 0..4 {
         let e0 = (at_init[i] - Vec2::new(initial[i].0, initial[i].1)).norm();
         let e1 = (at_goal[i] - Vec2::new(desired[i].0, desired[i].1)).norm();
-        assert!(e0 < 0.5, "initial pixel {i}: {:?} off by {e0:.3} px", at_init[i]);
-        assert!(e1 < 0.5, "desired pixel {i}: {:?} off by {e1:.3} px", at_goal[i]);
+        assert!(
+            e0 < 0.5,
+            "initial pixel {i}: {:?} off by {e0:.3} px",
+            at_init[i]
+        );
+        assert!(
+            e1 < 0.5,
+            "desired pixel {i}: {:?} off by {e1:.3} px",
+            at_goal[i]
+        );
     }
     // The scene's desired pixels are the paper's, and the goal holds against gravity.
     for i in 0..4 {
@@ -49,7 +64,10 @@ fn han2024_reproduces_the_paper_pixels_within_half_a_pixel() {
         .dynamics()
         .expect("torque-controlled")
         .gravity_torque(&DVec::from_column_slice(&[a, -a]));
-    assert!(g.amax() < 10.0, "holding torque {g} exceeds the 10 N·m limit");
+    assert!(
+        g.amax() < 10.0,
+        "holding torque {g} exceeds the 10 N·m limit"
+    );
 }
 
 const GOOD: &str = include_str!("../scenes/free_camera_square.toml");
@@ -127,10 +145,12 @@ fn invalid_physics_is_rejected_before_a_run() {
     let han = scene::bundled_scene_source("han2024_2dof").unwrap();
     let bad = han.replace("m1_kg = 23.902", "m1_kg = -1.0");
     assert_eq!(
-        scene::parse(&bad, "han.toml", "han").map(|_| ()).map_err(|e| match e {
-            SceneError::Invalid { key, .. } => key,
-            e => e.to_string(),
-        }),
+        scene::parse(&bad, "han.toml", "han")
+            .map(|_| ())
+            .map_err(|e| match e {
+                SceneError::Invalid { key, .. } => key,
+                e => e.to_string(),
+            }),
         Err("robot.planar2r".to_string())
     );
 }

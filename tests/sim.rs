@@ -44,7 +44,10 @@ fn ibvs_with_exact_beliefs_converges_below_half_a_pixel() {
 #[test]
 fn ibvs_with_rough_beliefs_still_converges() {
     let s = scene::load("free_camera_square").unwrap();
-    assert_ne!(s.belief.intrinsics, s.camera.intrinsics, "scene should be uncalibrated");
+    assert_ne!(
+        s.belief.intrinsics, s.camera.intrinsics,
+        "scene should be uncalibrated"
+    );
     let t = run(&s, "ibvs", 1, 10.0);
     let initial = t.rows[0].error_norm_px;
     assert!(initial > 100.0, "task is not trivial: {initial} px");
@@ -79,7 +82,10 @@ fn same_seed_gives_identical_results() {
         serde_json::to_string(&a).unwrap(),
         serde_json::to_string(&b).unwrap()
     );
-    assert_ne!(a.final_error_px, c.final_error_px, "the seed must matter under noise");
+    assert_ne!(
+        a.final_error_px, c.final_error_px,
+        "the seed must matter under noise"
+    );
 }
 
 #[test]
@@ -116,12 +122,23 @@ fn the_occlusion_scene_hides_exactly_feature_2() {
             }
         }
     }
-    assert!(occluded_steps[2] > 5, "feature 2 hidden for {} steps", occluded_steps[2]);
+    assert!(
+        occluded_steps[2] > 5,
+        "feature 2 hidden for {} steps",
+        occluded_steps[2]
+    );
     assert_eq!(occluded_steps[0] + occluded_steps[1] + occluded_steps[3], 0);
     assert_eq!(other_losses, 0);
-    assert_eq!(measured_while_hidden, 0, "a hidden feature reached the controller");
+    assert_eq!(
+        measured_while_hidden, 0,
+        "a hidden feature reached the controller"
+    );
     assert_eq!(trace.visibility_losses, 1);
-    assert!(summarize(&trace).converged, "final {} px", trace.final_error_px);
+    assert!(
+        summarize(&trace).converged,
+        "final {} px",
+        trace.final_error_px
+    );
 }
 
 /// The honesty boundary: a controller built from two scenes that differ only in the truth

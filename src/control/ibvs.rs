@@ -111,10 +111,12 @@ impl Ibvs {
     /// Builds the controller; fails when the settings are invalid. On torque-controlled arms
     /// its joint velocities are tracked by the plant's joint servo.
     pub fn new(name: &str, settings: IbvsSettings, prior: Prior) -> Result<Self, ControlError> {
-        settings.validate().map_err(|message| ControlError::Invalid {
-            name: name.to_string(),
-            message,
-        })?;
+        settings
+            .validate()
+            .map_err(|message| ControlError::Invalid {
+                name: name.to_string(),
+                message,
+            })?;
         let depths = vec![prior.depth_m; prior.desired_px.len()];
         let l_desired = interaction_matrix(&prior.intrinsics, &prior.desired_px, &depths);
         Ok(Self {

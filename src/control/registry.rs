@@ -90,7 +90,11 @@ pub fn resolve(
         if !catalog().iter().any(|c| c.kind == kind) {
             return Err(ControlError::Unknown {
                 name: format!("{kind}` (kind of preset `{name}"),
-                valid: catalog().iter().map(|c| c.kind).collect::<Vec<_>>().join(", "),
+                valid: catalog()
+                    .iter()
+                    .map(|c| c.kind)
+                    .collect::<Vec<_>>()
+                    .join(", "),
             });
         }
         return Ok(ResolvedController {
@@ -143,7 +147,11 @@ pub fn build(
         }
         other => Err(ControlError::Unknown {
             name: other.to_string(),
-            valid: catalog().iter().map(|c| c.kind).collect::<Vec<_>>().join(", "),
+            valid: catalog()
+                .iter()
+                .map(|c| c.kind)
+                .collect::<Vec<_>>()
+                .join(", "),
         }),
     }
 }

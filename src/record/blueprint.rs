@@ -53,7 +53,11 @@ pub(crate) fn session_blueprint(run_names: &[String]) -> Blueprint {
             &roots,
             &["jacobian/error_fro", "jacobian/rmsd"],
         ),
-        shared_series("controller step time (µs)", &roots, &["timing/step_time_us"]),
+        shared_series(
+            "controller step time (µs)",
+            &roots,
+            &["timing/step_time_us"],
+        ),
     ])
     .with_name("plots");
     let solver_status: Vec<String> = roots
@@ -91,7 +95,10 @@ pub(crate) fn session_blueprint(run_names: &[String]) -> Blueprint {
         .zip(&roots)
         .flat_map(|(name, root)| {
             [
-                (format!("{name}: Ĵ used"), format!("{root}/jacobian/estimated")),
+                (
+                    format!("{name}: Ĵ used"),
+                    format!("{root}/jacobian/estimated"),
+                ),
                 (format!("{name}: J true"), format!("{root}/jacobian/true")),
                 (format!("{name}: Ĵ − J"), format!("{root}/jacobian/error")),
             ]
@@ -100,8 +107,11 @@ pub(crate) fn session_blueprint(run_names: &[String]) -> Blueprint {
         .collect();
 
     let n = run_names.len().max(1) as f32;
-    let top = Horizontal::new([Grid::new(images).with_name("image planes").into(), world.into()])
-        .with_column_shares([n.min(3.0) * 1.5, 2.0]);
+    let top = Horizontal::new([
+        Grid::new(images).with_name("image planes").into(),
+        world.into(),
+    ])
+    .with_column_shares([n.min(3.0) * 1.5, 2.0]);
     let bottom = Horizontal::new([
         Tabs::new([main_plots.into(), more_plots.into()]).into(),
         Vertical::new([

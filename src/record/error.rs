@@ -29,7 +29,9 @@ pub enum RecordError {
     #[error("cannot spawn the Rerun viewer: {0}")]
     Spawn(String),
     /// `--connect URL`: the URL is not a Rerun proxy URL.
-    #[error("invalid viewer URL `{url}` (expected e.g. rerun+http://127.0.0.1:9876/proxy): {reason}")]
+    #[error(
+        "invalid viewer URL `{url}` (expected e.g. rerun+http://127.0.0.1:9876/proxy): {reason}"
+    )]
     BadUrl {
         /// The URL as given.
         url: String,

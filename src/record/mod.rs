@@ -5,6 +5,7 @@
 //! The recorder knows a run only through [`crate::telemetry`]: it never imports `sim`.
 
 mod blueprint;
+mod columns;
 mod error;
 mod paths;
 mod read;
@@ -14,5 +15,7 @@ mod style;
 
 pub use error::RecordError;
 pub use read::{read_rrd, RrdContents};
-pub use recorder::{Recorder, FRUSTUM_DRAW_FAR_M, TRAIL_EVERY_STEPS, TRAIL_MAX_POINTS};
+pub use recorder::{
+    Recorder, FLUSH_EVERY_STEPS, FRUSTUM_DRAW_FAR_M, TRAIL_EVERY_STEPS, TRAIL_MAX_POINTS,
+};
 pub use sinks::{SinkOptions, DEFAULT_CONNECT_URL, VIEWER_INSTALL_HINT};

@@ -51,8 +51,8 @@ pub fn read_rrd(path: &Path) -> Result<RrdContents, RecordError> {
             if store_id.kind() != rerun::StoreKind::Recording {
                 continue;
             }
-            let chunk = Chunk::from_arrow_msg(arrow_msg)
-                .map_err(|e| fail(format!("bad chunk: {e}")))?;
+            let chunk =
+                Chunk::from_arrow_msg(arrow_msg).map_err(|e| fail(format!("bad chunk: {e}")))?;
             out.entity_paths.insert(chunk.entity_path().to_string());
             for (timeline, column) in chunk.timelines() {
                 if timeline.as_str() == "step" && column.num_rows() > 0 {

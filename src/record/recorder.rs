@@ -1,8 +1,13 @@
 //! The [`Recorder`]: turns [`Telemetry`] into Rerun entities on the `step` and `sim_time`
-//! timelines, following the layout of `DESIGN.md`.
+//! timelines, following the layout of `DESIGN.md`. Per-step data is buffered per entity and
+//! sent in column chunks every [`FLUSH_EVERY_STEPS`] steps of a run (and when it ends);
+//! styling that does not change (names, colours, radii) is logged once as static.
 
 use super::blueprint::session_blueprint;
-use super::paths::{self, RunPaths, TWIST_NAMES};
+use super::columns::{
+    Points2DRows, Points3DRows, PoseRows, ScalarRows, Series, Strips3DRows, TensorRows,
+};
+use super::paths::{self, child, indexed, run_root, TWIST_NAMES};
 use super::sinks::{open_stream, SinkOptions};
 use super::style::{feature_color, run_color, shade, TRUE_FEATURE_GREY};
 use super::RecordError;
@@ -21,6 +26,8 @@ pub const FRUSTUM_DRAW_FAR_M: Real = 0.6;
 pub const TRAIL_EVERY_STEPS: u64 = 5;
 /// At most this many points per feature in a logged trail.
 pub const TRAIL_MAX_POINTS: usize = 200;
+/// Buffered per-step rows of a run are sent every this many steps (and at its end).
+pub const FLUSH_EVERY_STEPS: usize = 50;
 /// Distance of the drawn image plane from the camera centre in 3D, metres.
 const IMAGE_PLANE_DISTANCE_M: f32 = 0.1;
 
@@ -36,22 +43,139 @@ pub struct Recorder {
     world_logged: bool,
 }
 
+type Scalar = Series<ScalarRows>;
+
 /// What the recorder keeps per run between messages.
 struct RunState {
     color: [u8; 3],
     label: String,
-    paths: RunPaths,
+    root: EntityPath,
     /// Frustum corners in the camera frame, far plane clipped to [`FRUSTUM_DRAW_FAR_M`].
     frustum_camera: [Vec3; 8],
     trails: Vec<Trail>,
     last_step: u64,
     last_time_secs: Real,
     steps: u64,
+    pending_rows: usize,
     fro_sq_sum: Real,
     fro_count: u64,
-    controller_paths: HashMap<String, EntityPath>,
-    twist_styled: bool,
-    solver_styled: bool,
+
+    events: EntityPath,
+    trail: EntityPath,
+    solver_status: EntityPath,
+    arm_links: Series<Strips3DRows>,
+    arm_joints: Series<Points3DRows>,
+    camera: Series<PoseRows>,
+    frustum: Series<Strips3DRows>,
+    features: Series<Points2DRows>,
+    features_true: Series<Points2DRows>,
+    q: Vec<Scalar>,
+    qd: Vec<Scalar>,
+    tau: Vec<Scalar>,
+    error_norm: Scalar,
+    error_per_point: Vec<Scalar>,
+    visibility: Vec<Scalar>,
+    jacobian_estimated: Series<TensorRows>,
+    jacobian_true: Series<TensorRows>,
+    jacobian_error: Series<TensorRows>,
+    jacobian_error_fro: Scalar,
+    jacobian_rmsd: Scalar,
+    step_time: Scalar,
+    /// Created (and styled) when first seen.
+    controller: Vec<(String, Scalar)>,
+    camera_twist: Vec<Scalar>,
+    /// Solve time, iterations, active constraints.
+    solver: Vec<Scalar>,
+}
+
+fn scalars(paths: Vec<EntityPath>) -> Vec<Scalar> {
+    paths.into_iter().map(Series::new).collect()
+}
+
+impl RunState {
+    fn new(h: &RunHeader, color: [u8; 3]) -> Self {
+        let root = run_root(&h.run_name);
+        let m = h.target_points_world.len();
+        let mut frustum_camera = h.frustum_corners_camera;
+        for c in frustum_camera.iter_mut().skip(4) {
+            if c.z > FRUSTUM_DRAW_FAR_M {
+                *c *= FRUSTUM_DRAW_FAR_M / c.z;
+            }
+        }
+        let image = &root / "image";
+        let jacobian = &root / "jacobian";
+        Self {
+            color,
+            label: h.run_name.clone(),
+            frustum_camera,
+            trails: (0..m).map(|_| Trail::default()).collect(),
+            last_step: 0,
+            last_time_secs: 0.0,
+            steps: 0,
+            pending_rows: 0,
+            fro_sq_sum: 0.0,
+            fro_count: 0,
+            events: &root / "events",
+            trail: &image / "trail",
+            solver_status: &root / "solver/status",
+            arm_links: Series::new(&root / "arm/links"),
+            arm_joints: Series::new(&root / "arm/joints"),
+            camera: Series::new(&root / "camera"),
+            frustum: Series::new(&root / "frustum"),
+            features: Series::new(&image / "features"),
+            features_true: Series::new(&image / "features_true"),
+            q: scalars(indexed(&(&root / "joints/q"), h.dof)),
+            qd: scalars(indexed(&(&root / "joints/qd"), h.dof)),
+            tau: scalars(indexed(&(&root / "joints/tau"), h.dof)),
+            error_norm: Series::new(&root / "error/norm_px"),
+            error_per_point: scalars(indexed(&(&root / "error/per_point"), m)),
+            visibility: scalars(indexed(&(&root / "visibility"), m)),
+            jacobian_estimated: Series::new(&jacobian / "estimated"),
+            jacobian_true: Series::new(&jacobian / "true"),
+            jacobian_error: Series::new(&jacobian / "error"),
+            jacobian_error_fro: Series::new(&jacobian / "error_fro"),
+            jacobian_rmsd: Series::new(&jacobian / "rmsd"),
+            step_time: Series::new(&root / "timing/step_time_us"),
+            controller: Vec::new(),
+            camera_twist: Vec::new(),
+            solver: Vec::new(),
+            root,
+        }
+    }
+
+    /// Sends every buffered row.
+    fn flush(&mut self, rec: &RecordingStream) -> Result<(), RecordError> {
+        self.pending_rows = 0;
+        self.arm_links.flush(rec)?;
+        self.arm_joints.flush(rec)?;
+        self.camera.flush(rec)?;
+        self.frustum.flush(rec)?;
+        self.features.flush(rec)?;
+        self.features_true.flush(rec)?;
+        self.jacobian_estimated.flush(rec)?;
+        self.jacobian_true.flush(rec)?;
+        self.jacobian_error.flush(rec)?;
+        let scalars = self
+            .q
+            .iter_mut()
+            .chain(&mut self.qd)
+            .chain(&mut self.tau)
+            .chain(&mut self.error_per_point)
+            .chain(&mut self.visibility)
+            .chain(&mut self.camera_twist)
+            .chain(&mut self.solver)
+            .chain(self.controller.iter_mut().map(|(_, s)| s))
+            .chain([
+                &mut self.error_norm,
+                &mut self.jacobian_error_fro,
+                &mut self.jacobian_rmsd,
+                &mut self.step_time,
+            ]);
+        for s in scalars {
+            s.flush(rec)?;
+        }
+        Ok(())
+    }
 }
 
 /// Decimated history of one feature's noise-free pixel positions: keeps every `stride`-th
@@ -70,7 +194,7 @@ impl Trail {
         if self.stride == 0 {
             self.stride = 1;
         }
-        if self.seen % self.stride == 0 {
+        if self.seen.is_multiple_of(self.stride) {
             if self.kept.len() + 1 >= TRAIL_MAX_POINTS {
                 let mut i = 0;
                 self.kept.retain(|_| {
@@ -79,7 +203,7 @@ impl Trail {
                 });
                 self.stride *= 2;
             }
-            if self.seen % self.stride == 0 {
+            if self.seen.is_multiple_of(self.stride) {
                 self.kept.push(p);
             }
         }
@@ -114,7 +238,7 @@ fn quat_xyzw(iso: &Iso3) -> [f32; 4] {
 }
 
 /// A matrix as a row-major `rows × cols` tensor.
-fn tensor(m: &DMat) -> rerun::Tensor {
+fn tensor(m: &DMat) -> rerun::TensorData {
     let (rows, cols) = m.shape();
     let mut data = Vec::with_capacity(rows * cols);
     for r in 0..rows {
@@ -122,10 +246,10 @@ fn tensor(m: &DMat) -> rerun::Tensor {
             data.push(m[(r, c)]);
         }
     }
-    rerun::Tensor::new(rerun::TensorData::new(
+    rerun::TensorData::new(
         vec![rows as u64, cols as u64],
         rerun::TensorBuffer::F64(data.into()),
-    ))
+    )
 }
 
 fn put<A: AsComponents + ?Sized>(
@@ -133,10 +257,11 @@ fn put<A: AsComponents + ?Sized>(
     path: &EntityPath,
     what: &A,
 ) -> Result<(), RecordError> {
-    rec.log(path.clone(), what).map_err(|source| RecordError::Log {
-        entity: path.to_string(),
-        source,
-    })
+    rec.log(path.clone(), what)
+        .map_err(|source| RecordError::Log {
+            entity: path.to_string(),
+            source,
+        })
 }
 
 fn put_static<A: AsComponents + ?Sized>(
@@ -149,15 +274,6 @@ fn put_static<A: AsComponents + ?Sized>(
             entity: path.to_string(),
             source,
         })
-}
-
-/// Logs a scalar unless it is NaN or infinite.
-fn scalar(rec: &RecordingStream, path: &EntityPath, value: Real) -> Result<(), RecordError> {
-    if value.is_finite() {
-        put(rec, path, &rerun::Scalars::single(value))
-    } else {
-        Ok(())
-    }
 }
 
 /// Static name and colour of a plotted series.
@@ -239,15 +355,23 @@ impl Recorder {
         }
     }
 
-    /// Flushes and closes every sink; the file is complete when this returns. A live viewer
-    /// that went away while a file is being saved is reported on stderr, not as an error.
-    pub fn finish(self) -> Result<(), RecordError> {
+    /// Sends what is still buffered, flushes and closes every sink; the file is complete
+    /// when this returns. A live viewer that went away while a file is being saved is
+    /// reported on stderr, not as an error.
+    pub fn finish(mut self) -> Result<(), RecordError> {
+        let mut buffered = Ok(());
+        for run in self.runs.values_mut() {
+            if let Err(e) = run.flush(&self.rec) {
+                buffered = buffered.and(Err(e));
+            }
+        }
         let Recorder {
             rec, save, live, ..
         } = self;
         let flushed = rec.flush_blocking();
         // Dropping the last handle closes the sinks; the file sink writes its footer here.
         drop(rec);
+        buffered?;
         match (flushed, save, live) {
             (Ok(()), _, _) => Ok(()),
             (Err(e), Some(path), Some(url)) => {
@@ -289,13 +413,13 @@ impl Recorder {
         for o in &h.obstacles {
             let path = paths::world_obstacle(&o.name);
             let t = v3(&o.world_from_obstacle.translation.vector);
-            let q = quat_xyzw(&o.world_from_obstacle);
+            let q = rerun::Quaternion::from_xyzw(quat_xyzw(&o.world_from_obstacle));
             match &o.shape {
                 ObstacleShape::Cuboid { half_extents_m } => put_static(
                     rec,
                     &path,
                     &rerun::Boxes3D::from_centers_and_half_sizes([t], [v3(half_extents_m)])
-                        .with_quaternions([rerun::Quaternion::from_xyzw(q)])
+                        .with_quaternions([q])
                         .with_fill_mode(rerun::FillMode::Solid)
                         .with_colors([obstacle_color])
                         .with_labels([o.name.clone()]),
@@ -313,7 +437,8 @@ impl Recorder {
                     radius_m,
                 } => {
                     // Rerun's capsule runs from its origin along local +z; ours is centred.
-                    let start = o.world_from_obstacle * nalgebra::Point3::new(0.0, 0.0, -half_height_m);
+                    let start =
+                        o.world_from_obstacle * nalgebra::Point3::new(0.0, 0.0, -half_height_m);
                     put_static(
                         rec,
                         &path,
@@ -322,7 +447,7 @@ impl Recorder {
                             [*radius_m as f32],
                         )
                         .with_translations([v3(&start.coords)])
-                        .with_quaternions([rerun::Quaternion::from_xyzw(q)])
+                        .with_quaternions([q])
                         .with_colors([obstacle_color])
                         .with_labels([o.name.clone()]),
                     )?
@@ -338,18 +463,20 @@ impl Recorder {
             self.log_world(h)?;
         }
         let color = run_color(self.color_index(&h.run_name));
-        let m = h.target_points_world.len();
-        let dof = h.dof;
-        let p = RunPaths::new(&h.run_name, dof, m);
+        if let Some(mut old) = self.runs.remove(&h.run_name) {
+            old.flush(&self.rec)?;
+        }
+        let run = RunState::new(h, color);
         let rec = &self.rec;
         let name = &h.run_name;
+        let image = &run.root / "image";
+        let m = h.target_points_world.len();
 
-        // Image plane: desired features and the image border.
-        let desired: Vec<[f32; 2]> = h.desired_px.iter().map(v2).collect();
+        // Image plane: desired features, border, and the look of the per-step entities.
         put_static(
             rec,
-            &p.desired,
-            &rerun::Points2D::new(desired)
+            &(&image / "desired"),
+            &rerun::Points2D::new(h.desired_px.iter().map(v2))
                 .with_radii([6.0f32])
                 .with_colors((0..h.desired_px.len()).map(|i| {
                     let c = feature_color(i);
@@ -359,19 +486,38 @@ impl Recorder {
         )?;
         put_static(
             rec,
-            &p.border,
+            &(&image / "border"),
             &rerun::Boxes2D::from_mins_and_sizes(
                 [[0.0f32, 0.0]],
                 [[h.width_px as f32, h.height_px as f32]],
             )
             .with_colors([color]),
         )?;
+        put_static(
+            rec,
+            run.features.path(),
+            &rerun::Points2D::update_fields().with_radii([4.0f32]),
+        )?;
+        put_static(
+            rec,
+            run.features_true.path(),
+            &rerun::Points2D::update_fields()
+                .with_radii([1.5f32])
+                .with_colors([TRUE_FEATURE_GREY]),
+        )?;
+        put_static(
+            rec,
+            &run.trail,
+            &rerun::LineStrips2D::update_fields()
+                .with_radii([1.0f32])
+                .with_colors((0..m).map(feature_color)),
+        )?;
 
-        // Camera: the true intrinsics.
+        // 3D: camera with the true intrinsics, arm, frustum.
         let k = &h.true_intrinsics;
         put_static(
             rec,
-            &p.camera,
+            run.camera.path(),
             &rerun::Pinhole::new(
                 rerun::components::PinholeProjection::from_focal_length_and_principal_point(
                     [k.fx_px as f32, k.fy_px as f32],
@@ -381,42 +527,70 @@ impl Recorder {
             .with_resolution([h.width_px as f32, h.height_px as f32])
             .with_image_plane_distance(IMAGE_PLANE_DISTANCE_M),
         )?;
+        put_static(
+            rec,
+            run.arm_links.path(),
+            &rerun::LineStrips3D::update_fields()
+                .with_radii([0.006f32])
+                .with_colors([color]),
+        )?;
+        put_static(
+            rec,
+            run.arm_joints.path(),
+            &rerun::Points3D::update_fields()
+                .with_radii([0.012f32])
+                .with_colors([color]),
+        )?;
+        put_static(
+            rec,
+            run.frustum.path(),
+            &rerun::LineStrips3D::update_fields()
+                .with_radii([0.002f32])
+                .with_colors([color]),
+        )?;
 
         // Series styling: one colour per run, shades for the components of a vector.
-        for (paths, sym) in [(&p.q, "q"), (&p.qd, "q̇"), (&p.tau, "τ")] {
-            for (i, path) in paths.iter().enumerate() {
-                style(rec, path, format!("{name} {sym}{i}"), shade(color, i, dof))?;
+        for (series, sym) in [(&run.q, "q"), (&run.qd, "q̇"), (&run.tau, "τ")] {
+            for (i, s) in series.iter().enumerate() {
+                style(
+                    rec,
+                    s.path(),
+                    format!("{name} {sym}{i}"),
+                    shade(color, i, h.dof),
+                )?;
             }
         }
-        for (i, path) in p.error_per_point.iter().enumerate() {
-            style(rec, path, format!("{name} ‖e{i}‖"), shade(color, i, m))?;
+        for (i, s) in run.error_per_point.iter().enumerate() {
+            style(rec, s.path(), format!("{name} ‖e{i}‖"), shade(color, i, m))?;
         }
-        for (i, path) in p.visibility.iter().enumerate() {
-            style(rec, path, format!("{name} seen {i}"), shade(color, i, m))?;
+        for (i, s) in run.visibility.iter().enumerate() {
+            style(
+                rec,
+                s.path(),
+                format!("{name} seen {i}"),
+                shade(color, i, m),
+            )?;
         }
-        style(rec, &p.error_norm, format!("{name} ‖e‖"), color)?;
-        style(rec, &p.jacobian_error_fro, format!("{name} ‖Ĵ−J‖_F"), color)?;
+        style(rec, run.error_norm.path(), format!("{name} ‖e‖"), color)?;
         style(
             rec,
-            &p.jacobian_rmsd,
+            run.jacobian_error_fro.path(),
+            format!("{name} ‖Ĵ−J‖_F"),
+            color,
+        )?;
+        style(
+            rec,
+            run.jacobian_rmsd.path(),
             format!("{name} RMSD ‖Ĵ−J‖_F"),
             shade(color, 1, 2),
         )?;
-        style(rec, &p.step_time, format!("{name} step µs"), color)?;
-
-        // Frustum for drawing: far plane pulled in.
-        let mut frustum_camera = h.frustum_corners_camera;
-        for c in frustum_camera.iter_mut().skip(4) {
-            if c.z > FRUSTUM_DRAW_FAR_M {
-                *c *= FRUSTUM_DRAW_FAR_M / c.z;
-            }
-        }
+        style(rec, run.step_time.path(), format!("{name} step µs"), color)?;
 
         rec.set_time_sequence("step", 0);
         rec.set_duration_secs("sim_time", 0.0);
         put(
             rec,
-            &p.events,
+            &run.events,
             &text(
                 format!(
                     "run `{name}` started: controller {}, scene {}, robot {} ({} dof), seed {}, dt {} s, {} s",
@@ -431,25 +605,7 @@ impl Recorder {
                 rerun::TextLogLevel::INFO,
             ),
         )?;
-
-        self.runs.insert(
-            h.run_name.clone(),
-            RunState {
-                color,
-                label: h.run_name.clone(),
-                paths: p,
-                frustum_camera,
-                trails: (0..m).map(|_| Trail::default()).collect(),
-                last_step: 0,
-                last_time_secs: 0.0,
-                steps: 0,
-                fro_sq_sum: 0.0,
-                fro_count: 0,
-                controller_paths: HashMap::new(),
-                twist_styled: false,
-                solver_styled: false,
-            },
-        );
+        self.runs.insert(h.run_name.clone(), run);
         Ok(())
     }
 
@@ -459,12 +615,10 @@ impl Recorder {
             .runs
             .get_mut(run_name)
             .ok_or_else(|| RecordError::UnknownRun(run_name.to_string()))?;
-        run.last_step = d.step;
-        run.last_time_secs = d.sim_time_secs;
+        let (step, t) = (d.step, d.sim_time_secs);
+        run.last_step = step;
+        run.last_time_secs = t;
         run.steps += 1;
-        rec.set_time_sequence("step", d.step as i64);
-        rec.set_duration_secs("sim_time", d.sim_time_secs);
-        let p = &run.paths;
 
         // Arm and camera in 3D.
         let frames: Vec<[f32; 3]> = d
@@ -472,179 +626,165 @@ impl Recorder {
             .iter()
             .map(|f| v3(&f.translation.vector))
             .collect();
-        if !frames.is_empty() {
-            put(
-                rec,
-                &p.arm_links,
-                &rerun::LineStrips3D::new([frames.clone()])
-                    .with_radii([0.006f32])
-                    .with_colors([run.color]),
-            )?;
-            put(
-                rec,
-                &p.arm_joints,
-                &rerun::Points3D::new(frames)
-                    .with_radii([0.012f32])
-                    .with_colors([run.color]),
-            )?;
-        }
+        run.arm_joints.row(step, t).push(&frames);
+        run.arm_links.row(step, t).push([frames]);
         let cam = &d.world_from_camera;
-        put(
-            rec,
-            &p.camera,
-            &rerun::Transform3D::from_translation(v3(&cam.translation.vector))
-                .with_quaternion(quat_xyzw(cam)),
-        )?;
-        let corners: Vec<[f32; 3]> = run
+        run.camera
+            .row(step, t)
+            .push(v3(&cam.translation.vector), quat_xyzw(cam));
+        let c: Vec<[f32; 3]> = run
             .frustum_camera
             .iter()
-            .map(|c| v3(&cam.transform_point(&(*c).into()).coords))
+            .map(|p| v3(&cam.transform_point(&(*p).into()).coords))
             .collect();
-        let mut strips: Vec<Vec<[f32; 3]>> = vec![
-            vec![corners[0], corners[1], corners[2], corners[3], corners[0]],
-            vec![corners[4], corners[5], corners[6], corners[7], corners[4]],
-        ];
-        strips.extend((0..4).map(|i| vec![corners[i], corners[i + 4]]));
-        put(
-            rec,
-            &p.frustum,
-            &rerun::LineStrips3D::new(strips)
-                .with_radii([0.002f32])
-                .with_colors([run.color]),
-        )?;
+        run.frustum.row(step, t).push(
+            [
+                vec![c[0], c[1], c[2], c[3], c[0]],
+                vec![c[4], c[5], c[6], c[7], c[4]],
+            ]
+            .into_iter()
+            .chain((0..4).map(|i| vec![c[i], c[i + 4]])),
+        );
 
         // Image plane.
-        let mut seen = Vec::with_capacity(d.features_measured_px.len());
-        let mut seen_colors = Vec::with_capacity(d.features_measured_px.len());
-        for (i, px) in d.features_measured_px.iter().enumerate() {
-            if let Some(px) = px {
-                seen.push(v2(px));
-                seen_colors.push(feature_color(i));
-            }
-        }
-        put(
-            rec,
-            &p.features,
-            &rerun::Points2D::new(seen)
-                .with_radii([4.0f32])
-                .with_colors(seen_colors),
-        )?;
-        let truth: Vec<[f32; 2]> = d.features_true_px.iter().flatten().map(v2).collect();
-        put(
-            rec,
-            &p.features_true,
-            &rerun::Points2D::new(truth)
-                .with_radii([1.5f32])
-                .with_colors([TRUE_FEATURE_GREY]),
-        )?;
+        run.features.row(step, t).push(
+            d.features_measured_px
+                .iter()
+                .enumerate()
+                .filter_map(|(i, px)| px.map(|px| (v2(&px), Some(feature_color(i))))),
+        );
+        run.features_true
+            .row(step, t)
+            .push(d.features_true_px.iter().flatten().map(|px| (v2(px), None)));
         for (trail, px) in run.trails.iter_mut().zip(&d.features_true_px) {
             if let Some(px) = px {
                 trail.push(v2(px));
             }
         }
-        if d.step % TRAIL_EVERY_STEPS == 0 {
+        if step.is_multiple_of(TRAIL_EVERY_STEPS) {
+            rec.set_time_sequence("step", step as i64);
+            rec.set_duration_secs("sim_time", t);
             log_trail(rec, run)?;
         }
-        let p = &run.paths;
 
-        // Joints.
-        for (path, v) in p.q.iter().zip(&d.q) {
-            scalar(rec, path, *v)?;
+        // Joints, errors, visibility.
+        for (s, v) in run.q.iter_mut().zip(&d.q) {
+            s.push(step, t, *v);
         }
-        for (path, v) in p.qd.iter().zip(&d.qd) {
-            scalar(rec, path, *v)?;
+        for (s, v) in run.qd.iter_mut().zip(&d.qd) {
+            s.push(step, t, *v);
         }
-        for (path, v) in p.tau.iter().zip(&d.tau_nm) {
-            scalar(rec, path, *v)?;
+        for (s, v) in run.tau.iter_mut().zip(&d.tau_nm) {
+            s.push(step, t, *v);
         }
-
-        // Errors and visibility.
-        scalar(rec, &p.error_norm, d.error_norm_px)?;
-        for (path, v) in p.error_per_point.iter().zip(&d.error_per_point_px) {
-            scalar(rec, path, *v)?;
+        run.error_norm.push(step, t, d.error_norm_px);
+        for (s, v) in run.error_per_point.iter_mut().zip(&d.error_per_point_px) {
+            s.push(step, t, *v);
         }
-        for (path, v) in p.visibility.iter().zip(&d.visibility) {
-            let seen = if matches!(v, Visibility::Visible) { 1.0 } else { 0.0 };
-            scalar(rec, path, seen)?;
+        for (s, v) in run.visibility.iter_mut().zip(&d.visibility) {
+            s.push(
+                step,
+                t,
+                if matches!(v, Visibility::Visible) {
+                    1.0
+                } else {
+                    0.0
+                },
+            );
         }
 
         // Jacobians.
         if let Some(j) = &d.jacobian_used {
-            put(rec, &p.jacobian_estimated, &tensor(j))?;
+            run.jacobian_estimated.row(step, t).push(tensor(j));
         }
         if let Some(j) = &d.jacobian_true {
-            put(rec, &p.jacobian_true, &tensor(j))?;
+            run.jacobian_true.row(step, t).push(tensor(j));
         }
         if let (Some(used), Some(truth)) = (&d.jacobian_used, &d.jacobian_true) {
             if used.shape() == truth.shape() {
                 let error = used - truth;
                 let fro = error.norm();
-                put(rec, &p.jacobian_error, &tensor(&error))?;
-                scalar(rec, &p.jacobian_error_fro, fro)?;
+                run.jacobian_error.row(step, t).push(tensor(&error));
+                run.jacobian_error_fro.push(step, t, fro);
                 if fro.is_finite() {
                     run.fro_sq_sum += fro * fro;
                     run.fro_count += 1;
                     let rmsd = (run.fro_sq_sum / run.fro_count as Real).sqrt();
-                    scalar(rec, &p.jacobian_rmsd, rmsd)?;
+                    run.jacobian_rmsd.push(step, t, rmsd);
                 }
             }
         }
 
-        // Controller internals.
+        // Controller internals, camera twist, solver.
         for (name, v) in &d.controller_scalars {
-            if !run.controller_paths.contains_key(name.as_str()) {
-                let path = p.controller(name);
-                let k = run.controller_paths.len();
-                let label = format!("{} {name}", run.label);
-                style(rec, &path, label, shade(run.color, k % 4, 4))?;
-                run.controller_paths.insert(name.clone(), path);
-            }
-            let path = &run.controller_paths[name.as_str()];
-            scalar(rec, path, *v)?;
+            let i = match run.controller.iter().position(|(n, _)| n == name) {
+                Some(i) => i,
+                None => {
+                    let series = Series::new(child(&(&run.root / "controller"), name));
+                    let k = run.controller.len();
+                    let label = format!("{} {name}", run.label);
+                    style(rec, series.path(), label, shade(run.color, k % 4, 4))?;
+                    run.controller.push((name.clone(), series));
+                    k
+                }
+            };
+            run.controller[i].1.push(step, t, *v);
         }
         if let Some(twist) = &d.camera_twist_cmd {
-            if !run.twist_styled {
-                run.twist_styled = true;
-                for (i, path) in p.camera_twist.iter().enumerate() {
-                    let label = format!("{} {}", run.label, TWIST_NAMES[i]);
-                    style(rec, path, label, shade(run.color, i, 6))?;
+            if run.camera_twist.is_empty() {
+                let base = &run.root / "camera_twist";
+                for (i, n) in TWIST_NAMES.iter().enumerate() {
+                    let series = Series::new(child(&base, n));
+                    let label = format!("{} {n}", run.label);
+                    style(rec, series.path(), label, shade(run.color, i, 6))?;
+                    run.camera_twist.push(series);
                 }
             }
-            for (path, v) in p.camera_twist.iter().zip(twist.iter()) {
-                scalar(rec, path, *v)?;
+            for (s, v) in run.camera_twist.iter_mut().zip(twist.iter()) {
+                s.push(step, t, *v);
             }
         }
-        if let Some(s) = &d.solver {
-            if !run.solver_styled {
-                run.solver_styled = true;
-                style(rec, &p.solver_time, format!("{} solve µs", run.label), run.color)?;
-                style(
-                    rec,
-                    &p.solver_iterations,
-                    format!("{} iterations", run.label),
-                    shade(run.color, 1, 3),
-                )?;
-                style(
-                    rec,
-                    &p.solver_active,
-                    format!("{} active constraints", run.label),
-                    shade(run.color, 2, 3),
-                )?;
+        if let Some(stats) = &d.solver {
+            if run.solver.is_empty() {
+                for (i, (leaf, what)) in [
+                    ("time_us", "solve µs"),
+                    ("iterations", "iterations"),
+                    ("active_constraints", "active constraints"),
+                ]
+                .into_iter()
+                .enumerate()
+                {
+                    let series = Series::new(&(&run.root / "solver") / leaf);
+                    let label = format!("{} {what}", run.label);
+                    style(rec, series.path(), label, shade(run.color, i, 3))?;
+                    run.solver.push(series);
+                }
             }
-            scalar(rec, &p.solver_time, s.time_us)?;
-            scalar(rec, &p.solver_iterations, Real::from(s.iterations))?;
-            scalar(rec, &p.solver_active, Real::from(s.active_constraints))?;
-            let level = if s.status.eq_ignore_ascii_case("solved") {
+            run.solver[0].push(step, t, stats.time_us);
+            run.solver[1].push(step, t, Real::from(stats.iterations));
+            run.solver[2].push(step, t, Real::from(stats.active_constraints));
+            let level = if stats.status.eq_ignore_ascii_case("solved") {
                 rerun::TextLogLevel::INFO
             } else {
                 rerun::TextLogLevel::WARN
             };
-            put(rec, &p.solver_status, &text(s.status.as_str(), level))?;
+            rec.set_time_sequence("step", step as i64);
+            rec.set_duration_secs("sim_time", t);
+            put(rec, &run.solver_status, &text(stats.status.as_str(), level))?;
         }
-        scalar(rec, &p.step_time, d.step_time_us)?;
+        run.step_time.push(step, t, d.step_time_us);
 
-        for e in &d.events {
-            put(rec, &p.events, &text(e.message.as_str(), e.kind.level()))?;
+        if !d.events.is_empty() {
+            rec.set_time_sequence("step", step as i64);
+            rec.set_duration_secs("sim_time", t);
+            for e in &d.events {
+                put(rec, &run.events, &text(e.message.as_str(), e.kind.level()))?;
+            }
+        }
+
+        run.pending_rows += 1;
+        if run.pending_rows >= FLUSH_EVERY_STEPS {
+            run.flush(rec)?;
         }
         Ok(())
     }
@@ -655,6 +795,7 @@ impl Recorder {
             .runs
             .get_mut(run_name)
             .ok_or_else(|| RecordError::UnknownRun(run_name.to_string()))?;
+        run.flush(rec)?;
         rec.set_time_sequence("step", run.last_step as i64);
         rec.set_duration_secs("sim_time", run.last_time_secs);
         log_trail(rec, run)?;
@@ -673,7 +814,7 @@ impl Recorder {
         };
         put(
             rec,
-            &run.paths.events,
+            &run.events,
             &text(
                 format!("run `{run_name}` {what} after {} steps{rmsd}", run.steps),
                 level,
@@ -682,15 +823,12 @@ impl Recorder {
     }
 }
 
+/// Logs the trails of every feature (the timeline must already be set).
 fn log_trail(rec: &RecordingStream, run: &RunState) -> Result<(), RecordError> {
-    let strips: Vec<Vec<[f32; 2]>> = run.trails.iter().map(Trail::strip).collect();
-    let colors: Vec<[u8; 3]> = (0..strips.len()).map(feature_color).collect();
     put(
         rec,
-        &run.paths.trail,
-        &rerun::LineStrips2D::new(strips)
-            .with_radii([1.0f32])
-            .with_colors(colors),
+        &run.trail,
+        &rerun::LineStrips2D::new(run.trails.iter().map(Trail::strip)),
     )
 }
 

@@ -67,11 +67,13 @@ pub(crate) fn open_stream(
         None => None,
         Some(url) => match live_uri(&url, opts.spawn) {
             Ok(uri) => Some(uri),
-            Err(e) if opts.save.is_some() => {
-                notes.push(format!("{e}; recording to the file only"));
-                None
-            }
-            Err(e) => return Err(e),
+            Err(e) => match &opts.save {
+                Some(path) => {
+                    notes.push(fallback_note(&e, path));
+                    None
+                }
+                None => return Err(e),
+            },
         },
     };
     let app_id = rerun::ApplicationId::try_new(app_id).map_err(|_| RecordError::BadAppId)?;
@@ -101,12 +103,12 @@ pub(crate) fn open_stream(
 /// Parses the URL, spawns the viewer when asked (on the URL's port), otherwise checks that
 /// something listens there.
 fn live_uri(url: &str, spawn: bool) -> Result<ProxyUri, RecordError> {
-    let mut uri: ProxyUri = url.parse().map_err(|e: rerun::external::re_uri::Error| {
-        RecordError::BadUrl {
-            url: url.to_string(),
-            reason: e.to_string(),
-        }
-    })?;
+    let mut uri: ProxyUri =
+        url.parse()
+            .map_err(|e: rerun::external::re_uri::Error| RecordError::BadUrl {
+                url: url.to_string(),
+                reason: e.to_string(),
+            })?;
     if spawn {
         let options = rerun::SpawnOptions {
             port: uri.origin.port,
@@ -147,6 +149,20 @@ fn listening(host: &str, port: u16) -> bool {
             return false;
         }
         std::thread::sleep(Duration::from_millis(250));
+    }
+}
+
+/// What to tell the user when the live sink is dropped and only the file is written.
+fn fallback_note(e: &RecordError, path: &std::path::Path) -> String {
+    let path = path.display();
+    match e {
+        RecordError::ViewerNotFound => format!(
+            "cannot spawn the Rerun viewer: no `rerun` executable on PATH ({VIEWER_INSTALL_HINT}); recording to {path} only"
+        ),
+        RecordError::ViewerUnreachable { url } => format!(
+            "no Rerun viewer is listening at {url} (start one with `rerun`; {VIEWER_INSTALL_HINT}); recording to {path} only"
+        ),
+        e => format!("{e}; recording to {path} only"),
     }
 }
 

@@ -2,11 +2,11 @@
 //! random numbers), all sending telemetry over one bounded channel to one recorder thread.
 //! `run` is a session of one; `compare` a session of several.
 
+use crate::control::Controller;
 use crate::record::{RecordError, Recorder};
 use crate::scene::Scene;
 use crate::sim::{self, RunIo, RunSpec};
 use crate::telemetry::RunTrace;
-use crate::control::Controller;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
@@ -39,7 +39,10 @@ pub fn run_session(
         .sum();
     let steps_done = AtomicU64::new(0);
     let (tx, rx) = crossbeam_channel::bounded(TELEMETRY_CHANNEL_CAPACITY);
-    let names: Vec<String> = runs.iter().map(|(s, _)| s.controller.name.clone()).collect();
+    let names: Vec<String> = runs
+        .iter()
+        .map(|(s, _)| s.controller.name.clone())
+        .collect();
     let bar = progress.then(|| {
         let bar = ProgressBar::new(total_steps);
         bar.set_style(
@@ -104,8 +107,8 @@ pub fn run_session(
             bar.set_position(steps_done.load(Ordering::Relaxed));
             bar.finish_and_clear();
         }
-        let record_error = recorder_thread
-            .and_then(|h| h.join().expect("recorder thread panicked").err());
+        let record_error =
+            recorder_thread.and_then(|h| h.join().expect("recorder thread panicked").err());
         SessionOutcome {
             traces,
             record_error,

@@ -3,10 +3,22 @@
 
 /// Bundled scenes: (name, TOML text).
 pub const BUNDLED_SCENES: &[(&str, &str)] = &[
-    ("han2024_2dof", include_str!("../../scenes/han2024_2dof.toml")),
-    ("free_camera_square", include_str!("../../scenes/free_camera_square.toml")),
-    ("free_camera_occlusion", include_str!("../../scenes/free_camera_occlusion.toml")),
-    ("free_camera_border", include_str!("../../scenes/free_camera_border.toml")),
+    (
+        "han2024_2dof",
+        include_str!("../../scenes/han2024_2dof.toml"),
+    ),
+    (
+        "free_camera_square",
+        include_str!("../../scenes/free_camera_square.toml"),
+    ),
+    (
+        "free_camera_occlusion",
+        include_str!("../../scenes/free_camera_occlusion.toml"),
+    ),
+    (
+        "free_camera_border",
+        include_str!("../../scenes/free_camera_border.toml"),
+    ),
 ];
 
 /// Names of the bundled scenes, in listing order.

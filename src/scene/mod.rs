@@ -148,11 +148,7 @@ pub fn load(name_or_path: &str) -> Result<Scene, SceneError> {
         return parse(&text, name_or_path, &stem);
     }
     match bundled_scene_source(name_or_path) {
-        Some(text) => parse(
-            text,
-            &format!("bundled:{name_or_path}"),
-            name_or_path,
-        ),
+        Some(text) => parse(text, &format!("bundled:{name_or_path}"), name_or_path),
         None => Err(SceneError::UnknownScene {
             name: name_or_path.to_string(),
             available: bundled_scene_names().join(", "),

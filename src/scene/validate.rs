@@ -67,16 +67,17 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
             if let Some(radius) = r.link_radius_m {
                 params.link_radius_m = radius;
             }
-            params
-                .validate()
-                .map_err(|m| cx.err("robot.planar2r", m))?;
+            params.validate().map_err(|m| cx.err("robot.planar2r", m))?;
             let limits = limits(&cx, &r.limits, 2)?;
             (Arc::new(Planar2R::new(params, limits, world_from_base)), 2)
         }
         "dh" => {
             let n = r.links.len();
             if n == 0 {
-                return Err(cx.err("robot.links", "a `dh` robot needs at least one [[robot.links]]"));
+                return Err(cx.err(
+                    "robot.links",
+                    "a `dh` robot needs at least one [[robot.links]]",
+                ));
             }
             let limits = limits(&cx, &r.limits, n)?;
             let gravity = Vec3::from(r.gravity_m_s2.unwrap_or([0.0, 0.0, -9.81]));
@@ -179,13 +180,24 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
     }
     let tolerance_px = cx.positive("task.tolerance_px", t.tolerance_px.unwrap_or(1.0))?;
     let is_free = robot.kind() == "free_camera";
-    let q_init = config(&cx, "task", t.q_init.as_ref(), t.camera_init.as_ref(), dof, is_free)?
-        .ok_or_else(|| {
-            cx.err(
-                "task.q_init",
-                if is_free { "give task.camera_init" } else { "give task.q_init" },
-            )
-        })?;
+    let q_init = config(
+        &cx,
+        "task",
+        t.q_init.as_ref(),
+        t.camera_init.as_ref(),
+        dof,
+        is_free,
+    )?
+    .ok_or_else(|| {
+        cx.err(
+            "task.q_init",
+            if is_free {
+                "give task.camera_init"
+            } else {
+                "give task.q_init"
+            },
+        )
+    })?;
 
     // Every target point must be in front of the camera at the start.
     let world_from_camera_init = robot.fk(&q_init) * ee_from_camera;
@@ -292,7 +304,10 @@ fn config(
         (Some(q), None) => {
             let key = format!("{section}.q");
             if q.len() != dof {
-                return Err(cx.err(&key, format!("has {} values but the robot has {dof} joints", q.len())));
+                return Err(cx.err(
+                    &key,
+                    format!("has {} values but the robot has {dof} joints", q.len()),
+                ));
             }
             cx.finite_all(&key, q)?;
             Ok(Some(DVec::from_column_slice(q)))
@@ -313,13 +328,24 @@ fn limits(cx: &Ctx, raw: &RawLimits, n: usize) -> Result<JointLimits, SceneError
     let fields: [(&str, &Option<Vec<Real>>, &mut DVec); 4] = [
         ("robot.limits.q_min_rad", &raw.q_min_rad, &mut l.q_min_rad),
         ("robot.limits.q_max_rad", &raw.q_max_rad, &mut l.q_max_rad),
-        ("robot.limits.qd_max_rad_s", &raw.qd_max_rad_s, &mut l.qd_max_rad_s),
-        ("robot.limits.tau_max_nm", &raw.tau_max_nm, &mut l.tau_max_nm),
+        (
+            "robot.limits.qd_max_rad_s",
+            &raw.qd_max_rad_s,
+            &mut l.qd_max_rad_s,
+        ),
+        (
+            "robot.limits.tau_max_nm",
+            &raw.tau_max_nm,
+            &mut l.tau_max_nm,
+        ),
     ];
     for (key, given, slot) in fields {
         if let Some(v) = given {
             if v.len() != n {
-                return Err(cx.err(key, format!("has {} values but the robot has {n} joints", v.len())));
+                return Err(cx.err(
+                    key,
+                    format!("has {} values but the robot has {n} joints", v.len()),
+                ));
             }
             if v.iter().any(|x| x.is_nan()) {
                 return Err(cx.err(key, "must not be NaN"));
@@ -329,10 +355,16 @@ fn limits(cx: &Ctx, raw: &RawLimits, n: usize) -> Result<JointLimits, SceneError
     }
     for i in 0..n {
         if l.q_min_rad[i] >= l.q_max_rad[i] {
-            return Err(cx.err("robot.limits.q_min_rad", format!("joint {i}: q_min must be below q_max")));
+            return Err(cx.err(
+                "robot.limits.q_min_rad",
+                format!("joint {i}: q_min must be below q_max"),
+            ));
         }
         if l.qd_max_rad_s[i] <= 0.0 || l.tau_max_nm[i] <= 0.0 {
-            return Err(cx.err("robot.limits", format!("joint {i}: velocity and torque limits must be > 0")));
+            return Err(cx.err(
+                "robot.limits",
+                format!("joint {i}: velocity and torque limits must be > 0"),
+            ));
         }
     }
     Ok(l)
@@ -365,7 +397,12 @@ fn noise(cx: &Ctx, raw: &RawNoise) -> Result<PixelNoise, SceneError> {
 fn obstacle(cx: &Ctx, i: usize, o: &RawObstacle) -> Result<Obstacle, SceneError> {
     let key = format!("obstacles[{i}]");
     let need = |field: &str, v: Option<Real>| -> Result<Real, SceneError> {
-        let v = v.ok_or_else(|| cx.err(&format!("{key}.{field}"), format!("a {} needs {field}", o.shape)))?;
+        let v = v.ok_or_else(|| {
+            cx.err(
+                &format!("{key}.{field}"),
+                format!("a {} needs {field}", o.shape),
+            )
+        })?;
         cx.positive(&format!("{key}.{field}"), v)
     };
     let shape = match o.shape.as_str() {
@@ -377,9 +414,12 @@ fn obstacle(cx: &Ctx, i: usize, o: &RawObstacle) -> Result<Obstacle, SceneError>
             radius_m: need("radius_m", o.radius_m)?,
         },
         "cuboid" => {
-            let h = o
-                .half_extents_m
-                .ok_or_else(|| cx.err(&format!("{key}.half_extents_m"), "a cuboid needs half_extents_m"))?;
+            let h = o.half_extents_m.ok_or_else(|| {
+                cx.err(
+                    &format!("{key}.half_extents_m"),
+                    "a cuboid needs half_extents_m",
+                )
+            })?;
             for v in h {
                 cx.positive(&format!("{key}.half_extents_m"), v)?;
             }

@@ -92,7 +92,12 @@ pub struct RunIo<'a> {
 
 /// Runs one controller on a scene. Stops early when `io.stop` becomes true or the state
 /// turns non-finite.
-pub fn run(scene: &Scene, spec: &RunSpec, mut controller: Box<dyn Controller>, io: RunIo) -> RunTrace {
+pub fn run(
+    scene: &Scene,
+    spec: &RunSpec,
+    mut controller: Box<dyn Controller>,
+    io: RunIo,
+) -> RunTrace {
     let wall = Instant::now();
     let name = spec.controller.name.clone();
     let stop = io.stop;
@@ -169,7 +174,10 @@ pub fn run(scene: &Scene, spec: &RunSpec, mut controller: Box<dyn Controller>, i
             if a.saturated_joints > 0 {
                 events.push(Event {
                     kind: EventKind::Saturation,
-                    message: format!("{} joint command(s) clipped at the limits", a.saturated_joints),
+                    message: format!(
+                        "{} joint command(s) clipped at the limits",
+                        a.saturated_joints
+                    ),
                 });
             }
             for &j in &a.joint_limit_hits {
