@@ -391,12 +391,10 @@ fn reading_a_file_that_is_not_a_recording_fails() {
         "this is not a rerun recording, just text\n".repeat(10),
     )
     .unwrap();
-    let err = read_rrd(&path).err().expect("must fail");
+    let err = read_rrd(&path).expect_err("must fail");
     assert!(matches!(err, RecordError::Read { .. }), "{err:?}");
     assert!(err.to_string().contains("not.rrd"), "{err}");
-    let missing = read_rrd(&dir.path().join("missing.rrd"))
-        .err()
-        .expect("must fail");
+    let missing = read_rrd(&dir.path().join("missing.rrd")).expect_err("must fail");
     assert!(matches!(missing, RecordError::Read { .. }), "{missing:?}");
 }
 
@@ -455,8 +453,7 @@ fn a_step_before_its_begin_is_an_error() {
             run_name: "ghost".to_string(),
             data: Box::new(data),
         })
-        .err()
-        .expect("must fail");
+        .expect_err("must fail");
     assert!(
         matches!(&err, RecordError::UnknownRun(name) if name == "ghost"),
         "{err:?}"

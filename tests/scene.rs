@@ -56,8 +56,8 @@ fn han2024_reproduces_the_paper_pixels_within_half_a_pixel() {
         );
     }
     // The scene's desired pixels are the paper's, and the goal holds against gravity.
-    for i in 0..4 {
-        assert!((s.task.desired_px[i] - Vec2::new(desired[i].0, desired[i].1)).norm() < 1e-9);
+    for (got, want) in s.task.desired_px.iter().zip(desired) {
+        assert!((got - Vec2::new(want.0, want.1)).norm() < 1e-9);
     }
     let g = s
         .robot

@@ -2,6 +2,7 @@
 
 mod camera;
 mod cli;
+mod compare;
 mod record;
 mod robot;
 mod scene;

@@ -91,7 +91,7 @@ impl IbvsSettings {
             return Err("speed caps must be > 0".into());
         }
         if let Some(c) = self.max_joint_speed_rad_s {
-            if !(c > 0.0) {
+            if c.is_nan() || c <= 0.0 {
                 return Err("max_joint_speed_rad_s must be > 0".into());
             }
         }

@@ -27,7 +27,7 @@ pub const TRAIL_EVERY_STEPS: u64 = 5;
 /// At most this many points per feature in a logged trail.
 pub const TRAIL_MAX_POINTS: usize = 200;
 /// Buffered per-step rows of a run are sent every this many steps (and at its end).
-pub const FLUSH_EVERY_STEPS: usize = 50;
+pub const FLUSH_EVERY_STEPS: usize = 100;
 /// Distance of the drawn image plane from the camera centre in 3D, metres.
 const IMAGE_PLANE_DISTANCE_M: f32 = 0.1;
 

@@ -63,7 +63,10 @@ pub fn summarize(trace: &RunTrace) -> RunSummary {
     let converged = trace.final_error_px.is_finite() && trace.final_error_px <= tol;
     // Settle time: first step after which every later error (and the final one) is in tolerance.
     let settle_time_secs = if converged {
-        let last_bad = trace.rows.iter().rposition(|r| !(r.error_norm_px <= tol));
+        let last_bad = trace
+            .rows
+            .iter()
+            .rposition(|r| r.error_norm_px.is_nan() || r.error_norm_px > tol);
         Some(match last_bad {
             None => 0.0,
             Some(i) => trace
