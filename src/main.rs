@@ -90,7 +90,7 @@ struct CommonArgs {
 #[derive(ClapArgs, Debug, Clone, Default)]
 struct SinkArgs {
     /// Save the recording to this .rrd file (default when no sink is given:
-    /// ./servoscope-<scene>-<controller>.rrd).
+    /// ./servoscope-<scene>-<controller>.rrd, or ...-compare.rrd for several controllers).
     #[arg(long, value_name = "PATH")]
     save: Option<PathBuf>,
     /// Open the Rerun viewer (the `rerun` executable on PATH) and stream to it live.
@@ -341,7 +341,7 @@ fn sink_options(args: &SinkArgs, scene: &Scene, names: &[String]) -> SinkOptions
         (None, false, None) => Some(PathBuf::from(format!(
             "servoscope-{}-{}.rrd",
             scene.name,
-            names.join("-")
+            if names.len() == 1 { names[0].as_str() } else { "compare" }
         ))),
         _ => None,
     };
