@@ -341,7 +341,11 @@ fn sink_options(args: &SinkArgs, scene: &Scene, names: &[String]) -> SinkOptions
         (None, false, None) => Some(PathBuf::from(format!(
             "servoscope-{}-{}.rrd",
             scene.name,
-            if names.len() == 1 { names[0].as_str() } else { "compare" }
+            if names.len() == 1 {
+                names[0].as_str()
+            } else {
+                "compare"
+            }
         ))),
         _ => None,
     };

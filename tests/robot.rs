@@ -391,23 +391,50 @@ fn planar2r_reproduces_han_geometry() {
     assert!((ee_d.translation.vector - mirrored).norm() < 1e-12);
 }
 
+/// Integrates with τ = 0 and returns the largest deviation of the total energy from its
+/// initial value, relative to the largest kinetic energy reached (the energy that actually
+/// moves between kinetic and potential): stricter than relative to |E0|, which a potential
+/// offset could inflate at will.
+fn energy_drift(
+    dynamics: &dyn Dynamics,
+    q0: &DVec,
+    qd0: &DVec,
+    dt_secs: Real,
+    steps: usize,
+    label: &str,
+) -> Real {
+    let n = q0.len();
+    let tau = DVec::zeros(n);
+    let kinetic =
+        |q: &DVec, qd: &DVec| dynamics.energy(q, qd) - dynamics.energy(q, &DVec::zeros(n));
+    let e0 = dynamics.energy(q0, qd0);
+    let mut max_kinetic = kinetic(q0, qd0);
+    let (mut q, mut qd) = (q0.clone(), qd0.clone());
+    let mut max_drift: Real = 0.0;
+    for _ in 0..steps {
+        (q, qd) = rk4_step(dynamics, &q, &qd, &tau, dt_secs);
+        max_drift = max_drift.max((dynamics.energy(&q, &qd) - e0).abs());
+        max_kinetic = max_kinetic.max(kinetic(&q, &qd));
+    }
+    // The motion was not trivial: the state moved well away from the start.
+    assert!((&q - q0).norm() > 0.1, "{label}: the arm barely moved");
+    let rel = max_drift / max_kinetic;
+    println!(
+        "{label}: E0 = {e0:.4} J, max kinetic {max_kinetic:.4} J, max |E - E0| over {:.1} s = \
+         {max_drift:.3e} J = {rel:.3e} of max kinetic = {:.3e} of |E0|",
+        dt_secs * steps as Real,
+        max_drift / e0.abs()
+    );
+    rel
+}
+
 #[test]
 fn planar2r_energy_conserved_with_zero_torque_rk4() {
     let arm = planar2r_at(Iso3::identity());
-    let mut q = DVec::from_column_slice(&[0.8, -0.5]);
-    let mut qd = DVec::from_column_slice(&[1.5, -2.0]);
-    let tau = DVec::zeros(2);
-    let e0 = arm.energy(&q, &qd);
-    let mut max_drift: Real = 0.0;
-    for _ in 0..2000 {
-        (q, qd) = rk4_step(&arm, &q, &qd, &tau, 1e-3);
-        max_drift = max_drift.max((arm.energy(&q, &qd) - e0).abs());
-    }
-    let rel = max_drift / e0.abs();
-    println!("planar2r: E0 = {e0:.6} J, max relative energy drift over 2 s = {rel:e}");
+    let q0 = DVec::from_column_slice(&[0.8, -0.5]);
+    let qd0 = DVec::from_column_slice(&[1.5, -2.0]);
+    let rel = energy_drift(&arm, &q0, &qd0, 1e-3, 2000, "planar2r");
     assert!(rel < 1e-6, "relative energy drift {rel:e}");
-    // The motion was not trivial.
-    assert!(qd.norm() > 0.1);
 }
 
 #[test]
@@ -601,19 +628,15 @@ fn dh_forward_dynamics_inverts_rnea() {
 #[test]
 fn dh_energy_conserved_with_zero_torque_rk4() {
     for arm in dh_arms() {
-        let mut q = DVec::from_column_slice(&[0.3, -0.6, 0.9, 0.4, -0.7, 0.2]);
-        let mut qd = DVec::from_column_slice(&[0.8, -0.5, 1.0, -1.2, 1.5, 2.0]);
-        let tau = DVec::zeros(6);
-        let e0 = arm.energy(&q, &qd);
-        let mut max_drift: Real = 0.0;
-        for _ in 0..1000 {
-            (q, qd) = rk4_step(&arm, &q, &qd, &tau, 1e-3);
-            max_drift = max_drift.max((arm.energy(&q, &qd) - e0).abs());
-        }
-        let rel = max_drift / e0.abs();
-        println!(
-            "{:?} D-H: E0 = {e0:.6} J, max relative energy drift over 1 s = {rel:e}",
-            arm.convention()
+        let q0 = DVec::from_column_slice(&[0.3, -0.6, 0.9, 0.4, -0.7, 0.2]);
+        let qd0 = DVec::from_column_slice(&[0.8, -0.5, 1.0, -1.2, 1.5, 2.0]);
+        let rel = energy_drift(
+            &arm,
+            &q0,
+            &qd0,
+            1e-3,
+            1000,
+            &format!("{:?} D-H", arm.convention()),
         );
         assert!(
             rel < 1e-5,
@@ -670,6 +693,22 @@ fn dh_kinematic_mode_has_no_dynamics() {
     assert_eq!(kinematic.kind(), "dh");
     assert!(FreeCamera::default().dynamics().is_none());
     assert!(planar2r_at(Iso3::identity()).dynamics().is_some());
+}
+
+#[test]
+fn forward_dynamics_of_a_diverged_state_returns_nan_instead_of_hanging() {
+    // Regression: the pseudo-inverse fallback ran an SVD on a NaN mass matrix, which never
+    // converges; a diverged simulation must surface as NaN, not a hang.
+    let arm = puma_standard();
+    let mut q = DVec::zeros(6);
+    q[1] = Real::NAN;
+    let qdd = arm.forward_dynamics(&q, &DVec::zeros(6), &DVec::zeros(6));
+    assert_eq!(qdd.len(), 6);
+    assert!(qdd.iter().all(|x| x.is_nan()));
+    let planar = planar2r_at(Iso3::identity());
+    let qd = DVec::from_column_slice(&[Real::INFINITY, 0.0]);
+    let qdd = planar.forward_dynamics(&DVec::zeros(2), &qd, &DVec::zeros(2));
+    assert!(qdd.iter().all(|x| x.is_nan()));
 }
 
 // ---------------------------------------------------------------------------------------

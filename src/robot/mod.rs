@@ -150,8 +150,12 @@ pub trait Dynamics: Send + Sync {
 }
 
 /// Solves `M x = rhs` for a mass matrix: Cholesky, falling back to the pseudo-inverse if `M`
-/// is numerically not positive definite (never panics).
+/// is numerically not positive definite. Never panics or hangs: a non-finite `M` or `rhs`
+/// (a diverged state) gives an all-NaN result for the caller to detect.
 fn solve_mass(mass: DMat, rhs: DVec) -> DVec {
+    if !(mass.iter().all(|x| x.is_finite()) && rhs.iter().all(|x| x.is_finite())) {
+        return DVec::from_element(rhs.len(), Real::NAN);
+    }
     match mass.clone().cholesky() {
         Some(chol) => chol.solve(&rhs),
         None => pinv(&mass) * rhs,
