@@ -71,6 +71,9 @@ fn comparison(c: &mut Criterion) {
             b.iter(|| session(&scene, &[name], Some(&path)))
         });
     }
+    g.bench_function("compare_4_unrecorded", |b| {
+        b.iter(|| session(&scene, &PRESETS, None))
+    });
     g.bench_function("compare_4_recorded", |b| {
         b.iter(|| session(&scene, &PRESETS, Some(&path)))
     });

@@ -14,6 +14,9 @@ use std::time::Duration;
 /// Capacity of the telemetry channel, in steps. Full ⇒ the simulation waits (back-pressure).
 pub const TELEMETRY_CHANNEL_CAPACITY: usize = 256;
 
+/// How often the progress bar is refreshed.
+const PROGRESS_PERIOD: Duration = Duration::from_millis(50);
+
 /// What a session produced.
 #[derive(Debug)]
 pub struct SessionOutcome {
@@ -93,11 +96,13 @@ pub fn run_session(
             .collect();
         // The recorder stops when the last simulation drops its sender.
         drop(tx);
-        while !handles.iter().all(|h| h.is_finished()) {
-            if let Some(bar) = &bar {
+        // Only the progress bar needs polling; without it, join straight away (a polling
+        // sleep would add up to one period of latency to every session).
+        if let Some(bar) = &bar {
+            while !handles.iter().all(|h| h.is_finished()) {
                 bar.set_position(steps_done.load(Ordering::Relaxed));
+                std::thread::sleep(PROGRESS_PERIOD);
             }
-            std::thread::sleep(Duration::from_millis(50));
         }
         let traces: Vec<RunTrace> = handles
             .into_iter()
