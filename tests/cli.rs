@@ -12,6 +12,24 @@ fn servoscope(args: &[&str], dir: &Path) -> std::process::Output {
         .expect("binary runs")
 }
 
+/// The per-run fields of the results JSON that external checks rely on (DESIGN.md).
+pub(crate) fn assert_run_contract(run: &serde_json::Value) {
+    for key in [
+        "controller",
+        "final_error_px",
+        "converged",
+        "settle_time_secs",
+        "max_abs_torque",
+        "constraint_violations",
+        "step_time_us",
+    ] {
+        assert!(run.get(key).is_some(), "missing {key}: {run}");
+    }
+    for key in ["median", "p99", "max"] {
+        assert!(run["step_time_us"][key].is_number(), "{run}");
+    }
+}
+
 fn stderr(o: &std::process::Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
@@ -107,16 +125,7 @@ fn a_run_writes_the_recording_and_the_results_json() {
     assert_eq!(json["seed"], 3);
     let run = &json["runs"][0];
     assert_eq!(run["controller"], "ibvs");
-    for key in [
-        "final_error_px",
-        "converged",
-        "settle_time_secs",
-        "max_abs_torque",
-        "constraint_violations",
-        "step_time_us",
-    ] {
-        assert!(run.get(key).is_some(), "missing {key}: {run}");
-    }
+    assert_run_contract(run);
     for key in ["median", "p99", "max"] {
         assert!(run["step_time_us"][key].is_number(), "{run}");
     }

@@ -107,16 +107,7 @@ fn a_three_controller_comparison_is_one_recording_with_a_layout_and_three_rows()
     names.sort();
     assert_eq!(names, ["ibvs", "ibvs_desired", "ibvs_mean"]);
     for r in runs {
-        for key in [
-            "final_error_px",
-            "converged",
-            "settle_time_secs",
-            "max_abs_torque",
-            "constraint_violations",
-            "step_time_us",
-        ] {
-            assert!(r.get(key).is_some(), "missing {key}");
-        }
+        crate::cli::assert_run_contract(r);
     }
     // The printed table is sorted by final error.
     let stdout = String::from_utf8_lossy(&o.stdout);
