@@ -4,7 +4,8 @@
 use std::path::Path;
 use std::process::Command;
 
-fn servoscope(args: &[&str], dir: &Path) -> std::process::Output {
+/// Runs the servoscope binary in `dir` and waits for it.
+pub(crate) fn servoscope(args: &[&str], dir: &Path) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_servoscope"))
         .args(args)
         .current_dir(dir)

@@ -6,7 +6,6 @@ use servoscope::record::read_rrd;
 use servoscope::report::{self, summarize, RunSummary};
 use servoscope::scene::{self, Scene};
 use servoscope::sim::{self, RunSpec};
-use std::process::Command;
 use std::sync::atomic::AtomicBool;
 
 fn specs(scene: &Scene, names: &[&str], seed: u64, duration_secs: f64) -> Vec<RunSpec> {
@@ -65,8 +64,8 @@ fn a_controller_in_a_comparison_matches_its_run_alone() {
 #[test]
 fn a_three_controller_comparison_is_one_recording_with_a_layout_and_three_rows() {
     let dir = tempfile::tempdir().unwrap();
-    let o = Command::new(env!("CARGO_BIN_EXE_servoscope"))
-        .args([
+    let o = crate::cli::servoscope(
+        &[
             "compare",
             "free_camera_square",
             "--controllers",
@@ -77,10 +76,9 @@ fn a_three_controller_comparison_is_one_recording_with_a_layout_and_three_rows()
             "c.rrd",
             "--json",
             "c.json",
-        ])
-        .current_dir(dir.path())
-        .output()
-        .unwrap();
+        ],
+        dir.path(),
+    );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let rrd = read_rrd(&dir.path().join("c.rrd")).unwrap();
     assert!(rrd.has_blueprint);
@@ -146,16 +144,15 @@ fn compare_without_a_list_runs_every_preset_of_the_scene() {
 #[test]
 fn the_same_controller_twice_is_refused() {
     let dir = tempfile::tempdir().unwrap();
-    let o = Command::new(env!("CARGO_BIN_EXE_servoscope"))
-        .args([
+    let o = crate::cli::servoscope(
+        &[
             "compare",
             "free_camera_square",
             "--controllers",
             "ibvs,ibvs",
-        ])
-        .current_dir(dir.path())
-        .output()
-        .unwrap();
+        ],
+        dir.path(),
+    );
     assert_eq!(o.status.code(), Some(2));
     assert!(std::fs::read_dir(dir.path()).unwrap().next().is_none());
 }
