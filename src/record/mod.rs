@@ -16,6 +16,6 @@ mod style;
 pub use error::RecordError;
 pub use read::{read_rrd, RrdContents};
 pub use recorder::{
-    Recorder, FLUSH_EVERY_STEPS, FRUSTUM_DRAW_FAR_M, TRAIL_EVERY_STEPS, TRAIL_MAX_POINTS,
+    Recorder, RunLogger, FLUSH_EVERY_STEPS, FRUSTUM_DRAW_FAR_M, TRAIL_EVERY_STEPS, TRAIL_MAX_POINTS,
 };
 pub use sinks::{SinkOptions, DEFAULT_CONNECT_URL, VIEWER_INSTALL_HINT};

@@ -18,6 +18,7 @@ use rerun::blueprint::BlueprintActivation;
 use rerun::{AsComponents, EntityPath, RecordingStream};
 use std::collections::HashMap;
 use std::path::PathBuf;
+use std::sync::{Arc, Mutex, PoisonError};
 
 /// The far plane of the drawn frustum is pulled in to this distance, metres (the simulated
 /// far plane, often several metres, would dwarf the scene).
@@ -31,16 +32,51 @@ pub const FLUSH_EVERY_STEPS: usize = 100;
 /// Distance of the drawn image plane from the camera centre in 3D, metres.
 const IMAGE_PLANE_DISTANCE_M: f32 = 0.1;
 
-/// Logs telemetry to a Rerun recording stream (a file, a viewer, or both).
+/// Logs telemetry to a Rerun recording stream (a file, a viewer, or both). Runs are logged
+/// either through [`Recorder::log`] (one thread) or through one [`RunLogger`] per run, each
+/// in its own thread (the stream is shared; a comparison then records in parallel).
 pub struct Recorder {
     rec: RecordingStream,
     notes: Vec<String>,
     save: Option<PathBuf>,
     live: Option<String>,
+    shared: Arc<Shared>,
+    /// Loggers of the runs seen by [`Recorder::log`].
+    loggers: HashMap<String, RunLogger>,
+}
+
+/// What every logger of one recording shares.
+#[derive(Default)]
+struct Shared {
     /// Run names in colour order (blueprint order, then Begin order).
-    color_order: Vec<String>,
-    runs: HashMap<String, RunState>,
-    world_logged: bool,
+    color_order: Mutex<Vec<String>>,
+    /// The static `/world` entities are logged by the first run that begins.
+    world_logged: Mutex<bool>,
+}
+
+impl Shared {
+    fn color_index(&self, name: &str) -> usize {
+        let mut order = self
+            .color_order
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner);
+        match order.iter().position(|n| n == name) {
+            Some(i) => i,
+            None => {
+                order.push(name.to_string());
+                order.len() - 1
+            }
+        }
+    }
+}
+
+/// Logs the telemetry of one run (one `Begin`, its steps, one `End`) into a shared
+/// recording. Loggers of one [`Recorder`] may work in parallel threads; call
+/// [`RunLogger::finish`] before [`Recorder::finish`].
+pub struct RunLogger {
+    rec: RecordingStream,
+    shared: Arc<Shared>,
+    run: Option<RunState>,
 }
 
 type Scalar = Series<ScalarRows>;
@@ -313,9 +349,8 @@ impl Recorder {
             notes: opened.notes,
             save: opened.save,
             live: opened.live,
-            color_order: Vec::new(),
-            runs: HashMap::new(),
-            world_logged: false,
+            shared: Arc::default(),
+            loggers: HashMap::new(),
         })
     }
 
@@ -333,7 +368,7 @@ impl Recorder {
     /// in this order.
     pub fn send_blueprint(&mut self, run_names: &[String]) -> Result<(), RecordError> {
         for name in run_names {
-            self.color_index(name);
+            self.shared.color_index(name);
         }
         session_blueprint(run_names)
             .send(
@@ -346,13 +381,29 @@ impl Recorder {
             .map_err(RecordError::Blueprint)
     }
 
-    /// Logs one telemetry message.
-    pub fn log(&mut self, msg: &Telemetry) -> Result<(), RecordError> {
-        match msg {
-            Telemetry::Begin(header) => self.begin(header),
-            Telemetry::Step { run_name, data } => self.step(run_name, data),
-            Telemetry::End { run_name, reason } => self.end(run_name, *reason),
+    /// A logger for one run of this recording, to be used in its own thread.
+    pub fn run_logger(&self) -> RunLogger {
+        RunLogger {
+            rec: self.rec.clone(),
+            shared: Arc::clone(&self.shared),
+            run: None,
         }
+    }
+
+    /// Logs one telemetry message of any run, in this thread.
+    pub fn log(&mut self, msg: &Telemetry) -> Result<(), RecordError> {
+        let name = match msg {
+            Telemetry::Begin(header) => &header.run_name,
+            Telemetry::Step { run_name, .. } | Telemetry::End { run_name, .. } => run_name,
+        };
+        if !self.loggers.contains_key(name) {
+            if !matches!(msg, Telemetry::Begin(_)) {
+                return Err(RecordError::UnknownRun(name.clone()));
+            }
+            let logger = self.run_logger();
+            self.loggers.insert(name.clone(), logger);
+        }
+        self.loggers.get_mut(name).expect("inserted above").log(msg)
     }
 
     /// Sends what is still buffered, flushes and closes every sink; the file is complete
@@ -360,8 +411,8 @@ impl Recorder {
     /// reported on stderr, not as an error.
     pub fn finish(mut self) -> Result<(), RecordError> {
         let mut buffered = Ok(());
-        for run in self.runs.values_mut() {
-            if let Err(e) = run.flush(&self.rec) {
+        for (_, logger) in self.loggers.drain() {
+            if let Err(e) = logger.finish() {
                 buffered = buffered.and(Err(e));
             }
         }
@@ -385,18 +436,37 @@ impl Recorder {
             (Err(e), None, _) => Err(RecordError::LiveFlush(e.to_string())),
         }
     }
+}
 
-    fn color_index(&mut self, name: &str) -> usize {
-        match self.color_order.iter().position(|n| n == name) {
-            Some(i) => i,
-            None => {
-                self.color_order.push(name.to_string());
-                self.color_order.len() - 1
-            }
+impl RunLogger {
+    /// Logs one message of this logger's run (a `Begin` starts it; a second `Begin` starts
+    /// it over).
+    pub fn log(&mut self, msg: &Telemetry) -> Result<(), RecordError> {
+        match msg {
+            Telemetry::Begin(header) => self.begin(header),
+            Telemetry::Step { run_name, data } => self.step(run_name, data),
+            Telemetry::End { run_name, reason } => self.end(run_name, *reason),
         }
     }
 
-    fn log_world(&mut self, h: &RunHeader) -> Result<(), RecordError> {
+    /// Sends what is still buffered.
+    pub fn finish(mut self) -> Result<(), RecordError> {
+        match self.run.as_mut() {
+            Some(run) => run.flush(&self.rec),
+            None => Ok(()),
+        }
+    }
+
+    /// Logs the static `/world` entities unless another run already did.
+    fn log_world(&self, h: &RunHeader) -> Result<(), RecordError> {
+        let mut logged = self
+            .shared
+            .world_logged
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner);
+        if *logged {
+            return Ok(());
+        }
         let rec = &self.rec;
         let target: Vec<[f32; 3]> = h.target_points_world.iter().map(v3).collect();
         let labels: Vec<String> = (0..target.len()).map(|i| i.to_string()).collect();
@@ -454,16 +524,14 @@ impl Recorder {
                 }
             }
         }
-        self.world_logged = true;
+        *logged = true;
         Ok(())
     }
 
     fn begin(&mut self, h: &RunHeader) -> Result<(), RecordError> {
-        if !self.world_logged {
-            self.log_world(h)?;
-        }
-        let color = run_color(self.color_index(&h.run_name));
-        if let Some(mut old) = self.runs.remove(&h.run_name) {
+        self.log_world(h)?;
+        let color = run_color(self.shared.color_index(&h.run_name));
+        if let Some(mut old) = self.run.take() {
             old.flush(&self.rec)?;
         }
         let run = RunState::new(h, color);
@@ -605,16 +673,16 @@ impl Recorder {
                 rerun::TextLogLevel::INFO,
             ),
         )?;
-        self.runs.insert(h.run_name.clone(), run);
+        self.run = Some(run);
         Ok(())
     }
 
     fn step(&mut self, run_name: &str, d: &StepTelemetry) -> Result<(), RecordError> {
+        let run = match self.run.as_mut() {
+            Some(run) if run.label == run_name => run,
+            _ => return Err(RecordError::UnknownRun(run_name.to_string())),
+        };
         let rec = &self.rec;
-        let run = self
-            .runs
-            .get_mut(run_name)
-            .ok_or_else(|| RecordError::UnknownRun(run_name.to_string()))?;
         let (step, t) = (d.step, d.sim_time_secs);
         run.last_step = step;
         run.last_time_secs = t;
@@ -790,11 +858,11 @@ impl Recorder {
     }
 
     fn end(&mut self, run_name: &str, reason: EndReason) -> Result<(), RecordError> {
+        let run = match self.run.as_mut() {
+            Some(run) if run.label == run_name => run,
+            _ => return Err(RecordError::UnknownRun(run_name.to_string())),
+        };
         let rec = &self.rec;
-        let run = self
-            .runs
-            .get_mut(run_name)
-            .ok_or_else(|| RecordError::UnknownRun(run_name.to_string()))?;
         run.flush(rec)?;
         rec.set_time_sequence("step", run.last_step as i64);
         rec.set_duration_secs("sim_time", run.last_time_secs);

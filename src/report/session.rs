@@ -1,17 +1,18 @@
 //! A session: one simulation thread per controller on the same scene and seed (common
-//! random numbers), all sending telemetry over one bounded channel to one recorder thread.
+//! random numbers); with a recording, each simulation sends its telemetry over a bounded
+//! channel to its own logger thread, and all loggers write into one recording stream.
 //! `run` is a session of one; `compare` a session of several.
 
 use crate::control::Controller;
 use crate::record::{RecordError, Recorder};
 use crate::scene::Scene;
 use crate::sim::{self, RunIo, RunSpec};
-use crate::telemetry::RunTrace;
+use crate::telemetry::{RunTrace, Telemetry};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
-/// Capacity of the telemetry channel, in steps. Full ⇒ the simulation waits (back-pressure).
+/// Capacity of each run's telemetry channel, in steps. Full ⇒ the simulation waits (back-pressure).
 pub const TELEMETRY_CHANNEL_CAPACITY: usize = 256;
 
 /// How often the progress bar is refreshed.
@@ -41,7 +42,6 @@ pub fn run_session(
         .map(|(spec, _)| sim::step_count(spec.duration_secs, scene.task.dt_secs))
         .sum();
     let steps_done = AtomicU64::new(0);
-    let (tx, rx) = crossbeam_channel::bounded(TELEMETRY_CHANNEL_CAPACITY);
     let names: Vec<String> = runs
         .iter()
         .map(|(s, _)| s.controller.name.clone())
@@ -60,30 +60,33 @@ pub fn run_session(
     });
 
     std::thread::scope(|s| {
-        let recorder_thread = recorder.map(|mut recorder| {
-            let names = names.clone();
-            s.spawn(move || -> Result<(), RecordError> {
-                let mut first_error = recorder.send_blueprint(&names).err();
-                for msg in rx.iter() {
-                    if first_error.is_none() {
-                        if let Err(e) = recorder.log(&msg) {
-                            first_error = Some(e);
-                        }
-                    }
-                }
-                let closed = recorder.finish();
-                match first_error {
-                    Some(e) => Err(e),
-                    None => closed,
-                }
-            })
-        });
-        let recording = recorder_thread.is_some();
+        let mut recorder = recorder;
+        let mut record_error = recorder
+            .as_mut()
+            .and_then(|r| r.send_blueprint(&names).err());
         let steps_done = &steps_done;
+        let mut logger_threads = Vec::new();
         let handles: Vec<_> = runs
             .into_iter()
             .map(|(spec, controller)| {
-                let tx = recording.then(|| tx.clone());
+                // One logger thread per run, fed by its own bounded channel: runs record in
+                // parallel into the shared stream.
+                let tx = recorder.as_ref().map(|r| {
+                    let (tx, rx) =
+                        crossbeam_channel::bounded::<Telemetry>(TELEMETRY_CHANNEL_CAPACITY);
+                    let mut logger = r.run_logger();
+                    logger_threads.push(s.spawn(move || -> Result<(), RecordError> {
+                        let mut first_error = None;
+                        for msg in rx.iter() {
+                            if first_error.is_none() {
+                                first_error = logger.log(&msg).err();
+                            }
+                        }
+                        let flushed = logger.finish();
+                        first_error.map_or(flushed, Err)
+                    }));
+                    tx
+                });
                 s.spawn(move || {
                     let io = RunIo {
                         telemetry: tx.as_ref(),
@@ -94,8 +97,6 @@ pub fn run_session(
                 })
             })
             .collect();
-        // The recorder stops when the last simulation drops its sender.
-        drop(tx);
         // Only the progress bar needs polling; without it, join straight away (a polling
         // sleep would add up to one period of latency to every session).
         if let Some(bar) = &bar {
@@ -104,6 +105,7 @@ pub fn run_session(
                 std::thread::sleep(PROGRESS_PERIOD);
             }
         }
+        // A logger stops when its simulation drops the sender.
         let traces: Vec<RunTrace> = handles
             .into_iter()
             .map(|h| h.join().expect("simulation thread panicked"))
@@ -112,8 +114,16 @@ pub fn run_session(
             bar.set_position(steps_done.load(Ordering::Relaxed));
             bar.finish_and_clear();
         }
-        let record_error =
-            recorder_thread.and_then(|h| h.join().expect("recorder thread panicked").err());
+        for h in logger_threads {
+            if let Err(e) = h.join().expect("recorder thread panicked") {
+                record_error.get_or_insert(e);
+            }
+        }
+        if let Some(recorder) = recorder {
+            if let Err(e) = recorder.finish() {
+                record_error.get_or_insert(e);
+            }
+        }
         SessionOutcome {
             traces,
             record_error,
