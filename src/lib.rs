@@ -9,6 +9,7 @@
 
 pub mod camera;
 pub mod control;
+pub mod estimation;
 pub mod math;
 pub mod record;
 pub mod report;

@@ -128,7 +128,8 @@ pub struct StepTelemetry {
     pub error_per_point_px: Vec<Real>,
     /// ‖s − s*‖₂ over all points, noise-free, pixels.
     pub error_norm_px: Real,
-    /// True interaction matrix (2m×6, true intrinsics and depths) when all points are in front.
+    /// True image Jacobian (2m×6: true intrinsics and depths, for twists in the believed
+    /// camera frame) when all points are in front.
     pub jacobian_true: Option<DMat>,
     /// Interaction matrix the controller used this step, if it has one.
     pub jacobian_used: Option<DMat>,
@@ -136,6 +137,9 @@ pub struct StepTelemetry {
     pub camera_twist_cmd: Option<Twist>,
     /// Named controller internals (gain, adaptive factor, ...), logged as scalars.
     pub controller_scalars: Vec<(String, Real)>,
+    /// Named internals of the controller's Jacobian estimator (α, Δε, innovation norm, ...),
+    /// logged under `jacobian/`.
+    pub estimator_scalars: Vec<(String, Real)>,
     /// Solver statistics when the controller solved an optimisation.
     pub solver: Option<SolverStats>,
     /// Number of joints whose command was clipped by the actuation layer this step.
@@ -197,6 +201,8 @@ pub struct TraceRow {
     pub joint_limit_hit: bool,
     /// Controller wall time, microseconds.
     pub step_time_us: Real,
+    /// ‖L̂ − L‖_F between the controller's Jacobian and the truth, when both exist.
+    pub jacobian_error_fro: Option<Real>,
 }
 
 /// What a finished run hands to `report`.

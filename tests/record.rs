@@ -427,6 +427,7 @@ fn a_step_before_its_begin_is_an_error() {
     let path = temp_rrd(&dir, "orphan.rrd");
     let mut recorder = Recorder::open("servoscope-test", "test", &save_to(&path)).unwrap();
     let data = StepTelemetry {
+        estimator_scalars: vec![("alpha".to_string(), 0.5)],
         step: 0,
         sim_time_secs: 0.0,
         q: vec![],

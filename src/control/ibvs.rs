@@ -1,24 +1,17 @@
 //! `ibvs`: classic image-based visual servoing (Chaumette & Hutchinson 2006),
-//! `v = −λ L̂⁺ e`, with the interaction matrix built from the *believed* intrinsics and the
-//! assumed depth. On arms the law is applied in joint space, `q̇ = −λ (L̂ Ĵ_c)⁺ e`, with the
-//! camera Jacobian from the known kinematics and the believed mount.
+//! `v = −λ L̂⁺ e`. L̂ comes from a [`JacobianEstimator`]: by default the analytic matrix of the
+//! *believed* intrinsics and the assumed depth; with `estimator = "kf" | "arkf" | "broyden"`
+//! an online estimate from measured pixels and the camera's pose change (uncalibrated
+//! IBVS). On arms the law is applied in joint space, `q̇ = −λ (L̂ Ĵ_c)⁺ e`, with the camera
+//! Jacobian from the known kinematics and the believed mount.
 
 use super::{Command, ControlError, ControlOutput, Controller, Observation, Prior};
-use crate::camera::interaction_matrix;
-use crate::math::{pinv, DMat, DVec, Real, Twist, Vec2};
+use crate::estimation::{
+    self, pose_change, ArkfSettings, BroydenSettings, EstimatorInput, EstimatorKind,
+    EstimatorSettings, InteractionChoice, JacobianEstimator, KfSettings, RoughModel,
+};
+use crate::math::{pinv, DMat, DVec, Iso3, Real, Twist, Vec2};
 use serde::Deserialize;
-
-/// Which interaction matrix approximation to use.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum InteractionChoice {
-    /// L̂(s, Ẑ): current measured pixels, assumed depth.
-    Current,
-    /// L̂(s*, Ẑ): desired pixels, assumed depth (constant).
-    Desired,
-    /// ½ (L̂(s, Ẑ) + L̂(s*, Ẑ)).
-    Mean,
-}
 
 /// Adaptive gain as ViSP's `vpAdaptiveGain`: `λ(x) = a·exp(−b·x) + c` with `x = ‖e‖` in
 /// pixels, `λ(0) = gain_at_zero`, `λ(∞) = gain_at_infinity`, `λ'(0) = −slope_at_zero`.
@@ -51,8 +44,17 @@ impl AdaptiveGain {
 pub struct IbvsSettings {
     /// Constant gain λ, 1/s. Default 1.0. Ignored when `adaptive_gain` is set.
     pub gain: Real,
-    /// Interaction matrix approximation. Default `current`.
+    /// Analytic interaction matrix approximation (`estimator = "analytic"`). Default
+    /// `current`.
     pub interaction: InteractionChoice,
+    /// Where L̂ comes from: `analytic`, `kf`, `arkf` or `broyden`. Default `analytic`.
+    pub estimator: EstimatorKind,
+    /// Settings of the `kf` estimator. Defaults: see [`KfSettings`].
+    pub kf: KfSettings,
+    /// Settings of the `arkf` estimator. Defaults: see [`ArkfSettings`].
+    pub arkf: ArkfSettings,
+    /// Settings of the `broyden` estimator. Defaults: see [`BroydenSettings`].
+    pub broyden: BroydenSettings,
     /// Optional adaptive gain λ(‖e‖). Default none.
     pub adaptive_gain: Option<AdaptiveGain>,
     /// Cap on the commanded camera linear speed, m/s (the whole command is scaled). Default ∞.
@@ -68,6 +70,10 @@ impl Default for IbvsSettings {
         Self {
             gain: 1.0,
             interaction: InteractionChoice::Current,
+            estimator: EstimatorKind::Analytic,
+            kf: KfSettings::default(),
+            arkf: ArkfSettings::default(),
+            broyden: BroydenSettings::default(),
             adaptive_gain: None,
             max_linear_speed_m_s: Real::INFINITY,
             max_angular_speed_rad_s: Real::INFINITY,
@@ -95,7 +101,17 @@ impl IbvsSettings {
                 return Err("max_joint_speed_rad_s must be > 0".into());
             }
         }
-        Ok(())
+        self.estimator_settings().validate()
+    }
+
+    /// The estimator settings carried by these settings.
+    pub fn estimator_settings(&self) -> EstimatorSettings {
+        EstimatorSettings {
+            interaction: self.interaction,
+            kf: self.kf.clone(),
+            arkf: self.arkf.clone(),
+            broyden: self.broyden.clone(),
+        }
     }
 }
 
@@ -103,8 +119,9 @@ impl IbvsSettings {
 pub struct Ibvs {
     settings: IbvsSettings,
     prior: Prior,
-    /// L̂(s*, Ẑ), computed once.
-    l_desired: DMat,
+    estimator: Box<dyn JacobianEstimator>,
+    /// Believed `world_from_camera` at the previous step (for Δr).
+    prev_world_from_camera: Option<Iso3>,
 }
 
 impl Ibvs {
@@ -117,12 +134,18 @@ impl Ibvs {
                 name: name.to_string(),
                 message,
             })?;
-        let depths = vec![prior.depth_m; prior.desired_px.len()];
-        let l_desired = interaction_matrix(&prior.intrinsics, &prior.desired_px, &depths);
+        let model = RoughModel {
+            intrinsics: prior.intrinsics,
+            depth_m: prior.depth_m,
+            desired_px: prior.desired_px.clone(),
+        };
+        let estimator =
+            estimation::build(settings.estimator, &settings.estimator_settings(), &model);
         Ok(Self {
             settings,
             prior,
-            l_desired,
+            estimator,
+            prev_world_from_camera: None,
         })
     }
 
@@ -152,6 +175,16 @@ impl Controller for Ibvs {
     fn step(&mut self, obs: &Observation) -> ControlOutput {
         let m = self.prior.desired_px.len();
         let n = self.prior.kinematics.dof();
+        // Estimate L̂(k) from what was measured: pixels and the believed camera pose change.
+        let world_from_camera = self.prior.kinematics.fk(obs.q) * self.prior.ee_from_camera;
+        let report = self.estimator.update(&EstimatorInput {
+            features_px: obs.features_px,
+            pose_change: self
+                .prev_world_from_camera
+                .replace(world_from_camera)
+                .map(|prev| pose_change(&prev, &world_from_camera)),
+        });
+        let l_hat = self.estimator.estimate();
         let visible: Vec<usize> = (0..m).filter(|&i| obs.features_px[i].is_some()).collect();
         let zero = if self.prior.kinematics.is_free_camera() {
             Command::CameraTwist(Twist::zeros())
@@ -162,29 +195,20 @@ impl Controller for Ibvs {
             let mut out = ControlOutput::command(zero);
             out.events
                 .push("no feature visible: holding still".to_string());
+            out.events.extend(report.events);
+            out.estimator = report.scalars;
             return out;
         }
 
-        // Full 2m×6 matrix for the recording (rows of missing features stay zero) and the
-        // stacked error and matrix of the visible features for the law.
-        let mut l_full = DMat::zeros(2 * m, 6);
+        // The stacked error and matrix of the visible features for the law.
         let mut l_vis = DMat::zeros(2 * visible.len(), 6);
         let mut e_vis = DVec::zeros(2 * visible.len());
         for (row, &i) in visible.iter().enumerate() {
             let s: Vec2 = obs.features_px[i].unwrap_or(self.prior.desired_px[i]);
             let s_star = self.prior.desired_px[i];
-            let l_cur = self
-                .prior
-                .intrinsics
-                .interaction_matrix_point(&s, self.prior.depth_m);
-            let l_des = self.l_desired.fixed_view::<2, 6>(2 * i, 0).into_owned();
-            let l_i = match self.settings.interaction {
-                super::InteractionChoice::Current => l_cur,
-                super::InteractionChoice::Desired => l_des,
-                super::InteractionChoice::Mean => (l_cur + l_des) * 0.5,
-            };
-            l_full.fixed_view_mut::<2, 6>(2 * i, 0).copy_from(&l_i);
-            l_vis.fixed_view_mut::<2, 6>(2 * row, 0).copy_from(&l_i);
+            l_vis
+                .fixed_view_mut::<2, 6>(2 * row, 0)
+                .copy_from(&l_hat.fixed_view::<2, 6>(2 * i, 0));
             e_vis[2 * row] = s.x - s_star.x;
             e_vis[2 * row + 1] = s.y - s_star.y;
         }
@@ -215,7 +239,9 @@ impl Controller for Ibvs {
             out = ControlOutput::command(Command::JointVelocity(qd));
             out.camera_twist = Some(twist * scale);
         }
-        out.jacobian_used = Some(l_full);
+        out.jacobian_used = Some(l_hat.clone());
+        out.events.extend(report.events);
+        out.estimator = report.scalars;
         out.scalars.push(("gain".to_string(), lambda));
         out.scalars
             .push(("visible_features".to_string(), visible.len() as Real));

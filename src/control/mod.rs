@@ -17,7 +17,8 @@ use crate::robot::{JointLimits, Robot};
 use crate::telemetry::SolverStats;
 use std::sync::Arc;
 
-pub use ibvs::{AdaptiveGain, Ibvs, IbvsSettings, InteractionChoice};
+pub use crate::estimation::InteractionChoice;
+pub use ibvs::{AdaptiveGain, Ibvs, IbvsSettings};
 pub use none::NoControl;
 pub use registry::{applicable, build, catalog, resolve, ControllerInfo, ResolvedController};
 
@@ -126,8 +127,10 @@ pub struct ControlOutput {
     pub jacobian_used: Option<DMat>,
     /// Camera twist the controller intended (camera frame), if it reasons at that level.
     pub camera_twist: Option<Twist>,
-    /// Named internals to plot (gain, adaptive factors, ...).
+    /// Named internals to plot (gain, ...).
     pub scalars: Vec<(String, Real)>,
+    /// The Jacobian estimator's internals (α, Δε, innovation norm, ...), if it has any.
+    pub estimator: Vec<(&'static str, Real)>,
     /// Solver statistics if an optimisation was solved.
     pub solver: Option<SolverStats>,
     /// Messages worth an event in the recording.
@@ -142,6 +145,7 @@ impl ControlOutput {
             jacobian_used: None,
             camera_twist: None,
             scalars: Vec::new(),
+            estimator: Vec::new(),
             solver: None,
             events: Vec::new(),
         }

@@ -119,6 +119,8 @@ struct RunState {
     step_time: Scalar,
     /// Created (and styled) when first seen.
     controller: Vec<(String, Scalar)>,
+    /// Estimator internals under `jacobian/`, created when first seen.
+    estimator: Vec<(String, Scalar)>,
     camera_twist: Vec<Scalar>,
     /// Solve time, iterations, active constraints.
     solver: Vec<Scalar>,
@@ -173,6 +175,7 @@ impl RunState {
             jacobian_rmsd: Series::new(&jacobian / "rmsd"),
             step_time: Series::new(&root / "timing/step_time_us"),
             controller: Vec::new(),
+            estimator: Vec::new(),
             camera_twist: Vec::new(),
             solver: Vec::new(),
             root,
@@ -201,6 +204,7 @@ impl RunState {
             .chain(&mut self.camera_twist)
             .chain(&mut self.solver)
             .chain(self.controller.iter_mut().map(|(_, s)| s))
+            .chain(self.estimator.iter_mut().map(|(_, s)| s))
             .chain([
                 &mut self.error_norm,
                 &mut self.jacobian_error_fro,
@@ -783,21 +787,29 @@ impl RunLogger {
             }
         }
 
-        // Controller internals, camera twist, solver.
-        for (name, v) in &d.controller_scalars {
-            let i = match run.controller.iter().position(|(n, _)| n == name) {
-                Some(i) => i,
-                None => {
-                    let series = Series::new(child(&(&run.root / "controller"), name));
-                    let k = run.controller.len();
-                    let label = format!("{} {name}", run.label);
-                    style(rec, series.path(), label, shade(run.color, k % 4, 4))?;
-                    run.controller.push((name.clone(), series));
-                    k
-                }
-            };
-            run.controller[i].1.push(step, t, *v);
-        }
+        // Controller and estimator internals, camera twist, solver.
+        let base = &run.root / "controller";
+        log_named(
+            rec,
+            &mut run.controller,
+            &base,
+            &run.label,
+            run.color,
+            &d.controller_scalars,
+            step,
+            t,
+        )?;
+        let base = &run.root / "jacobian";
+        log_named(
+            rec,
+            &mut run.estimator,
+            &base,
+            &run.label,
+            run.color,
+            &d.estimator_scalars,
+            step,
+            t,
+        )?;
         if let Some(twist) = &d.camera_twist_cmd {
             if run.camera_twist.is_empty() {
                 let base = &run.root / "camera_twist";
@@ -889,6 +901,40 @@ impl RunLogger {
             ),
         )
     }
+}
+
+/// Buffers named scalars under `base/<name>`, creating and styling a series the first time
+/// a name appears.
+#[allow(clippy::too_many_arguments)]
+fn log_named(
+    rec: &RecordingStream,
+    series: &mut Vec<(String, Scalar)>,
+    base: &EntityPath,
+    label: &str,
+    color: [u8; 3],
+    values: &[(String, Real)],
+    step: u64,
+    t: Real,
+) -> Result<(), RecordError> {
+    for (name, v) in values {
+        let i = match series.iter().position(|(n, _)| n == name) {
+            Some(i) => i,
+            None => {
+                let s = Series::new(child(base, name));
+                let k = series.len();
+                style(
+                    rec,
+                    s.path(),
+                    format!("{label} {name}"),
+                    shade(color, k % 4, 4),
+                )?;
+                series.push((name.clone(), s));
+                k
+            }
+        };
+        series[i].1.push(step, t, *v);
+    }
+    Ok(())
 }
 
 /// Logs the trails of every feature (the timeline must already be set).

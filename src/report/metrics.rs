@@ -46,6 +46,10 @@ pub struct RunSummary {
     pub realtime_factor: Real,
     /// `completed`, `interrupted` or `non_finite`.
     pub end_reason: String,
+    /// RMS over the run of ‖L̂ − L‖_F, the controller's image Jacobian against the truth
+    /// (px per m and px per rad, for twists in the believed camera frame); null when the
+    /// controller has no Jacobian.
+    pub jacobian_rmsd: Option<Real>,
 }
 
 /// Percentile by nearest rank of sorted values (`q` in [0, 1]).
@@ -89,6 +93,14 @@ pub fn summarize(trace: &RunTrace) -> RunSummary {
     let mut times: Vec<Real> = trace.rows.iter().map(|r| r.step_time_us).collect();
     times.sort_by(|a, b| a.total_cmp(b));
     let sim_secs = trace.rows.len() as Real * trace.dt_secs;
+    let fro: Vec<Real> = trace
+        .rows
+        .iter()
+        .filter_map(|r| r.jacobian_error_fro)
+        .filter(|f| f.is_finite())
+        .collect();
+    let jacobian_rmsd = (!fro.is_empty())
+        .then(|| (fro.iter().map(|f| f * f).sum::<Real>() / fro.len() as Real).sqrt());
     RunSummary {
         controller: trace.run_name.clone(),
         controller_kind: trace.controller_kind.clone(),
@@ -120,5 +132,6 @@ pub fn summarize(trace: &RunTrace) -> RunSummary {
             EndReason::NonFinite => "non_finite",
         }
         .to_string(),
+        jacobian_rmsd,
     }
 }

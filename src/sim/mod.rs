@@ -221,6 +221,15 @@ pub fn run(
             .iter()
             .filter(|v| matches!(v, crate::camera::Visibility::OutOfView))
             .count() as u32;
+        let jacobian_true = (out.jacobian_used.is_some() || out_channel.is_live())
+            .then(|| sensed.true_interaction_matrix(scene))
+            .flatten();
+        let jacobian_error_fro = match (&out.jacobian_used, &jacobian_true) {
+            (Some(used), Some(truth)) if used.shape() == truth.shape() => {
+                Some((used - truth).norm())
+            }
+            _ => None,
+        };
         rows.push(TraceRow {
             sim_time_secs: t,
             error_norm_px,
@@ -232,6 +241,7 @@ pub fn run(
                 .as_ref()
                 .is_some_and(|a| !a.joint_limit_hits.is_empty()),
             step_time_us,
+            jacobian_error_fro,
         });
         if out_channel.is_live() {
             let data = StepTelemetry {
@@ -240,7 +250,7 @@ pub fn run(
                 q: q_obs.iter().copied().collect(),
                 qd: qd_obs.iter().copied().collect(),
                 tau_nm,
-                jacobian_true: sensed.true_interaction_matrix(scene),
+                jacobian_true,
                 frames_world: sensed.frames_world,
                 world_from_camera: sensed.world_from_camera,
                 features_true_px: sensed.true_px,
@@ -251,6 +261,11 @@ pub fn run(
                 jacobian_used: out.jacobian_used,
                 camera_twist_cmd: out.camera_twist,
                 controller_scalars: out.scalars,
+                estimator_scalars: out
+                    .estimator
+                    .into_iter()
+                    .map(|(n, v)| (n.to_string(), v))
+                    .collect(),
                 solver: out.solver,
                 saturated_joints: actuated.as_ref().map_or(0, |a| a.saturated_joints),
                 step_time_us,

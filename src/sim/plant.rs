@@ -3,7 +3,7 @@
 
 use crate::camera::{interaction_matrix, Frustum, LinkCapsule, Visibility};
 use crate::control::Command;
-use crate::math::{DMat, DVec, Iso3, Real, Vec2, Vec3};
+use crate::math::{twist_transform, DMat, DVec, Iso3, Real, Vec2, Vec3};
 use crate::robot::rk4_step;
 use crate::scene::Scene;
 use rand_chacha::rand_core::SeedableRng;
@@ -27,18 +27,22 @@ pub struct Sensed {
 }
 
 impl Sensed {
-    /// True interaction matrix when every point is in front of the camera.
+    /// The true image Jacobian when every point is in front of the camera: pixel velocity
+    /// per twist of the camera frame the controllers *believe in* (the believed mount),
+    /// `L(s, Z; true intrinsics) · Ad(true camera ← believed camera)`. That is the map an
+    /// estimator fed with Δr from the kinematics and the believed mount can converge to;
+    /// with an exact mount belief it is the classic interaction matrix.
     pub fn true_interaction_matrix(&self, scene: &Scene) -> Option<DMat> {
         let px: Option<Vec<Vec2>> = self.true_px.iter().copied().collect();
         let px = px?;
         if self.depths_m.iter().any(|&z| z <= 0.0) {
             return None;
         }
-        Some(interaction_matrix(
-            &scene.camera.intrinsics,
-            &px,
-            &self.depths_m,
-        ))
+        let l_true_camera = interaction_matrix(&scene.camera.intrinsics, &px, &self.depths_m);
+        let true_from_believed =
+            scene.camera.ee_from_camera.inverse() * scene.belief.ee_from_camera;
+        let ad = twist_transform(&true_from_believed);
+        Some(l_true_camera * DMat::from_column_slice(6, 6, ad.as_slice()))
     }
 }
 

@@ -1,0 +1,387 @@
+//! `arkf`: the adaptive robust Kalman filter of Han, Zhu, Yu 2024, Algorithm 1 (eqs. 8–20).
+//! A Kalman filter on the rows of L (as `kf`) whose prior weight is scaled by an adaptive
+//! factor α(k) ∈ [0, 1] computed from the prediction residual:
+//!
+//! - ε(k) = Z(k) − H(k)Φ̂(k|k−1) (16); C_ε = H P(k|k−1) Hᵀ (17, as printed; optionally + R);
+//!   Ĉ_ε = mean of ε εᵀ over the last N steps (18); Δε = (tr Ĉ_ε / tr C_ε)^½ (19);
+//! - α(k) from Δε by eq. (20) with breakpoints c0 < c1;
+//! - K = (1/α) P Hᵀ [(1/α) H P Hᵀ + R]⁻¹ (14), Φ̂ += K ε (13), P = (I − KH) P / α (15).
+//!
+//! α(k) = 0 (Δε beyond c1) would make (14)–(15) infinite: the measurement is rejected — the
+//! state and covariance stay at their prediction — and an event says so.
+//!
+//! Two forms compute the same thing: [`ArkfForm::Blocks`] keeps one 6×6 covariance block per
+//! row of L (exact because P₀, Q and R are multiples of the identity and every row sees the
+//! same Δr) and is the one to use; [`ArkfForm::Full`] is the 48-state textbook form, kept as
+//! the reference the fast one is tested against.
+
+use super::kf::check_filter_settings;
+use super::{
+    cap_block, feature_changes, initial_matrix, row6, EstimatorInput, EstimatorReport,
+    InitialEstimate, JacobianEstimator, RestTracker, RoughModel,
+};
+use crate::math::{DMat, DVec, Real, Twist, Vec2};
+use nalgebra as na;
+use serde::Deserialize;
+use std::collections::VecDeque;
+
+/// Shape of α(Δε) between the breakpoints.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum AlphaShape {
+    /// Eq. (20) as printed: (c0/Δε)·((c0 − Δε)/(c1 − c0))². It drops from 1 to 0 at c0 and
+    /// rises to c0/c1 at c1 before dropping to 0 again. Default.
+    #[default]
+    Printed,
+    /// Yang, He, Xu 2001's three-segment function, (c0/Δε)·((c1 − Δε)/(c1 − c0))²: continuous,
+    /// 1 at c0 and 0 at c1 (the printed formula with c0 and c1 swapped in the numerator).
+    Continuous,
+}
+
+/// What Δε compares the residual with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum InnovationCovariance {
+    /// Eq. (17) as printed: H P(k|k−1) Hᵀ. Default.
+    #[default]
+    Printed,
+    /// H P(k|k−1) Hᵀ + R: the residual's full predicted covariance (as in Yang et al.).
+    WithR,
+}
+
+/// Which implementation runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum ArkfForm {
+    /// One 6×6 covariance block per row of L. Default.
+    #[default]
+    Blocks,
+    /// The dense 2m·6-state form (reference; 10–100× slower).
+    Full,
+}
+
+/// Settings of [`Arkf`] (scene table `arkf = { ... }` of a controller).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ArkfSettings {
+    /// Initial covariance P₀ = p0·I. Default 10 (Han 2024).
+    pub p0: Real,
+    /// Process noise Q = q·I per step. Default 0.1.
+    pub q: Real,
+    /// Measurement noise R = r·I, px². Default 0.1.
+    pub r: Real,
+    /// Lower breakpoint c0 of eq. (20). Default 1.0.
+    pub c0: Real,
+    /// Upper breakpoint c1. Default 3.0.
+    pub c1: Real,
+    /// Residual window N of eq. (18), steps. Default 1.
+    pub window: usize,
+    /// α between the breakpoints. Default `printed`.
+    pub alpha_shape: AlphaShape,
+    /// C_ε of eq. (17). Default `printed`.
+    pub innovation_covariance: InnovationCovariance,
+    /// When set, α(k) is this constant instead of eq. (20) (1.0 gives the plain KF).
+    /// Default none.
+    pub alpha_override: Option<Real>,
+    /// Implementation. Default `blocks`.
+    pub form: ArkfForm,
+    /// Starting estimate. Default `analytic`.
+    pub initial: InitialEstimate,
+    /// Below this ‖Δr‖ (m and rad together) the update is skipped. Default 1e-9.
+    pub min_pose_change: Real,
+    /// Largest variance any covariance block may reach (scaled down beyond). Default 1e6.
+    pub covariance_cap: Real,
+}
+
+impl Default for ArkfSettings {
+    fn default() -> Self {
+        Self {
+            p0: 10.0,
+            q: 0.1,
+            r: 0.1,
+            c0: 1.0,
+            c1: 3.0,
+            window: 1,
+            alpha_shape: AlphaShape::Printed,
+            innovation_covariance: InnovationCovariance::Printed,
+            alpha_override: None,
+            form: ArkfForm::Blocks,
+            initial: InitialEstimate::Analytic,
+            min_pose_change: 1e-9,
+            covariance_cap: 1e6,
+        }
+    }
+}
+
+impl ArkfSettings {
+    /// Checks covariances, breakpoints (0 < c0 < c1), the window and the override.
+    pub fn validate(&self) -> Result<(), String> {
+        check_filter_settings(
+            self.p0,
+            self.q,
+            self.r,
+            self.min_pose_change,
+            self.covariance_cap,
+        )?;
+        if !(self.c0 > 0.0 && self.c1 > self.c0 && self.c1.is_finite()) {
+            return Err(format!(
+                "need 0 < c0 < c1, got c0 = {}, c1 = {}",
+                self.c0, self.c1
+            ));
+        }
+        if self.window == 0 {
+            return Err("window must be ≥ 1".into());
+        }
+        if let Some(a) = self.alpha_override {
+            if !(a > 0.0 && a <= 1.0) {
+                return Err(format!("alpha_override must be in (0, 1], got {a}"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Eq. (20): the adaptive factor for the statistic Δε with breakpoints c0 < c1.
+pub fn adaptive_factor(delta_eps: Real, c0: Real, c1: Real, shape: AlphaShape) -> Real {
+    let d = delta_eps.abs();
+    if d.is_nan() {
+        return 0.0;
+    }
+    if d <= c0 {
+        1.0
+    } else if d <= c1 {
+        let numerator = match shape {
+            AlphaShape::Printed => c0 - d,
+            AlphaShape::Continuous => c1 - d,
+        };
+        (c0 / d) * (numerator / (c1 - c0)).powi(2)
+    } else {
+        0.0
+    }
+}
+
+/// The covariance, in one of the two forms.
+enum Covariance {
+    Blocks(Vec<na::Matrix6<Real>>),
+    Full(DMat),
+}
+
+/// The ARKF estimator.
+pub struct Arkf {
+    settings: ArkfSettings,
+    model: RoughModel,
+    l: DMat,
+    p: Covariance,
+    prev_px: Option<Vec<Option<Vec2>>>,
+    /// ‖ε‖² of the last `window` updates.
+    residuals_sq: VecDeque<Real>,
+    rest: RestTracker,
+    rejected: u64,
+}
+
+/// One measured row of Z: (row of L, Z value).
+type MeasuredRow = (usize, Real);
+
+impl Arkf {
+    /// A filter for `model.desired_px.len()` features; it starts at the first update.
+    pub fn new(settings: ArkfSettings, model: RoughModel) -> Self {
+        let rows = 2 * model.desired_px.len();
+        let p = match settings.form {
+            ArkfForm::Blocks => {
+                Covariance::Blocks(vec![na::Matrix6::identity() * settings.p0; rows])
+            }
+            ArkfForm::Full => Covariance::Full(DMat::identity(6 * rows, 6 * rows) * settings.p0),
+        };
+        Self {
+            l: DMat::zeros(rows, 6),
+            p,
+            settings,
+            model,
+            prev_px: None,
+            residuals_sq: VecDeque::new(),
+            rest: RestTracker::default(),
+            rejected: 0,
+        }
+    }
+
+    /// Measurements rejected so far (α(k) = 0).
+    pub fn rejected(&self) -> u64 {
+        self.rejected
+    }
+
+    /// Trace of the covariance.
+    pub fn covariance_trace(&self) -> Real {
+        match &self.p {
+            Covariance::Blocks(b) => b.iter().map(|b| b.trace()).sum(),
+            Covariance::Full(p) => p.trace(),
+        }
+    }
+
+    /// Step 1 of Algorithm 1: P(k|k−1) = P(k−1) + Q (the state prediction is the identity).
+    fn predict(&mut self) {
+        let q = self.settings.q;
+        match &mut self.p {
+            Covariance::Blocks(blocks) => {
+                for b in blocks {
+                    *b += na::Matrix6::identity() * q;
+                }
+            }
+            Covariance::Full(p) => {
+                for i in 0..p.nrows() {
+                    p[(i, i)] += q;
+                }
+            }
+        }
+    }
+
+    /// ε (16) and tr(H P Hᵀ) (17) for the measured rows.
+    fn residual(&self, rows: &[MeasuredRow], dr: &Twist) -> (DVec, Real) {
+        let eps = DVec::from_iterator(
+            rows.len(),
+            rows.iter().map(|&(r, z)| z - row6(&self.l, r).dot(dr)),
+        );
+        let tr_hph = match &self.p {
+            Covariance::Blocks(b) => rows.iter().map(|&(r, _)| dr.dot(&(b[r] * dr))).sum(),
+            Covariance::Full(p) => rows
+                .iter()
+                .map(|&(r, _)| {
+                    let blk = p.fixed_view::<6, 6>(6 * r, 6 * r);
+                    dr.dot(&(blk * dr))
+                })
+                .sum(),
+        };
+        (eps, tr_hph)
+    }
+
+    /// Step 3: (13)–(15) with the adaptive factor `alpha` > 0.
+    fn correct(&mut self, rows: &[MeasuredRow], dr: &Twist, eps: &DVec, alpha: Real) {
+        let r_noise = self.settings.r;
+        match &mut self.p {
+            Covariance::Blocks(blocks) => {
+                for (j, &(r, _)) in rows.iter().enumerate() {
+                    let p = &mut blocks[r];
+                    let pd = *p * dr;
+                    let s = dr.dot(&pd) / alpha + r_noise;
+                    let gain = pd / (alpha * s);
+                    for c in 0..6 {
+                        self.l[(r, c)] += gain[c] * eps[j];
+                    }
+                    *p -= gain * pd.transpose();
+                }
+                for b in blocks.iter_mut() {
+                    *b /= alpha;
+                    *b = (*b + b.transpose()) * 0.5;
+                }
+            }
+            Covariance::Full(p) => {
+                let n = p.nrows();
+                let mut h = DMat::zeros(rows.len(), n);
+                for (j, &(r, _)) in rows.iter().enumerate() {
+                    for c in 0..6 {
+                        h[(j, 6 * r + c)] = dr[c];
+                    }
+                }
+                let pht = &*p * h.transpose();
+                let s = (&h * &pht) / alpha + DMat::identity(rows.len(), rows.len()) * r_noise;
+                let s_inv = s
+                    .cholesky()
+                    .map(|c| c.inverse())
+                    .unwrap_or_else(|| DMat::zeros(rows.len(), rows.len()));
+                let k = (&pht * s_inv) / alpha;
+                let dphi = &k * eps;
+                for (i, d) in dphi.iter().enumerate() {
+                    self.l[(i / 6, i % 6)] += d;
+                }
+                let ikh = DMat::identity(n, n) - &k * &h;
+                let next = (ikh * &*p) / alpha;
+                *p = (&next + next.transpose()) * 0.5;
+            }
+        }
+    }
+
+    /// Scales covariance blocks whose variance passed the cap.
+    fn cap(&mut self) {
+        let cap = self.settings.covariance_cap;
+        match &mut self.p {
+            Covariance::Blocks(blocks) => blocks.iter_mut().for_each(|b| cap_block(b, cap)),
+            Covariance::Full(p) => {
+                for blk in 0..p.nrows() / 6 {
+                    let max = (0..6)
+                        .map(|i| p[(6 * blk + i, 6 * blk + i)])
+                        .fold(Real::MIN, Real::max);
+                    if max > cap {
+                        let f = (cap / max).sqrt();
+                        p.rows_mut(6 * blk, 6).scale_mut(f);
+                        p.columns_mut(6 * blk, 6).scale_mut(f);
+                    }
+                }
+            }
+        }
+    }
+}
+
+impl JacobianEstimator for Arkf {
+    fn kind(&self) -> &'static str {
+        "arkf"
+    }
+
+    fn update(&mut self, input: &EstimatorInput) -> EstimatorReport {
+        let mut report = EstimatorReport::default();
+        let Some(prev) = self.prev_px.replace(input.features_px.to_vec()) else {
+            self.l = initial_matrix(&self.model, self.settings.initial, input.features_px);
+            return report;
+        };
+        self.predict();
+        let rows: Vec<MeasuredRow> = feature_changes(&prev, input.features_px)
+            .into_iter()
+            .flat_map(|(i, dz)| [(2 * i, dz.x), (2 * i + 1, dz.y)])
+            .collect();
+        let dr = input.pose_change.unwrap_or_default();
+        let s = self.settings.clone();
+        if dr.norm() < s.min_pose_change || rows.is_empty() {
+            report
+                .events
+                .extend(self.rest.idle(dr.norm(), s.min_pose_change));
+        } else {
+            report.events.extend(self.rest.active());
+            let (eps, tr_hph) = self.residual(&rows, &dr);
+            let tr_c = match s.innovation_covariance {
+                InnovationCovariance::Printed => tr_hph,
+                InnovationCovariance::WithR => tr_hph + s.r * rows.len() as Real,
+            };
+            self.residuals_sq.push_back(eps.norm_squared());
+            while self.residuals_sq.len() > s.window {
+                self.residuals_sq.pop_front();
+            }
+            let tr_c_hat = self.residuals_sq.iter().sum::<Real>() / self.residuals_sq.len() as Real;
+            let delta_eps = (tr_c_hat / tr_c).sqrt();
+            let alpha = s
+                .alpha_override
+                .unwrap_or_else(|| adaptive_factor(delta_eps, s.c0, s.c1, s.alpha_shape));
+            report.scalars.extend([
+                ("alpha", alpha),
+                ("delta_eps", delta_eps),
+                ("innovation_norm_px", eps.norm()),
+            ]);
+            if alpha > 0.0 && alpha.is_finite() {
+                self.correct(&rows, &dr, &eps, alpha);
+            } else {
+                self.rejected += 1;
+                report.events.push(format!(
+                    "ARKF rejected the measurement: Δε = {delta_eps:.3} > c1 = {} gives α = 0 (‖ε‖ = {:.3} px)",
+                    s.c1,
+                    eps.norm()
+                ));
+            }
+        }
+        self.cap();
+        report
+            .scalars
+            .push(("covariance_trace", self.covariance_trace()));
+        report
+    }
+
+    fn estimate(&self) -> &DMat {
+        &self.l
+    }
+}

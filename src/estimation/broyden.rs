@@ -1,0 +1,145 @@
+//! `broyden`: rank-one secant updates of L̂ (Jagersand, Fuentes, Nelson 1997):
+//! L̂ ← L̂ + γ (Z − L̂Δr) Δrᵀ / (ΔrᵀΔr), which with γ = 1 makes L̂Δr = Z exactly (the secant
+//! condition). With a forgetting factor λ < 1 it becomes the exponentially weighted
+//! recursive least-squares form of Hosoda & Asada 1994 / Piepmeier et al. 2004:
+//! g = PΔr / (λ + ΔrᵀPΔr), L̂ ← L̂ + (Z − L̂Δr) gᵀ, P ← (P − g ΔrᵀP) / λ.
+
+use super::{
+    cap_block, feature_changes, initial_matrix, EstimatorInput, EstimatorReport, InitialEstimate,
+    JacobianEstimator, RestTracker, RoughModel,
+};
+use crate::math::{DMat, Real, Vec2};
+use nalgebra as na;
+use serde::Deserialize;
+
+/// Settings of [`Broyden`] (scene table `broyden = { ... }` of a controller).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BroydenSettings {
+    /// Step γ ∈ (0, 1] of the plain update. Default 1 (secant condition exact).
+    pub step: Real,
+    /// Forgetting factor λ ∈ (0, 1]: when set, the RLS form is used. Default none.
+    pub forgetting: Option<Real>,
+    /// Initial RLS covariance P₀ = p0·I. Default 1.
+    pub p0: Real,
+    /// Starting estimate. Default `analytic`.
+    pub initial: InitialEstimate,
+    /// Below this ‖Δr‖ (m and rad together) the update is skipped. Default 1e-6: a secant
+    /// step through a tiny Δr amplifies pixel noise by 1/‖Δr‖.
+    pub min_pose_change: Real,
+    /// Largest variance of the RLS covariance (scaled down beyond). Default 1e6.
+    pub covariance_cap: Real,
+}
+
+impl Default for BroydenSettings {
+    fn default() -> Self {
+        Self {
+            step: 1.0,
+            forgetting: None,
+            p0: 1.0,
+            initial: InitialEstimate::Analytic,
+            min_pose_change: 1e-6,
+            covariance_cap: 1e6,
+        }
+    }
+}
+
+impl BroydenSettings {
+    /// Checks the step, the forgetting factor and the RLS covariance.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.step > 0.0 && self.step <= 1.0) {
+            return Err(format!("step must be in (0, 1], got {}", self.step));
+        }
+        if let Some(l) = self.forgetting {
+            if !(l > 0.0 && l <= 1.0) {
+                return Err(format!("forgetting must be in (0, 1], got {l}"));
+            }
+        }
+        if !(self.p0.is_finite() && self.p0 > 0.0 && self.covariance_cap > self.p0) {
+            return Err("need 0 < p0 < covariance_cap".into());
+        }
+        if !(self.min_pose_change.is_finite() && self.min_pose_change >= 0.0) {
+            return Err("min_pose_change must be ≥ 0".into());
+        }
+        Ok(())
+    }
+}
+
+/// The Broyden estimator.
+pub struct Broyden {
+    settings: BroydenSettings,
+    model: RoughModel,
+    l: DMat,
+    /// RLS covariance (used with a forgetting factor).
+    p: na::Matrix6<Real>,
+    prev_px: Option<Vec<Option<Vec2>>>,
+    rest: RestTracker,
+}
+
+impl Broyden {
+    /// An estimator for `model.desired_px.len()` features; it starts at the first update.
+    pub fn new(settings: BroydenSettings, model: RoughModel) -> Self {
+        Self {
+            l: DMat::zeros(2 * model.desired_px.len(), 6),
+            p: na::Matrix6::identity() * settings.p0,
+            settings,
+            model,
+            prev_px: None,
+            rest: RestTracker::default(),
+        }
+    }
+}
+
+impl JacobianEstimator for Broyden {
+    fn kind(&self) -> &'static str {
+        "broyden"
+    }
+
+    fn update(&mut self, input: &EstimatorInput) -> EstimatorReport {
+        let mut report = EstimatorReport::default();
+        let Some(prev) = self.prev_px.replace(input.features_px.to_vec()) else {
+            self.l = initial_matrix(&self.model, self.settings.initial, input.features_px);
+            return report;
+        };
+        let changes = feature_changes(&prev, input.features_px);
+        let dr = input.pose_change.unwrap_or_default();
+        let s = &self.settings;
+        if dr.norm() < s.min_pose_change || changes.is_empty() {
+            report
+                .events
+                .extend(self.rest.idle(dr.norm(), s.min_pose_change));
+            return report;
+        }
+        report.events.extend(self.rest.active());
+        // The gain row gᵀ shared by every row of L̂.
+        let gain: na::Vector6<Real> = match s.forgetting {
+            None => dr * (s.step / dr.norm_squared()),
+            Some(lambda) => {
+                let pd = self.p * dr;
+                let g = pd / (lambda + dr.dot(&pd));
+                self.p = (self.p - g * pd.transpose()) / lambda;
+                self.p = (self.p + self.p.transpose()) * 0.5;
+                cap_block(&mut self.p, s.covariance_cap);
+                g
+            }
+        };
+        let mut innovation_sq = 0.0;
+        for (i, dz) in changes {
+            for (r, z) in [(2 * i, dz.x), (2 * i + 1, dz.y)] {
+                let eps = z - (0..6).map(|c| self.l[(r, c)] * dr[c]).sum::<Real>();
+                innovation_sq += eps * eps;
+                for c in 0..6 {
+                    self.l[(r, c)] += eps * gain[c];
+                }
+            }
+        }
+        report
+            .scalars
+            .push(("innovation_norm_px", innovation_sq.sqrt()));
+        report
+    }
+
+    fn estimate(&self) -> &DMat {
+        &self.l
+    }
+}

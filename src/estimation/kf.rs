@@ -1,0 +1,173 @@
+//! `kf`: Kalman-filter estimation of the image Jacobian (Qian & Su 2002). The state is the
+//! rows of L (random walk, covariance Q), the measurement Z(k) = s(k) − s(k−1) = H(k)Φ + v
+//! with H = blockdiag(Δrᵀ) (covariance R). With P₀, Q and R multiples of the identity the
+//! covariance stays block-diagonal, one 6×6 block per row of L; this filter keeps one block
+//! per row (rows of features that are not seen only predict), which is exact.
+
+use super::{
+    cap_block, feature_changes, initial_matrix, row6, EstimatorInput, EstimatorReport,
+    InitialEstimate, JacobianEstimator, RestTracker, RoughModel,
+};
+use crate::math::{DMat, Real, Vec2};
+use nalgebra as na;
+use serde::Deserialize;
+
+/// Settings of [`Kf`] (scene table `kf = { ... }` of a controller).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct KfSettings {
+    /// Initial state covariance P₀ = p0·I. Default 10 (Han 2024).
+    pub p0: Real,
+    /// Process noise Q = q·I per step. Default 0.1.
+    pub q: Real,
+    /// Measurement noise R = r·I, px². Default 0.1.
+    pub r: Real,
+    /// Starting estimate. Default `analytic`.
+    pub initial: InitialEstimate,
+    /// Below this ‖Δr‖ (m and rad together) the update is skipped. Default 1e-9.
+    pub min_pose_change: Real,
+    /// Largest variance any covariance block may reach (it is scaled down beyond).
+    /// Default 1e6.
+    pub covariance_cap: Real,
+}
+
+impl Default for KfSettings {
+    fn default() -> Self {
+        Self {
+            p0: 10.0,
+            q: 0.1,
+            r: 0.1,
+            initial: InitialEstimate::Analytic,
+            min_pose_change: 1e-9,
+            covariance_cap: 1e6,
+        }
+    }
+}
+
+impl KfSettings {
+    /// Checks that the covariances are positive.
+    pub fn validate(&self) -> Result<(), String> {
+        check_filter_settings(
+            self.p0,
+            self.q,
+            self.r,
+            self.min_pose_change,
+            self.covariance_cap,
+        )
+    }
+}
+
+/// Shared by the Kalman-type settings: p0 > 0, q ≥ 0, r > 0, thresholds ≥ 0.
+pub(crate) fn check_filter_settings(
+    p0: Real,
+    q: Real,
+    r: Real,
+    min_pose_change: Real,
+    covariance_cap: Real,
+) -> Result<(), String> {
+    if !(p0.is_finite() && p0 > 0.0) {
+        return Err(format!("p0 must be > 0, got {p0}"));
+    }
+    if !(q.is_finite() && q >= 0.0) {
+        return Err(format!("q must be ≥ 0, got {q}"));
+    }
+    if !(r.is_finite() && r > 0.0) {
+        return Err(format!("r must be > 0, got {r}"));
+    }
+    if !(min_pose_change.is_finite() && min_pose_change >= 0.0) {
+        return Err(format!(
+            "min_pose_change must be ≥ 0, got {min_pose_change}"
+        ));
+    }
+    if !(covariance_cap > p0) {
+        return Err(format!("covariance_cap must be > p0, got {covariance_cap}"));
+    }
+    Ok(())
+}
+
+/// The Kalman-filter estimator.
+pub struct Kf {
+    settings: KfSettings,
+    model: RoughModel,
+    l: DMat,
+    /// One covariance block per row of L.
+    p: Vec<na::Matrix6<Real>>,
+    prev_px: Option<Vec<Option<Vec2>>>,
+    rest: RestTracker,
+}
+
+impl Kf {
+    /// A filter for `model.desired_px.len()` features; it starts at the first update.
+    pub fn new(settings: KfSettings, model: RoughModel) -> Self {
+        let rows = 2 * model.desired_px.len();
+        Self {
+            l: DMat::zeros(rows, 6),
+            p: vec![na::Matrix6::identity() * settings.p0; rows],
+            settings,
+            model,
+            prev_px: None,
+            rest: RestTracker::default(),
+        }
+    }
+
+    /// Trace of the covariance (all blocks).
+    pub fn covariance_trace(&self) -> Real {
+        self.p.iter().map(|b| b.trace()).sum()
+    }
+}
+
+impl JacobianEstimator for Kf {
+    fn kind(&self) -> &'static str {
+        "kf"
+    }
+
+    fn update(&mut self, input: &EstimatorInput) -> EstimatorReport {
+        let mut report = EstimatorReport::default();
+        let Some(prev) = self.prev_px.replace(input.features_px.to_vec()) else {
+            self.l = initial_matrix(&self.model, self.settings.initial, input.features_px);
+            return report;
+        };
+        let s = &self.settings;
+        for b in &mut self.p {
+            *b += na::Matrix6::identity() * s.q;
+        }
+        let changes = feature_changes(&prev, input.features_px);
+        let dr = input.pose_change.unwrap_or_default();
+        if dr.norm() < s.min_pose_change || changes.is_empty() {
+            report
+                .events
+                .extend(self.rest.idle(dr.norm(), s.min_pose_change));
+        } else {
+            report.events.extend(self.rest.active());
+            let mut innovation_sq = 0.0;
+            for (i, dz) in changes {
+                for (r, z) in [(2 * i, dz.x), (2 * i + 1, dz.y)] {
+                    let p = &mut self.p[r];
+                    let pd = *p * dr;
+                    let gain = pd / (dr.dot(&pd) + s.r);
+                    let eps = z - row6(&self.l, r).dot(&dr);
+                    innovation_sq += eps * eps;
+                    for c in 0..6 {
+                        self.l[(r, c)] += gain[c] * eps;
+                    }
+                    *p -= gain * pd.transpose();
+                    *p = (*p + p.transpose()) * 0.5;
+                }
+            }
+            report
+                .scalars
+                .push(("innovation_norm_px", innovation_sq.sqrt()));
+        }
+        for b in &mut self.p {
+            cap_block(b, s.covariance_cap);
+        }
+        report
+            .scalars
+            .push(("covariance_trace", self.covariance_trace()));
+        report
+    }
+
+    fn estimate(&self) -> &DMat {
+        &self.l
+    }
+}
