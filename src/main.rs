@@ -34,6 +34,9 @@ enum Command {
     Run(RunArgs),
     /// Run several controllers on the same scene, seed and noise, side by side in one recording.
     Compare(CompareArgs),
+    /// Reproduce a paper's table or figure (see `servoscope experiment --help`).
+    #[command(subcommand)]
+    Experiment(Experiment),
     /// List the bundled scenes.
     Scenes,
     /// List the controllers (and, with --scene, that scene's presets).
@@ -42,6 +45,46 @@ enum Command {
         #[arg(long)]
         scene: Option<String>,
     },
+}
+
+#[derive(Subcommand, Debug)]
+enum Experiment {
+    /// Han 2024 Fig. 5: RMSD of the image-Jacobian estimators (analytic, kf, arkf,
+    /// arkf_continuous, broyden) against the truth over Monte Carlo runs of the arm driven by
+    /// random N(0, 2I) torques; paper: KF 1.3716e3, ARKF 1.1995e3.
+    JacobianRmsd(JacobianRmsdArgs),
+}
+
+#[derive(ClapArgs, Debug, Clone)]
+struct JacobianRmsdArgs {
+    /// Scene with a torque-controlled arm (path or bundled name).
+    #[arg(long, default_value = DEFAULT_SCENE)]
+    scene: String,
+    /// Monte Carlo runs.
+    #[arg(long, default_value_t = 100)]
+    runs: usize,
+    /// Base seed (run r uses a seed derived from it and r).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Length of each run, seconds.
+    #[arg(long, default_value_t = 6.0)]
+    duration: f64,
+    /// Write the results JSON here (rows per estimator, every run in `details`).
+    #[arg(long, value_name = "PATH")]
+    json: Option<PathBuf>,
+    /// Record run 0 with every estimator as its own run (Jacobian estimate, truth, error,
+    /// estimator internals) to this .rrd file. Nothing is recorded without a sink.
+    #[arg(long, value_name = "PATH")]
+    save: Option<PathBuf>,
+    /// Stream run 0 to a spawned viewer.
+    #[arg(long)]
+    spawn: bool,
+    /// Stream run 0 to a running viewer.
+    #[arg(long, value_name = "URL", num_args = 0..=1, default_missing_value = "")]
+    connect: Option<String>,
+    /// Print nothing but errors.
+    #[arg(long, short)]
+    quiet: bool,
 }
 
 #[derive(ClapArgs, Debug, Clone)]
@@ -77,6 +120,10 @@ struct CommonArgs {
     /// Simulated duration in seconds (default: the scene's `task.duration_secs`).
     #[arg(long)]
     duration: Option<f64>,
+    /// Image-Jacobian estimator for every controller that takes one: analytic, kf, arkf,
+    /// broyden (the run is then named `<controller>_<estimator>`).
+    #[arg(long, value_name = "NAME")]
+    estimator: Option<String>,
     #[command(flatten)]
     sinks: SinkArgs,
     /// Write the results JSON here.
@@ -152,6 +199,7 @@ fn run(args: &Args) -> Result<ExitCode, Failure> {
             },
             &c.common,
         ),
+        Some(Command::Experiment(Experiment::JacobianRmsd(a))) => jacobian_rmsd(a),
         Some(Command::Scenes) => {
             let rows: Vec<Vec<String>> = scene::BUNDLED_SCENES
                 .iter()
@@ -241,7 +289,11 @@ fn run_scene(
     }
     let mut runs = Vec::new();
     for name in &names {
-        let resolved = control::resolve(name, &scene.controller_presets).map_err(input_error)?;
+        let mut resolved =
+            control::resolve(name, &scene.controller_presets).map_err(input_error)?;
+        if let Some(estimator) = &args.estimator {
+            resolved = resolved.with_estimator(estimator).map_err(input_error)?;
+        }
         let spec = RunSpec {
             controller: resolved,
             seed,
@@ -254,6 +306,10 @@ fn run_scene(
         check_writable(json).map_err(input_error)?;
     }
 
+    let names: Vec<String> = runs
+        .iter()
+        .map(|(s, _)| s.controller.name.clone())
+        .collect();
     let sinks = sink_options(&args.sinks, &scene, &names);
     if let Some(path) = &sinks.save {
         check_writable(path).map_err(input_error)?;
@@ -268,16 +324,7 @@ fn run_scene(
         eprintln!("note: {note}");
     }
 
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let stop = stop.clone();
-        // A second Ctrl-C while flushing falls through to the default handler's effect.
-        let _ = ctrlc::set_handler(move || {
-            if stop.swap(true, Ordering::SeqCst) {
-                std::process::exit(130);
-            }
-        });
-    }
+    let stop = stop_flag();
     let progress = !args.quiet && std::io::stderr().is_terminal();
     let outcome = report::run_session(&scene, runs, Some(recorder), &stop, progress);
     let summaries: Vec<_> = outcome.traces.iter().map(report::summarize).collect();
@@ -295,6 +342,7 @@ fn run_scene(
             seed,
             runs: summaries.clone(),
             table: Vec::new(),
+            details: None,
         }
         .write(json)
         .map_err(runtime_error)?;
@@ -373,4 +421,153 @@ fn check_writable(path: &std::path::Path) -> anyhow::Result<()> {
         anyhow::bail!("cannot write {}: it is a directory", path.display());
     }
     Ok(())
+}
+
+/// Installs the Ctrl-C handler: the first press sets `stop`, a second one exits at once.
+fn stop_flag() -> Arc<AtomicBool> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    let _ = ctrlc::set_handler(move || {
+        if flag.swap(true, Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+    });
+    stop
+}
+
+/// `experiment jacobian-rmsd`.
+fn jacobian_rmsd(a: &JacobianRmsdArgs) -> Result<ExitCode, Failure> {
+    use servoscope::report::experiment::jacobian_rmsd as exp;
+    let scene = scene::load(&a.scene).map_err(input_error)?;
+    let settings = exp::JacobianRmsdSettings {
+        runs: a.runs,
+        seed: a.seed,
+        duration_secs: a.duration,
+        ..Default::default()
+    };
+    if let Some(json) = &a.json {
+        check_writable(json).map_err(input_error)?;
+    }
+    let sinks = SinkOptions {
+        save: a.save.clone(),
+        spawn: a.spawn,
+        connect: a.connect.clone(),
+    };
+    if let Some(path) = &sinks.save {
+        check_writable(path).map_err(input_error)?;
+    }
+    let recorder = if sinks.save.is_some() || sinks.spawn || sinks.connect.is_some() {
+        let r = Recorder::open(
+            "servoscope",
+            &format!("{} · jacobian-rmsd run 0", scene.name),
+            &sinks,
+        )
+        .map_err(runtime_error)?;
+        for note in r.notes() {
+            eprintln!("note: {note}");
+        }
+        Some(r)
+    } else {
+        None
+    };
+    let stop = stop_flag();
+    let progress = !a.quiet && std::io::stderr().is_terminal();
+    let out = exp::run(&scene, &settings, recorder, &stop, progress).map_err(|e| match e {
+        exp::ExperimentError::Invalid(_) => input_error(e),
+        exp::ExperimentError::Record(_) => runtime_error(e),
+    })?;
+    let done = out.runs.len();
+    if !a.quiet {
+        println!(
+            "jacobian-rmsd on {}: {done} runs × {} s, random torques N(0, {:.1}·I) N·m, seed {} ({:.2} s wall on {} threads)",
+            scene.name,
+            a.duration,
+            settings.torque_std_nm.powi(2),
+            a.seed,
+            out.wall_secs,
+            out.threads
+        );
+        let rows: Vec<Vec<String>> = out
+            .rows
+            .iter()
+            .map(|r| {
+                vec![
+                    r.estimator.clone(),
+                    format!("{:.4e}", r.rmsd_mean),
+                    format!("{:.3e}", r.rmsd_std),
+                    format!("{:.4e}", r.rmsd_min),
+                    format!("{:.4e}", r.rmsd_max),
+                    format!("{:+.1}%", -100.0 * r.reduction_vs_kf),
+                    r.paper_rmsd.map_or("—".into(), |p| format!("{p:.4e}")),
+                    format!("{:.2}", r.update_us_mean),
+                ]
+            })
+            .collect();
+        print!(
+            "{}",
+            report::render(
+                &[
+                    "estimator",
+                    "RMSD mean",
+                    "std",
+                    "min",
+                    "max",
+                    "vs kf",
+                    "paper",
+                    "update µs"
+                ],
+                &rows
+            )
+        );
+        let lost: Vec<String> = out
+            .runs
+            .iter()
+            .filter_map(|r| {
+                r.first_feature_loss
+                    .map(|(step, f)| format!("run {} (feature {f} from step {step})", r.run))
+            })
+            .collect();
+        println!(
+            "runs that lost a feature: {} of {done}{}",
+            lost.len(),
+            if lost.is_empty() {
+                String::new()
+            } else {
+                format!(": {}", lost.join(", "))
+            }
+        );
+        println!("RMSD = sqrt(mean over steps of ‖L̂ − L‖_F²), L in px/m and px/rad for twists in the believed camera frame (README: Jacobian estimation)");
+        if let Some(path) = &sinks.save {
+            println!("recording of run 0 saved to {}", path.display());
+            println!("open it with:  rerun {}", path.display());
+        }
+    }
+    if let Some(json) = &a.json {
+        Results {
+            scene: scene.name.clone(),
+            seed: a.seed,
+            runs: Vec::new(),
+            table: out
+                .rows
+                .iter()
+                .map(|r| serde_json::to_value(r).unwrap_or_default())
+                .collect(),
+            details: Some(serde_json::json!({
+                "experiment": "jacobian-rmsd",
+                "runs": out.runs,
+                "duration_secs": a.duration,
+                "torque_std_nm": settings.torque_std_nm,
+                "wall_secs": out.wall_secs,
+                "threads": out.threads,
+                "runs_with_feature_loss": out.runs.iter().filter(|r| r.first_feature_loss.is_some()).count(),
+            })),
+        }
+        .write(json)
+        .map_err(runtime_error)?;
+    }
+    if stop.load(Ordering::SeqCst) {
+        eprintln!("interrupted after {done} runs");
+        return Ok(ExitCode::from(130));
+    }
+    Ok(ExitCode::SUCCESS)
 }

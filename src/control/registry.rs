@@ -15,6 +15,8 @@ pub struct ControllerInfo {
     pub applies_to: &'static str,
     /// Whether it can drive a robot with these kinematics.
     pub applies: fn(&Kinematics) -> bool,
+    /// Whether it takes an `estimator` setting (`--estimator`).
+    pub takes_estimator: bool,
 }
 
 fn any_robot(_: &Kinematics) -> bool {
@@ -47,15 +49,17 @@ pub fn catalog() -> &'static [ControllerInfo] {
     &[
         ControllerInfo {
             kind: "ibvs",
-            summary: "classic IBVS v = -λ L̂⁺ e (Chaumette & Hutchinson 2006) from believed intrinsics and depth; current/desired/mean L̂, adaptive gain, speed caps",
+            summary: "IBVS v = -λ L̂⁺ e (Chaumette & Hutchinson 2006); L̂ analytic from believed intrinsics and depth (current/desired/mean) or estimated online (estimator = kf | arkf | broyden); adaptive gain, speed caps",
             applies_to: "any robot (joint velocities on arms, camera twist on free_camera)",
             applies: any_robot,
+            takes_estimator: true,
         },
         ControllerInfo {
             kind: "none",
             summary: "zero command every step (passive run)",
             applies_to: "any robot",
             applies: any_robot,
+            takes_estimator: false,
         },
     ]
 }
@@ -69,6 +73,40 @@ pub struct ResolvedController {
     pub kind: String,
     /// Settings table (without `kind`).
     pub settings: toml::Table,
+}
+
+impl ResolvedController {
+    /// The same controller with `estimator` (`analytic`, `kf`, `arkf`, `broyden`) as its
+    /// image-Jacobian source, named `<name>_<estimator>` (unless its settings already use
+    /// that estimator). Fails when the kind takes no estimator or the name is unknown.
+    pub fn with_estimator(mut self, estimator: &str) -> Result<Self, ControlError> {
+        let takes = catalog()
+            .iter()
+            .any(|c| c.kind == self.kind && c.takes_estimator);
+        if !takes {
+            return Err(ControlError::Invalid {
+                name: self.name,
+                message: format!("kind `{}` takes no estimator", self.kind),
+            });
+        }
+        if crate::estimation::EstimatorKind::parse(estimator).is_none() {
+            return Err(ControlError::Unknown {
+                name: format!("{estimator}` (estimator"),
+                valid: crate::estimation::EstimatorKind::ALL
+                    .iter()
+                    .map(|(_, n)| *n)
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            });
+        }
+        let already = self.settings.get("estimator").and_then(|v| v.as_str()) == Some(estimator);
+        if !already {
+            self.name = format!("{}_{estimator}", self.name);
+            self.settings
+                .insert("estimator".into(), toml::Value::String(estimator.into()));
+        }
+        Ok(self)
+    }
 }
 
 /// Resolves `name` against the scene's presets first, then the built-in kinds.

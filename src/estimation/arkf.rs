@@ -15,7 +15,7 @@
 //! same Δr) and is the one to use; [`ArkfForm::Full`] is the 48-state textbook form, kept as
 //! the reference the fast one is tested against.
 
-use super::kf::check_filter_settings;
+use super::kf::{check_filter_settings, check_pose_unit};
 use super::{
     cap_block, feature_changes, initial_matrix, row6, EstimatorInput, EstimatorReport,
     InitialEstimate, JacobianEstimator, RestTracker, RoughModel,
@@ -89,6 +89,11 @@ pub struct ArkfSettings {
     pub initial: InitialEstimate,
     /// Below this ‖Δr‖ (m and rad together) the update is skipped. Default 1e-9.
     pub min_pose_change: Real,
+    /// Unit of the pose change the filter works in, metres (translation) and radians
+    /// (rotation): P₀, Q and R are in (px per unit)². Default 1e-3 (mm and mrad), in which
+    /// the paper's P₀ = 10, Q = 0.1, R = 0.1 are a weak prior on entries of a few px/mm; in
+    /// SI units (1.0) the same numbers claim to know entries of ~3000 px/m to ±3.
+    pub pose_unit: Real,
     /// Largest variance any covariance block may reach (scaled down beyond). Default 1e6.
     pub covariance_cap: Real,
 }
@@ -108,6 +113,7 @@ impl Default for ArkfSettings {
             form: ArkfForm::Blocks,
             initial: InitialEstimate::Analytic,
             min_pose_change: 1e-9,
+            pose_unit: 1e-3,
             covariance_cap: 1e6,
         }
     }
@@ -123,6 +129,7 @@ impl ArkfSettings {
             self.min_pose_change,
             self.covariance_cap,
         )?;
+        check_pose_unit(self.pose_unit)?;
         if !(self.c0 > 0.0 && self.c1 > self.c0 && self.c1.is_finite()) {
             return Err(format!(
                 "need 0 < c0 < c1, got c0 = {}, c1 = {}",
@@ -234,11 +241,13 @@ impl Arkf {
         }
     }
 
-    /// ε (16) and tr(H P Hᵀ) (17) for the measured rows.
+    /// ε (16) and tr(H P Hᵀ) (17) for the measured rows (`dr` in pose units).
     fn residual(&self, rows: &[MeasuredRow], dr: &Twist) -> (DVec, Real) {
+        let unit = self.settings.pose_unit;
         let eps = DVec::from_iterator(
             rows.len(),
-            rows.iter().map(|&(r, z)| z - row6(&self.l, r).dot(dr)),
+            rows.iter()
+                .map(|&(r, z)| z - row6(&self.l, r).dot(dr) * unit),
         );
         let tr_hph = match &self.p {
             Covariance::Blocks(b) => rows.iter().map(|&(r, _)| dr.dot(&(b[r] * dr))).sum(),
@@ -253,9 +262,11 @@ impl Arkf {
         (eps, tr_hph)
     }
 
-    /// Step 3: (13)–(15) with the adaptive factor `alpha` > 0.
+    /// Step 3: (13)–(15) with the adaptive factor `alpha` > 0 (`dr` in pose units; L̂ stays
+    /// in px per metre and radian).
     fn correct(&mut self, rows: &[MeasuredRow], dr: &Twist, eps: &DVec, alpha: Real) {
         let r_noise = self.settings.r;
+        let unit = self.settings.pose_unit;
         match &mut self.p {
             Covariance::Blocks(blocks) => {
                 for (j, &(r, _)) in rows.iter().enumerate() {
@@ -264,7 +275,7 @@ impl Arkf {
                     let s = dr.dot(&pd) / alpha + r_noise;
                     let gain = pd / (alpha * s);
                     for c in 0..6 {
-                        self.l[(r, c)] += gain[c] * eps[j];
+                        self.l[(r, c)] += gain[c] * eps[j] / unit;
                     }
                     *p -= gain * pd.transpose();
                 }
@@ -290,7 +301,7 @@ impl Arkf {
                 let k = (&pht * s_inv) / alpha;
                 let dphi = &k * eps;
                 for (i, d) in dphi.iter().enumerate() {
-                    self.l[(i / 6, i % 6)] += d;
+                    self.l[(i / 6, i % 6)] += d / unit;
                 }
                 let ikh = DMat::identity(n, n) - &k * &h;
                 let next = (ikh * &*p) / alpha;
@@ -344,6 +355,7 @@ impl JacobianEstimator for Arkf {
                 .extend(self.rest.idle(dr.norm(), s.min_pose_change));
         } else {
             report.events.extend(self.rest.active());
+            let dr = dr / s.pose_unit;
             let (eps, tr_hph) = self.residual(&rows, &dr);
             let tr_c = match s.innovation_covariance {
                 InnovationCovariance::Printed => tr_hph,

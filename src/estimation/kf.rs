@@ -26,6 +26,11 @@ pub struct KfSettings {
     pub initial: InitialEstimate,
     /// Below this ‖Δr‖ (m and rad together) the update is skipped. Default 1e-9.
     pub min_pose_change: Real,
+    /// Unit of the pose change the filter works in, metres (translation) and radians
+    /// (rotation): P₀, Q and R are in (px per unit)². Default 1e-3 (mm and mrad), in which
+    /// the paper's P₀ = 10, Q = 0.1, R = 0.1 are a weak prior on entries of a few px/mm; in
+    /// SI units (1.0) the same numbers claim to know entries of ~3000 px/m to ±3.
+    pub pose_unit: Real,
     /// Largest variance any covariance block may reach (it is scaled down beyond).
     /// Default 1e6.
     pub covariance_cap: Real,
@@ -39,6 +44,7 @@ impl Default for KfSettings {
             r: 0.1,
             initial: InitialEstimate::Analytic,
             min_pose_change: 1e-9,
+            pose_unit: 1e-3,
             covariance_cap: 1e6,
         }
     }
@@ -53,7 +59,17 @@ impl KfSettings {
             self.r,
             self.min_pose_change,
             self.covariance_cap,
-        )
+        )?;
+        check_pose_unit(self.pose_unit)
+    }
+}
+
+/// The pose unit must be a positive length.
+pub(crate) fn check_pose_unit(unit: Real) -> Result<(), String> {
+    if unit.is_finite() && unit > 0.0 {
+        Ok(())
+    } else {
+        Err(format!("pose_unit must be > 0 m, got {unit}"))
     }
 }
 
@@ -139,16 +155,19 @@ impl JacobianEstimator for Kf {
                 .extend(self.rest.idle(dr.norm(), s.min_pose_change));
         } else {
             report.events.extend(self.rest.active());
+            // Work in pose units: L̂Δr is unit-free, the gain is per unit.
+            let dr_si = dr;
+            let dr = dr / s.pose_unit;
             let mut innovation_sq = 0.0;
             for (i, dz) in changes {
                 for (r, z) in [(2 * i, dz.x), (2 * i + 1, dz.y)] {
                     let p = &mut self.p[r];
                     let pd = *p * dr;
                     let gain = pd / (dr.dot(&pd) + s.r);
-                    let eps = z - row6(&self.l, r).dot(&dr);
+                    let eps = z - row6(&self.l, r).dot(&dr_si);
                     innovation_sq += eps * eps;
                     for c in 0..6 {
-                        self.l[(r, c)] += gain[c] * eps;
+                        self.l[(r, c)] += gain[c] * eps / s.pose_unit;
                     }
                     *p -= gain * pd.transpose();
                     *p = (*p + p.transpose()) * 0.5;

@@ -17,6 +17,10 @@ pub struct Results {
     pub runs: Vec<RunSummary>,
     /// Experiment rows (empty for `run` and `compare`).
     pub table: Vec<serde_json::Value>,
+    /// Experiment-specific details beyond the table (e.g. every Monte Carlo run); absent for
+    /// `run` and `compare`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub details: Option<serde_json::Value>,
 }
 
 /// Error writing the results file.

@@ -1,6 +1,8 @@
 //! Reporting: run metrics, terminal tables, the results JSON, and the session that runs one
-//! or more controllers on a scene in parallel threads feeding one recorder.
+//! or more controllers on a scene in parallel threads feeding one recorder, and the
+//! experiments that reproduce the papers' tables.
 
+pub mod experiment;
 mod json;
 mod metrics;
 mod session;

@@ -51,15 +51,33 @@ pub fn build_controller(
 
 /// The run header sent before the first step.
 pub fn run_header(scene: &Scene, spec: &RunSpec) -> RunHeader {
+    run_header_for(
+        scene,
+        &spec.controller.name,
+        &spec.controller.kind,
+        spec.seed,
+        spec.duration_secs,
+    )
+}
+
+/// The header of a run named `run_name` of `kind` on `scene` (also used by experiments that
+/// record several estimators on one motion).
+pub fn run_header_for(
+    scene: &Scene,
+    run_name: &str,
+    kind: &str,
+    seed: u64,
+    duration_secs: Real,
+) -> RunHeader {
     let frustum = crate::camera::Frustum::new(&scene.camera.intrinsics, &scene.camera.sensor);
     let limits = scene.robot.limits();
     RunHeader {
-        run_name: spec.controller.name.clone(),
-        controller_kind: spec.controller.kind.clone(),
+        run_name: run_name.to_string(),
+        controller_kind: kind.to_string(),
         scene_name: scene.name.clone(),
-        seed: spec.seed,
+        seed,
         dt_secs: scene.task.dt_secs,
-        duration_secs: spec.duration_secs,
+        duration_secs,
         robot_kind: scene.robot.kind().to_string(),
         dof: scene.robot.dof(),
         tau_max_nm: if scene.robot.dynamics().is_some() {

@@ -1,0 +1,4 @@
+//! Experiments that reproduce the papers' tables and figures (`servoscope experiment ...`).
+//! Each runs from the CLI at full size and from tests at small sizes.
+
+pub mod jacobian_rmsd;
