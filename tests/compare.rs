@@ -137,7 +137,15 @@ fn compare_without_a_list_runs_every_preset_of_the_scene() {
     );
     assert_eq!(
         names,
-        ["ibvs", "ibvs_adaptive", "ibvs_desired", "ibvs_mean"]
+        [
+            "ibvs",
+            "ibvs_adaptive",
+            "ibvs_arkf",
+            "ibvs_broyden",
+            "ibvs_desired",
+            "ibvs_kf",
+            "ibvs_mean"
+        ]
     );
 }
 

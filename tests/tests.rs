@@ -3,6 +3,7 @@
 mod camera;
 mod cli;
 mod compare;
+mod estimation;
 mod record;
 mod robot;
 mod scene;

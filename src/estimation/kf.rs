@@ -95,7 +95,7 @@ pub(crate) fn check_filter_settings(
             "min_pose_change must be ≥ 0, got {min_pose_change}"
         ));
     }
-    if !(covariance_cap > p0) {
+    if covariance_cap.is_nan() || covariance_cap <= p0 {
         return Err(format!("covariance_cap must be > p0, got {covariance_cap}"));
     }
     Ok(())

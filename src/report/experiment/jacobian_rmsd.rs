@@ -248,7 +248,7 @@ pub fn run(
     });
     let started = Instant::now();
     let next = AtomicUsize::new(0);
-    let results: Mutex<Vec<(MonteCarloRun, Vec<(Real, u64)>)>> = Mutex::new(Vec::new());
+    let results: Mutex<Vec<(MonteCarloRun, Timing)>> = Mutex::new(Vec::new());
     std::thread::scope(|s| {
         for _ in 0..threads {
             s.spawn(|| loop {
