@@ -51,7 +51,8 @@ enum Command {
 enum Experiment {
     /// Han 2024 Fig. 5: RMSD of the image-Jacobian estimators (analytic, kf, arkf,
     /// arkf_continuous, broyden) against the truth over Monte Carlo runs of the arm driven by
-    /// random N(0, 2I) torques; paper: KF 1.3716e3, ARKF 1.1995e3.
+    /// random N(0, 2I) torques; paper: KF 1.3716e3, ARKF 1.1995e3. Every estimator sees the
+    /// same motion and pixels in a run.
     JacobianRmsd(JacobianRmsdArgs),
 }
 
@@ -69,6 +70,10 @@ struct JacobianRmsdArgs {
     /// Length of each run, seconds.
     #[arg(long, default_value_t = 6.0)]
     duration: f64,
+    /// Pose unit of the Kalman filters, metres (and radians): P0 = 10, Q = 0.1, R = 0.1 are
+    /// in (px per unit)². 0.001 = mm and mrad; 1 = SI.
+    #[arg(long, default_value_t = 1e-3, value_name = "METRES")]
+    pose_unit: f64,
     /// Write the results JSON here (rows per estimator, every run in `details`).
     #[arg(long, value_name = "PATH")]
     json: Option<PathBuf>,
@@ -443,6 +448,7 @@ fn jacobian_rmsd(a: &JacobianRmsdArgs) -> Result<ExitCode, Failure> {
         runs: a.runs,
         seed: a.seed,
         duration_secs: a.duration,
+        pose_unit_m: a.pose_unit,
         ..Default::default()
     };
     if let Some(json) = &a.json {
@@ -479,11 +485,12 @@ fn jacobian_rmsd(a: &JacobianRmsdArgs) -> Result<ExitCode, Failure> {
     let done = out.runs.len();
     if !a.quiet {
         println!(
-            "jacobian-rmsd on {}: {done} runs × {} s, random torques N(0, {:.1}·I) N·m, seed {} ({:.2} s wall on {} threads)",
+            "jacobian-rmsd on {}: {done} runs × {} s, random torques N(0, {:.1}·I) N·m, seed {}, filter pose unit {} m ({:.2} s wall on {} threads)",
             scene.name,
             a.duration,
             settings.torque_std_nm.powi(2),
             a.seed,
+            a.pose_unit,
             out.wall_secs,
             out.threads
         );
@@ -499,6 +506,17 @@ fn jacobian_rmsd(a: &JacobianRmsdArgs) -> Result<ExitCode, Failure> {
                     format!("{:.4e}", r.rmsd_max),
                     format!("{:+.1}%", -100.0 * r.reduction_vs_kf),
                     r.paper_rmsd.map_or("—".into(), |p| format!("{p:.4e}")),
+                    format!("{:.1}", r.rmsd_joint_mean),
+                    format!("{:+.1}%", -100.0 * r.joint_reduction_vs_kf),
+                    if r.estimator.starts_with("arkf") {
+                        format!(
+                            "{:.1}% / {:.1}%",
+                            100.0 * r.alpha_below_one_share,
+                            100.0 * r.rejected_share
+                        )
+                    } else {
+                        "—".into()
+                    },
                     format!("{:.2}", r.update_us_mean),
                 ]
             })
@@ -514,6 +532,9 @@ fn jacobian_rmsd(a: &JacobianRmsdArgs) -> Result<ExitCode, Failure> {
                     "max",
                     "vs kf",
                     "paper",
+                    "joint RMSD",
+                    "vs kf",
+                    "α<1 / α=0",
                     "update µs"
                 ],
                 &rows
@@ -536,7 +557,7 @@ fn jacobian_rmsd(a: &JacobianRmsdArgs) -> Result<ExitCode, Failure> {
                 format!(": {}", lost.join(", "))
             }
         );
-        println!("RMSD = sqrt(mean over steps of ‖L̂ − L‖_F²), L in px/m and px/rad for twists in the believed camera frame (README: Jacobian estimation)");
+        println!("RMSD = sqrt(mean over steps of ‖L̂ − L‖_F²), L in px/m and px/rad for twists in the believed camera frame; joint RMSD = the same for (L̂ − L)·Ĵc(q) in px/rad, the part the arm's motion identifies (README: Jacobian estimation)");
         if let Some(path) = &sinks.save {
             println!("recording of run 0 saved to {}", path.display());
             println!("open it with:  rerun {}", path.display());
@@ -557,6 +578,7 @@ fn jacobian_rmsd(a: &JacobianRmsdArgs) -> Result<ExitCode, Failure> {
                 "runs": out.runs,
                 "duration_secs": a.duration,
                 "torque_std_nm": settings.torque_std_nm,
+                "pose_unit_m": a.pose_unit,
                 "wall_secs": out.wall_secs,
                 "threads": out.threads,
                 "runs_with_feature_loss": out.runs.iter().filter(|r| r.first_feature_loss.is_some()).count(),

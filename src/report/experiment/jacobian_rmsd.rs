@@ -48,6 +48,10 @@ pub struct JacobianRmsdSettings {
     pub torque_std_nm: Real,
     /// Joint positions at the start (at rest). Default: all zeros (hanging under gravity).
     pub q_start: Option<DVec>,
+    /// Pose unit of the Kalman filters (`kf`, `arkf`, `arkf_continuous`), metres and
+    /// radians: their P₀, Q, R are in (px per unit)². Default 1e-3 (see
+    /// [`crate::estimation::KfSettings::pose_unit`]).
+    pub pose_unit_m: Real,
     /// Worker threads. Default: the available cores.
     pub threads: Option<usize>,
 }
@@ -60,6 +64,7 @@ impl Default for JacobianRmsdSettings {
             duration_secs: 6.0,
             torque_std_nm: std::f64::consts::SQRT_2,
             q_start: None,
+            pose_unit_m: 1e-3,
             threads: None,
         }
     }
@@ -80,7 +85,8 @@ pub enum ExperimentError {
 struct Contender {
     name: &'static str,
     paper_rmsd: Option<Real>,
-    build: fn(&RoughModel) -> Box<dyn JacobianEstimator>,
+    /// Builds it from the rough model and the filters' pose unit (metres).
+    build: fn(&RoughModel, Real) -> Box<dyn JacobianEstimator>,
 }
 
 /// The estimators compared, in table order.
@@ -89,62 +95,47 @@ fn contenders() -> Vec<Contender> {
         Contender {
             name: "analytic",
             paper_rmsd: None,
-            build: |m| Box::new(AnalyticJacobian::new(m.clone(), InteractionChoice::Current)),
+            build: |m, _| Box::new(AnalyticJacobian::new(m.clone(), InteractionChoice::Current)),
         },
         Contender {
             name: "kf",
             paper_rmsd: Some(PAPER_KF_RMSD),
-            build: |m| Box::new(Kf::new(KfSettings::default(), m.clone())),
+            build: |m, unit| {
+                let settings = KfSettings {
+                    pose_unit: unit,
+                    ..KfSettings::default()
+                };
+                Box::new(Kf::new(settings, m.clone()))
+            },
         },
         Contender {
             name: "arkf",
             paper_rmsd: Some(PAPER_ARKF_RMSD),
-            build: |m| Box::new(Arkf::new(ArkfSettings::default(), m.clone())),
+            build: |m, unit| {
+                let settings = ArkfSettings {
+                    pose_unit: unit,
+                    ..ArkfSettings::default()
+                };
+                Box::new(Arkf::new(settings, m.clone()))
+            },
         },
         Contender {
             name: "arkf_continuous",
             paper_rmsd: None,
-            build: |m| {
-                Box::new(Arkf::new(
-                    ArkfSettings {
-                        alpha_shape: AlphaShape::Continuous,
-                        innovation_covariance: InnovationCovariance::WithR,
-                        ..ArkfSettings::default()
-                    },
-                    m.clone(),
-                ))
-            },
-        },
-        Contender {
-            name: "kf_si",
-            paper_rmsd: None,
-            build: |m| {
-                Box::new(Kf::new(
-                    KfSettings {
-                        pose_unit: 1.0,
-                        ..KfSettings::default()
-                    },
-                    m.clone(),
-                ))
-            },
-        },
-        Contender {
-            name: "arkf_si",
-            paper_rmsd: None,
-            build: |m| {
-                Box::new(Arkf::new(
-                    ArkfSettings {
-                        pose_unit: 1.0,
-                        ..ArkfSettings::default()
-                    },
-                    m.clone(),
-                ))
+            build: |m, unit| {
+                let settings = ArkfSettings {
+                    pose_unit: unit,
+                    alpha_shape: AlphaShape::Continuous,
+                    innovation_covariance: InnovationCovariance::WithR,
+                    ..ArkfSettings::default()
+                };
+                Box::new(Arkf::new(settings, m.clone()))
             },
         },
         Contender {
             name: "broyden",
             paper_rmsd: None,
-            build: |m| Box::new(Broyden::new(BroydenSettings::default(), m.clone())),
+            build: |m, _| Box::new(Broyden::new(BroydenSettings::default(), m.clone())),
         },
     ]
 }
@@ -170,6 +161,9 @@ pub struct MonteCarloRun {
     pub first_feature_loss: Option<(u64, usize)>,
     /// Steps scored (truth available).
     pub steps_scored: u64,
+    /// Per estimator: updates that reported an adaptive factor α, those with α < 1, and
+    /// those with α = 0 (rejected measurements).
+    pub alpha_counts: Vec<[u64; 3]>,
 }
 
 /// One table row per estimator.
@@ -195,6 +189,10 @@ pub struct RmsdRow {
     pub rmsd_joint_std: Real,
     /// The same reduction relative to the KF, for the joint-space RMSD.
     pub joint_reduction_vs_kf: Real,
+    /// Share of the updates with an adaptive factor α < 1 (ARKF only; 0 otherwise).
+    pub alpha_below_one_share: Real,
+    /// Share of the updates rejected (α = 0; ARKF only).
+    pub rejected_share: Real,
     /// Mean wall time of one update, microseconds.
     pub update_us_mean: Real,
 }
@@ -327,6 +325,12 @@ fn validate(scene: &Scene, settings: &JacobianRmsdSettings) -> Result<(), Experi
             settings.torque_std_nm
         ));
     }
+    if !(settings.pose_unit_m.is_finite() && settings.pose_unit_m > 0.0) {
+        return bad(format!(
+            "pose unit must be > 0 m, got {}",
+            settings.pose_unit_m
+        ));
+    }
     if let Some(q) = &settings.q_start {
         if q.len() != scene.robot.dof() {
             return bad(format!(
@@ -364,12 +368,15 @@ fn monte_carlo_run(
         desired_px: scene.task.desired_px.clone(),
     };
     let list = contenders();
-    let mut estimators: Vec<Box<dyn JacobianEstimator>> =
-        list.iter().map(|c| (c.build)(&model)).collect();
+    let mut estimators: Vec<Box<dyn JacobianEstimator>> = list
+        .iter()
+        .map(|c| (c.build)(&model, settings.pose_unit_m))
+        .collect();
     let mut sq_sums = vec![0.0; estimators.len()];
     let mut sq_sums_joint = vec![0.0; estimators.len()];
     let mut timing: Timing = vec![(0.0, 0); estimators.len()];
     let mut steps_scored = 0u64;
+    let mut alpha_counts = vec![[0u64; 3]; estimators.len()];
     let mut first_loss = None;
     let mut torque_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7a5c_0e11_d00d_f00d);
     let normal =
@@ -411,6 +418,13 @@ fn monte_carlo_run(
             time.0 += t0.elapsed().as_secs_f64() * 1e6;
             time.1 += 1;
             reports.push(report);
+        }
+        for (report, counts) in reports.iter().zip(&mut alpha_counts) {
+            if let Some((_, a)) = report.scalars.iter().find(|(n, _)| *n == "alpha") {
+                counts[0] += 1;
+                counts[1] += u64::from(*a < 1.0);
+                counts[2] += u64::from(*a == 0.0);
+            }
         }
         if let Some(truth) = &truth {
             steps_scored += 1;
@@ -502,8 +516,21 @@ fn monte_carlo_run(
         rmsd_joint: sq_sums_joint.iter().map(|s| (s / n).sqrt()).collect(),
         first_feature_loss: first_loss,
         steps_scored,
+        alpha_counts,
     };
     (run, timing)
+}
+
+/// Share of estimator `i`'s α-reporting updates counted in slot `slot` over all runs.
+fn share(results: &[(MonteCarloRun, Timing)], i: usize, slot: usize) -> Real {
+    let (hit, all) = results.iter().fold((0, 0), |(h, a), (r, _)| {
+        (h + r.alpha_counts[i][slot], a + r.alpha_counts[i][0])
+    });
+    if all == 0 {
+        0.0
+    } else {
+        hit as Real / all as Real
+    }
 }
 
 /// The per-estimator rows from the runs.
@@ -543,6 +570,8 @@ fn table(results: &[(MonteCarloRun, Timing)]) -> Vec<RmsdRow> {
                 rmsd_joint_mean: joint[i].0,
                 rmsd_joint_std: joint[i].1,
                 joint_reduction_vs_kf: (kf_joint - joint[i].0) / kf_joint,
+                alpha_below_one_share: share(results, i, 1),
+                rejected_share: share(results, i, 2),
                 update_us_mean: us / count.max(1) as Real,
             }
         })
