@@ -540,23 +540,27 @@ fn jacobian_rmsd(a: &JacobianRmsdArgs) -> Result<ExitCode, Failure> {
                 &rows
             )
         );
-        let lost: Vec<String> = out
+        let mut lost: Vec<(u64, usize, usize)> = out
             .runs
             .iter()
-            .filter_map(|r| {
-                r.first_feature_loss
-                    .map(|(step, f)| format!("run {} (feature {f} from step {step})", r.run))
-            })
+            .filter_map(|r| r.first_feature_loss.map(|(step, f)| (step, f, r.run)))
             .collect();
-        println!(
-            "runs that lost a feature: {} of {done}{}",
-            lost.len(),
-            if lost.is_empty() {
-                String::new()
-            } else {
-                format!(": {}", lost.join(", "))
-            }
-        );
+        if lost.is_empty() {
+            println!("no run lost a feature");
+        } else {
+            let listed: Vec<String> = lost
+                .iter()
+                .map(|(step, f, run)| format!("run {run}: feature {f} from step {step}"))
+                .collect();
+            lost.sort();
+            println!(
+                "{} of {done} runs lost a feature (first loss at step {} earliest, {} median; scored throughout, see README): {}",
+                lost.len(),
+                lost[0].0,
+                lost[lost.len() / 2].0,
+                listed.join(", ")
+            );
+        }
         println!("RMSD = sqrt(mean over steps of ‖L̂ − L‖_F²), L in px/m and px/rad for twists in the believed camera frame; joint RMSD = the same for (L̂ − L)·Ĵc(q) in px/rad, the part the arm's motion identifies (README: Jacobian estimation)");
         if let Some(path) = &sinks.save {
             println!("recording of run 0 saved to {}", path.display());
