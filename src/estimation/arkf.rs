@@ -17,10 +17,10 @@
 
 use super::kf::{check_filter_settings, check_pose_unit};
 use super::{
-    cap_block, feature_changes, initial_matrix, row6, EstimatorInput, EstimatorReport,
-    InitialEstimate, JacobianEstimator, RestTracker, RoughModel,
+    cap_block, initial_matrix, row6, EstimatorInput, EstimatorReport, InitialEstimate,
+    JacobianEstimator, PixelHistory, RestTracker, RoughModel,
 };
-use crate::math::{DMat, DVec, Real, Twist, Vec2};
+use crate::math::{DMat, DVec, Real, Twist};
 use nalgebra as na;
 use serde::Deserialize;
 use std::collections::VecDeque;
@@ -179,7 +179,7 @@ pub struct Arkf {
     model: RoughModel,
     l: DMat,
     p: Covariance,
-    prev_px: Option<Vec<Option<Vec2>>>,
+    history: PixelHistory,
     /// ‖ε‖² of the last `window` updates.
     residuals_sq: VecDeque<Real>,
     rest: RestTracker,
@@ -204,7 +204,7 @@ impl Arkf {
             p,
             settings,
             model,
-            prev_px: None,
+            history: PixelHistory::default(),
             residuals_sq: VecDeque::new(),
             rest: RestTracker::default(),
             rejected: 0,
@@ -338,12 +338,12 @@ impl JacobianEstimator for Arkf {
 
     fn update(&mut self, input: &EstimatorInput) -> EstimatorReport {
         let mut report = EstimatorReport::default();
-        let Some(prev) = self.prev_px.replace(input.features_px.to_vec()) else {
+        let Some(changes) = self.history.advance(input.features_px) else {
             self.l = initial_matrix(&self.model, self.settings.initial, input.features_px);
             return report;
         };
         self.predict();
-        let rows: Vec<MeasuredRow> = feature_changes(&prev, input.features_px)
+        let rows: Vec<MeasuredRow> = changes
             .into_iter()
             .flat_map(|(i, dz)| [(2 * i, dz.x), (2 * i + 1, dz.y)])
             .collect();

@@ -5,10 +5,10 @@
 //! g = PΔr / (λ + ΔrᵀPΔr), L̂ ← L̂ + (Z − L̂Δr) gᵀ, P ← (P − g ΔrᵀP) / λ.
 
 use super::{
-    cap_block, feature_changes, initial_matrix, EstimatorInput, EstimatorReport, InitialEstimate,
-    JacobianEstimator, RestTracker, RoughModel,
+    cap_block, initial_matrix, EstimatorInput, EstimatorReport, InitialEstimate, JacobianEstimator,
+    PixelHistory, RestTracker, RoughModel,
 };
-use crate::math::{DMat, Real, Vec2};
+use crate::math::{DMat, Real};
 use nalgebra as na;
 use serde::Deserialize;
 
@@ -72,7 +72,7 @@ pub struct Broyden {
     l: DMat,
     /// RLS covariance (used with a forgetting factor).
     p: na::Matrix6<Real>,
-    prev_px: Option<Vec<Option<Vec2>>>,
+    history: PixelHistory,
     rest: RestTracker,
 }
 
@@ -84,7 +84,7 @@ impl Broyden {
             p: na::Matrix6::identity() * settings.p0,
             settings,
             model,
-            prev_px: None,
+            history: PixelHistory::default(),
             rest: RestTracker::default(),
         }
     }
@@ -97,11 +97,10 @@ impl JacobianEstimator for Broyden {
 
     fn update(&mut self, input: &EstimatorInput) -> EstimatorReport {
         let mut report = EstimatorReport::default();
-        let Some(prev) = self.prev_px.replace(input.features_px.to_vec()) else {
+        let Some(changes) = self.history.advance(input.features_px) else {
             self.l = initial_matrix(&self.model, self.settings.initial, input.features_px);
             return report;
         };
-        let changes = feature_changes(&prev, input.features_px);
         let dr = input.pose_change.unwrap_or_default();
         let s = &self.settings;
         if dr.norm() < s.min_pose_change || changes.is_empty() {

@@ -5,10 +5,10 @@
 //! per row (rows of features that are not seen only predict), which is exact.
 
 use super::{
-    cap_block, feature_changes, initial_matrix, row6, EstimatorInput, EstimatorReport,
-    InitialEstimate, JacobianEstimator, RestTracker, RoughModel,
+    cap_block, initial_matrix, row6, EstimatorInput, EstimatorReport, InitialEstimate,
+    JacobianEstimator, PixelHistory, RestTracker, RoughModel,
 };
-use crate::math::{DMat, Real, Vec2};
+use crate::math::{DMat, Real};
 use nalgebra as na;
 use serde::Deserialize;
 
@@ -108,7 +108,7 @@ pub struct Kf {
     l: DMat,
     /// One covariance block per row of L.
     p: Vec<na::Matrix6<Real>>,
-    prev_px: Option<Vec<Option<Vec2>>>,
+    history: PixelHistory,
     rest: RestTracker,
 }
 
@@ -121,7 +121,7 @@ impl Kf {
             p: vec![na::Matrix6::identity() * settings.p0; rows],
             settings,
             model,
-            prev_px: None,
+            history: PixelHistory::default(),
             rest: RestTracker::default(),
         }
     }
@@ -139,7 +139,7 @@ impl JacobianEstimator for Kf {
 
     fn update(&mut self, input: &EstimatorInput) -> EstimatorReport {
         let mut report = EstimatorReport::default();
-        let Some(prev) = self.prev_px.replace(input.features_px.to_vec()) else {
+        let Some(changes) = self.history.advance(input.features_px) else {
             self.l = initial_matrix(&self.model, self.settings.initial, input.features_px);
             return report;
         };
@@ -147,7 +147,6 @@ impl JacobianEstimator for Kf {
         for b in &mut self.p {
             *b += na::Matrix6::identity() * s.q;
         }
-        let changes = feature_changes(&prev, input.features_px);
         let dr = input.pose_change.unwrap_or_default();
         if dr.norm() < s.min_pose_change || changes.is_empty() {
             report

@@ -179,16 +179,28 @@ pub fn pose_change(world_from_camera_prev: &Iso3, world_from_camera: &Iso3) -> T
     Twist::new(dp.x, dp.y, dp.z, dth.x, dth.y, dth.z)
 }
 
-/// Z(k) = s(k) − s(k−1) for the features visible at both steps, as `(feature, Δs)`.
-pub(crate) fn feature_changes(prev: &[Option<Vec2>], cur: &[Option<Vec2>]) -> Vec<(usize, Vec2)> {
-    prev.iter()
-        .zip(cur)
-        .enumerate()
-        .filter_map(|(i, (p, c))| match (p, c) {
-            (Some(p), Some(c)) => Some((i, c - p)),
-            _ => None,
-        })
-        .collect()
+/// The previous step's pixels of a data-driven estimator.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct PixelHistory {
+    prev_px: Option<Vec<Option<Vec2>>>,
+}
+
+impl PixelHistory {
+    /// Stores s(k) and returns Z(k) = s(k) − s(k−1) as `(feature, Δs)` for the features
+    /// visible at both steps; `None` at the first step (the estimator initialises then).
+    pub fn advance(&mut self, px: &[Option<Vec2>]) -> Option<Vec<(usize, Vec2)>> {
+        let prev = self.prev_px.replace(px.to_vec())?;
+        Some(
+            prev.iter()
+                .zip(px)
+                .enumerate()
+                .filter_map(|(i, (p, c))| match (p, c) {
+                    (Some(p), Some(c)) => Some((i, c - p)),
+                    _ => None,
+                })
+                .collect(),
+        )
+    }
 }
 
 /// The rough analytic L at `pixels` (rows of missing features: the desired pixels' rows).
