@@ -10,6 +10,7 @@
 pub mod camera;
 pub mod control;
 pub mod estimation;
+pub mod koopman;
 pub mod math;
 pub mod record;
 pub mod report;

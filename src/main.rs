@@ -3,6 +3,7 @@
 
 use clap::{Args as ClapArgs, Parser, Subcommand};
 use servoscope::control;
+use servoscope::koopman;
 use servoscope::record::{Recorder, SinkOptions};
 use servoscope::report::{self, Results};
 use servoscope::scene::{self, Scene};
@@ -37,6 +38,9 @@ enum Command {
     /// Reproduce a paper's table or figure (see `servoscope experiment --help`).
     #[command(subcommand)]
     Experiment(Experiment),
+    /// Identify the arm's dynamics as a linear Koopman model, or export its training data.
+    #[command(subcommand)]
+    Koopman(Koopman),
     /// List the bundled scenes.
     Scenes,
     /// List the controllers (and, with --scene, that scene's presets).
@@ -54,6 +58,103 @@ enum Experiment {
     /// random N(0, 2I) torques; paper: KF 1.3716e3, ARKF 1.1995e3. Every estimator sees the
     /// same motion and pixels in a run.
     JacobianRmsd(JacobianRmsdArgs),
+    /// Han 2024 Table 2: open-loop prediction RMSD of Koopman models for N_lift in
+    /// {65, 66, 69, 77, 80, 86, 102} (and a state-only DMDc model) at 0.15 s, 0.5 s and 2 s,
+    /// over 1000 held-out random initial conditions; printed beside the paper's values.
+    KoopmanRmsd(KoopmanRmsdArgs),
+}
+
+#[derive(Subcommand, Debug)]
+enum Koopman {
+    /// Generate Algorithm 2's data on the scene's arm, fit an N_lift model (EDMD with
+    /// thin-plate splines) and write it with its provenance.
+    Fit(KoopmanFitArgs),
+    /// Export the training pairs and held-out test trajectories as a NumPy .npz.
+    Dataset(KoopmanDatasetArgs),
+}
+
+#[derive(ClapArgs, Debug, Clone)]
+struct KoopmanDataArgs {
+    /// Scene with a torque-controlled arm (path or bundled name).
+    #[arg(default_value = DEFAULT_SCENE)]
+    scene: String,
+    /// Training trajectories.
+    #[arg(long, default_value_t = 1000)]
+    trajectories: usize,
+    /// Snapshot pairs per trajectory.
+    #[arg(long, default_value_t = 100)]
+    snapshots: usize,
+    /// Seed of the data (initial states, torques) and of the RBF centres.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Print nothing but errors.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+#[derive(ClapArgs, Debug, Clone)]
+struct KoopmanFitArgs {
+    #[command(flatten)]
+    data: KoopmanDataArgs,
+    /// N_lift: observables in all, the 2n state components included.
+    #[arg(long, default_value_t = 66)]
+    nlift: usize,
+    /// Write the model (JSON) here.
+    #[arg(long, value_name = "PATH")]
+    out: PathBuf,
+}
+
+#[derive(ClapArgs, Debug, Clone)]
+struct KoopmanDatasetArgs {
+    #[command(flatten)]
+    data: KoopmanDataArgs,
+    /// Held-out test trajectories.
+    #[arg(long, default_value_t = 1000)]
+    tests: usize,
+    /// Steps of each test trajectory.
+    #[arg(long, default_value_t = 200)]
+    horizon: usize,
+    /// Write the .npz here.
+    #[arg(long, value_name = "PATH")]
+    out: PathBuf,
+}
+
+#[derive(ClapArgs, Debug, Clone)]
+struct KoopmanRmsdArgs {
+    /// Scene with a torque-controlled arm (path or bundled name).
+    #[arg(long, default_value = DEFAULT_SCENE)]
+    scene: String,
+    /// Training trajectories.
+    #[arg(long, default_value_t = 1000)]
+    trajectories: usize,
+    /// Snapshot pairs per trajectory.
+    #[arg(long, default_value_t = 100)]
+    snapshots: usize,
+    /// Held-out test trajectories.
+    #[arg(long, default_value_t = 1000)]
+    tests: usize,
+    /// Comma-separated N_lift values (default: the paper's).
+    #[arg(long, value_delimiter = ',')]
+    nlift: Vec<usize>,
+    /// Seed of data and RBF centres.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Write the results JSON here.
+    #[arg(long, value_name = "PATH")]
+    json: Option<PathBuf>,
+    /// Record a Fig. 3-style comparison (true vs predicted q, q̇ of one test trajectory over
+    /// 2 s, every model) to this .rrd file.
+    #[arg(long, value_name = "PATH")]
+    save: Option<PathBuf>,
+    /// Stream that comparison to a spawned viewer.
+    #[arg(long)]
+    spawn: bool,
+    /// Stream it to a running viewer.
+    #[arg(long, value_name = "URL", num_args = 0..=1, default_missing_value = "")]
+    connect: Option<String>,
+    /// Print nothing but errors.
+    #[arg(long, short)]
+    quiet: bool,
 }
 
 #[derive(ClapArgs, Debug, Clone)]
@@ -205,6 +306,9 @@ fn run(args: &Args) -> Result<ExitCode, Failure> {
             &c.common,
         ),
         Some(Command::Experiment(Experiment::JacobianRmsd(a))) => jacobian_rmsd(a),
+        Some(Command::Experiment(Experiment::KoopmanRmsd(a))) => koopman_rmsd(a),
+        Some(Command::Koopman(Koopman::Fit(a))) => koopman_fit(a),
+        Some(Command::Koopman(Koopman::Dataset(a))) => koopman_dataset(a),
         Some(Command::Scenes) => {
             let rows: Vec<Vec<String>> = scene::BUNDLED_SCENES
                 .iter()
@@ -594,6 +698,278 @@ fn jacobian_rmsd(a: &JacobianRmsdArgs) -> Result<ExitCode, Failure> {
     if stop.load(Ordering::SeqCst) {
         eprintln!("interrupted after {done} runs");
         return Ok(ExitCode::from(130));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Opens a recorder when any sink is given (experiments record nothing by default).
+fn optional_recorder(
+    save: &Option<PathBuf>,
+    spawn: bool,
+    connect: &Option<String>,
+    name: &str,
+) -> Result<Option<Recorder>, Failure> {
+    let sinks = SinkOptions {
+        save: save.clone(),
+        spawn,
+        connect: connect.clone(),
+    };
+    if let Some(path) = &sinks.save {
+        check_writable(path).map_err(input_error)?;
+    }
+    if sinks.save.is_none() && !spawn && connect.is_none() {
+        return Ok(None);
+    }
+    let r = Recorder::open("servoscope", name, &sinks).map_err(runtime_error)?;
+    for note in r.notes() {
+        eprintln!("note: {note}");
+    }
+    Ok(Some(r))
+}
+
+/// A progress bar for `len` items when stderr is a terminal and not quiet.
+fn progress_bar(quiet: bool, len: usize, what: &str) -> Option<indicatif::ProgressBar> {
+    (!quiet && std::io::stderr().is_terminal()).then(|| {
+        let bar = indicatif::ProgressBar::new(len as u64);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(&format!(
+                "{{spinner}} {what} [{{bar:40}}] {{pos}}/{{len}} ({{elapsed}}, eta {{eta}})"
+            ))
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+            .progress_chars("=> "),
+        );
+        bar
+    })
+}
+
+fn koopman_data_settings(a: &KoopmanDataArgs) -> Result<koopman::DataSettings, Failure> {
+    let s = koopman::DataSettings {
+        trajectories: a.trajectories,
+        snapshots: a.snapshots,
+        seed: a.seed,
+        ..Default::default()
+    };
+    s.validate()
+        .map_err(|e| input_error(anyhow::anyhow!("{e}")))?;
+    Ok(s)
+}
+
+/// `koopman fit`.
+fn koopman_fit(a: &KoopmanFitArgs) -> Result<ExitCode, Failure> {
+    let scene = scene::load(&a.data.scene).map_err(input_error)?;
+    let settings = koopman_data_settings(&a.data)?;
+    check_writable(&a.out).map_err(input_error)?;
+    let bar = progress_bar(a.data.quiet, settings.trajectories, "trajectories");
+    let started = std::time::Instant::now();
+    let model = koopman::identify(
+        &scene,
+        a.nlift,
+        &settings,
+        &koopman::FitSettings::default(),
+        bar.as_ref(),
+    )
+    .map_err(input_error)?;
+    if let Some(bar) = bar {
+        bar.finish_and_clear();
+    }
+    model.save(&a.out).map_err(runtime_error)?;
+    let f = &model.provenance.fit;
+    if !a.data.quiet {
+        println!(
+            "Koopman model of {} with N_lift = {} from {} × {} pairs (seed {}) in {:.2} s",
+            scene.name,
+            a.nlift,
+            settings.trajectories,
+            settings.snapshots,
+            settings.seed,
+            started.elapsed().as_secs_f64()
+        );
+        println!(
+            "fit: rank {} of {} (tolerance {:.0e}, condition {:.3e}), state residual RMS {:.4e} ({:.3e} relative), spectral radius of A {:.5}",
+            f.rank,
+            f.regressors,
+            f.rank_tolerance,
+            f.condition_number,
+            f.residual_rms_state,
+            f.residual_relative_state,
+            f.spectral_radius
+        );
+        println!("model written to {}", a.out.display());
+    }
+    if f.spectral_radius > 1.0 {
+        eprintln!(
+            "warning: A has spectral radius {:.5} > 1: the model is unstable and open-loop predictions grow over long horizons",
+            f.spectral_radius
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `koopman dataset`.
+fn koopman_dataset(a: &KoopmanDatasetArgs) -> Result<ExitCode, Failure> {
+    let scene = scene::load(&a.data.scene).map_err(input_error)?;
+    let settings = koopman_data_settings(&a.data)?;
+    if a.tests == 0 || a.horizon == 0 {
+        return Err(input_error(anyhow::anyhow!(
+            "--tests and --horizon must be ≥ 1"
+        )));
+    }
+    check_writable(&a.out).map_err(input_error)?;
+    let stepper = koopman::Stepper::new(
+        scene.robot.as_ref(),
+        scene.task.dt_secs,
+        scene.task.substeps,
+    )
+    .map_err(|e| input_error(anyhow::anyhow!("scene `{}`: {e}", scene.name)))?;
+    let bar = progress_bar(
+        a.data.quiet,
+        settings.trajectories + a.tests,
+        "trajectories",
+    );
+    let data = koopman::generate(&stepper, &settings, bar.as_ref());
+    let tests = koopman::test_set(&stepper, &settings, a.tests, a.horizon, bar.as_ref());
+    if let Some(bar) = bar {
+        bar.finish_and_clear();
+    }
+    let (n, m, p) = (data.state_dim, data.input_dim, data.len());
+    let arr = |name: &str, shape: Vec<usize>, data: Vec<f64>| koopman::NpzArray {
+        name: name.to_string(),
+        shape,
+        data,
+    };
+    let arrays = vec![
+        arr("x", vec![p, n], data.x),
+        arr("x_next", vec![p, n], data.x_next),
+        arr("u", vec![p, m], data.u),
+        arr("test_x0", vec![a.tests, n], tests.x0),
+        arr("test_u", vec![a.tests, a.horizon, m], tests.u),
+        arr("test_x", vec![a.tests, a.horizon + 1, n], tests.x),
+        arr("dt_secs", vec![1], vec![scene.task.dt_secs]),
+    ];
+    koopman::write_npz(&a.out, &arrays)
+        .map_err(|e| runtime_error(anyhow::anyhow!("cannot write {}: {e}", a.out.display())))?;
+    if !a.data.quiet {
+        println!(
+            "{}: {p} training pairs (x, x_next [{p},{n}], u [{p},{m}]) and {} test trajectories of {} steps written to {}",
+            scene.name,
+            a.tests,
+            a.horizon,
+            a.out.display()
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `experiment koopman-rmsd`.
+fn koopman_rmsd(a: &KoopmanRmsdArgs) -> Result<ExitCode, Failure> {
+    use servoscope::report::experiment::koopman_rmsd as exp;
+    let scene = scene::load(&a.scene).map_err(input_error)?;
+    let mut settings = exp::KoopmanRmsdSettings {
+        data: koopman::DataSettings {
+            trajectories: a.trajectories,
+            snapshots: a.snapshots,
+            seed: a.seed,
+            ..Default::default()
+        },
+        tests: a.tests,
+        ..Default::default()
+    };
+    if !a.nlift.is_empty() {
+        settings.n_lifts = a.nlift.clone();
+    }
+    if let Some(json) = &a.json {
+        check_writable(json).map_err(input_error)?;
+    }
+    let recorder = optional_recorder(
+        &a.save,
+        a.spawn,
+        &a.connect,
+        &format!("{} · koopman-rmsd", scene.name),
+    )?;
+    let progress = !a.quiet && std::io::stderr().is_terminal();
+    let out = exp::run(&scene, &settings, recorder, progress).map_err(|e| match e {
+        exp::KoopmanExperimentError::Invalid(_) => input_error(e),
+        exp::KoopmanExperimentError::Record(_) => runtime_error(e),
+    })?;
+    if !a.quiet {
+        println!(
+            "koopman-rmsd on {}: {} × {} training pairs, {} test trajectories, horizons {:?} steps, seed {} ({:.1} s wall, data {:.2} s)",
+            scene.name,
+            a.trajectories,
+            a.snapshots,
+            a.tests,
+            out.horizon_steps,
+            a.seed,
+            out.total_secs,
+            out.data_secs
+        );
+        let paper = |r: &exp::KoopmanRow, i: usize| {
+            r.paper.map_or("—".to_string(), |p| format!("{:.4}", p[i]))
+        };
+        let rows: Vec<Vec<String>> = out
+            .rows
+            .iter()
+            .map(|r| {
+                vec![
+                    r.model.clone(),
+                    r.n_lift.to_string(),
+                    format!("{:.4}", r.rmsd_0_15),
+                    paper(r, 0),
+                    format!("{:.4}", r.rmsd_0_5),
+                    paper(r, 1),
+                    format!("{:.4}", r.rmsd_2_0),
+                    paper(r, 2),
+                    format!("{} / {}", r.fit.rank, r.fit.regressors),
+                    format!("{:.5}", r.fit.spectral_radius),
+                    format!("{:.2}", r.fit_secs),
+                ]
+            })
+            .collect();
+        print!(
+            "{}",
+            report::render(
+                &[
+                    "model", "N_lift", "0.15 s", "paper", "0.5 s", "paper", "2.0 s", "paper",
+                    "rank", "ρ(A)", "fit s"
+                ],
+                &rows
+            )
+        );
+        println!("RMSD per test trajectory = sqrt(mean over the horizon of ‖x − x̂‖²), x = (q, q̇) in rad and rad/s; mean over the test trajectories (medians in the JSON)");
+        if let Some(path) = &a.save {
+            println!("prediction comparison saved to {}", path.display());
+            println!("open it with:  rerun {}", path.display());
+        }
+    }
+    if let Some(r) = out.rows.iter().find(|r| r.fit.spectral_radius > 1.0) {
+        eprintln!(
+            "warning: some models are unstable (e.g. N_lift = {}: spectral radius {:.5} > 1); long-horizon predictions grow",
+            r.n_lift, r.fit.spectral_radius
+        );
+    }
+    if let Some(json) = &a.json {
+        Results {
+            scene: scene.name.clone(),
+            seed: a.seed,
+            runs: Vec::new(),
+            table: out
+                .rows
+                .iter()
+                .map(|r| serde_json::to_value(r).unwrap_or_default())
+                .collect(),
+            details: Some(serde_json::json!({
+                "experiment": "koopman-rmsd",
+                "horizon_steps": out.horizon_steps,
+                "trajectories": a.trajectories,
+                "snapshots": a.snapshots,
+                "tests": a.tests,
+                "data_secs": out.data_secs,
+                "total_secs": out.total_secs,
+                "threads": out.threads,
+            })),
+        }
+        .write(json)
+        .map_err(runtime_error)?;
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -4,6 +4,7 @@ mod camera;
 mod cli;
 mod compare;
 mod estimation;
+mod koopman;
 mod record;
 mod robot;
 mod scene;

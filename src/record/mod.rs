@@ -19,3 +19,4 @@ pub use recorder::{
     Recorder, RunLogger, FLUSH_EVERY_STEPS, FRUSTUM_DRAW_FAR_M, TRAIL_EVERY_STEPS, TRAIL_MAX_POINTS,
 };
 pub use sinks::{SinkOptions, DEFAULT_CONNECT_URL, VIEWER_INSTALL_HINT};
+pub use style::run_color;

@@ -385,6 +385,25 @@ impl Recorder {
             .map_err(RecordError::Blueprint)
     }
 
+    /// Logs a whole scalar series at `entity` (value k at step k and time k·`dt_secs`),
+    /// named `label` and drawn in `color`: for experiments whose curves are not simulation
+    /// runs (e.g. a model's prediction against the truth).
+    pub fn log_series(
+        &mut self,
+        entity: &str,
+        label: &str,
+        color: [u8; 3],
+        dt_secs: Real,
+        values: &[Real],
+    ) -> Result<(), RecordError> {
+        let mut series: Scalar = Series::new(EntityPath::from(entity));
+        style(&self.rec, series.path(), label.to_string(), color)?;
+        for (k, v) in values.iter().enumerate() {
+            series.push(k as u64, k as Real * dt_secs, *v);
+        }
+        series.flush(&self.rec)
+    }
+
     /// A logger for one run of this recording, to be used in its own thread.
     pub fn run_logger(&self) -> RunLogger {
         RunLogger {

@@ -31,7 +31,7 @@ const FEATURE_PALETTE: [[u8; 3]; 8] = [
 pub(crate) const TRUE_FEATURE_GREY: [u8; 4] = [160, 160, 160, 200];
 
 /// Colour of the `index`-th run.
-pub(crate) fn run_color(index: usize) -> [u8; 3] {
+pub fn run_color(index: usize) -> [u8; 3] {
     RUN_PALETTE[index % RUN_PALETTE.len()]
 }
 

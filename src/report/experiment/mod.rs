@@ -2,3 +2,4 @@
 //! Each runs from the CLI at full size and from tests at small sizes.
 
 pub mod jacobian_rmsd;
+pub mod koopman_rmsd;

@@ -1,0 +1,333 @@
+//! `experiment koopman-rmsd` — Han 2024 Table 2: open-loop prediction RMSD (eq. 42) of the
+//! Koopman model for N_lift ∈ {65, 66, 69, 77, 80, 86, 102} at horizons 0.15 s, 0.5 s and
+//! 2 s, over 1000 held-out random initial conditions and input sequences, plus a state-only
+//! linear model (DMDc, N_lift = n) fitted on the same data for reference.
+//!
+//! One training set (Algorithm 2: 1000 trajectories × 100 snapshots) serves every N_lift;
+//! the RBF centres are drawn from one seeded stream, so a larger N_lift adds centres to a
+//! smaller one's. The RMSD of one test trajectory is sqrt(1/H Σ_{k=1..H} ‖x(k) − x̂(k)‖²) over
+//! the horizon's H steps (x = (q, q̇), rad and rad/s); the table holds its mean over the test
+//! trajectories (their median too).
+
+use crate::koopman::{
+    fit, generate, test_set, Basis, DataSettings, FitReport, FitSettings, KoopmanModel, Provenance,
+    Stepper, TestSet,
+};
+use crate::math::Real;
+use crate::record::{run_color, RecordError, Recorder};
+use crate::scene::Scene;
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
+use std::time::Instant;
+
+/// Han 2024 Table 2: (N_lift, RMSD at 0.15 s, 0.5 s, 2.0 s).
+pub const PAPER_TABLE_2: [(usize, [Real; 3]); 7] = [
+    (65, [0.1901, 0.4390, 1.6361]),
+    (66, [0.1884, 0.3753, 0.9543]),
+    (69, [0.1862, 0.3754, 2.5227]),
+    (77, [0.1927, 0.5617, 1.8364]),
+    (80, [0.1948, 0.5410, 2.5043]),
+    (86, [0.1862, 0.3814, 2.0103]),
+    (102, [0.1862, 0.4226, 1.9516]),
+];
+
+/// The horizons of Table 2, seconds.
+pub const HORIZONS_SECS: [Real; 3] = [0.15, 0.5, 2.0];
+
+/// Settings of the experiment.
+#[derive(Debug, Clone, PartialEq)]
+pub struct KoopmanRmsdSettings {
+    /// Training data. Default: the paper's (1000 × 100, N(0, 2I), U[−1, 1]⁴, seed 1).
+    pub data: DataSettings,
+    /// N_lift values. Default: the paper's seven.
+    pub n_lifts: Vec<usize>,
+    /// Held-out test trajectories. Default 1000.
+    pub tests: usize,
+    /// The fit.
+    pub fit: FitSettings,
+}
+
+impl Default for KoopmanRmsdSettings {
+    fn default() -> Self {
+        Self {
+            data: DataSettings::default(),
+            n_lifts: PAPER_TABLE_2.iter().map(|(n, _)| *n).collect(),
+            tests: 1000,
+            fit: FitSettings::default(),
+        }
+    }
+}
+
+/// One row of the table.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct KoopmanRow {
+    /// N_lift (the state dimension for the DMDc row).
+    pub n_lift: usize,
+    /// `koopman` or `dmdc`.
+    pub model: String,
+    /// Mean RMSD at 0.15 s.
+    pub rmsd_0_15: Real,
+    /// Mean RMSD at 0.5 s.
+    pub rmsd_0_5: Real,
+    /// Mean RMSD at 2.0 s.
+    pub rmsd_2_0: Real,
+    /// Median RMSD at the three horizons.
+    pub median: [Real; 3],
+    /// The paper's values at the three horizons, where it has this N_lift.
+    pub paper: Option<[Real; 3]>,
+    /// How the fit went (rank, condition, residual, spectral radius).
+    pub fit: FitReport,
+    /// Wall time of the fit, seconds.
+    pub fit_secs: Real,
+}
+
+/// The experiment's result.
+#[derive(Debug, Clone, Serialize)]
+pub struct KoopmanRmsdOutcome {
+    /// Koopman rows in N_lift order, then the DMDc row.
+    pub rows: Vec<KoopmanRow>,
+    /// Horizons in steps.
+    pub horizon_steps: [usize; 3],
+    /// Wall time generating the training data, seconds.
+    pub data_secs: Real,
+    /// Wall time of the whole experiment, seconds.
+    pub total_secs: Real,
+    /// Threads.
+    pub threads: usize,
+}
+
+/// Why the experiment cannot run.
+#[derive(Debug, thiserror::Error)]
+pub enum KoopmanExperimentError {
+    /// Settings or scene do not fit.
+    #[error("experiment koopman-rmsd: {0}")]
+    Invalid(String),
+    /// The recording failed.
+    #[error("experiment koopman-rmsd: recording failed: {0}")]
+    Record(#[from] RecordError),
+}
+
+/// Mean and median of the per-trajectory RMSD at each horizon.
+fn score(model: &KoopmanModel, tests: &TestSet, horizons: &[usize; 3]) -> ([Real; 3], [Real; 3]) {
+    let n = model.state_dim();
+    let m = model.input_dim();
+    let h_max = tests.horizon;
+    let count = tests.x0.len() / n;
+    let mut per: [Vec<Real>; 3] = Default::default();
+    for t in 0..count {
+        let x0 = &tests.x0[t * n..(t + 1) * n];
+        let u = &tests.u[t * h_max * m..(t + 1) * h_max * m];
+        let truth = &tests.x[t * (h_max + 1) * n..(t + 1) * (h_max + 1) * n];
+        let pred = model.predict(x0, u);
+        let mut sq = 0.0;
+        let mut k_done = 0;
+        for (hi, &h) in horizons.iter().enumerate() {
+            for k in k_done + 1..=h {
+                sq += (0..n)
+                    .map(|i| (truth[k * n + i] - pred[k * n + i]).powi(2))
+                    .sum::<Real>();
+            }
+            k_done = h;
+            per[hi].push((sq / h as Real).sqrt());
+        }
+    }
+    let stats = |v: &mut Vec<Real>| {
+        let mean = v.iter().sum::<Real>() / v.len().max(1) as Real;
+        v.sort_by(|a, b| a.total_cmp(b));
+        (mean, v.get(v.len() / 2).copied().unwrap_or(Real::NAN))
+    };
+    let mut mean = [0.0; 3];
+    let mut median = [0.0; 3];
+    for i in 0..3 {
+        (mean[i], median[i]) = stats(&mut per[i]);
+    }
+    (mean, median)
+}
+
+/// Runs the experiment; with `recorder`, logs a Fig. 3-style comparison: the true q and q̇ of
+/// test trajectory 0 over 2 s against each model's open-loop prediction.
+pub fn run(
+    scene: &Scene,
+    settings: &KoopmanRmsdSettings,
+    recorder: Option<Recorder>,
+    progress: bool,
+) -> Result<KoopmanRmsdOutcome, KoopmanExperimentError> {
+    let invalid = KoopmanExperimentError::Invalid;
+    settings.data.validate().map_err(invalid)?;
+    if settings.tests == 0 || settings.n_lifts.is_empty() {
+        return Err(invalid("need ≥ 1 test trajectory and ≥ 1 N_lift".into()));
+    }
+    let started = Instant::now();
+    let stepper = Stepper::new(
+        scene.robot.as_ref(),
+        scene.task.dt_secs,
+        scene.task.substeps,
+    )
+    .map_err(|e| invalid(format!("scene `{}`: {e}", scene.name)))?;
+    let n = stepper.state_dim();
+    if let Some(bad) = settings.n_lifts.iter().find(|&&nl| nl < n) {
+        return Err(invalid(format!(
+            "N_lift {bad} is below the state dimension {n}"
+        )));
+    }
+    let dt = scene.task.dt_secs;
+    let horizons = HORIZONS_SECS.map(|h| ((h / dt).round() as usize).max(1));
+    let bar = |len: usize, what: &str| {
+        progress.then(|| {
+            let bar = ProgressBar::new(len as u64);
+            bar.set_style(
+                ProgressStyle::with_template(&format!(
+                    "{{spinner}} {what} [{{bar:40}}] {{pos}}/{{len}} ({{elapsed}}, eta {{eta}})"
+                ))
+                .unwrap_or_else(|_| ProgressStyle::default_bar())
+                .progress_chars("=> "),
+            );
+            bar
+        })
+    };
+    let b = bar(settings.data.trajectories, "training trajectories");
+    let t0 = Instant::now();
+    let data = generate(&stepper, &settings.data, b.as_ref());
+    let data_secs = t0.elapsed().as_secs_f64();
+    if let Some(b) = b {
+        b.finish_and_clear();
+    }
+    let b = bar(settings.tests, "test trajectories");
+    let tests = test_set(
+        &stepper,
+        &settings.data,
+        settings.tests,
+        horizons[2],
+        b.as_ref(),
+    );
+    if let Some(b) = b {
+        b.finish_and_clear();
+    }
+
+    let mut models: Vec<(String, KoopmanModel)> = Vec::new();
+    let mut rows = Vec::new();
+    let mut bases: Vec<(usize, &str, Basis)> = settings
+        .n_lifts
+        .iter()
+        .map(|&nl| {
+            Basis::thin_plate_seeded(n, nl, 1.0, settings.data.seed)
+                .map(|b| (nl, "koopman", b))
+                .map_err(invalid)
+        })
+        .collect::<Result<_, _>>()?;
+    bases.push((n, "dmdc", Basis::StateOnly { state_dim: n }));
+    let b = bar(bases.len(), "fits");
+    for (nl, kind, basis) in bases {
+        let t = Instant::now();
+        let fitted = fit(&data, &basis, &settings.fit);
+        let fit_secs = t.elapsed().as_secs_f64();
+        let model = KoopmanModel {
+            provenance: Provenance {
+                scene: scene.name.clone(),
+                robot_kind: scene.robot.kind().to_string(),
+                dof: scene.robot.dof(),
+                dt_secs: dt,
+                substeps: scene.task.substeps,
+                seed: settings.data.seed,
+                basis_seed: settings.data.seed,
+                trajectories: settings.data.trajectories,
+                snapshots: settings.data.snapshots,
+                input_std_nm: settings.data.input_std_nm,
+                state_range: settings.data.state_range,
+                fit: fitted.report.clone(),
+                servoscope_version: env!("CARGO_PKG_VERSION").to_string(),
+            },
+            basis,
+            a: fitted.a,
+            b: fitted.b,
+        };
+        let (mean, median) = score(&model, &tests, &horizons);
+        rows.push(KoopmanRow {
+            n_lift: nl,
+            model: kind.to_string(),
+            rmsd_0_15: mean[0],
+            rmsd_0_5: mean[1],
+            rmsd_2_0: mean[2],
+            median,
+            paper: (kind == "koopman")
+                .then(|| {
+                    PAPER_TABLE_2
+                        .iter()
+                        .find(|(p, _)| *p == nl)
+                        .map(|(_, v)| *v)
+                })
+                .flatten(),
+            fit: fitted.report,
+            fit_secs,
+        });
+        models.push((
+            if kind == "dmdc" {
+                "dmdc".to_string()
+            } else {
+                format!("nlift_{nl}")
+            },
+            model,
+        ));
+        if let Some(b) = &b {
+            b.inc(1);
+        }
+    }
+    if let Some(b) = b {
+        b.finish_and_clear();
+    }
+
+    if let Some(mut rec) = recorder {
+        let h = horizons[2];
+        let x = &tests.x[..(h + 1) * n];
+        let u = &tests.u[..h * stepper.input_dim()];
+        let names = state_names(n);
+        let result = (|| -> Result<(), RecordError> {
+            for (i, name) in names.iter().enumerate() {
+                let truth: Vec<Real> = (0..=h).map(|k| x[k * n + i]).collect();
+                rec.log_series(
+                    &format!("/koopman/{name}/truth"),
+                    &format!("{name} true"),
+                    [230, 230, 230],
+                    dt,
+                    &truth,
+                )?;
+                for (j, (label, model)) in models.iter().enumerate() {
+                    let pred = model.predict(&x[..n], u);
+                    let series: Vec<Real> = (0..=h).map(|k| pred[k * n + i]).collect();
+                    rec.log_series(
+                        &format!("/koopman/{name}/{label}"),
+                        &format!("{name} {label}"),
+                        run_color(j),
+                        dt,
+                        &series,
+                    )?;
+                }
+            }
+            Ok(())
+        })();
+        let closed = rec.finish();
+        result?;
+        closed?;
+    }
+
+    let threads = settings
+        .data
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    Ok(KoopmanRmsdOutcome {
+        rows,
+        horizon_steps: horizons,
+        data_secs,
+        total_secs: started.elapsed().as_secs_f64(),
+        threads,
+    })
+}
+
+/// `q0, q1, …, qd0, qd1, …` for a state (q, q̇) of dimension n.
+fn state_names(n: usize) -> Vec<String> {
+    let dof = n / 2;
+    (0..dof)
+        .map(|i| format!("q{i}"))
+        .chain((0..dof).map(|i| format!("qd{i}")))
+        .collect()
+}
