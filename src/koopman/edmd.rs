@@ -1,9 +1,9 @@
 //! EDMD with control (Han 2024 eqs. 24–35): [A B] = X₂ [X₁; U]⁺ on lifted data, C = [I 0].
 //!
-//! The least-squares problem has P ≈ 10⁵ columns and N_lift + m ≈ 70 rows. It is solved from
-//! the Gram matrices G = ΨΨᵀ and H = X₂Ψᵀ (Ψ = [X₁; U]), accumulated over fixed chunks of
-//! pairs on all cores (chunk partial sums are added in chunk order, so the result does not
-//! depend on the thread count). For stability the rows of Ψ are equilibrated (unit RMS),
+//! The least-squares problem has P ≈ 10⁵ columns and N_lift + m ≈ 70 rows. The data are
+//! lifted once, in fixed chunks of pairs on all cores; it is solved from the Gram matrices
+//! G = ΨΨᵀ and H = X₂Ψᵀ (Ψ = [X₁; U]) summed over the chunks in chunk order (so the result
+//! does not depend on the thread count). For stability the rows of Ψ are equilibrated (unit RMS),
 //! the pseudo-inverse of the equilibrated G keeps the singular directions of Ψ above
 //! `rank_tolerance`·σ_max (the rank and condition number are reported), and one step of
 //! iterative refinement with residuals computed from the data recovers the accuracy the
@@ -65,49 +65,50 @@ pub struct Fitted {
     pub report: FitReport,
 }
 
-/// Per-chunk work: lifts the pairs of `range` and hands (ψ column, lifted successor) to `f`.
-fn for_each_pair(
+/// Lifts the pairs of `range`: (Ψ = [g(x); u] as (N_lift + m) × len, g(x⁺) as N_lift × len).
+fn lift_chunk(
     data: &Dataset,
     basis: &dyn Observables,
     range: std::ops::Range<usize>,
-    mut f: impl FnMut(&[Real], &[Real], &[Real]),
-) {
+) -> (DMat, DMat) {
     let (n, m) = (data.state_dim, data.input_dim);
     let nl = basis.lifted_dim();
-    let mut psi = vec![0.0; nl + m];
-    let mut next = vec![0.0; nl];
-    for j in range {
-        basis.lift_into(&data.x[j * n..(j + 1) * n], &mut psi[..nl]);
-        psi[nl..].copy_from_slice(&data.u[j * m..(j + 1) * m]);
-        basis.lift_into(&data.x_next[j * n..(j + 1) * n], &mut next);
-        f(&psi, &next, &data.x_next[j * n..(j + 1) * n]);
+    let mut psi = DMat::zeros(nl + m, range.len());
+    let mut next = DMat::zeros(nl, range.len());
+    for (col, j) in range.enumerate() {
+        let mut c = psi.column_mut(col);
+        let buf = c.as_mut_slice();
+        basis.lift_into(&data.x[j * n..(j + 1) * n], &mut buf[..nl]);
+        buf[nl..].copy_from_slice(&data.u[j * m..(j + 1) * m]);
+        basis.lift_into(
+            &data.x_next[j * n..(j + 1) * n],
+            next.column_mut(col).as_mut_slice(),
+        );
     }
+    (psi, next)
 }
 
-/// Runs `work` on every chunk of pairs on the worker threads; returns the results in chunk
-/// order.
-fn chunked<T: Send>(
-    pairs: usize,
+/// Maps `f` over `items` on the worker threads; results in item order.
+fn par_map<T: Sync, R: Send>(
+    items: &[T],
     threads: Option<usize>,
-    work: impl Fn(std::ops::Range<usize>) -> T + Sync,
-) -> Vec<T> {
-    let chunks = pairs.div_ceil(CHUNK_PAIRS);
+    f: impl Fn(&T) -> R + Sync,
+) -> Vec<R> {
     let threads = threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-        .clamp(1, chunks.max(1));
+        .clamp(1, items.len().max(1));
     let next = std::sync::atomic::AtomicUsize::new(0);
-    let mut results: Vec<(usize, T)> = std::thread::scope(|s| {
+    let mut results: Vec<(usize, R)> = std::thread::scope(|s| {
         let handles: Vec<_> = (0..threads)
             .map(|_| {
                 s.spawn(|| {
                     let mut mine = Vec::new();
                     loop {
-                        let c = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                        if c >= chunks {
+                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        if i >= items.len() {
                             break;
                         }
-                        let range = c * CHUNK_PAIRS..((c + 1) * CHUNK_PAIRS).min(pairs);
-                        mine.push((c, work(range)));
+                        mine.push((i, f(&items[i])));
                     }
                     mine
                 })
@@ -118,44 +119,15 @@ fn chunked<T: Send>(
             .flat_map(|h| h.join().expect("fit thread panicked"))
             .collect()
     });
-    results.sort_by_key(|(c, _)| *c);
-    results.into_iter().map(|(_, t)| t).collect()
+    results.sort_by_key(|(i, _)| *i);
+    results.into_iter().map(|(_, r)| r).collect()
 }
 
-/// Writes the regression target of one pair from (ψ, lifted successor).
-type Target<'a> = &'a (dyn Fn(&[Real], &[Real], &mut [Real]) + Sync);
-
-/// Σ over chunks of (ψψᵀ, target·ψᵀ) where `target(ψ, next)` is written into a buffer.
-fn grams(
-    data: &Dataset,
-    basis: &dyn Observables,
-    threads: Option<usize>,
-    rows: usize,
-    target: Target,
-) -> (DMat, DMat) {
-    let nl = basis.lifted_dim();
-    let k = nl + data.input_dim;
-    let parts = chunked(data.len(), threads, |range| {
-        let len = range.len();
-        let mut psi = DMat::zeros(k, len);
-        let mut tgt = DMat::zeros(rows, len);
-        let mut buf = vec![0.0; rows];
-        let mut col = 0;
-        for_each_pair(data, basis, range, |p, next, _| {
-            psi.column_mut(col).copy_from_slice(p);
-            target(p, next, &mut buf);
-            tgt.column_mut(col).copy_from_slice(&buf);
-            col += 1;
-        });
-        (&psi * psi.transpose(), &tgt * psi.transpose())
-    });
-    let mut g = DMat::zeros(k, k);
-    let mut h = DMat::zeros(rows, k);
-    for (pg, ph) in parts {
-        g += pg;
-        h += ph;
-    }
-    (g, h)
+/// Sums matrices in order.
+fn sum_in_order(parts: impl IntoIterator<Item = DMat>, rows: usize, cols: usize) -> DMat {
+    parts
+        .into_iter()
+        .fold(DMat::zeros(rows, cols), |acc, p| acc + p)
 }
 
 /// Fits A and B on `data` lifted by `basis`.
@@ -164,11 +136,21 @@ pub fn fit(data: &Dataset, basis: &dyn Observables, settings: &FitSettings) -> F
     let n = data.state_dim;
     let k = nl + data.input_dim;
     let threads = settings.threads;
+    let pairs = data.len();
+    let ranges: Vec<std::ops::Range<usize>> = (0..pairs.div_ceil(CHUNK_PAIRS))
+        .map(|c| c * CHUNK_PAIRS..((c + 1) * CHUNK_PAIRS).min(pairs))
+        .collect();
+    // Lift once; every pass below is matrix products on the lifted chunks.
+    let chunks = par_map(&ranges, threads, |r| lift_chunk(data, basis, r.clone()));
 
     // Pass 1: G = ΨΨᵀ, H = X₂Ψᵀ.
-    let (g, h) = grams(data, basis, threads, nl, &|_, next, out| {
-        out.copy_from_slice(next)
+    let parts = par_map(&chunks, threads, |(psi, z)| {
+        (psi * psi.transpose(), z * psi.transpose())
     });
+    let (gs_parts, hs_parts): (Vec<DMat>, Vec<DMat>) = parts.into_iter().unzip();
+    let g = sum_in_order(gs_parts, k, k);
+    let h = sum_in_order(hs_parts, nl, k);
+
     // Equilibrate and invert with a rank tolerance.
     let d: Vec<Real> = (0..k)
         .map(|i| {
@@ -199,32 +181,27 @@ pub fn fit(data: &Dataset, basis: &dyn Observables, settings: &FitSettings) -> F
     let mut kmat = &h * &g_pinv;
 
     // Pass 2: one step of iterative refinement, E Ψᵀ with E = X₂ − KΨ from the data.
-    let k0 = kmat.clone();
-    let (_, e_psi) = grams(data, basis, threads, nl, &|p, next, out| {
-        for (r, o) in out.iter_mut().enumerate() {
-            let pred: Real = (0..p.len()).map(|c| k0[(r, c)] * p[c]).sum();
-            *o = next[r] - pred;
-        }
-    });
+    let e_psi = sum_in_order(
+        par_map(&chunks, threads, |(psi, z)| {
+            let e = z - &kmat * psi;
+            &e * psi.transpose()
+        }),
+        nl,
+        k,
+    );
     kmat += &e_psi * &g_pinv;
 
-    // Pass 3: the state residual of the final model.
-    let kfin = &kmat;
-    let sums = chunked(data.len(), threads, |range| {
-        let (mut res, mut norm) = (0.0, 0.0);
-        for_each_pair(data, basis, range, |p, _, x_next| {
-            for r in 0..n {
-                let pred: Real = (0..p.len()).map(|c| kfin[(r, c)] * p[c]).sum();
-                res += (x_next[r] - pred).powi(2);
-                norm += x_next[r].powi(2);
-            }
-        });
-        (res, norm)
+    // Pass 3: the state residual of the final model (the first n lifted rows are x⁺).
+    let k_state = kmat.rows(0, n).into_owned();
+    let sums = par_map(&chunks, threads, |(psi, z)| {
+        let x_next = z.rows(0, n);
+        let e = x_next - &k_state * psi;
+        (e.norm_squared(), x_next.norm_squared())
     });
     let (res, norm) = sums
         .iter()
         .fold((0.0, 0.0), |(a, b), (r, s)| (a + r, b + s));
-    let pairs = data.len().max(1) as Real;
+    let pairs = pairs.max(1) as Real;
 
     let a = kmat.columns(0, nl).into_owned();
     let b = kmat.columns(nl, data.input_dim).into_owned();
