@@ -558,28 +558,12 @@ fn jacobian_rmsd(a: &JacobianRmsdArgs) -> Result<ExitCode, Failure> {
     if let Some(json) = &a.json {
         check_writable(json).map_err(input_error)?;
     }
-    let sinks = SinkOptions {
-        save: a.save.clone(),
-        spawn: a.spawn,
-        connect: a.connect.clone(),
-    };
-    if let Some(path) = &sinks.save {
-        check_writable(path).map_err(input_error)?;
-    }
-    let recorder = if sinks.save.is_some() || sinks.spawn || sinks.connect.is_some() {
-        let r = Recorder::open(
-            "servoscope",
-            &format!("{} · jacobian-rmsd run 0", scene.name),
-            &sinks,
-        )
-        .map_err(runtime_error)?;
-        for note in r.notes() {
-            eprintln!("note: {note}");
-        }
-        Some(r)
-    } else {
-        None
-    };
+    let recorder = optional_recorder(
+        &a.save,
+        a.spawn,
+        &a.connect,
+        &format!("{} · jacobian-rmsd run 0", scene.name),
+    )?;
     let stop = stop_flag();
     let progress = !a.quiet && std::io::stderr().is_terminal();
     let out = exp::run(&scene, &settings, recorder, &stop, progress).map_err(|e| match e {
@@ -666,7 +650,7 @@ fn jacobian_rmsd(a: &JacobianRmsdArgs) -> Result<ExitCode, Failure> {
             );
         }
         println!("RMSD = sqrt(mean over steps of ‖L̂ − L‖_F²), L in px/m and px/rad for twists in the believed camera frame; joint RMSD = the same for (L̂ − L)·Ĵc(q) in px/rad, the part the arm's motion identifies (README: Jacobian estimation)");
-        if let Some(path) = &sinks.save {
+        if let Some(path) = &a.save {
             println!("recording of run 0 saved to {}", path.display());
             println!("open it with:  rerun {}", path.display());
         }
