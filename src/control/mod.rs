@@ -8,6 +8,7 @@
 //! readings). Neither carries a reference to the plant or to any ground truth.
 
 mod ibvs;
+pub mod mpc;
 mod none;
 mod registry;
 
@@ -82,6 +83,10 @@ pub struct Prior {
     pub dt_secs: Real,
     /// Robot kinematics (known to every controller in the papers).
     pub kinematics: Kinematics,
+    /// The arm's Koopman model, identified from input–state data of the arm (Han 2024
+    /// Algorithm 2), for the controllers that ask for one (`needs_koopman` in the catalogue);
+    /// it holds A, B and the observables, never the equations of motion.
+    pub koopman: Option<Arc<crate::koopman::KoopmanModel>>,
 }
 
 impl Prior {

@@ -1,6 +1,7 @@
 //! Controller registry: the catalogue of controller kinds, name resolution (bundled kinds
 //! and a scene's named presets) and construction from a TOML settings table.
 
+use super::mpc::{Kmpc, KmpcSettings};
 use super::{ControlError, Controller, Ibvs, IbvsSettings, Kinematics, NoControl, Prior};
 use std::collections::BTreeMap;
 
@@ -17,6 +18,13 @@ pub struct ControllerInfo {
     pub applies: fn(&Kinematics) -> bool,
     /// Whether it takes an `estimator` setting (`--estimator`).
     pub takes_estimator: bool,
+    /// Whether it needs the arm's Koopman model in its [`Prior`] (N_lift from its `n_lift`
+    /// setting, default 66).
+    pub needs_koopman: bool,
+}
+
+fn torque_arm(k: &Kinematics) -> bool {
+    k.is_torque_controlled()
 }
 
 fn any_robot(_: &Kinematics) -> bool {
@@ -53,6 +61,31 @@ pub fn catalog() -> &'static [ControllerInfo] {
             applies_to: "any robot (joint velocities on arms, camera twist on free_camera)",
             applies: any_robot,
             takes_estimator: true,
+            needs_koopman: false,
+        },
+        ControllerInfo {
+            kind: "arkf_kmpc",
+            summary: "Han 2024 ARKF-KMPC: torque MPC on the Koopman model with the ARKF's L̂, QP (clarabel) under visibility, |τ| and |Δτ| constraints; the paper's cost (40)",
+            applies_to: "torque-controlled arms",
+            applies: torque_arm,
+            takes_estimator: true,
+            needs_koopman: true,
+        },
+        ControllerInfo {
+            kind: "arkf_kmpc_of",
+            summary: "ARKF-KMPC, offset-free: the torque term penalises Δτ instead of τ (no steady-state error under gravity)",
+            applies_to: "torque-controlled arms",
+            applies: torque_arm,
+            takes_estimator: true,
+            needs_koopman: true,
+        },
+        ControllerInfo {
+            kind: "kf_kmpc",
+            summary: "KMPC with the plain KF's L̂ (isolates the estimator's effect)",
+            applies_to: "torque-controlled arms",
+            applies: torque_arm,
+            takes_estimator: true,
+            needs_koopman: true,
         },
         ControllerInfo {
             kind: "none",
@@ -60,6 +93,7 @@ pub fn catalog() -> &'static [ControllerInfo] {
             applies_to: "any robot",
             applies: any_robot,
             takes_estimator: false,
+            needs_koopman: false,
         },
     ]
 }
@@ -178,6 +212,22 @@ pub fn build(
         "ibvs" => {
             let s: IbvsSettings = settings(resolved)?;
             Ok(Box::new(Ibvs::new(&resolved.name, s, prior)?))
+        }
+        "arkf_kmpc" | "arkf_kmpc_of" | "kf_kmpc" => {
+            // Kind-specific defaults for the keys the table leaves out.
+            let mut table = KmpcSettings::for_kind(&resolved.kind);
+            let given: KmpcSettings = settings(resolved)?;
+            let has = |k: &str| resolved.settings.contains_key(k);
+            let keep_cost = table.torque_cost;
+            let keep_estimator = table.estimator;
+            table = given;
+            if !has("torque_cost") {
+                table.torque_cost = keep_cost;
+            }
+            if !has("estimator") {
+                table.estimator = keep_estimator;
+            }
+            Ok(Box::new(Kmpc::new(&resolved.name, table, prior)?))
         }
         "none" => {
             let _: EmptySettings = settings(resolved)?;

@@ -38,6 +38,7 @@ pub fn prior_from_scene(scene: &Scene) -> Prior {
         image_size_px: (scene.camera.sensor.width_px, scene.camera.sensor.height_px),
         dt_secs: scene.task.dt_secs,
         kinematics: Kinematics::new(scene.robot.clone()),
+        koopman: None,
     }
 }
 
@@ -46,7 +47,32 @@ pub fn build_controller(
     scene: &Scene,
     spec: &RunSpec,
 ) -> Result<Box<dyn Controller>, control::ControlError> {
-    control::build(&spec.controller, prior_from_scene(scene))
+    let mut prior = prior_from_scene(scene);
+    let needs_koopman = control::catalog()
+        .iter()
+        .any(|c| c.kind == spec.controller.kind && c.needs_koopman);
+    if needs_koopman {
+        // The identification experiment of Algorithm 2 on the arm (plant side): the
+        // controller gets the identified model, not the equations of motion.
+        let invalid = |message: String| control::ControlError::Invalid {
+            name: spec.controller.name.clone(),
+            message,
+        };
+        let n_lift = match spec.controller.settings.get("n_lift") {
+            None => crate::koopman::DEFAULT_N_LIFT,
+            Some(v) => v
+                .as_integer()
+                .and_then(|n| usize::try_from(n).ok())
+                .ok_or_else(|| invalid(format!("n_lift must be a positive integer, got {v}")))?,
+        };
+        let (model, note) = crate::koopman::model_for_scene(scene, n_lift)
+            .map_err(|e| invalid(e.to_string()))?;
+        if let Some(note) = note {
+            eprintln!("note: {note}");
+        }
+        prior.koopman = Some(std::sync::Arc::new(model));
+    }
+    control::build(&spec.controller, prior)
 }
 
 /// The run header sent before the first step.

@@ -1,0 +1,518 @@
+//! Koopman MPC for uncalibrated IBVS (Han 2024 §4.3, Algorithm 3): each step the image
+//! Jacobian estimate L̂ (ARKF or KF) and the Koopman model give the linear prediction
+//! (36)–(37) over N_p steps — z(i+1) = A z(i) + B τ(i), s(i+1) = s(i) + L̂ Ĵc(q) Δt q̇(i) with
+//! q̇(i) read from z(i) — and a condensed QP in the torques is solved by clarabel under the
+//! visibility (38), torque (39a) and torque-rate (39b) constraints.
+//!
+//! Three kinds share this file, differing in defaults only:
+//! - `arkf_kmpc`: the paper's cost (40), Σ‖s_d − s‖²_F + ‖s_d − s(N)‖²_R + Σ‖τ‖²_G;
+//! - `arkf_kmpc_of`: offset-free — the torque term penalises Δτ instead of τ, so holding the
+//!   arm against gravity costs nothing and the steady-state error (40) causes goes away;
+//! - `kf_kmpc`: the paper's cost with the plain KF, to isolate the estimator.
+//!
+//! What the controller knows: the believed camera (for Δr and the starting L̂), the robot's
+//! kinematics, and the Koopman model identified from input–state data of the arm (A, B and
+//! the observables — never M, C or G).
+//!
+//! Constraint handling: visibility rows that cannot become active for any torques within
+//! the bounds (interval bound on the affine prediction) are dropped, which does not change
+//! the solution. If the QP is infeasible, visibility is softened by one slack with a large
+//! penalty (an event says so); if the solver still fails, the previous torque is held
+//! (within the limits) and an event says so. The applied torque is always finite and inside
+//! |τ| ≤ τ_max, |Δτ| ≤ Δτ_max.
+
+use super::qp::{self, DenseQp, QpSettings, QpStatus};
+use crate::control::{Command, ControlError, ControlOutput, Controller, Observation, Prior};
+use crate::estimation::{
+    self, pose_change, ArkfSettings, EstimatorInput, EstimatorKind, EstimatorSettings,
+    JacobianEstimator, KfSettings, RoughModel,
+};
+use crate::koopman::KoopmanModel;
+use crate::math::{DMat, DVec, Iso3, Real};
+use crate::telemetry::SolverStats;
+use serde::Deserialize;
+use std::sync::Arc;
+
+/// What the torque term of the cost penalises.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TorqueCost {
+    /// ‖τ‖²_G, eq. (40) as printed.
+    Absolute,
+    /// ‖Δτ‖²_G (offset-free).
+    Increment,
+}
+
+/// Settings of the KMPC kinds (scene table `[controllers.<name>]`).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct KmpcSettings {
+    /// Prediction horizon N_p, steps. Default 15 (0.15 s).
+    pub horizon_steps: usize,
+    /// Stage feature weight F* (per px²). Default 1.
+    pub feature_weight: Real,
+    /// Terminal feature weight R*. Default 100.
+    pub terminal_weight: Real,
+    /// Torque weight G* (per (N·m)²). Default 0.1.
+    pub torque_weight: Real,
+    /// What the torque term penalises. Default: `absolute` (`increment` for `arkf_kmpc_of`).
+    pub torque_cost: TorqueCost,
+    /// Largest torque change per step |Δτ|, N·m. Default 0.5.
+    pub tau_rate_max_nm: Real,
+    /// Keep predicted features inside the image (38). Default true.
+    pub visibility: bool,
+    /// Distance from the image border the visibility constraint keeps, px. Default 0.
+    pub visibility_margin_px: Real,
+    /// Penalty on the visibility slack when the QP must be softened (linear and quadratic,
+    /// per px). Default 1e4.
+    pub slack_weight: Real,
+    /// N_lift of the Koopman model. Default 66.
+    pub n_lift: usize,
+    /// Jacobian estimator (`kf` or `arkf`). Default `arkf` (`kf` for `kf_kmpc`).
+    pub estimator: EstimatorKind,
+    /// KF settings. Defaults: see [`KfSettings`].
+    pub kf: KfSettings,
+    /// ARKF settings. Defaults: see [`ArkfSettings`].
+    pub arkf: ArkfSettings,
+    /// QP tolerance. Default 1e-7.
+    pub qp_tolerance: Real,
+}
+
+impl Default for KmpcSettings {
+    fn default() -> Self {
+        Self::for_kind("arkf_kmpc")
+    }
+}
+
+impl KmpcSettings {
+    /// The defaults of `kind` (`arkf_kmpc`, `arkf_kmpc_of`, `kf_kmpc`).
+    pub fn for_kind(kind: &str) -> Self {
+        let mut s = Self {
+            horizon_steps: 15,
+            feature_weight: 1.0,
+            terminal_weight: 100.0,
+            torque_weight: 0.1,
+            torque_cost: TorqueCost::Absolute,
+            tau_rate_max_nm: 0.5,
+            visibility: true,
+            visibility_margin_px: 0.0,
+            slack_weight: 1e4,
+            n_lift: crate::koopman::DEFAULT_N_LIFT,
+            estimator: EstimatorKind::Arkf,
+            kf: KfSettings::default(),
+            arkf: ArkfSettings::default(),
+            qp_tolerance: 1e-7,
+        };
+        match kind {
+            "arkf_kmpc_of" => s.torque_cost = TorqueCost::Increment,
+            "kf_kmpc" => s.estimator = EstimatorKind::Kf,
+            _ => {}
+        }
+        s
+    }
+
+    /// Checks weights, horizon and limits.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.horizon_steps < 2 {
+            return Err("horizon_steps must be ≥ 2".into());
+        }
+        for (name, v) in [
+            ("feature_weight", self.feature_weight),
+            ("terminal_weight", self.terminal_weight),
+            ("torque_weight", self.torque_weight),
+            ("slack_weight", self.slack_weight),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("{name} must be ≥ 0, got {v}"));
+            }
+        }
+        if !(self.torque_weight > 0.0) {
+            return Err("torque_weight must be > 0 (the QP needs a positive definite Hessian)".into());
+        }
+        if !(self.tau_rate_max_nm.is_finite() && self.tau_rate_max_nm > 0.0) {
+            return Err(format!("tau_rate_max_nm must be > 0, got {}", self.tau_rate_max_nm));
+        }
+        if !matches!(self.estimator, EstimatorKind::Kf | EstimatorKind::Arkf) {
+            return Err("estimator must be `kf` or `arkf`".into());
+        }
+        self.kf.validate().map_err(|e| format!("kf: {e}"))?;
+        self.arkf.validate().map_err(|e| format!("arkf: {e}"))
+    }
+}
+
+/// The Koopman MPC controller.
+pub struct Kmpc {
+    settings: KmpcSettings,
+    prior: Prior,
+    model: Arc<KoopmanModel>,
+    estimator: Box<dyn JacobianEstimator>,
+    prev_world_from_camera: Option<Iso3>,
+    /// τ applied at the previous step.
+    tau_prev: DVec,
+    tau_max: DVec,
+    softened: u64,
+    fallbacks: u64,
+}
+
+impl Kmpc {
+    /// Builds it; fails without a torque-controlled arm, without a Koopman model that fits
+    /// the arm, or with invalid settings.
+    pub fn new(name: &str, settings: KmpcSettings, prior: Prior) -> Result<Self, ControlError> {
+        let invalid = |message: String| ControlError::Invalid {
+            name: name.to_string(),
+            message,
+        };
+        settings.validate().map_err(invalid)?;
+        if !prior.kinematics.is_torque_controlled() {
+            return Err(invalid("needs a torque-controlled arm".into()));
+        }
+        let model = prior
+            .koopman
+            .clone()
+            .ok_or_else(|| invalid("no Koopman model was identified for this scene".into()))?;
+        let dof = prior.kinematics.dof();
+        if model.state_dim() != 2 * dof || model.input_dim() != dof {
+            return Err(invalid(format!(
+                "the Koopman model is for {} joints, the arm has {dof}",
+                model.input_dim()
+            )));
+        }
+        let rough = RoughModel {
+            intrinsics: prior.intrinsics,
+            depth_m: prior.depth_m,
+            desired_px: prior.desired_px.clone(),
+        };
+        let est = EstimatorSettings {
+            kf: settings.kf.clone(),
+            arkf: settings.arkf.clone(),
+            ..EstimatorSettings::default()
+        };
+        let estimator = estimation::build(settings.estimator, &est, &rough);
+        let tau_max = prior.kinematics.limits().tau_max_nm.clone();
+        Ok(Self {
+            settings,
+            model,
+            estimator,
+            prev_world_from_camera: None,
+            tau_prev: DVec::zeros(dof),
+            tau_max,
+            prior,
+            softened: 0,
+            fallbacks: 0,
+        })
+    }
+
+    /// The held previous torque, within the limits.
+    fn safe_torque(&self) -> DVec {
+        DVec::from_iterator(
+            self.tau_prev.len(),
+            self.tau_prev
+                .iter()
+                .zip(self.tau_max.iter())
+                .map(|(t, m)| t.clamp(-m, *m)),
+        )
+    }
+}
+
+/// The condensed prediction of the visible feature coordinates over the horizon:
+/// S = s̄ + Φ U with U = [τ(0); …; τ(N−1)].
+struct Prediction {
+    /// Free response s̄ (N·p).
+    free: DVec,
+    /// Φ (N·p × N·m).
+    phi: DMat,
+}
+
+/// Condenses (36)–(37) for the feature rows `m_rows` (M = L̂ Ĵc Δt E, p × N_lift).
+fn condense(model: &KoopmanModel, m_rows: &DMat, s0: &DVec, z0: &DVec, horizon: usize) -> Prediction {
+    let (p, m) = (m_rows.nrows(), model.input_dim());
+    // Γ_r = M A^r B and the free sums Σ_{l<i} A^l z0.
+    let mut a_pow_b = model.b.clone();
+    let mut gamma = Vec::with_capacity(horizon);
+    let mut z = z0.clone();
+    let mut z_sum = DVec::zeros(z0.len());
+    let mut free = DVec::zeros(horizon * p);
+    for i in 1..=horizon {
+        z_sum += &z;
+        let s_i = s0 + m_rows * &z_sum;
+        free.rows_mut((i - 1) * p, p).copy_from(&s_i);
+        z = &model.a * &z;
+        gamma.push(m_rows * &a_pow_b);
+        a_pow_b = &model.a * &a_pow_b;
+    }
+    // C_t = Σ_{r<t} Γ_r; block (i, j) of Φ is C_{i−1−j} (row block i = 1..N, j = 0..N−1).
+    let mut cum = vec![DMat::zeros(p, m)];
+    for t in 1..horizon {
+        let next = &cum[t - 1] + &gamma[t - 1];
+        cum.push(next);
+    }
+    let mut phi = DMat::zeros(horizon * p, horizon * m);
+    for i in 1..=horizon {
+        for j in 0..horizon {
+            if i >= j + 2 {
+                phi.view_mut(((i - 1) * p, j * m), (p, m))
+                    .copy_from(&cum[i - 1 - j]);
+            }
+        }
+    }
+    Prediction { free, phi }
+}
+
+impl Controller for Kmpc {
+    fn step(&mut self, obs: &Observation) -> ControlOutput {
+        let s = self.settings.clone();
+        let dof = self.prior.kinematics.dof();
+        let n_feat = self.prior.desired_px.len();
+        let world_from_camera = self.prior.kinematics.fk(obs.q) * self.prior.ee_from_camera;
+        let report = self.estimator.update(&EstimatorInput {
+            features_px: obs.features_px,
+            pose_change: self
+                .prev_world_from_camera
+                .replace(world_from_camera)
+                .map(|prev| pose_change(&prev, &world_from_camera)),
+        });
+        let l_hat = self.estimator.estimate().clone();
+        let visible: Vec<usize> = (0..n_feat).filter(|&i| obs.features_px[i].is_some()).collect();
+        let mut out;
+        let mut events = report.events;
+        if visible.is_empty() {
+            let tau = self.safe_torque();
+            events.push("no feature visible: holding the previous torque".into());
+            out = ControlOutput::command(Command::Torque(tau.clone()));
+            self.tau_prev = tau;
+        } else {
+            // Feature rows: s0, desired, and M = L̂ Ĵc Δt E.
+            let rows: Vec<usize> = visible.iter().flat_map(|&i| [2 * i, 2 * i + 1]).collect();
+            let p = rows.len();
+            let s0 = DVec::from_iterator(
+                p,
+                visible.iter().flat_map(|&i| {
+                    let v = obs.features_px[i].expect("visible");
+                    [v.x, v.y]
+                }),
+            );
+            let s_des = DVec::from_iterator(
+                p,
+                visible.iter().flat_map(|&i| {
+                    let d = self.prior.desired_px[i];
+                    [d.x, d.y]
+                }),
+            );
+            let jc = self.prior.camera_jacobian(obs.q);
+            let jc = DMat::from_column_slice(6, dof, jc.as_slice());
+            let l_vis = DMat::from_fn(p, 6, |r, c| l_hat[(rows[r], c)]);
+            let ljc = &l_vis * &jc * self.prior.dt_secs; // p × dof
+            let nl = self.model.n_lift();
+            let mut m_rows = DMat::zeros(p, nl);
+            m_rows.columns_mut(dof, dof).copy_from(&ljc);
+            let x: Vec<Real> = obs.q.iter().chain(obs.qd.iter()).copied().collect();
+            let z0 = self.model.lift(&x);
+            let n = s.horizon_steps;
+            let pred = condense(&self.model, &m_rows, &s0, &z0, n);
+            let (qp, vis_rows) = build_qp(&s, &pred, &s_des, &self.tau_prev, &self.tau_max, self.prior.image_size_px, None);
+            let settings = QpSettings {
+                tolerance: s.qp_tolerance,
+                ..QpSettings::default()
+            };
+            let mut sol = qp::solve(&qp, &settings);
+            let mut time_us = sol.time_us;
+            let mut iterations = sol.iterations;
+            let mut softened = false;
+            if sol.status == QpStatus::Infeasible && vis_rows > 0 {
+                let (soft, _) = build_qp(&s, &pred, &s_des, &self.tau_prev, &self.tau_max, self.prior.image_size_px, Some(s.slack_weight));
+                sol = qp::solve(&soft, &settings);
+                time_us += sol.time_us;
+                iterations += sol.iterations;
+                softened = true;
+                self.softened += 1;
+                events.push(format!(
+                    "QP infeasible with {vis_rows} visibility rows: visibility softened with a penalised slack ({} so far)",
+                    self.softened
+                ));
+            }
+            let m = dof;
+            let tau = if sol.status.usable() && sol.x.iter().all(|v| v.is_finite()) {
+                // Exact in the QP; clip only against round-off at the 1e-7 level.
+                let raw = sol.x.rows(0, m).into_owned();
+                DVec::from_iterator(
+                    m,
+                    (0..m).map(|j| {
+                        let rate = s.tau_rate_max_nm;
+                        raw[j]
+                            .clamp(self.tau_prev[j] - rate, self.tau_prev[j] + rate)
+                            .clamp(-self.tau_max[j], self.tau_max[j])
+                    }),
+                )
+            } else {
+                self.fallbacks += 1;
+                events.push(format!(
+                    "QP {}: holding the previous torque ({} fallbacks so far)",
+                    sol.status.name(),
+                    self.fallbacks
+                ));
+                self.safe_torque()
+            };
+            out = ControlOutput::command(Command::Torque(tau.clone()));
+            out.solver = Some(SolverStats {
+                status: if softened {
+                    format!("{} (softened)", sol.status.name())
+                } else {
+                    sol.status.name()
+                },
+                iterations,
+                time_us,
+                active_constraints: sol.active,
+            });
+            out.scalars.push(("visibility_rows".into(), vis_rows as Real));
+            if softened {
+                if let Some(eps) = sol.x.as_slice().last() {
+                    out.scalars.push(("visibility_slack_px".into(), *eps));
+                }
+            }
+            self.tau_prev = tau;
+        }
+        out.jacobian_used = Some(l_hat);
+        out.estimator = report.scalars;
+        out.events = events;
+        out
+    }
+}
+
+/// The condensed QP; with `slack_weight`, visibility rows get one shared slack ε ≥ 0 (the
+/// last variable) penalised by w·(ε + ε²). Returns the QP and the number of visibility rows.
+#[allow(clippy::too_many_arguments)]
+fn build_qp(
+    s: &KmpcSettings,
+    pred: &Prediction,
+    s_des: &DVec,
+    tau_prev: &DVec,
+    tau_max: &DVec,
+    image_size_px: (u32, u32),
+    slack_weight: Option<Real>,
+) -> (DenseQp, usize) {
+    let n = s.horizon_steps;
+    let m = tau_prev.len();
+    let p = s_des.len();
+    let nu = n * m;
+    let nv = nu + usize::from(slack_weight.is_some());
+    // Cost: Σ_i q_i ‖s_i − s_d‖² + torque term.
+    let mut q_diag = DVec::from_element(n * p, s.feature_weight);
+    q_diag.rows_mut((n - 1) * p, p).fill(s.terminal_weight);
+    let phi = &pred.phi;
+    let mut target = pred.free.clone();
+    for i in 0..n {
+        let mut blk = target.rows_mut(i * p, p);
+        blk -= s_des;
+    }
+    let qphi = DMat::from_fn(n * p, nu, |r, c| q_diag[r] * phi[(r, c)]);
+    let mut h = DMat::zeros(nv, nv);
+    let mut f = DVec::zeros(nv);
+    let hu = phi.transpose() * &qphi * 2.0;
+    h.view_mut((0, 0), (nu, nu)).copy_from(&hu);
+    let fu = qphi.transpose() * &target * 2.0;
+    f.rows_mut(0, nu).copy_from(&fu);
+    let g = s.torque_weight;
+    match s.torque_cost {
+        TorqueCost::Absolute => {
+            for k in 0..nu {
+                h[(k, k)] += 2.0 * g;
+            }
+        }
+        TorqueCost::Increment => {
+            // Σ_i ‖τ_i − τ_{i−1}‖², τ_{−1} = τ_prev: DᵀD is tridiagonal per joint.
+            for i in 0..n {
+                for j in 0..m {
+                    let k = i * m + j;
+                    h[(k, k)] += 2.0 * g * if i + 1 < n { 2.0 } else { 1.0 };
+                    if i + 1 < n {
+                        h[(k, k + m)] -= 2.0 * g;
+                        h[(k + m, k)] -= 2.0 * g;
+                    }
+                }
+            }
+            for j in 0..m {
+                f[j] -= 2.0 * g * tau_prev[j];
+            }
+        }
+    }
+    if let Some(w) = slack_weight {
+        h[(nu, nu)] = 2.0 * w;
+        f[nu] = w;
+    }
+
+    let mut rows: Vec<(DVec, Real)> = Vec::new();
+    let unit = |k: usize, sign: Real| {
+        let mut r = DVec::zeros(nv);
+        r[k] = sign;
+        r
+    };
+    // (39a) |τ| ≤ τ_max.
+    for i in 0..n {
+        for j in 0..m {
+            rows.push((unit(i * m + j, 1.0), tau_max[j]));
+            rows.push((unit(i * m + j, -1.0), tau_max[j]));
+        }
+    }
+    // (39b) |τ_i − τ_{i−1}| ≤ Δτ_max.
+    let rate = s.tau_rate_max_nm;
+    for i in 0..n {
+        for j in 0..m {
+            let k = i * m + j;
+            let mut up = unit(k, 1.0);
+            let mut down = unit(k, -1.0);
+            let (b_up, b_down) = if i == 0 {
+                (rate + tau_prev[j], rate - tau_prev[j])
+            } else {
+                up[k - m] = -1.0;
+                down[k - m] = 1.0;
+                (rate, rate)
+            };
+            rows.push((up, b_up));
+            rows.push((down, b_down));
+        }
+    }
+    // (38) margin ≤ s ≤ size − margin, only rows that can become active.
+    let mut vis_rows = 0;
+    if s.visibility {
+        let (w, hgt) = (image_size_px.0 as Real, image_size_px.1 as Real);
+        let margin = s.visibility_margin_px;
+        for r in 0..n * p {
+            let upper = if r % 2 == 0 { w } else { hgt } - margin;
+            let lower = margin;
+            let reach: Real = (0..nu).map(|c| phi[(r, c)].abs() * tau_max[c % m]).sum();
+            let free = pred.free[r];
+            if free + reach > upper {
+                let mut row = DVec::zeros(nv);
+                row.rows_mut(0, nu).copy_from(&phi.row(r).transpose());
+                if slack_weight.is_some() {
+                    row[nu] = -1.0;
+                }
+                rows.push((row, upper - free));
+                vis_rows += 1;
+            }
+            if free - reach < lower {
+                let mut row = DVec::zeros(nv);
+                row.rows_mut(0, nu).copy_from(&(-phi.row(r).transpose()));
+                if slack_weight.is_some() {
+                    row[nu] = -1.0;
+                }
+                rows.push((row, free - lower));
+                vis_rows += 1;
+            }
+        }
+    }
+    if slack_weight.is_some() {
+        rows.push((unit(nu, -1.0), 0.0));
+    }
+    let a = DMat::from_fn(rows.len(), nv, |r, c| rows[r].0[c]);
+    let b = DVec::from_iterator(rows.len(), rows.iter().map(|(_, b)| *b));
+    (
+        DenseQp {
+            hessian: h,
+            gradient: f,
+            a,
+            b,
+        },
+        vis_rows,
+    )
+}

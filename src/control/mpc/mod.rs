@@ -1,0 +1,7 @@
+//! Model predictive controllers: the dense condensed QP and its clarabel solve (`qp`), and
+//! the Koopman MPC of Han 2024 (`kmpc`: kinds `arkf_kmpc`, `arkf_kmpc_of`, `kf_kmpc`).
+
+mod kmpc;
+pub mod qp;
+
+pub use kmpc::{Kmpc, KmpcSettings, TorqueCost};
