@@ -144,7 +144,10 @@ fn compare_without_a_list_runs_every_preset_of_the_scene() {
             "ibvs_broyden",
             "ibvs_desired",
             "ibvs_kf",
-            "ibvs_mean"
+            "ibvs_mean",
+            "arkf_kmpc",
+            "arkf_kmpc_of",
+            "kf_kmpc"
         ]
     );
 }

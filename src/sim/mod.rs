@@ -65,8 +65,8 @@ pub fn build_controller(
                 .and_then(|n| usize::try_from(n).ok())
                 .ok_or_else(|| invalid(format!("n_lift must be a positive integer, got {v}")))?,
         };
-        let (model, note) = crate::koopman::model_for_scene(scene, n_lift)
-            .map_err(|e| invalid(e.to_string()))?;
+        let (model, note) =
+            crate::koopman::model_for_scene(scene, n_lift).map_err(|e| invalid(e.to_string()))?;
         if let Some(note) = note {
             eprintln!("note: {note}");
         }

@@ -127,10 +127,15 @@ impl KmpcSettings {
             }
         }
         if !(self.torque_weight > 0.0) {
-            return Err("torque_weight must be > 0 (the QP needs a positive definite Hessian)".into());
+            return Err(
+                "torque_weight must be > 0 (the QP needs a positive definite Hessian)".into(),
+            );
         }
         if !(self.tau_rate_max_nm.is_finite() && self.tau_rate_max_nm > 0.0) {
-            return Err(format!("tau_rate_max_nm must be > 0, got {}", self.tau_rate_max_nm));
+            return Err(format!(
+                "tau_rate_max_nm must be > 0, got {}",
+                self.tau_rate_max_nm
+            ));
         }
         if !matches!(self.estimator, EstimatorKind::Kf | EstimatorKind::Arkf) {
             return Err("estimator must be `kf` or `arkf`".into());
@@ -224,7 +229,13 @@ struct Prediction {
 }
 
 /// Condenses (36)–(37) for the feature rows `m_rows` (M = L̂ Ĵc Δt E, p × N_lift).
-fn condense(model: &KoopmanModel, m_rows: &DMat, s0: &DVec, z0: &DVec, horizon: usize) -> Prediction {
+fn condense(
+    model: &KoopmanModel,
+    m_rows: &DMat,
+    s0: &DVec,
+    z0: &DVec,
+    horizon: usize,
+) -> Prediction {
     let (p, m) = (m_rows.nrows(), model.input_dim());
     // Γ_r = M A^r B and the free sums Σ_{l<i} A^l z0.
     let mut a_pow_b = model.b.clone();
@@ -272,7 +283,9 @@ impl Controller for Kmpc {
                 .map(|prev| pose_change(&prev, &world_from_camera)),
         });
         let l_hat = self.estimator.estimate().clone();
-        let visible: Vec<usize> = (0..n_feat).filter(|&i| obs.features_px[i].is_some()).collect();
+        let visible: Vec<usize> = (0..n_feat)
+            .filter(|&i| obs.features_px[i].is_some())
+            .collect();
         let mut out;
         let mut events = report.events;
         if visible.is_empty() {
@@ -309,7 +322,15 @@ impl Controller for Kmpc {
             let z0 = self.model.lift(&x);
             let n = s.horizon_steps;
             let pred = condense(&self.model, &m_rows, &s0, &z0, n);
-            let (qp, vis_rows) = build_qp(&s, &pred, &s_des, &self.tau_prev, &self.tau_max, self.prior.image_size_px, None);
+            let (qp, vis_rows) = build_qp(
+                &s,
+                &pred,
+                &s_des,
+                &self.tau_prev,
+                &self.tau_max,
+                self.prior.image_size_px,
+                None,
+            );
             let settings = QpSettings {
                 tolerance: s.qp_tolerance,
                 ..QpSettings::default()
@@ -319,7 +340,15 @@ impl Controller for Kmpc {
             let mut iterations = sol.iterations;
             let mut softened = false;
             if sol.status == QpStatus::Infeasible && vis_rows > 0 {
-                let (soft, _) = build_qp(&s, &pred, &s_des, &self.tau_prev, &self.tau_max, self.prior.image_size_px, Some(s.slack_weight));
+                let (soft, _) = build_qp(
+                    &s,
+                    &pred,
+                    &s_des,
+                    &self.tau_prev,
+                    &self.tau_max,
+                    self.prior.image_size_px,
+                    Some(s.slack_weight),
+                );
                 sol = qp::solve(&soft, &settings);
                 time_us += sol.time_us;
                 iterations += sol.iterations;
@@ -363,7 +392,8 @@ impl Controller for Kmpc {
                 time_us,
                 active_constraints: sol.active,
             });
-            out.scalars.push(("visibility_rows".into(), vis_rows as Real));
+            out.scalars
+                .push(("visibility_rows".into(), vis_rows as Real));
             if softened {
                 if let Some(eps) = sol.x.as_slice().last() {
                     out.scalars.push(("visibility_slack_px".into(), *eps));

@@ -117,7 +117,12 @@ pub fn solve(qp: &DenseQp, settings: &QpSettings) -> QpSolution {
         time_us: started.elapsed().as_secs_f64() * 1e6,
         active: 0,
     };
-    if qp.hessian.iter().chain(qp.gradient.iter()).chain(qp.a.iter()).chain(qp.b.iter())
+    if qp
+        .hessian
+        .iter()
+        .chain(qp.gradient.iter())
+        .chain(qp.a.iter())
+        .chain(qp.b.iter())
         .any(|v| !v.is_finite())
     {
         return fail("non-finite problem data".into(), started);
