@@ -5,6 +5,7 @@ mod cli;
 mod compare;
 mod estimation;
 mod koopman;
+mod mpc;
 mod record;
 mod robot;
 mod scene;

@@ -126,7 +126,7 @@ impl KmpcSettings {
                 return Err(format!("{name} must be ≥ 0, got {v}"));
             }
         }
-        if !(self.torque_weight > 0.0) {
+        if self.torque_weight <= 0.0 {
             return Err(
                 "torque_weight must be > 0 (the QP needs a positive definite Hessian)".into(),
             );
@@ -545,4 +545,240 @@ fn build_qp(
         },
         vis_rows,
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::koopman::{Basis, FitReport, Provenance};
+    use rand::{Rng, SeedableRng};
+
+    fn linear_model(seed: u64) -> KoopmanModel {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let a = DMat::from_fn(4, 4, |i, j| {
+            (if i == j { 0.95 } else { 0.0 }) + rng.random_range(-0.05..0.05)
+        });
+        let b = DMat::from_fn(4, 2, |_, _| rng.random_range(-0.2..0.2));
+        KoopmanModel {
+            basis: Basis::StateOnly { state_dim: 4 },
+            a,
+            b,
+            provenance: Provenance {
+                scene: "test".into(),
+                robot_kind: "planar2r".into(),
+                dof: 2,
+                dt_secs: 0.01,
+                substeps: 1,
+                seed,
+                basis_seed: seed,
+                trajectories: 0,
+                snapshots: 0,
+                input_std_nm: 0.0,
+                state_range: 0.0,
+                fit: FitReport {
+                    regressors: 6,
+                    rank: 6,
+                    rank_tolerance: 0.0,
+                    condition_number: 1.0,
+                    residual_rms_state: 0.0,
+                    residual_relative_state: 0.0,
+                    spectral_radius: 1.0,
+                },
+                servoscope_version: "test".into(),
+            },
+        }
+    }
+
+    /// Features predicted by stepping the model forward (no condensing).
+    fn simulate(model: &KoopmanModel, m_rows: &DMat, s0: &DVec, z0: &DVec, u: &DVec) -> Vec<DVec> {
+        let (mut s, mut z) = (s0.clone(), z0.clone());
+        let mut out = Vec::new();
+        for i in 0..u.len() / 2 {
+            let tau = u.rows(2 * i, 2).into_owned();
+            s = &s + m_rows * &z;
+            z = &model.a * &z + &model.b * tau;
+            out.push(s.clone());
+        }
+        out
+    }
+
+    fn setup() -> (KoopmanModel, DMat, DVec, DVec, DVec) {
+        let model = linear_model(1);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+        let m_rows = DMat::from_fn(8, 4, |_, c| {
+            if c >= 2 {
+                rng.random_range(-30.0..30.0)
+            } else {
+                0.0
+            }
+        });
+        let s0 = DVec::from_fn(8, |_, _| rng.random_range(300.0..700.0));
+        let z0 = DVec::from_fn(4, |_, _| rng.random_range(-1.0..1.0));
+        let s_des = DVec::from_fn(8, |_, _| rng.random_range(300.0..700.0));
+        (model, m_rows, s0, z0, s_des)
+    }
+
+    #[test]
+    fn condensed_prediction_equals_stepping_the_model() {
+        let (model, m_rows, s0, z0, _) = setup();
+        let n = 15;
+        let pred = condense(&model, &m_rows, &s0, &z0, n);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let u = DVec::from_fn(2 * n, |_, _| rng.random_range(-5.0..5.0));
+        let condensed = &pred.free + &pred.phi * &u;
+        for (i, s) in simulate(&model, &m_rows, &s0, &z0, &u).iter().enumerate() {
+            let c = condensed.rows(8 * i, 8);
+            assert!((c - s).amax() < 1e-9, "step {i}");
+        }
+    }
+
+    /// The cost J(U) evaluated by simulation, for a brute-force LQ solution.
+    #[allow(clippy::too_many_arguments)]
+    fn cost(
+        s: &KmpcSettings,
+        model: &KoopmanModel,
+        m_rows: &DMat,
+        s0: &DVec,
+        z0: &DVec,
+        s_des: &DVec,
+        tau_prev: &DVec,
+        u: &DVec,
+    ) -> Real {
+        let n = s.horizon_steps;
+        let mut j = 0.0;
+        for (i, si) in simulate(model, m_rows, s0, z0, u).iter().enumerate() {
+            let w = if i + 1 == n {
+                s.terminal_weight
+            } else {
+                s.feature_weight
+            };
+            j += w * (si - s_des).norm_squared();
+        }
+        for i in 0..n {
+            let tau = u.rows(2 * i, 2).into_owned();
+            j += s.torque_weight
+                * match s.torque_cost {
+                    TorqueCost::Absolute => tau.norm_squared(),
+                    TorqueCost::Increment => {
+                        let prev = if i == 0 {
+                            tau_prev.clone()
+                        } else {
+                            u.rows(2 * (i - 1), 2).into_owned()
+                        };
+                        (tau - prev).norm_squared()
+                    }
+                };
+        }
+        j
+    }
+
+    #[test]
+    fn without_active_constraints_the_first_move_is_the_lq_solution() {
+        let (model, m_rows, s0, z0, s_des) = setup();
+        for torque_cost in [TorqueCost::Absolute, TorqueCost::Increment] {
+            let s = KmpcSettings {
+                visibility: false,
+                torque_cost,
+                tau_rate_max_nm: 1e6,
+                ..KmpcSettings::default()
+            };
+            let n = s.horizon_steps;
+            let tau_prev = DVec::from_vec(vec![0.3, -0.2]);
+            let tau_max = DVec::from_element(2, 1e6);
+            let pred = condense(&model, &m_rows, &s0, &z0, n);
+            let (qp, vis) = build_qp(&s, &pred, &s_des, &tau_prev, &tau_max, (1024, 1024), None);
+            assert_eq!(vis, 0);
+            let sol = qp::solve(&qp, &QpSettings::default());
+            assert!(sol.status.usable(), "{:?}", sol.status);
+            // The LQ solution from the simulated cost: J is quadratic, so its Hessian and
+            // gradient follow exactly from values at 0, e_i and e_i + e_j.
+            let dim = 2 * n;
+            let j = |u: &DVec| cost(&s, &model, &m_rows, &s0, &z0, &s_des, &tau_prev, u);
+            let zero = DVec::zeros(dim);
+            let e = |i: usize| {
+                let mut v = DVec::zeros(dim);
+                v[i] = 1.0;
+                v
+            };
+            let j0 = j(&zero);
+            let ji: Vec<Real> = (0..dim).map(|i| j(&e(i))).collect();
+            let h = DMat::from_fn(dim, dim, |a, b| j(&(e(a) + e(b))) - ji[a] - ji[b] + j0);
+            let grad = DVec::from_fn(dim, |a, _| ji[a] - j0 - 0.5 * h[(a, a)]);
+            let lq = -h
+                .clone()
+                .cholesky()
+                .expect("positive definite")
+                .solve(&grad);
+            let first = sol.x.rows(0, 2);
+            let scale = lq.rows(0, 2).amax().max(1.0);
+            assert!(
+                (first - lq.rows(0, 2)).amax() < 1e-4 * scale,
+                "{torque_cost:?}: QP {first} vs LQ {}",
+                lq.rows(0, 2)
+            );
+        }
+    }
+
+    #[test]
+    fn the_bounds_hold_and_an_infeasible_visibility_row_is_reported() {
+        let (model, m_rows, s0, z0, s_des) = setup();
+        // (This random prediction drifts out of the image whatever the torques: no
+        // visibility rows for the bound check.)
+        let s = KmpcSettings {
+            visibility: false,
+            ..KmpcSettings::default()
+        };
+        let tau_prev = DVec::from_vec(vec![9.8, -9.9]);
+        let tau_max = DVec::from_element(2, 10.0);
+        let pred = condense(&model, &m_rows, &s0, &z0, s.horizon_steps);
+        let (qp, _) = build_qp(&s, &pred, &s_des, &tau_prev, &tau_max, (1024, 1024), None);
+        let sol = qp::solve(&qp, &QpSettings::default());
+        assert!(sol.status.usable());
+        for i in 0..s.horizon_steps {
+            for j in 0..2 {
+                let t = sol.x[2 * i + j];
+                let prev = if i == 0 {
+                    tau_prev[j]
+                } else {
+                    sol.x[2 * (i - 1) + j]
+                };
+                assert!(t.abs() <= 10.0 + 1e-6 && (t - prev).abs() <= 0.5 + 1e-6);
+            }
+        }
+        // A margin the current features already violate: no torque can help at step 1.
+        let tight = KmpcSettings {
+            visibility: true,
+            visibility_margin_px: 450.0,
+            ..KmpcSettings::default()
+        };
+        let (qp, vis) = build_qp(
+            &tight,
+            &pred,
+            &s_des,
+            &tau_prev,
+            &tau_max,
+            (1024, 1024),
+            None,
+        );
+        assert!(vis > 0);
+        assert_eq!(
+            qp::solve(&qp, &QpSettings::default()).status,
+            QpStatus::Infeasible
+        );
+        let (soft, _) = build_qp(
+            &tight,
+            &pred,
+            &s_des,
+            &tau_prev,
+            &tau_max,
+            (1024, 1024),
+            Some(1e4),
+        );
+        let sol = qp::solve(&soft, &QpSettings::default());
+        assert!(sol.status.usable(), "{:?}", sol.status);
+        assert!(
+            *sol.x.as_slice().last().unwrap() > 0.0,
+            "the slack takes the violation"
+        );
+    }
 }

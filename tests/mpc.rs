@@ -1,0 +1,161 @@
+//! The Koopman MPC kinds on the 2-DOF arm: convergence, the torque and torque-rate bounds on
+//! every applied command, the visibility constraint, and softening when it cannot hold.
+
+use servoscope::control;
+use servoscope::report::summarize;
+use servoscope::scene::{self, Scene};
+use servoscope::sim::{self, RunIo, RunSpec};
+use servoscope::telemetry::{RunTrace, Telemetry};
+use std::sync::atomic::AtomicBool;
+
+/// Runs `kind` with extra settings; returns the trace and every event message.
+fn run(
+    scene: &Scene,
+    kind: &str,
+    extra: &[(&str, toml::Value)],
+    duration_secs: f64,
+) -> (RunTrace, Vec<String>) {
+    let mut resolved = control::resolve(kind, &scene.controller_presets).unwrap();
+    for (k, v) in extra {
+        resolved.settings.insert(k.to_string(), v.clone());
+    }
+    let spec = RunSpec {
+        controller: resolved,
+        seed: 1,
+        duration_secs,
+    };
+    let c = sim::build_controller(scene, &spec).unwrap();
+    let stop = AtomicBool::new(false);
+    let (tx, rx) = crossbeam_channel::unbounded();
+    let io = RunIo {
+        telemetry: Some(&tx),
+        stop: &stop,
+        steps_done: None,
+    };
+    let trace = sim::run(scene, &spec, c, io);
+    drop(tx);
+    let events = rx
+        .iter()
+        .filter_map(|m| match m {
+            Telemetry::Step { data, .. } => Some(data.events),
+            _ => None,
+        })
+        .flatten()
+        .map(|e| e.message)
+        .collect();
+    (trace, events)
+}
+
+fn assert_torque_bounds(trace: &RunTrace, tau_max: f64, rate_max: f64) {
+    let mut prev = vec![0.0; 2];
+    for (k, row) in trace.rows.iter().enumerate() {
+        for (j, t) in row.tau_nm.iter().enumerate() {
+            assert!(
+                t.is_finite() && t.abs() <= tau_max + 1e-9,
+                "step {k} joint {j}: τ = {t}"
+            );
+            assert!(
+                (t - prev[j]).abs() <= rate_max + 1e-9,
+                "step {k} joint {j}: Δτ = {}",
+                t - prev[j]
+            );
+        }
+        prev.clone_from(&row.tau_nm);
+    }
+}
+
+#[test]
+fn the_kmpc_kinds_converge_on_the_2dof_arm_within_the_torque_bounds() {
+    let scene = scene::load("han2024_2dof").unwrap();
+    for kind in ["arkf_kmpc", "arkf_kmpc_of", "kf_kmpc"] {
+        let (trace, _) = run(&scene, kind, &[], 6.0);
+        let s = summarize(&trace);
+        assert!(s.converged, "{kind}: final {} px", s.final_error_px);
+        assert!(s.final_error_px <= 4.0, "{kind}");
+        assert_eq!(s.constraint_violations, 0, "{kind}");
+        assert_eq!(s.saturation_count, 0, "{kind}: the plant never had to clip");
+        assert_torque_bounds(&trace, 10.0, 0.5);
+    }
+}
+
+#[test]
+fn the_visibility_constraint_keeps_the_features_in_the_image() {
+    // Desired square moved up by 400 px: feature 0's goal (v ≈ −22 px) lies outside the image.
+    let mut scene = scene::load("han2024_2dof").unwrap();
+    for d in &mut scene.task.desired_px {
+        d.y -= 400.0;
+    }
+    let (free, _) = run(&scene, "arkf_kmpc", &[("visibility", false.into())], 4.0);
+    let lost = free
+        .rows
+        .iter()
+        .filter(|r| r.features_out_of_view > 0)
+        .count();
+    assert!(
+        lost > 0,
+        "without the constraint a feature leaves the image"
+    );
+    // The prediction uses the estimated L̂ (10–20 % off at first), so the true features
+    // move faster than predicted; a 30 px margin absorbs that. At 0 px (the paper's bounds)
+    // the first-step prediction, which no torque can change, crosses the border before the
+    // QP reacts, visibility is softened and a feature escapes (README: ARKF-KMPC).
+    let (kept, events) = run(
+        &scene,
+        "arkf_kmpc",
+        &[("visibility_margin_px", 30.0.into())],
+        4.0,
+    );
+    assert!(
+        events.iter().any(|e| e.contains("softened")),
+        "the constraint was active"
+    );
+    let lost = kept
+        .rows
+        .iter()
+        .filter(|r| r.features_out_of_view > 0)
+        .count();
+    assert_eq!(
+        lost, 0,
+        "with the constraint every feature stays in the image"
+    );
+    assert_torque_bounds(&kept, 10.0, 0.5);
+}
+
+#[test]
+fn an_infeasible_visibility_constraint_is_softened_with_an_event() {
+    // A 450 px margin: the features start where no torque can satisfy it.
+    let scene = scene::load("han2024_2dof").unwrap();
+    let (trace, events) = run(
+        &scene,
+        "arkf_kmpc",
+        &[("visibility_margin_px", 450.0.into())],
+        0.5,
+    );
+    assert!(
+        events.iter().any(|e| e.contains("softened")),
+        "{:?}",
+        &events[..events.len().min(5)]
+    );
+    assert_torque_bounds(&trace, 10.0, 0.5);
+    assert!(trace.rows.iter().all(|r| r.error_norm_px.is_finite()));
+}
+
+#[test]
+fn kmpc_needs_a_torque_controlled_arm() {
+    let scene = scene::load("free_camera_square").unwrap();
+    let spec = RunSpec {
+        controller: control::resolve("arkf_kmpc", &scene.controller_presets).unwrap(),
+        seed: 1,
+        duration_secs: 1.0,
+    };
+    let err = sim::build_controller(&scene, &spec).err().expect("refused");
+    assert!(
+        err.to_string().contains("torque-controlled") || err.to_string().contains("dynamics"),
+        "{err}"
+    );
+    let names = control::applicable(
+        &scene.controller_presets,
+        &control::Kinematics::new(scene.robot.clone()),
+    );
+    assert!(!names.iter().any(|n| n.contains("kmpc")), "{names:?}");
+}
