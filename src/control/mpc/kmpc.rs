@@ -21,7 +21,7 @@
 //! (within the limits) and an event says so. The applied torque is always finite and inside
 //! |τ| ≤ τ_max, |Δτ| ≤ Δτ_max.
 
-use super::qp::{self, DenseQp, QpSettings, QpStatus};
+use super::qp::{DenseQp, QpSettings, QpSolver, QpStatus};
 use crate::control::{Command, ControlError, ControlOutput, Controller, Observation, Prior};
 use crate::estimation::{
     self, pose_change, ArkfSettings, EstimatorInput, EstimatorKind, EstimatorSettings,
@@ -157,6 +157,8 @@ pub struct Kmpc {
     tau_max: DVec,
     softened: u64,
     fallbacks: u64,
+    /// clarabel with its setup kept between steps.
+    solver: QpSolver,
 }
 
 impl Kmpc {
@@ -204,6 +206,7 @@ impl Kmpc {
             prior,
             softened: 0,
             fallbacks: 0,
+            solver: QpSolver::default(),
         })
     }
 
@@ -335,7 +338,7 @@ impl Controller for Kmpc {
                 tolerance: s.qp_tolerance,
                 ..QpSettings::default()
             };
-            let mut sol = qp::solve(&qp, &settings);
+            let mut sol = self.solver.solve(&qp, &settings);
             let mut time_us = sol.time_us;
             let mut iterations = sol.iterations;
             let mut softened = false;
@@ -349,7 +352,7 @@ impl Controller for Kmpc {
                     self.prior.image_size_px,
                     Some(s.slack_weight),
                 );
-                sol = qp::solve(&soft, &settings);
+                sol = self.solver.solve(&soft, &settings);
                 time_us += sol.time_us;
                 iterations += sol.iterations;
                 softened = true;
@@ -476,15 +479,21 @@ fn build_qp(
         r[k] = sign;
         r
     };
-    // (39a) |τ| ≤ τ_max.
+    // (39a) |τ| ≤ τ_max, for the steps where the rate bounds (39b) let τ reach it (the
+    // others cannot be active: |τ_i − τ_prev| ≤ (i+1)·Δτ_max).
+    let rate = s.tau_rate_max_nm;
     for i in 0..n {
         for j in 0..m {
-            rows.push((unit(i * m + j, 1.0), tau_max[j]));
-            rows.push((unit(i * m + j, -1.0), tau_max[j]));
+            let reach = rate * (i + 1) as Real;
+            if tau_prev[j] + reach >= tau_max[j] {
+                rows.push((unit(i * m + j, 1.0), tau_max[j]));
+            }
+            if tau_prev[j] - reach <= -tau_max[j] {
+                rows.push((unit(i * m + j, -1.0), tau_max[j]));
+            }
         }
     }
     // (39b) |τ_i − τ_{i−1}| ≤ Δτ_max.
-    let rate = s.tau_rate_max_nm;
     for i in 0..n {
         for j in 0..m {
             let k = i * m + j;
@@ -501,23 +510,37 @@ fn build_qp(
             rows.push((down, b_down));
         }
     }
-    // (38) margin ≤ s ≤ size − margin, only rows that can become active.
+    // (38) margin ≤ s ≤ size − margin, only rows that can become active: every feasible U
+    // lies in the box τ_i ∈ [τ_prev − (i+1)Δτ_max, τ_prev + (i+1)Δτ_max] ∩ [−τ_max, τ_max],
+    // which bounds each predicted coordinate; rows that stay inside for the whole box are
+    // dropped (exactly: they cannot be active).
     let mut vis_rows = 0;
     if s.visibility {
         let (w, hgt) = (image_size_px.0 as Real, image_size_px.1 as Real);
         let margin = s.visibility_margin_px;
+        let (mid, half): (Vec<Real>, Vec<Real>) = (0..nu)
+            .map(|c| {
+                let (i, j) = (c / m, c % m);
+                let reach = rate * (i + 1) as Real;
+                let lo = (tau_prev[j] - reach).max(-tau_max[j]);
+                let hi = (tau_prev[j] + reach).min(tau_max[j]);
+                (0.5 * (lo + hi), 0.5 * (hi - lo).max(0.0))
+            })
+            .unzip();
         for r in 0..n * p {
             let upper = if r % 2 == 0 { w } else { hgt } - margin;
             let lower = margin;
-            let reach: Real = (0..nu).map(|c| phi[(r, c)].abs() * tau_max[c % m]).sum();
-            let free = pred.free[r];
+            let centre: Real = (0..nu).map(|c| phi[(r, c)] * mid[c]).sum();
+            let reach: Real = (0..nu).map(|c| phi[(r, c)].abs() * half[c]).sum();
+            let free = pred.free[r] + centre;
+            let free_raw = pred.free[r];
             if free + reach > upper {
                 let mut row = DVec::zeros(nv);
                 row.rows_mut(0, nu).copy_from(&phi.row(r).transpose());
                 if slack_weight.is_some() {
                     row[nu] = -1.0;
                 }
-                rows.push((row, upper - free));
+                rows.push((row, upper - free_raw));
                 vis_rows += 1;
             }
             if free - reach < lower {
@@ -526,7 +549,7 @@ fn build_qp(
                 if slack_weight.is_some() {
                     row[nu] = -1.0;
                 }
-                rows.push((row, free - lower));
+                rows.push((row, free_raw - lower));
                 vis_rows += 1;
             }
         }
@@ -688,7 +711,7 @@ mod tests {
             let pred = condense(&model, &m_rows, &s0, &z0, n);
             let (qp, vis) = build_qp(&s, &pred, &s_des, &tau_prev, &tau_max, (1024, 1024), None);
             assert_eq!(vis, 0);
-            let sol = qp::solve(&qp, &QpSettings::default());
+            let sol = crate::control::mpc::qp::solve(&qp, &QpSettings::default());
             assert!(sol.status.usable(), "{:?}", sol.status);
             // The LQ solution from the simulated cost: J is quadratic, so its Hessian and
             // gradient follow exactly from values at 0, e_i and e_i + e_j.
@@ -732,7 +755,7 @@ mod tests {
         let tau_max = DVec::from_element(2, 10.0);
         let pred = condense(&model, &m_rows, &s0, &z0, s.horizon_steps);
         let (qp, _) = build_qp(&s, &pred, &s_des, &tau_prev, &tau_max, (1024, 1024), None);
-        let sol = qp::solve(&qp, &QpSettings::default());
+        let sol = crate::control::mpc::qp::solve(&qp, &QpSettings::default());
         assert!(sol.status.usable());
         for i in 0..s.horizon_steps {
             for j in 0..2 {
@@ -762,7 +785,7 @@ mod tests {
         );
         assert!(vis > 0);
         assert_eq!(
-            qp::solve(&qp, &QpSettings::default()).status,
+            crate::control::mpc::qp::solve(&qp, &QpSettings::default()).status,
             QpStatus::Infeasible
         );
         let (soft, _) = build_qp(
@@ -774,7 +797,7 @@ mod tests {
             (1024, 1024),
             Some(1e4),
         );
-        let sol = qp::solve(&soft, &QpSettings::default());
+        let sol = crate::control::mpc::qp::solve(&soft, &QpSettings::default());
         assert!(sol.status.usable(), "{:?}", sol.status);
         assert!(
             *sol.x.as_slice().last().unwrap() > 0.0,

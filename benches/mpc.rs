@@ -1,0 +1,44 @@
+//! MPC speed on `han2024_2dof` (single thread): a whole 6 s closed-loop run per iteration;
+//! the controller's step time (estimator + prediction + QP build + clarabel solve) is taken
+//! from the run's own timing (`step_time_us`, median and p99), printed once per kind.
+//! Goal: `arkf_kmpc` step median ≤ 300 µs.
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use servoscope::control;
+use servoscope::report::summarize;
+use servoscope::sim::{self, RunIo, RunSpec};
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
+fn closed_loop(c: &mut Criterion) {
+    let scene = servoscope::scene::load("han2024_2dof").unwrap();
+    let mut g = c.benchmark_group("mpc_6s");
+    g.sample_size(10).measurement_time(Duration::from_secs(10));
+    for kind in ["arkf_kmpc", "arkf_kmpc_of", "kf_kmpc"] {
+        let spec = RunSpec {
+            controller: control::resolve(kind, &scene.controller_presets).unwrap(),
+            seed: 1,
+            duration_secs: 6.0,
+        };
+        let once = || {
+            let controller = sim::build_controller(&scene, &spec).unwrap();
+            let stop = AtomicBool::new(false);
+            let io = RunIo {
+                telemetry: None,
+                stop: &stop,
+                steps_done: None,
+            };
+            sim::run(&scene, &spec, controller, io)
+        };
+        let s = summarize(&once());
+        println!(
+            "{kind}: step time median {:.1} µs, p99 {:.1} µs, max {:.1} µs; final error {:.3} px",
+            s.step_time_us.median, s.step_time_us.p99, s.step_time_us.max, s.final_error_px
+        );
+        g.bench_function(kind, |b| b.iter(once));
+    }
+    g.finish();
+}
+
+criterion_group!(benches, closed_loop);
+criterion_main!(benches);
