@@ -74,7 +74,8 @@ pub struct KmpcSettings {
     pub kf: KfSettings,
     /// ARKF settings. Defaults: see [`ArkfSettings`].
     pub arkf: ArkfSettings,
-    /// QP tolerance. Default 1e-7.
+    /// QP tolerance (gap and feasibility). Default 1e-7 (1e-6 measured slower here: 369 vs
+    /// 255 ms per 6 s run).
     pub qp_tolerance: Real,
 }
 
