@@ -22,6 +22,7 @@
 //! |τ| ≤ τ_max, |Δτ| ≤ Δτ_max.
 
 use super::qp::{DenseQp, QpSettings, QpSolver, QpStatus};
+use super::tracking::{self, InputBounds, Prediction, TrackingCost, VisibilityBounds};
 use crate::control::{Command, ControlError, ControlOutput, Controller, Observation, Prior};
 use crate::estimation::{
     self, pose_change, ArkfSettings, EstimatorInput, EstimatorKind, EstimatorSettings,
@@ -33,15 +34,7 @@ use crate::telemetry::SolverStats;
 use serde::Deserialize;
 use std::sync::Arc;
 
-/// What the torque term of the cost penalises.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum TorqueCost {
-    /// ‖τ‖²_G, eq. (40) as printed.
-    Absolute,
-    /// ‖Δτ‖²_G (offset-free).
-    Increment,
-}
+pub use super::tracking::InputCost as TorqueCost;
 
 /// Settings of the KMPC kinds (scene table `[controllers.<name>]`).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -221,15 +214,6 @@ impl Kmpc {
                 .map(|(t, m)| t.clamp(-m, *m)),
         )
     }
-}
-
-/// The condensed prediction of the visible feature coordinates over the horizon:
-/// S = s̄ + Φ U with U = [τ(0); …; τ(N−1)].
-struct Prediction {
-    /// Free response s̄ (N·p).
-    free: DVec,
-    /// Φ (N·p × N·m).
-    phi: DMat,
 }
 
 /// Condenses (36)–(37) for the feature rows `m_rows` (M = L̂ Ĵc Δt E, p × N_lift).
@@ -412,9 +396,7 @@ impl Controller for Kmpc {
     }
 }
 
-/// The condensed QP; with `slack_weight`, visibility rows get one shared slack ε ≥ 0 (the
-/// last variable) penalised by w·(ε + ε²). Returns the QP and the number of visibility rows.
-#[allow(clippy::too_many_arguments)]
+/// The condensed QP of these settings (see [`tracking::build_qp`]).
 fn build_qp(
     s: &KmpcSettings,
     pred: &Prediction,
@@ -424,150 +406,27 @@ fn build_qp(
     image_size_px: (u32, u32),
     slack_weight: Option<Real>,
 ) -> (DenseQp, usize) {
-    let n = s.horizon_steps;
-    let m = tau_prev.len();
-    let p = s_des.len();
-    let nu = n * m;
-    let nv = nu + usize::from(slack_weight.is_some());
-    // Cost: Σ_i q_i ‖s_i − s_d‖² + torque term.
-    let mut q_diag = DVec::from_element(n * p, s.feature_weight);
-    q_diag.rows_mut((n - 1) * p, p).fill(s.terminal_weight);
-    let phi = &pred.phi;
-    let mut target = pred.free.clone();
-    for i in 0..n {
-        let mut blk = target.rows_mut(i * p, p);
-        blk -= s_des;
-    }
-    let qphi = DMat::from_fn(n * p, nu, |r, c| q_diag[r] * phi[(r, c)]);
-    let mut h = DMat::zeros(nv, nv);
-    let mut f = DVec::zeros(nv);
-    let hu = phi.transpose() * &qphi * 2.0;
-    h.view_mut((0, 0), (nu, nu)).copy_from(&hu);
-    let fu = qphi.transpose() * &target * 2.0;
-    f.rows_mut(0, nu).copy_from(&fu);
-    let g = s.torque_weight;
-    match s.torque_cost {
-        TorqueCost::Absolute => {
-            for k in 0..nu {
-                h[(k, k)] += 2.0 * g;
-            }
-        }
-        TorqueCost::Increment => {
-            // Σ_i ‖τ_i − τ_{i−1}‖², τ_{−1} = τ_prev: DᵀD is tridiagonal per joint.
-            for i in 0..n {
-                for j in 0..m {
-                    let k = i * m + j;
-                    h[(k, k)] += 2.0 * g * if i + 1 < n { 2.0 } else { 1.0 };
-                    if i + 1 < n {
-                        h[(k, k + m)] -= 2.0 * g;
-                        h[(k + m, k)] -= 2.0 * g;
-                    }
-                }
-            }
-            for j in 0..m {
-                f[j] -= 2.0 * g * tau_prev[j];
-            }
-        }
-    }
-    if let Some(w) = slack_weight {
-        h[(nu, nu)] = 2.0 * w;
-        f[nu] = w;
-    }
-
-    let mut rows: Vec<(DVec, Real)> = Vec::new();
-    let unit = |k: usize, sign: Real| {
-        let mut r = DVec::zeros(nv);
-        r[k] = sign;
-        r
-    };
-    // (39a) |τ| ≤ τ_max, for the steps where the rate bounds (39b) let τ reach it (the
-    // others cannot be active: |τ_i − τ_prev| ≤ (i+1)·Δτ_max).
-    let rate = s.tau_rate_max_nm;
-    for i in 0..n {
-        for j in 0..m {
-            let reach = rate * (i + 1) as Real;
-            if tau_prev[j] + reach >= tau_max[j] {
-                rows.push((unit(i * m + j, 1.0), tau_max[j]));
-            }
-            if tau_prev[j] - reach <= -tau_max[j] {
-                rows.push((unit(i * m + j, -1.0), tau_max[j]));
-            }
-        }
-    }
-    // (39b) |τ_i − τ_{i−1}| ≤ Δτ_max.
-    for i in 0..n {
-        for j in 0..m {
-            let k = i * m + j;
-            let mut up = unit(k, 1.0);
-            let mut down = unit(k, -1.0);
-            let (b_up, b_down) = if i == 0 {
-                (rate + tau_prev[j], rate - tau_prev[j])
-            } else {
-                up[k - m] = -1.0;
-                down[k - m] = 1.0;
-                (rate, rate)
-            };
-            rows.push((up, b_up));
-            rows.push((down, b_down));
-        }
-    }
-    // (38) margin ≤ s ≤ size − margin, only rows that can become active: every feasible U
-    // lies in the box τ_i ∈ [τ_prev − (i+1)Δτ_max, τ_prev + (i+1)Δτ_max] ∩ [−τ_max, τ_max],
-    // which bounds each predicted coordinate; rows that stay inside for the whole box are
-    // dropped (exactly: they cannot be active).
-    let mut vis_rows = 0;
-    if s.visibility {
-        let (w, hgt) = (image_size_px.0 as Real, image_size_px.1 as Real);
-        let margin = s.visibility_margin_px;
-        let (mid, half): (Vec<Real>, Vec<Real>) = (0..nu)
-            .map(|c| {
-                let (i, j) = (c / m, c % m);
-                let reach = rate * (i + 1) as Real;
-                let lo = (tau_prev[j] - reach).max(-tau_max[j]);
-                let hi = (tau_prev[j] + reach).min(tau_max[j]);
-                (0.5 * (lo + hi), 0.5 * (hi - lo).max(0.0))
-            })
-            .unzip();
-        for r in 0..n * p {
-            let upper = if r % 2 == 0 { w } else { hgt } - margin;
-            let lower = margin;
-            let centre: Real = (0..nu).map(|c| phi[(r, c)] * mid[c]).sum();
-            let reach: Real = (0..nu).map(|c| phi[(r, c)].abs() * half[c]).sum();
-            let free = pred.free[r] + centre;
-            let free_raw = pred.free[r];
-            if free + reach > upper {
-                let mut row = DVec::zeros(nv);
-                row.rows_mut(0, nu).copy_from(&phi.row(r).transpose());
-                if slack_weight.is_some() {
-                    row[nu] = -1.0;
-                }
-                rows.push((row, upper - free_raw));
-                vis_rows += 1;
-            }
-            if free - reach < lower {
-                let mut row = DVec::zeros(nv);
-                row.rows_mut(0, nu).copy_from(&(-phi.row(r).transpose()));
-                if slack_weight.is_some() {
-                    row[nu] = -1.0;
-                }
-                rows.push((row, free_raw - lower));
-                vis_rows += 1;
-            }
-        }
-    }
-    if slack_weight.is_some() {
-        rows.push((unit(nu, -1.0), 0.0));
-    }
-    let a = DMat::from_fn(rows.len(), nv, |r, c| rows[r].0[c]);
-    let b = DVec::from_iterator(rows.len(), rows.iter().map(|(_, b)| *b));
-    (
-        DenseQp {
-            hessian: h,
-            gradient: f,
-            a,
-            b,
+    tracking::build_qp(
+        &TrackingCost {
+            horizon: s.horizon_steps,
+            feature_weight: s.feature_weight,
+            terminal_weight: s.terminal_weight,
+            input_weight: s.torque_weight,
+            input_cost: s.torque_cost,
         },
-        vis_rows,
+        pred,
+        s_des,
+        &InputBounds {
+            max: tau_max.clone(),
+            rate: Some(s.tau_rate_max_nm),
+            prev: tau_prev.clone(),
+        },
+        &VisibilityBounds {
+            enabled: s.visibility,
+            margin_px: s.visibility_margin_px,
+            image_size_px,
+        },
+        slack_weight,
     )
 }
 

@@ -3,5 +3,7 @@
 
 mod kmpc;
 pub mod qp;
+mod tracking;
 
 pub use kmpc::{Kmpc, KmpcSettings, TorqueCost};
+pub use tracking::InputCost;

@@ -1,0 +1,225 @@
+//! The tracking QP shared by the MPCs: predicted feature coordinates S = s̄ + ΦU over the
+//! horizon, cost Σ q_i ‖s_i − s*‖² + input term, input box and rate bounds, and visibility
+//! rows (only those that can become active), optionally softened by one slack.
+
+use super::qp::DenseQp;
+use crate::math::{DMat, DVec, Real};
+use serde::Deserialize;
+
+/// What the input term of the cost penalises.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum InputCost {
+    /// ‖u‖² (for torques: eq. (40) as printed).
+    Absolute,
+    /// ‖Δu‖² (offset-free).
+    Increment,
+}
+
+/// Cost of the tracking QP.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct TrackingCost {
+    /// Horizon N, steps.
+    pub horizon: usize,
+    /// Stage feature weight.
+    pub feature_weight: Real,
+    /// Terminal feature weight.
+    pub terminal_weight: Real,
+    /// Input weight.
+    pub input_weight: Real,
+    /// What the input term penalises.
+    pub input_cost: InputCost,
+}
+
+/// Input bounds: |u| ≤ max, |u_i − u_{i−1}| ≤ rate (if any), u_{−1} = prev.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct InputBounds {
+    /// Per-input bound.
+    pub max: DVec,
+    /// Per-step change bound (all inputs).
+    pub rate: Option<Real>,
+    /// The input applied at the previous step.
+    pub prev: DVec,
+}
+
+/// Visibility (38): margin ≤ s ≤ size − margin.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct VisibilityBounds {
+    /// Whether the rows are added.
+    pub enabled: bool,
+    /// Distance from the border, px.
+    pub margin_px: Real,
+    /// Image width and height, px.
+    pub image_size_px: (u32, u32),
+}
+
+/// The condensed prediction of the visible feature coordinates over the horizon:
+/// S = s̄ + Φ U with U = [τ(0); …; τ(N−1)].
+pub(crate) struct Prediction {
+    /// Free response s̄ (N·p).
+    pub free: DVec,
+    /// Φ (N·p × N·m).
+    pub phi: DMat,
+}
+
+/// The condensed QP; with `slack_weight`, visibility rows get one shared slack ε ≥ 0 (the
+/// last variable) penalised by w·(ε + ε²). Returns the QP and the number of visibility rows.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn build_qp(
+    cost: &TrackingCost,
+    pred: &Prediction,
+    s_des: &DVec,
+    bounds: &InputBounds,
+    vis: &VisibilityBounds,
+    slack_weight: Option<Real>,
+) -> (DenseQp, usize) {
+    let n = cost.horizon;
+    let (tau_prev, tau_max) = (&bounds.prev, &bounds.max);
+    let m = tau_prev.len();
+    let p = s_des.len();
+    let nu = n * m;
+    let nv = nu + usize::from(slack_weight.is_some());
+    // Cost: Σ_i q_i ‖s_i − s_d‖² + torque term.
+    let mut q_diag = DVec::from_element(n * p, cost.feature_weight);
+    q_diag.rows_mut((n - 1) * p, p).fill(cost.terminal_weight);
+    let phi = &pred.phi;
+    let mut target = pred.free.clone();
+    for i in 0..n {
+        let mut blk = target.rows_mut(i * p, p);
+        blk -= s_des;
+    }
+    let qphi = DMat::from_fn(n * p, nu, |r, c| q_diag[r] * phi[(r, c)]);
+    let mut h = DMat::zeros(nv, nv);
+    let mut f = DVec::zeros(nv);
+    let hu = phi.transpose() * &qphi * 2.0;
+    h.view_mut((0, 0), (nu, nu)).copy_from(&hu);
+    let fu = qphi.transpose() * &target * 2.0;
+    f.rows_mut(0, nu).copy_from(&fu);
+    let g = cost.input_weight;
+    match cost.input_cost {
+        InputCost::Absolute => {
+            for k in 0..nu {
+                h[(k, k)] += 2.0 * g;
+            }
+        }
+        InputCost::Increment => {
+            // Σ_i ‖τ_i − τ_{i−1}‖², τ_{−1} = τ_prev: DᵀD is tridiagonal per joint.
+            for i in 0..n {
+                for j in 0..m {
+                    let k = i * m + j;
+                    h[(k, k)] += 2.0 * g * if i + 1 < n { 2.0 } else { 1.0 };
+                    if i + 1 < n {
+                        h[(k, k + m)] -= 2.0 * g;
+                        h[(k + m, k)] -= 2.0 * g;
+                    }
+                }
+            }
+            for j in 0..m {
+                f[j] -= 2.0 * g * tau_prev[j];
+            }
+        }
+    }
+    if let Some(w) = slack_weight {
+        h[(nu, nu)] = 2.0 * w;
+        f[nu] = w;
+    }
+
+    let mut rows: Vec<(DVec, Real)> = Vec::new();
+    let unit = |k: usize, sign: Real| {
+        let mut r = DVec::zeros(nv);
+        r[k] = sign;
+        r
+    };
+    // (39a) |u| ≤ u_max, for the steps where the rate bounds (39b) let u reach it (the
+    // others cannot be active: |u_i − u_prev| ≤ (i+1)·Δu_max).
+    let rate = bounds.rate.unwrap_or(Real::INFINITY);
+    for i in 0..n {
+        for j in 0..m {
+            let reach = rate * (i + 1) as Real;
+            if tau_prev[j] + reach >= tau_max[j] {
+                rows.push((unit(i * m + j, 1.0), tau_max[j]));
+            }
+            if tau_prev[j] - reach <= -tau_max[j] {
+                rows.push((unit(i * m + j, -1.0), tau_max[j]));
+            }
+        }
+    }
+    // (39b) |u_i − u_{i−1}| ≤ Δu_max.
+    for i in 0..n {
+        if bounds.rate.is_none() {
+            break;
+        }
+        for j in 0..m {
+            let k = i * m + j;
+            let mut up = unit(k, 1.0);
+            let mut down = unit(k, -1.0);
+            let (b_up, b_down) = if i == 0 {
+                (rate + tau_prev[j], rate - tau_prev[j])
+            } else {
+                up[k - m] = -1.0;
+                down[k - m] = 1.0;
+                (rate, rate)
+            };
+            rows.push((up, b_up));
+            rows.push((down, b_down));
+        }
+    }
+    // (38) margin ≤ s ≤ size − margin, only rows that can become active: every feasible U
+    // lies in the box τ_i ∈ [τ_prev − (i+1)Δτ_max, τ_prev + (i+1)Δτ_max] ∩ [−τ_max, τ_max],
+    // which bounds each predicted coordinate; rows that stay inside for the whole box are
+    // dropped (exactly: they cannot be active).
+    let mut vis_rows = 0;
+    if vis.enabled {
+        let (w, hgt) = (vis.image_size_px.0 as Real, vis.image_size_px.1 as Real);
+        let margin = vis.margin_px;
+        let (mid, half): (Vec<Real>, Vec<Real>) = (0..nu)
+            .map(|c| {
+                let (i, j) = (c / m, c % m);
+                let reach = rate * (i + 1) as Real;
+                let lo = (tau_prev[j] - reach).max(-tau_max[j]);
+                let hi = (tau_prev[j] + reach).min(tau_max[j]);
+                (0.5 * (lo + hi), 0.5 * (hi - lo).max(0.0))
+            })
+            .unzip();
+        for r in 0..n * p {
+            let upper = if r % 2 == 0 { w } else { hgt } - margin;
+            let lower = margin;
+            let centre: Real = (0..nu).map(|c| phi[(r, c)] * mid[c]).sum();
+            let reach: Real = (0..nu).map(|c| phi[(r, c)].abs() * half[c]).sum();
+            let free = pred.free[r] + centre;
+            let free_raw = pred.free[r];
+            if free + reach > upper {
+                let mut row = DVec::zeros(nv);
+                row.rows_mut(0, nu).copy_from(&phi.row(r).transpose());
+                if slack_weight.is_some() {
+                    row[nu] = -1.0;
+                }
+                rows.push((row, upper - free_raw));
+                vis_rows += 1;
+            }
+            if free - reach < lower {
+                let mut row = DVec::zeros(nv);
+                row.rows_mut(0, nu).copy_from(&(-phi.row(r).transpose()));
+                if slack_weight.is_some() {
+                    row[nu] = -1.0;
+                }
+                rows.push((row, free_raw - lower));
+                vis_rows += 1;
+            }
+        }
+    }
+    if slack_weight.is_some() {
+        rows.push((unit(nu, -1.0), 0.0));
+    }
+    let a = DMat::from_fn(rows.len(), nv, |r, c| rows[r].0[c]);
+    let b = DVec::from_iterator(rows.len(), rows.iter().map(|(_, b)| *b));
+    (
+        DenseQp {
+            hessian: h,
+            gradient: f,
+            a,
+            b,
+        },
+        vis_rows,
+    )
+}
