@@ -62,6 +62,31 @@ enum Experiment {
     /// {65, 66, 69, 77, 80, 86, 102} (and a state-only DMDc model) at 0.15 s, 0.5 s and 2 s,
     /// over 1000 held-out random initial conditions; printed beside the paper's values.
     KoopmanRmsd(KoopmanRmsdArgs),
+    /// Han 2024 Table 4: kin_mpc, kin_mpc_pid, arkf_kmpc (and our arkf_kmpc_of, kf_kmpc) on
+    /// han2024_2dof side by side, beside the paper's final errors and times per step.
+    Table4(Table4Args),
+}
+
+#[derive(ClapArgs, Debug, Clone)]
+struct Table4Args {
+    /// Seed of the pixel noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Write the results JSON here.
+    #[arg(long, value_name = "PATH")]
+    json: Option<PathBuf>,
+    /// Save the side-by-side recording of every controller to this .rrd file.
+    #[arg(long, value_name = "PATH")]
+    save: Option<PathBuf>,
+    /// Stream it to a spawned viewer.
+    #[arg(long)]
+    spawn: bool,
+    /// Stream it to a running viewer.
+    #[arg(long, value_name = "URL", num_args = 0..=1, default_missing_value = "")]
+    connect: Option<String>,
+    /// Print nothing but errors.
+    #[arg(long, short)]
+    quiet: bool,
 }
 
 #[derive(Subcommand, Debug)]
@@ -307,6 +332,7 @@ fn run(args: &Args) -> Result<ExitCode, Failure> {
         ),
         Some(Command::Experiment(Experiment::JacobianRmsd(a))) => jacobian_rmsd(a),
         Some(Command::Experiment(Experiment::KoopmanRmsd(a))) => koopman_rmsd(a),
+        Some(Command::Experiment(Experiment::Table4(a))) => table4(a),
         Some(Command::Koopman(Koopman::Fit(a))) => koopman_fit(a),
         Some(Command::Koopman(Koopman::Dataset(a))) => koopman_dataset(a),
         Some(Command::Scenes) => {
@@ -954,6 +980,134 @@ fn koopman_rmsd(a: &KoopmanRmsdArgs) -> Result<ExitCode, Failure> {
         }
         .write(json)
         .map_err(runtime_error)?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `experiment table4`.
+fn table4(a: &Table4Args) -> Result<ExitCode, Failure> {
+    use servoscope::report::experiment::table4::{Table4Row, ROWS};
+    let scene = scene::load("han2024_2dof").map_err(input_error)?;
+    let known: Vec<&str> = control::catalog().iter().map(|c| c.kind).collect();
+    let names: Vec<String> = ROWS
+        .iter()
+        .filter(|(k, _, _)| known.contains(k))
+        .map(|(k, _, _)| k.to_string())
+        .collect();
+    let mut runs = Vec::new();
+    for name in &names {
+        let spec = RunSpec {
+            controller: control::resolve(name, &scene.controller_presets).map_err(input_error)?,
+            seed: a.seed,
+            duration_secs: scene.task.duration_secs,
+        };
+        let controller = sim::build_controller(&scene, &spec).map_err(input_error)?;
+        runs.push((spec, controller));
+    }
+    if let Some(json) = &a.json {
+        check_writable(json).map_err(input_error)?;
+    }
+    let recorder = optional_recorder(
+        &a.save,
+        a.spawn,
+        &a.connect,
+        &format!("{} · Table 4", scene.name),
+    )?;
+    let stop = stop_flag();
+    let progress = !a.quiet && std::io::stderr().is_terminal();
+    let outcome = report::run_session(&scene, runs, recorder, &stop, progress);
+    let summaries: Vec<_> = outcome.traces.iter().map(report::summarize).collect();
+    let rows: Vec<Table4Row> = ROWS
+        .iter()
+        .map(|(kind, paper, method)| {
+            let s = summaries.iter().find(|s| s.controller == *kind);
+            Table4Row {
+                controller: kind.to_string(),
+                method: method.to_string(),
+                final_error_px: s.map(|s| s.final_error_px),
+                step_time_us_median: s.map(|s| s.step_time_us.median),
+                step_time_us_p99: s.map(|s| s.step_time_us.p99),
+                constraint_violations: s.map(|s| s.constraint_violations),
+                converged: s.map(|s| s.converged),
+                paper_final_error_px: paper.map(|p| p.0),
+                paper_step_ms: paper.map(|p| p.1),
+            }
+        })
+        .collect();
+    if !a.quiet {
+        println!(
+            "Table 4 on {} (seed {}, tolerance {} px)",
+            scene.name, a.seed, scene.task.tolerance_px
+        );
+        let opt = |v: Option<f64>, digits: usize| {
+            v.map_or("—".to_string(), |v| format!("{v:.digits$}"))
+        };
+        let table: Vec<Vec<String>> = rows
+            .iter()
+            .map(|r| {
+                vec![
+                    r.controller.clone(),
+                    r.method.clone(),
+                    opt(r.final_error_px, 3),
+                    opt(r.paper_final_error_px, 2),
+                    opt(r.step_time_us_median, 0),
+                    opt(r.step_time_us_p99, 0),
+                    opt(r.paper_step_ms.map(|ms| ms * 1e3), 0),
+                    r.constraint_violations
+                        .map_or("—".into(), |v| v.to_string()),
+                    r.converged.map_or("not implemented".into(), |c| {
+                        if c {
+                            "yes".into()
+                        } else {
+                            "no".into()
+                        }
+                    }),
+                ]
+            })
+            .collect();
+        print!(
+            "{}",
+            report::render(
+                &[
+                    "controller",
+                    "method",
+                    "final px",
+                    "paper px",
+                    "step µs med",
+                    "p99",
+                    "paper µs",
+                    "violations",
+                    "converged"
+                ],
+                &table
+            )
+        );
+        if let Some(path) = &a.save {
+            println!("recording saved to {}", path.display());
+            println!("open it with:  rerun {}", path.display());
+        }
+    }
+    if let Some(json) = &a.json {
+        Results {
+            scene: scene.name.clone(),
+            seed: a.seed,
+            runs: summaries.clone(),
+            table: rows
+                .iter()
+                .map(|r| serde_json::to_value(r).unwrap_or_default())
+                .collect(),
+            details: Some(serde_json::json!({ "experiment": "table4" })),
+        }
+        .write(json)
+        .map_err(runtime_error)?;
+    }
+    if let Some(e) = outcome.record_error {
+        return Err(runtime_error(
+            anyhow::Error::new(e).context("recording failed"),
+        ));
+    }
+    if stop.load(Ordering::SeqCst) {
+        return Ok(ExitCode::from(130));
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -147,7 +147,9 @@ fn compare_without_a_list_runs_every_preset_of_the_scene() {
             "ibvs_mean",
             "arkf_kmpc",
             "arkf_kmpc_of",
-            "kf_kmpc"
+            "kf_kmpc",
+            "kin_mpc",
+            "kin_mpc_pid"
         ]
     );
 }

@@ -159,3 +159,71 @@ fn kmpc_needs_a_torque_controlled_arm() {
     );
     assert!(!names.iter().any(|n| n.contains("kmpc")), "{names:?}");
 }
+
+#[test]
+fn the_kinematic_baselines_converge_and_the_pid_respects_the_torque_bounds() {
+    let scene = scene::load("han2024_2dof").unwrap();
+    for kind in ["kin_mpc", "kin_mpc_pid"] {
+        let (trace, _) = run(&scene, kind, &[], 6.0);
+        let s = summarize(&trace);
+        assert!(s.converged, "{kind}: final {} px", s.final_error_px);
+        assert_eq!(s.constraint_violations, 0, "{kind}");
+        if kind == "kin_mpc_pid" {
+            // Torques come from the controller's PID, clipped like the torque MPCs'.
+            assert_torque_bounds(&trace, 10.0, 0.5);
+            assert_eq!(s.saturation_count, 0);
+        }
+    }
+}
+
+#[test]
+fn table4_rows_carry_the_contract_fields_and_the_papers_values() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = crate::cli::servoscope(
+        &[
+            "experiment",
+            "table4",
+            "--json",
+            "t.json",
+            "--save",
+            "t.rrd",
+        ],
+        dir.path(),
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("t.json")).unwrap()).unwrap();
+    let table = json["table"].as_array().unwrap();
+    let row = |c: &str| table.iter().find(|r| r["controller"] == c).unwrap().clone();
+    for key in [
+        "controller",
+        "final_error_px",
+        "step_time_us_median",
+        "step_time_us_p99",
+        "constraint_violations",
+        "converged",
+    ] {
+        assert!(row("arkf_kmpc").get(key).is_some(), "missing {key}");
+    }
+    assert_eq!(row("arkf_kmpc")["paper_final_error_px"], 3.78);
+    assert_eq!(row("arkf_kmpc")["converged"], true);
+    assert!(
+        row("nmpc_true_model")["final_error_px"].is_null(),
+        "not run, not invented"
+    );
+    for run in json["runs"].as_array().unwrap() {
+        crate::cli::assert_run_contract(run);
+    }
+    let rrd = servoscope::record::read_rrd(&dir.path().join("t.rrd")).unwrap();
+    assert!(rrd.has_blueprint);
+    for c in [
+        "kin_mpc",
+        "kin_mpc_pid",
+        "arkf_kmpc",
+        "arkf_kmpc_of",
+        "kf_kmpc",
+    ] {
+        let p = format!("/runs/{c}/solver/time_us");
+        assert!(rrd.entity_paths.contains(&p), "missing {p}");
+    }
+}

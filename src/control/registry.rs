@@ -1,7 +1,7 @@
 //! Controller registry: the catalogue of controller kinds, name resolution (bundled kinds
 //! and a scene's named presets) and construction from a TOML settings table.
 
-use super::mpc::{Kmpc, KmpcSettings};
+use super::mpc::{InnerLoop, KinMpc, KinMpcSettings, Kmpc, KmpcSettings};
 use super::{ControlError, Controller, Ibvs, IbvsSettings, Kinematics, NoControl, Prior};
 use std::collections::BTreeMap;
 
@@ -25,6 +25,10 @@ pub struct ControllerInfo {
 
 fn torque_arm(k: &Kinematics) -> bool {
     k.is_torque_controlled()
+}
+
+fn arm(k: &Kinematics) -> bool {
+    !k.is_free_camera()
 }
 
 fn any_robot(_: &Kinematics) -> bool {
@@ -86,6 +90,22 @@ pub fn catalog() -> &'static [ControllerInfo] {
             applies: torque_arm,
             takes_estimator: true,
             needs_koopman: true,
+        },
+        ControllerInfo {
+            kind: "kin_mpc",
+            summary: "Han 2024 Table 4 (a): MPC on joint velocities from the kinematic model (ARKF L̂), visibility constrained; the arm's joint-velocity interface tracks it",
+            applies_to: "arms",
+            applies: arm,
+            takes_estimator: true,
+            needs_koopman: false,
+        },
+        ControllerInfo {
+            kind: "kin_mpc_pid",
+            summary: "Han 2024 Table 4 (b): kin_mpc outer loop, controller-side PID joint-velocity tracking to torques (|τ|, |Δτ| bounded)",
+            applies_to: "torque-controlled arms",
+            applies: torque_arm,
+            takes_estimator: true,
+            needs_koopman: false,
         },
         ControllerInfo {
             kind: "none",
@@ -228,6 +248,21 @@ pub fn build(
                 table.estimator = keep_estimator;
             }
             Ok(Box::new(Kmpc::new(&resolved.name, table, prior)?))
+        }
+        "kin_mpc" | "kin_mpc_pid" => {
+            let mut s: KinMpcSettings = settings(resolved)?;
+            let inner = if resolved.kind == "kin_mpc" {
+                InnerLoop::Servo
+            } else {
+                if !resolved.settings.contains_key("max_joint_speed_rad_s") {
+                    s.max_joint_speed_rad_s = Some(0.3);
+                }
+                if !resolved.settings.contains_key("velocity_weight") {
+                    s.velocity_weight = 1000.0;
+                }
+                InnerLoop::Pid
+            };
+            Ok(Box::new(KinMpc::new(&resolved.name, s, inner, prior)?))
         }
         "none" => {
             let _: EmptySettings = settings(resolved)?;

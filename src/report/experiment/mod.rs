@@ -3,3 +3,4 @@
 
 pub mod jacobian_rmsd;
 pub mod koopman_rmsd;
+pub mod table4;
