@@ -65,6 +65,34 @@ enum Experiment {
     /// Han 2024 Table 4: kin_mpc, kin_mpc_pid, arkf_kmpc (and our arkf_kmpc_of, kf_kmpc) on
     /// han2024_2dof side by side, beside the paper's final errors and times per step.
     Table4(Table4Args),
+    /// Han 2024 Table 3: arkf_kmpc's final error over Monte Carlo runs (start perturbed by
+    /// ±0.02 rad per joint; optional pixel noise) for each N_lift, beside the paper's.
+    Table3(Table3Args),
+}
+
+#[derive(ClapArgs, Debug, Clone)]
+struct Table3Args {
+    /// Runs per N_lift.
+    #[arg(long, default_value_t = 100)]
+    runs: usize,
+    /// Base seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Comma-separated N_lift values (default: the paper's).
+    #[arg(long, value_delimiter = ',')]
+    nlift: Vec<usize>,
+    /// Run length, seconds (default: the scene's 6 s).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Gaussian pixel noise σ, px, in every run.
+    #[arg(long, default_value_t = 0.0, value_name = "PX")]
+    pixel_noise: f64,
+    /// Write the results JSON here.
+    #[arg(long, value_name = "PATH")]
+    json: Option<PathBuf>,
+    /// Print nothing but errors.
+    #[arg(long, short)]
+    quiet: bool,
 }
 
 #[derive(ClapArgs, Debug, Clone)]
@@ -333,6 +361,7 @@ fn run(args: &Args) -> Result<ExitCode, Failure> {
         Some(Command::Experiment(Experiment::JacobianRmsd(a))) => jacobian_rmsd(a),
         Some(Command::Experiment(Experiment::KoopmanRmsd(a))) => koopman_rmsd(a),
         Some(Command::Experiment(Experiment::Table4(a))) => table4(a),
+        Some(Command::Experiment(Experiment::Table3(a))) => table3(a),
         Some(Command::Koopman(Koopman::Fit(a))) => koopman_fit(a),
         Some(Command::Koopman(Koopman::Dataset(a))) => koopman_dataset(a),
         Some(Command::Scenes) => {
@@ -1105,6 +1134,108 @@ fn table4(a: &Table4Args) -> Result<ExitCode, Failure> {
         return Err(runtime_error(
             anyhow::Error::new(e).context("recording failed"),
         ));
+    }
+    if stop.load(Ordering::SeqCst) {
+        return Ok(ExitCode::from(130));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `experiment table3`.
+fn table3(a: &Table3Args) -> Result<ExitCode, Failure> {
+    use servoscope::report::experiment::table3 as exp;
+    let scene = scene::load("han2024_2dof").map_err(input_error)?;
+    let mut settings = exp::Table3Settings {
+        runs: a.runs,
+        seed: a.seed,
+        duration_secs: a.duration,
+        pixel_noise_px: a.pixel_noise,
+        ..Default::default()
+    };
+    if !a.nlift.is_empty() {
+        settings.n_lifts = a.nlift.clone();
+    }
+    if !(a.pixel_noise.is_finite() && a.pixel_noise >= 0.0) {
+        return Err(input_error(anyhow::anyhow!("--pixel-noise must be ≥ 0 px")));
+    }
+    if let Some(json) = &a.json {
+        check_writable(json).map_err(input_error)?;
+    }
+    let stop = stop_flag();
+    let bar = progress_bar(a.quiet, settings.runs * settings.n_lifts.len(), "runs");
+    let started = std::time::Instant::now();
+    let mut notes = Vec::new();
+    let rows =
+        exp::run(&scene, &settings, &stop, bar.as_ref(), &mut notes).map_err(|e| match e {
+            exp::Table3Error::Invalid(_) => input_error(e),
+            exp::Table3Error::Controller(_) => input_error(e),
+        })?;
+    if let Some(bar) = bar {
+        bar.finish_and_clear();
+    }
+    for note in &notes {
+        eprintln!("note: {note}");
+    }
+    if !a.quiet {
+        println!(
+            "Table 3 on {}: arkf_kmpc, {} runs per N_lift (start ± {} rad, pixel noise σ {} px), seed {} ({:.1} s wall)",
+            scene.name,
+            settings.runs,
+            settings.q_jitter_rad,
+            settings.pixel_noise_px,
+            a.seed,
+            started.elapsed().as_secs_f64()
+        );
+        let table: Vec<Vec<String>> = rows
+            .iter()
+            .map(|r| {
+                vec![
+                    r.n_lift.to_string(),
+                    format!("{:.4}", r.final_error_px_mean),
+                    format!("{:.4}", r.final_error_px_std),
+                    r.paper_final_error_px
+                        .map_or("—".into(), |p| format!("{p:.4}")),
+                    format!("{:.0}%", 100.0 * r.converged_fraction),
+                    r.runs_with_violations.to_string(),
+                    format!("{:.0}", r.step_time_us_median),
+                ]
+            })
+            .collect();
+        print!(
+            "{}",
+            report::render(
+                &[
+                    "N_lift",
+                    "final px mean",
+                    "std",
+                    "paper",
+                    "converged",
+                    "runs w/ violations",
+                    "step µs"
+                ],
+                &table
+            )
+        );
+    }
+    if let Some(json) = &a.json {
+        Results {
+            scene: scene.name.clone(),
+            seed: a.seed,
+            runs: Vec::new(),
+            table: rows
+                .iter()
+                .map(|r| serde_json::to_value(r).unwrap_or_default())
+                .collect(),
+            details: Some(serde_json::json!({
+                "experiment": "table3",
+                "runs_per_n_lift": settings.runs,
+                "q_jitter_rad": settings.q_jitter_rad,
+                "pixel_noise_px": settings.pixel_noise_px,
+                "wall_secs": started.elapsed().as_secs_f64(),
+            })),
+        }
+        .write(json)
+        .map_err(runtime_error)?;
     }
     if stop.load(Ordering::SeqCst) {
         return Ok(ExitCode::from(130));

@@ -227,3 +227,43 @@ fn table4_rows_carry_the_contract_fields_and_the_papers_values() {
         assert!(rrd.entity_paths.contains(&p), "missing {p}");
     }
 }
+
+#[test]
+fn table3_runs_are_seeded_and_report_one_row_per_n_lift() {
+    use servoscope::report::experiment::table3::{self, Table3Settings};
+    let scene = scene::load("han2024_2dof").unwrap();
+    let settings = Table3Settings {
+        runs: 2,
+        n_lifts: vec![66],
+        duration_secs: Some(2.0),
+        ..Table3Settings::default()
+    };
+    let stop = AtomicBool::new(false);
+    let mut notes = Vec::new();
+    let rows = table3::run(&scene, &settings, &stop, None, &mut notes).unwrap();
+    assert!(notes.is_empty(), "the shipped model is used: {notes:?}");
+    assert_eq!(rows.len(), 1);
+    assert_eq!(rows[0].n_lift, 66);
+    assert_eq!(rows[0].paper_final_error_px, Some(3.7641));
+    assert!(rows[0].final_error_px_std > 0.0, "the runs differ");
+    let again = table3::run(
+        &scene,
+        &Table3Settings {
+            threads: Some(1),
+            ..settings
+        },
+        &stop,
+        None,
+        &mut notes,
+    )
+    .unwrap();
+    let strip = |r: &table3::Table3Row| table3::Table3Row {
+        step_time_us_median: 0.0,
+        ..r.clone()
+    };
+    assert_eq!(
+        rows.iter().map(strip).collect::<Vec<_>>(),
+        again.iter().map(strip).collect::<Vec<_>>(),
+        "same seeds, same rows (timings aside), whatever the threads"
+    );
+}

@@ -3,4 +3,5 @@
 
 pub mod jacobian_rmsd;
 pub mod koopman_rmsd;
+pub mod table3;
 pub mod table4;

@@ -1,0 +1,231 @@
+//! `experiment table3` — Han 2024 Table 3: the final error of `arkf_kmpc` over Monte Carlo
+//! runs for each N_lift ∈ {65, 66, 69, 77, 80, 86, 102}.
+//!
+//! The paper does not say what varies between its runs. Here each run (its own seed)
+//! perturbs the start, q_init + U[−0.02, 0.02] rad per joint, and optionally measures the
+//! pixels with Gaussian noise (`pixel_noise_px`, default 0: the paper's simulations show no
+//! noise, and with σ = 0.5 px the estimators degrade near convergence, where Δr is small and
+//! Δs is mostly noise); the Koopman model of each N_lift is identified once (the
+//! shipped file for 66, fitted with the paper's data sizes and seed 1 otherwise), as a user
+//! would deploy it. Runs go in parallel on all cores; results do not depend on the number
+//! of threads.
+
+use crate::camera::PixelNoise;
+use crate::control::{self, ControlError};
+use crate::koopman::{self, KoopmanModel};
+use crate::math::Real;
+use crate::report::{summarize, RunSummary};
+use crate::scene::Scene;
+use crate::sim::{self, RunIo, RunSpec};
+use indicatif::ProgressBar;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+
+/// Han 2024 Table 3: (N_lift, average final error over 100 runs, px).
+pub const PAPER_TABLE_3: [(usize, Real); 7] = [
+    (65, 3.7723),
+    (66, 3.7641),
+    (69, 3.8262),
+    (77, 3.2758),
+    (80, 3.1437),
+    (86, 3.8592),
+    (102, 3.7712),
+];
+
+/// Settings of the experiment.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Table3Settings {
+    /// Runs per N_lift. Default 100.
+    pub runs: usize,
+    /// Base seed. Default 1.
+    pub seed: u64,
+    /// N_lift values. Default: the paper's seven.
+    pub n_lifts: Vec<usize>,
+    /// Run length, seconds. Default: the scene's (6 s).
+    pub duration_secs: Option<Real>,
+    /// Half-width of the start perturbation per joint, rad. Default 0.02.
+    pub q_jitter_rad: Real,
+    /// Pixel noise σ, px. Default 0.
+    pub pixel_noise_px: Real,
+    /// Worker threads. Default: the available cores.
+    pub threads: Option<usize>,
+}
+
+impl Default for Table3Settings {
+    fn default() -> Self {
+        Self {
+            runs: 100,
+            seed: 1,
+            n_lifts: PAPER_TABLE_3.iter().map(|(n, _)| *n).collect(),
+            duration_secs: None,
+            q_jitter_rad: 0.02,
+            pixel_noise_px: 0.0,
+            threads: None,
+        }
+    }
+}
+
+/// One row per N_lift.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Table3Row {
+    /// N_lift.
+    pub n_lift: usize,
+    /// Mean final error, px.
+    pub final_error_px_mean: Real,
+    /// Its standard deviation, px.
+    pub final_error_px_std: Real,
+    /// Share of runs within the tolerance at the end.
+    pub converged_fraction: Real,
+    /// Runs with a constraint violation.
+    pub runs_with_violations: usize,
+    /// Median controller step time over all runs' medians, µs.
+    pub step_time_us_median: Real,
+    /// The paper's average final error, px.
+    pub paper_final_error_px: Option<Real>,
+}
+
+/// Why it cannot run.
+#[derive(Debug, thiserror::Error)]
+pub enum Table3Error {
+    /// Settings or scene do not fit.
+    #[error("experiment table3: {0}")]
+    Invalid(String),
+    /// A controller cannot be built.
+    #[error("experiment table3: {0}")]
+    Controller(#[from] ControlError),
+}
+
+fn run_seed(seed: u64, n_lift: usize, r: usize) -> u64 {
+    let mut z = seed
+        .wrapping_add((n_lift as u64).wrapping_mul(0xD1B5_4A32_D192_ED03))
+        .wrapping_add((r as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// One run of `arkf_kmpc` with `model` on a perturbed copy of `scene`.
+fn one_run(
+    scene: &Scene,
+    settings: &Table3Settings,
+    model: &Arc<KoopmanModel>,
+    n_lift: usize,
+    r: usize,
+    stop: &AtomicBool,
+) -> Result<RunSummary, ControlError> {
+    let seed = run_seed(settings.seed, n_lift, r);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut scene = scene.clone();
+    let j = settings.q_jitter_rad;
+    for q in scene.task.q_init.iter_mut() {
+        *q += if j > 0.0 {
+            rng.random_range(-j..=j)
+        } else {
+            0.0
+        };
+    }
+    scene.camera.noise = if settings.pixel_noise_px > 0.0 {
+        PixelNoise::Gaussian {
+            sigma_px: settings.pixel_noise_px,
+        }
+    } else {
+        PixelNoise::None
+    };
+    let spec = RunSpec {
+        controller: control::resolve("arkf_kmpc", &scene.controller_presets)?,
+        seed,
+        duration_secs: settings.duration_secs.unwrap_or(scene.task.duration_secs),
+    };
+    let mut prior = sim::prior_from_scene(&scene);
+    prior.koopman = Some(model.clone());
+    let controller = control::build(&spec.controller, prior)?;
+    let io = RunIo {
+        telemetry: None,
+        stop,
+        steps_done: None,
+    };
+    Ok(summarize(&sim::run(&scene, &spec, controller, io)))
+}
+
+/// Runs the experiment; `notes` receives a line per model that had to be fitted.
+pub fn run(
+    scene: &Scene,
+    settings: &Table3Settings,
+    stop: &AtomicBool,
+    progress: Option<&ProgressBar>,
+    notes: &mut Vec<String>,
+) -> Result<Vec<Table3Row>, Table3Error> {
+    if settings.runs == 0 || settings.n_lifts.is_empty() {
+        return Err(Table3Error::Invalid("need ≥ 1 run and ≥ 1 N_lift".into()));
+    }
+    if scene.robot.dynamics().is_none() {
+        return Err(Table3Error::Invalid(format!(
+            "scene `{}` has no torque-controlled arm",
+            scene.name
+        )));
+    }
+    let threads = settings
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .max(1);
+    let mut rows = Vec::new();
+    for &nl in &settings.n_lifts {
+        let (model, note) =
+            koopman::model_for_scene(scene, nl).map_err(|e| Table3Error::Invalid(e.to_string()))?;
+        notes.extend(note);
+        let model = Arc::new(model);
+        let next = AtomicUsize::new(0);
+        let results: Mutex<Vec<(usize, Result<RunSummary, ControlError>)>> = Mutex::new(Vec::new());
+        std::thread::scope(|s| {
+            for _ in 0..threads.min(settings.runs) {
+                s.spawn(|| loop {
+                    let r = next.fetch_add(1, Ordering::Relaxed);
+                    if r >= settings.runs || stop.load(Ordering::Relaxed) {
+                        break;
+                    }
+                    let out = one_run(scene, settings, &model, nl, r, stop);
+                    results
+                        .lock()
+                        .unwrap_or_else(std::sync::PoisonError::into_inner)
+                        .push((r, out));
+                    if let Some(bar) = progress {
+                        bar.inc(1);
+                    }
+                });
+            }
+        });
+        let mut results = results
+            .into_inner()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        results.sort_by_key(|(r, _)| *r);
+        let summaries: Vec<RunSummary> = results
+            .into_iter()
+            .map(|(_, s)| s)
+            .collect::<Result<_, _>>()?;
+        let n = summaries.len().max(1) as Real;
+        let errors: Vec<Real> = summaries.iter().map(|s| s.final_error_px).collect();
+        let mean = errors.iter().sum::<Real>() / n;
+        let var = errors.iter().map(|e| (e - mean).powi(2)).sum::<Real>() / (n - 1.0).max(1.0);
+        let mut medians: Vec<Real> = summaries.iter().map(|s| s.step_time_us.median).collect();
+        medians.sort_by(|a, b| a.total_cmp(b));
+        rows.push(Table3Row {
+            n_lift: nl,
+            final_error_px_mean: mean,
+            final_error_px_std: var.sqrt(),
+            converged_fraction: summaries.iter().filter(|s| s.converged).count() as Real / n,
+            runs_with_violations: summaries
+                .iter()
+                .filter(|s| s.constraint_violations > 0)
+                .count(),
+            step_time_us_median: medians.get(medians.len() / 2).copied().unwrap_or(0.0),
+            paper_final_error_px: PAPER_TABLE_3
+                .iter()
+                .find(|(p, _)| *p == nl)
+                .map(|(_, e)| *e),
+        });
+    }
+    Ok(rows)
+}
