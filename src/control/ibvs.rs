@@ -5,12 +5,15 @@
 //! IBVS). On arms the law is applied in joint space, `q̇ = −λ (L̂ Ĵ_c)⁺ e`, with the camera
 //! Jacobian from the known kinematics and the believed mount.
 
-use super::{Command, ControlError, ControlOutput, Controller, Observation, Prior};
-use crate::estimation::{
-    self, pose_change, ArkfSettings, BroydenSettings, EstimatorInput, EstimatorKind,
-    EstimatorSettings, InteractionChoice, JacobianEstimator, KfSettings, RoughModel,
+use super::{
+    Command, ControlError, ControlOutput, Controller, JacobianFeed, Observation, Prior,
+    VisibleFeatures,
 };
-use crate::math::{pinv, DMat, DVec, Iso3, Real, Twist, Vec2};
+use crate::estimation::{
+    self, ArkfSettings, BroydenSettings, EstimatorKind, EstimatorSettings, InteractionChoice,
+    KfSettings, RoughModel,
+};
+use crate::math::{pinv, DMat, DVec, Real, Twist};
 use serde::Deserialize;
 
 /// Adaptive gain as ViSP's `vpAdaptiveGain`: `λ(x) = a·exp(−b·x) + c` with `x = ‖e‖` in
@@ -119,9 +122,8 @@ impl IbvsSettings {
 pub struct Ibvs {
     settings: IbvsSettings,
     prior: Prior,
-    estimator: Box<dyn JacobianEstimator>,
-    /// Believed `world_from_camera` at the previous step (for Δr).
-    prev_world_from_camera: Option<Iso3>,
+    /// L̂ from the estimator, fed with pixels and the believed pose change.
+    feed: JacobianFeed,
 }
 
 impl Ibvs {
@@ -144,8 +146,7 @@ impl Ibvs {
         Ok(Self {
             settings,
             prior,
-            estimator,
-            prev_world_from_camera: None,
+            feed: JacobianFeed::new(estimator),
         })
     }
 
@@ -173,19 +174,11 @@ impl Ibvs {
 
 impl Controller for Ibvs {
     fn step(&mut self, obs: &Observation) -> ControlOutput {
-        let m = self.prior.desired_px.len();
         let n = self.prior.kinematics.dof();
         // Estimate L̂(k) from what was measured: pixels and the believed camera pose change.
-        let world_from_camera = self.prior.kinematics.fk(obs.q) * self.prior.ee_from_camera;
-        let report = self.estimator.update(&EstimatorInput {
-            features_px: obs.features_px,
-            pose_change: self
-                .prev_world_from_camera
-                .replace(world_from_camera)
-                .map(|prev| pose_change(&prev, &world_from_camera)),
-        });
-        let l_hat = self.estimator.estimate();
-        let visible: Vec<usize> = (0..m).filter(|&i| obs.features_px[i].is_some()).collect();
+        let report = self.feed.update(&self.prior, obs);
+        let l_hat = self.feed.estimate();
+        let visible = VisibleFeatures::of(&self.prior, obs);
         let zero = if self.prior.kinematics.is_free_camera() {
             Command::CameraTwist(Twist::zeros())
         } else {
@@ -201,17 +194,8 @@ impl Controller for Ibvs {
         }
 
         // The stacked error and matrix of the visible features for the law.
-        let mut l_vis = DMat::zeros(2 * visible.len(), 6);
-        let mut e_vis = DVec::zeros(2 * visible.len());
-        for (row, &i) in visible.iter().enumerate() {
-            let s: Vec2 = obs.features_px[i].unwrap_or(self.prior.desired_px[i]);
-            let s_star = self.prior.desired_px[i];
-            l_vis
-                .fixed_view_mut::<2, 6>(2 * row, 0)
-                .copy_from(&l_hat.fixed_view::<2, 6>(2 * i, 0));
-            e_vis[2 * row] = s.x - s_star.x;
-            e_vis[2 * row + 1] = s.y - s_star.y;
-        }
+        let l_vis = visible.rows_of(l_hat);
+        let e_vis = &visible.measured_px - &visible.desired_px;
         let lambda = self.gain(e_vis.norm());
         let mut out;
         if self.prior.kinematics.is_free_camera() {
@@ -243,8 +227,10 @@ impl Controller for Ibvs {
         out.events.extend(report.events);
         out.estimator = report.scalars;
         out.scalars.push(("gain".to_string(), lambda));
-        out.scalars
-            .push(("visible_features".to_string(), visible.len() as Real));
+        out.scalars.push((
+            "visible_features".to_string(),
+            visible.indices.len() as Real,
+        ));
         out
     }
 }

@@ -7,6 +7,7 @@
 //! receives an [`Observation`] (noisy pixels, missing when not visible, and joint
 //! readings). Neither carries a reference to the plant or to any ground truth.
 
+mod feed;
 mod ibvs;
 pub mod mpc;
 mod none;
@@ -19,6 +20,7 @@ use crate::telemetry::SolverStats;
 use std::sync::Arc;
 
 pub use crate::estimation::InteractionChoice;
+pub use feed::{JacobianFeed, VisibleFeatures};
 pub use ibvs::{AdaptiveGain, Ibvs, IbvsSettings};
 pub use none::NoControl;
 pub use registry::{applicable, build, catalog, resolve, ControllerInfo, ResolvedController};

@@ -11,12 +11,14 @@
 
 use super::qp::{QpSettings, QpSolver};
 use super::tracking::{self, InputBounds, InputCost, Prediction, TrackingCost, VisibilityBounds};
-use crate::control::{Command, ControlError, ControlOutput, Controller, Observation, Prior};
-use crate::estimation::{
-    self, pose_change, ArkfSettings, EstimatorInput, EstimatorKind, EstimatorSettings,
-    JacobianEstimator, KfSettings, RoughModel,
+use crate::control::{
+    Command, ControlError, ControlOutput, Controller, JacobianFeed, Observation, Prior,
+    VisibleFeatures,
 };
-use crate::math::{DMat, DVec, Iso3, Real};
+use crate::estimation::{
+    self, ArkfSettings, EstimatorKind, EstimatorSettings, KfSettings, RoughModel,
+};
+use crate::math::{DMat, DVec, Real};
 use crate::telemetry::SolverStats;
 use serde::Deserialize;
 
@@ -136,8 +138,7 @@ pub struct KinMpc {
     settings: KinMpcSettings,
     inner: InnerLoop,
     prior: Prior,
-    estimator: Box<dyn JacobianEstimator>,
-    prev_world_from_camera: Option<Iso3>,
+    feed: JacobianFeed,
     qd_prev: DVec,
     qd_max: DVec,
     tau_prev: DVec,
@@ -189,8 +190,7 @@ impl KinMpc {
         Ok(Self {
             settings,
             inner,
-            estimator,
-            prev_world_from_camera: None,
+            feed: JacobianFeed::new(estimator),
             qd_prev: DVec::zeros(n),
             qd_max,
             tau_prev: DVec::zeros(n),
@@ -233,19 +233,9 @@ impl Controller for KinMpc {
     fn step(&mut self, obs: &Observation) -> ControlOutput {
         let s = self.settings.clone();
         let n = self.prior.kinematics.dof();
-        let world_from_camera = self.prior.kinematics.fk(obs.q) * self.prior.ee_from_camera;
-        let report = self.estimator.update(&EstimatorInput {
-            features_px: obs.features_px,
-            pose_change: self
-                .prev_world_from_camera
-                .replace(world_from_camera)
-                .map(|prev| pose_change(&prev, &world_from_camera)),
-        });
-        let l_hat = self.estimator.estimate().clone();
-        let m_feat = self.prior.desired_px.len();
-        let visible: Vec<usize> = (0..m_feat)
-            .filter(|&i| obs.features_px[i].is_some())
-            .collect();
+        let report = self.feed.update(&self.prior, obs);
+        let l_hat = self.feed.estimate().clone();
+        let visible = VisibleFeatures::of(&self.prior, obs);
         let mut events = report.events;
         let mut solver_stats = None;
         let mut vis_rows = 0;
@@ -253,32 +243,17 @@ impl Controller for KinMpc {
             events.push("no feature visible: zero joint-velocity reference".into());
             DVec::zeros(n)
         } else {
-            let rows: Vec<usize> = visible.iter().flat_map(|&i| [2 * i, 2 * i + 1]).collect();
-            let p = rows.len();
-            let s0 = DVec::from_iterator(
-                p,
-                visible.iter().flat_map(|&i| {
-                    let v = obs.features_px[i].expect("visible");
-                    [v.x, v.y]
-                }),
-            );
-            let s_des = DVec::from_iterator(
-                p,
-                visible.iter().flat_map(|&i| {
-                    let d = self.prior.desired_px[i];
-                    [d.x, d.y]
-                }),
-            );
+            let p = visible.rows.len();
+            let (s0, s_des) = (&visible.measured_px, &visible.desired_px);
             let jc = self.prior.camera_jacobian(obs.q);
             let jc = DMat::from_column_slice(6, n, jc.as_slice());
-            let l_vis = DMat::from_fn(p, 6, |r, c| l_hat[(rows[r], c)]);
-            let g = &l_vis * &jc * self.prior.dt_secs;
+            let g = visible.rows_of(&l_hat) * &jc * self.prior.dt_secs;
             // s(i) = s0 + Σ_{l<i} G q̇(l): block (i, j) of Φ is G for j < i.
             let h = s.horizon_steps;
             let mut free = DVec::zeros(h * p);
             let mut phi = DMat::zeros(h * p, h * n);
             for i in 1..=h {
-                free.rows_mut((i - 1) * p, p).copy_from(&s0);
+                free.rows_mut((i - 1) * p, p).copy_from(s0);
                 for j in 0..i {
                     phi.view_mut(((i - 1) * p, j * n), (p, n)).copy_from(&g);
                 }
@@ -301,7 +276,7 @@ impl Controller for KinMpc {
                 margin_px: s.visibility_margin_px,
                 image_size_px: self.prior.image_size_px,
             };
-            let (qp, rows_kept) = tracking::build_qp(&cost, &pred, &s_des, &bounds, &vis, None);
+            let (qp, rows_kept) = tracking::build_qp(&cost, &pred, s_des, &bounds, &vis, None);
             vis_rows = rows_kept;
             let settings = QpSettings::default();
             let mut sol = self.solver.solve(&qp, &settings);
@@ -309,7 +284,7 @@ impl Controller for KinMpc {
             let mut iterations = sol.iterations;
             if !sol.status.usable() && rows_kept > 0 {
                 let (soft, _) =
-                    tracking::build_qp(&cost, &pred, &s_des, &bounds, &vis, Some(s.slack_weight));
+                    tracking::build_qp(&cost, &pred, s_des, &bounds, &vis, Some(s.slack_weight));
                 sol = self.solver.solve(&soft, &settings);
                 time_us += sol.time_us;
                 iterations += sol.iterations;

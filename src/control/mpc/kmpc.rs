@@ -23,13 +23,15 @@
 
 use super::qp::{DenseQp, QpSettings, QpSolver, QpStatus};
 use super::tracking::{self, InputBounds, Prediction, TrackingCost, VisibilityBounds};
-use crate::control::{Command, ControlError, ControlOutput, Controller, Observation, Prior};
+use crate::control::{
+    Command, ControlError, ControlOutput, Controller, JacobianFeed, Observation, Prior,
+    VisibleFeatures,
+};
 use crate::estimation::{
-    self, pose_change, ArkfSettings, EstimatorInput, EstimatorKind, EstimatorSettings,
-    JacobianEstimator, KfSettings, RoughModel,
+    self, ArkfSettings, EstimatorKind, EstimatorSettings, KfSettings, RoughModel,
 };
 use crate::koopman::KoopmanModel;
-use crate::math::{DMat, DVec, Iso3, Real};
+use crate::math::{DMat, DVec, Real};
 use crate::telemetry::SolverStats;
 use serde::Deserialize;
 use std::sync::Arc;
@@ -144,8 +146,7 @@ pub struct Kmpc {
     settings: KmpcSettings,
     prior: Prior,
     model: Arc<KoopmanModel>,
-    estimator: Box<dyn JacobianEstimator>,
-    prev_world_from_camera: Option<Iso3>,
+    feed: JacobianFeed,
     /// τ applied at the previous step.
     tau_prev: DVec,
     tau_max: DVec,
@@ -193,8 +194,7 @@ impl Kmpc {
         Ok(Self {
             settings,
             model,
-            estimator,
-            prev_world_from_camera: None,
+            feed: JacobianFeed::new(estimator),
             tau_prev: DVec::zeros(dof),
             tau_max,
             prior,
@@ -261,19 +261,9 @@ impl Controller for Kmpc {
     fn step(&mut self, obs: &Observation) -> ControlOutput {
         let s = self.settings.clone();
         let dof = self.prior.kinematics.dof();
-        let n_feat = self.prior.desired_px.len();
-        let world_from_camera = self.prior.kinematics.fk(obs.q) * self.prior.ee_from_camera;
-        let report = self.estimator.update(&EstimatorInput {
-            features_px: obs.features_px,
-            pose_change: self
-                .prev_world_from_camera
-                .replace(world_from_camera)
-                .map(|prev| pose_change(&prev, &world_from_camera)),
-        });
-        let l_hat = self.estimator.estimate().clone();
-        let visible: Vec<usize> = (0..n_feat)
-            .filter(|&i| obs.features_px[i].is_some())
-            .collect();
+        let report = self.feed.update(&self.prior, obs);
+        let l_hat = self.feed.estimate().clone();
+        let visible = VisibleFeatures::of(&self.prior, obs);
         let mut out;
         let mut events = report.events;
         if visible.is_empty() {
@@ -283,37 +273,22 @@ impl Controller for Kmpc {
             self.tau_prev = tau;
         } else {
             // Feature rows: s0, desired, and M = L̂ Ĵc Δt E.
-            let rows: Vec<usize> = visible.iter().flat_map(|&i| [2 * i, 2 * i + 1]).collect();
-            let p = rows.len();
-            let s0 = DVec::from_iterator(
-                p,
-                visible.iter().flat_map(|&i| {
-                    let v = obs.features_px[i].expect("visible");
-                    [v.x, v.y]
-                }),
-            );
-            let s_des = DVec::from_iterator(
-                p,
-                visible.iter().flat_map(|&i| {
-                    let d = self.prior.desired_px[i];
-                    [d.x, d.y]
-                }),
-            );
+            let p = visible.rows.len();
+            let (s0, s_des) = (&visible.measured_px, &visible.desired_px);
             let jc = self.prior.camera_jacobian(obs.q);
             let jc = DMat::from_column_slice(6, dof, jc.as_slice());
-            let l_vis = DMat::from_fn(p, 6, |r, c| l_hat[(rows[r], c)]);
-            let ljc = &l_vis * &jc * self.prior.dt_secs; // p × dof
+            let ljc = visible.rows_of(&l_hat) * &jc * self.prior.dt_secs; // p × dof
             let nl = self.model.n_lift();
             let mut m_rows = DMat::zeros(p, nl);
             m_rows.columns_mut(dof, dof).copy_from(&ljc);
             let x: Vec<Real> = obs.q.iter().chain(obs.qd.iter()).copied().collect();
             let z0 = self.model.lift(&x);
             let n = s.horizon_steps;
-            let pred = condense(&self.model, &m_rows, &s0, &z0, n);
+            let pred = condense(&self.model, &m_rows, s0, &z0, n);
             let (qp, vis_rows) = build_qp(
                 &s,
                 &pred,
-                &s_des,
+                s_des,
                 &self.tau_prev,
                 &self.tau_max,
                 self.prior.image_size_px,
@@ -331,7 +306,7 @@ impl Controller for Kmpc {
                 let (soft, _) = build_qp(
                     &s,
                     &pred,
-                    &s_des,
+                    s_des,
                     &self.tau_prev,
                     &self.tau_max,
                     self.prior.image_size_px,
