@@ -103,15 +103,9 @@ struct Table4Args {
     /// Write the results JSON here.
     #[arg(long, value_name = "PATH")]
     json: Option<PathBuf>,
-    /// Save the side-by-side recording of every controller to this .rrd file.
-    #[arg(long, value_name = "PATH")]
-    save: Option<PathBuf>,
-    /// Stream it to a spawned viewer.
-    #[arg(long)]
-    spawn: bool,
-    /// Stream it to a running viewer.
-    #[arg(long, value_name = "URL", num_args = 0..=1, default_missing_value = "")]
-    connect: Option<String>,
+    /// The recording: every controller side by side.
+    #[command(flatten)]
+    sinks: ExperimentSinks,
     /// Print nothing but errors.
     #[arg(long, short)]
     quiet: bool,
@@ -195,16 +189,10 @@ struct KoopmanRmsdArgs {
     /// Write the results JSON here.
     #[arg(long, value_name = "PATH")]
     json: Option<PathBuf>,
-    /// Record a Fig. 3-style comparison (true vs predicted q, q̇ of one test trajectory over
-    /// 2 s, every model) to this .rrd file.
-    #[arg(long, value_name = "PATH")]
-    save: Option<PathBuf>,
-    /// Stream that comparison to a spawned viewer.
-    #[arg(long)]
-    spawn: bool,
-    /// Stream it to a running viewer.
-    #[arg(long, value_name = "URL", num_args = 0..=1, default_missing_value = "")]
-    connect: Option<String>,
+    /// The recording: a Fig. 3-style comparison (true vs predicted q, q̇ of one test
+    /// trajectory over 2 s, every model).
+    #[command(flatten)]
+    sinks: ExperimentSinks,
     /// Print nothing but errors.
     #[arg(long, short)]
     quiet: bool,
@@ -231,16 +219,10 @@ struct JacobianRmsdArgs {
     /// Write the results JSON here (rows per estimator, every run in `details`).
     #[arg(long, value_name = "PATH")]
     json: Option<PathBuf>,
-    /// Record run 0 with every estimator as its own run (Jacobian estimate, truth, error,
-    /// estimator internals) to this .rrd file. Nothing is recorded without a sink.
-    #[arg(long, value_name = "PATH")]
-    save: Option<PathBuf>,
-    /// Stream run 0 to a spawned viewer.
-    #[arg(long)]
-    spawn: bool,
-    /// Stream run 0 to a running viewer.
-    #[arg(long, value_name = "URL", num_args = 0..=1, default_missing_value = "")]
-    connect: Option<String>,
+    /// The recording: run 0 with every estimator as its own run (Jacobian estimate, truth,
+    /// error, estimator internals).
+    #[command(flatten)]
+    sinks: ExperimentSinks,
     /// Print nothing but errors.
     #[arg(long, short)]
     quiet: bool,
@@ -291,6 +273,20 @@ struct CommonArgs {
     /// Print nothing but errors.
     #[arg(long, short)]
     quiet: bool,
+}
+
+/// Where an experiment's recording goes; nothing is recorded without one.
+#[derive(ClapArgs, Debug, Clone, Default)]
+struct ExperimentSinks {
+    /// Save the experiment's recording to this .rrd file.
+    #[arg(long, value_name = "PATH")]
+    save: Option<PathBuf>,
+    /// Stream it to a spawned viewer.
+    #[arg(long)]
+    spawn: bool,
+    /// Stream it to a running viewer (default URL rerun+http://127.0.0.1:9876/proxy).
+    #[arg(long, value_name = "URL", num_args = 0..=1, default_missing_value = "")]
+    connect: Option<String>,
 }
 
 #[derive(ClapArgs, Debug, Clone, Default)]
@@ -613,12 +609,7 @@ fn jacobian_rmsd(a: &JacobianRmsdArgs) -> Result<ExitCode, Failure> {
     if let Some(json) = &a.json {
         check_writable(json).map_err(input_error)?;
     }
-    let recorder = optional_recorder(
-        &a.save,
-        a.spawn,
-        &a.connect,
-        &format!("{} · jacobian-rmsd run 0", scene.name),
-    )?;
+    let recorder = optional_recorder(&a.sinks, &format!("{} · jacobian-rmsd run 0", scene.name))?;
     let stop = stop_flag();
     let progress = !a.quiet && std::io::stderr().is_terminal();
     let out = exp::run(&scene, &settings, recorder, &stop, progress).map_err(|e| match e {
@@ -705,7 +696,7 @@ fn jacobian_rmsd(a: &JacobianRmsdArgs) -> Result<ExitCode, Failure> {
             );
         }
         println!("RMSD = sqrt(mean over steps of ‖L̂ − L‖_F²), L in px/m and px/rad for twists in the believed camera frame; joint RMSD = the same for (L̂ − L)·Ĵc(q) in px/rad, the part the arm's motion identifies (README: Jacobian estimation)");
-        if let Some(path) = &a.save {
+        if let Some(path) = &a.sinks.save {
             println!("recording of run 0 saved to {}", path.display());
             println!("open it with:  rerun {}", path.display());
         }
@@ -742,14 +733,10 @@ fn jacobian_rmsd(a: &JacobianRmsdArgs) -> Result<ExitCode, Failure> {
 }
 
 /// Opens a recorder when any sink is given (experiments record nothing by default).
-fn optional_recorder(
-    save: &Option<PathBuf>,
-    spawn: bool,
-    connect: &Option<String>,
-    name: &str,
-) -> Result<Option<Recorder>, Failure> {
+fn optional_recorder(args: &ExperimentSinks, name: &str) -> Result<Option<Recorder>, Failure> {
+    let (spawn, connect) = (args.spawn, &args.connect);
     let sinks = SinkOptions {
-        save: save.clone(),
+        save: args.save.clone(),
         spawn,
         connect: connect.clone(),
     };
@@ -919,12 +906,7 @@ fn koopman_rmsd(a: &KoopmanRmsdArgs) -> Result<ExitCode, Failure> {
     if let Some(json) = &a.json {
         check_writable(json).map_err(input_error)?;
     }
-    let recorder = optional_recorder(
-        &a.save,
-        a.spawn,
-        &a.connect,
-        &format!("{} · koopman-rmsd", scene.name),
-    )?;
+    let recorder = optional_recorder(&a.sinks, &format!("{} · koopman-rmsd", scene.name))?;
     let progress = !a.quiet && std::io::stderr().is_terminal();
     let out = exp::run(&scene, &settings, recorder, progress).map_err(|e| match e {
         exp::KoopmanExperimentError::Invalid(_) => input_error(e),
@@ -975,7 +957,7 @@ fn koopman_rmsd(a: &KoopmanRmsdArgs) -> Result<ExitCode, Failure> {
             )
         );
         println!("RMSD per test trajectory = sqrt(mean over the horizon of ‖x − x̂‖²), x = (q, q̇) in rad and rad/s; mean over the test trajectories (medians in the JSON)");
-        if let Some(path) = &a.save {
+        if let Some(path) = &a.sinks.save {
             println!("prediction comparison saved to {}", path.display());
             println!("open it with:  rerun {}", path.display());
         }
@@ -1036,12 +1018,7 @@ fn table4(a: &Table4Args) -> Result<ExitCode, Failure> {
     if let Some(json) = &a.json {
         check_writable(json).map_err(input_error)?;
     }
-    let recorder = optional_recorder(
-        &a.save,
-        a.spawn,
-        &a.connect,
-        &format!("{} · Table 4", scene.name),
-    )?;
+    let recorder = optional_recorder(&a.sinks, &format!("{} · Table 4", scene.name))?;
     let stop = stop_flag();
     let progress = !a.quiet && std::io::stderr().is_terminal();
     let outcome = report::run_session(&scene, runs, recorder, &stop, progress);
@@ -1111,7 +1088,7 @@ fn table4(a: &Table4Args) -> Result<ExitCode, Failure> {
                 &table
             )
         );
-        if let Some(path) = &a.save {
+        if let Some(path) = &a.sinks.save {
             println!("recording saved to {}", path.display());
             println!("open it with:  rerun {}", path.display());
         }
