@@ -1,7 +1,8 @@
 //! MPC speed on `han2024_2dof` (single thread): a whole 6 s closed-loop run per iteration;
 //! the controller's step time (estimator + prediction + QP build + clarabel solve) is taken
 //! from the run's own timing (`step_time_us`, median and p99), printed once per kind.
-//! Goal: `arkf_kmpc` step median ≤ 300 µs.
+//! Goal: `arkf_kmpc` step median ≤ 300 µs. Also `experiment table3` (goal ≤ 60 s), timed
+//! once and printed, and one of its runs measured.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use servoscope::control;
@@ -40,5 +41,34 @@ fn closed_loop(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, closed_loop);
+/// Table 3 once (100 runs × 7 N_lift, fitting the six models not shipped), timed, then the
+/// cost of one of its runs measured.
+fn table_3(c: &mut Criterion) {
+    use servoscope::report::experiment::table3::{self, Table3Settings};
+    let scene = servoscope::scene::load("han2024_2dof").unwrap();
+    let stop = AtomicBool::new(false);
+    let started = std::time::Instant::now();
+    let mut notes = Vec::new();
+    let rows = table3::run(&scene, &Table3Settings::default(), &stop, None, &mut notes).unwrap();
+    println!(
+        "table3: {} rows in {:.1} s wall ({} models fitted on the way)",
+        rows.len(),
+        started.elapsed().as_secs_f64(),
+        notes.len()
+    );
+    let mut g = c.benchmark_group("table3");
+    g.sample_size(10).measurement_time(Duration::from_secs(10));
+    let one = Table3Settings {
+        runs: 1,
+        n_lifts: vec![66],
+        threads: Some(1),
+        ..Table3Settings::default()
+    };
+    g.bench_function("one_run_nlift_66", |b| {
+        b.iter(|| table3::run(&scene, &one, &stop, None, &mut Vec::new()).unwrap())
+    });
+    g.finish();
+}
+
+criterion_group!(benches, closed_loop, table_3);
 criterion_main!(benches);
