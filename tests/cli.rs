@@ -176,10 +176,11 @@ fn ctrl_c_stops_the_run_keeps_the_recording_and_exits_130() {
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    // Wait until the recording has started, then interrupt.
+    // Wait until steps are in the file (the blueprint and static entities alone make
+    // ~390 kB), then interrupt.
     let path = dir.path().join("long.rrd");
     let started = std::time::Instant::now();
-    while path.metadata().map_or(0, |m| m.len()) < 50_000 {
+    while path.metadata().map_or(0, |m| m.len()) < 600_000 {
         assert!(started.elapsed().as_secs() < 60, "recording never grew");
         std::thread::sleep(std::time::Duration::from_millis(50));
     }

@@ -179,9 +179,10 @@ fn an_interrupted_session_still_leaves_a_complete_file() {
     let requested_steps = 60_000; // 600 s at 100 Hz: far longer than the test waits.
     let (outcome, _) = std::thread::scope(|s| {
         s.spawn(|| {
-            // Interrupt once the recording has visibly started.
+            // Interrupt once steps are in the file: the blueprint and the static entities
+            // alone make ~390 kB, so wait for well beyond that (steps go out in chunks).
             let started = std::time::Instant::now();
-            while path.metadata().map_or(0, |m| m.len()) < 20_000
+            while path.metadata().map_or(0, |m| m.len()) < 600_000
                 && started.elapsed() < Duration::from_secs(30)
             {
                 std::thread::sleep(Duration::from_millis(10));
