@@ -12,6 +12,16 @@ pub fn render(header: &[&str], rows: &[Vec<String>]) -> String {
             *w = (*w).max(c.chars().count());
         }
     }
+    // Numbers align right; prose (any cell longer than 16 characters) and the first column
+    // align left.
+    let prose: Vec<bool> = (0..cols)
+        .map(|i| {
+            i == 0
+                || rows
+                    .iter()
+                    .any(|r| r.get(i).is_some_and(|c| c.chars().count() > 16))
+        })
+        .collect();
     let line = |cells: Vec<&str>| -> String {
         let mut s = String::new();
         for (i, c) in cells.iter().enumerate().take(cols) {
@@ -19,7 +29,7 @@ pub fn render(header: &[&str], rows: &[Vec<String>]) -> String {
                 s.push_str("  ");
             }
             let pad = width[i].saturating_sub(c.chars().count());
-            if i == 0 {
+            if prose[i] {
                 s.push_str(c);
                 s.push_str(&" ".repeat(pad));
             } else {
