@@ -203,6 +203,8 @@ pub struct TraceRow {
     pub step_time_us: Real,
     /// ‖L̂ − L‖_F between the controller's Jacobian and the truth, when both exist.
     pub jacobian_error_fro: Option<Real>,
+    /// The controller's solver this step, if it solved an optimisation.
+    pub solver: Option<SolverStats>,
 }
 
 /// What a finished run hands to `report`.

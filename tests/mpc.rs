@@ -74,6 +74,9 @@ fn the_kmpc_kinds_converge_on_the_2dof_arm_within_the_torque_bounds() {
         assert!(s.final_error_px <= 4.0, "{kind}");
         assert_eq!(s.constraint_violations, 0, "{kind}");
         assert_eq!(s.saturation_count, 0, "{kind}: the plant never had to clip");
+        let solver = s.solver.as_ref().expect("solver statistics in the summary");
+        assert_eq!(solver.not_solved_steps, 0, "{kind}");
+        assert!(solver.iterations_median >= 1.0 && solver.time_us.median > 0.0);
         assert_torque_bounds(&trace, 10.0, 0.5);
     }
 }

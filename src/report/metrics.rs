@@ -50,6 +50,21 @@ pub struct RunSummary {
     /// (px per m and px per rad, for twists in the believed camera frame); null when the
     /// controller has no Jacobian.
     pub jacobian_rmsd: Option<Real>,
+    /// The controller's solver over the run, when it solves an optimisation each step.
+    pub solver: Option<SolverSummary>,
+}
+
+/// Solver statistics of a run (MPC controllers).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SolverSummary {
+    /// Solve time per step (setup and solve, softened retries included), µs.
+    pub time_us: StepTimeUs,
+    /// Median interior-point iterations per step.
+    pub iterations_median: Real,
+    /// Steps whose status was not `solved` (reduced accuracy, softened, failed).
+    pub not_solved_steps: u32,
+    /// Steps whose QP was softened.
+    pub softened_steps: u32,
 }
 
 /// Percentile by nearest rank of sorted values (`q` in [0, 1]).
@@ -99,6 +114,30 @@ pub fn summarize(trace: &RunTrace) -> RunSummary {
         .filter_map(|r| r.jacobian_error_fro)
         .filter(|f| f.is_finite())
         .collect();
+    let stats: Vec<&crate::telemetry::SolverStats> = trace
+        .rows
+        .iter()
+        .filter_map(|r| r.solver.as_ref())
+        .collect();
+    let solver = (!stats.is_empty()).then(|| {
+        let mut t: Vec<Real> = stats.iter().map(|s| s.time_us).collect();
+        t.sort_by(|a, b| a.total_cmp(b));
+        let mut it: Vec<Real> = stats.iter().map(|s| Real::from(s.iterations)).collect();
+        it.sort_by(|a, b| a.total_cmp(b));
+        SolverSummary {
+            time_us: StepTimeUs {
+                median: percentile(&t, 0.5),
+                p99: percentile(&t, 0.99),
+                max: t.last().copied().unwrap_or(0.0),
+            },
+            iterations_median: percentile(&it, 0.5),
+            not_solved_steps: stats.iter().filter(|s| s.status != "solved").count() as u32,
+            softened_steps: stats
+                .iter()
+                .filter(|s| s.status.contains("softened"))
+                .count() as u32,
+        }
+    });
     let jacobian_rmsd = (!fro.is_empty())
         .then(|| (fro.iter().map(|f| f * f).sum::<Real>() / fro.len() as Real).sqrt());
     RunSummary {
@@ -133,5 +172,6 @@ pub fn summarize(trace: &RunTrace) -> RunSummary {
         }
         .to_string(),
         jacobian_rmsd,
+        solver,
     }
 }

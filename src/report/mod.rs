@@ -9,6 +9,6 @@ mod session;
 mod table;
 
 pub use json::{JsonError, Results};
-pub use metrics::{summarize, RunSummary, StepTimeUs};
+pub use metrics::{summarize, RunSummary, SolverSummary, StepTimeUs};
 pub use session::{run_session, SessionOutcome};
 pub use table::{render, summary_table};

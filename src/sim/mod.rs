@@ -286,6 +286,7 @@ pub fn run(
                 .is_some_and(|a| !a.joint_limit_hits.is_empty()),
             step_time_us,
             jacobian_error_fro,
+            solver: out.solver.clone(),
         });
         if out_channel.is_live() {
             let data = StepTelemetry {
