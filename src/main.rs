@@ -702,16 +702,11 @@ fn jacobian_rmsd(a: &JacobianRmsdArgs) -> Result<ExitCode, Failure> {
         }
     }
     if let Some(json) = &a.json {
-        Results {
-            scene: scene.name.clone(),
-            seed: a.seed,
-            runs: Vec::new(),
-            table: out
-                .rows
-                .iter()
-                .map(|r| serde_json::to_value(r).unwrap_or_default())
-                .collect(),
-            details: Some(serde_json::json!({
+        Results::experiment(
+            &scene.name,
+            a.seed,
+            &out.rows,
+            serde_json::json!({
                 "experiment": "jacobian-rmsd",
                 "runs": out.runs,
                 "duration_secs": a.duration,
@@ -720,8 +715,8 @@ fn jacobian_rmsd(a: &JacobianRmsdArgs) -> Result<ExitCode, Failure> {
                 "wall_secs": out.wall_secs,
                 "threads": out.threads,
                 "runs_with_feature_loss": out.runs.iter().filter(|r| r.first_feature_loss.is_some()).count(),
-            })),
-        }
+            }),
+        )
         .write(json)
         .map_err(runtime_error)?;
     }
@@ -969,16 +964,11 @@ fn koopman_rmsd(a: &KoopmanRmsdArgs) -> Result<ExitCode, Failure> {
         );
     }
     if let Some(json) = &a.json {
-        Results {
-            scene: scene.name.clone(),
-            seed: a.seed,
-            runs: Vec::new(),
-            table: out
-                .rows
-                .iter()
-                .map(|r| serde_json::to_value(r).unwrap_or_default())
-                .collect(),
-            details: Some(serde_json::json!({
+        Results::experiment(
+            &scene.name,
+            a.seed,
+            &out.rows,
+            serde_json::json!({
                 "experiment": "koopman-rmsd",
                 "horizon_steps": out.horizon_steps,
                 "trajectories": a.trajectories,
@@ -987,8 +977,8 @@ fn koopman_rmsd(a: &KoopmanRmsdArgs) -> Result<ExitCode, Failure> {
                 "data_secs": out.data_secs,
                 "total_secs": out.total_secs,
                 "threads": out.threads,
-            })),
-        }
+            }),
+        )
         .write(json)
         .map_err(runtime_error)?;
     }
@@ -1195,22 +1185,18 @@ fn table3(a: &Table3Args) -> Result<ExitCode, Failure> {
         );
     }
     if let Some(json) = &a.json {
-        Results {
-            scene: scene.name.clone(),
-            seed: a.seed,
-            runs: Vec::new(),
-            table: rows
-                .iter()
-                .map(|r| serde_json::to_value(r).unwrap_or_default())
-                .collect(),
-            details: Some(serde_json::json!({
+        Results::experiment(
+            &scene.name,
+            a.seed,
+            &rows,
+            serde_json::json!({
                 "experiment": "table3",
                 "runs_per_n_lift": settings.runs,
                 "q_jitter_rad": settings.q_jitter_rad,
                 "pixel_noise_px": settings.pixel_noise_px,
                 "wall_secs": started.elapsed().as_secs_f64(),
-            })),
-        }
+            }),
+        )
         .write(json)
         .map_err(runtime_error)?;
     }

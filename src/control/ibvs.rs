@@ -11,7 +11,7 @@ use super::{
 };
 use crate::estimation::{
     self, ArkfSettings, BroydenSettings, EstimatorKind, EstimatorSettings, InteractionChoice,
-    KfSettings, RoughModel,
+    KfSettings,
 };
 use crate::math::{pinv, DMat, DVec, Real, Twist};
 use serde::Deserialize;
@@ -136,11 +136,7 @@ impl Ibvs {
                 name: name.to_string(),
                 message,
             })?;
-        let model = RoughModel {
-            intrinsics: prior.intrinsics,
-            depth_m: prior.depth_m,
-            desired_px: prior.desired_px.clone(),
-        };
+        let model = prior.rough_model();
         let estimator =
             estimation::build(settings.estimator, &settings.estimator_settings(), &model);
         Ok(Self {

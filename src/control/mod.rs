@@ -92,6 +92,16 @@ pub struct Prior {
 }
 
 impl Prior {
+    /// The rough camera model the estimators start from (believed intrinsics, assumed
+    /// depth, desired pixels).
+    pub fn rough_model(&self) -> crate::estimation::RoughModel {
+        crate::estimation::RoughModel {
+            intrinsics: self.intrinsics,
+            depth_m: self.depth_m,
+            desired_px: self.desired_px.clone(),
+        }
+    }
+
     /// Jacobian of the camera twist (camera frame, believed mount) w.r.t. joint velocities.
     pub fn camera_jacobian(&self, q: &DVec) -> Jac6 {
         let k = &self.kinematics;

@@ -235,19 +235,15 @@ pub fn build(
         }
         "arkf_kmpc" | "arkf_kmpc_of" | "kf_kmpc" => {
             // Kind-specific defaults for the keys the table leaves out.
-            let mut table = KmpcSettings::for_kind(&resolved.kind);
-            let given: KmpcSettings = settings(resolved)?;
-            let has = |k: &str| resolved.settings.contains_key(k);
-            let keep_cost = table.torque_cost;
-            let keep_estimator = table.estimator;
-            table = given;
-            if !has("torque_cost") {
-                table.torque_cost = keep_cost;
+            let mut s: KmpcSettings = settings(resolved)?;
+            let defaults = KmpcSettings::for_kind(&resolved.kind);
+            if !resolved.settings.contains_key("torque_cost") {
+                s.torque_cost = defaults.torque_cost;
             }
-            if !has("estimator") {
-                table.estimator = keep_estimator;
+            if !resolved.settings.contains_key("estimator") {
+                s.estimator = defaults.estimator;
             }
-            Ok(Box::new(Kmpc::new(&resolved.name, table, prior)?))
+            Ok(Box::new(Kmpc::new(&resolved.name, s, prior)?))
         }
         "kin_mpc" | "kin_mpc_pid" => {
             let mut s: KinMpcSettings = settings(resolved)?;

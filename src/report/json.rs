@@ -32,6 +32,26 @@ pub struct JsonError {
 }
 
 impl Results {
+    /// The document of an experiment: no simulation runs, one table row per serialisable
+    /// row, and the experiment's details.
+    pub fn experiment<R: Serialize>(
+        scene: &str,
+        seed: u64,
+        rows: &[R],
+        details: serde_json::Value,
+    ) -> Self {
+        Self {
+            scene: scene.to_string(),
+            seed,
+            runs: Vec::new(),
+            table: rows
+                .iter()
+                .map(|r| serde_json::to_value(r).unwrap_or_default())
+                .collect(),
+            details: Some(details),
+        }
+    }
+
     /// Pretty JSON text (non-finite numbers become `null`).
     pub fn to_json(&self) -> String {
         serde_json::to_string_pretty(self).unwrap_or_else(|_| "{}".to_string())

@@ -15,9 +15,7 @@ use crate::control::{
     Command, ControlError, ControlOutput, Controller, JacobianFeed, Observation, Prior,
     VisibleFeatures,
 };
-use crate::estimation::{
-    self, ArkfSettings, EstimatorKind, EstimatorSettings, KfSettings, RoughModel,
-};
+use crate::estimation::{self, ArkfSettings, EstimatorKind, EstimatorSettings, KfSettings};
 use crate::math::{DMat, DVec, Real};
 use crate::telemetry::SolverStats;
 use serde::Deserialize;
@@ -176,11 +174,7 @@ impl KinMpc {
             n,
             (0..n).map(|j| settings.max_joint_speed_rad_s.unwrap_or(limits[j])),
         );
-        let rough = RoughModel {
-            intrinsics: prior.intrinsics,
-            depth_m: prior.depth_m,
-            desired_px: prior.desired_px.clone(),
-        };
+        let rough = prior.rough_model();
         let est = EstimatorSettings {
             kf: settings.kf.clone(),
             arkf: settings.arkf.clone(),

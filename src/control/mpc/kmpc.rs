@@ -27,9 +27,7 @@ use crate::control::{
     Command, ControlError, ControlOutput, Controller, JacobianFeed, Observation, Prior,
     VisibleFeatures,
 };
-use crate::estimation::{
-    self, ArkfSettings, EstimatorKind, EstimatorSettings, KfSettings, RoughModel,
-};
+use crate::estimation::{self, ArkfSettings, EstimatorKind, EstimatorSettings, KfSettings};
 use crate::koopman::KoopmanModel;
 use crate::math::{DMat, DVec, Real};
 use crate::telemetry::SolverStats;
@@ -179,11 +177,7 @@ impl Kmpc {
                 model.input_dim()
             )));
         }
-        let rough = RoughModel {
-            intrinsics: prior.intrinsics,
-            depth_m: prior.depth_m,
-            desired_px: prior.desired_px.clone(),
-        };
+        let rough = prior.rough_model();
         let est = EstimatorSettings {
             kf: settings.kf.clone(),
             arkf: settings.arkf.clone(),
