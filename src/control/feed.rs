@@ -3,7 +3,10 @@
 //! coordinates.
 
 use super::{Observation, Prior};
-use crate::estimation::{pose_change, EstimatorInput, EstimatorReport, JacobianEstimator};
+use crate::estimation::{
+    self, pose_change, ArkfSettings, EstimatorInput, EstimatorKind, EstimatorReport,
+    EstimatorSettings, JacobianEstimator, KfSettings,
+};
 use crate::math::{DMat, DVec, Iso3};
 
 /// An estimator fed from observations: Δr comes from the known kinematics and the believed
@@ -20,6 +23,22 @@ impl JacobianFeed {
             estimator,
             prev_world_from_camera: None,
         }
+    }
+
+    /// A feed with the Kalman-type estimator `kind` (`kf` or `arkf`) of these settings,
+    /// starting from the prior's rough model.
+    pub fn kalman(
+        kind: EstimatorKind,
+        kf: &KfSettings,
+        arkf: &ArkfSettings,
+        prior: &Prior,
+    ) -> Self {
+        let settings = EstimatorSettings {
+            kf: kf.clone(),
+            arkf: arkf.clone(),
+            ..EstimatorSettings::default()
+        };
+        Self::new(estimation::build(kind, &settings, &prior.rough_model()))
     }
 
     /// Updates L̂ with this step's observation.

@@ -15,7 +15,7 @@ use crate::control::{
     Command, ControlError, ControlOutput, Controller, JacobianFeed, Observation, Prior,
     VisibleFeatures,
 };
-use crate::estimation::{self, ArkfSettings, EstimatorKind, EstimatorSettings, KfSettings};
+use crate::estimation::{ArkfSettings, EstimatorKind, KfSettings};
 use crate::math::{DMat, DVec, Real};
 use crate::telemetry::SolverStats;
 use serde::Deserialize;
@@ -174,17 +174,11 @@ impl KinMpc {
             n,
             (0..n).map(|j| settings.max_joint_speed_rad_s.unwrap_or(limits[j])),
         );
-        let rough = prior.rough_model();
-        let est = EstimatorSettings {
-            kf: settings.kf.clone(),
-            arkf: settings.arkf.clone(),
-            ..EstimatorSettings::default()
-        };
-        let estimator = estimation::build(settings.estimator, &est, &rough);
+        let feed = JacobianFeed::kalman(settings.estimator, &settings.kf, &settings.arkf, &prior);
         Ok(Self {
             settings,
             inner,
-            feed: JacobianFeed::new(estimator),
+            feed,
             qd_prev: DVec::zeros(n),
             qd_max,
             tau_prev: DVec::zeros(n),

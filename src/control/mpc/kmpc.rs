@@ -27,7 +27,7 @@ use crate::control::{
     Command, ControlError, ControlOutput, Controller, JacobianFeed, Observation, Prior,
     VisibleFeatures,
 };
-use crate::estimation::{self, ArkfSettings, EstimatorKind, EstimatorSettings, KfSettings};
+use crate::estimation::{ArkfSettings, EstimatorKind, KfSettings};
 use crate::koopman::KoopmanModel;
 use crate::math::{DMat, DVec, Real};
 use crate::telemetry::SolverStats;
@@ -177,18 +177,12 @@ impl Kmpc {
                 model.input_dim()
             )));
         }
-        let rough = prior.rough_model();
-        let est = EstimatorSettings {
-            kf: settings.kf.clone(),
-            arkf: settings.arkf.clone(),
-            ..EstimatorSettings::default()
-        };
-        let estimator = estimation::build(settings.estimator, &est, &rough);
+        let feed = JacobianFeed::kalman(settings.estimator, &settings.kf, &settings.arkf, &prior);
         let tau_max = prior.kinematics.limits().tau_max_nm.clone();
         Ok(Self {
             settings,
             model,
-            feed: JacobianFeed::new(estimator),
+            feed,
             tau_prev: DVec::zeros(dof),
             tau_max,
             prior,
