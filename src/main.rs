@@ -246,7 +246,7 @@ struct CompareArgs {
     #[arg(default_value = DEFAULT_SCENE)]
     scene: String,
     /// Comma-separated controller or preset names (default: every preset of the scene and
-    /// every controller kind that applies to its robot, except `none`).
+    /// every controller kind that applies to its robot, except `none` and the oracle baselines).
     #[arg(long, value_delimiter = ',')]
     controllers: Vec<String>,
     #[command(flatten)]
@@ -410,7 +410,7 @@ fn run(args: &Args) -> Result<ExitCode, Failure> {
 enum Selection {
     /// The scene's `default_controller`.
     Default,
-    /// Every preset of the scene and every applicable kind (except `none`).
+    /// Every preset of the scene and every applicable kind (except `none` and the oracle baselines).
     Applicable,
     /// These names.
     Named(Vec<String>),

@@ -180,6 +180,55 @@ fn the_kinematic_baselines_converge_and_the_pid_respects_the_torque_bounds() {
 }
 
 #[test]
+fn the_nonlinear_mpcs_converge_within_the_torque_bounds() {
+    let scene = scene::load("han2024_2dof").unwrap();
+    // Both settle within about 1.2 s (measured 0.63 s and 1.20 s); short runs keep the test
+    // fast.
+    for (kind, secs) in [("nmpc_true_model", 2.0), ("kin_mpc_nmpc", 3.0)] {
+        let (trace, events) = run(&scene, kind, &[], secs);
+        let s = summarize(&trace);
+        assert!(s.converged, "{kind}: final {} px", s.final_error_px);
+        assert_eq!(s.constraint_violations, 0, "{kind}");
+        assert_torque_bounds(&trace, 10.0, 0.5);
+        assert_eq!(s.saturation_count, 0, "{kind}");
+        let solver = s.solver.expect("solver statistics");
+        assert_eq!(solver.not_solved_steps, 0, "{kind}: {events:?}");
+    }
+}
+
+#[test]
+fn only_the_oracle_baselines_see_the_truth_and_they_need_it() {
+    let oracles: Vec<&str> = control::catalog()
+        .iter()
+        .filter(|c| c.oracle)
+        .map(|c| c.kind)
+        .collect();
+    assert_eq!(oracles, ["kin_mpc_nmpc", "nmpc_true_model"]);
+    for c in control::catalog().iter().filter(|c| c.oracle) {
+        assert!(
+            c.summary.contains("TRUE") || c.summary.contains("ORACLE"),
+            "{}: the summary must say it sees the truth",
+            c.kind
+        );
+    }
+    let scene = scene::load("han2024_2dof").unwrap();
+    // The prior a scene gives carries no truth; an oracle kind refuses to run without it.
+    let prior = sim::prior_from_scene(&scene);
+    assert!(prior.oracle.is_none());
+    for kind in oracles {
+        let resolved = control::resolve(kind, &scene.controller_presets).unwrap();
+        let err = match control::build(&resolved, prior.clone()) {
+            Err(e) => e.to_string(),
+            Ok(_) => panic!("{kind} built without the truth"),
+        };
+        assert!(
+            err.contains("true") || err.contains("truth"),
+            "{kind}: {err}"
+        );
+    }
+}
+
+#[test]
 fn table4_rows_carry_the_contract_fields_and_the_papers_values() {
     let dir = tempfile::tempdir().unwrap();
     let o = crate::cli::servoscope(
@@ -210,10 +259,11 @@ fn table4_rows_carry_the_contract_fields_and_the_papers_values() {
     }
     assert_eq!(row("arkf_kmpc")["paper_final_error_px"], 3.78);
     assert_eq!(row("arkf_kmpc")["converged"], true);
-    assert!(
-        row("nmpc_true_model")["final_error_px"].is_null(),
-        "not run, not invented"
-    );
+    assert_eq!(row("nmpc_true_model")["paper_final_error_px"], 2.72);
+    for c in ["nmpc_true_model", "kin_mpc_nmpc"] {
+        assert!(row(c)["final_error_px"].is_number(), "{c} ran");
+        assert_eq!(row(c)["constraint_violations"], 0, "{c}");
+    }
     for run in json["runs"].as_array().unwrap() {
         crate::cli::assert_run_contract(run);
     }
@@ -225,6 +275,8 @@ fn table4_rows_carry_the_contract_fields_and_the_papers_values() {
         "arkf_kmpc",
         "arkf_kmpc_of",
         "kf_kmpc",
+        "kin_mpc_nmpc",
+        "nmpc_true_model",
     ] {
         let p = format!("/runs/{c}/solver/time_us");
         assert!(rrd.entity_paths.contains(&p), "missing {p}");

@@ -89,6 +89,24 @@ pub struct Prior {
     /// Algorithm 2), for the controllers that ask for one (`needs_koopman` in the catalogue);
     /// it holds A, B and the observables, never the equations of motion.
     pub koopman: Option<Arc<crate::koopman::KoopmanModel>>,
+    /// Ground truth, for the oracle baselines only (`oracle` in the catalogue, e.g.
+    /// `nmpc_true_model`); `None` for every other controller.
+    pub oracle: Option<Oracle>,
+}
+
+/// The truth an oracle baseline is allowed to see: the plant's robot with its dynamics, the
+/// true camera and the true target. Only controllers whose catalogue entry says `oracle`
+/// get one (the simulation fills it from the scene); their names say they know the truth.
+#[derive(Debug, Clone)]
+pub struct Oracle {
+    /// The plant's robot, dynamics included.
+    pub robot: Arc<dyn Robot>,
+    /// True camera intrinsics.
+    pub intrinsics: Intrinsics,
+    /// True camera mount on the end effector.
+    pub ee_from_camera: Iso3,
+    /// True target points, world frame, metres.
+    pub target_points_world: Vec<crate::math::Vec3>,
 }
 
 impl Prior {

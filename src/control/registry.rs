@@ -1,7 +1,9 @@
 //! Controller registry: the catalogue of controller kinds, name resolution (bundled kinds
 //! and a scene's named presets) and construction from a TOML settings table.
 
-use super::mpc::{InnerLoop, KinMpc, KinMpcSettings, Kmpc, KmpcSettings};
+use super::mpc::{
+    InnerLoop, KinMpc, KinMpcSettings, Kmpc, KmpcSettings, NmpcSettings, NmpcTrueModel,
+};
 use super::{ControlError, Controller, Ibvs, IbvsSettings, Kinematics, NoControl, Prior};
 use std::collections::BTreeMap;
 
@@ -21,6 +23,9 @@ pub struct ControllerInfo {
     /// Whether it needs the arm's Koopman model in its [`Prior`] (N_lift from its `n_lift`
     /// setting, default 66).
     pub needs_koopman: bool,
+    /// Whether it is an oracle baseline that sees the plant's truth ([`super::Oracle`]:
+    /// dynamics, true camera, true target). Such kinds say so in their summary.
+    pub oracle: bool,
 }
 
 fn torque_arm(k: &Kinematics) -> bool {
@@ -36,7 +41,8 @@ fn any_robot(_: &Kinematics) -> bool {
 }
 
 /// Names a comparison runs by default: every preset of the scene whose kind applies to the
-/// robot, then every applicable kind not already a preset name, except `none`.
+/// robot, then every applicable kind not already a preset name, except `none` and the
+/// oracle baselines (name them to compare against the truth).
 pub fn applicable(presets: &BTreeMap<String, toml::Table>, kinematics: &Kinematics) -> Vec<String> {
     let applies = |kind: &str| {
         catalog()
@@ -49,7 +55,8 @@ pub fn applicable(presets: &BTreeMap<String, toml::Table>, kinematics: &Kinemati
         .map(|(n, _)| n.clone())
         .collect();
     for c in catalog() {
-        if c.kind != "none" && (c.applies)(kinematics) && !presets.contains_key(c.kind) {
+        if c.kind != "none" && !c.oracle && (c.applies)(kinematics) && !presets.contains_key(c.kind)
+        {
             names.push(c.kind.to_string());
         }
     }
@@ -66,6 +73,7 @@ pub fn catalog() -> &'static [ControllerInfo] {
             applies: any_robot,
             takes_estimator: true,
             needs_koopman: false,
+            oracle: false,
         },
         ControllerInfo {
             kind: "arkf_kmpc",
@@ -74,6 +82,7 @@ pub fn catalog() -> &'static [ControllerInfo] {
             applies: torque_arm,
             takes_estimator: true,
             needs_koopman: true,
+            oracle: false,
         },
         ControllerInfo {
             kind: "arkf_kmpc_of",
@@ -82,6 +91,7 @@ pub fn catalog() -> &'static [ControllerInfo] {
             applies: torque_arm,
             takes_estimator: true,
             needs_koopman: true,
+            oracle: false,
         },
         ControllerInfo {
             kind: "kf_kmpc",
@@ -90,6 +100,7 @@ pub fn catalog() -> &'static [ControllerInfo] {
             applies: torque_arm,
             takes_estimator: true,
             needs_koopman: true,
+            oracle: false,
         },
         ControllerInfo {
             kind: "kin_mpc",
@@ -98,6 +109,7 @@ pub fn catalog() -> &'static [ControllerInfo] {
             applies: arm,
             takes_estimator: true,
             needs_koopman: false,
+            oracle: false,
         },
         ControllerInfo {
             kind: "kin_mpc_pid",
@@ -106,6 +118,25 @@ pub fn catalog() -> &'static [ControllerInfo] {
             applies: torque_arm,
             takes_estimator: true,
             needs_koopman: false,
+            oracle: false,
+        },
+        ControllerInfo {
+            kind: "kin_mpc_nmpc",
+            summary: "Han 2024 Table 4 (c): kin_mpc outer loop, nonlinear MPC (Gauss–Newton SQP, clarabel) tracking the joint-velocity reference with the TRUE dynamics (oracle inner loop)",
+            applies_to: "torque-controlled arms",
+            applies: torque_arm,
+            takes_estimator: true,
+            needs_koopman: false,
+            oracle: true,
+        },
+        ControllerInfo {
+            kind: "nmpc_true_model",
+            summary: "ORACLE: nonlinear MPC on the image error with the true dynamics, camera and target (Han 2024's nonlinear-model comparison); Gauss–Newton SQP on clarabel, (38)–(40)",
+            applies_to: "torque-controlled arms",
+            applies: torque_arm,
+            takes_estimator: false,
+            needs_koopman: false,
+            oracle: true,
         },
         ControllerInfo {
             kind: "none",
@@ -114,6 +145,7 @@ pub fn catalog() -> &'static [ControllerInfo] {
             applies: any_robot,
             takes_estimator: false,
             needs_koopman: false,
+            oracle: false,
         },
     ]
 }
@@ -245,20 +277,32 @@ pub fn build(
             }
             Ok(Box::new(Kmpc::new(&resolved.name, s, prior)?))
         }
-        "kin_mpc" | "kin_mpc_pid" => {
+        "kin_mpc" | "kin_mpc_pid" | "kin_mpc_nmpc" => {
             let mut s: KinMpcSettings = settings(resolved)?;
-            let inner = if resolved.kind == "kin_mpc" {
-                InnerLoop::Servo
-            } else {
-                if !resolved.settings.contains_key("max_joint_speed_rad_s") {
-                    s.max_joint_speed_rad_s = Some(0.3);
+            let inner = match resolved.kind.as_str() {
+                "kin_mpc" => InnerLoop::Servo,
+                inner_kind => {
+                    // Both torque inner loops lag the reference (|Δτ| ≤ Δτ_max): a slower,
+                    // smoother outer plan (measured on han2024_2dof: kin_mpc_nmpc without
+                    // the cap ends at 594 px, with it at 0.03 px).
+                    if !resolved.settings.contains_key("max_joint_speed_rad_s") {
+                        s.max_joint_speed_rad_s = Some(0.3);
+                    }
+                    if !resolved.settings.contains_key("velocity_weight") {
+                        s.velocity_weight = 1000.0;
+                    }
+                    if inner_kind == "kin_mpc_pid" {
+                        InnerLoop::Pid
+                    } else {
+                        InnerLoop::Nmpc
+                    }
                 }
-                if !resolved.settings.contains_key("velocity_weight") {
-                    s.velocity_weight = 1000.0;
-                }
-                InnerLoop::Pid
             };
             Ok(Box::new(KinMpc::new(&resolved.name, s, inner, prior)?))
+        }
+        "nmpc_true_model" => {
+            let s: NmpcSettings = settings(resolved)?;
+            Ok(Box::new(NmpcTrueModel::new(&resolved.name, s, prior)?))
         }
         "none" => {
             let _: EmptySettings = settings(resolved)?;

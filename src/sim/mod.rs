@@ -39,6 +39,7 @@ pub fn prior_from_scene(scene: &Scene) -> Prior {
         dt_secs: scene.task.dt_secs,
         kinematics: Kinematics::new(scene.robot.clone()),
         koopman: None,
+        oracle: None,
     }
 }
 
@@ -71,6 +72,18 @@ pub fn build_controller(
             eprintln!("note: {note}");
         }
         prior.koopman = Some(std::sync::Arc::new(model));
+    }
+    let oracle = control::catalog()
+        .iter()
+        .any(|c| c.kind == spec.controller.kind && c.oracle);
+    if oracle {
+        // Oracle baselines (their names say so) see the plant's truth.
+        prior.oracle = Some(control::Oracle {
+            robot: scene.robot.clone(),
+            intrinsics: scene.camera.intrinsics,
+            ee_from_camera: scene.camera.ee_from_camera,
+            target_points_world: scene.target_points_world.clone(),
+        });
     }
     control::build(&spec.controller, prior)
 }

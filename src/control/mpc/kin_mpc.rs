@@ -4,11 +4,18 @@
 //!   plant's own servo, as `ibvs` uses);
 //! - `kin_mpc_pid` (method b): the same outer loop, with a controller-side PID on the joint
 //!   velocity error producing the torque (no model; the integral holds gravity), clipped to
-//!   |τ| ≤ τ_max and |Δτ| ≤ Δτ_max per step like the torque MPCs.
+//!   |τ| ≤ τ_max and |Δτ| ≤ Δτ_max per step like the torque MPCs;
+//! - `kin_mpc_nmpc` (method c): the same outer loop, with a nonlinear MPC on the TRUE
+//!   dynamics tracking the outer loop's planned velocities q̇(0..N) (Gauss–Newton SQP,
+//!   [`super::nmpc`]) under the same torque bounds. It knows the arm's equations of motion
+//!   (oracle inner loop). Tracking only the first planned velocity, held over the inner
+//!   horizon, ends in a limit cycle (131.6 px after 6 s on han2024_2dof): the inner loop
+//!   then cannot anticipate the plan's braking.
 //!
 //! L̂ comes from the ARKF by default (`estimator = "kf"` for the KF), as in ARKF-KMPC, so the
 //! comparison isolates the control structure.
 
+use super::nmpc::{ArmDynamics, ArmState, JointVelocityOutput, NmpcProblem, Sqp, SqpSettings};
 use super::qp::{QpSettings, QpSolver};
 use super::tracking::{self, InputBounds, InputCost, Prediction, TrackingCost, VisibilityBounds};
 use crate::control::{
@@ -17,8 +24,38 @@ use crate::control::{
 };
 use crate::estimation::{ArkfSettings, EstimatorKind, KfSettings};
 use crate::math::{DMat, DVec, Real};
+use crate::robot::Robot;
 use crate::telemetry::SolverStats;
 use serde::Deserialize;
+use std::sync::Arc;
+use std::time::Instant;
+
+/// The inner NMPC of `kin_mpc_nmpc`: torques over its horizon so that q̇ tracks the outer
+/// loop's reference, on the true dynamics.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct InnerNmpcSettings {
+    /// Horizon, steps. Default 10.
+    pub horizon_steps: usize,
+    /// Weight of the velocity error, per (rad/s)². Default 1e4.
+    pub velocity_weight: Real,
+    /// Weight of the torque change Δτ, per (N·m)². Default 1 (Δτ, so holding the arm
+    /// against gravity costs nothing).
+    pub torque_rate_weight: Real,
+    /// SQP settings.
+    pub sqp: SqpSettings,
+}
+
+impl Default for InnerNmpcSettings {
+    fn default() -> Self {
+        Self {
+            horizon_steps: 10,
+            velocity_weight: 1e4,
+            torque_rate_weight: 1.0,
+            sqp: SqpSettings::default(),
+        }
+    }
+}
 
 /// PID gains of `kin_mpc_pid`'s inner loop (per joint, on q̇_ref − q̇).
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -53,11 +90,12 @@ pub struct KinMpcSettings {
     pub feature_weight: Real,
     /// Terminal feature weight. Default 100.
     pub terminal_weight: Real,
-    /// Joint-velocity weight, per (rad/s)². Default 100 (1000 for `kin_mpc_pid`).
+    /// Joint-velocity weight, per (rad/s)². Default 100 (1000 for `kin_mpc_pid` and
+    /// `kin_mpc_nmpc`).
     pub velocity_weight: Real,
     /// Cap on every joint speed, rad/s. Default: the robot's velocity limits for `kin_mpc`,
-    /// 0.3 rad/s for `kin_mpc_pid` (faster references than the PID can track lose the
-    /// features).
+    /// 0.3 rad/s for `kin_mpc_pid` and `kin_mpc_nmpc` (faster references than the
+    /// rate-limited torque loops can track lose the features).
     pub max_joint_speed_rad_s: Option<Real>,
     /// Keep predicted features inside the image. Default true.
     pub visibility: bool,
@@ -73,7 +111,10 @@ pub struct KinMpcSettings {
     pub arkf: ArkfSettings,
     /// Inner PID gains (`kin_mpc_pid`).
     pub pid: PidGains,
-    /// Torque-rate bound of the PID output, N·m per step (`kin_mpc_pid`). Default 0.5.
+    /// Inner NMPC (`kin_mpc_nmpc`).
+    pub nmpc: InnerNmpcSettings,
+    /// Torque-rate bound of the inner loop's output, N·m per step (`kin_mpc_pid`,
+    /// `kin_mpc_nmpc`). Default 0.5.
     pub tau_rate_max_nm: Real,
 }
 
@@ -92,6 +133,7 @@ impl Default for KinMpcSettings {
             kf: KfSettings::default(),
             arkf: ArkfSettings::default(),
             pid: PidGains::default(),
+            nmpc: InnerNmpcSettings::default(),
             tau_rate_max_nm: 0.5,
         }
     }
@@ -117,6 +159,17 @@ impl KinMpcSettings {
         if self.tau_rate_max_nm.is_nan() || self.tau_rate_max_nm <= 0.0 {
             return Err("tau_rate_max_nm must be > 0".into());
         }
+        let inner = &self.nmpc;
+        if inner.horizon_steps < 1 {
+            return Err("nmpc.horizon_steps must be ≥ 1".into());
+        }
+        if !(inner.velocity_weight.is_finite() && inner.velocity_weight > 0.0) {
+            return Err("nmpc.velocity_weight must be > 0".into());
+        }
+        if !(inner.torque_rate_weight.is_finite() && inner.torque_rate_weight > 0.0) {
+            return Err("nmpc.torque_rate_weight must be > 0".into());
+        }
+        inner.sqp.validate().map_err(|e| format!("nmpc.sqp: {e}"))?;
         self.kf.validate().map_err(|e| format!("kf: {e}"))?;
         self.arkf.validate().map_err(|e| format!("arkf: {e}"))
     }
@@ -129,6 +182,8 @@ pub enum InnerLoop {
     Servo,
     /// Controller-side PID to torques (`kin_mpc_pid`).
     Pid,
+    /// Nonlinear MPC on the true dynamics to torques (`kin_mpc_nmpc`, oracle inner loop).
+    Nmpc,
 }
 
 /// The kinematic MPC.
@@ -143,6 +198,9 @@ pub struct KinMpc {
     integral: DVec,
     prev_error: DVec,
     solver: QpSolver,
+    /// The arm with its dynamics (`kin_mpc_nmpc` only, from the oracle).
+    true_robot: Option<Arc<dyn Robot>>,
+    sqp: Sqp,
 }
 
 impl KinMpc {
@@ -158,11 +216,21 @@ impl KinMpc {
             message,
         };
         settings.validate().map_err(invalid)?;
-        if inner == InnerLoop::Pid && !prior.kinematics.is_torque_controlled() {
+        if inner != InnerLoop::Servo && !prior.kinematics.is_torque_controlled() {
             return Err(invalid(
-                "the PID inner loop needs a torque-controlled arm".into(),
+                "the PID and NMPC inner loops need a torque-controlled arm".into(),
             ));
         }
+        let true_robot = match inner {
+            InnerLoop::Nmpc => Some(
+                prior
+                    .oracle
+                    .as_ref()
+                    .map(|o| o.robot.clone())
+                    .ok_or_else(|| invalid("the NMPC inner loop needs the true dynamics".into()))?,
+            ),
+            _ => None,
+        };
         if prior.kinematics.is_free_camera() {
             return Err(invalid(
                 "needs an arm (joint velocities), not the free camera".into(),
@@ -185,8 +253,77 @@ impl KinMpc {
             integral: DVec::zeros(n),
             prev_error: DVec::zeros(n),
             solver: QpSolver::default(),
+            true_robot,
+            sqp: Sqp::default(),
             prior,
         })
+    }
+
+    /// Inner NMPC torque for the velocity reference (true dynamics; within |τ| ≤ τ_max and
+    /// |Δτ| ≤ Δτ_max by construction).
+    fn nmpc(&mut self, plan: &DVec, obs: &Observation, out: &mut ControlOutput) -> DVec {
+        let n = obs.q.len();
+        let started = Instant::now();
+        let robot = self.true_robot.as_ref().expect("set in new for Nmpc");
+        let s = self.settings.nmpc;
+        // Target: the outer plan's q̇(i), held at its last value beyond the outer horizon.
+        let outer = plan.len() / n;
+        let target = DVec::from_iterator(
+            s.horizon_steps * n,
+            (0..s.horizon_steps).flat_map(|i| {
+                let k = i.min(outer - 1);
+                (0..n).map(move |j| plan[k * n + j])
+            }),
+        );
+        let arm = ArmDynamics {
+            dynamics: robot.dynamics().expect("torque arm, checked in new"),
+            dt_secs: self.prior.dt_secs,
+            substeps: s.sqp.model_substeps,
+        };
+        let problem = NmpcProblem {
+            cost: TrackingCost {
+                horizon: s.horizon_steps,
+                feature_weight: s.velocity_weight,
+                terminal_weight: s.velocity_weight,
+                input_weight: s.torque_rate_weight,
+                input_cost: InputCost::Increment,
+            },
+            bounds: InputBounds {
+                max: self.prior.kinematics.limits().tau_max_nm.clone(),
+                rate: Some(self.settings.tau_rate_max_nm),
+                prev: self.tau_prev.clone(),
+            },
+            visibility: VisibilityBounds {
+                enabled: false,
+                margin_px: 0.0,
+                image_size_px: self.prior.image_size_px,
+            },
+            slack_weight: 0.0,
+            target: &target,
+        };
+        let x0 = ArmState {
+            q: obs.q.clone(),
+            qd: obs.qd.clone(),
+        };
+        let model = JointVelocityOutput { dof: n };
+        let sol = self.sqp.solve(&s.sqp, &arm, &model, &problem, &x0);
+        if sol.status.starts_with("qp_failed") {
+            out.events.push(format!(
+                "inner NMPC stopped after {} iterations ({}): applying the best feasible torques so far",
+                sol.iterations, sol.status
+            ));
+        }
+        out.scalars.extend([
+            ("inner_sqp_iterations".to_string(), sol.iterations as Real),
+            ("inner_qp_iterations".to_string(), sol.qp_iterations as Real),
+            (
+                "inner_time_us".to_string(),
+                started.elapsed().as_secs_f64() * 1e6,
+            ),
+        ]);
+        let tau = sol.inputs.rows(0, n).into_owned();
+        self.tau_prev = tau.clone();
+        tau
     }
 
     /// PID torque for the velocity reference, clipped to the torque and rate bounds (with
@@ -227,9 +364,10 @@ impl Controller for KinMpc {
         let mut events = report.events;
         let mut solver_stats = None;
         let mut vis_rows = 0;
-        let qd_ref = if visible.is_empty() {
+        // The first planned joint velocity, and the whole plan (for the NMPC inner loop).
+        let (qd_ref, plan) = if visible.is_empty() {
             events.push("no feature visible: zero joint-velocity reference".into());
-            DVec::zeros(n)
+            (DVec::zeros(n), DVec::zeros(n))
         } else {
             let p = visible.rows.len();
             let (s0, s_des) = (&visible.measured_px, &visible.desired_px);
@@ -285,27 +423,36 @@ impl Controller for KinMpc {
                 active_constraints: sol.active,
             });
             if sol.status.usable() && sol.x.iter().all(|v| v.is_finite()) {
-                DVec::from_iterator(
-                    n,
-                    (0..n).map(|j| sol.x[j].clamp(-self.qd_max[j], self.qd_max[j])),
-                )
+                let plan = DVec::from_iterator(
+                    h * n,
+                    (0..h * n).map(|k| sol.x[k].clamp(-self.qd_max[k % n], self.qd_max[k % n])),
+                );
+                (plan.rows(0, n).into_owned(), plan)
             } else {
                 events.push(format!(
                     "QP {}: zero joint-velocity reference",
                     sol.status.name()
                 ));
-                DVec::zeros(n)
+                (DVec::zeros(n), DVec::zeros(n))
             }
         };
         self.qd_prev = qd_ref.clone();
-        let command = match self.inner {
+        let mut out = ControlOutput::command(Command::JointVelocity(qd_ref.clone()));
+        out.command = match self.inner {
             InnerLoop::Servo => Command::JointVelocity(qd_ref.clone()),
             InnerLoop::Pid => Command::Torque(self.pid(&qd_ref, obs.qd)),
+            InnerLoop::Nmpc => Command::Torque(self.nmpc(&plan, obs, &mut out)),
         };
-        let mut out = ControlOutput::command(command);
         out.solver = solver_stats;
+        if let Some(stats) = out.solver.as_mut() {
+            // The step's solver time includes the inner NMPC's.
+            if let Some((_, t)) = out.scalars.iter().find(|(k, _)| k == "inner_time_us") {
+                stats.time_us += t;
+            }
+        }
         out.jacobian_used = Some(l_hat);
         out.estimator = report.scalars;
+        events.append(&mut out.events);
         out.events = events;
         out.scalars
             .push(("visibility_rows".into(), vis_rows as Real));

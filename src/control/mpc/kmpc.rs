@@ -70,6 +70,10 @@ pub struct KmpcSettings {
     /// QP tolerance (gap and feasibility). Default 1e-7 (1e-6 measured slower here: 369 vs
     /// 255 ms per 6 s run).
     pub qp_tolerance: Real,
+    /// Exact constraint generation in the QP (skip clarabel when the unconstrained
+    /// minimiser is feasible; add the dense visibility rows only when violated). Default
+    /// true; false gives clarabel every row on every step.
+    pub qp_constraint_generation: bool,
 }
 
 impl Default for KmpcSettings {
@@ -96,6 +100,7 @@ impl KmpcSettings {
             kf: KfSettings::default(),
             arkf: ArkfSettings::default(),
             qp_tolerance: 1e-7,
+            qp_constraint_generation: true,
         };
         match kind {
             "arkf_kmpc_of" => s.torque_cost = TorqueCost::Increment,
@@ -284,11 +289,13 @@ impl Controller for Kmpc {
             );
             let settings = QpSettings {
                 tolerance: s.qp_tolerance,
+                constraint_generation: s.qp_constraint_generation,
                 ..QpSettings::default()
             };
             let mut sol = self.solver.solve(&qp, &settings);
             let mut time_us = sol.time_us;
             let mut iterations = sol.iterations;
+            let mut solves = sol.solves;
             let mut softened = false;
             if sol.status == QpStatus::Infeasible && vis_rows > 0 {
                 let (soft, _) = build_qp(
@@ -303,6 +310,7 @@ impl Controller for Kmpc {
                 sol = self.solver.solve(&soft, &settings);
                 time_us += sol.time_us;
                 iterations += sol.iterations;
+                solves += sol.solves;
                 softened = true;
                 self.softened += 1;
                 events.push(format!(
@@ -345,6 +353,7 @@ impl Controller for Kmpc {
             });
             out.scalars
                 .push(("visibility_rows".into(), vis_rows as Real));
+            out.scalars.push(("qp_solves".into(), solves as Real));
             if softened {
                 if let Some(eps) = sol.x.as_slice().last() {
                     out.scalars.push(("visibility_slack_px".into(), *eps));

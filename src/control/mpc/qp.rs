@@ -1,6 +1,15 @@
 //! Dense convex QPs min ½ xᵀHx + fᵀx s.t. A x ≤ b, solved by clarabel (interior point). The
 //! condensed MPC problems here are small (tens of variables) and dense; the conversion to
 //! clarabel's CSC form keeps only non-zeros, so the sparse bound rows stay cheap.
+//!
+//! Constraint generation (on by default, exact): first the unconstrained minimiser −H⁻¹f
+//! (Cholesky); if it satisfies every row it is the solution (a convex QP's unconstrained
+//! minimiser that is feasible is optimal) and clarabel is not called. Otherwise clarabel
+//! solves the QP with the eager rows and those of the lazy rows ([`DenseQp::lazy_rows`], the
+//! dense visibility rows) violated so far, and the rows its solution violates are added
+//! until none is: the last solution satisfies every row and is optimal for a relaxation, so
+//! it is optimal for the full QP. `constraint_generation = false` gives clarabel every row
+//! every time.
 
 use crate::math::{DMat, DVec, Real};
 use clarabel::algebra::CscMatrix;
@@ -20,6 +29,9 @@ pub struct DenseQp {
     pub a: DMat,
     /// b (rows).
     pub b: DVec,
+    /// Rows that constraint generation may leave out until a solution violates them (dense
+    /// rows that are rarely active); the others always go to clarabel.
+    pub lazy_rows: std::ops::Range<usize>,
 }
 
 /// How a solve ended.
@@ -65,6 +77,8 @@ pub struct QpSolution {
     pub time_us: Real,
     /// Inequality rows active at the solution.
     pub active: u32,
+    /// clarabel solves (0 when the unconstrained minimiser was feasible).
+    pub solves: u32,
 }
 
 /// Solver settings.
@@ -78,6 +92,8 @@ pub struct QpSettings {
     /// 120-row QP of this kind the solutions agree within 1e-6 and a solve takes 837 µs
     /// instead of 1083 µs (debug build, this machine).
     pub iterative_refinement: bool,
+    /// Exact constraint generation (module docs). Default on.
+    pub constraint_generation: bool,
 }
 
 impl Default for QpSettings {
@@ -86,6 +102,7 @@ impl Default for QpSettings {
             tolerance: 1e-7,
             max_iter: 100,
             iterative_refinement: false,
+            constraint_generation: true,
         }
     }
 }
@@ -152,9 +169,91 @@ pub struct QpSolver {
     pub reused: u64,
 }
 
+/// Rows violated by `x` beyond the feasibility tolerance.
+fn violated(qp: &DenseQp, x: &DVec, rows: std::ops::Range<usize>, tol: Real) -> Vec<usize> {
+    rows.filter(|&r| qp.a.row(r).transpose().dot(x) > qp.b[r] + tol * (1.0 + qp.b[r].abs()))
+        .collect()
+}
+
+/// The QP with only the listed rows.
+fn with_rows(qp: &DenseQp, rows: &[usize]) -> DenseQp {
+    DenseQp {
+        hessian: qp.hessian.clone(),
+        gradient: qp.gradient.clone(),
+        a: DMat::from_fn(rows.len(), qp.a.ncols(), |r, c| qp.a[(rows[r], c)]),
+        b: DVec::from_iterator(rows.len(), rows.iter().map(|&r| qp.b[r])),
+        lazy_rows: 0..0,
+    }
+}
+
 impl QpSolver {
-    /// Solves `qp`.
+    /// Solves `qp` (with constraint generation unless the settings turn it off).
     pub fn solve(&mut self, qp: &DenseQp, settings: &QpSettings) -> QpSolution {
+        let started = Instant::now();
+        let finite = qp
+            .hessian
+            .iter()
+            .chain(qp.gradient.iter())
+            .chain(qp.a.iter())
+            .chain(qp.b.iter())
+            .all(|v| v.is_finite());
+        if !settings.constraint_generation || !finite {
+            return self.solve_all_rows(qp, settings);
+        }
+        let tol = settings.tolerance;
+        let all = 0..qp.b.len();
+        let mut lazy_in: Vec<usize> = Vec::new();
+        if let Some(chol) = qp.hessian.clone().cholesky() {
+            let x = chol.solve(&(-&qp.gradient));
+            let bad = violated(qp, &x, all.clone(), tol);
+            if bad.is_empty() {
+                return QpSolution {
+                    x,
+                    status: QpStatus::Solved,
+                    iterations: 0,
+                    time_us: started.elapsed().as_secs_f64() * 1e6,
+                    active: 0,
+                    solves: 0,
+                };
+            }
+            lazy_in.extend(bad.into_iter().filter(|r| qp.lazy_rows.contains(r)));
+        }
+        let eager: Vec<usize> = all.filter(|r| !qp.lazy_rows.contains(r)).collect();
+        let (mut iterations, mut solves) = (0, 0);
+        // Each round adds at least one row, so it ends; the cap only bounds the work.
+        for _ in 0..qp.lazy_rows.len().min(30) + 1 {
+            let mut rows = eager.clone();
+            rows.extend(&lazy_in);
+            rows.sort_unstable();
+            let mut sol = self.solve_all_rows(&with_rows(qp, &rows), settings);
+            iterations += sol.iterations;
+            solves += 1;
+            if !sol.status.usable() {
+                sol.iterations = iterations;
+                sol.solves = solves;
+                sol.time_us = started.elapsed().as_secs_f64() * 1e6;
+                return sol;
+            }
+            let missing: Vec<usize> = violated(qp, &sol.x, qp.lazy_rows.clone(), tol)
+                .into_iter()
+                .filter(|r| !lazy_in.contains(r))
+                .collect();
+            if missing.is_empty() {
+                let mut out = finish(qp, &sol.x, sol.status, iterations, started);
+                out.solves = solves;
+                return out;
+            }
+            lazy_in.extend(missing);
+        }
+        let mut out = self.solve_all_rows(qp, settings);
+        out.iterations += iterations;
+        out.solves += solves;
+        out.time_us = started.elapsed().as_secs_f64() * 1e6;
+        out
+    }
+
+    /// Solves `qp` with every row in one clarabel call.
+    fn solve_all_rows(&mut self, qp: &DenseQp, settings: &QpSettings) -> QpSolution {
         let started = Instant::now();
         let n = qp.gradient.len();
         let fail = |why: String| QpSolution {
@@ -163,6 +262,7 @@ impl QpSolver {
             iterations: 0,
             time_us: started.elapsed().as_secs_f64() * 1e6,
             active: 0,
+            solves: 0,
         };
         if qp
             .hessian
@@ -211,7 +311,23 @@ impl QpSolver {
         }
         let (solver, _, _) = self.cached.as_mut().expect("set above");
         solver.solve();
-        let out = finish(qp, &solver.solution, started);
+        let sol = &solver.solution;
+        let status = match sol.status {
+            SolverStatus::Solved => QpStatus::Solved,
+            SolverStatus::AlmostSolved => QpStatus::AlmostSolved,
+            SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
+                QpStatus::Infeasible
+            }
+            other => QpStatus::Failed(format!("{other:?}")),
+        };
+        let mut out = finish(
+            qp,
+            &DVec::from_column_slice(&sol.x),
+            status,
+            sol.iterations,
+            started,
+        );
+        out.solves = 1;
         if !out.status.usable() {
             // Start the next problem from a fresh setup.
             self.cached = None;
@@ -220,23 +336,16 @@ impl QpSolver {
     }
 }
 
-/// The outcome from clarabel's solution.
+/// The outcome of a solution `x` of `qp`.
 fn finish(
     qp: &DenseQp,
-    sol: &clarabel::solver::DefaultSolution<Real>,
+    x: &DVec,
+    status: QpStatus,
+    iterations: u32,
     started: Instant,
 ) -> QpSolution {
-    let status = match sol.status {
-        SolverStatus::Solved => QpStatus::Solved,
-        SolverStatus::AlmostSolved => QpStatus::AlmostSolved,
-        SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
-            QpStatus::Infeasible
-        }
-        other => QpStatus::Failed(format!("{other:?}")),
-    };
-    let x = DVec::from_column_slice(&sol.x);
     let active = if status.usable() {
-        let slack = &qp.b - &qp.a * &x;
+        let slack = &qp.b - &qp.a * x;
         slack
             .iter()
             .zip(qp.b.iter())
@@ -246,15 +355,90 @@ fn finish(
         0
     };
     QpSolution {
-        x,
+        x: x.clone(),
         status,
-        iterations: sol.iterations,
+        iterations,
         time_us: started.elapsed().as_secs_f64() * 1e6,
         active,
+        solves: 0,
     }
 }
 
 /// Solves `qp` once, with a fresh setup.
 pub fn solve(qp: &DenseQp, settings: &QpSettings) -> QpSolution {
     QpSolver::default().solve(qp, settings)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// Random strictly convex QPs with sparse eager rows and dense lazy rows, many of them
+    /// active: constraint generation must give clarabel's all-rows solution.
+    #[test]
+    fn constraint_generation_gives_the_all_rows_solution() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut skipped_clarabel = 0;
+        for case in 0..40 {
+            let n = rng.random_range(2..12);
+            let l = DMat::from_fn(n, n, |_, _| rng.random_range(-1.0..1.0));
+            let hessian = &l * l.transpose() + DMat::identity(n, n) * 0.1;
+            let scale = if case % 4 == 0 { 0.01 } else { 3.0 };
+            let gradient = DVec::from_fn(n, |_, _| rng.random_range(-scale..scale));
+            let eager = 2 * n;
+            let lazy = rng.random_range(0..3 * n);
+            let a = DMat::from_fn(eager + lazy, n, |r, c| {
+                if r < eager {
+                    if c == r / 2 {
+                        if r % 2 == 0 {
+                            1.0
+                        } else {
+                            -1.0
+                        }
+                    } else {
+                        0.0
+                    }
+                } else {
+                    rng.random_range(-1.0..1.0)
+                }
+            });
+            let b = DVec::from_fn(eager + lazy, |_, _| rng.random_range(0.05..1.0));
+            let qp = DenseQp {
+                hessian,
+                gradient,
+                a,
+                b,
+                lazy_rows: eager..eager + lazy,
+            };
+            let all = QpSettings {
+                constraint_generation: false,
+                ..QpSettings::default()
+            };
+            let full = solve(&qp, &all);
+            let generated = solve(&qp, &QpSettings::default());
+            assert_eq!(full.status, QpStatus::Solved, "case {case}");
+            assert_eq!(generated.status, QpStatus::Solved, "case {case}");
+            // Same minimiser: the objective values agree to clarabel's gap tolerance and
+            // both points are feasible (x itself is only as accurate as the interior point
+            // allows on ill-conditioned cases, ~1e-5).
+            let objective = |x: &DVec| 0.5 * x.dot(&(&qp.hessian * x)) + qp.gradient.dot(x);
+            let (f_full, f_gen) = (objective(&full.x), objective(&generated.x));
+            assert!(
+                (f_full - f_gen).abs() <= 1e-6 * (1.0 + f_full.abs()),
+                "case {case}: objective {f_full} vs {f_gen}"
+            );
+            assert!(violated(&qp, &generated.x, 0..qp.b.len(), 1e-7).is_empty());
+            let diff = (&full.x - &generated.x).amax();
+            assert!(diff < 1e-4, "case {case}: {diff}");
+            if generated.solves == 0 {
+                skipped_clarabel += 1;
+            }
+        }
+        // Both paths are exercised: some minimisers are feasible, most are not.
+        assert!(
+            skipped_clarabel > 0 && skipped_clarabel < 40,
+            "{skipped_clarabel}"
+        );
+    }
 }

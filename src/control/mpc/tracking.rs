@@ -62,7 +62,8 @@ pub(crate) struct Prediction {
     pub phi: DMat,
 }
 
-/// The condensed QP; with `slack_weight`, visibility rows get one shared slack ε ≥ 0 (the
+/// The condensed QP for the target `s_des`: one vector of p outputs for every step, or
+/// N·p entries (a target per step). With `slack_weight`, visibility rows get one shared slack ε ≥ 0 (the
 /// last variable) penalised by w·(ε + ε²). Returns the QP and the number of visibility rows.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn build_qp(
@@ -76,7 +77,12 @@ pub(crate) fn build_qp(
     let n = cost.horizon;
     let (tau_prev, tau_max) = (&bounds.prev, &bounds.max);
     let m = tau_prev.len();
-    let p = s_des.len();
+    let p = pred.free.len() / n;
+    assert!(
+        s_des.len() == p || s_des.len() == n * p,
+        "target has {} entries for {p} outputs over {n} steps",
+        s_des.len()
+    );
     let nu = n * m;
     let nv = nu + usize::from(slack_weight.is_some());
     // Cost: Σ_i q_i ‖s_i − s_d‖² + torque term.
@@ -86,7 +92,11 @@ pub(crate) fn build_qp(
     let mut target = pred.free.clone();
     for i in 0..n {
         let mut blk = target.rows_mut(i * p, p);
-        blk -= s_des;
+        if s_des.len() == p {
+            blk -= s_des;
+        } else {
+            blk -= s_des.rows(i * p, p);
+        }
     }
     let qphi = DMat::from_fn(n * p, nu, |r, c| q_diag[r] * phi[(r, c)]);
     let mut h = DMat::zeros(nv, nv);
@@ -169,6 +179,7 @@ pub(crate) fn build_qp(
     // which bounds each predicted coordinate; rows that stay inside for the whole box are
     // dropped (exactly: they cannot be active).
     let mut vis_rows = 0;
+    let lazy_start = rows.len();
     if vis.enabled {
         let (w, hgt) = (vis.image_size_px.0 as Real, vis.image_size_px.1 as Real);
         let margin = vis.margin_px;
@@ -208,6 +219,7 @@ pub(crate) fn build_qp(
             }
         }
     }
+    let lazy_rows = lazy_start..rows.len();
     if slack_weight.is_some() {
         rows.push((unit(nu, -1.0), 0.0));
     }
@@ -219,6 +231,7 @@ pub(crate) fn build_qp(
             gradient: f,
             a,
             b,
+            lazy_rows,
         },
         vis_rows,
     )

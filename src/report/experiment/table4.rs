@@ -1,9 +1,7 @@
 //! `experiment table4` — Han 2024 Table 4: the controllers of §5.3 on `han2024_2dof`, run
 //! side by side (one session, one recording with the comparison layout), each row beside
-//! the paper's final error and computation time per step.
-//!
-//! Not yet here: the paper's method (c) (kinematic MPC + dynamic NMPC) and the NMPC on the
-//! true nonlinear model; their rows are listed with the paper's values and no result.
+//! the paper's final error and computation time per step. Method (c) and the NMPC on the
+//! true model are oracle baselines (they know the true dynamics; the NMPC also the camera).
 
 use serde::Serialize;
 
