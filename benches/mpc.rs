@@ -1,8 +1,9 @@
 //! MPC speed on `han2024_2dof` (single thread): a whole 6 s closed-loop run per iteration;
 //! the controller's step time (estimator + prediction + QP build + clarabel solve) is taken
 //! from the run's own timing (`step_time_us`, median and p99), printed once per kind.
-//! Goal: `arkf_kmpc` step median ≤ 300 µs. Also `experiment table3` (goal ≤ 60 s), timed
-//! once and printed, and one of its runs measured.
+//! Goal: `arkf_kmpc` step median ≤ 300 µs. The oracle NMPCs (goal ≤ 50 ms per step) on 2 s
+//! runs. Also `experiment table3` (goal ≤ 60 s), timed once and printed, and one of its runs
+//! measured.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use servoscope::control;
@@ -70,5 +71,36 @@ fn table_3(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, closed_loop, table_3);
+/// The oracle NMPCs (goal ≤ 50 ms per step): 2 s runs (both settle within 1.2 s).
+fn nonlinear(c: &mut Criterion) {
+    let scene = servoscope::scene::load("han2024_2dof").unwrap();
+    let mut g = c.benchmark_group("nmpc_2s");
+    g.sample_size(10).measurement_time(Duration::from_secs(20));
+    for kind in ["nmpc_true_model", "kin_mpc_nmpc"] {
+        let spec = RunSpec {
+            controller: control::resolve(kind, &scene.controller_presets).unwrap(),
+            seed: 1,
+            duration_secs: 2.0,
+        };
+        let once = || {
+            let controller = sim::build_controller(&scene, &spec).unwrap();
+            let stop = AtomicBool::new(false);
+            let io = RunIo {
+                telemetry: None,
+                stop: &stop,
+                steps_done: None,
+            };
+            sim::run(&scene, &spec, controller, io)
+        };
+        let s = summarize(&once());
+        println!(
+            "{kind}: step time median {:.1} µs, p99 {:.1} µs, max {:.1} µs; final error {:.3} px",
+            s.step_time_us.median, s.step_time_us.p99, s.step_time_us.max, s.final_error_px
+        );
+        g.bench_function(kind, |b| b.iter(once));
+    }
+    g.finish();
+}
+
+criterion_group!(benches, closed_loop, nonlinear, table_3);
 criterion_main!(benches);

@@ -76,9 +76,37 @@ fn the_kmpc_kinds_converge_on_the_2dof_arm_within_the_torque_bounds() {
         assert_eq!(s.saturation_count, 0, "{kind}: the plant never had to clip");
         let solver = s.solver.as_ref().expect("solver statistics in the summary");
         assert_eq!(solver.not_solved_steps, 0, "{kind}");
-        assert!(solver.iterations_median >= 1.0 && solver.time_us.median > 0.0);
+        assert!(solver.time_us.median > 0.0);
         assert_torque_bounds(&trace, 10.0, 0.5);
     }
+}
+
+#[test]
+fn the_exact_qp_shortcuts_agree_with_clarabel_in_closed_loop() {
+    // Warm active set and constraint generation on (default) vs clarabel on every full QP.
+    // Each QP agrees to clarabel's own accuracy (~1e-7 N·m here, the unit tests in
+    // `control::mpc::qp` compare single QPs); the closed loop (ARKF, arm) then amplifies
+    // those differences slowly (to 1e-3 N·m after ~35 steps), so the first steps are
+    // compared tightly and then the end result.
+    let scene = scene::load("han2024_2dof").unwrap();
+    let (fast, _) = run(&scene, "arkf_kmpc", &[], 6.0);
+    let off = [
+        ("qp_warm_active_set", toml::Value::Boolean(false)),
+        ("qp_constraint_generation", toml::Value::Boolean(false)),
+    ];
+    let (full, _) = run(&scene, "arkf_kmpc", &off, 6.0);
+    let (s_fast, s_full) = (summarize(&fast), summarize(&full));
+    assert!(s_full.solver.as_ref().unwrap().iterations_median >= 1.0);
+    assert!(s_fast.converged && s_full.converged);
+    assert_eq!(fast.rows.len(), full.rows.len());
+    for (k, (a, b)) in fast.rows.iter().zip(&full.rows).take(10).enumerate() {
+        for (x, y) in a.tau_nm.iter().zip(b.tau_nm.iter()) {
+            assert!((x - y).abs() < 1e-6, "step {k}: {x} vs {y} N·m");
+        }
+    }
+    let (e_fast, e_full) = (s_fast.final_error_px, s_full.final_error_px);
+    // Measured: 0.089400 vs 0.089401 px.
+    assert!((e_fast - e_full).abs() < 1e-3, "{e_fast} vs {e_full} px");
 }
 
 #[test]

@@ -21,7 +21,7 @@
 //! (within the limits) and an event says so. The applied torque is always finite and inside
 //! |τ| ≤ τ_max, |Δτ| ≤ Δτ_max.
 
-use super::qp::{DenseQp, QpSettings, QpSolver, QpStatus};
+use super::qp::{DenseQp, QpMethod, QpSettings, QpSolver, QpStatus};
 use super::tracking::{self, InputBounds, Prediction, TrackingCost, VisibilityBounds};
 use crate::control::{
     Command, ControlError, ControlOutput, Controller, JacobianFeed, Observation, Prior,
@@ -74,6 +74,10 @@ pub struct KmpcSettings {
     /// minimiser is feasible; add the dense visibility rows only when violated). Default
     /// true; false gives clarabel every row on every step.
     pub qp_constraint_generation: bool,
+    /// Exact warm active set: try the previous step's active constraints (KKT-checked)
+    /// before clarabel. Default true; with both this and `qp_constraint_generation` false,
+    /// clarabel solves every step's full QP.
+    pub qp_warm_active_set: bool,
 }
 
 impl Default for KmpcSettings {
@@ -101,6 +105,7 @@ impl KmpcSettings {
             arkf: ArkfSettings::default(),
             qp_tolerance: 1e-7,
             qp_constraint_generation: true,
+            qp_warm_active_set: true,
         };
         match kind {
             "arkf_kmpc_of" => s.torque_cost = TorqueCost::Increment,
@@ -290,6 +295,7 @@ impl Controller for Kmpc {
             let settings = QpSettings {
                 tolerance: s.qp_tolerance,
                 constraint_generation: s.qp_constraint_generation,
+                warm_active_set: s.qp_warm_active_set,
                 ..QpSettings::default()
             };
             let mut sol = self.solver.solve(&qp, &settings);
@@ -354,6 +360,14 @@ impl Controller for Kmpc {
             out.scalars
                 .push(("visibility_rows".into(), vis_rows as Real));
             out.scalars.push(("qp_solves".into(), solves as Real));
+            out.scalars.push((
+                "qp_method".into(),
+                match sol.method {
+                    QpMethod::Unconstrained => 0.0,
+                    QpMethod::WarmActiveSet => 1.0,
+                    QpMethod::Clarabel => 2.0,
+                },
+            ));
             if softened {
                 if let Some(eps) = sol.x.as_slice().last() {
                     out.scalars.push(("visibility_slack_px".into(), *eps));

@@ -10,6 +10,14 @@
 //! until none is: the last solution satisfies every row and is optimal for a relaxation, so
 //! it is optimal for the full QP. `constraint_generation = false` gives clarabel every row
 //! every time.
+//!
+//! Warm active set (on by default, exact): an MPC's active constraints change little from
+//! one step to the next. When the rows carry [`RowKey`]s, the solver first tries the
+//! previous solution's active set, as it is and shifted by one step: it solves the
+//! equality-constrained QP on those rows (Cholesky of H and of the Schur complement) and
+//! accepts the point only if it satisfies the KKT conditions of the whole QP — every row
+//! feasible and every multiplier ≥ 0, which for a convex QP proves optimality. Otherwise
+//! clarabel solves it. `warm_active_set = false` turns this off.
 
 use crate::math::{DMat, DVec, Real};
 use clarabel::algebra::CscMatrix;
@@ -32,6 +40,32 @@ pub struct DenseQp {
     /// Rows that constraint generation may leave out until a solution violates them (dense
     /// rows that are rarely active); the others always go to clarabel.
     pub lazy_rows: std::ops::Range<usize>,
+    /// What each row means (empty: unknown), for the warm active set.
+    pub keys: Vec<RowKey>,
+}
+
+/// The meaning of a constraint row, stable from one MPC step to the next.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RowKey {
+    /// Row family (e.g. input bound, rate bound, visibility, slack).
+    pub family: u8,
+    /// Horizon step the row constrains.
+    pub step: u32,
+    /// Input or output index within the step.
+    pub index: u32,
+    /// Upper (true) or lower (false) side.
+    pub upper: bool,
+}
+
+/// How a solution was found.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum QpMethod {
+    /// The unconstrained minimiser was feasible.
+    Unconstrained,
+    /// The previous step's active set passed the KKT check.
+    WarmActiveSet,
+    /// clarabel.
+    Clarabel,
 }
 
 /// How a solve ended.
@@ -77,8 +111,10 @@ pub struct QpSolution {
     pub time_us: Real,
     /// Inequality rows active at the solution.
     pub active: u32,
-    /// clarabel solves (0 when the unconstrained minimiser was feasible).
+    /// clarabel solves (0 when the unconstrained minimiser or the warm active set gave it).
     pub solves: u32,
+    /// How the solution was found.
+    pub method: QpMethod,
 }
 
 /// Solver settings.
@@ -94,6 +130,8 @@ pub struct QpSettings {
     pub iterative_refinement: bool,
     /// Exact constraint generation (module docs). Default on.
     pub constraint_generation: bool,
+    /// Exact warm active set from the previous solve (module docs). Default on.
+    pub warm_active_set: bool,
 }
 
 impl Default for QpSettings {
@@ -103,6 +141,7 @@ impl Default for QpSettings {
             max_iter: 100,
             iterative_refinement: false,
             constraint_generation: true,
+            warm_active_set: true,
         }
     }
 }
@@ -167,6 +206,8 @@ pub struct QpSolver {
     cached: Option<(DefaultSolver<Real>, Vec<usize>, Vec<usize>)>,
     /// Solves that reused the setup.
     pub reused: u64,
+    /// Keys of the rows active at the previous solution.
+    active_keys: Vec<RowKey>,
 }
 
 /// Rows violated by `x` beyond the feasibility tolerance.
@@ -183,12 +224,112 @@ fn with_rows(qp: &DenseQp, rows: &[usize]) -> DenseQp {
         a: DMat::from_fn(rows.len(), qp.a.ncols(), |r, c| qp.a[(rows[r], c)]),
         b: DVec::from_iterator(rows.len(), rows.iter().map(|&r| qp.b[r])),
         lazy_rows: 0..0,
+        keys: Vec::new(),
     }
 }
 
+/// Active-set rounds from a warm start: solve the QP with the rows `w` as equalities; drop
+/// rows with negative multipliers, add the rows the point violates; stop at a point that
+/// satisfies the KKT conditions of the whole QP (every row feasible, every multiplier
+/// ≥ 0: optimal for a convex QP), or give up after `rounds` (or on dependent rows).
+fn warm_active_set_rounds(
+    qp: &DenseQp,
+    chol: &nalgebra::Cholesky<Real, nalgebra::Dyn>,
+    x_free: &DVec,
+    mut w: Vec<usize>,
+    tol: Real,
+    rounds: usize,
+) -> Option<DVec> {
+    let n = x_free.len();
+    for _ in 0..rounds {
+        let (x, lambda) = if w.is_empty() {
+            (x_free.clone(), DVec::zeros(0))
+        } else {
+            let a_w = DMat::from_fn(w.len(), n, |r, c| qp.a[(w[r], c)]);
+            let z = chol.solve(&a_w.transpose()); // H⁻¹ A_Wᵀ
+            let schur = &a_w * &z;
+            let rhs = &a_w * x_free - DVec::from_iterator(w.len(), w.iter().map(|&r| qp.b[r]));
+            let lambda = schur.cholesky()?.solve(&rhs);
+            (x_free - z * &lambda, lambda)
+        };
+        if lambda.iter().any(|l| !l.is_finite()) {
+            return None;
+        }
+        let scale = 1.0 + lambda.amax();
+        let negative: Vec<usize> = (0..w.len())
+            .filter(|&k| lambda[k] < -1e-9 * scale)
+            .collect();
+        let bad = violated(qp, &x, 0..qp.b.len(), tol);
+        if negative.is_empty() && bad.is_empty() {
+            return Some(x);
+        }
+        let keep: Vec<usize> = (0..w.len())
+            .filter(|k| !negative.contains(k))
+            .map(|k| w[k])
+            .collect();
+        w = keep;
+        w.extend(
+            bad.into_iter()
+                .filter(|r| !w.contains(r))
+                .collect::<Vec<_>>(),
+        );
+    }
+    None
+}
+
 impl QpSolver {
-    /// Solves `qp` (with constraint generation unless the settings turn it off).
+    /// Solves `qp` (warm active set and constraint generation unless the settings turn
+    /// them off).
     pub fn solve(&mut self, qp: &DenseQp, settings: &QpSettings) -> QpSolution {
+        let out = self.solve_uncached(qp, settings);
+        if out.status.usable() && !qp.keys.is_empty() {
+            let slack = &qp.b - &qp.a * &out.x;
+            self.active_keys = (0..qp.b.len())
+                .filter(|&r| slack[r] <= 1e-6 * (1.0 + qp.b[r].abs()))
+                .map(|r| qp.keys[r])
+                .collect();
+        } else {
+            self.active_keys.clear();
+        }
+        out
+    }
+
+    /// The warm active set: the previous active rows as they are, then shifted one step
+    /// earlier (the receding horizon).
+    fn warm_start(
+        &self,
+        qp: &DenseQp,
+        chol: &nalgebra::Cholesky<Real, nalgebra::Dyn>,
+        x_free: &DVec,
+        tol: Real,
+    ) -> Option<DVec> {
+        if self.active_keys.is_empty() || qp.keys.len() != qp.b.len() {
+            return None;
+        }
+        // Shifted first: the receding horizon moves each constraint one step earlier.
+        for shift in [1, 0] {
+            let w: Vec<usize> = (0..qp.keys.len())
+                .filter(|&r| {
+                    let k = qp.keys[r];
+                    self.active_keys.iter().any(|a| {
+                        a.family == k.family
+                            && a.index == k.index
+                            && a.upper == k.upper
+                            && a.step == k.step + shift
+                    })
+                })
+                .collect();
+            if w.is_empty() {
+                continue;
+            }
+            if let Some(x) = warm_active_set_rounds(qp, chol, x_free, w, tol, 8) {
+                return Some(x);
+            }
+        }
+        None
+    }
+
+    fn solve_uncached(&mut self, qp: &DenseQp, settings: &QpSettings) -> QpSolution {
         let started = Instant::now();
         let finite = qp
             .hessian
@@ -197,7 +338,8 @@ impl QpSolver {
             .chain(qp.a.iter())
             .chain(qp.b.iter())
             .all(|v| v.is_finite());
-        if !settings.constraint_generation || !finite {
+        let generate = settings.constraint_generation;
+        if !finite || !(generate || settings.warm_active_set) {
             return self.solve_all_rows(qp, settings);
         }
         let tol = settings.tolerance;
@@ -206,7 +348,7 @@ impl QpSolver {
         if let Some(chol) = qp.hessian.clone().cholesky() {
             let x = chol.solve(&(-&qp.gradient));
             let bad = violated(qp, &x, all.clone(), tol);
-            if bad.is_empty() {
+            if generate && bad.is_empty() {
                 return QpSolution {
                     x,
                     status: QpStatus::Solved,
@@ -214,9 +356,22 @@ impl QpSolver {
                     time_us: started.elapsed().as_secs_f64() * 1e6,
                     active: 0,
                     solves: 0,
+                    method: QpMethod::Unconstrained,
                 };
             }
+            if settings.warm_active_set {
+                if let Some(x) = self.warm_start(qp, &chol, &x, tol) {
+                    let mut out = finish(qp, &x, QpStatus::Solved, 0, started);
+                    out.method = QpMethod::WarmActiveSet;
+                    return out;
+                }
+            }
             lazy_in.extend(bad.into_iter().filter(|r| qp.lazy_rows.contains(r)));
+        }
+        if !generate {
+            let mut out = self.solve_all_rows(qp, settings);
+            out.time_us = started.elapsed().as_secs_f64() * 1e6;
+            return out;
         }
         let eager: Vec<usize> = all.filter(|r| !qp.lazy_rows.contains(r)).collect();
         let (mut iterations, mut solves) = (0, 0);
@@ -263,6 +418,7 @@ impl QpSolver {
             time_us: started.elapsed().as_secs_f64() * 1e6,
             active: 0,
             solves: 0,
+            method: QpMethod::Clarabel,
         };
         if qp
             .hessian
@@ -361,6 +517,7 @@ fn finish(
         time_us: started.elapsed().as_secs_f64() * 1e6,
         active,
         solves: 0,
+        method: QpMethod::Clarabel,
     }
 }
 
@@ -410,6 +567,7 @@ mod tests {
                 a,
                 b,
                 lazy_rows: eager..eager + lazy,
+                keys: Vec::new(),
             };
             let all = QpSettings {
                 constraint_generation: false,
@@ -440,5 +598,77 @@ mod tests {
             skipped_clarabel > 0 && skipped_clarabel < 40,
             "{skipped_clarabel}"
         );
+    }
+
+    /// A sequence of slowly changing box-and-rate QPs (an MPC's): the warm active set must
+    /// give clarabel's solution whenever it is used, and be used on most steps.
+    #[test]
+    fn the_warm_active_set_gives_clarabels_solution() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let n = 12;
+        let l = DMat::from_fn(n, n, |_, _| rng.random_range(-1.0..1.0));
+        let hessian = &l * l.transpose() + DMat::identity(n, n) * 0.5;
+        let mut rows = Vec::new();
+        let mut keys = Vec::new();
+        for i in 0..n {
+            for upper in [true, false] {
+                let sign = if upper { 1.0 } else { -1.0 };
+                let mut r = DVec::zeros(n);
+                r[i] = sign;
+                rows.push((r, 1.0));
+                keys.push(RowKey {
+                    family: 0,
+                    step: i as u32,
+                    index: 0,
+                    upper,
+                });
+                if i > 0 {
+                    let mut r = DVec::zeros(n);
+                    r[i] = sign;
+                    r[i - 1] = -sign;
+                    rows.push((r, 0.3));
+                    keys.push(RowKey {
+                        family: 1,
+                        step: i as u32,
+                        index: 0,
+                        upper,
+                    });
+                }
+            }
+        }
+        let a = DMat::from_fn(rows.len(), n, |r, c| rows[r].0[c]);
+        let b = DVec::from_iterator(rows.len(), rows.iter().map(|r| r.1));
+        let mut warm = QpSolver::default();
+        let cold = QpSettings {
+            constraint_generation: false,
+            warm_active_set: false,
+            ..QpSettings::default()
+        };
+        let mut used = 0;
+        for k in 0..60 {
+            let t = k as Real * 0.1;
+            let gradient = DVec::from_fn(n, |i, _| 8.0 * (t + 0.3 * i as Real).sin());
+            let qp = DenseQp {
+                hessian: hessian.clone(),
+                gradient,
+                a: a.clone(),
+                b: b.clone(),
+                lazy_rows: 0..0,
+                keys: keys.clone(),
+            };
+            let w = warm.solve(&qp, &QpSettings::default());
+            let c = solve(&qp, &cold);
+            assert_eq!(w.status, QpStatus::Solved, "step {k}");
+            let objective = |x: &DVec| 0.5 * x.dot(&(&qp.hessian * x)) + qp.gradient.dot(x);
+            let (fw, fc) = (objective(&w.x), objective(&c.x));
+            assert!(
+                (fw - fc).abs() <= 1e-6 * (1.0 + fc.abs()),
+                "step {k} ({:?}): {fw} vs {fc}",
+                w.method
+            );
+            assert!((&w.x - &c.x).amax() < 1e-4, "step {k}");
+            used += usize::from(w.method == QpMethod::WarmActiveSet);
+        }
+        assert!(used > 30, "warm active set used on {used} of 60 steps");
     }
 }

@@ -2,7 +2,7 @@
 //! horizon, cost Σ q_i ‖s_i − s*‖² + input term, input box and rate bounds, and visibility
 //! rows (only those that can become active), optionally softened by one slack.
 
-use super::qp::DenseQp;
+use super::qp::{DenseQp, RowKey};
 use crate::math::{DMat, DVec, Real};
 use serde::Deserialize;
 
@@ -135,6 +135,13 @@ pub(crate) fn build_qp(
     }
 
     let mut rows: Vec<(DVec, Real)> = Vec::new();
+    let mut keys: Vec<RowKey> = Vec::new();
+    let key = |family: u8, step: usize, index: usize, upper: bool| RowKey {
+        family,
+        step: step as u32,
+        index: index as u32,
+        upper,
+    };
     let unit = |k: usize, sign: Real| {
         let mut r = DVec::zeros(nv);
         r[k] = sign;
@@ -148,9 +155,11 @@ pub(crate) fn build_qp(
             let reach = rate * (i + 1) as Real;
             if tau_prev[j] + reach >= tau_max[j] {
                 rows.push((unit(i * m + j, 1.0), tau_max[j]));
+                keys.push(key(0, i, j, true));
             }
             if tau_prev[j] - reach <= -tau_max[j] {
                 rows.push((unit(i * m + j, -1.0), tau_max[j]));
+                keys.push(key(0, i, j, false));
             }
         }
     }
@@ -172,6 +181,8 @@ pub(crate) fn build_qp(
             };
             rows.push((up, b_up));
             rows.push((down, b_down));
+            keys.push(key(1, i, j, true));
+            keys.push(key(1, i, j, false));
         }
     }
     // (38) margin ≤ s ≤ size − margin, only rows that can become active: every feasible U
@@ -206,6 +217,7 @@ pub(crate) fn build_qp(
                     row[nu] = -1.0;
                 }
                 rows.push((row, upper - free_raw));
+                keys.push(key(2, r / p, r % p, true));
                 vis_rows += 1;
             }
             if free - reach < lower {
@@ -215,6 +227,7 @@ pub(crate) fn build_qp(
                     row[nu] = -1.0;
                 }
                 rows.push((row, free_raw - lower));
+                keys.push(key(2, r / p, r % p, false));
                 vis_rows += 1;
             }
         }
@@ -222,6 +235,7 @@ pub(crate) fn build_qp(
     let lazy_rows = lazy_start..rows.len();
     if slack_weight.is_some() {
         rows.push((unit(nu, -1.0), 0.0));
+        keys.push(key(3, 0, 0, false));
     }
     let a = DMat::from_fn(rows.len(), nv, |r, c| rows[r].0[c]);
     let b = DVec::from_iterator(rows.len(), rows.iter().map(|(_, b)| *b));
@@ -232,6 +246,7 @@ pub(crate) fn build_qp(
             a,
             b,
             lazy_rows,
+            keys,
         },
         vis_rows,
     )
