@@ -4,6 +4,7 @@ mod camera;
 mod cli;
 mod compare;
 mod estimation;
+mod he2022;
 mod koopman;
 mod mpc;
 mod record;

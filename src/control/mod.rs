@@ -12,6 +12,7 @@ mod ibvs;
 pub mod mpc;
 mod none;
 mod registry;
+mod vsc;
 
 use crate::camera::Intrinsics;
 use crate::math::{DMat, DVec, Iso3, Jac6, Real, Twist, Vec2};
@@ -24,6 +25,7 @@ pub use feed::{JacobianFeed, VisibleFeatures};
 pub use ibvs::{AdaptiveGain, Ibvs, IbvsSettings};
 pub use none::NoControl;
 pub use registry::{applicable, build, catalog, resolve, ControllerInfo, ResolvedController};
+pub use vsc::{input_mapping_lambda, Vsc, VscSettings, VscVariant};
 
 /// The robot's kinematics as a controller may know them: forward kinematics, geometric
 /// Jacobian and limits. The dynamics of the plant are deliberately not reachable from here.

@@ -4,7 +4,10 @@
 use super::mpc::{
     InnerLoop, KinMpc, KinMpcSettings, Kmpc, KmpcSettings, NmpcSettings, NmpcTrueModel,
 };
-use super::{ControlError, Controller, Ibvs, IbvsSettings, Kinematics, NoControl, Prior};
+use super::{
+    ControlError, Controller, Ibvs, IbvsSettings, Kinematics, NoControl, Prior, Vsc, VscSettings,
+    VscVariant,
+};
 use std::collections::BTreeMap;
 
 /// One entry of the catalogue printed by `servoscope controllers`.
@@ -38,6 +41,11 @@ fn arm(k: &Kinematics) -> bool {
 
 fn any_robot(_: &Kinematics) -> bool {
     true
+}
+
+/// Six or more joints (or the free camera): a camera twist can be realised.
+fn six_dof(k: &Kinematics) -> bool {
+    k.dof() >= 6
 }
 
 /// Names a comparison runs by default: every preset of the scene whose kind applies to the
@@ -137,6 +145,33 @@ pub fn catalog() -> &'static [ControllerInfo] {
             takes_estimator: false,
             needs_koopman: false,
             oracle: true,
+        },
+        ControllerInfo {
+            kind: "vsc",
+            summary: "He 2022 base law V_c = −λ L_e*⁺ e (desired features, assumed depth, believed intrinsics); q̇ = J_r⁺ V_c on arms",
+            applies_to: "6-DOF arms and the free camera",
+            applies: six_dof,
+            takes_estimator: false,
+            needs_koopman: false,
+            oracle: false,
+        },
+        ControllerInfo {
+            kind: "vsc_im",
+            summary: "He 2022 VSC with input mapping (Algorithm 1): the base law corrected by a least-squares combination of the last l error increments and velocities (window l = 2, η = 0.01, ε = 5, Q = 0.1 I)",
+            applies_to: "6-DOF arms and the free camera",
+            applies: six_dof,
+            takes_estimator: false,
+            needs_koopman: false,
+            oracle: false,
+        },
+        ControllerInfo {
+            kind: "vsc_qn",
+            summary: "He 2022 baseline VSC-QN: V_c = −λ L̂⁺ e with L̂ from Broyden's quasi-Newton update (Piepmeier 2004), starting from L_e*",
+            applies_to: "6-DOF arms and the free camera",
+            applies: six_dof,
+            takes_estimator: false,
+            needs_koopman: false,
+            oracle: false,
         },
         ControllerInfo {
             kind: "none",
@@ -303,6 +338,15 @@ pub fn build(
         "nmpc_true_model" => {
             let s: NmpcSettings = settings(resolved)?;
             Ok(Box::new(NmpcTrueModel::new(&resolved.name, s, prior)?))
+        }
+        "vsc" | "vsc_im" | "vsc_qn" => {
+            let s: VscSettings = settings(resolved)?;
+            let variant = match resolved.kind.as_str() {
+                "vsc" => VscVariant::Base,
+                "vsc_im" => VscVariant::InputMapping,
+                _ => VscVariant::QuasiNewton,
+            };
+            Ok(Box::new(Vsc::new(&resolved.name, variant, s, prior)?))
         }
         "none" => {
             let _: EmptySettings = settings(resolved)?;

@@ -19,6 +19,14 @@ pub const BUNDLED_SCENES: &[(&str, &str)] = &[
         "free_camera_border",
         include_str!("../../scenes/free_camera_border.toml"),
     ),
+    (
+        "he2022_task1",
+        include_str!("../../scenes/he2022_task1.toml"),
+    ),
+    (
+        "he2022_task2",
+        include_str!("../../scenes/he2022_task2.toml"),
+    ),
 ];
 
 /// Names of the bundled scenes, in listing order.

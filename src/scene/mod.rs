@@ -5,6 +5,7 @@
 
 mod bundled;
 mod raw;
+pub mod solve;
 mod validate;
 
 use crate::camera::{Intrinsics, Obstacle, PixelNoise, Sensor};

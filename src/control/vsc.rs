@@ -1,0 +1,287 @@
+//! He, Xu, Li, Xi 2022: visual servoing control (VSC) on camera velocities and its input
+//! mapping improvement, with a quasi-Newton baseline. Kinds:
+//! - `vsc`: the base law (8), V_c = −F e with F = λ L_e*⁺, L_e* the interaction matrix of the
+//!   desired features at the assumed depth (0.5 m) with the believed intrinsics
+//!   (Chaumette & Hutchinson 2006);
+//! - `vsc_im`: Algorithm 1. A moving window of the last l error increments and camera
+//!   velocities, Δe⃗(k) = [Δe(k−1) … Δe(k−l)], V⃗_c(k) = [V_c(k−1) … V_c(k−l)];
+//!   λ(k) = −η (Δe⃗ᵀ Q Δe⃗)⁺ Δe⃗ᵀ Q e(k) (22), set to 0 when ρ_max(Δe⃗ᵀ Q Δe⃗) < ε or the
+//!   window is not full; V_c(k) = −F [e(k) + Δe⃗ λ(k)] + V⃗_c λ(k) (23). With η = 0 it is `vsc`.
+//! - `vsc_qn`: V_c = −λ L̂⁺ e with L̂ estimated online by Broyden's (quasi-Newton) update from
+//!   the measured pixels and the believed camera motion, starting from L_e* (the dynamic
+//!   quasi-Newton idea of Piepmeier et al. 2004 for a static target).
+//!
+//! On arms the camera velocity is realised as q̇ = J_r⁺ V_c (the known kinematics and the
+//! believed mount), scaled down uniformly if a joint would exceed its speed cap; the free
+//! camera takes V_c directly.
+
+use super::{
+    Command, ControlError, ControlOutput, Controller, JacobianFeed, Observation, Prior,
+    VisibleFeatures,
+};
+use crate::estimation::{
+    self, BroydenSettings, EstimatorKind, EstimatorSettings, InteractionChoice,
+};
+use crate::math::{pinv, DMat, DVec, Real, Twist};
+use serde::Deserialize;
+use std::collections::VecDeque;
+
+/// Settings of the VSC kinds (He 2022 §V-A defaults).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct VscSettings {
+    /// Scale factor λ of the base law F = λ L_e*⁺, 1/s. Default 1 (not given in the paper).
+    pub gain: Real,
+    /// Window length l (`vsc_im`). Default 2.
+    pub window: usize,
+    /// Learning rate η (`vsc_im`). Default 0.01.
+    pub learning_rate: Real,
+    /// Threshold ε on ρ_max(Δe⃗ᵀ Q Δe⃗) below which λ(k) = 0 (`vsc_im`). Default 5.
+    pub min_excitation: Real,
+    /// Q = q·I (`vsc_im`). Default 0.1.
+    pub q_weight: Real,
+    /// Broyden settings (`vsc_qn`).
+    pub broyden: BroydenSettings,
+    /// Cap on every joint speed, rad/s. Default: the robot's limits.
+    pub max_joint_speed_rad_s: Option<Real>,
+}
+
+impl Default for VscSettings {
+    fn default() -> Self {
+        Self {
+            gain: 1.0,
+            window: 2,
+            learning_rate: 0.01,
+            min_excitation: 5.0,
+            q_weight: 0.1,
+            broyden: BroydenSettings::default(),
+            max_joint_speed_rad_s: None,
+        }
+    }
+}
+
+impl VscSettings {
+    /// Checks the settings.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.gain.is_finite() && self.gain > 0.0) {
+            return Err(format!("gain must be > 0, got {}", self.gain));
+        }
+        if self.window < 1 {
+            return Err("window must be ≥ 1".into());
+        }
+        for (name, v) in [
+            ("learning_rate", self.learning_rate),
+            ("min_excitation", self.min_excitation),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("{name} must be ≥ 0, got {v}"));
+            }
+        }
+        if !(self.q_weight.is_finite() && self.q_weight > 0.0) {
+            return Err(format!("q_weight must be > 0, got {}", self.q_weight));
+        }
+        if let Some(c) = self.max_joint_speed_rad_s {
+            if c.is_nan() || c <= 0.0 {
+                return Err("max_joint_speed_rad_s must be > 0".into());
+            }
+        }
+        EstimatorSettings {
+            broyden: self.broyden.clone(),
+            ..EstimatorSettings::default()
+        }
+        .validate()
+    }
+}
+
+/// Which VSC.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum VscVariant {
+    /// The base law.
+    Base,
+    /// With input mapping (Algorithm 1).
+    InputMapping,
+    /// Broyden-estimated L̂.
+    QuasiNewton,
+}
+
+/// λ(k) of eq. (22) from the window Δe⃗ (2N×l), Q = q·I and e(k); `None` when
+/// ρ_max(Δe⃗ᵀ Q Δe⃗) < ε. Also returns ρ_max.
+pub fn input_mapping_lambda(
+    delta_e: &DMat,
+    e: &DVec,
+    q_weight: Real,
+    learning_rate: Real,
+    min_excitation: Real,
+) -> (Option<DVec>, Real) {
+    let m = delta_e.transpose() * delta_e * q_weight;
+    let rho = m.clone().symmetric_eigenvalues().max();
+    if rho.is_nan() || rho < min_excitation {
+        return (None, rho);
+    }
+    let lambda = -(pinv(&m) * (delta_e.transpose() * e * q_weight)) * learning_rate;
+    (Some(lambda), rho)
+}
+
+/// The VSC controllers.
+pub struct Vsc {
+    variant: VscVariant,
+    settings: VscSettings,
+    prior: Prior,
+    /// L_e* (2N×6) of the desired features.
+    l_desired: DMat,
+    /// The Broyden feed (`vsc_qn`).
+    feed: Option<JacobianFeed>,
+    /// (Δe(k−i), V_c(k−i)), newest first.
+    window: VecDeque<(DVec, DVec)>,
+    /// e(k−1) and V_c(k−1), when the previous step had every feature.
+    previous: Option<(DVec, DVec)>,
+}
+
+impl Vsc {
+    /// Builds it.
+    pub fn new(
+        name: &str,
+        variant: VscVariant,
+        settings: VscSettings,
+        prior: Prior,
+    ) -> Result<Self, ControlError> {
+        settings
+            .validate()
+            .map_err(|message| ControlError::Invalid {
+                name: name.to_string(),
+                message,
+            })?;
+        let model = prior.rough_model();
+        let est = EstimatorSettings {
+            interaction: InteractionChoice::Desired,
+            broyden: settings.broyden.clone(),
+            ..EstimatorSettings::default()
+        };
+        let l_desired = estimation::build(EstimatorKind::Analytic, &est, &model)
+            .estimate()
+            .clone();
+        let feed = (variant == VscVariant::QuasiNewton)
+            .then(|| JacobianFeed::new(estimation::build(EstimatorKind::Broyden, &est, &model)));
+        Ok(Self {
+            variant,
+            settings,
+            prior,
+            l_desired,
+            feed,
+            window: VecDeque::new(),
+            previous: None,
+        })
+    }
+}
+
+impl Controller for Vsc {
+    fn step(&mut self, obs: &Observation) -> ControlOutput {
+        let n = self.prior.kinematics.dof();
+        let free = self.prior.kinematics.is_free_camera();
+        let (report, l_hat) = match self.feed.as_mut() {
+            Some(feed) => {
+                let r = feed.update(&self.prior, obs);
+                (Some(r), feed.estimate().clone())
+            }
+            None => (None, self.l_desired.clone()),
+        };
+        let visible = VisibleFeatures::of(&self.prior, obs);
+        let all_visible = visible.indices.len() == self.prior.desired_px.len();
+        let mut out;
+        if visible.is_empty() {
+            out = ControlOutput::command(if free {
+                Command::CameraTwist(Twist::zeros())
+            } else {
+                Command::JointVelocity(DVec::zeros(n))
+            });
+            out.events.push("no feature visible: holding still".into());
+            self.previous = None;
+            self.window.clear();
+        } else {
+            let e = &visible.measured_px - &visible.desired_px;
+            let s = &self.settings;
+            let f = pinv(&visible.rows_of(&l_hat)) * s.gain; // F = λ L⁺ (6×2N)
+            let mut v = -(&f * &e);
+            let mut scalars: Vec<(String, Real)> = Vec::new();
+            if self.variant == VscVariant::InputMapping {
+                // The window holds only steps with every feature (fixed 2N rows).
+                match (&self.previous, all_visible) {
+                    (Some((e_prev, v_prev)), true) => {
+                        self.window.push_front((&e - e_prev, v_prev.clone()));
+                        self.window.truncate(s.window);
+                    }
+                    _ => self.window.clear(),
+                }
+                let mut lambda_used = DVec::zeros(s.window);
+                let mut rho = 0.0;
+                if self.window.len() == s.window {
+                    let de = DMat::from_columns(
+                        &self
+                            .window
+                            .iter()
+                            .map(|(d, _)| d.clone())
+                            .collect::<Vec<_>>(),
+                    );
+                    let vs = DMat::from_columns(
+                        &self
+                            .window
+                            .iter()
+                            .map(|(_, v)| v.clone())
+                            .collect::<Vec<_>>(),
+                    );
+                    let (lambda, r) = input_mapping_lambda(
+                        &de,
+                        &e,
+                        s.q_weight,
+                        s.learning_rate,
+                        s.min_excitation,
+                    );
+                    rho = r;
+                    if let Some(lambda) = lambda {
+                        v = -(&f * (&e + &de * &lambda)) + &vs * &lambda;
+                        lambda_used = lambda;
+                    }
+                }
+                // Fig. 9: λ(k); the window's excitation and size.
+                for (i, l) in lambda_used.iter().enumerate() {
+                    scalars.push((format!("im_lambda_{i}"), *l));
+                }
+                scalars.push(("im_rho_max".into(), rho));
+                scalars.push(("im_window".into(), self.window.len() as Real));
+                for (i, (d, _)) in self.window.iter().enumerate() {
+                    scalars.push((format!("im_delta_e_norm_{i}"), d.norm()));
+                }
+            }
+            let mut twist = Twist::from_column_slice(v.as_slice());
+            let command = if free {
+                Command::CameraTwist(twist)
+            } else {
+                let j = self.prior.camera_jacobian(obs.q);
+                let j = DMat::from_column_slice(6, n, j.as_slice());
+                let mut qd = pinv(&j) * DVec::from_column_slice(twist.as_slice());
+                let limits = &self.prior.kinematics.limits().qd_max_rad_s;
+                let mut scale: Real = 1.0;
+                for k in 0..n {
+                    let cap = s.max_joint_speed_rad_s.unwrap_or(limits[k]);
+                    if qd[k].abs() * scale > cap {
+                        scale = cap / qd[k].abs();
+                    }
+                }
+                qd *= scale;
+                twist *= scale;
+                Command::JointVelocity(qd)
+            };
+            out = ControlOutput::command(command);
+            out.camera_twist = Some(twist);
+            out.scalars.push(("error_sq_px2".into(), e.norm_squared()));
+            out.scalars.extend(scalars);
+            self.previous = all_visible.then(|| (e, DVec::from_column_slice(twist.as_slice())));
+        }
+        out.jacobian_used = Some(l_hat);
+        if let Some(report) = report {
+            out.events.extend(report.events);
+            out.estimator = report.scalars;
+        }
+        out
+    }
+}
