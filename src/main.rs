@@ -68,6 +68,31 @@ enum Experiment {
     /// Han 2024 Table 3: arkf_kmpc's final error over Monte Carlo runs (start perturbed by
     /// ±0.02 rad per joint; optional pixel noise) for each N_lift, beside the paper's.
     Table3(Table3Args),
+    /// He 2022 Figs. 8, 10–12: vsc, vsc_im, vsc_qn on he2022_task1 and he2022_task2 (time
+    /// until ‖e‖ < 5 px, final error, largest camera speed, slowest step), and sweeps of
+    /// vsc_im's window length l and learning rate η; the paper's statements beside ours.
+    He2022(He2022Args),
+}
+
+#[derive(ClapArgs, Debug, Clone)]
+struct He2022Args {
+    /// A vsc_im sweep: `l=2,6,8,10,14` (window length) or `eta=0.01,0.015,0.02,0.03`
+    /// (learning rate). Repeat for both.
+    #[arg(long, value_name = "KEY=V1,V2,...")]
+    sweep: Vec<String>,
+    /// Seed of the pixel noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Write the results JSON here.
+    #[arg(long, value_name = "PATH")]
+    json: Option<PathBuf>,
+    /// The recordings: one per task, every run side by side; `--save X.rrd` writes
+    /// `X-task1.rrd` and `X-task2.rrd`.
+    #[command(flatten)]
+    sinks: ExperimentSinks,
+    /// Print nothing but errors.
+    #[arg(long, short)]
+    quiet: bool,
 }
 
 #[derive(ClapArgs, Debug, Clone)]
@@ -357,6 +382,7 @@ fn run(args: &Args) -> Result<ExitCode, Failure> {
         Some(Command::Experiment(Experiment::JacobianRmsd(a))) => jacobian_rmsd(a),
         Some(Command::Experiment(Experiment::KoopmanRmsd(a))) => koopman_rmsd(a),
         Some(Command::Experiment(Experiment::Table4(a))) => table4(a),
+        Some(Command::Experiment(Experiment::He2022(a))) => he2022(a),
         Some(Command::Experiment(Experiment::Table3(a))) => table3(a),
         Some(Command::Koopman(Koopman::Fit(a))) => koopman_fit(a),
         Some(Command::Koopman(Koopman::Dataset(a))) => koopman_dataset(a),
@@ -979,6 +1005,126 @@ fn koopman_rmsd(a: &KoopmanRmsdArgs) -> Result<ExitCode, Failure> {
                 "threads": out.threads,
             }),
         )
+        .write(json)
+        .map_err(runtime_error)?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `experiment he2022`.
+fn he2022(a: &He2022Args) -> Result<ExitCode, Failure> {
+    use servoscope::report::experiment::he2022::{self as exp, He2022Row, Sweep};
+    let sweeps: Vec<Sweep> = a
+        .sweep
+        .iter()
+        .map(|s| Sweep::parse(s))
+        .collect::<Result<_, _>>()
+        .map_err(|m| input_error(anyhow::anyhow!("--sweep {m}")))?;
+    if let Some(json) = &a.json {
+        check_writable(json).map_err(input_error)?;
+    }
+    let mut rows: Vec<He2022Row> = Vec::new();
+    let mut all_summaries = Vec::new();
+    let mut saved = Vec::new();
+    for (t, name) in ["he2022_task1", "he2022_task2"].iter().enumerate() {
+        let scene = scene::load(name).map_err(input_error)?;
+        let planned = exp::runs(&scene, &sweeps).map_err(input_error)?;
+        let mut runs = Vec::new();
+        for (resolved, _) in &planned {
+            let spec = RunSpec {
+                controller: resolved.clone(),
+                seed: a.seed,
+                duration_secs: scene.task.duration_secs,
+            };
+            let controller = sim::build_controller(&scene, &spec).map_err(input_error)?;
+            runs.push((spec, controller));
+        }
+        let mut sinks = a.sinks.clone();
+        if let Some(path) = &a.sinks.save {
+            let stem = path
+                .file_stem()
+                .map_or("he2022".into(), |s| s.to_string_lossy().to_string());
+            let file = path.with_file_name(format!("{stem}-task{}.rrd", t + 1));
+            saved.push(file.clone());
+            sinks.save = Some(file);
+        }
+        let recorder = optional_recorder(&sinks, &format!("{} · He 2022", scene.name))?;
+        let stop = stop_flag();
+        let progress = !a.quiet && std::io::stderr().is_terminal();
+        let outcome = report::run_session(&scene, runs, recorder, &stop, progress);
+        for (trace, (resolved, sweep)) in outcome.traces.iter().zip(&planned) {
+            rows.push(exp::row(&scene.name, &resolved.kind, sweep.clone(), trace));
+        }
+        all_summaries.extend(outcome.traces.iter().map(report::summarize));
+        if let Some(e) = outcome.record_error {
+            return Err(runtime_error(e));
+        }
+    }
+    let statements = exp::statements(&rows);
+    if !a.quiet {
+        let opt = |v: Option<f64>| v.map_or("never".to_string(), |v| format!("{v:.2}"));
+        let table: Vec<Vec<String>> = rows
+            .iter()
+            .map(|r| {
+                vec![
+                    r.task.clone(),
+                    r.controller.clone(),
+                    r.sweep.clone().unwrap_or_default(),
+                    opt(r.time_to_eps_secs),
+                    format!("{:.3}", r.final_error_px),
+                    format!("{:.3}", r.max_camera_speed),
+                    format!("{:.0}", r.step_time_us_max),
+                ]
+            })
+            .collect();
+        print!(
+            "{}",
+            report::render(
+                &[
+                    "task",
+                    "controller",
+                    "sweep",
+                    "t(‖e‖<5px) s",
+                    "final px",
+                    "max ‖v‖ m/s",
+                    "step µs max"
+                ],
+                &table
+            )
+        );
+        println!();
+        for (paper, ours) in &statements {
+            println!(
+                "paper: {paper}
+  ours: {ours}"
+            );
+        }
+        for path in &saved {
+            println!(
+                "recording saved to {}  (open it with: rerun {})",
+                path.display(),
+                path.display()
+            );
+        }
+    }
+    if let Some(json) = &a.json {
+        Results {
+            scene: "he2022_task1+he2022_task2".into(),
+            seed: a.seed,
+            runs: all_summaries,
+            table: rows
+                .iter()
+                .map(|r| serde_json::to_value(r).unwrap_or_default())
+                .collect(),
+            details: Some(serde_json::json!({
+                "experiment": "he2022",
+                "eps_px": exp::EPS_PX,
+                "statements": statements
+                    .iter()
+                    .map(|(p, o)| serde_json::json!({"paper": p, "ours": o}))
+                    .collect::<Vec<_>>(),
+            })),
+        }
         .write(json)
         .map_err(runtime_error)?;
     }

@@ -205,6 +205,9 @@ pub struct TraceRow {
     pub jacobian_error_fro: Option<Real>,
     /// The controller's solver this step, if it solved an optimisation.
     pub solver: Option<SolverStats>,
+    /// The camera twist the controller intended (camera frame, [v m/s; ω rad/s]), if it
+    /// reasons at that level.
+    pub camera_twist: Option<[Real; 6]>,
 }
 
 /// What a finished run hands to `report`.

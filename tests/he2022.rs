@@ -280,3 +280,47 @@ mod controllers {
         assert!(active > 400, "{active}");
     }
 }
+
+#[test]
+fn the_experiment_writes_rows_for_both_tasks_and_the_sweeps() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = crate::cli::servoscope(
+        &[
+            "experiment",
+            "he2022",
+            "--sweep",
+            "l=2,8",
+            "--json",
+            "h.json",
+            "-q",
+        ],
+        dir.path(),
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("h.json")).unwrap()).unwrap();
+    let table = json["table"].as_array().unwrap();
+    // 3 controllers + 2 sweep points, per task.
+    assert_eq!(table.len(), 10);
+    for r in table {
+        for key in [
+            "task",
+            "controller",
+            "time_to_eps_secs",
+            "final_error_px",
+            "max_camera_speed",
+            "step_time_us_max",
+        ] {
+            assert!(r.get(key).is_some(), "missing {key}");
+        }
+        assert!(r["max_camera_speed"].as_f64().unwrap() > 0.0);
+    }
+    assert!(table.iter().any(|r| r["sweep"] == "l=8"));
+    for run in json["runs"].as_array().unwrap() {
+        crate::cli::assert_run_contract(run);
+    }
+    // A bad sweep is an input error that names the key.
+    let o = crate::cli::servoscope(&["experiment", "he2022", "--sweep", "window=3"], dir.path());
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("unknown sweep key `window`"));
+}

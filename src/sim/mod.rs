@@ -300,6 +300,11 @@ pub fn run(
             step_time_us,
             jacobian_error_fro,
             solver: out.solver.clone(),
+            camera_twist: out.camera_twist.map(|t| {
+                let mut a = [0.0; 6];
+                a.copy_from_slice(t.as_slice());
+                a
+            }),
         });
         if out_channel.is_live() {
             let data = StepTelemetry {

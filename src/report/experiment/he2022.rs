@@ -1,0 +1,270 @@
+//! `experiment he2022` — He 2022 Figs. 8 and 10–12: `vsc`, `vsc_im` and `vsc_qn` on both
+//! tasks, and sweeps of `vsc_im`'s window length l and learning rate η. Each row carries the
+//! time until ‖e‖ < ε (ε = 5 px, the paper's), the final error, the largest commanded camera
+//! speed and the slowest controller step.
+
+use crate::control::{self, ResolvedController};
+use crate::math::Real;
+use crate::scene::Scene;
+use crate::telemetry::RunTrace;
+use serde::Serialize;
+
+/// The controllers of Fig. 8 (`vsc_dij` is not implemented yet).
+pub const CONTROLLERS: [&str; 3] = ["vsc", "vsc_im", "vsc_qn"];
+
+/// ε of the paper: the error norm counted as "reached", px.
+pub const EPS_PX: Real = 5.0;
+
+/// A swept `vsc_im` setting.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Sweep {
+    /// Window length l.
+    Window(Vec<usize>),
+    /// Learning rate η.
+    LearningRate(Vec<Real>),
+}
+
+impl Sweep {
+    /// Parses `l=2,6,8` or `eta=0.01,0.02`.
+    pub fn parse(text: &str) -> Result<Self, String> {
+        let (key, values) = text
+            .split_once('=')
+            .ok_or_else(|| format!("`{text}`: expected KEY=V1,V2,... with KEY l or eta"))?;
+        let parts: Vec<&str> = values.split(',').map(str::trim).collect();
+        if parts.iter().any(|p| p.is_empty()) {
+            return Err(format!("`{text}`: empty value"));
+        }
+        match key.trim() {
+            "l" => parts
+                .iter()
+                .map(|p| match p.parse::<usize>() {
+                    Ok(v) if v >= 1 => Ok(v),
+                    _ => Err(format!("`{text}`: l must be an integer ≥ 1, got `{p}`")),
+                })
+                .collect::<Result<_, _>>()
+                .map(Sweep::Window),
+            "eta" => parts
+                .iter()
+                .map(|p| match p.parse::<Real>() {
+                    Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
+                    _ => Err(format!("`{text}`: eta must be a number ≥ 0, got `{p}`")),
+                })
+                .collect::<Result<_, _>>()
+                .map(Sweep::LearningRate),
+            other => Err(format!(
+                "`{text}`: unknown sweep key `{other}` (valid: l, eta)"
+            )),
+        }
+    }
+
+    /// (run name suffix, label like `l=8`, settings key, value) per swept value.
+    fn points(&self) -> Vec<(String, String, &'static str, toml::Value)> {
+        match self {
+            Sweep::Window(ls) => ls
+                .iter()
+                .map(|l| {
+                    (
+                        format!("l{l}"),
+                        format!("l={l}"),
+                        "window",
+                        toml::Value::Integer(*l as i64),
+                    )
+                })
+                .collect(),
+            Sweep::LearningRate(etas) => etas
+                .iter()
+                .map(|e| {
+                    (
+                        format!("eta{e}"),
+                        format!("eta={e}"),
+                        "learning_rate",
+                        toml::Value::Float(*e),
+                    )
+                })
+                .collect(),
+        }
+    }
+}
+
+/// One run of the experiment: the resolved controller and the sweep label (None for the
+/// Fig. 8 comparison at the paper's settings).
+pub fn runs(
+    scene: &Scene,
+    sweeps: &[Sweep],
+) -> Result<Vec<(ResolvedController, Option<String>)>, control::ControlError> {
+    let mut out = Vec::new();
+    for kind in CONTROLLERS {
+        out.push((control::resolve(kind, &scene.controller_presets)?, None));
+    }
+    for sweep in sweeps {
+        for (suffix, label, key, value) in sweep.points() {
+            let mut c = control::resolve("vsc_im", &scene.controller_presets)?;
+            c.name = format!("vsc_im_{suffix}");
+            c.settings.insert(key.to_string(), value);
+            if out
+                .iter()
+                .all(|(o, _): &(ResolvedController, _)| o.name != c.name)
+            {
+                out.push((c, Some(label)));
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// One row of the results JSON table.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct He2022Row {
+    /// Scene (`he2022_task1` or `he2022_task2`).
+    pub task: String,
+    /// Controller kind.
+    pub controller: String,
+    /// The swept setting (`l=8`, `eta=0.02`), null for the comparison at the paper's
+    /// settings.
+    pub sweep: Option<String>,
+    /// First time ‖e‖ < ε (5 px), s; null if never.
+    pub time_to_eps_secs: Option<Real>,
+    /// ‖e‖ at the end, px.
+    pub final_error_px: Real,
+    /// Largest commanded camera linear speed ‖v‖, m/s.
+    pub max_camera_speed: Real,
+    /// Largest commanded camera angular speed ‖ω‖, rad/s.
+    pub max_camera_angular_speed: Real,
+    /// Slowest controller step, µs.
+    pub step_time_us_max: Real,
+    /// Within the scene's tolerance at the end.
+    pub converged: bool,
+}
+
+/// The row of a finished run.
+pub fn row(task: &str, kind: &str, sweep: Option<String>, trace: &RunTrace) -> He2022Row {
+    let time_to_eps_secs = trace
+        .rows
+        .iter()
+        .find(|r| r.error_norm_px < EPS_PX)
+        .map(|r| r.sim_time_secs);
+    let norm3 = |t: &[Real]| (t[0] * t[0] + t[1] * t[1] + t[2] * t[2]).sqrt();
+    let (mut v_max, mut w_max): (Real, Real) = (0.0, 0.0);
+    for t in trace.rows.iter().filter_map(|r| r.camera_twist) {
+        v_max = v_max.max(norm3(&t[0..3]));
+        w_max = w_max.max(norm3(&t[3..6]));
+    }
+    He2022Row {
+        task: task.to_string(),
+        controller: kind.to_string(),
+        sweep,
+        time_to_eps_secs,
+        final_error_px: trace.final_error_px,
+        max_camera_speed: v_max,
+        max_camera_angular_speed: w_max,
+        step_time_us_max: trace
+            .rows
+            .iter()
+            .map(|r| r.step_time_us)
+            .fold(0.0, Real::max),
+        converged: trace.final_error_px <= trace.tolerance_px,
+    }
+}
+
+/// The paper's statements checked against our rows: (statement, ours).
+pub fn statements(rows: &[He2022Row]) -> Vec<(String, String)> {
+    let mut out = Vec::new();
+    let t = |task: &str, c: &str, sweep: Option<&str>| {
+        rows.iter()
+            .find(|r| r.task == task && r.controller == c && r.sweep.as_deref() == sweep)
+            .and_then(|r| r.time_to_eps_secs)
+    };
+    let tasks: Vec<String> = {
+        let mut v: Vec<String> = rows.iter().map(|r| r.task.clone()).collect();
+        v.dedup();
+        v
+    };
+    for task in &tasks {
+        let times: Vec<(String, Option<Real>)> = CONTROLLERS
+            .iter()
+            .map(|c| (c.to_string(), t(task, c, None)))
+            .collect();
+        let fastest = times
+            .iter()
+            .filter_map(|(c, t)| t.map(|t| (c.clone(), t)))
+            .min_by(|a, b| a.1.total_cmp(&b.1));
+        out.push((
+            format!("{task}: VSC-IM reaches ε first (Fig. 8)"),
+            match fastest {
+                Some((c, secs)) => format!(
+                    "fastest {c} at {secs:.2} s ({})",
+                    times
+                        .iter()
+                        .map(|(c, t)| format!(
+                            "{c} {}",
+                            t.map_or("never".into(), |t| format!("{t:.2} s"))
+                        ))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+                None => "no controller reached ε".into(),
+            },
+        ));
+        let swept = |prefix: &str| -> Vec<(String, Real, Real)> {
+            rows.iter()
+                .filter(|r| &r.task == task)
+                .filter_map(|r| {
+                    let s = r.sweep.as_ref()?;
+                    s.starts_with(prefix).then(|| {
+                        (
+                            s.clone(),
+                            r.time_to_eps_secs.unwrap_or(Real::INFINITY),
+                            r.max_camera_speed,
+                        )
+                    })
+                })
+                .collect()
+        };
+        let ls = swept("l=");
+        if let Some(best) = ls.iter().min_by(|a, b| a.1.total_cmp(&b.1)) {
+            out.push((
+                format!("{task}: the best window length is near l = 8 (Fig. 10)"),
+                format!(
+                    "best {} ({:.2} s); {}",
+                    best.0,
+                    best.1,
+                    ls.iter()
+                        .map(|(s, t, _)| format!("{s}: {t:.2} s"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            ));
+        }
+        let etas = swept("eta=");
+        if etas.len() > 1 {
+            out.push((
+                format!("{task}: larger η converges faster with a larger V_c (Figs. 11–12)"),
+                etas.iter()
+                    .map(|(s, t, v)| format!("{s}: {t:.2} s, max ‖v‖ {v:.3} m/s"))
+                    .collect::<Vec<_>>()
+                    .join("; "),
+            ));
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sweeps_parse_and_reject_bad_input() {
+        assert_eq!(
+            Sweep::parse("l=2,6, 8").unwrap(),
+            Sweep::Window(vec![2, 6, 8])
+        );
+        assert_eq!(
+            Sweep::parse("eta=0.01,0.03").unwrap(),
+            Sweep::LearningRate(vec![0.01, 0.03])
+        );
+        for bad in ["l=0", "l=2,,3", "eta=-1", "x=1", "l", "eta=abc"] {
+            assert!(Sweep::parse(bad).is_err(), "{bad}");
+        }
+    }
+}
