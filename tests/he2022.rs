@@ -292,6 +292,8 @@ fn the_experiment_writes_rows_for_both_tasks_and_the_sweeps() {
             "l=2,8",
             "--json",
             "h.json",
+            "--save",
+            "h.rrd",
             "-q",
         ],
         dir.path(),
@@ -318,6 +320,20 @@ fn the_experiment_writes_rows_for_both_tasks_and_the_sweeps() {
     assert!(table.iter().any(|r| r["sweep"] == "l=8"));
     for run in json["runs"].as_array().unwrap() {
         crate::cli::assert_run_contract(run);
+    }
+    // The recordings (one per task) carry λ(k) of Fig. 9, the window and ‖e‖².
+    for task in ["task1", "task2"] {
+        let path = dir.path().join(format!("h-{task}.rrd"));
+        let rrd = servoscope::record::read_rrd(&path).unwrap();
+        for p in [
+            "/runs/vsc_im/controller/im_lambda_0",
+            "/runs/vsc_im/controller/im_rho_max",
+            "/runs/vsc_im_l8/controller/im_lambda_7",
+            "/runs/vsc_im_l8/controller/im_delta_e_norm_7",
+            "/runs/vsc/controller/error_sq_px2",
+        ] {
+            assert!(rrd.entity_paths.contains(p), "{task}: missing {p}");
+        }
     }
     // A bad sweep is an input error that names the key.
     let o = crate::cli::servoscope(&["experiment", "he2022", "--sweep", "window=3"], dir.path());
