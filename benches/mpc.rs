@@ -8,7 +8,7 @@
 use criterion::{criterion_group, criterion_main, Criterion};
 use servoscope::control;
 use servoscope::report::summarize;
-use servoscope::sim::{self, RunIo, RunSpec};
+use servoscope::sim::{self, RunSpec};
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
@@ -22,16 +22,7 @@ fn closed_loop(c: &mut Criterion) {
             seed: 1,
             duration_secs: 6.0,
         };
-        let once = || {
-            let controller = sim::build_controller(&scene, &spec).unwrap();
-            let stop = AtomicBool::new(false);
-            let io = RunIo {
-                telemetry: None,
-                stop: &stop,
-                steps_done: None,
-            };
-            sim::run(&scene, &spec, controller, io)
-        };
+        let once = || sim::run_headless(&scene, &spec).unwrap();
         let s = summarize(&once());
         println!(
             "{kind}: step time median {:.1} µs, p99 {:.1} µs, max {:.1} µs; final error {:.3} px",
@@ -82,16 +73,7 @@ fn nonlinear(c: &mut Criterion) {
             seed: 1,
             duration_secs: 2.0,
         };
-        let once = || {
-            let controller = sim::build_controller(&scene, &spec).unwrap();
-            let stop = AtomicBool::new(false);
-            let io = RunIo {
-                telemetry: None,
-                stop: &stop,
-                steps_done: None,
-            };
-            sim::run(&scene, &spec, controller, io)
-        };
+        let once = || sim::run_headless(&scene, &spec).unwrap();
         let s = summarize(&once());
         println!(
             "{kind}: step time median {:.1} µs, p99 {:.1} µs, max {:.1} µs; final error {:.3} px",

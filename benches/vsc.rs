@@ -5,8 +5,7 @@
 use criterion::{criterion_group, criterion_main, Criterion};
 use servoscope::control;
 use servoscope::report::summarize;
-use servoscope::sim::{self, RunIo, RunSpec};
-use std::sync::atomic::AtomicBool;
+use servoscope::sim::{self, RunSpec};
 use std::time::Duration;
 
 fn vsc(c: &mut Criterion) {
@@ -19,16 +18,7 @@ fn vsc(c: &mut Criterion) {
             seed: 1,
             duration_secs: scene.task.duration_secs,
         };
-        let once = || {
-            let controller = sim::build_controller(&scene, &spec).unwrap();
-            let stop = AtomicBool::new(false);
-            let io = RunIo {
-                telemetry: None,
-                stop: &stop,
-                steps_done: None,
-            };
-            sim::run(&scene, &spec, controller, io)
-        };
+        let once = || sim::run_headless(&scene, &spec).unwrap();
         // Warm the caches once, then report the steps of a fresh run.
         once();
         let s = summarize(&once());

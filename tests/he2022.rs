@@ -186,9 +186,8 @@ mod controllers {
     use servoscope::math::{pinv, DMat, DVec, Real};
     use servoscope::report::summarize;
     use servoscope::scene;
-    use servoscope::sim::{self, RunIo, RunSpec};
+    use servoscope::sim::{self, RunSpec};
     use servoscope::telemetry::RunTrace;
-    use std::sync::atomic::AtomicBool;
 
     fn run(scene: &scene::Scene, kind: &str, extra: &[(&str, toml::Value)]) -> RunTrace {
         let mut controller = control::resolve(kind, &scene.controller_presets).unwrap();
@@ -200,14 +199,7 @@ mod controllers {
             seed: 1,
             duration_secs: scene.task.duration_secs,
         };
-        let c = sim::build_controller(scene, &spec).unwrap();
-        let stop = AtomicBool::new(false);
-        let io = RunIo {
-            telemetry: None,
-            stop: &stop,
-            steps_done: None,
-        };
-        sim::run(scene, &spec, c, io)
+        sim::run_headless(scene, &spec).unwrap()
     }
 
     #[test]

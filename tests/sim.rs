@@ -18,15 +18,7 @@ fn spec(scene: &Scene, controller: &str, seed: u64, duration_secs: f64) -> RunSp
 }
 
 fn run(scene: &Scene, controller: &str, seed: u64, duration_secs: f64) -> RunTrace {
-    let spec = spec(scene, controller, seed, duration_secs);
-    let c = sim::build_controller(scene, &spec).unwrap();
-    let stop = AtomicBool::new(false);
-    let io = RunIo {
-        telemetry: None,
-        stop: &stop,
-        steps_done: None,
-    };
-    sim::run(scene, &spec, c, io)
+    sim::run_headless(scene, &spec(scene, controller, seed, duration_secs)).unwrap()
 }
 
 #[test]

@@ -43,6 +43,19 @@ pub fn prior_from_scene(scene: &Scene) -> Prior {
     }
 }
 
+/// Builds the run's controller and runs it to the end without telemetry or a stop request
+/// (benchmarks, tests, batch experiments that only need the trace).
+pub fn run_headless(scene: &Scene, spec: &RunSpec) -> Result<RunTrace, control::ControlError> {
+    let controller = build_controller(scene, spec)?;
+    let stop = AtomicBool::new(false);
+    let io = RunIo {
+        telemetry: None,
+        stop: &stop,
+        steps_done: None,
+    };
+    Ok(run(scene, spec, controller, io))
+}
+
 /// Builds the controller of a run spec for a scene.
 pub fn build_controller(
     scene: &Scene,
