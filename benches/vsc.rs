@@ -12,7 +12,7 @@ fn vsc(c: &mut Criterion) {
     let scene = servoscope::scene::load("he2022_task1").unwrap();
     let mut g = c.benchmark_group("he2022_task1_8s");
     g.sample_size(20).measurement_time(Duration::from_secs(5));
-    for kind in ["vsc", "vsc_im", "vsc_qn"] {
+    for kind in ["vsc", "vsc_im", "vsc_qn", "vsc_dij"] {
         let spec = RunSpec {
             controller: control::resolve(kind, &scene.controller_presets).unwrap(),
             seed: 1,

@@ -206,12 +206,73 @@ mod controllers {
     fn all_vsc_controllers_converge_on_both_tasks() {
         for name in ["he2022_task1", "he2022_task2"] {
             let scene = scene::load(name).unwrap();
-            for kind in ["vsc", "vsc_im", "vsc_qn"] {
+            for kind in ["vsc", "vsc_im", "vsc_qn", "vsc_dij"] {
                 let s = summarize(&run(&scene, kind, &[]));
                 assert!(s.converged, "{name} {kind}: final {} px", s.final_error_px);
                 assert_eq!(s.visibility_losses, 0, "{name} {kind}");
             }
         }
+    }
+
+    /// `vsc_dij`'s depth estimates against the true depths (from the true camera pose and
+    /// the target) reach the truth by the end of the run.
+    #[test]
+    fn vsc_dij_learns_the_depths() {
+        let scene = scene::load("he2022_task1").unwrap();
+        let spec = RunSpec {
+            controller: control::resolve("vsc_dij", &scene.controller_presets).unwrap(),
+            seed: 1,
+            duration_secs: scene.task.duration_secs,
+        };
+        let c = sim::build_controller(&scene, &spec).unwrap();
+        let stop = std::sync::atomic::AtomicBool::new(false);
+        let (tx, rx) = crossbeam_channel::unbounded();
+        let io = sim::RunIo {
+            telemetry: Some(&tx),
+            stop: &stop,
+            steps_done: None,
+        };
+        let trace = sim::run(&scene, &spec, c, io);
+        drop(tx);
+        assert!(trace.final_error_px <= trace.tolerance_px);
+        // (estimated, true) depths of every point, every step.
+        let mut pairs = Vec::new();
+        for m in rx.iter() {
+            let servoscope::telemetry::Telemetry::Step { data, .. } = m else {
+                continue;
+            };
+            let est: Vec<Real> = (0..4)
+                .map(|i| {
+                    data.controller_scalars
+                        .iter()
+                        .find(|(k, _)| *k == format!("depth_estimate_m_{i}"))
+                        .map(|(_, v)| *v)
+                        .unwrap()
+                })
+                .collect();
+            let truth: Vec<Real> = scene
+                .target_points_world
+                .iter()
+                .map(|p| {
+                    data.world_from_camera
+                        .inverse_transform_point(&(*p).into())
+                        .z
+                })
+                .collect();
+            pairs.push((est, truth));
+        }
+        let err = |k: usize| {
+            let (e, t) = &pairs[k];
+            e.iter()
+                .zip(t)
+                .map(|(a, b)| (a - b).abs() / b)
+                .fold(0.0, Real::max)
+        };
+        // Measured: 43 % at the start (the assumed 0.5 m), 84 % after 1 s (the rough mount and
+        // intrinsics bias the early updates), 1.4 % at the end.
+        let (start, end) = (err(0), err(pairs.len() - 1));
+        assert!(start > 0.3, "{start}");
+        assert!(end < 0.05, "worst relative depth error at the end {end}");
     }
 
     #[test]
@@ -294,8 +355,8 @@ fn the_experiment_writes_rows_for_both_tasks_and_the_sweeps() {
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("h.json")).unwrap()).unwrap();
     let table = json["table"].as_array().unwrap();
-    // 3 controllers + 2 sweep points, per task.
-    assert_eq!(table.len(), 10);
+    // 4 controllers + 2 sweep points, per task.
+    assert_eq!(table.len(), 12);
     for r in table {
         for key in [
             "task",

@@ -174,6 +174,15 @@ pub fn catalog() -> &'static [ControllerInfo] {
             oracle: false,
         },
         ControllerInfo {
+            kind: "vsc_dij",
+            summary: "He 2022 baseline VSC-DIJ, reduced: V_c = −λ L(y, ρ̂)⁺ e with each point's inverse depth ρ̂ adapted online in the depth-independent parametrisation (Cheah et al.); keeps the rough intrinsics",
+            applies_to: "6-DOF arms and the free camera",
+            applies: six_dof,
+            takes_estimator: false,
+            needs_koopman: false,
+            oracle: false,
+        },
+        ControllerInfo {
             kind: "none",
             summary: "zero command every step (passive run)",
             applies_to: "any robot",
@@ -339,12 +348,13 @@ pub fn build(
             let s: NmpcSettings = settings(resolved)?;
             Ok(Box::new(NmpcTrueModel::new(&resolved.name, s, prior)?))
         }
-        "vsc" | "vsc_im" | "vsc_qn" => {
+        "vsc" | "vsc_im" | "vsc_qn" | "vsc_dij" => {
             let s: VscSettings = settings(resolved)?;
             let variant = match resolved.kind.as_str() {
                 "vsc" => VscVariant::Base,
                 "vsc_im" => VscVariant::InputMapping,
-                _ => VscVariant::QuasiNewton,
+                "vsc_qn" => VscVariant::QuasiNewton,
+                _ => VscVariant::DepthAdaptive,
             };
             Ok(Box::new(Vsc::new(&resolved.name, variant, s, prior)?))
         }

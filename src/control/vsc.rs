@@ -10,6 +10,13 @@
 //! - `vsc_qn`: V_c = −λ L̂⁺ e with L̂ estimated online by Broyden's (quasi-Newton) update from
 //!   the measured pixels and the believed camera motion, starting from L_e* (the dynamic
 //!   quasi-Newton idea of Piepmeier et al. 2004 for a static target).
+//! - `vsc_dij`: adaptive law in the depth-independent parametrisation — a reduced form of the
+//!   paper's VSC-DIJ baseline. The image motion of a point is ẏ = ρ L_v(y) v + L_ω(y) ω with
+//!   ρ = 1/Z the only unknown entering linearly (L_v, L_ω from the believed intrinsics); each
+//!   point's ρ̂ is updated by a normalised gradient step on the prediction error of the
+//!   measured Δy (Cheah et al.'s depth-only adaptation, the paper's [27]), and
+//!   V_c = −λ L(y, ρ̂)⁺ e. The full DIJ of Liu et al. 2006 / Wang et al. 2018 also adapts the
+//!   camera's intrinsic and extrinsic parameters; this one keeps the rough calibration.
 //!
 //! On arms the camera velocity is realised as q̇ = J_r⁺ V_c (the known kinematics and the
 //! believed mount), scaled down uniformly if a joint would exceed its speed cap; the free
@@ -42,6 +49,8 @@ pub struct VscSettings {
     pub q_weight: Real,
     /// Broyden settings (`vsc_qn`).
     pub broyden: BroydenSettings,
+    /// Step γ ∈ (0, 2) of the normalised inverse-depth update (`vsc_dij`). Default 0.5.
+    pub depth_rate: Real,
     /// Cap on every joint speed, rad/s. Default: the robot's limits.
     pub max_joint_speed_rad_s: Option<Real>,
 }
@@ -55,6 +64,7 @@ impl Default for VscSettings {
             min_excitation: 5.0,
             q_weight: 0.1,
             broyden: BroydenSettings::default(),
+            depth_rate: 0.5,
             max_joint_speed_rad_s: None,
         }
     }
@@ -76,6 +86,12 @@ impl VscSettings {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!("{name} must be ≥ 0, got {v}"));
             }
+        }
+        if !(self.depth_rate > 0.0 && self.depth_rate < 2.0) {
+            return Err(format!(
+                "depth_rate must be in (0, 2), got {}",
+                self.depth_rate
+            ));
         }
         if !(self.q_weight.is_finite() && self.q_weight > 0.0) {
             return Err(format!("q_weight must be > 0, got {}", self.q_weight));
@@ -102,6 +118,8 @@ pub enum VscVariant {
     InputMapping,
     /// Broyden-estimated L̂.
     QuasiNewton,
+    /// Adaptive inverse depths in the depth-independent parametrisation.
+    DepthAdaptive,
 }
 
 /// λ(k) of eq. (22) from the window Δe⃗ (2N×l), Q = q·I and e(k); `None` when
@@ -135,6 +153,10 @@ pub struct Vsc {
     window: VecDeque<(DVec, DVec)>,
     /// e(k−1) and V_c(k−1), when the previous step had every feature.
     previous: Option<(DVec, DVec)>,
+    /// ρ̂ = 1/Ẑ per point (`vsc_dij`).
+    inverse_depth: Vec<Real>,
+    /// Measured pixels and the camera velocity of the previous step (`vsc_dij`).
+    last_motion: Option<(Vec<Option<crate::math::Vec2>>, Twist)>,
 }
 
 impl Vsc {
@@ -165,12 +187,45 @@ impl Vsc {
         Ok(Self {
             variant,
             settings,
-            prior,
             l_desired,
             feed,
             window: VecDeque::new(),
             previous: None,
+            inverse_depth: vec![1.0 / prior.depth_m; prior.desired_px.len()],
+            last_motion: None,
+            prior,
         })
+    }
+}
+
+impl Vsc {
+    /// `vsc_dij`: updates ρ̂ from the last step's motion, and returns L(y, ρ̂) (2N×6) at the
+    /// measured pixels (the desired pixels for points not seen).
+    fn depth_adaptive_jacobian(&mut self, obs: &Observation) -> DMat {
+        let k = &self.prior.intrinsics;
+        let (lo, hi) = (1.0 / 20.0, 1.0 / 0.02); // depths between 2 cm and 20 m
+        if let Some((prev_px, v_prev)) = &self.last_motion {
+            let v = v_prev.fixed_rows::<3>(0).into_owned();
+            let w = v_prev.fixed_rows::<3>(3).into_owned();
+            let t = self.prior.dt_secs;
+            for (i, (a, b)) in prev_px.iter().zip(obs.features_px).enumerate() {
+                let (Some(a), Some(b)) = (a, b) else { continue };
+                let l1 = k.interaction_matrix_point(a, 1.0);
+                let phi = l1.fixed_columns::<3>(0) * v * t; // ∂Δy/∂ρ
+                let rot = l1.fixed_columns::<3>(3) * w * t;
+                let resid = (b - a) - rot - phi * self.inverse_depth[i];
+                let step = self.settings.depth_rate * phi.dot(&resid) / (1e-6 + phi.norm_squared());
+                self.inverse_depth[i] = (self.inverse_depth[i] + step).clamp(lo, hi);
+            }
+        }
+        let m = self.prior.desired_px.len();
+        let mut l = DMat::zeros(2 * m, 6);
+        for i in 0..m {
+            let px = obs.features_px[i].unwrap_or(self.prior.desired_px[i]);
+            let li = k.interaction_matrix_point(&px, 1.0 / self.inverse_depth[i]);
+            l.view_mut((2 * i, 0), (2, 6)).copy_from(&li);
+        }
+        l
     }
 }
 
@@ -182,6 +237,9 @@ impl Controller for Vsc {
             Some(feed) => {
                 let r = feed.update(&self.prior, obs);
                 (Some(r), feed.estimate().clone())
+            }
+            None if self.variant == VscVariant::DepthAdaptive => {
+                (None, self.depth_adaptive_jacobian(obs))
             }
             None => (None, self.l_desired.clone()),
         };
@@ -276,6 +334,13 @@ impl Controller for Vsc {
             out.scalars.push(("error_sq_px2".into(), e.norm_squared()));
             out.scalars.extend(scalars);
             self.previous = all_visible.then(|| (e, DVec::from_column_slice(twist.as_slice())));
+            if self.variant == VscVariant::DepthAdaptive {
+                self.last_motion = Some((obs.features_px.to_vec(), twist));
+                for (i, rho) in self.inverse_depth.iter().enumerate() {
+                    out.scalars
+                        .push((format!("depth_estimate_m_{i}"), 1.0 / rho));
+                }
+            }
         }
         out.jacobian_used = Some(l_hat);
         if let Some(report) = report {

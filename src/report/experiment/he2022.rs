@@ -9,8 +9,8 @@ use crate::scene::Scene;
 use crate::telemetry::RunTrace;
 use serde::Serialize;
 
-/// The controllers of Fig. 8 (`vsc_dij` is not implemented yet).
-pub const CONTROLLERS: [&str; 3] = ["vsc", "vsc_im", "vsc_qn"];
+/// The controllers of Fig. 8 (`vsc_dij` in our reduced form, see `control::vsc`).
+pub const CONTROLLERS: [&str; 4] = ["vsc", "vsc_im", "vsc_qn", "vsc_dij"];
 
 /// ε of the paper: the error norm counted as "reached", px.
 pub const EPS_PX: Real = 5.0;
