@@ -18,3 +18,4 @@ pub mod robot;
 pub mod scene;
 pub mod sim;
 pub mod telemetry;
+pub mod tp;
