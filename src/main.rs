@@ -62,13 +62,14 @@ enum Experiment {
     /// {65, 66, 69, 77, 80, 86, 102} (and a state-only DMDc model) at 0.15 s, 0.5 s and 2 s,
     /// over 1000 held-out random initial conditions; printed beside the paper's values.
     KoopmanRmsd(KoopmanRmsdArgs),
-    /// Han 2024 Table 4: kin_mpc, kin_mpc_pid, arkf_kmpc (and our arkf_kmpc_of, kf_kmpc) on
-    /// han2024_2dof side by side, beside the paper's final errors and times per step.
+    /// Han 2024 Table 4: kin_mpc, kin_mpc_pid, kin_mpc_nmpc, arkf_kmpc, nmpc_true_model (and
+    /// our arkf_kmpc_of, kf_kmpc) on han2024_2dof side by side, beside the paper's final
+    /// errors and times per step.
     Table4(Table4Args),
     /// Han 2024 Table 3: arkf_kmpc's final error over Monte Carlo runs (start perturbed by
     /// ±0.02 rad per joint; optional pixel noise) for each N_lift, beside the paper's.
     Table3(Table3Args),
-    /// He 2022 Figs. 8, 10–12: vsc, vsc_im, vsc_qn on he2022_task1 and he2022_task2 (time
+    /// He 2022 Figs. 8, 10–12: vsc, vsc_im, vsc_qn, vsc_dij on he2022_task1 and he2022_task2 (time
     /// until ‖e‖ < 5 px, final error, largest camera speed, slowest step), and sweeps of
     /// vsc_im's window length l and learning rate η; the paper's statements beside ours.
     He2022(He2022Args),
