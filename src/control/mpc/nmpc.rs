@@ -513,13 +513,18 @@ mod tests {
         }
     }
 
-    #[test]
-    fn finite_difference_jacobian_matches_central_differences() {
-        let robot = Planar2R::new(
+    /// Han 2024's arm (default parameters), unlimited.
+    fn arm_2r() -> Planar2R {
+        Planar2R::new(
             Planar2RParams::default(),
             JointLimits::unlimited(2),
             Iso3::identity(),
-        );
+        )
+    }
+
+    #[test]
+    fn finite_difference_jacobian_matches_central_differences() {
+        let robot = arm_2r();
         let arm = ArmDynamics {
             dynamics: robot.dynamics().expect("torque arm"),
             dt_secs: 0.01,
@@ -555,11 +560,7 @@ mod tests {
 
     #[test]
     fn sqp_reduces_the_merit_and_keeps_the_bounds() {
-        let robot = Planar2R::new(
-            Planar2RParams::default(),
-            JointLimits::unlimited(2),
-            Iso3::identity(),
-        );
+        let robot = arm_2r();
         let arm = ArmDynamics {
             dynamics: robot.dynamics().expect("torque arm"),
             dt_secs: 0.01,
