@@ -5,32 +5,16 @@
 //! runs. Also `experiment table3` (goal ≤ 60 s), timed once and printed, and one of its runs
 //! measured.
 
+mod common;
+
 use criterion::{criterion_group, criterion_main, Criterion};
-use servoscope::control;
-use servoscope::report::summarize;
-use servoscope::sim::{self, RunSpec};
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
 fn closed_loop(c: &mut Criterion) {
     let scene = servoscope::scene::load("han2024_2dof").unwrap();
-    let mut g = c.benchmark_group("mpc_6s");
-    g.sample_size(10).measurement_time(Duration::from_secs(10));
-    for kind in ["arkf_kmpc", "arkf_kmpc_of", "kf_kmpc"] {
-        let spec = RunSpec {
-            controller: control::resolve(kind, &scene.controller_presets).unwrap(),
-            seed: 1,
-            duration_secs: 6.0,
-        };
-        let once = || sim::run_headless(&scene, &spec).unwrap();
-        let s = summarize(&once());
-        println!(
-            "{kind}: step time median {:.1} µs, p99 {:.1} µs, max {:.1} µs; final error {:.3} px",
-            s.step_time_us.median, s.step_time_us.p99, s.step_time_us.max, s.final_error_px
-        );
-        g.bench_function(kind, |b| b.iter(once));
-    }
-    g.finish();
+    let kinds = ["arkf_kmpc", "arkf_kmpc_of", "kf_kmpc"];
+    common::closed_loop_runs(c, "mpc_6s", &scene, &kinds, 6.0, (10, 10), false);
 }
 
 /// Table 3 once (100 runs × 7 N_lift, fitting the six models not shipped), timed, then the
@@ -65,23 +49,8 @@ fn table_3(c: &mut Criterion) {
 /// The oracle NMPCs (goal ≤ 50 ms per step): 2 s runs (both settle within 1.2 s).
 fn nonlinear(c: &mut Criterion) {
     let scene = servoscope::scene::load("han2024_2dof").unwrap();
-    let mut g = c.benchmark_group("nmpc_2s");
-    g.sample_size(10).measurement_time(Duration::from_secs(20));
-    for kind in ["nmpc_true_model", "kin_mpc_nmpc"] {
-        let spec = RunSpec {
-            controller: control::resolve(kind, &scene.controller_presets).unwrap(),
-            seed: 1,
-            duration_secs: 2.0,
-        };
-        let once = || sim::run_headless(&scene, &spec).unwrap();
-        let s = summarize(&once());
-        println!(
-            "{kind}: step time median {:.1} µs, p99 {:.1} µs, max {:.1} µs; final error {:.3} px",
-            s.step_time_us.median, s.step_time_us.p99, s.step_time_us.max, s.final_error_px
-        );
-        g.bench_function(kind, |b| b.iter(once));
-    }
-    g.finish();
+    let kinds = ["nmpc_true_model", "kin_mpc_nmpc"];
+    common::closed_loop_runs(c, "nmpc_2s", &scene, &kinds, 2.0, (10, 20), false);
 }
 
 criterion_group!(benches, closed_loop, nonlinear, table_3);

@@ -313,14 +313,16 @@ impl KinMpc {
                 sol.iterations, sol.status
             ));
         }
+        let inner_us = started.elapsed().as_secs_f64() * 1e6;
         out.scalars.extend([
             ("inner_sqp_iterations".to_string(), sol.iterations as Real),
             ("inner_qp_iterations".to_string(), sol.qp_iterations as Real),
-            (
-                "inner_time_us".to_string(),
-                started.elapsed().as_secs_f64() * 1e6,
-            ),
+            ("inner_time_us".to_string(), inner_us),
         ]);
+        // The step's solver time includes the inner NMPC's.
+        if let Some(stats) = out.solver.as_mut() {
+            stats.time_us += inner_us;
+        }
         let tau = sol.inputs.rows(0, n).into_owned();
         self.tau_prev = tau.clone();
         tau
@@ -438,18 +440,12 @@ impl Controller for KinMpc {
         };
         self.qd_prev = qd_ref.clone();
         let mut out = ControlOutput::command(Command::JointVelocity(qd_ref.clone()));
+        out.solver = solver_stats;
         out.command = match self.inner {
             InnerLoop::Servo => Command::JointVelocity(qd_ref.clone()),
             InnerLoop::Pid => Command::Torque(self.pid(&qd_ref, obs.qd)),
             InnerLoop::Nmpc => Command::Torque(self.nmpc(&plan, obs, &mut out)),
         };
-        out.solver = solver_stats;
-        if let Some(stats) = out.solver.as_mut() {
-            // The step's solver time includes the inner NMPC's.
-            if let Some((_, t)) = out.scalars.iter().find(|(k, _)| k == "inner_time_us") {
-                stats.time_us += t;
-            }
-        }
         out.jacobian_used = Some(l_hat);
         out.estimator = report.scalars;
         events.append(&mut out.events);

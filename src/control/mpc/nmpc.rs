@@ -392,21 +392,23 @@ impl Sqp {
             softened: 0,
             active: 0,
         };
-        let mut need_jacobian = true;
-        let mut jac = DMat::zeros(0, 0);
+        // The linearisation around the current iterate; kept when a step is rejected (the
+        // iterate, and so the linearisation, did not change).
+        let mut pred: Option<Prediction> = None;
         while out.iterations < settings.max_iterations {
             out.iterations += 1;
-            if need_jacobian {
-                jac = output_jacobian(arm, model, &u, &nominal, m, n, settings.difference_step_nm);
-            }
-            let pred = Prediction {
-                free: &nominal.0 - &jac * &u,
-                phi: jac.clone(),
-            };
+            let lin = pred.get_or_insert_with(|| {
+                let jac =
+                    output_jacobian(arm, model, &u, &nominal, m, n, settings.difference_step_nm);
+                Prediction {
+                    free: &nominal.0 - &jac * &u,
+                    phi: jac,
+                }
+            });
             let build = |slack: Option<Real>| {
                 let (qp, _) = tracking::build_qp(
                     &problem.cost,
-                    &pred,
+                    lin,
                     problem.target,
                     &problem.bounds,
                     &problem.visibility,
@@ -430,7 +432,7 @@ impl Sqp {
                 break;
             }
             let candidate = project_feasible(&sol.x.rows(0, nu).into_owned(), &problem.bounds);
-            let y_model = &pred.free + &pred.phi * &candidate;
+            let y_model = &lin.free + &lin.phi * &candidate;
             let predicted = phi_k - merit(&y_model, &candidate);
             if predicted <= settings.tolerance * (1.0 + phi_k.abs()) {
                 out.status = "solved".into();
@@ -445,14 +447,13 @@ impl Sqp {
                 nominal = trial;
                 phi_k = phi_trial;
                 out.active = sol.active;
-                need_jacobian = true;
+                pred = None;
                 if ratio > 0.75 {
                     mu /= 3.0;
                 } else if ratio < 0.25 {
                     mu *= 2.0;
                 }
             } else {
-                need_jacobian = false;
                 mu *= 4.0;
             }
             mu = mu.max(1e-9);
@@ -522,14 +523,19 @@ mod tests {
         )
     }
 
-    #[test]
-    fn finite_difference_jacobian_matches_central_differences() {
-        let robot = arm_2r();
-        let arm = ArmDynamics {
+    /// Its dynamics at 100 Hz with 2 RK4 substeps.
+    fn dynamics_of(robot: &Planar2R) -> ArmDynamics<'_> {
+        ArmDynamics {
             dynamics: robot.dynamics().expect("torque arm"),
             dt_secs: 0.01,
             substeps: 2,
-        };
+        }
+    }
+
+    #[test]
+    fn finite_difference_jacobian_matches_central_differences() {
+        let robot = arm_2r();
+        let arm = dynamics_of(&robot);
         let model = JointVelocityOutput { dof: 2 };
         let x0 = ArmState {
             q: DVec::from_vec(vec![0.3, -0.2]),
@@ -561,11 +567,7 @@ mod tests {
     #[test]
     fn sqp_reduces_the_merit_and_keeps_the_bounds() {
         let robot = arm_2r();
-        let arm = ArmDynamics {
-            dynamics: robot.dynamics().expect("torque arm"),
-            dt_secs: 0.01,
-            substeps: 2,
-        };
+        let arm = dynamics_of(&robot);
         let model = JointVelocityOutput { dof: 2 };
         let x0 = ArmState {
             q: DVec::from_vec(vec![0.3, -0.2]),
