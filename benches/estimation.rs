@@ -1,4 +1,4 @@
-//! Image-Jacobian estimation speed (issue goals): one ARKF update on the fast block path
+//! Image-Jacobian estimation speed (goals in docs/PERFORMANCE.md): one ARKF update on the fast block path
 //! (goal ≤ 5 µs) and in the full 48-state form (goal ≤ 100 µs), the KF and Broyden updates
 //! for reference, and the whole 100-run `jacobian-rmsd` experiment (goal ≤ 5 s on 2 cores).
 //! The data: the 2-DOF arm of `han2024_2dof` under random torques, 8 image rows.
@@ -11,8 +11,8 @@ use servoscope::estimation::{
     pose_change, Arkf, ArkfForm, ArkfSettings, Broyden, BroydenSettings, EstimatorInput,
     JacobianEstimator, Kf, KfSettings, RoughModel,
 };
+use servoscope::experiment::jacobian_rmsd::{self, JacobianRmsdSettings};
 use servoscope::math::{DVec, Twist, Vec2};
-use servoscope::report::experiment::jacobian_rmsd::{self, JacobianRmsdSettings};
 use servoscope::sim::Plant;
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
@@ -51,7 +51,7 @@ fn arm_data() -> (RoughModel, Vec<Step>) {
 }
 
 /// One iteration = a fresh estimator fed the 600 steps; the time per update is the
-/// iteration time / 600 (README).
+/// iteration time / 600 (docs/PERFORMANCE.md).
 fn updates(c: &mut Criterion) {
     let (model, data) = arm_data();
     let mut g = c.benchmark_group("jacobian_update_600_steps");
@@ -110,14 +110,9 @@ fn experiment(c: &mut Criterion) {
     g.sample_size(10).measurement_time(Duration::from_secs(20));
     g.bench_function("100_runs_6s", |b| {
         b.iter(|| {
-            jacobian_rmsd::run(
-                &scene,
-                &JacobianRmsdSettings::default(),
-                None,
-                &AtomicBool::new(false),
-                false,
-            )
-            .unwrap()
+            let stop = AtomicBool::new(false);
+            let ctx = servoscope::experiment::Context::quiet(&stop);
+            jacobian_rmsd::run(&ctx, &scene, &JacobianRmsdSettings::default()).unwrap()
         })
     });
     g.finish();

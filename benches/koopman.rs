@@ -1,10 +1,10 @@
-//! Koopman identification speed (issue goals, 2 cores): generating 1000 × 100 snapshots
+//! Koopman identification speed (goals in docs/PERFORMANCE.md, 2 cores): generating 1000 × 100 snapshots
 //! (≤ 1 s), fitting N_lift = 66 on them (≤ 0.5 s), and the whole Table 2 experiment (≤ 30 s).
 //! Before measuring, prints Table 2 once (the same numbers as `experiment koopman-rmsd`).
 
 use criterion::{criterion_group, criterion_main, Criterion};
+use servoscope::experiment::koopman_rmsd::{self, KoopmanRmsdSettings};
 use servoscope::koopman::{fit, generate, Basis, DataSettings, FitSettings, Stepper};
-use servoscope::report::experiment::koopman_rmsd::{self, KoopmanRmsdSettings};
 use std::time::Duration;
 
 fn identification(c: &mut Criterion) {
@@ -31,7 +31,9 @@ fn identification(c: &mut Criterion) {
 
 fn table_2(c: &mut Criterion) {
     let scene = servoscope::scene::load("han2024_2dof").unwrap();
-    let out = koopman_rmsd::run(&scene, &KoopmanRmsdSettings::default(), None, false).unwrap();
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let ctx = servoscope::experiment::Context::quiet(&stop);
+    let out = koopman_rmsd::run(&ctx, &scene, &KoopmanRmsdSettings::default()).unwrap();
     for r in &out.rows {
         println!(
             "table2 {} N_lift {}: {:.4} {:.4} {:.4} (median {:.4} {:.4} {:.4}) paper {:?} rank {}/{} cond {:.3e} rho {:.5} fit {:.3} s",
@@ -58,7 +60,7 @@ fn table_2(c: &mut Criterion) {
     let mut g = c.benchmark_group("koopman_rmsd");
     g.sample_size(10).measurement_time(Duration::from_secs(30));
     g.bench_function("table_2", |b| {
-        b.iter(|| koopman_rmsd::run(&scene, &KoopmanRmsdSettings::default(), None, false).unwrap())
+        b.iter(|| koopman_rmsd::run(&ctx, &scene, &KoopmanRmsdSettings::default()).unwrap())
     });
     g.finish();
 }

@@ -20,17 +20,20 @@ fn closed_loop(c: &mut Criterion) {
 /// Table 3 once (100 runs × 7 N_lift, fitting the six models not shipped), timed, then the
 /// cost of one of its runs measured.
 fn table_3(c: &mut Criterion) {
-    use servoscope::report::experiment::table3::{self, Table3Settings};
+    use servoscope::experiment::{
+        table3::{self, Table3Settings},
+        Context, Outcome,
+    };
     let scene = servoscope::scene::load("han2024_2dof").unwrap();
     let stop = AtomicBool::new(false);
     let started = std::time::Instant::now();
-    let mut notes = Vec::new();
-    let rows = table3::run(&scene, &Table3Settings::default(), &stop, None, &mut notes).unwrap();
+    let ctx = Context::quiet(&stop);
+    let out = table3::run(&ctx, &scene, &Table3Settings::default()).unwrap();
     println!(
         "table3: {} rows in {:.1} s wall ({} models fitted on the way)",
-        rows.len(),
+        out.rows.len(),
         started.elapsed().as_secs_f64(),
-        notes.len()
+        out.meta().notes.len()
     );
     let mut g = c.benchmark_group("table3");
     g.sample_size(10).measurement_time(Duration::from_secs(10));
@@ -41,7 +44,7 @@ fn table_3(c: &mut Criterion) {
         ..Table3Settings::default()
     };
     g.bench_function("one_run_nlift_66", |b| {
-        b.iter(|| table3::run(&scene, &one, &stop, None, &mut Vec::new()).unwrap())
+        b.iter(|| table3::run(&ctx, &scene, &one).unwrap())
     });
     g.finish();
 }

@@ -3,7 +3,8 @@
 //! Data flow (one module per box): `scene` (TOML → validated [`scene::Scene`]) →
 //! `sim` (plant + controller loop, one thread per run) → `telemetry` (plain data over a
 //! crossbeam channel) → `record` (Rerun `.rrd` / live viewer) and `report` (metrics, tables,
-//! results JSON). Controllers (`control`) see only an [`control::Observation`] and their
+//! results JSON); `experiment` runs them in one shape for every command (run, compare, the
+//! papers' tables). Controllers (`control`) see only an [`control::Observation`] and their
 //! [`control::Prior`]; ground truth stays in the plant and in telemetry.
 #![warn(missing_docs)]
 
@@ -11,6 +12,7 @@ pub mod blas_lapack;
 pub mod camera;
 pub mod control;
 pub mod estimation;
+pub mod experiment;
 pub mod koopman;
 pub mod math;
 pub mod record;

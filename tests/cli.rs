@@ -13,7 +13,7 @@ pub(crate) fn servoscope(args: &[&str], dir: &Path) -> std::process::Output {
         .expect("binary runs")
 }
 
-/// The per-run fields of the results JSON that external checks rely on (DESIGN.md).
+/// The per-run fields of the results JSON that external checks rely on (docs/ARCHITECTURE.md, "The results JSON").
 pub(crate) fn assert_run_contract(run: &serde_json::Value) {
     for key in [
         "controller",

@@ -452,8 +452,9 @@ fn true_jacobian_maps_believed_pose_changes_to_pixel_changes() {
 }
 
 mod experiment {
-    use servoscope::record::{read_rrd, Recorder, SinkOptions};
-    use servoscope::report::experiment::jacobian_rmsd::{self as exp, JacobianRmsdSettings};
+    use servoscope::experiment::jacobian_rmsd::{self as exp, JacobianRmsdSettings};
+    use servoscope::experiment::Context;
+    use servoscope::record::{read_rrd, SinkOptions};
     use std::sync::atomic::AtomicBool;
 
     fn small() -> JacobianRmsdSettings {
@@ -468,26 +469,23 @@ mod experiment {
     fn results_do_not_depend_on_threads_and_every_run_is_reported() {
         let scene = servoscope::scene::load("han2024_2dof").unwrap();
         let stop = AtomicBool::new(false);
+        let ctx = Context::quiet(&stop);
         let one = exp::run(
+            &ctx,
             &scene,
             &JacobianRmsdSettings {
                 threads: Some(1),
                 ..small()
             },
-            None,
-            &stop,
-            false,
         )
         .unwrap();
         let two = exp::run(
+            &ctx,
             &scene,
             &JacobianRmsdSettings {
                 threads: Some(2),
                 ..small()
             },
-            None,
-            &stop,
-            false,
         )
         .unwrap();
         assert_eq!(one.runs, two.runs);
@@ -503,14 +501,7 @@ mod experiment {
             assert!(row.rmsd_mean.is_finite() && row.rmsd_mean > 0.0, "{row:?}");
         }
         // Different seeds give different runs.
-        let other = exp::run(
-            &scene,
-            &JacobianRmsdSettings { seed: 2, ..small() },
-            None,
-            &stop,
-            false,
-        )
-        .unwrap();
+        let other = exp::run(&ctx, &scene, &JacobianRmsdSettings { seed: 2, ..small() }).unwrap();
         assert_ne!(one.runs[0].rmsd, other.runs[0].rmsd);
         // The learning estimators beat the rough model on what the motion can identify.
         let row = |n: &str| one.rows.iter().find(|r| r.estimator == n).unwrap();
@@ -521,8 +512,8 @@ mod experiment {
     #[test]
     fn a_scene_without_dynamics_is_refused() {
         let scene = servoscope::scene::load("free_camera_square").unwrap();
-        let err =
-            exp::run(&scene, &small(), None, &AtomicBool::new(false), false).expect_err("refused");
+        let stop = AtomicBool::new(false);
+        let err = exp::run(&Context::quiet(&stop), &scene, &small()).expect_err("refused");
         assert!(err.to_string().contains("torque-controlled"), "{err}");
     }
 
@@ -531,28 +522,21 @@ mod experiment {
         let scene = servoscope::scene::load("han2024_2dof").unwrap();
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("j.rrd");
-        let recorder = Recorder::open(
-            "servoscope-test",
-            "jacobian-rmsd",
-            &SinkOptions {
-                save: Some(path.clone()),
-                ..SinkOptions::default()
-            },
-        )
-        .unwrap();
+        let sinks = SinkOptions {
+            save: Some(path.clone()),
+            ..SinkOptions::default()
+        };
         let settings = JacobianRmsdSettings {
             runs: 1,
             duration_secs: 0.5,
             ..small()
         };
-        exp::run(
-            &scene,
-            &settings,
-            Some(recorder),
-            &AtomicBool::new(false),
-            false,
-        )
-        .unwrap();
+        let stop = AtomicBool::new(false);
+        let ctx = Context {
+            recording: Some(&sinks),
+            ..Context::quiet(&stop)
+        };
+        exp::run(&ctx, &scene, &settings).unwrap();
         let rrd = read_rrd(&path).unwrap();
         assert!(rrd.complete && rrd.has_blueprint);
         for name in exp::estimator_names() {

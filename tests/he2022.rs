@@ -312,23 +312,25 @@ mod controllers {
 
 #[test]
 fn the_experiment_writes_rows_for_both_tasks_and_the_sweeps() {
+    use servoscope::experiment::{he2022, Context, Outcome};
     let dir = tempfile::tempdir().unwrap();
-    let o = crate::cli::servoscope(
-        &[
-            "experiment",
-            "he2022",
-            "--sweep",
-            "l=2,8",
-            "--json",
-            "h.json",
-            "--save",
-            "h.rrd",
-            "-q",
-        ],
-        dir.path(),
-    );
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let json: serde_json::Value = crate::cli::read_json(dir.path(), "h.json");
+    let sinks = servoscope::record::SinkOptions {
+        save: Some(dir.path().join("h.rrd")),
+        ..Default::default()
+    };
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let ctx = Context {
+        recording: Some(&sinks),
+        ..Context::quiet(&stop)
+    };
+    let settings = he2022::He2022Settings {
+        sweeps: vec![he2022::Sweep::parse("l=2,8").unwrap()],
+        ..Default::default()
+    };
+    let out = he2022::run(&ctx, &settings).unwrap();
+    assert!(!out.meta().interrupted && out.meta().record_error.is_none());
+    assert_eq!(out.meta().recordings.len(), 2);
+    let json = out.json();
     let table = json["table"].as_array().unwrap();
     // 4 controllers + 2 sweep points, per task.
     assert_eq!(table.len(), 12);
@@ -349,6 +351,11 @@ fn the_experiment_writes_rows_for_both_tasks_and_the_sweeps() {
     for run in json["runs"].as_array().unwrap() {
         crate::cli::assert_run_contract(run);
     }
+    let text = out.render();
+    assert!(
+        text.contains("paper: ") && text.contains("he2022_task2"),
+        "{text}"
+    );
     // The recordings (one per task) carry λ(k) of Fig. 9, the window and ‖e‖².
     for task in ["task1", "task2"] {
         let path = dir.path().join(format!("h-{task}.rrd"));

@@ -143,7 +143,7 @@ fn provenance(scene: &str, dof: usize, n_lift: usize) -> koopman::Provenance {
 
 #[test]
 fn koopman_predicts_the_arm_better_than_dmdc_at_0_15_s() {
-    use servoscope::report::experiment::koopman_rmsd::{self as exp, KoopmanRmsdSettings};
+    use servoscope::experiment::koopman_rmsd::{self as exp, KoopmanRmsdSettings};
     let scene = servoscope::scene::load("han2024_2dof").unwrap();
     let settings = KoopmanRmsdSettings {
         data: DataSettings {
@@ -154,7 +154,9 @@ fn koopman_predicts_the_arm_better_than_dmdc_at_0_15_s() {
         tests: 100,
         ..KoopmanRmsdSettings::default()
     };
-    let out = exp::run(&scene, &settings, None, false).unwrap();
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let ctx = servoscope::experiment::Context::quiet(&stop);
+    let out = exp::run(&ctx, &scene, &settings).unwrap();
     let koop = out.rows.iter().find(|r| r.model == "koopman").unwrap();
     let dmdc = out.rows.iter().find(|r| r.model == "dmdc").unwrap();
     assert_eq!(out.horizon_steps, [15, 50, 200]);
@@ -505,4 +507,28 @@ fn cli_fit_dataset_and_experiment() {
             rrd.entity_paths
         );
     }
+}
+
+/// Regression for issue 14: the model was looked up by scene name, so a copy of
+/// `han2024_2dof` under another name (with pixel noise, say) re-fitted and printed a path
+/// into the source tree. The lookup is keyed on what the model depends on.
+#[test]
+fn the_shipped_model_is_found_by_the_arm_not_the_scene_name() {
+    let text = include_str!("../scenes/han2024_2dof.toml");
+    let renamed = text.replace("name = \"han2024_2dof\"", "name = \"my_noisy_copy\"");
+    assert_ne!(renamed, text);
+    let copy = servoscope::scene::parse(&renamed, "copy.toml", "copy").unwrap();
+    assert_eq!(copy.name, "my_noisy_copy");
+    let (model, note) = koopman::model_for_scene(&copy, koopman::DEFAULT_N_LIFT).unwrap();
+    assert!(note.is_none(), "{note:?}");
+    assert_eq!(model.provenance.scene, "han2024_2dof");
+    // What the model depends on changes the key: a dynamic parameter, the period.
+    let key = koopman::model_key(&copy, 66).unwrap();
+    let heavier = text.replace("m2_kg = 3.880", "m2_kg = 3.9");
+    let heavier = servoscope::scene::parse(&heavier, "h.toml", "h").unwrap();
+    assert_ne!(koopman::model_key(&heavier, 66).unwrap(), key);
+    let faster = text.replace("dt_secs = 0.01", "dt_secs = 0.02");
+    let faster = servoscope::scene::parse(&faster, "f.toml", "f").unwrap();
+    assert_ne!(koopman::model_key(&faster, 66).unwrap(), key);
+    assert_ne!(koopman::model_key(&copy, 69).unwrap(), key);
 }

@@ -112,7 +112,7 @@ fn the_visibility_constraint_keeps_the_features_in_the_image() {
     // The prediction uses the estimated L̂ (10–20 % off at first), so the true features
     // move faster than predicted; a 30 px margin absorbs that. At 0 px (the paper's bounds)
     // the first-step prediction, which no torque can change, crosses the border before the
-    // QP reacts, visibility is softened and a feature escapes (README: ARKF-KMPC).
+    // QP reacts, visibility is softened and a feature escapes (docs/han2024.md: ARKF-KMPC).
     let (kept, events) = run(
         &scene,
         "arkf_kmpc",
@@ -212,7 +212,7 @@ fn only_the_oracle_baselines_see_the_truth_and_they_need_it() {
     let oracles: Vec<&str> = control::catalog()
         .iter()
         .filter(|c| c.oracle)
-        .map(|c| c.kind)
+        .map(|c| c.kind.as_str())
         .collect();
     assert_eq!(oracles, ["kin_mpc_nmpc", "nmpc_true_model"]);
     for c in control::catalog().iter().filter(|c| c.oracle) {
@@ -295,7 +295,10 @@ fn table4_rows_carry_the_contract_fields_and_the_papers_values() {
 
 #[test]
 fn table3_runs_are_seeded_and_report_one_row_per_n_lift() {
-    use servoscope::report::experiment::table3::{self, Table3Settings};
+    use servoscope::experiment::{
+        table3::{self, Table3Settings},
+        Context, Outcome,
+    };
     let scene = scene::load("han2024_2dof").unwrap();
     let settings = Table3Settings {
         runs: 2,
@@ -304,24 +307,28 @@ fn table3_runs_are_seeded_and_report_one_row_per_n_lift() {
         ..Table3Settings::default()
     };
     let stop = AtomicBool::new(false);
-    let mut notes = Vec::new();
-    let rows = table3::run(&scene, &settings, &stop, None, &mut notes).unwrap();
-    assert!(notes.is_empty(), "the shipped model is used: {notes:?}");
+    let ctx = Context::quiet(&stop);
+    let out = table3::run(&ctx, &scene, &settings).unwrap();
+    assert!(
+        out.meta().notes.is_empty(),
+        "the shipped model is used: {:?}",
+        out.meta().notes
+    );
+    let rows = out.rows;
     assert_eq!(rows.len(), 1);
     assert_eq!(rows[0].n_lift, 66);
     assert_eq!(rows[0].paper_final_error_px, Some(3.7641));
     assert!(rows[0].final_error_px_std > 0.0, "the runs differ");
     let again = table3::run(
+        &ctx,
         &scene,
         &Table3Settings {
             threads: Some(1),
             ..settings
         },
-        &stop,
-        None,
-        &mut notes,
     )
-    .unwrap();
+    .unwrap()
+    .rows;
     let strip = |r: &table3::Table3Row| table3::Table3Row {
         step_time_us_median: 0.0,
         ..r.clone()
@@ -330,5 +337,79 @@ fn table3_runs_are_seeded_and_report_one_row_per_n_lift() {
         rows.iter().map(strip).collect::<Vec<_>>(),
         again.iter().map(strip).collect::<Vec<_>>(),
         "same seeds, same rows (timings aside), whatever the threads"
+    );
+}
+
+/// `experiment table4` as a library call (issue 14): one row per controller of the table in
+/// its order, each beside the paper's values, and the runs' contract fields.
+#[test]
+fn table4_reports_every_row_beside_the_paper() {
+    use servoscope::experiment::{table4, Context, Outcome};
+    let stop = AtomicBool::new(false);
+    let settings = table4::Table4Settings {
+        duration_secs: Some(0.2),
+        ..Default::default()
+    };
+    let out = table4::run(&Context::quiet(&stop), &settings).unwrap();
+    let kinds: Vec<&str> = table4::ROWS.iter().map(|(k, _, _)| *k).collect();
+    assert_eq!(
+        out.rows
+            .iter()
+            .map(|r| r.controller.as_str())
+            .collect::<Vec<_>>(),
+        kinds
+    );
+    for r in &out.rows {
+        assert!(r.final_error_px.is_some_and(f64::is_finite), "{r:?}");
+    }
+    let arkf = out
+        .rows
+        .iter()
+        .find(|r| r.controller == "arkf_kmpc")
+        .unwrap();
+    assert_eq!(arkf.paper_final_error_px, Some(3.78));
+    let json = out.json();
+    assert_eq!(json["runs"].as_array().unwrap().len(), kinds.len());
+    for run in json["runs"].as_array().unwrap() {
+        crate::cli::assert_run_contract(run);
+    }
+    assert!(out.render().contains("Table 4 on han2024_2dof"));
+}
+
+/// Every controller kind has exactly one catalogue entry, its name round-trips, and a
+/// kind's defaults land in the resolved settings (issue 14: one entry per kind).
+#[test]
+fn the_catalogue_has_one_entry_per_kind_with_its_defaults() {
+    use clap::ValueEnum;
+    use servoscope::control::ControllerKind;
+    let kinds = ControllerKind::value_variants();
+    assert_eq!(control::catalog().len(), kinds.len());
+    for kind in kinds {
+        assert_eq!(kind.info().kind, *kind);
+        assert_eq!(ControllerKind::parse(kind.as_str()), Some(*kind));
+        let from_toml: ControllerKind = toml::Value::String(kind.as_str().into())
+            .try_into()
+            .unwrap();
+        assert_eq!(from_toml, *kind);
+    }
+    let presets = Default::default();
+    let of = control::resolve("arkf_kmpc_of", &presets).unwrap();
+    assert_eq!(of.settings["torque_cost"].as_str(), Some("increment"));
+    let kf = control::resolve("kf_kmpc", &presets).unwrap();
+    assert_eq!(kf.settings["estimator"].as_str(), Some("kf"));
+    // A preset's own value wins over the kind's default.
+    let mut table = toml::Table::new();
+    table.insert("kind".into(), "kf_kmpc".into());
+    table.insert("estimator".into(), "arkf".into());
+    let presets = [("mine".to_string(), table)].into_iter().collect();
+    let mine = control::resolve("mine", &presets).unwrap();
+    assert_eq!(mine.settings["estimator"].as_str(), Some("arkf"));
+    assert_eq!(mine.koopman_n_lift().unwrap(), Some(66));
+    assert_eq!(
+        control::resolve("ibvs", &presets)
+            .unwrap()
+            .koopman_n_lift()
+            .unwrap(),
+        None
     );
 }

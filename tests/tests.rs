@@ -6,6 +6,7 @@ mod cli;
 mod compare;
 mod estimation;
 mod he2022;
+mod interrupt;
 mod koopman;
 mod lmi;
 mod mpc;

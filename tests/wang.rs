@@ -1,7 +1,7 @@
 //! Wang et al. (TP model + quasi-min-max MPC): the LMI controllers on the wang scenes.
 
 use servoscope::control;
-use servoscope::report::experiment::wang::oscillation_px;
+use servoscope::experiment::wang::oscillation_px;
 use servoscope::report::summarize;
 use servoscope::scene;
 use servoscope::sim::{self, RunSpec};
@@ -92,7 +92,7 @@ fn qmm_mpc_applies_inputs_within_the_bound_in_every_step() {
     }
 }
 
-/// The target on `wang_sim`: with Â at the uncertainty bound, 1/z = 16 and ±5 px
+/// The target on `wang_sim` (docs/wang.md): with Â at the uncertainty bound, 1/z = 16 and ±5 px
 /// noise, qmm_mpc ends within the noise level and oscillates less over the last second than
 /// qmm_mpc_nominal. The noise level: ±5 px per coordinate on 8 coordinates is at most
 /// 5·√8 = 14.1 px in ‖e‖ (RMS 8.2 px). Measured: qmm_mpc final 8.61 px, oscillation 9.95 px;
@@ -182,7 +182,7 @@ fn an_infeasible_output_bound_degrades_with_an_event() {
 /// (3 vertices on wang_sim, against the robust model's 5), and bad settings are refused.
 #[test]
 fn the_nominal_polytope_and_settings_validation() {
-    use servoscope::report::experiment::wang::vertices;
+    use servoscope::experiment::wang::vertices;
     let scene = scene::load("wang_sim").unwrap();
     let robust = control::resolve("qmm_mpc", &scene.controller_presets).unwrap();
     let nominal = control::resolve("qmm_mpc_nominal", &scene.controller_presets).unwrap();
@@ -208,28 +208,29 @@ fn the_nominal_polytope_and_settings_validation() {
     }
 }
 
-/// `experiment wang` at a small size: rows with the fields, the vertex counts, the
+/// `experiment wang` at a small size: rows with the fields of docs/wang.md, the vertex counts, the
 /// recordings; `tp vertices --json` prints and writes the design, vertices and errors.
 #[test]
 fn the_experiment_and_tp_vertices_write_their_json() {
+    use servoscope::experiment::{wang, Context, Outcome};
     let dir = tempfile::tempdir().unwrap();
-    let o = crate::cli::servoscope(
-        &[
-            "experiment",
-            "wang",
-            "--scene",
-            "wang_irb120_task2",
-            "--duration",
-            "0.4",
-            "--json",
-            "w.json",
-            "--save",
-            "w.rrd",
-        ],
-        dir.path(),
-    );
-    crate::cli::assert_exit(&o, 0);
-    let json: serde_json::Value = crate::cli::read_json(dir.path(), "w.json");
+    let sinks = servoscope::record::SinkOptions {
+        save: Some(dir.path().join("w.rrd")),
+        ..Default::default()
+    };
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let ctx = Context {
+        recording: Some(&sinks),
+        ..Context::quiet(&stop)
+    };
+    let settings = wang::WangSettings {
+        scenes: vec!["wang_irb120_task2".into()],
+        duration_secs: Some(0.4),
+        ..Default::default()
+    };
+    let out = wang::run(&ctx, &settings).unwrap();
+    assert!(out.meta().record_error.is_none() && !out.meta().interrupted);
+    let json = out.json();
     let rows = json["table"].as_array().unwrap();
     assert_eq!(rows.len(), 2);
     for (row, kind) in rows.iter().zip(["qmm_mpc", "qmm_mpc_nominal"]) {
@@ -252,6 +253,10 @@ fn the_experiment_and_tp_vertices_write_their_json() {
     }
     assert_eq!(json["details"]["tp_vertices"]["uniform_design"], 5);
     assert_eq!(json["details"]["tp_vertices"]["classic"], 162);
+    assert_eq!(
+        out.meta().recordings,
+        vec![dir.path().join("w-wang_irb120_task2.rrd")]
+    );
     assert!(
         dir.path()
             .join("w-wang_irb120_task2.rrd")

@@ -26,7 +26,10 @@ pub use feed::{JacobianFeed, VisibleFeatures};
 pub use ibvs::{AdaptiveGain, Ibvs, IbvsSettings};
 pub use none::NoControl;
 pub use qmm_mpc::{QmmMpc, QmmSettings};
-pub use registry::{applicable, build, catalog, resolve, ControllerInfo, ResolvedController};
+pub use registry::{
+    applicable, build, catalog, resolve, BuildFn, ControllerInfo, ControllerKind,
+    ResolvedController, SettingDefault,
+};
 pub use vsc::{input_mapping_lambda, Vsc, VscSettings, VscVariant};
 
 /// The robot's kinematics as a controller may know them: forward kinematics, geometric

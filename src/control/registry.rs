@@ -1,5 +1,10 @@
-//! Controller registry: the catalogue of controller kinds, name resolution (bundled kinds
-//! and a scene's named presets) and construction from a TOML settings table.
+//! Controller registry: the catalogue of controller kinds (one [`ControllerInfo`] entry per
+//! [`ControllerKind`]: what it is, what it applies to, what it needs, its kind-specific
+//! defaults and its constructor), name resolution (bundled kinds and a scene's named presets)
+//! and construction from a TOML settings table.
+//!
+//! Adding a controller: a settings struct and a `Controller` next to it (one file), a
+//! variant of [`ControllerKind`], and one catalogue entry here.
 
 use super::mpc::{
     InnerLoop, KinMpc, KinMpcSettings, Kmpc, KmpcSettings, NmpcSettings, NmpcTrueModel,
@@ -8,13 +13,130 @@ use super::{
     ControlError, Controller, Ibvs, IbvsSettings, Kinematics, NoControl, Prior, QmmMpc,
     QmmSettings, Vsc, VscSettings, VscVariant,
 };
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
-/// One entry of the catalogue printed by `servoscope controllers`.
+/// Every controller kind servoscope knows (scene key `kind`, CLI `--controller`).
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    PartialOrd,
+    Ord,
+    Hash,
+    Serialize,
+    Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "snake_case")]
+#[value(rename_all = "snake_case")]
+pub enum ControllerKind {
+    /// `ibvs`: see its catalogue entry.
+    Ibvs,
+    /// `arkf_kmpc`: see its catalogue entry.
+    ArkfKmpc,
+    /// `arkf_kmpc_of`: see its catalogue entry.
+    ArkfKmpcOf,
+    /// `kf_kmpc`: see its catalogue entry.
+    KfKmpc,
+    /// `kin_mpc`: see its catalogue entry.
+    KinMpc,
+    /// `kin_mpc_pid`: see its catalogue entry.
+    KinMpcPid,
+    /// `kin_mpc_nmpc`: see its catalogue entry.
+    KinMpcNmpc,
+    /// `nmpc_true_model`: see its catalogue entry.
+    NmpcTrueModel,
+    /// `vsc`: see its catalogue entry.
+    Vsc,
+    /// `vsc_im`: see its catalogue entry.
+    VscIm,
+    /// `vsc_qn`: see its catalogue entry.
+    VscQn,
+    /// `vsc_dij`: see its catalogue entry.
+    VscDij,
+    /// `qmm_mpc`: see its catalogue entry.
+    QmmMpc,
+    /// `qmm_mpc_nominal`: see its catalogue entry.
+    QmmMpcNominal,
+    /// `none`: see its catalogue entry.
+    None,
+}
+
+impl ControllerKind {
+    /// The kind's name in scenes, on the command line and in recordings.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Ibvs => "ibvs",
+            Self::ArkfKmpc => "arkf_kmpc",
+            Self::ArkfKmpcOf => "arkf_kmpc_of",
+            Self::KfKmpc => "kf_kmpc",
+            Self::KinMpc => "kin_mpc",
+            Self::KinMpcPid => "kin_mpc_pid",
+            Self::KinMpcNmpc => "kin_mpc_nmpc",
+            Self::NmpcTrueModel => "nmpc_true_model",
+            Self::Vsc => "vsc",
+            Self::VscIm => "vsc_im",
+            Self::VscQn => "vsc_qn",
+            Self::VscDij => "vsc_dij",
+            Self::QmmMpc => "qmm_mpc",
+            Self::QmmMpcNominal => "qmm_mpc_nominal",
+            Self::None => "none",
+        }
+    }
+
+    /// The kind named `name`, if any.
+    pub fn parse(name: &str) -> Option<Self> {
+        catalog()
+            .iter()
+            .map(|c| c.kind)
+            .find(|k| k.as_str() == name)
+    }
+
+    /// Its catalogue entry.
+    pub fn info(self) -> &'static ControllerInfo {
+        catalog()
+            .iter()
+            .find(|c| c.kind == self)
+            .expect("every kind has a catalogue entry (tested)")
+    }
+}
+
+impl std::fmt::Display for ControllerKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// A kind-specific default for one settings key, used when the table leaves the key out.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SettingDefault {
+    /// A string value (an enum setting such as `estimator = "kf"`).
+    Str(&'static str),
+    /// A number.
+    Float(f64),
+}
+
+impl SettingDefault {
+    fn to_toml(self) -> toml::Value {
+        match self {
+            Self::Str(s) => toml::Value::String(s.to_string()),
+            Self::Float(x) => toml::Value::Float(x),
+        }
+    }
+}
+
+/// Builds a controller of one kind: run name, settings table (kind defaults merged in), prior.
+pub type BuildFn =
+    fn(ControllerKind, &str, &toml::Table, Prior) -> Result<Box<dyn Controller>, ControlError>;
+
+/// One entry of the catalogue (printed by `servoscope controllers`).
 #[derive(Debug, Clone, Copy)]
 pub struct ControllerInfo {
-    /// Kind name used in scenes and on the command line.
-    pub kind: &'static str,
+    /// The kind.
+    pub kind: ControllerKind,
     /// One-line description.
     pub summary: &'static str,
     /// Which robots it applies to (human-readable).
@@ -24,11 +146,15 @@ pub struct ControllerInfo {
     /// Whether it takes an `estimator` setting (`--estimator`).
     pub takes_estimator: bool,
     /// Whether it needs the arm's Koopman model in its [`Prior`] (N_lift from its `n_lift`
-    /// setting, default 66).
+    /// setting, default [`crate::koopman::DEFAULT_N_LIFT`]).
     pub needs_koopman: bool,
     /// Whether it is an oracle baseline that sees the plant's truth ([`super::Oracle`]:
     /// dynamics, true camera, true target). Such kinds say so in their summary.
     pub oracle: bool,
+    /// Settings this kind defaults differently from its settings struct's `Default`.
+    pub defaults: &'static [(&'static str, SettingDefault)],
+    /// The constructor.
+    pub build: BuildFn,
 }
 
 fn torque_arm(k: &Kinematics) -> bool {
@@ -48,22 +174,203 @@ fn six_dof(k: &Kinematics) -> bool {
     k.dof() >= 6
 }
 
+/// Both torque inner loops of `kin_mpc` lag the reference (|Δτ| ≤ Δτ_max): a slower,
+/// smoother outer plan (measured on han2024_2dof: kin_mpc_nmpc without the cap ends at
+/// 594 px, with it at 0.03 px).
+const TORQUE_INNER_LOOP_DEFAULTS: &[(&str, SettingDefault)] = &[
+    ("max_joint_speed_rad_s", SettingDefault::Float(0.3)),
+    ("velocity_weight", SettingDefault::Float(1000.0)),
+];
+
+static CATALOG: [ControllerInfo; 15] = [
+    ControllerInfo {
+        kind: ControllerKind::Ibvs,
+        summary: "IBVS v = -λ L̂⁺ e (Chaumette & Hutchinson 2006); L̂ analytic from believed intrinsics and depth (current/desired/mean) or estimated online (estimator = kf | arkf | broyden); adaptive gain, speed caps",
+        applies_to: "any robot (joint velocities on arms, camera twist on free_camera)",
+        applies: any_robot,
+        takes_estimator: true,
+        needs_koopman: false,
+        oracle: false,
+        defaults: &[],
+        build: build_ibvs,
+    },
+    ControllerInfo {
+        kind: ControllerKind::ArkfKmpc,
+        summary: "Han 2024 ARKF-KMPC: torque MPC on the Koopman model with the ARKF's L̂, QP (clarabel) under visibility, |τ| and |Δτ| constraints; the paper's cost (40)",
+        applies_to: "torque-controlled arms",
+        applies: torque_arm,
+        takes_estimator: true,
+        needs_koopman: true,
+        oracle: false,
+        defaults: &[],
+        build: build_kmpc,
+    },
+    ControllerInfo {
+        kind: ControllerKind::ArkfKmpcOf,
+        summary: "ARKF-KMPC, offset-free: the torque term penalises Δτ instead of τ (no steady-state error under gravity)",
+        applies_to: "torque-controlled arms",
+        applies: torque_arm,
+        takes_estimator: true,
+        needs_koopman: true,
+        oracle: false,
+        defaults: &[("torque_cost", SettingDefault::Str("increment"))],
+        build: build_kmpc,
+    },
+    ControllerInfo {
+        kind: ControllerKind::KfKmpc,
+        summary: "KMPC with the plain KF's L̂ (isolates the estimator's effect)",
+        applies_to: "torque-controlled arms",
+        applies: torque_arm,
+        takes_estimator: true,
+        needs_koopman: true,
+        oracle: false,
+        defaults: &[("estimator", SettingDefault::Str("kf"))],
+        build: build_kmpc,
+    },
+    ControllerInfo {
+        kind: ControllerKind::KinMpc,
+        summary: "Han 2024 Table 4 (a): MPC on joint velocities from the kinematic model (ARKF L̂), visibility constrained; the arm's joint-velocity interface tracks it",
+        applies_to: "arms",
+        applies: arm,
+        takes_estimator: true,
+        needs_koopman: false,
+        oracle: false,
+        defaults: &[],
+        build: build_kin_mpc,
+    },
+    ControllerInfo {
+        kind: ControllerKind::KinMpcPid,
+        summary: "Han 2024 Table 4 (b): kin_mpc outer loop, controller-side PID joint-velocity tracking to torques (|τ|, |Δτ| bounded)",
+        applies_to: "torque-controlled arms",
+        applies: torque_arm,
+        takes_estimator: true,
+        needs_koopman: false,
+        oracle: false,
+        defaults: TORQUE_INNER_LOOP_DEFAULTS,
+        build: build_kin_mpc,
+    },
+    ControllerInfo {
+        kind: ControllerKind::KinMpcNmpc,
+        summary: "Han 2024 Table 4 (c): kin_mpc outer loop, nonlinear MPC (Gauss–Newton SQP, clarabel) tracking the joint-velocity reference with the TRUE dynamics (oracle inner loop)",
+        applies_to: "torque-controlled arms",
+        applies: torque_arm,
+        takes_estimator: true,
+        needs_koopman: false,
+        oracle: true,
+        defaults: TORQUE_INNER_LOOP_DEFAULTS,
+        build: build_kin_mpc,
+    },
+    ControllerInfo {
+        kind: ControllerKind::NmpcTrueModel,
+        summary: "ORACLE: nonlinear MPC on the image error with the true dynamics, camera and target (Han 2024's nonlinear-model comparison); Gauss–Newton SQP on clarabel, (38)–(40)",
+        applies_to: "torque-controlled arms",
+        applies: torque_arm,
+        takes_estimator: false,
+        needs_koopman: false,
+        oracle: true,
+        defaults: &[],
+        build: build_nmpc_true_model,
+    },
+    ControllerInfo {
+        kind: ControllerKind::Vsc,
+        summary: "He 2022 base law V_c = −λ L_e*⁺ e (desired features, assumed depth, believed intrinsics); q̇ = J_r⁺ V_c on arms",
+        applies_to: "6-DOF arms and the free camera",
+        applies: six_dof,
+        takes_estimator: false,
+        needs_koopman: false,
+        oracle: false,
+        defaults: &[],
+        build: build_vsc,
+    },
+    ControllerInfo {
+        kind: ControllerKind::VscIm,
+        summary: "He 2022 VSC with input mapping (Algorithm 1): the base law corrected by a least-squares combination of the last l error increments and velocities (window l = 2, η = 0.01, ε = 5, Q = 0.1 I)",
+        applies_to: "6-DOF arms and the free camera",
+        applies: six_dof,
+        takes_estimator: false,
+        needs_koopman: false,
+        oracle: false,
+        defaults: &[],
+        build: build_vsc,
+    },
+    ControllerInfo {
+        kind: ControllerKind::VscQn,
+        summary: "He 2022 baseline VSC-QN: V_c = −λ L̂⁺ e with L̂ from Broyden's quasi-Newton update (Piepmeier 2004), starting from L_e*",
+        applies_to: "6-DOF arms and the free camera",
+        applies: six_dof,
+        takes_estimator: false,
+        needs_koopman: false,
+        oracle: false,
+        defaults: &[],
+        build: build_vsc,
+    },
+    ControllerInfo {
+        kind: ControllerKind::VscDij,
+        summary: "He 2022 baseline VSC-DIJ, reduced: V_c = −λ L(y, ρ̂)⁺ e with each point's inverse depth ρ̂ adapted online in the depth-independent parametrisation (Cheah et al.); keeps the rough intrinsics",
+        applies_to: "6-DOF arms and the free camera",
+        applies: six_dof,
+        takes_estimator: false,
+        needs_koopman: false,
+        oracle: false,
+        defaults: &[],
+        build: build_vsc,
+    },
+    ControllerInfo {
+        kind: ControllerKind::QmmMpc,
+        summary: "Wang et al. robust IBVS: quasi-min-max MPC, LMIs (15)-(21) on clarabel's PSD cone each step, one LMI (17) per vertex of the efficient TP model (uniform design + HOSVD + convex hull) of (13) over the uncertainty box Ω",
+        applies_to: "6-DOF arms and the free camera",
+        applies: six_dof,
+        takes_estimator: false,
+        needs_koopman: false,
+        oracle: false,
+        defaults: &[],
+        build: build_qmm,
+    },
+    ControllerInfo {
+        kind: ControllerKind::QmmMpcNominal,
+        summary: "the same quasi-min-max MPC without the uncertainty (the paper's [14]): TP vertices of (13) over the image only, 1/z, kx, ky at the believed values",
+        applies_to: "6-DOF arms and the free camera",
+        applies: six_dof,
+        takes_estimator: false,
+        needs_koopman: false,
+        oracle: false,
+        defaults: &[],
+        build: build_qmm,
+    },
+    ControllerInfo {
+        kind: ControllerKind::None,
+        summary: "zero command every step (passive run)",
+        applies_to: "any robot",
+        applies: any_robot,
+        takes_estimator: false,
+        needs_koopman: false,
+        oracle: false,
+        defaults: &[],
+        build: build_none,
+    },
+];
+
+/// Every controller kind servoscope knows, in the order `servoscope controllers` lists them.
+pub fn catalog() -> &'static [ControllerInfo] {
+    &CATALOG
+}
+
 /// Names a comparison runs by default: every preset of the scene whose kind applies to the
 /// robot, then every applicable kind not already a preset name, except `none` and the
 /// oracle baselines (name them to compare against the truth).
 pub fn applicable(presets: &BTreeMap<String, toml::Table>, kinematics: &Kinematics) -> Vec<String> {
-    let applies = |kind: &str| {
-        catalog()
-            .iter()
-            .any(|c| c.kind == kind && (c.applies)(kinematics))
-    };
+    let applies =
+        |kind: &str| ControllerKind::parse(kind).is_some_and(|k| (k.info().applies)(kinematics));
     let mut names: Vec<String> = presets
         .iter()
         .filter(|(_, t)| t.get("kind").and_then(|k| k.as_str()).is_some_and(applies))
         .map(|(n, _)| n.clone())
         .collect();
     for c in catalog() {
-        if c.kind != "none" && !c.oracle && (c.applies)(kinematics) && !presets.contains_key(c.kind)
+        if c.kind != ControllerKind::None
+            && !c.oracle
+            && (c.applies)(kinematics)
+            && !presets.contains_key(c.kind.as_str())
         {
             names.push(c.kind.to_string());
         }
@@ -71,145 +378,12 @@ pub fn applicable(presets: &BTreeMap<String, toml::Table>, kinematics: &Kinemati
     names
 }
 
-/// Every controller kind servoscope knows.
-pub fn catalog() -> &'static [ControllerInfo] {
-    &[
-        ControllerInfo {
-            kind: "ibvs",
-            summary: "IBVS v = -λ L̂⁺ e (Chaumette & Hutchinson 2006); L̂ analytic from believed intrinsics and depth (current/desired/mean) or estimated online (estimator = kf | arkf | broyden); adaptive gain, speed caps",
-            applies_to: "any robot (joint velocities on arms, camera twist on free_camera)",
-            applies: any_robot,
-            takes_estimator: true,
-            needs_koopman: false,
-            oracle: false,
-        },
-        ControllerInfo {
-            kind: "arkf_kmpc",
-            summary: "Han 2024 ARKF-KMPC: torque MPC on the Koopman model with the ARKF's L̂, QP (clarabel) under visibility, |τ| and |Δτ| constraints; the paper's cost (40)",
-            applies_to: "torque-controlled arms",
-            applies: torque_arm,
-            takes_estimator: true,
-            needs_koopman: true,
-            oracle: false,
-        },
-        ControllerInfo {
-            kind: "arkf_kmpc_of",
-            summary: "ARKF-KMPC, offset-free: the torque term penalises Δτ instead of τ (no steady-state error under gravity)",
-            applies_to: "torque-controlled arms",
-            applies: torque_arm,
-            takes_estimator: true,
-            needs_koopman: true,
-            oracle: false,
-        },
-        ControllerInfo {
-            kind: "kf_kmpc",
-            summary: "KMPC with the plain KF's L̂ (isolates the estimator's effect)",
-            applies_to: "torque-controlled arms",
-            applies: torque_arm,
-            takes_estimator: true,
-            needs_koopman: true,
-            oracle: false,
-        },
-        ControllerInfo {
-            kind: "kin_mpc",
-            summary: "Han 2024 Table 4 (a): MPC on joint velocities from the kinematic model (ARKF L̂), visibility constrained; the arm's joint-velocity interface tracks it",
-            applies_to: "arms",
-            applies: arm,
-            takes_estimator: true,
-            needs_koopman: false,
-            oracle: false,
-        },
-        ControllerInfo {
-            kind: "kin_mpc_pid",
-            summary: "Han 2024 Table 4 (b): kin_mpc outer loop, controller-side PID joint-velocity tracking to torques (|τ|, |Δτ| bounded)",
-            applies_to: "torque-controlled arms",
-            applies: torque_arm,
-            takes_estimator: true,
-            needs_koopman: false,
-            oracle: false,
-        },
-        ControllerInfo {
-            kind: "kin_mpc_nmpc",
-            summary: "Han 2024 Table 4 (c): kin_mpc outer loop, nonlinear MPC (Gauss–Newton SQP, clarabel) tracking the joint-velocity reference with the TRUE dynamics (oracle inner loop)",
-            applies_to: "torque-controlled arms",
-            applies: torque_arm,
-            takes_estimator: true,
-            needs_koopman: false,
-            oracle: true,
-        },
-        ControllerInfo {
-            kind: "nmpc_true_model",
-            summary: "ORACLE: nonlinear MPC on the image error with the true dynamics, camera and target (Han 2024's nonlinear-model comparison); Gauss–Newton SQP on clarabel, (38)–(40)",
-            applies_to: "torque-controlled arms",
-            applies: torque_arm,
-            takes_estimator: false,
-            needs_koopman: false,
-            oracle: true,
-        },
-        ControllerInfo {
-            kind: "vsc",
-            summary: "He 2022 base law V_c = −λ L_e*⁺ e (desired features, assumed depth, believed intrinsics); q̇ = J_r⁺ V_c on arms",
-            applies_to: "6-DOF arms and the free camera",
-            applies: six_dof,
-            takes_estimator: false,
-            needs_koopman: false,
-            oracle: false,
-        },
-        ControllerInfo {
-            kind: "vsc_im",
-            summary: "He 2022 VSC with input mapping (Algorithm 1): the base law corrected by a least-squares combination of the last l error increments and velocities (window l = 2, η = 0.01, ε = 5, Q = 0.1 I)",
-            applies_to: "6-DOF arms and the free camera",
-            applies: six_dof,
-            takes_estimator: false,
-            needs_koopman: false,
-            oracle: false,
-        },
-        ControllerInfo {
-            kind: "vsc_qn",
-            summary: "He 2022 baseline VSC-QN: V_c = −λ L̂⁺ e with L̂ from Broyden's quasi-Newton update (Piepmeier 2004), starting from L_e*",
-            applies_to: "6-DOF arms and the free camera",
-            applies: six_dof,
-            takes_estimator: false,
-            needs_koopman: false,
-            oracle: false,
-        },
-        ControllerInfo {
-            kind: "vsc_dij",
-            summary: "He 2022 baseline VSC-DIJ, reduced: V_c = −λ L(y, ρ̂)⁺ e with each point's inverse depth ρ̂ adapted online in the depth-independent parametrisation (Cheah et al.); keeps the rough intrinsics",
-            applies_to: "6-DOF arms and the free camera",
-            applies: six_dof,
-            takes_estimator: false,
-            needs_koopman: false,
-            oracle: false,
-        },
-        ControllerInfo {
-            kind: "qmm_mpc",
-            summary: "Wang et al. robust IBVS: quasi-min-max MPC, LMIs (15)-(21) on clarabel's PSD cone each step, one LMI (17) per vertex of the efficient TP model (uniform design + HOSVD + convex hull) of (13) over the uncertainty box Ω",
-            applies_to: "6-DOF arms and the free camera",
-            applies: six_dof,
-            takes_estimator: false,
-            needs_koopman: false,
-            oracle: false,
-        },
-        ControllerInfo {
-            kind: "qmm_mpc_nominal",
-            summary: "the same quasi-min-max MPC without the uncertainty (the paper's [14]): TP vertices of (13) over the image only, 1/z, kx, ky at the believed values",
-            applies_to: "6-DOF arms and the free camera",
-            applies: six_dof,
-            takes_estimator: false,
-            needs_koopman: false,
-            oracle: false,
-        },
-        ControllerInfo {
-            kind: "none",
-            summary: "zero command every step (passive run)",
-            applies_to: "any robot",
-            applies: any_robot,
-            takes_estimator: false,
-            needs_koopman: false,
-            oracle: false,
-        },
-    ]
+fn valid_kinds() -> String {
+    catalog()
+        .iter()
+        .map(|c| c.kind.as_str())
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// A controller name resolved to its kind and settings.
@@ -218,20 +392,42 @@ pub struct ResolvedController {
     /// Name of the run (the preset or kind name as asked).
     pub name: String,
     /// Controller kind.
-    pub kind: String,
-    /// Settings table (without `kind`).
+    pub kind: ControllerKind,
+    /// Settings table (without `kind`), the kind's [`ControllerInfo::defaults`] filled in
+    /// for the keys the preset leaves out.
     pub settings: toml::Table,
 }
 
 impl ResolvedController {
+    /// A kind with its default settings, run under the kind's name.
+    pub fn of_kind(kind: ControllerKind) -> Self {
+        Self::new(kind.as_str(), kind, toml::Table::new())
+    }
+
+    /// `kind` with `settings` (the kind defaults are filled in), run as `name`.
+    pub fn new(name: &str, kind: ControllerKind, mut settings: toml::Table) -> Self {
+        for (key, value) in kind.info().defaults {
+            if !settings.contains_key(*key) {
+                settings.insert(key.to_string(), value.to_toml());
+            }
+        }
+        Self {
+            name: name.to_string(),
+            kind,
+            settings,
+        }
+    }
+
+    /// Its catalogue entry.
+    pub fn info(&self) -> &'static ControllerInfo {
+        self.kind.info()
+    }
+
     /// The same controller with `estimator` (`analytic`, `kf`, `arkf`, `broyden`) as its
     /// image-Jacobian source, named `<name>_<estimator>` (unless its settings already use
     /// that estimator). Fails when the kind takes no estimator or the name is unknown.
     pub fn with_estimator(mut self, estimator: &str) -> Result<Self, ControlError> {
-        let takes = catalog()
-            .iter()
-            .any(|c| c.kind == self.kind && c.takes_estimator);
-        if !takes {
+        if !self.info().takes_estimator {
             return Err(ControlError::Invalid {
                 name: self.name,
                 message: format!("kind `{}` takes no estimator", self.kind),
@@ -255,6 +451,21 @@ impl ResolvedController {
         }
         Ok(self)
     }
+
+    /// N_lift of the Koopman model the controller needs, read from its settings; `None`
+    /// when its kind needs no model.
+    pub fn koopman_n_lift(&self) -> Result<Option<usize>, ControlError> {
+        if !self.info().needs_koopman {
+            return Ok(None);
+        }
+        let s: KmpcSettings = settings(self)?;
+        Ok(Some(s.n_lift))
+    }
+
+    /// Builds the controller from its prior knowledge.
+    pub fn build(&self, prior: Prior) -> Result<Box<dyn Controller>, ControlError> {
+        (self.info().build)(self.kind, &self.name, &self.settings, prior)
+    }
 }
 
 /// Resolves `name` against the scene's presets first, then the built-in kinds.
@@ -273,28 +484,16 @@ pub fn resolve(
                 })
             }
         };
-        if !catalog().iter().any(|c| c.kind == kind) {
+        let Some(kind) = ControllerKind::parse(&kind) else {
             return Err(ControlError::Unknown {
                 name: format!("{kind}` (kind of preset `{name}"),
-                valid: catalog()
-                    .iter()
-                    .map(|c| c.kind)
-                    .collect::<Vec<_>>()
-                    .join(", "),
+                valid: valid_kinds(),
             });
-        }
-        return Ok(ResolvedController {
-            name: name.to_string(),
-            kind,
-            settings,
-        });
+        };
+        return Ok(ResolvedController::new(name, kind, settings));
     }
-    if catalog().iter().any(|c| c.kind == name) {
-        return Ok(ResolvedController {
-            name: name.to_string(),
-            kind: name.to_string(),
-            settings: toml::Table::new(),
-        });
+    if let Some(kind) = ControllerKind::parse(name) {
+        return Ok(ResolvedController::of_kind(kind));
     }
     let mut valid: Vec<String> = catalog().iter().map(|c| c.kind.to_string()).collect();
     valid.extend(presets.keys().cloned());
@@ -307,12 +506,18 @@ pub fn resolve(
 fn settings<T: serde::de::DeserializeOwned>(
     resolved: &ResolvedController,
 ) -> Result<T, ControlError> {
-    resolved
-        .settings
+    parse_settings(&resolved.name, &resolved.settings)
+}
+
+fn parse_settings<T: serde::de::DeserializeOwned>(
+    name: &str,
+    table: &toml::Table,
+) -> Result<T, ControlError> {
+    table
         .clone()
         .try_into()
         .map_err(|e: toml::de::Error| ControlError::Settings {
-            name: resolved.name.clone(),
+            name: name.to_string(),
             message: e.message().trim().to_string(),
         })
 }
@@ -322,78 +527,89 @@ pub fn build(
     resolved: &ResolvedController,
     prior: Prior,
 ) -> Result<Box<dyn Controller>, ControlError> {
-    match resolved.kind.as_str() {
-        "ibvs" => {
-            let s: IbvsSettings = settings(resolved)?;
-            Ok(Box::new(Ibvs::new(&resolved.name, s, prior)?))
-        }
-        "arkf_kmpc" | "arkf_kmpc_of" | "kf_kmpc" => {
-            // Kind-specific defaults for the keys the table leaves out.
-            let mut s: KmpcSettings = settings(resolved)?;
-            let defaults = KmpcSettings::for_kind(&resolved.kind);
-            if !resolved.settings.contains_key("torque_cost") {
-                s.torque_cost = defaults.torque_cost;
-            }
-            if !resolved.settings.contains_key("estimator") {
-                s.estimator = defaults.estimator;
-            }
-            Ok(Box::new(Kmpc::new(&resolved.name, s, prior)?))
-        }
-        "kin_mpc" | "kin_mpc_pid" | "kin_mpc_nmpc" => {
-            let mut s: KinMpcSettings = settings(resolved)?;
-            let inner = match resolved.kind.as_str() {
-                "kin_mpc" => InnerLoop::Servo,
-                inner_kind => {
-                    // Both torque inner loops lag the reference (|Δτ| ≤ Δτ_max): a slower,
-                    // smoother outer plan (measured on han2024_2dof: kin_mpc_nmpc without
-                    // the cap ends at 594 px, with it at 0.03 px).
-                    if !resolved.settings.contains_key("max_joint_speed_rad_s") {
-                        s.max_joint_speed_rad_s = Some(0.3);
-                    }
-                    if !resolved.settings.contains_key("velocity_weight") {
-                        s.velocity_weight = 1000.0;
-                    }
-                    if inner_kind == "kin_mpc_pid" {
-                        InnerLoop::Pid
-                    } else {
-                        InnerLoop::Nmpc
-                    }
-                }
-            };
-            Ok(Box::new(KinMpc::new(&resolved.name, s, inner, prior)?))
-        }
-        "nmpc_true_model" => {
-            let s: NmpcSettings = settings(resolved)?;
-            Ok(Box::new(NmpcTrueModel::new(&resolved.name, s, prior)?))
-        }
-        "vsc" | "vsc_im" | "vsc_qn" | "vsc_dij" => {
-            let s: VscSettings = settings(resolved)?;
-            let variant = match resolved.kind.as_str() {
-                "vsc" => VscVariant::Base,
-                "vsc_im" => VscVariant::InputMapping,
-                "vsc_qn" => VscVariant::QuasiNewton,
-                _ => VscVariant::DepthAdaptive,
-            };
-            Ok(Box::new(Vsc::new(&resolved.name, variant, s, prior)?))
-        }
-        "qmm_mpc" | "qmm_mpc_nominal" => {
-            let s: QmmSettings = settings(resolved)?;
-            let nominal = resolved.kind == "qmm_mpc_nominal";
-            Ok(Box::new(QmmMpc::new(&resolved.name, s, nominal, prior)?))
-        }
-        "none" => {
-            let _: EmptySettings = settings(resolved)?;
-            Ok(Box::new(NoControl::new(prior)))
-        }
-        other => Err(ControlError::Unknown {
-            name: other.to_string(),
-            valid: catalog()
-                .iter()
-                .map(|c| c.kind)
-                .collect::<Vec<_>>()
-                .join(", "),
-        }),
-    }
+    resolved.build(prior)
+}
+
+fn build_ibvs(
+    _: ControllerKind,
+    name: &str,
+    table: &toml::Table,
+    prior: Prior,
+) -> Result<Box<dyn Controller>, ControlError> {
+    let s: IbvsSettings = parse_settings(name, table)?;
+    Ok(Box::new(Ibvs::new(name, s, prior)?))
+}
+
+fn build_kmpc(
+    _: ControllerKind,
+    name: &str,
+    table: &toml::Table,
+    prior: Prior,
+) -> Result<Box<dyn Controller>, ControlError> {
+    let s: KmpcSettings = parse_settings(name, table)?;
+    Ok(Box::new(Kmpc::new(name, s, prior)?))
+}
+
+fn build_kin_mpc(
+    kind: ControllerKind,
+    name: &str,
+    table: &toml::Table,
+    prior: Prior,
+) -> Result<Box<dyn Controller>, ControlError> {
+    let s: KinMpcSettings = parse_settings(name, table)?;
+    let inner = match kind {
+        ControllerKind::KinMpcPid => InnerLoop::Pid,
+        ControllerKind::KinMpcNmpc => InnerLoop::Nmpc,
+        _ => InnerLoop::Servo,
+    };
+    Ok(Box::new(KinMpc::new(name, s, inner, prior)?))
+}
+
+fn build_nmpc_true_model(
+    _: ControllerKind,
+    name: &str,
+    table: &toml::Table,
+    prior: Prior,
+) -> Result<Box<dyn Controller>, ControlError> {
+    let s: NmpcSettings = parse_settings(name, table)?;
+    Ok(Box::new(NmpcTrueModel::new(name, s, prior)?))
+}
+
+fn build_vsc(
+    kind: ControllerKind,
+    name: &str,
+    table: &toml::Table,
+    prior: Prior,
+) -> Result<Box<dyn Controller>, ControlError> {
+    let s: VscSettings = parse_settings(name, table)?;
+    let variant = match kind {
+        ControllerKind::VscIm => VscVariant::InputMapping,
+        ControllerKind::VscQn => VscVariant::QuasiNewton,
+        ControllerKind::VscDij => VscVariant::DepthAdaptive,
+        _ => VscVariant::Base,
+    };
+    Ok(Box::new(Vsc::new(name, variant, s, prior)?))
+}
+
+fn build_qmm(
+    kind: ControllerKind,
+    name: &str,
+    table: &toml::Table,
+    prior: Prior,
+) -> Result<Box<dyn Controller>, ControlError> {
+    let s: QmmSettings = parse_settings(name, table)?;
+    let nominal = kind == ControllerKind::QmmMpcNominal;
+    Ok(Box::new(QmmMpc::new(name, s, nominal, prior)?))
+}
+
+fn build_none(
+    _: ControllerKind,
+    name: &str,
+    table: &toml::Table,
+    prior: Prior,
+) -> Result<Box<dyn Controller>, ControlError> {
+    let _: EmptySettings = parse_settings(name, table)?;
+    Ok(Box::new(NoControl::new(prior)))
 }
 
 /// Controllers without settings reject any key.

@@ -11,6 +11,7 @@ use indicatif::ProgressBar;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// How the data are generated (CLI flags of `koopman fit` / `koopman dataset`).
 #[derive(Debug, Clone, PartialEq)]
@@ -198,7 +199,8 @@ fn trajectory(
     (xs, us)
 }
 
-/// Runs `count` trajectories of `len` steps on the worker threads, in index order.
+/// Runs `count` trajectories of `len` steps on the worker threads, in index order; `None`
+/// when `stop` was set before all were done.
 fn trajectories(
     stepper: &Stepper,
     settings: &DataSettings,
@@ -206,13 +208,16 @@ fn trajectories(
     count: usize,
     len: usize,
     progress: Option<&ProgressBar>,
-) -> Vec<(Vec<Real>, Vec<Real>)> {
+    stop: Option<&AtomicBool>,
+) -> Option<Vec<(Vec<Real>, Vec<Real>)>> {
+    let stopped = || stop.is_some_and(|s| s.load(Ordering::Relaxed));
     let threads = settings
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
         .clamp(1, count.max(1));
     let chunk = count.div_ceil(threads);
     let mut out: Vec<(Vec<Real>, Vec<Real>)> = Vec::with_capacity(count);
+    let mut complete = true;
     std::thread::scope(|s| {
         let handles: Vec<_> = (0..threads)
             .map(|t| {
@@ -220,21 +225,27 @@ fn trajectories(
                     let range = (t * chunk)..((t + 1) * chunk).min(count);
                     range
                         .map(|i| {
+                            if stopped() {
+                                return None;
+                            }
                             let tr = trajectory(stepper, settings, stream, i, len);
                             if let Some(bar) = progress {
                                 bar.inc(1);
                             }
-                            tr
+                            Some(tr)
                         })
-                        .collect::<Vec<_>>()
+                        .collect::<Option<Vec<_>>>()
                 })
             })
             .collect();
         for h in handles {
-            out.extend(h.join().expect("data generation thread panicked"));
+            match h.join().expect("data generation thread panicked") {
+                Some(part) => out.extend(part),
+                None => complete = false,
+            }
         }
     });
-    out
+    complete.then_some(out)
 }
 
 /// The training data of Algorithm 2.
@@ -243,6 +254,16 @@ pub fn generate(
     settings: &DataSettings,
     progress: Option<&ProgressBar>,
 ) -> Dataset {
+    generate_until(stepper, settings, progress, None).expect("no stop flag")
+}
+
+/// [`generate`], ending early with `None` once `stop` is set (Ctrl-C).
+pub fn generate_until(
+    stepper: &Stepper,
+    settings: &DataSettings,
+    progress: Option<&ProgressBar>,
+    stop: Option<&AtomicBool>,
+) -> Option<Dataset> {
     let (n, m) = (stepper.state_dim(), stepper.input_dim());
     let runs = trajectories(
         stepper,
@@ -251,7 +272,8 @@ pub fn generate(
         settings.trajectories,
         settings.snapshots,
         progress,
-    );
+        stop,
+    )?;
     let pairs = settings.trajectories * settings.snapshots;
     let mut data = Dataset {
         state_dim: n,
@@ -267,7 +289,7 @@ pub fn generate(
         }
         data.u.extend_from_slice(&us);
     }
-    data
+    Some(data)
 }
 
 /// `count` held-out test trajectories of `horizon` steps (a seed stream distinct from the
@@ -279,8 +301,20 @@ pub fn test_set(
     horizon: usize,
     progress: Option<&ProgressBar>,
 ) -> TestSet {
+    test_set_until(stepper, settings, count, horizon, progress, None).expect("no stop flag")
+}
+
+/// [`test_set`], ending early with `None` once `stop` is set (Ctrl-C).
+pub fn test_set_until(
+    stepper: &Stepper,
+    settings: &DataSettings,
+    count: usize,
+    horizon: usize,
+    progress: Option<&ProgressBar>,
+    stop: Option<&AtomicBool>,
+) -> Option<TestSet> {
     let n = stepper.state_dim();
-    let runs = trajectories(stepper, settings, 1, count, horizon, progress);
+    let runs = trajectories(stepper, settings, 1, count, horizon, progress, stop)?;
     let mut set = TestSet {
         horizon,
         x0: Vec::with_capacity(count * n),
@@ -292,5 +326,5 @@ pub fn test_set(
         set.x.extend_from_slice(&xs);
         set.u.extend_from_slice(&us);
     }
-    set
+    Some(set)
 }

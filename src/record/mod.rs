@@ -1,5 +1,5 @@
 //! Rerun recording of a session: sinks (file, spawned viewer, running viewer), the entity
-//! layout of `DESIGN.md` (`/world/...`, `/runs/<run>/...`), per-run styling, the viewer
+//! layout of docs/ARCHITECTURE.md (`/world/...`, `/runs/<run>/...`), per-run styling, the viewer
 //! blueprint, and a reader of saved `.rrd` files for tests and verification.
 //!
 //! The recorder knows a run only through [`crate::telemetry`]: it never imports `sim`.

@@ -1,4 +1,4 @@
-//! Entity paths of the recording layout (see `DESIGN.md`). Paths of a run are built once,
+//! Entity paths of the recording layout (see docs/ARCHITECTURE.md, "Recording layout"). Paths of a run are built once,
 //! when its header arrives, so logging a step allocates no path strings.
 
 use rerun::{EntityPath, EntityPathPart};

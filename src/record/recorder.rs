@@ -1,5 +1,5 @@
 //! The [`Recorder`]: turns [`Telemetry`] into Rerun entities on the `step` and `sim_time`
-//! timelines, following the layout of `DESIGN.md`. Per-step data is buffered per entity and
+//! timelines, following the recording layout of docs/ARCHITECTURE.md. Per-step data is buffered per entity and
 //! sent in column chunks every [`FLUSH_EVERY_STEPS`] steps of a run (and when it ends);
 //! styling that does not change (names, colours, radii) is logged once as static.
 
@@ -431,8 +431,8 @@ impl Recorder {
 
     /// Sends what is still buffered, flushes and closes every sink; the file is complete
     /// when this returns. A live viewer that went away while a file is being saved is
-    /// reported on stderr, not as an error.
-    pub fn finish(mut self) -> Result<(), RecordError> {
+    /// reported in the returned notes, not as an error.
+    pub fn finish(mut self) -> Result<Vec<String>, RecordError> {
         let mut buffered = Ok(());
         for (_, logger) in self.loggers.drain() {
             if let Err(e) = logger.finish() {
@@ -447,14 +447,11 @@ impl Recorder {
         drop(rec);
         buffered?;
         match (flushed, save, live) {
-            (Ok(()), _, _) => Ok(()),
-            (Err(e), Some(path), Some(url)) => {
-                eprintln!(
-                    "note: the live viewer at {url} did not receive everything ({e}); the recording file {} is complete",
-                    path.display()
-                );
-                Ok(())
-            }
+            (Ok(()), _, _) => Ok(Vec::new()),
+            (Err(e), Some(path), Some(url)) => Ok(vec![format!(
+                "the live viewer at {url} did not receive everything ({e}); the recording file {} is complete",
+                path.display()
+            )]),
             (Err(e), Some(_), None) => Err(RecordError::Flush(e.to_string())),
             (Err(e), None, _) => Err(RecordError::LiveFlush(e.to_string())),
         }

@@ -57,15 +57,31 @@ impl Results {
         serde_json::to_string_pretty(self).unwrap_or_else(|_| "{}".to_string())
     }
 
-    /// Writes the document to `path` (through a temporary file, so a failure leaves no
-    /// partial output).
+    /// Writes the document to `path` (atomically, see [`write_json`]).
     pub fn write(&self, path: &Path) -> Result<(), JsonError> {
-        let err = |source| JsonError {
-            path: path.display().to_string(),
-            source,
-        };
-        let tmp = path.with_extension("json.tmp");
-        std::fs::write(&tmp, self.to_json() + "\n").map_err(err)?;
-        std::fs::rename(&tmp, path).map_err(err)
+        write_text(path, &self.to_json())
     }
+}
+
+/// Writes `value` as pretty JSON to `path` through a temporary file in the same directory,
+/// renamed into place: a failure or an interruption leaves no partial output. Every JSON
+/// output of servoscope goes through here.
+pub fn write_json(path: &Path, value: &serde_json::Value) -> Result<(), JsonError> {
+    write_text(
+        path,
+        &serde_json::to_string_pretty(value).unwrap_or_else(|_| "{}".to_string()),
+    )
+}
+
+fn write_text(path: &Path, text: &str) -> Result<(), JsonError> {
+    let err = |source| JsonError {
+        path: path.display().to_string(),
+        source,
+    };
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, format!("{text}\n")).map_err(err)?;
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        err(e)
+    })
 }

@@ -16,7 +16,7 @@ pub struct StepTimeUs {
     pub max: Real,
 }
 
-/// One row of the results JSON's `runs` (field names are a contract; see DESIGN.md).
+/// One row of the results JSON's `runs` (field names are a contract; see docs/ARCHITECTURE.md, "The results JSON").
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RunSummary {
     /// Run name (controller or preset).

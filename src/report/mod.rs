@@ -1,14 +1,13 @@
 //! Reporting: run metrics, terminal tables, the results JSON, and the session that runs one
-//! or more controllers on a scene in parallel threads feeding one recorder, and the
-//! experiments that reproduce the papers' tables.
+//! or more controllers on a scene in parallel threads feeding one recorder. The
+//! experiments built on them are in [`crate::experiment`].
 
-pub mod experiment;
 mod json;
 mod metrics;
 mod session;
 mod table;
 
-pub use json::{JsonError, Results};
+pub use json::{write_json, JsonError, Results};
 pub use metrics::{summarize, RunSummary, SolverSummary, StepTimeUs};
 pub use session::{run_session, SessionOutcome};
 pub use table::{render, summary_table};

@@ -25,6 +25,8 @@ pub struct SessionOutcome {
     pub traces: Vec<RunTrace>,
     /// The recorder's error, if recording failed part-way (the runs still completed).
     pub record_error: Option<RecordError>,
+    /// Notes from the recorder (e.g. a live viewer that went away while saving a file).
+    pub notes: Vec<String>,
 }
 
 /// Runs every `(spec, controller)` pair in its own thread. With a recorder, telemetry goes
@@ -119,14 +121,19 @@ pub fn run_session(
                 record_error.get_or_insert(e);
             }
         }
+        let mut notes = Vec::new();
         if let Some(recorder) = recorder {
-            if let Err(e) = recorder.finish() {
-                record_error.get_or_insert(e);
+            match recorder.finish() {
+                Ok(n) => notes = n,
+                Err(e) => {
+                    record_error.get_or_insert(e);
+                }
             }
         }
         SessionOutcome {
             traces,
             record_error,
+            notes,
         }
     })
 }

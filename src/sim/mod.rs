@@ -56,40 +56,37 @@ pub fn run_headless(scene: &Scene, spec: &RunSpec) -> Result<RunTrace, control::
     Ok(run(scene, spec, controller, io))
 }
 
-/// Builds the controller of a run spec for a scene.
+/// Builds the controller of a run spec for a scene (notes, such as a Koopman model fitted
+/// because none was shipped for the arm, are dropped; [`prepare_controller`] returns them).
 pub fn build_controller(
     scene: &Scene,
     spec: &RunSpec,
 ) -> Result<Box<dyn Controller>, control::ControlError> {
+    prepare_controller(scene, spec).map(|(controller, _)| controller)
+}
+
+/// Builds the controller of a run spec for a scene, with the notes for the user (e.g. that
+/// a Koopman model was fitted because none was shipped for this arm).
+pub fn prepare_controller(
+    scene: &Scene,
+    spec: &RunSpec,
+) -> Result<(Box<dyn Controller>, Vec<String>), control::ControlError> {
     let mut prior = prior_from_scene(scene);
-    let needs_koopman = control::catalog()
-        .iter()
-        .any(|c| c.kind == spec.controller.kind && c.needs_koopman);
-    if needs_koopman {
+    let mut notes = Vec::new();
+    let info = spec.controller.info();
+    if let Some(n_lift) = spec.controller.koopman_n_lift()? {
         // The identification experiment of Algorithm 2 on the arm (plant side): the
         // controller gets the identified model, not the equations of motion.
-        let invalid = |message: String| control::ControlError::Invalid {
-            name: spec.controller.name.clone(),
-            message,
-        };
-        let n_lift = match spec.controller.settings.get("n_lift") {
-            None => crate::koopman::DEFAULT_N_LIFT,
-            Some(v) => v
-                .as_integer()
-                .and_then(|n| usize::try_from(n).ok())
-                .ok_or_else(|| invalid(format!("n_lift must be a positive integer, got {v}")))?,
-        };
-        let (model, note) =
-            crate::koopman::model_for_scene(scene, n_lift).map_err(|e| invalid(e.to_string()))?;
-        if let Some(note) = note {
-            eprintln!("note: {note}");
-        }
-        prior.koopman = Some(std::sync::Arc::new(model));
+        let (model, note) = crate::koopman::model_for_scene(scene, n_lift).map_err(|e| {
+            control::ControlError::Invalid {
+                name: spec.controller.name.clone(),
+                message: e.to_string(),
+            }
+        })?;
+        notes.extend(note);
+        prior.koopman = Some(model);
     }
-    let oracle = control::catalog()
-        .iter()
-        .any(|c| c.kind == spec.controller.kind && c.oracle);
-    if oracle {
+    if info.oracle {
         // Oracle baselines (their names say so) see the plant's truth.
         prior.oracle = Some(control::Oracle {
             robot: scene.robot.clone(),
@@ -98,7 +95,7 @@ pub fn build_controller(
             target_points_world: scene.target_points_world.clone(),
         });
     }
-    control::build(&spec.controller, prior)
+    Ok((spec.controller.build(prior)?, notes))
 }
 
 /// The run header sent before the first step.
@@ -106,7 +103,7 @@ pub fn run_header(scene: &Scene, spec: &RunSpec) -> RunHeader {
     run_header_for(
         scene,
         &spec.controller.name,
-        &spec.controller.kind,
+        spec.controller.kind.as_str(),
         spec.seed,
         spec.duration_secs,
     )
@@ -160,13 +157,45 @@ pub struct RunIo<'a> {
     pub steps_done: Option<&'a AtomicU64>,
 }
 
+/// What an experiment sees of one step, beside the controller: the observation the
+/// controller got, the plant's truth at that instant and what the actuation did. For
+/// plant-side measurements (scoring an estimator against the truth), never for control.
+pub struct StepView<'a> {
+    /// Step index, from 0.
+    pub step: u64,
+    /// Time of the observation, seconds.
+    pub time_secs: Real,
+    /// What the controller saw.
+    pub observation: &'a Observation<'a>,
+    /// The plant's sensing at the observation: measured and true pixels, visibility, true
+    /// camera pose and frames.
+    pub sensed: &'a Sensed,
+    /// What the actuation did with the controller's command (`None` when the command was
+    /// not finite and the run stops).
+    pub actuated: Option<&'a Actuated>,
+}
+
+/// An extension point of the simulation loop: called once per step, after the command is
+/// applied (see [`run_observed`]).
+pub trait StepObserver {
+    /// Looks at one step.
+    fn observe(&mut self, view: &StepView<'_>);
+}
+
 /// Runs one controller on a scene. Stops early when `io.stop` becomes true or the state
 /// turns non-finite.
-pub fn run(
+pub fn run(scene: &Scene, spec: &RunSpec, controller: Box<dyn Controller>, io: RunIo) -> RunTrace {
+    run_observed(scene, spec, controller, io, None)
+}
+
+/// [`run`] with an observer that sees every step (experiments that measure something
+/// beside the controller, e.g. estimators fed the same pixels).
+pub fn run_observed(
     scene: &Scene,
     spec: &RunSpec,
     mut controller: Box<dyn Controller>,
     io: RunIo,
+    mut observer: Option<&mut dyn StepObserver>,
 ) -> RunTrace {
     let wall = Instant::now();
     let name = spec.controller.name.clone();
@@ -240,6 +269,15 @@ pub fn run(
         } else {
             None
         };
+        if let Some(observer) = observer.as_mut() {
+            observer.observe(&StepView {
+                step,
+                time_secs: t,
+                observation: &obs,
+                sensed: &sensed,
+                actuated: actuated.as_ref(),
+            });
+        }
         if let Some(a) = &actuated {
             if a.saturated_joints > 0 {
                 events.push(Event {
@@ -373,7 +411,7 @@ pub fn run(
     });
     RunTrace {
         run_name: name,
-        controller_kind: spec.controller.kind.clone(),
+        controller_kind: spec.controller.kind.to_string(),
         dt_secs: dt,
         tolerance_px: scene.task.tolerance_px,
         rows,

@@ -9,14 +9,15 @@
 //! the horizon's H steps (x = (q, q̇), rad and rad/s); the table holds its mean over the test
 //! trajectories (their median too).
 
+use super::{Context, ExperimentError, Meta, Outcome};
 use crate::koopman::{
-    fit, generate, test_set, Basis, DataSettings, FitReport, FitSettings, KoopmanModel, Provenance,
-    Stepper, TestSet,
+    fit, generate_until, test_set_until, Basis, DataSettings, FitReport, FitSettings, KoopmanModel,
+    Provenance, Stepper, TestSet,
 };
 use crate::math::Real;
-use crate::record::{run_color, RecordError, Recorder};
+use crate::record::{run_color, RecordError};
+use crate::report::{self, Results};
 use crate::scene::Scene;
-use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use std::time::Instant;
 
@@ -82,8 +83,14 @@ pub struct KoopmanRow {
 }
 
 /// The experiment's result.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug)]
 pub struct KoopmanRmsdOutcome {
+    /// Scene name.
+    pub scene: String,
+    /// The settings it ran with.
+    pub settings: KoopmanRmsdSettings,
+    /// Notes, interruption (the fits not done are missing), recording.
+    pub meta: Meta,
     /// Koopman rows in N_lift order, then the DMDc row.
     pub rows: Vec<KoopmanRow>,
     /// Horizons in steps.
@@ -94,17 +101,6 @@ pub struct KoopmanRmsdOutcome {
     pub total_secs: Real,
     /// Threads.
     pub threads: usize,
-}
-
-/// Why the experiment cannot run.
-#[derive(Debug, thiserror::Error)]
-pub enum KoopmanExperimentError {
-    /// Settings or scene do not fit.
-    #[error("experiment koopman-rmsd: {0}")]
-    Invalid(String),
-    /// The recording failed.
-    #[error("experiment koopman-rmsd: recording failed: {0}")]
-    Record(#[from] RecordError),
 }
 
 /// Mean and median of the per-trajectory RMSD at each horizon.
@@ -147,12 +143,11 @@ fn score(model: &KoopmanModel, tests: &TestSet, horizons: &[usize; 3]) -> ([Real
 /// Runs the experiment; with `recorder`, logs a Fig. 3-style comparison: the true q and q̇ of
 /// test trajectory 0 over 2 s against each model's open-loop prediction.
 pub fn run(
+    ctx: &Context,
     scene: &Scene,
     settings: &KoopmanRmsdSettings,
-    recorder: Option<Recorder>,
-    progress: bool,
-) -> Result<KoopmanRmsdOutcome, KoopmanExperimentError> {
-    let invalid = KoopmanExperimentError::Invalid;
+) -> Result<KoopmanRmsdOutcome, ExperimentError> {
+    let invalid = ExperimentError::Invalid;
     settings.data.validate().map_err(invalid)?;
     if settings.tests == 0 || settings.n_lifts.is_empty() {
         return Err(invalid("need ≥ 1 test trajectory and ≥ 1 N_lift".into()));
@@ -172,37 +167,52 @@ pub fn run(
     }
     let dt = scene.task.dt_secs;
     let horizons = HORIZONS_SECS.map(|h| ((h / dt).round() as usize).max(1));
-    let bar = |len: usize, what: &str| {
-        progress.then(|| {
-            let bar = ProgressBar::new(len as u64);
-            bar.set_style(
-                ProgressStyle::with_template(&format!(
-                    "{{spinner}} {what} [{{bar:40}}] {{pos}}/{{len}} ({{elapsed}}, eta {{eta}})"
-                ))
-                .unwrap_or_else(|_| ProgressStyle::default_bar())
-                .progress_chars("=> "),
-            );
-            bar
-        })
-    };
+    let mut meta = Meta::default();
+    let recorder = ctx.open_recorder(&format!("{} · koopman-rmsd", scene.name), None, &mut meta)?;
+    let bar = |len: usize, what: &str| ctx.progress_bar(len as u64, what);
     let b = bar(settings.data.trajectories, "training trajectories");
     let t0 = Instant::now();
-    let data = generate(&stepper, &settings.data, b.as_ref());
+    let data = generate_until(&stepper, &settings.data, b.as_ref(), Some(ctx.stop));
     let data_secs = t0.elapsed().as_secs_f64();
     if let Some(b) = b {
         b.finish_and_clear();
     }
     let b = bar(settings.tests, "test trajectories");
-    let tests = test_set(
-        &stepper,
-        &settings.data,
-        settings.tests,
-        horizons[2],
-        b.as_ref(),
-    );
+    let tests = match &data {
+        Some(_) => test_set_until(
+            &stepper,
+            &settings.data,
+            settings.tests,
+            horizons[2],
+            b.as_ref(),
+            Some(ctx.stop),
+        ),
+        None => None,
+    };
     if let Some(b) = b {
         b.finish_and_clear();
     }
+    let (Some(data), Some(tests)) = (data, tests) else {
+        // Interrupted before any model: nothing to score; the recording (if any) is closed
+        // empty and valid.
+        if let Some(rec) = recorder {
+            match rec.finish() {
+                Ok(notes) => meta.notes.extend(notes),
+                Err(e) => meta.record_failed(Some(e)),
+            }
+        }
+        meta.interrupted = true;
+        return Ok(KoopmanRmsdOutcome {
+            scene: scene.name.clone(),
+            settings: settings.clone(),
+            meta,
+            rows: Vec::new(),
+            horizon_steps: horizons,
+            data_secs,
+            total_secs: started.elapsed().as_secs_f64(),
+            threads: super::worker_threads(settings.data.threads),
+        });
+    };
 
     let mut models: Vec<(String, KoopmanModel)> = Vec::new();
     let mut rows = Vec::new();
@@ -218,6 +228,9 @@ pub fn run(
     bases.push((n, "dmdc", Basis::StateOnly { state_dim: n }));
     let b = bar(bases.len(), "fits");
     for (nl, kind, basis) in bases {
+        if ctx.stopped() {
+            break;
+        }
         let t = Instant::now();
         let fitted = fit(&data, &basis, &settings.fit);
         let fit_secs = t.elapsed().as_secs_f64();
@@ -306,15 +319,28 @@ pub fn run(
             Ok(())
         })();
         let closed = rec.finish();
-        result?;
-        closed?;
+        meta.record_failed(result.err());
+        match closed {
+            Ok(notes) => meta.notes.extend(notes),
+            Err(e) => meta.record_failed(Some(e)),
+        }
     }
+    if let Some(r) = rows.iter().find(|r| r.fit.spectral_radius > 1.0) {
+        meta.notes.push(format!(
+            "some models are unstable (e.g. N_lift = {}: spectral radius {:.5} > 1); long-horizon predictions grow",
+            r.n_lift, r.fit.spectral_radius
+        ));
+    }
+    meta.interrupted = ctx.stopped();
 
     let threads = settings
         .data
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     Ok(KoopmanRmsdOutcome {
+        scene: scene.name.clone(),
+        settings: settings.clone(),
+        meta,
         rows,
         horizon_steps: horizons,
         data_secs,
@@ -330,4 +356,73 @@ fn state_names(n: usize) -> Vec<String> {
         .map(|i| format!("q{i}"))
         .chain((0..dof).map(|i| format!("qd{i}")))
         .collect()
+}
+
+impl Outcome for KoopmanRmsdOutcome {
+    fn results(&self) -> Results {
+        let s = &self.settings;
+        Results::experiment(
+            &self.scene,
+            s.data.seed,
+            &self.rows,
+            serde_json::json!({
+                "experiment": "koopman-rmsd",
+                "horizon_steps": self.horizon_steps,
+                "trajectories": s.data.trajectories,
+                "snapshots": s.data.snapshots,
+                "tests": s.tests,
+                "data_secs": self.data_secs,
+                "total_secs": self.total_secs,
+                "threads": self.threads,
+            }),
+        )
+    }
+
+    fn render(&self) -> String {
+        let s = &self.settings;
+        let paper = |r: &KoopmanRow, i: usize| {
+            r.paper.map_or("—".to_string(), |p| format!("{:.4}", p[i]))
+        };
+        let rows: Vec<Vec<String>> = self
+            .rows
+            .iter()
+            .map(|r| {
+                vec![
+                    r.model.clone(),
+                    r.n_lift.to_string(),
+                    format!("{:.4}", r.rmsd_0_15),
+                    paper(r, 0),
+                    format!("{:.4}", r.rmsd_0_5),
+                    paper(r, 1),
+                    format!("{:.4}", r.rmsd_2_0),
+                    paper(r, 2),
+                    format!("{} / {}", r.fit.rank, r.fit.regressors),
+                    format!("{:.5}", r.fit.spectral_radius),
+                    format!("{:.2}", r.fit_secs),
+                ]
+            })
+            .collect();
+        format!(
+            "koopman-rmsd on {}: {} × {} training pairs, {} test trajectories, horizons {:?} steps, seed {} ({:.1} s wall, data {:.2} s)\n{}RMSD per test trajectory = sqrt(mean over the horizon of ‖x − x̂‖²), x = (q, q̇) in rad and rad/s; mean over the test trajectories (medians in the JSON)\n",
+            self.scene,
+            s.data.trajectories,
+            s.data.snapshots,
+            s.tests,
+            self.horizon_steps,
+            s.data.seed,
+            self.total_secs,
+            self.data_secs,
+            report::render(
+                &[
+                    "model", "N_lift", "0.15 s", "paper", "0.5 s", "paper", "2.0 s", "paper",
+                    "rank", "ρ(A)", "fit s"
+                ],
+                &rows
+            )
+        )
+    }
+
+    fn meta(&self) -> &Meta {
+        &self.meta
+    }
 }

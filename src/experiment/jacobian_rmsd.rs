@@ -10,18 +10,20 @@
 //! keeps the features in view; runs in which a feature leaves the view anyway are reported
 //! with the step and feature, never dropped.
 
-use crate::control::{Command, Kinematics};
+use super::{Context, ExperimentError, Meta, Outcome};
+use crate::control::{
+    Command, ControlOutput, Controller, ControllerKind, Kinematics, Observation, ResolvedController,
+};
 use crate::estimation::AnalyticJacobian;
 use crate::estimation::{
     pose_change, AlphaShape, Arkf, ArkfSettings, Broyden, BroydenSettings, EstimatorInput,
     InnovationCovariance, InteractionChoice, JacobianEstimator, Kf, KfSettings, RoughModel,
 };
 use crate::math::{DMat, DVec, Real};
-use crate::record::{RecordError, Recorder};
+use crate::report::{self, Results};
 use crate::scene::Scene;
-use crate::sim::{run_header_for, step_count, Plant};
+use crate::sim::{run_header_for, run_observed, RunIo, RunSpec, StepObserver, StepView};
 use crate::telemetry::{EndReason, Event, EventKind, StepTelemetry, Telemetry};
-use indicatif::{ProgressBar, ProgressStyle};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -68,17 +70,6 @@ impl Default for JacobianRmsdSettings {
             threads: None,
         }
     }
-}
-
-/// Why the experiment cannot run.
-#[derive(Debug, thiserror::Error)]
-pub enum ExperimentError {
-    /// The settings or the scene do not fit the experiment.
-    #[error("experiment jacobian-rmsd: {0}")]
-    Invalid(String),
-    /// Writing the recording failed.
-    #[error("experiment jacobian-rmsd: recording failed: {0}")]
-    Record(#[from] RecordError),
 }
 
 /// One estimator of the comparison.
@@ -198,8 +189,14 @@ pub struct RmsdRow {
 }
 
 /// The experiment's result.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug)]
 pub struct JacobianRmsdOutcome {
+    /// Scene name.
+    pub scene: String,
+    /// The settings it ran with.
+    pub settings: JacobianRmsdSettings,
+    /// Notes, interruption (the runs done are reported), recording.
+    pub meta: Meta,
     /// One row per estimator.
     pub rows: Vec<RmsdRow>,
     /// Every run.
@@ -218,32 +215,24 @@ pub fn run_seed(seed: u64, r: usize) -> u64 {
     z ^ (z >> 31)
 }
 
-/// Runs the experiment: `settings.runs` runs on all worker threads, then (with `recorder`)
-/// run 0 again with every estimator recorded as its own run. `stop` ends it early (the runs
-/// done so far are reported).
+/// Runs the experiment: `settings.runs` runs on all worker threads, then (with a recording
+/// sink in `ctx`) run 0 again with every estimator recorded as its own run. A stop request
+/// ends it early (the runs done so far are reported).
 pub fn run(
+    ctx: &Context,
     scene: &Scene,
     settings: &JacobianRmsdSettings,
-    recorder: Option<Recorder>,
-    stop: &AtomicBool,
-    progress: bool,
 ) -> Result<JacobianRmsdOutcome, ExperimentError> {
     validate(scene, settings)?;
-    let threads = settings
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-        .clamp(1, settings.runs.max(1));
-    let bar = progress.then(|| {
-        let bar = ProgressBar::new(settings.runs as u64);
-        bar.set_style(
-            ProgressStyle::with_template(
-                "{spinner} jacobian-rmsd [{bar:40}] {pos}/{len} runs ({elapsed}, eta {eta})",
-            )
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
-        );
-        bar
-    });
+    let mut meta = Meta::default();
+    let recorder = ctx.open_recorder(
+        &format!("{} · jacobian-rmsd run 0", scene.name),
+        None,
+        &mut meta,
+    )?;
+    let stop = ctx.stop;
+    let threads = super::worker_threads(settings.threads).min(settings.runs.max(1));
+    let bar = ctx.progress_bar(settings.runs as u64, "jacobian-rmsd runs");
     let started = Instant::now();
     let next = AtomicUsize::new(0);
     let results: Mutex<Vec<(MonteCarloRun, Timing)>> = Mutex::new(Vec::new());
@@ -276,24 +265,27 @@ pub fn run(
 
     if let Some(mut recorder) = recorder {
         let names: Vec<String> = estimator_names().iter().map(|n| n.to_string()).collect();
-        let blueprint = recorder.send_blueprint(&names);
-        let mut sink_error = blueprint.err();
-        let mut sink = |msg: Telemetry| {
-            if sink_error.is_none() {
-                sink_error = recorder.log(&msg).err();
-            }
-        };
-        monte_carlo_run(scene, settings, 0, Some(&mut sink));
-        if let Some(e) = sink_error {
-            // Close what was written, then report.
-            let _ = recorder.finish();
-            return Err(e.into());
+        let mut sink_error = recorder.send_blueprint(&names).err();
+        {
+            let mut sink = |msg: Telemetry| {
+                if sink_error.is_none() {
+                    sink_error = recorder.log(&msg).err();
+                }
+            };
+            monte_carlo_run(scene, settings, 0, Some(&mut sink));
         }
-        recorder.finish()?;
+        meta.record_failed(sink_error);
+        match recorder.finish() {
+            Ok(notes) => meta.notes.extend(notes),
+            Err(e) => meta.record_failed(Some(e)),
+        }
     }
-
+    meta.interrupted = ctx.stopped();
     let rows = table(&results);
     Ok(JacobianRmsdOutcome {
+        scene: scene.name.clone(),
+        settings: settings.clone(),
+        meta,
         rows,
         runs: results.into_iter().map(|(r, _)| r).collect(),
         wall_secs,
@@ -302,7 +294,11 @@ pub fn run(
 }
 
 fn validate(scene: &Scene, settings: &JacobianRmsdSettings) -> Result<(), ExperimentError> {
-    let bad = |m: String| Err(ExperimentError::Invalid(m));
+    let bad = |m: String| {
+        Err(ExperimentError::Invalid(format!(
+            "experiment jacobian-rmsd: {m}"
+        )))
+    };
     if scene.robot.dynamics().is_none() {
         return bad(format!(
             "scene `{}` has a {} robot without dynamics; random torques need a torque-controlled arm (e.g. han2024_2dof)",
@@ -346,8 +342,159 @@ fn validate(scene: &Scene, settings: &JacobianRmsdSettings) -> Result<(), Experi
 /// Sums per estimator: (Σ update µs, updates).
 type Timing = Vec<(Real, u64)>;
 
-/// One run: the arm under random torques, every estimator fed the same data. With `sink`,
-/// each estimator's view of the run is sent as telemetry of a run named after it.
+/// The input source of the experiment in place of a controller: a random torque
+/// τ ~ N(0, σ²I) per joint, held over each control period (seeded; its own stream, apart
+/// from the plant's pixel noise).
+struct RandomTorques {
+    rng: ChaCha8Rng,
+    normal: Normal<Real>,
+    dof: usize,
+}
+
+impl Controller for RandomTorques {
+    fn step(&mut self, _: &Observation) -> ControlOutput {
+        let tau = DVec::from_iterator(
+            self.dof,
+            (0..self.dof).map(|_| self.normal.sample(&mut self.rng)),
+        );
+        ControlOutput::command(Command::Torque(tau))
+    }
+}
+
+/// The estimators of one run, fed each step what a controller would see (measured pixels,
+/// the believed camera pose change from the known kinematics) and scored against the
+/// plant's truth; with a sink, each estimator's view is sent as telemetry of its own run.
+struct Scorer<'a, 's> {
+    scene: &'s Scene,
+    kinematics: Kinematics,
+    list: Vec<Contender>,
+    estimators: Vec<Box<dyn JacobianEstimator>>,
+    sq_sums: Vec<Real>,
+    sq_sums_joint: Vec<Real>,
+    timing: Timing,
+    steps_scored: u64,
+    alpha_counts: Vec<[u64; 3]>,
+    first_loss: Option<(u64, usize)>,
+    prev_pose: Option<crate::math::Iso3>,
+    sink: Option<&'a mut dyn FnMut(Telemetry)>,
+}
+
+impl StepObserver for Scorer<'_, '_> {
+    fn observe(&mut self, view: &StepView<'_>) {
+        let (scene, sensed, obs) = (self.scene, view.sensed, view.observation);
+        let dof = scene.robot.dof();
+        if self.first_loss.is_none() {
+            self.first_loss = obs
+                .features_px
+                .iter()
+                .position(|p| p.is_none())
+                .map(|i| (view.step, i));
+        }
+        let pose = self.kinematics.fk(obs.q) * scene.belief.ee_from_camera;
+        let input = EstimatorInput {
+            features_px: obs.features_px,
+            pose_change: self.prev_pose.replace(pose).map(|p| pose_change(&p, &pose)),
+        };
+        // Plant side: the truth the estimates are scored against.
+        let truth = sensed.true_interaction_matrix(scene);
+        let mut reports = Vec::with_capacity(self.estimators.len());
+        for (e, time) in self.estimators.iter_mut().zip(&mut self.timing) {
+            let t0 = Instant::now();
+            let report = e.update(&input);
+            time.0 += t0.elapsed().as_secs_f64() * 1e6;
+            time.1 += 1;
+            reports.push(report);
+        }
+        for (report, counts) in reports.iter().zip(&mut self.alpha_counts) {
+            if let Some((_, a)) = report.scalars.iter().find(|(n, _)| *n == "alpha") {
+                counts[0] += 1;
+                counts[1] += u64::from(*a < 1.0);
+                counts[2] += u64::from(*a == 0.0);
+            }
+        }
+        if let Some(truth) = &truth {
+            self.steps_scored += 1;
+            let jc = crate::math::camera_jacobian(
+                &self.kinematics.fk(obs.q),
+                &scene.belief.ee_from_camera,
+                &self.kinematics.jacobian_world(obs.q),
+            );
+            let jc = DMat::from_column_slice(6, dof, jc.as_slice());
+            for ((e, sq), sqj) in self
+                .estimators
+                .iter()
+                .zip(&mut self.sq_sums)
+                .zip(&mut self.sq_sums_joint)
+            {
+                let err = e.estimate() - truth;
+                *sq += err.norm_squared();
+                *sqj += (&err * &jc).norm_squared();
+            }
+        }
+        let Some(sink) = self.sink.as_mut() else {
+            return;
+        };
+        let (tau_nm, saturated_joints) = view.actuated.map_or_else(
+            || (vec![0.0; dof], 0),
+            |a| (a.tau_nm.iter().copied().collect(), a.saturated_joints),
+        );
+        let error_per_point_px: Vec<Real> = sensed
+            .true_px
+            .iter()
+            .zip(&scene.task.desired_px)
+            .map(|(p, d)| p.map_or(Real::NAN, |p| (p - d).norm()))
+            .collect();
+        let error_norm_px = error_per_point_px
+            .iter()
+            .map(|e| e * e)
+            .sum::<Real>()
+            .sqrt();
+        for ((c, e), report) in self.list.iter().zip(&self.estimators).zip(reports) {
+            let data = StepTelemetry {
+                step: view.step,
+                sim_time_secs: view.time_secs,
+                q: obs.q.iter().copied().collect(),
+                qd: obs.qd.iter().copied().collect(),
+                tau_nm: tau_nm.clone(),
+                jacobian_true: truth.clone(),
+                frames_world: sensed.frames_world.clone(),
+                world_from_camera: sensed.world_from_camera,
+                features_true_px: sensed.true_px.clone(),
+                features_measured_px: sensed.measured_px.clone(),
+                visibility: sensed.visibility.clone(),
+                error_per_point_px: error_per_point_px.clone(),
+                error_norm_px,
+                jacobian_used: Some(e.estimate().clone()),
+                camera_twist_cmd: None,
+                controller_scalars: Vec::new(),
+                estimator_scalars: report
+                    .scalars
+                    .into_iter()
+                    .map(|(n, v)| (n.to_string(), v))
+                    .collect(),
+                solver: None,
+                saturated_joints,
+                step_time_us: 0.0,
+                events: report
+                    .events
+                    .into_iter()
+                    .map(|message| Event {
+                        kind: EventKind::Controller,
+                        message,
+                    })
+                    .collect(),
+            };
+            sink(Telemetry::Step {
+                run_name: c.name.to_string(),
+                data: Box::new(data),
+            });
+        }
+    }
+}
+
+/// One run: the simulation loop of [`crate::sim`] with [`RandomTorques`] as the input
+/// source and the estimators as its [`StepObserver`]. With `sink`, each estimator's view
+/// of the run is sent as telemetry of a run named after it.
 fn monte_carlo_run(
     scene: &Scene,
     settings: &JacobianRmsdSettings,
@@ -355,35 +502,18 @@ fn monte_carlo_run(
     mut sink: Option<&mut dyn FnMut(Telemetry)>,
 ) -> (MonteCarloRun, Timing) {
     let seed = run_seed(settings.seed, r);
-    let dt = scene.task.dt_secs;
-    let steps = step_count(settings.duration_secs, dt);
     let dof = scene.robot.dof();
-    let mut plant = Plant::new(scene, seed);
-    plant.q = settings.q_start.clone().unwrap_or_else(|| DVec::zeros(dof));
-    plant.qd = DVec::zeros(dof);
-    let kinematics = Kinematics::new(scene.robot.clone());
-    let model = RoughModel {
-        intrinsics: scene.belief.intrinsics,
-        depth_m: scene.belief.depth_m,
-        desired_px: scene.task.desired_px.clone(),
-    };
+    // The arm starts at rest at q_start (hanging under gravity by default).
+    let mut scene_at_start = scene.clone();
+    scene_at_start.task.q_init = settings.q_start.clone().unwrap_or_else(|| DVec::zeros(dof));
+    let scene = &scene_at_start;
+    let prior = crate::sim::prior_from_scene(scene);
     let list = contenders();
-    let mut estimators: Vec<Box<dyn JacobianEstimator>> = list
+    let model = prior.rough_model();
+    let estimators: Vec<Box<dyn JacobianEstimator>> = list
         .iter()
         .map(|c| (c.build)(&model, settings.pose_unit_m))
         .collect();
-    let mut sq_sums = vec![0.0; estimators.len()];
-    let mut sq_sums_joint = vec![0.0; estimators.len()];
-    let mut timing: Timing = vec![(0.0, 0); estimators.len()];
-    let mut steps_scored = 0u64;
-    let mut alpha_counts = vec![[0u64; 3]; estimators.len()];
-    let mut first_loss = None;
-    let mut torque_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7a5c_0e11_d00d_f00d);
-    let normal =
-        Normal::new(0.0, settings.torque_std_nm.max(1e-300)).expect("validated standard deviation");
-    let mut prev_pose = None;
-    let mut end = EndReason::Completed;
-
     if let Some(sink) = sink.as_mut() {
         for c in &list {
             sink(Telemetry::Begin(Box::new(run_header_for(
@@ -395,116 +525,58 @@ fn monte_carlo_run(
             ))));
         }
     }
-    for step in 0..steps {
-        let t = step as Real * dt;
-        let sensed = plant.sense();
-        if first_loss.is_none() {
-            first_loss = sensed
-                .measured_px
-                .iter()
-                .position(|p| p.is_none())
-                .map(|i| (step, i));
-        }
-        let pose = kinematics.fk(&plant.q) * scene.belief.ee_from_camera;
-        let input = EstimatorInput {
-            features_px: &sensed.measured_px,
-            pose_change: prev_pose.replace(pose).map(|p| pose_change(&p, &pose)),
-        };
-        let truth = sensed.true_interaction_matrix(scene);
-        let mut reports = Vec::with_capacity(estimators.len());
-        for (e, time) in estimators.iter_mut().zip(&mut timing) {
-            let t0 = Instant::now();
-            let report = e.update(&input);
-            time.0 += t0.elapsed().as_secs_f64() * 1e6;
-            time.1 += 1;
-            reports.push(report);
-        }
-        for (report, counts) in reports.iter().zip(&mut alpha_counts) {
-            if let Some((_, a)) = report.scalars.iter().find(|(n, _)| *n == "alpha") {
-                counts[0] += 1;
-                counts[1] += u64::from(*a < 1.0);
-                counts[2] += u64::from(*a == 0.0);
-            }
-        }
-        if let Some(truth) = &truth {
-            steps_scored += 1;
-            let jc = crate::math::camera_jacobian(
-                &kinematics.fk(&plant.q),
-                &scene.belief.ee_from_camera,
-                &kinematics.jacobian_world(&plant.q),
-            );
-            let jc = DMat::from_column_slice(6, dof, jc.as_slice());
-            for ((e, sq), sqj) in estimators.iter().zip(&mut sq_sums).zip(&mut sq_sums_joint) {
-                let err = e.estimate() - truth;
-                *sq += err.norm_squared();
-                *sqj += (&err * &jc).norm_squared();
-            }
-        }
-        let tau = DVec::from_iterator(dof, (0..dof).map(|_| normal.sample(&mut torque_rng)));
-        let actuated = plant.actuate(&Command::Torque(tau), dt, scene.task.substeps);
-        if let Some(sink) = sink.as_mut() {
-            let error_per_point_px: Vec<Real> = sensed
-                .true_px
-                .iter()
-                .zip(&scene.task.desired_px)
-                .map(|(p, d)| p.map_or(Real::NAN, |p| (p - d).norm()))
-                .collect();
-            let error_norm_px = error_per_point_px
-                .iter()
-                .map(|e| e * e)
-                .sum::<Real>()
-                .sqrt();
-            for ((c, e), report) in list.iter().zip(&estimators).zip(reports) {
-                let data = StepTelemetry {
-                    step,
-                    sim_time_secs: t,
-                    q: plant.q.iter().copied().collect(),
-                    qd: plant.qd.iter().copied().collect(),
-                    tau_nm: actuated.tau_nm.iter().copied().collect(),
-                    jacobian_true: truth.clone(),
-                    frames_world: sensed.frames_world.clone(),
-                    world_from_camera: sensed.world_from_camera,
-                    features_true_px: sensed.true_px.clone(),
-                    features_measured_px: sensed.measured_px.clone(),
-                    visibility: sensed.visibility.clone(),
-                    error_per_point_px: error_per_point_px.clone(),
-                    error_norm_px,
-                    jacobian_used: Some(e.estimate().clone()),
-                    camera_twist_cmd: None,
-                    controller_scalars: Vec::new(),
-                    estimator_scalars: report
-                        .scalars
-                        .into_iter()
-                        .map(|(n, v)| (n.to_string(), v))
-                        .collect(),
-                    solver: None,
-                    saturated_joints: actuated.saturated_joints,
-                    step_time_us: 0.0,
-                    events: report
-                        .events
-                        .into_iter()
-                        .map(|message| Event {
-                            kind: EventKind::Controller,
-                            message,
-                        })
-                        .collect(),
-                };
-                sink(Telemetry::Step {
-                    run_name: c.name.to_string(),
-                    data: Box::new(data),
-                });
-            }
-        }
-        if !plant.is_finite() {
-            end = EndReason::NonFinite;
-            break;
-        }
-    }
+    let n = estimators.len();
+    let mut scorer = Scorer {
+        scene,
+        kinematics: prior.kinematics.clone(),
+        list,
+        estimators,
+        sq_sums: vec![0.0; n],
+        sq_sums_joint: vec![0.0; n],
+        timing: vec![(0.0, 0); n],
+        steps_scored: 0,
+        alpha_counts: vec![[0; 3]; n],
+        first_loss: None,
+        prev_pose: None,
+        sink: sink.as_mut().map(|s| &mut **s as &mut dyn FnMut(Telemetry)),
+    };
+    let input = RandomTorques {
+        rng: ChaCha8Rng::seed_from_u64(seed ^ 0x7a5c_0e11_d00d_f00d),
+        normal: Normal::new(0.0, settings.torque_std_nm.max(1e-300))
+            .expect("validated standard deviation"),
+        dof,
+    };
+    let spec = RunSpec {
+        controller: ResolvedController::of_kind(ControllerKind::None),
+        seed,
+        duration_secs: settings.duration_secs,
+    };
+    let never = AtomicBool::new(false);
+    let io = RunIo {
+        telemetry: None,
+        stop: &never,
+        steps_done: None,
+    };
+    let trace = run_observed(scene, &spec, Box::new(input), io, Some(&mut scorer));
+    let Scorer {
+        list,
+        sq_sums,
+        sq_sums_joint,
+        timing,
+        steps_scored,
+        alpha_counts,
+        first_loss,
+        ..
+    } = scorer;
     if let Some(sink) = sink.as_mut() {
+        let reason = match trace.end_reason {
+            EndReason::NonFinite => EndReason::NonFinite,
+            _ => EndReason::Completed,
+        };
         for c in &list {
             sink(Telemetry::End {
                 run_name: c.name.to_string(),
-                reason: end,
+                reason,
             });
         }
     }
@@ -576,4 +648,110 @@ fn table(results: &[(MonteCarloRun, Timing)]) -> Vec<RmsdRow> {
             }
         })
         .collect()
+}
+
+impl Outcome for JacobianRmsdOutcome {
+    fn results(&self) -> Results {
+        let s = &self.settings;
+        Results::experiment(
+            &self.scene,
+            s.seed,
+            &self.rows,
+            serde_json::json!({
+                "experiment": "jacobian-rmsd",
+                "runs": self.runs,
+                "duration_secs": s.duration_secs,
+                "torque_std_nm": s.torque_std_nm,
+                "pose_unit_m": s.pose_unit_m,
+                "wall_secs": self.wall_secs,
+                "threads": self.threads,
+                "runs_with_feature_loss": self.runs.iter().filter(|r| r.first_feature_loss.is_some()).count(),
+            }),
+        )
+    }
+
+    fn render(&self) -> String {
+        let s = &self.settings;
+        let done = self.runs.len();
+        let mut out = format!(
+            "jacobian-rmsd on {}: {done} runs × {} s, random torques N(0, {:.1}·I) N·m, seed {}, filter pose unit {} m ({:.2} s wall on {} threads)\n",
+            self.scene,
+            s.duration_secs,
+            s.torque_std_nm.powi(2),
+            s.seed,
+            s.pose_unit_m,
+            self.wall_secs,
+            self.threads
+        );
+        let rows: Vec<Vec<String>> = self
+            .rows
+            .iter()
+            .map(|r| {
+                vec![
+                    r.estimator.clone(),
+                    format!("{:.4e}", r.rmsd_mean),
+                    format!("{:.3e}", r.rmsd_std),
+                    format!("{:.4e}", r.rmsd_min),
+                    format!("{:.4e}", r.rmsd_max),
+                    format!("{:+.1}%", -100.0 * r.reduction_vs_kf),
+                    r.paper_rmsd.map_or("—".into(), |p| format!("{p:.4e}")),
+                    format!("{:.1}", r.rmsd_joint_mean),
+                    format!("{:+.1}%", -100.0 * r.joint_reduction_vs_kf),
+                    if r.estimator.starts_with("arkf") {
+                        format!(
+                            "{:.1}% / {:.1}%",
+                            100.0 * r.alpha_below_one_share,
+                            100.0 * r.rejected_share
+                        )
+                    } else {
+                        "—".into()
+                    },
+                    format!("{:.2}", r.update_us_mean),
+                ]
+            })
+            .collect();
+        out += &report::render(
+            &[
+                "estimator",
+                "RMSD mean",
+                "std",
+                "min",
+                "max",
+                "vs kf",
+                "paper",
+                "joint RMSD",
+                "vs kf",
+                "α<1 / α=0",
+                "update µs",
+            ],
+            &rows,
+        );
+        let mut lost: Vec<(u64, usize, usize)> = self
+            .runs
+            .iter()
+            .filter_map(|r| r.first_feature_loss.map(|(step, f)| (step, f, r.run)))
+            .collect();
+        if lost.is_empty() {
+            out += "no run lost a feature\n";
+        } else {
+            let listed: Vec<String> = lost
+                .iter()
+                .map(|(step, f, run)| format!("run {run}: feature {f} from step {step}"))
+                .collect();
+            lost.sort();
+            out += &format!(
+                "{} of {done} runs lost a feature (first loss at step {} earliest, {} median; scored throughout, see docs/han2024.md): {}\n",
+                lost.len(),
+                lost[0].0,
+                lost[lost.len() / 2].0,
+                listed.join(", ")
+            );
+        }
+        out += "RMSD = sqrt(mean over steps of ‖L̂ − L‖_F²), L in px/m and px/rad for twists in the believed camera frame; joint RMSD = the same for (L̂ − L)·Ĵc(q) in px/rad, the part the arm's motion identifies (docs/han2024.md: Jacobian estimation)\n";
+        out
+    }
+
+    fn meta(&self) -> &Meta {
+        &self.meta
+    }
 }

@@ -10,14 +10,14 @@
 //! would deploy it. Runs go in parallel on all cores; results do not depend on the number
 //! of threads.
 
+use super::{Context, ExperimentError, Meta, Outcome};
 use crate::camera::PixelNoise;
 use crate::control::{self, ControlError};
 use crate::koopman::{self, KoopmanModel};
 use crate::math::Real;
-use crate::report::{summarize, RunSummary};
+use crate::report::{self, summarize, Results, RunSummary};
 use crate::scene::Scene;
 use crate::sim::{self, RunIo, RunSpec};
-use indicatif::ProgressBar;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -87,17 +87,6 @@ pub struct Table3Row {
     pub paper_final_error_px: Option<Real>,
 }
 
-/// Why it cannot run.
-#[derive(Debug, thiserror::Error)]
-pub enum Table3Error {
-    /// Settings or scene do not fit.
-    #[error("experiment table3: {0}")]
-    Invalid(String),
-    /// A controller cannot be built.
-    #[error("experiment table3: {0}")]
-    Controller(#[from] ControlError),
-}
-
 fn run_seed(seed: u64, n_lift: usize, r: usize) -> u64 {
     let mut z = seed
         .wrapping_add((n_lift as u64).wrapping_mul(0xD1B5_4A32_D192_ED03))
@@ -150,33 +139,74 @@ fn one_run(
     Ok(summarize(&sim::run(&scene, &spec, controller, io)))
 }
 
-/// Runs the experiment; `notes` receives a line per model that had to be fitted.
-pub fn run(
-    scene: &Scene,
-    settings: &Table3Settings,
-    stop: &AtomicBool,
-    progress: Option<&ProgressBar>,
-    notes: &mut Vec<String>,
-) -> Result<Vec<Table3Row>, Table3Error> {
-    if settings.runs == 0 || settings.n_lifts.is_empty() {
-        return Err(Table3Error::Invalid("need ≥ 1 run and ≥ 1 N_lift".into()));
+/// The experiment's result.
+#[derive(Debug)]
+pub struct Table3Outcome {
+    /// Scene name.
+    pub scene: String,
+    /// The settings it ran with.
+    pub settings: Table3Settings,
+    /// One row per N_lift.
+    pub rows: Vec<Table3Row>,
+    /// Wall time, seconds.
+    pub wall_secs: Real,
+    /// Notes (a line per model that had to be fitted), interruption.
+    pub meta: Meta,
+}
+
+fn validate(scene: &Scene, settings: &Table3Settings) -> Result<(), ExperimentError> {
+    let bad = |m: String| Err(ExperimentError::Invalid(m));
+    if settings.runs == 0 {
+        return bad("--runs must be ≥ 1".into());
+    }
+    if settings.n_lifts.is_empty() {
+        return bad("--nlift needs at least one value".into());
+    }
+    if !(settings.pixel_noise_px.is_finite() && settings.pixel_noise_px >= 0.0) {
+        return bad(format!(
+            "--pixel-noise must be ≥ 0 px, got {}",
+            settings.pixel_noise_px
+        ));
+    }
+    if !(settings.q_jitter_rad.is_finite() && settings.q_jitter_rad >= 0.0) {
+        return bad(format!(
+            "the start perturbation must be ≥ 0 rad, got {}",
+            settings.q_jitter_rad
+        ));
+    }
+    if let Some(d) = settings.duration_secs {
+        super::check_duration("--duration", d)?;
     }
     if scene.robot.dynamics().is_none() {
-        return Err(Table3Error::Invalid(format!(
+        return bad(format!(
             "scene `{}` has no torque-controlled arm",
             scene.name
-        )));
+        ));
     }
-    let threads = settings
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-        .max(1);
+    Ok(())
+}
+
+/// Runs the experiment: `settings.runs` runs of `arkf_kmpc` per N_lift on all cores.
+pub fn run(
+    ctx: &Context,
+    scene: &Scene,
+    settings: &Table3Settings,
+) -> Result<Table3Outcome, ExperimentError> {
+    validate(scene, settings)?;
+    let started = std::time::Instant::now();
+    let mut meta = Meta::default();
+    let stop = ctx.stop;
+    let bar = ctx.progress_bar((settings.runs * settings.n_lifts.len()) as u64, "runs");
+    let progress = bar.as_ref();
+    let threads = super::worker_threads(settings.threads);
     let mut rows = Vec::new();
     for &nl in &settings.n_lifts {
-        let (model, note) =
-            koopman::model_for_scene(scene, nl).map_err(|e| Table3Error::Invalid(e.to_string()))?;
-        notes.extend(note);
-        let model = Arc::new(model);
+        if ctx.stopped() {
+            break;
+        }
+        let (model, note) = koopman::model_for_scene(scene, nl)
+            .map_err(|e| ExperimentError::Invalid(e.to_string()))?;
+        meta.notes.extend(note);
         let next = AtomicUsize::new(0);
         let results: Mutex<Vec<(usize, Result<RunSummary, ControlError>)>> = Mutex::new(Vec::new());
         std::thread::scope(|s| {
@@ -227,5 +257,78 @@ pub fn run(
                 .map(|(_, e)| *e),
         });
     }
-    Ok(rows)
+    if let Some(bar) = bar {
+        bar.finish_and_clear();
+    }
+    meta.interrupted = ctx.stopped();
+    Ok(Table3Outcome {
+        scene: scene.name.clone(),
+        settings: settings.clone(),
+        rows,
+        wall_secs: started.elapsed().as_secs_f64(),
+        meta,
+    })
+}
+
+impl Outcome for Table3Outcome {
+    fn results(&self) -> Results {
+        let s = &self.settings;
+        Results::experiment(
+            &self.scene,
+            s.seed,
+            &self.rows,
+            serde_json::json!({
+                "experiment": "table3",
+                "runs_per_n_lift": s.runs,
+                "q_jitter_rad": s.q_jitter_rad,
+                "pixel_noise_px": s.pixel_noise_px,
+                "wall_secs": self.wall_secs,
+            }),
+        )
+    }
+
+    fn render(&self) -> String {
+        let s = &self.settings;
+        let table: Vec<Vec<String>> = self
+            .rows
+            .iter()
+            .map(|r| {
+                vec![
+                    r.n_lift.to_string(),
+                    format!("{:.4}", r.final_error_px_mean),
+                    format!("{:.4}", r.final_error_px_std),
+                    r.paper_final_error_px
+                        .map_or("—".into(), |p| format!("{p:.4}")),
+                    format!("{:.0}%", 100.0 * r.converged_fraction),
+                    r.runs_with_violations.to_string(),
+                    format!("{:.0}", r.step_time_us_median),
+                ]
+            })
+            .collect();
+        format!(
+            "Table 3 on {}: arkf_kmpc, {} runs per N_lift (start ± {} rad, pixel noise σ {} px), seed {} ({:.1} s wall)\n{}",
+            self.scene,
+            s.runs,
+            s.q_jitter_rad,
+            s.pixel_noise_px,
+            s.seed,
+            self.wall_secs,
+            report::render(
+                &[
+                    "N_lift",
+                    "final px mean",
+                    "std",
+                    "paper",
+                    "converged",
+                    "runs w/ violations",
+                    "step µs"
+                ],
+                &table
+            )
+        )
+    }
+
+    fn meta(&self) -> &Meta {
+        &self.meta
+    }
 }

@@ -3,11 +3,17 @@
 //! time until ‖e‖ < ε (ε = 5 px, the paper's), the final error, the largest commanded camera
 //! speed and the slowest controller step.
 
+use super::{render_statements, Context, ExperimentError, Meta, Outcome};
 use crate::control::{self, ResolvedController};
 use crate::math::Real;
+use crate::report::{self, Results, RunSummary};
 use crate::scene::Scene;
+use crate::sim::{self, RunSpec};
 use crate::telemetry::RunTrace;
 use serde::Serialize;
+
+/// The two tasks, in the paper's order.
+pub const TASKS: [&str; 2] = ["he2022_task1", "he2022_task2"];
 
 /// The controllers of Fig. 8 (`vsc_dij` in our reduced form, see `control::vsc`).
 pub const CONTROLLERS: [&str; 4] = ["vsc", "vsc_im", "vsc_qn", "vsc_dij"];
@@ -247,6 +253,171 @@ pub fn statements(rows: &[He2022Row]) -> Vec<(String, String)> {
         }
     }
     out
+}
+
+/// Settings of the experiment.
+#[derive(Debug, Clone, PartialEq)]
+pub struct He2022Settings {
+    /// The `vsc_im` sweeps. Default: none (the Fig. 8 comparison only).
+    pub sweeps: Vec<Sweep>,
+    /// Seed of the pixel noise. Default 1.
+    pub seed: u64,
+    /// Simulated seconds per run. Default: each task's `task.duration_secs`.
+    pub duration_secs: Option<Real>,
+    /// Only these tasks. Default: both ([`TASKS`]).
+    pub tasks: Vec<String>,
+}
+
+impl Default for He2022Settings {
+    fn default() -> Self {
+        Self {
+            sweeps: Vec::new(),
+            seed: 1,
+            duration_secs: None,
+            tasks: TASKS.iter().map(|t| t.to_string()).collect(),
+        }
+    }
+}
+
+/// The experiment's result.
+#[derive(Debug)]
+pub struct He2022Outcome {
+    /// One row per run, task by task.
+    pub rows: Vec<He2022Row>,
+    /// The paper's statements beside ours.
+    pub statements: Vec<(String, String)>,
+    /// Every run's summary.
+    pub summaries: Vec<RunSummary>,
+    /// Seed used.
+    pub seed: u64,
+    /// The tasks run.
+    pub tasks: Vec<String>,
+    /// Notes, interruption, recordings (one per task: `X.rrd` → `X-task1.rrd`, ...).
+    pub meta: Meta,
+}
+
+/// Runs every controller of [`CONTROLLERS`] and the sweeps on each task, one session (and
+/// one recording) per task.
+pub fn run(ctx: &Context, settings: &He2022Settings) -> Result<He2022Outcome, ExperimentError> {
+    if let Some(d) = settings.duration_secs {
+        super::check_duration("duration", d)?;
+    }
+    if settings.tasks.is_empty() {
+        return Err(ExperimentError::Invalid("no task to run".into()));
+    }
+    // Every scene and controller is checked before the first run.
+    let mut planned = Vec::new();
+    for name in &settings.tasks {
+        let scene = crate::scene::load(name)?;
+        let specs = runs(&scene, &settings.sweeps)?;
+        let mut built = Vec::new();
+        let mut notes = Vec::new();
+        for (resolved, _) in &specs {
+            let spec = RunSpec {
+                controller: resolved.clone(),
+                seed: settings.seed,
+                duration_secs: settings.duration_secs.unwrap_or(scene.task.duration_secs),
+            };
+            let (controller, n) = sim::prepare_controller(&scene, &spec)?;
+            notes.extend(n);
+            built.push((spec, controller));
+        }
+        planned.push((scene, specs, built, notes));
+    }
+    let mut meta = Meta::default();
+    let mut rows = Vec::new();
+    let mut summaries = Vec::new();
+    for (t, (scene, specs, built, notes)) in planned.into_iter().enumerate() {
+        if ctx.stopped() {
+            break;
+        }
+        meta.notes.extend(notes);
+        let part = ctx.part_file(&format!("task{}", t + 1));
+        let recorder = ctx.open_recorder(&format!("{} · He 2022", scene.name), part, &mut meta)?;
+        let outcome = report::run_session(&scene, built, recorder, ctx.stop, ctx.progress);
+        for (trace, (resolved, sweep)) in outcome.traces.iter().zip(&specs) {
+            rows.push(row(
+                &scene.name,
+                resolved.kind.as_str(),
+                sweep.clone(),
+                trace,
+            ));
+        }
+        summaries.extend(outcome.traces.iter().map(report::summarize));
+        meta.notes.extend(outcome.notes);
+        meta.record_failed(outcome.record_error);
+    }
+    meta.interrupted = ctx.stopped();
+    Ok(He2022Outcome {
+        statements: statements(&rows),
+        rows,
+        summaries,
+        seed: settings.seed,
+        tasks: settings.tasks.clone(),
+        meta,
+    })
+}
+
+impl Outcome for He2022Outcome {
+    fn results(&self) -> Results {
+        Results {
+            scene: self.tasks.join("+"),
+            seed: self.seed,
+            runs: self.summaries.clone(),
+            table: self
+                .rows
+                .iter()
+                .map(|r| serde_json::to_value(r).unwrap_or_default())
+                .collect(),
+            details: Some(serde_json::json!({
+                "experiment": "he2022",
+                "eps_px": EPS_PX,
+                "statements": self.statements
+                    .iter()
+                    .map(|(p, o)| serde_json::json!({"paper": p, "ours": o}))
+                    .collect::<Vec<_>>(),
+            })),
+        }
+    }
+
+    fn render(&self) -> String {
+        let opt = |v: Option<f64>| v.map_or("never".to_string(), |v| format!("{v:.2}"));
+        let table: Vec<Vec<String>> = self
+            .rows
+            .iter()
+            .map(|r| {
+                vec![
+                    r.task.clone(),
+                    r.controller.clone(),
+                    r.sweep.clone().unwrap_or_default(),
+                    opt(r.time_to_eps_secs),
+                    format!("{:.3}", r.final_error_px),
+                    format!("{:.3}", r.max_camera_speed),
+                    format!("{:.0}", r.step_time_us_max),
+                ]
+            })
+            .collect();
+        format!(
+            "{}\n{}",
+            report::render(
+                &[
+                    "task",
+                    "controller",
+                    "sweep",
+                    "t(‖e‖<5px) s",
+                    "final px",
+                    "max ‖v‖ m/s",
+                    "step µs max"
+                ],
+                &table
+            ),
+            render_statements(&self.statements)
+        )
+    }
+
+    fn meta(&self) -> &Meta {
+        &self.meta
+    }
 }
 
 #[cfg(test)]

@@ -1,0 +1,68 @@
+//! Argument groups shared by several subcommands, declared once and flattened
+//! (`#[command(flatten)]`) into each.
+
+use clap::Args;
+use servoscope::experiment::{check_writable, ExperimentError};
+use servoscope::record::SinkOptions;
+use std::path::PathBuf;
+
+/// Where the recording goes.
+#[derive(Args, Debug, Clone, Default)]
+pub struct SinkArgs {
+    /// Save the recording to this .rrd file. `run` and `compare` save to
+    /// ./servoscope-<scene>-<controller>.rrd (…-compare.rrd for several) when no sink is
+    /// given; experiments record nothing without one.
+    #[arg(long, value_name = "PATH")]
+    pub save: Option<PathBuf>,
+    /// Open the Rerun viewer (the `rerun` executable on PATH) and stream to it live.
+    #[arg(long)]
+    pub spawn: bool,
+    /// Stream to a running viewer (default URL rerun+http://127.0.0.1:9876/proxy).
+    #[arg(long, value_name = "URL", num_args = 0..=1, default_missing_value = "")]
+    pub connect: Option<String>,
+}
+
+impl SinkArgs {
+    /// True when no sink was asked for.
+    pub fn is_empty(&self) -> bool {
+        self.save.is_none() && !self.spawn && self.connect.is_none()
+    }
+
+    /// The sinks as the library takes them.
+    pub fn options(&self) -> SinkOptions {
+        SinkOptions {
+            save: self.save.clone(),
+            spawn: self.spawn,
+            connect: self.connect.clone(),
+        }
+    }
+}
+
+/// What the command prints and writes besides the recording.
+#[derive(Args, Debug, Clone, Default)]
+pub struct OutputArgs {
+    /// Write the results JSON here (written atomically: never a partial file).
+    #[arg(long, value_name = "PATH")]
+    pub json: Option<PathBuf>,
+    /// Print nothing but errors.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+impl OutputArgs {
+    /// Fails before any work when the JSON path cannot be written.
+    pub fn check(&self) -> Result<(), ExperimentError> {
+        match &self.json {
+            Some(path) => check_writable(path),
+            None => Ok(()),
+        }
+    }
+}
+
+/// The seed of an experiment.
+#[derive(Args, Debug, Clone)]
+pub struct SeedArg {
+    /// Base seed of the experiment's random numbers (pixel noise, Monte Carlo draws).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}

@@ -1,0 +1,61 @@
+//! `servoscope scenes` and `servoscope controllers`: what is bundled.
+
+use super::Failure;
+use clap::Args;
+use servoscope::{control, report, scene};
+use std::process::ExitCode;
+
+/// `controllers`.
+#[derive(Args, Debug, Clone)]
+pub struct ControllersArgs {
+    /// Also list the named presets of this scene (path or bundled name).
+    #[arg(long)]
+    pub scene: Option<String>,
+}
+
+/// `scenes`: every bundled scene with its description.
+pub fn scenes() -> Result<ExitCode, Failure> {
+    let rows: Vec<Vec<String>> = scene::BUNDLED_SCENES
+        .iter()
+        .map(|(name, _)| {
+            let description = scene::load(name)
+                .map(|s| s.description)
+                .unwrap_or_else(|e| format!("(invalid: {e})"));
+            vec![name.to_string(), description]
+        })
+        .collect();
+    print!("{}", report::render(&["scene", "description"], &rows));
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `controllers`: the catalogue, and a scene's presets.
+pub fn controllers(a: &ControllersArgs) -> Result<ExitCode, Failure> {
+    let rows: Vec<Vec<String>> = control::catalog()
+        .iter()
+        .map(|c| {
+            vec![
+                c.kind.to_string(),
+                c.applies_to.to_string(),
+                c.summary.to_string(),
+            ]
+        })
+        .collect();
+    print!(
+        "{}",
+        report::render(&["controller", "applies to", "what it does"], &rows)
+    );
+    if let Some(name) = &a.scene {
+        let scene = scene::load(name).map_err(Failure::input)?;
+        println!("\npresets of scene `{}`:", scene.name);
+        for (preset, table) in &scene.controller_presets {
+            let settings: Vec<String> = table
+                .iter()
+                .filter(|(k, _)| *k != "kind")
+                .map(|(k, v)| format!("{k} = {v}"))
+                .collect();
+            let kind = table.get("kind").and_then(|v| v.as_str()).unwrap_or("?");
+            println!("  {preset:<16} {kind:<6} {}", settings.join(", "));
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}

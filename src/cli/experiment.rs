@@ -1,0 +1,268 @@
+//! `servoscope experiment ...`: arguments → each experiment's settings; the experiments
+//! themselves are library modules ([`servoscope::experiment`]).
+
+use super::args::{OutputArgs, SeedArg, SinkArgs};
+use super::{context, finish, Failure, DEFAULT_SCENE};
+use clap::{Args, Subcommand};
+use servoscope::experiment::{
+    he2022, jacobian_rmsd, koopman_rmsd, table3, table4, wang, ExperimentError,
+};
+use servoscope::{koopman, scene};
+use std::process::ExitCode;
+
+#[derive(Subcommand, Debug)]
+pub enum Experiment {
+    /// Han 2024 Fig. 5: RMSD of the image-Jacobian estimators (analytic, kf, arkf,
+    /// arkf_continuous, broyden) against the truth over Monte Carlo runs of the arm driven by
+    /// random N(0, 2I) torques; paper: KF 1.3716e3, ARKF 1.1995e3. Every estimator sees the
+    /// same motion and pixels in a run.
+    JacobianRmsd(JacobianRmsdArgs),
+    /// Han 2024 Table 2: open-loop prediction RMSD of Koopman models for N_lift in
+    /// {65, 66, 69, 77, 80, 86, 102} (and a state-only DMDc model) at 0.15 s, 0.5 s and 2 s,
+    /// over 1000 held-out random initial conditions; printed beside the paper's values.
+    KoopmanRmsd(KoopmanRmsdArgs),
+    /// Han 2024 Table 4: kin_mpc, kin_mpc_pid, kin_mpc_nmpc, arkf_kmpc, nmpc_true_model (and
+    /// our arkf_kmpc_of, kf_kmpc) on han2024_2dof side by side, beside the paper's final
+    /// errors and times per step.
+    Table4(Table4Args),
+    /// Han 2024 Table 3: arkf_kmpc's final error over Monte Carlo runs (start perturbed by
+    /// ±0.02 rad per joint; optional pixel noise) for each N_lift, beside the paper's.
+    Table3(Table3Args),
+    /// He 2022 Figs. 8, 10–12: vsc, vsc_im, vsc_qn, vsc_dij on he2022_task1 and he2022_task2 (time
+    /// until ‖e‖ < 5 px, final error, largest camera speed, slowest step), and sweeps of
+    /// vsc_im's window length l and learning rate η; the paper's statements beside ours.
+    He2022(He2022Args),
+    /// Wang et al. §4: qmm_mpc (TP polytope over the uncertainty, LMIs on clarabel's PSD cone)
+    /// against qmm_mpc_nominal (the paper's [14]) on wang_sim and wang_irb120_task1..3 (final
+    /// error, violations, step time, oscillation = RMS error over the last second), and the
+    /// TP vertex counts (paper: 5 with the uniform design vs 162 classic).
+    Wang(WangArgs),
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct JacobianRmsdArgs {
+    /// Scene with a torque-controlled arm (path or bundled name).
+    #[arg(long, default_value = DEFAULT_SCENE)]
+    scene: String,
+    /// Monte Carlo runs.
+    #[arg(long, default_value_t = 100)]
+    runs: usize,
+    /// Length of each run, seconds.
+    #[arg(long, default_value_t = 6.0)]
+    duration: f64,
+    /// Pose unit of the Kalman filters, metres (and radians): P0 = 10, Q = 0.1, R = 0.1 are
+    /// in (px per unit)². 0.001 = mm and mrad; 1 = SI.
+    #[arg(long, default_value_t = 1e-3, value_name = "METRES")]
+    pose_unit: f64,
+    /// Run r uses a seed derived from this base seed and r.
+    #[command(flatten)]
+    seed: SeedArg,
+    /// The recording: run 0 with every estimator as its own run (Jacobian estimate, truth,
+    /// error, estimator internals).
+    #[command(flatten)]
+    sinks: SinkArgs,
+    /// The results JSON: rows per estimator, every run in `details`.
+    #[command(flatten)]
+    output: OutputArgs,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct KoopmanRmsdArgs {
+    /// Scene with a torque-controlled arm (path or bundled name).
+    #[arg(long, default_value = DEFAULT_SCENE)]
+    scene: String,
+    /// Training trajectories.
+    #[arg(long, default_value_t = 1000)]
+    trajectories: usize,
+    /// Snapshot pairs per trajectory.
+    #[arg(long, default_value_t = 100)]
+    snapshots: usize,
+    /// Held-out test trajectories.
+    #[arg(long, default_value_t = 1000)]
+    tests: usize,
+    /// Comma-separated N_lift values (default: the paper's).
+    #[arg(long, value_delimiter = ',')]
+    nlift: Vec<usize>,
+    /// Seed of the data and the RBF centres.
+    #[command(flatten)]
+    seed: SeedArg,
+    /// The recording: a Fig. 3-style comparison (true vs predicted q, q̇ of one test
+    /// trajectory over 2 s, every model).
+    #[command(flatten)]
+    sinks: SinkArgs,
+    #[command(flatten)]
+    output: OutputArgs,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct Table4Args {
+    /// Seed of the pixel noise.
+    #[command(flatten)]
+    seed: SeedArg,
+    /// Simulated seconds per run (default: the scene's 6 s).
+    #[arg(long, value_name = "SECS")]
+    duration: Option<f64>,
+    /// The recording: every controller side by side.
+    #[command(flatten)]
+    sinks: SinkArgs,
+    #[command(flatten)]
+    output: OutputArgs,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct Table3Args {
+    /// Runs per N_lift.
+    #[arg(long, default_value_t = 100)]
+    runs: usize,
+    /// Comma-separated N_lift values (default: the paper's).
+    #[arg(long, value_delimiter = ',')]
+    nlift: Vec<usize>,
+    /// Run length, seconds (default: the scene's 6 s).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Gaussian pixel noise σ, px, in every run.
+    #[arg(long, default_value_t = 0.0, value_name = "PX")]
+    pixel_noise: f64,
+    /// Base seed (run r of N_lift n uses a seed derived from it, n and r).
+    #[command(flatten)]
+    seed: SeedArg,
+    #[command(flatten)]
+    output: OutputArgs,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct He2022Args {
+    /// A vsc_im sweep: `l=2,6,8,10,14` (window length) or `eta=0.01,0.015,0.02,0.03`
+    /// (learning rate). Repeat for both.
+    #[arg(long, value_name = "KEY=V1,V2,...")]
+    sweep: Vec<String>,
+    /// Simulated seconds per run (default: each task's `task.duration_secs`).
+    #[arg(long, value_name = "SECS")]
+    duration: Option<f64>,
+    /// Seed of the pixel noise.
+    #[command(flatten)]
+    seed: SeedArg,
+    /// The recordings: one per task, every run side by side; `--save X.rrd` writes
+    /// `X-task1.rrd` and `X-task2.rrd`.
+    #[command(flatten)]
+    sinks: SinkArgs,
+    #[command(flatten)]
+    output: OutputArgs,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct WangArgs {
+    /// Only these scenes (repeatable; default: wang_sim and the three IRB120 tasks).
+    #[arg(long, value_name = "NAME")]
+    scene: Vec<String>,
+    /// Simulated seconds per run (default: each scene's `task.duration_secs`).
+    #[arg(long, value_name = "SECS")]
+    duration: Option<f64>,
+    /// Seed of the pixel noise.
+    #[command(flatten)]
+    seed: SeedArg,
+    /// The recordings: one per scene, both runs side by side; `--save X.rrd` writes
+    /// `X-<scene>.rrd`.
+    #[command(flatten)]
+    sinks: SinkArgs,
+    #[command(flatten)]
+    output: OutputArgs,
+}
+
+/// Runs an experiment subcommand.
+pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
+    match e {
+        Experiment::JacobianRmsd(a) => {
+            let scene = scene::load(&a.scene).map_err(Failure::input)?;
+            let settings = jacobian_rmsd::JacobianRmsdSettings {
+                runs: a.runs,
+                seed: a.seed.seed,
+                duration_secs: a.duration,
+                pose_unit_m: a.pose_unit,
+                ..Default::default()
+            };
+            a.output.check()?;
+            let sinks = a.sinks.options();
+            let ctx = context(a.output.quiet, Some(&sinks));
+            finish(&jacobian_rmsd::run(&ctx, &scene, &settings)?, &a.output)
+        }
+        Experiment::KoopmanRmsd(a) => {
+            let scene = scene::load(&a.scene).map_err(Failure::input)?;
+            let mut settings = koopman_rmsd::KoopmanRmsdSettings {
+                data: koopman::DataSettings {
+                    trajectories: a.trajectories,
+                    snapshots: a.snapshots,
+                    seed: a.seed.seed,
+                    ..Default::default()
+                },
+                tests: a.tests,
+                ..Default::default()
+            };
+            if !a.nlift.is_empty() {
+                settings.n_lifts = a.nlift.clone();
+            }
+            a.output.check()?;
+            let sinks = a.sinks.options();
+            let ctx = context(a.output.quiet, Some(&sinks));
+            finish(&koopman_rmsd::run(&ctx, &scene, &settings)?, &a.output)
+        }
+        Experiment::Table4(a) => {
+            let settings = table4::Table4Settings {
+                seed: a.seed.seed,
+                duration_secs: a.duration,
+            };
+            a.output.check()?;
+            let sinks = a.sinks.options();
+            let ctx = context(a.output.quiet, Some(&sinks));
+            finish(&table4::run(&ctx, &settings)?, &a.output)
+        }
+        Experiment::Table3(a) => {
+            let scene = scene::load("han2024_2dof").map_err(Failure::input)?;
+            let mut settings = table3::Table3Settings {
+                runs: a.runs,
+                seed: a.seed.seed,
+                duration_secs: a.duration,
+                pixel_noise_px: a.pixel_noise,
+                ..Default::default()
+            };
+            if !a.nlift.is_empty() {
+                settings.n_lifts = a.nlift.clone();
+            }
+            a.output.check()?;
+            let ctx = context(a.output.quiet, None);
+            finish(&table3::run(&ctx, &scene, &settings)?, &a.output)
+        }
+        Experiment::He2022(a) => {
+            let sweeps = a
+                .sweep
+                .iter()
+                .map(|s| he2022::Sweep::parse(s))
+                .collect::<Result<_, _>>()
+                .map_err(|m| ExperimentError::Invalid(format!("--sweep {m}")))?;
+            let settings = he2022::He2022Settings {
+                sweeps,
+                seed: a.seed.seed,
+                duration_secs: a.duration,
+                ..Default::default()
+            };
+            a.output.check()?;
+            let sinks = a.sinks.options();
+            let ctx = context(a.output.quiet, Some(&sinks));
+            finish(&he2022::run(&ctx, &settings)?, &a.output)
+        }
+        Experiment::Wang(a) => {
+            let mut settings = wang::WangSettings {
+                duration_secs: a.duration,
+                seed: a.seed.seed,
+                ..Default::default()
+            };
+            if !a.scene.is_empty() {
+                settings.scenes = a.scene.clone();
+            }
+            a.output.check()?;
+            let sinks = a.sinks.options();
+            let ctx = context(a.output.quiet, Some(&sinks));
+            finish(&wang::run(&ctx, &settings)?, &a.output)
+        }
+    }
+}

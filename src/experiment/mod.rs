@@ -1,0 +1,240 @@
+//! Experiments: every command that runs simulations, in one shape.
+//!
+//! Each module has a settings struct (public fields, documented defaults, `Default`), a
+//! `run(&Context, &Settings) -> Result<Outcome, ExperimentError>` and an outcome type that
+//! implements [`Outcome`]: it serialises to the results JSON ([`Outcome::results`]) and
+//! renders its terminal table ([`Outcome::render`]). The command line only maps arguments
+//! to settings; tests call the same functions at small sizes.
+//!
+//! - [`session`]: `run` and `compare` (one or several controllers on a scene, side by side),
+//! - [`jacobian_rmsd`]: Han 2024 Fig. 5, [`koopman_rmsd`]: Table 2, [`table3`], [`table4`],
+//! - [`he2022`]: He 2022 Figs. 8, 10–12, [`wang`]: Wang et al. §4,
+//! - [`tp_vertices`]: the TP model of Wang et al. (vertex counts, reconstruction).
+
+pub mod he2022;
+pub mod jacobian_rmsd;
+pub mod koopman_rmsd;
+pub mod session;
+pub mod table3;
+pub mod table4;
+pub mod tp_vertices;
+pub mod wang;
+
+use crate::control::ControlError;
+use crate::record::{RecordError, Recorder, SinkOptions};
+use crate::report::Results;
+use crate::scene::SceneError;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// What every experiment gets from its caller besides its settings.
+#[derive(Debug, Clone, Copy)]
+pub struct Context<'a> {
+    /// Set (by Ctrl-C) to stop early: runs end at the next step, batches start no new run;
+    /// the outcome holds what was done and says it was interrupted.
+    pub stop: &'a AtomicBool,
+    /// Show progress bars on stderr.
+    pub progress: bool,
+    /// Where the recording goes; `None`: nothing is recorded (experiments that write several
+    /// recordings derive one file per part from `save`).
+    pub recording: Option<&'a SinkOptions>,
+}
+
+impl<'a> Context<'a> {
+    /// A context without progress bars or recording.
+    pub fn quiet(stop: &'a AtomicBool) -> Self {
+        Self {
+            stop,
+            progress: false,
+            recording: None,
+        }
+    }
+
+    /// True once a stop was requested.
+    pub fn stopped(&self) -> bool {
+        self.stop.load(Ordering::SeqCst)
+    }
+
+    /// Opens the recording (titled `name`) when a sink is given; with `save_as`, the file
+    /// sink writes there instead of to `recording.save`. Sink notes go to `meta`.
+    pub fn open_recorder(
+        &self,
+        name: &str,
+        save_as: Option<PathBuf>,
+        meta: &mut Meta,
+    ) -> Result<Option<Recorder>, ExperimentError> {
+        let Some(sinks) = self.recording else {
+            return Ok(None);
+        };
+        let mut sinks = sinks.clone();
+        if save_as.is_some() {
+            sinks.save = save_as;
+        }
+        if sinks.save.is_none() && !sinks.spawn && sinks.connect.is_none() {
+            return Ok(None);
+        }
+        if let Some(path) = &sinks.save {
+            check_writable(path)?;
+        }
+        let recorder = Recorder::open("servoscope", name, &sinks)?;
+        meta.notes.extend(recorder.notes().iter().cloned());
+        if let Some(path) = &sinks.save {
+            meta.recordings.push(path.clone());
+        }
+        Ok(Some(recorder))
+    }
+
+    /// `X.rrd` → `X-<part>.rrd` for experiments that write one recording per part.
+    pub fn part_file(&self, part: &str) -> Option<PathBuf> {
+        let path = self.recording?.save.as_ref()?;
+        let stem = path
+            .file_stem()
+            .map_or("servoscope".into(), |s| s.to_string_lossy().to_string());
+        Some(path.with_file_name(format!("{stem}-{part}.rrd")))
+    }
+
+    /// A progress bar over `len` items named `what`, when progress is on.
+    pub fn progress_bar(&self, len: u64, what: &str) -> Option<indicatif::ProgressBar> {
+        self.progress.then(|| {
+            let bar = indicatif::ProgressBar::new(len);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(&format!(
+                    "{{spinner}} {what} [{{bar:40}}] {{pos}}/{{len}} ({{elapsed}}, eta {{eta}})"
+                ))
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+                .progress_chars("=> "),
+            );
+            bar
+        })
+    }
+}
+
+/// What every outcome carries besides its results.
+#[derive(Debug, Default)]
+pub struct Meta {
+    /// Notes for the user (a model fitted because none was shipped, a sink's warning); the
+    /// command line prints them on stderr.
+    pub notes: Vec<String>,
+    /// True when a stop request ended the experiment early.
+    pub interrupted: bool,
+    /// The recording files written.
+    pub recordings: Vec<PathBuf>,
+    /// The recorder's error, if recording failed part-way (the results are still complete;
+    /// the file holds what was written before the failure).
+    pub record_error: Option<RecordError>,
+}
+
+impl Meta {
+    /// Keeps the first recording error.
+    pub fn record_failed(&mut self, error: Option<RecordError>) {
+        if let Some(e) = error {
+            self.record_error.get_or_insert(e);
+        }
+    }
+}
+
+/// The result of an experiment.
+pub trait Outcome {
+    /// The results JSON document.
+    fn results(&self) -> Results;
+    /// What `--json` writes: the results document unless the command says otherwise.
+    fn json(&self) -> serde_json::Value {
+        serde_json::to_value(self.results()).unwrap_or_default()
+    }
+    /// The terminal report: the table, the paper's statements beside ours.
+    fn render(&self) -> String;
+    /// Notes, interruption, recordings.
+    fn meta(&self) -> &Meta;
+}
+
+/// Why an experiment could not run or finish. [`ExperimentError::is_bad_input`] tells the
+/// user's mistakes (exit code 2) from runtime failures (exit code 1).
+#[derive(Debug, thiserror::Error)]
+pub enum ExperimentError {
+    /// The scene does not load or validate.
+    #[error(transparent)]
+    Scene(#[from] SceneError),
+    /// A controller cannot be resolved or built.
+    #[error(transparent)]
+    Control(#[from] ControlError),
+    /// A setting or the scene does not fit the experiment (names the setting).
+    #[error("{0}")]
+    Invalid(String),
+    /// An output path cannot be written.
+    #[error("{0}")]
+    Output(String),
+    /// The recording could not be opened or written.
+    #[error("recording failed: {0}")]
+    Record(#[from] RecordError),
+    /// A computation failed at run time.
+    #[error("{0}")]
+    Runtime(String),
+}
+
+impl ExperimentError {
+    /// True for the user's mistakes (bad scene, settings, output path): exit code 2.
+    pub fn is_bad_input(&self) -> bool {
+        matches!(
+            self,
+            Self::Scene(_) | Self::Control(_) | Self::Invalid(_) | Self::Output(_)
+        )
+    }
+
+    /// The process exit code for this error: 2 for bad input, 1 for a runtime failure.
+    pub fn exit_code(&self) -> u8 {
+        if self.is_bad_input() {
+            2
+        } else {
+            1
+        }
+    }
+}
+
+/// Fails early (before any simulation) when an output path cannot be written.
+pub fn check_writable(path: &Path) -> Result<(), ExperimentError> {
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    if !dir.is_dir() {
+        return Err(ExperimentError::Output(format!(
+            "cannot write {}: directory {} does not exist",
+            path.display(),
+            dir.display()
+        )));
+    }
+    if path.is_dir() {
+        return Err(ExperimentError::Output(format!(
+            "cannot write {}: it is a directory",
+            path.display()
+        )));
+    }
+    Ok(())
+}
+
+/// A run count of worker threads: `threads` or the available cores, at least 1.
+pub fn worker_threads(threads: Option<usize>) -> usize {
+    threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .max(1)
+}
+
+/// Checks a duration in seconds: finite and > 0.
+pub fn check_duration(what: &str, secs: f64) -> Result<(), ExperimentError> {
+    if secs.is_finite() && secs > 0.0 {
+        Ok(())
+    } else {
+        Err(ExperimentError::Invalid(format!(
+            "{what} must be a number of seconds > 0, got {secs}"
+        )))
+    }
+}
+
+/// The paper's statements beside ours, as text lines.
+pub(crate) fn render_statements(statements: &[(String, String)]) -> String {
+    let mut out = String::new();
+    for (paper, ours) in statements {
+        out.push_str(&format!("paper: {paper}\n  ours: {ours}\n"));
+    }
+    out
+}
