@@ -9,7 +9,7 @@ use rand_chacha::ChaCha8Rng;
 use servoscope::math::{iso_from_xyz_rpy, DMat, DVec, Iso3, Jac6, Real, Vec3};
 use servoscope::robot::{
     rk4_step, DhConvention, DhLink, DhRobot, Dynamics, FreeCamera, JointLimits, Planar2R,
-    Planar2RParams, Robot,
+    Planar2RParams, Robot, RobotKind,
 };
 
 // ---------------------------------------------------------------------------------------
@@ -226,7 +226,7 @@ fn frames_run_from_base_to_end_effector() {
     for robot in &robots {
         let q = random_vec(&mut rng, robot.dof(), 1.0);
         let frames = robot.frames(&q);
-        let expected_len = if robot.kind() == "free_camera" {
+        let expected_len = if robot.kind() == RobotKind::FreeCamera {
             2
         } else {
             robot.dof() + 1
@@ -235,7 +235,7 @@ fn frames_run_from_base_to_end_effector() {
         let ee = robot.fk(&q);
         let last = frames[frames.len() - 1];
         assert!((last.to_homogeneous() - ee.to_homogeneous()).norm() < 1e-12);
-        if robot.kind() == "free_camera" {
+        if robot.kind() == RobotKind::FreeCamera {
             assert!((frames[0].to_homogeneous() - ee.to_homogeneous()).norm() < 1e-12);
             assert_eq!(robot.link_radius_m(), 0.0);
         }
@@ -690,7 +690,7 @@ fn dh_kinematic_mode_has_no_dynamics() {
     )
     .expect("valid");
     assert!(kinematic.dynamics().is_none());
-    assert_eq!(kinematic.kind(), "dh");
+    assert_eq!(kinematic.kind(), RobotKind::Dh);
     assert!(FreeCamera::default().dynamics().is_none());
     assert!(planar2r_at(Iso3::identity()).dynamics().is_some());
 }
@@ -870,4 +870,26 @@ fn params_parse_partially_and_reject_unknown_fields() {
     let w: Wrapper = toml::from_str("convention = \"modified\"").expect("lowercase");
     assert_eq!(w.convention, DhConvention::Modified);
     assert!(toml::from_str::<Wrapper>("convention = \"Modified\"").is_err());
+}
+
+#[test]
+fn robot_kinds_parse_and_print_as_in_scene_files() {
+    #[derive(serde::Deserialize)]
+    struct Doc {
+        kind: RobotKind,
+    }
+    for (kind, name) in [
+        (RobotKind::Planar2r, "planar2r"),
+        (RobotKind::Dh, "dh"),
+        (RobotKind::FreeCamera, "free_camera"),
+    ] {
+        assert_eq!(kind.as_str(), name);
+        assert_eq!(kind.to_string(), name);
+        let doc: Doc = toml::from_str(&format!("kind = \"{name}\"")).unwrap();
+        assert_eq!(doc.kind, kind);
+    }
+    assert_eq!(RobotKind::ALL.len(), 3);
+    let err = toml::from_str::<Doc>("kind = \"scara\"").err().unwrap();
+    assert!(err.to_string().contains("unknown variant"), "{err}");
+    assert_eq!(FreeCamera::default().kind(), RobotKind::FreeCamera);
 }

@@ -5,6 +5,7 @@ mod camera;
 mod cli;
 mod compare;
 mod estimation;
+mod fuzz;
 mod he2022;
 mod koopman;
 mod lmi;

@@ -14,6 +14,7 @@ use crate::estimation::{
     KfSettings,
 };
 use crate::math::{pinv, DMat, DVec, Real, Twist};
+use crate::scene::range;
 use serde::Deserialize;
 
 /// Adaptive gain as ViSP's `vpAdaptiveGain`: `λ(x) = a·exp(−b·x) + c` with `x = ‖e‖` in
@@ -86,25 +87,46 @@ impl Default for IbvsSettings {
 }
 
 impl IbvsSettings {
-    /// Checks gains and caps.
+    /// Checks gains and caps (finite, positive and within [`range`]'s bounds; the speed
+    /// caps may be `inf`, their default).
     pub fn validate(&self) -> Result<(), String> {
-        if !(self.gain.is_finite() && self.gain > 0.0) {
-            return Err(format!("gain must be > 0, got {}", self.gain));
-        }
+        range::positive("gain", self.gain, range::MAX_GAIN_PER_S)?;
         if let Some(a) = &self.adaptive_gain {
-            if !(a.gain_at_zero > 0.0 && a.gain_at_infinity > 0.0 && a.slope_at_zero >= 0.0) {
-                return Err("adaptive_gain: gains must be > 0 and slope ≥ 0".into());
-            }
+            range::positive("adaptive_gain.gain_at_zero", a.gain_at_zero, range::MAX_GAIN_PER_S)?;
+            range::positive(
+                "adaptive_gain.gain_at_infinity",
+                a.gain_at_infinity,
+                range::MAX_GAIN_PER_S,
+            )?;
+            range::non_negative(
+                "adaptive_gain.slope_at_zero",
+                a.slope_at_zero,
+                range::MAX_GAIN_PER_S,
+            )?;
         }
-        if !(self.max_linear_speed_m_s > 0.0 && self.max_angular_speed_rad_s > 0.0) {
-            return Err("speed caps must be > 0".into());
-        }
+        range::positive_or_unlimited(
+            "max_linear_speed_m_s",
+            self.max_linear_speed_m_s,
+            range::MAX_SPEED,
+        )?;
+        range::positive_or_unlimited(
+            "max_angular_speed_rad_s",
+            self.max_angular_speed_rad_s,
+            range::MAX_SPEED,
+        )?;
         if let Some(c) = self.max_joint_speed_rad_s {
-            if c.is_nan() || c <= 0.0 {
-                return Err("max_joint_speed_rad_s must be > 0".into());
-            }
+            range::positive("max_joint_speed_rad_s", c, range::MAX_SPEED)?;
         }
         self.estimator_settings().validate()
+    }
+
+    /// The largest gain λ the settings can apply (the constant gain, or the adaptive gain's
+    /// larger end).
+    fn peak_gain(&self) -> Real {
+        match &self.adaptive_gain {
+            Some(a) => a.gain_at_zero.max(a.gain_at_infinity),
+            None => self.gain,
+        }
     }
 
     /// The estimator settings carried by these settings.
@@ -130,12 +152,17 @@ impl Ibvs {
     /// Builds the controller; fails when the settings are invalid. On torque-controlled arms
     /// its joint velocities are tracked by the plant's joint servo.
     pub fn new(name: &str, settings: IbvsSettings, prior: Prior) -> Result<Self, ControlError> {
-        settings
-            .validate()
-            .map_err(|message| ControlError::Invalid {
-                name: name.to_string(),
-                message,
-            })?;
+        let invalid = |message: String| ControlError::Invalid {
+            name: name.to_string(),
+            message,
+        };
+        settings.validate().map_err(invalid)?;
+        let key = match &settings.adaptive_gain {
+            Some(a) if a.gain_at_zero >= a.gain_at_infinity => "adaptive_gain.gain_at_zero",
+            Some(_) => "adaptive_gain.gain_at_infinity",
+            None => "gain",
+        };
+        check_discrete_gain(key, settings.peak_gain(), prior.dt_secs).map_err(invalid)?;
         let model = prior.rough_model();
         let estimator =
             estimation::build(settings.estimator, &settings.estimator_settings(), &model);
@@ -229,4 +256,18 @@ impl Controller for Ibvs {
         ));
         out
     }
+}
+
+/// A proportional law λ on the image error, applied for one control period T, moves the
+/// error by e(k+1) ≈ (1 − λT) e(k): beyond λT = 2 the discrete loop diverges.
+pub(crate) fn check_discrete_gain(key: &str, gain: Real, dt_secs: Real) -> Result<(), String> {
+    if gain * dt_secs > 2.0 {
+        return Err(format!(
+            "`{key}` = {}: with the control period task.dt_secs = {} s the discrete loop diverges (gain × dt = {} > 2)",
+            range::num(gain),
+            range::num(dt_secs),
+            range::num(gain * dt_secs)
+        ));
+    }
+    Ok(())
 }

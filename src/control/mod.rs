@@ -43,7 +43,7 @@ impl Kinematics {
     }
     /// Robot kind (`planar2r`, `dh`, `free_camera`).
     pub fn kind(&self) -> &'static str {
-        self.robot.kind()
+        self.robot.kind().as_str()
     }
     /// Number of joints.
     pub fn dof(&self) -> usize {
@@ -68,7 +68,7 @@ impl Kinematics {
     }
     /// True for the free-flying camera, whose joint velocity is the camera twist itself.
     pub fn is_free_camera(&self) -> bool {
-        self.robot.kind() == "free_camera"
+        self.robot.kind() == crate::robot::RobotKind::FreeCamera
     }
 }
 

@@ -32,11 +32,21 @@ use super::{
     joint_velocity_for_twist, Command, ControlError, ControlOutput, Controller, Observation, Prior,
     VisibleFeatures,
 };
+use crate::scene::range;
 use crate::math::{DMat, DVec, Real, Twist};
 use crate::telemetry::SolverStats;
 use crate::tp::model::{efficient_tp, TpModel, TpSettings};
 use crate::tp::{interaction_13, TransformationSpace};
 use serde::Deserialize;
+
+/// Largest 1/z of Ω, 1/m (a point 1 mm in front of the camera).
+pub const MAX_INVERSE_DEPTH_PER_M: Real = 1e3;
+/// Ω's ū and v̄ lie within this many image sizes of the principal point.
+pub const OMEGA_IMAGE_SIZES: Real = 4.0;
+/// Largest number of runs of the uniform design (its construction is O(M³)).
+pub const MAX_DESIGN_RUNS: u32 = 1000;
+/// Largest number of TP vertices (each adds two LMIs to every step's problem).
+pub const MAX_VERTICES: usize = 64;
 
 /// Settings of `qmm_mpc` and `qmm_mpc_nominal`.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -104,60 +114,78 @@ impl Default for QmmSettings {
 }
 
 impl QmmSettings {
-    /// Checks the settings.
+    /// Checks the settings on their own: every Ω range finite, ordered and within absolute
+    /// bounds (|ū|, |v̄| ≤ 4 × the largest image side, 1/z in (0, 1e3] 1/m, kx, ky in
+    /// [1, 1e6] px), the design and solver sizes bounded, weights and speed caps positive
+    /// and finite. [`QmmMpc::new`] also checks ū, v̄ against the scene's image
+    /// ([`QmmSettings::validate_for_image`]).
     pub fn validate(&self) -> Result<(), String> {
-        for (name, range) in [
-            ("omega_u_px", self.omega_u_px),
-            ("omega_v_px", self.omega_v_px),
-            ("omega_inverse_depth_per_m", self.omega_inverse_depth_per_m),
-            ("omega_fx_px", self.omega_fx_px),
-            ("omega_fy_px", self.omega_fy_px),
+        let pixel = 4.0 * Real::from(range::MAX_IMAGE_PX);
+        for (name, given, lo, hi) in [
+            ("omega_u_px", self.omega_u_px, -pixel, pixel),
+            ("omega_v_px", self.omega_v_px, -pixel, pixel),
+            ("omega_inverse_depth_per_m", self.omega_inverse_depth_per_m, 0.0, MAX_INVERSE_DEPTH_PER_M),
+            ("omega_fx_px", self.omega_fx_px, range::MIN_FOCAL_PX, range::MAX_FOCAL_PX),
+            ("omega_fy_px", self.omega_fy_px, range::MIN_FOCAL_PX, range::MAX_FOCAL_PX),
         ] {
-            let Some([lo, hi]) = range else { continue };
-            if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
+            let Some(r) = given else { continue };
+            range::interval(name, r, lo, hi)?;
+        }
+        if let Some([lo, _]) = self.omega_inverse_depth_per_m {
+            if lo <= 0.0 {
                 return Err(format!(
-                    "{name} must be [lo, hi] with lo ≤ hi, got [{lo}, {hi}]"
+                    "`omega_inverse_depth_per_m` = [{}, ..]: 1/z must be > 0 (points in front of the camera)",
+                    range::num(lo)
                 ));
             }
         }
-        for (name, range) in [
-            ("omega_inverse_depth_per_m", self.omega_inverse_depth_per_m),
-            ("omega_fx_px", self.omega_fx_px),
-            ("omega_fy_px", self.omega_fy_px),
+        range::count("design_runs", self.design_runs, 7, MAX_DESIGN_RUNS)?;
+        if let Some(r) = self.vertices {
+            range::count("vertices", r, 1, MAX_VERTICES)?;
+        }
+        if !(self.relative_tolerance > 0.0 && self.relative_tolerance < 1.0) {
+            return Err(format!(
+                "`relative_tolerance` = {}: must be in (0, 1)",
+                range::num(self.relative_tolerance)
+            ));
+        }
+        range::positive("error_weight", self.error_weight, range::MAX_WEIGHT)?;
+        range::positive("input_weight", self.input_weight, range::MAX_WEIGHT)?;
+        range::positive("max_speed_m_s", self.max_speed_m_s, range::MAX_SPEED)?;
+        range::positive("max_rate_rad_s", self.max_rate_rad_s, range::MAX_SPEED)?;
+        if let Some(e) = self.max_error_px {
+            range::positive("max_error_px", e, 1e6)?;
+        }
+        range::within(
+            "lmi_tolerance",
+            self.lmi_tolerance,
+            range::MIN_TOLERANCE,
+            range::MAX_TOLERANCE,
+        )?;
+        range::count(
+            "lmi_max_iterations",
+            self.lmi_max_iterations,
+            1,
+            range::MAX_SOLVER_ITERATIONS,
+        )?;
+        if let Some(c) = self.max_joint_speed_rad_s {
+            range::positive("max_joint_speed_rad_s", c, range::MAX_SPEED)?;
+        }
+        Ok(())
+    }
+
+    /// ū and v̄ of Ω within [`OMEGA_IMAGE_SIZES`] image sizes of the principal point
+    /// (a TP model over a far larger box models pixels no camera of this size measures).
+    pub fn validate_for_image(&self, image_size_px: (u32, u32)) -> Result<(), String> {
+        let (w, h) = image_size_px;
+        for (name, given, size) in [
+            ("omega_u_px", self.omega_u_px, w),
+            ("omega_v_px", self.omega_v_px, h),
         ] {
-            if range.is_some_and(|[lo, _]| lo <= 0.0) {
-                return Err(format!("{name} must be > 0"));
-            }
-        }
-        if self.design_runs < 7 {
-            return Err(format!("design_runs must be ≥ 7, got {}", self.design_runs));
-        }
-        if self.vertices.is_some_and(|r| r < 1) {
-            return Err("vertices must be ≥ 1".into());
-        }
-        for (name, v) in [
-            ("relative_tolerance", self.relative_tolerance),
-            ("error_weight", self.error_weight),
-            ("input_weight", self.input_weight),
-            ("max_speed_m_s", self.max_speed_m_s),
-            ("max_rate_rad_s", self.max_rate_rad_s),
-            ("lmi_tolerance", self.lmi_tolerance),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!("{name} must be > 0, got {v}"));
-            }
-        }
-        if self
-            .max_error_px
-            .is_some_and(|e| !(e.is_finite() && e > 0.0))
-        {
-            return Err("max_error_px must be > 0".into());
-        }
-        if self
-            .max_joint_speed_rad_s
-            .is_some_and(|c| c.is_nan() || c <= 0.0)
-        {
-            return Err("max_joint_speed_rad_s must be > 0".into());
+            let Some(r) = given else { continue };
+            let bound = OMEGA_IMAGE_SIZES * Real::from(size);
+            range::interval(name, r, -bound, bound)
+                .map_err(|e| format!("{e} ({OMEGA_IMAGE_SIZES} × the image size {size} px)"))?;
         }
         Ok(())
     }
@@ -287,6 +315,9 @@ impl QmmMpc {
             message,
         };
         settings.validate().map_err(invalid)?;
+        settings
+            .validate_for_image(prior.image_size_px)
+            .map_err(invalid)?;
         let omega = settings.omega(&prior, nominal);
         let k = &prior.intrinsics;
         let model = efficient_tp(

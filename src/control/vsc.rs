@@ -30,6 +30,7 @@ use crate::estimation::{
     self, BroydenSettings, EstimatorKind, EstimatorSettings, InteractionChoice,
 };
 use crate::math::{pinv, DMat, DVec, Real, Twist};
+use crate::scene::range;
 use serde::Deserialize;
 use std::collections::VecDeque;
 
@@ -73,33 +74,19 @@ impl Default for VscSettings {
 impl VscSettings {
     /// Checks the settings.
     pub fn validate(&self) -> Result<(), String> {
-        if !(self.gain.is_finite() && self.gain > 0.0) {
-            return Err(format!("gain must be > 0, got {}", self.gain));
-        }
-        if self.window < 1 {
-            return Err("window must be ≥ 1".into());
-        }
-        for (name, v) in [
-            ("learning_rate", self.learning_rate),
-            ("min_excitation", self.min_excitation),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(format!("{name} must be ≥ 0, got {v}"));
-            }
-        }
+        range::positive("gain", self.gain, range::MAX_GAIN_PER_S)?;
+        range::count("window", self.window, 1, 1000)?;
+        range::non_negative("learning_rate", self.learning_rate, range::MAX_GAIN_PER_S)?;
+        range::non_negative("min_excitation", self.min_excitation, range::MAX_WEIGHT)?;
         if !(self.depth_rate > 0.0 && self.depth_rate < 2.0) {
             return Err(format!(
-                "depth_rate must be in (0, 2), got {}",
-                self.depth_rate
+                "`depth_rate` = {}: must be in (0, 2)",
+                range::num(self.depth_rate)
             ));
         }
-        if !(self.q_weight.is_finite() && self.q_weight > 0.0) {
-            return Err(format!("q_weight must be > 0, got {}", self.q_weight));
-        }
+        range::positive("q_weight", self.q_weight, range::MAX_WEIGHT)?;
         if let Some(c) = self.max_joint_speed_rad_s {
-            if c.is_nan() || c <= 0.0 {
-                return Err("max_joint_speed_rad_s must be > 0".into());
-            }
+            range::positive("max_joint_speed_rad_s", c, range::MAX_SPEED)?;
         }
         EstimatorSettings {
             broyden: self.broyden.clone(),
@@ -167,12 +154,12 @@ impl Vsc {
         settings: VscSettings,
         prior: Prior,
     ) -> Result<Self, ControlError> {
-        settings
-            .validate()
-            .map_err(|message| ControlError::Invalid {
-                name: name.to_string(),
-                message,
-            })?;
+        let invalid = |message: String| ControlError::Invalid {
+            name: name.to_string(),
+            message,
+        };
+        settings.validate().map_err(invalid)?;
+        super::ibvs::check_discrete_gain("gain", settings.gain, prior.dt_secs).map_err(invalid)?;
         let model = prior.rough_model();
         let est = EstimatorSettings {
             interaction: InteractionChoice::Desired,

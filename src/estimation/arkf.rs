@@ -20,6 +20,7 @@ use super::{
     cap_block, initial_matrix, row6, EstimatorInput, EstimatorReport, InitialEstimate,
     JacobianEstimator, PixelHistory, RestTracker, RoughModel,
 };
+use crate::scene::range;
 use crate::math::{DMat, DVec, Real, Twist};
 use nalgebra as na;
 use serde::Deserialize;
@@ -130,19 +131,18 @@ impl ArkfSettings {
             self.covariance_cap,
         )?;
         check_pose_unit(self.pose_unit)?;
-        if !(self.c0 > 0.0 && self.c1 > self.c0 && self.c1.is_finite()) {
+        range::positive("c0", self.c0, 1e6)?;
+        range::positive("c1", self.c1, 1e6)?;
+        if self.c1 <= self.c0 {
             return Err(format!(
-                "need 0 < c0 < c1, got c0 = {}, c1 = {}",
-                self.c0, self.c1
+                "`c1` = {}: must exceed c0 = {}",
+                range::num(self.c1),
+                range::num(self.c0)
             ));
         }
-        if self.window == 0 {
-            return Err("window must be ≥ 1".into());
-        }
+        range::count("window", self.window, 1, 10_000)?;
         if let Some(a) = self.alpha_override {
-            if !(a > 0.0 && a <= 1.0) {
-                return Err(format!("alpha_override must be in (0, 1], got {a}"));
-            }
+            range::positive("alpha_override", a, 1.0)?;
         }
         Ok(())
     }

@@ -8,6 +8,7 @@ use super::{
     cap_block, initial_matrix, EstimatorInput, EstimatorReport, InitialEstimate, JacobianEstimator,
     PixelHistory, RestTracker, RoughModel,
 };
+use crate::scene::range;
 use crate::math::{DMat, Real};
 use nalgebra as na;
 use serde::Deserialize;
@@ -47,20 +48,13 @@ impl Default for BroydenSettings {
 impl BroydenSettings {
     /// Checks the step, the forgetting factor and the RLS covariance.
     pub fn validate(&self) -> Result<(), String> {
-        if !(self.step > 0.0 && self.step <= 1.0) {
-            return Err(format!("step must be in (0, 1], got {}", self.step));
-        }
+        range::positive("step", self.step, 1.0)?;
         if let Some(l) = self.forgetting {
-            if !(l > 0.0 && l <= 1.0) {
-                return Err(format!("forgetting must be in (0, 1], got {l}"));
-            }
+            range::positive("forgetting", l, 1.0)?;
         }
-        if !(self.p0.is_finite() && self.p0 > 0.0 && self.covariance_cap > self.p0) {
-            return Err("need 0 < p0 < covariance_cap".into());
-        }
-        if !(self.min_pose_change.is_finite() && self.min_pose_change >= 0.0) {
-            return Err("min_pose_change must be ≥ 0".into());
-        }
+        range::positive("p0", self.p0, range::MAX_WEIGHT)?;
+        super::kf::check_covariance_cap(self.covariance_cap, self.p0)?;
+        range::non_negative("min_pose_change", self.min_pose_change, 1.0)?;
         Ok(())
     }
 }

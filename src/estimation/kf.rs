@@ -8,6 +8,7 @@ use super::{
     cap_block, initial_matrix, row6, EstimatorInput, EstimatorReport, InitialEstimate,
     JacobianEstimator, PixelHistory, RestTracker, RoughModel,
 };
+use crate::scene::range;
 use crate::math::{DMat, Real};
 use nalgebra as na;
 use serde::Deserialize;
@@ -64,16 +65,13 @@ impl KfSettings {
     }
 }
 
-/// The pose unit must be a positive length.
+/// The pose unit must be a plausible positive length: 1 nm to 1 km.
 pub(crate) fn check_pose_unit(unit: Real) -> Result<(), String> {
-    if unit.is_finite() && unit > 0.0 {
-        Ok(())
-    } else {
-        Err(format!("pose_unit must be > 0 m, got {unit}"))
-    }
+    range::within("pose_unit", unit, 1e-9, 1e3).map(|_| ())
 }
 
-/// Shared by the Kalman-type settings: p0 > 0, q ≥ 0, r > 0, thresholds ≥ 0.
+/// Shared by the Kalman-type settings: p0 > 0, q ≥ 0, r > 0 (all bounded by
+/// [`range::MAX_WEIGHT`]), 0 ≤ min_pose_change ≤ 1, p0 < covariance_cap (finite or inf).
 pub(crate) fn check_filter_settings(
     p0: Real,
     q: Real,
@@ -81,22 +79,22 @@ pub(crate) fn check_filter_settings(
     min_pose_change: Real,
     covariance_cap: Real,
 ) -> Result<(), String> {
-    if !(p0.is_finite() && p0 > 0.0) {
-        return Err(format!("p0 must be > 0, got {p0}"));
-    }
-    if !(q.is_finite() && q >= 0.0) {
-        return Err(format!("q must be ≥ 0, got {q}"));
-    }
-    if !(r.is_finite() && r > 0.0) {
-        return Err(format!("r must be > 0, got {r}"));
-    }
-    if !(min_pose_change.is_finite() && min_pose_change >= 0.0) {
+    range::positive("p0", p0, range::MAX_WEIGHT)?;
+    range::non_negative("q", q, range::MAX_WEIGHT)?;
+    range::positive("r", r, range::MAX_WEIGHT)?;
+    range::non_negative("min_pose_change", min_pose_change, 1.0)?;
+    check_covariance_cap(covariance_cap, p0)
+}
+
+/// The covariance cap: above p0, finite up to 1e30 or inf (no cap).
+pub(crate) fn check_covariance_cap(covariance_cap: Real, p0: Real) -> Result<(), String> {
+    range::positive_or_unlimited("covariance_cap", covariance_cap, 1e30)?;
+    if covariance_cap <= p0 {
         return Err(format!(
-            "min_pose_change must be ≥ 0, got {min_pose_change}"
+            "`covariance_cap` = {}: must exceed p0 = {}",
+            range::num(covariance_cap),
+            range::num(p0)
         ));
-    }
-    if covariance_cap.is_nan() || covariance_cap <= p0 {
-        return Err(format!("covariance_cap must be > p0, got {covariance_cap}"));
     }
     Ok(())
 }

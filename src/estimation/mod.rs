@@ -23,6 +23,7 @@ pub use kf::{Kf, KfSettings};
 pub use oracle::OracleTruth;
 
 use crate::camera::Intrinsics;
+use crate::scene::range;
 use crate::math::{DMat, Iso3, Real, Twist, Vec2};
 use nalgebra as na;
 use serde::Deserialize;
@@ -163,9 +164,11 @@ pub struct EstimatorSettings {
 impl EstimatorSettings {
     /// Checks every estimator's settings.
     pub fn validate(&self) -> Result<(), String> {
-        self.kf.validate().map_err(|e| format!("kf: {e}"))?;
-        self.arkf.validate().map_err(|e| format!("arkf: {e}"))?;
-        self.broyden.validate().map_err(|e| format!("broyden: {e}"))
+        self.kf.validate().map_err(|e| range::nested("kf", e))?;
+        self.arkf.validate().map_err(|e| range::nested("arkf", e))?;
+        self.broyden
+            .validate()
+            .map_err(|e| range::nested("broyden", e))
     }
 }
 

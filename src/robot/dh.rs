@@ -18,7 +18,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{solve_mass, Dynamics, JointLimits, Robot};
+use super::{solve_mass, Dynamics, JointLimits, Robot, RobotKind};
 use crate::math::{DMat, DVec, Iso3, Jac6, Real, Rot3, Vec3};
 use nalgebra::{Matrix3, Rotation3, Translation3};
 
@@ -430,8 +430,8 @@ impl DhRobot {
 }
 
 impl Robot for DhRobot {
-    fn kind(&self) -> &'static str {
-        "dh"
+    fn kind(&self) -> RobotKind {
+        RobotKind::Dh
     }
 
     fn dof(&self) -> usize {

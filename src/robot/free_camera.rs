@@ -5,7 +5,7 @@
 //! "joint velocity" is the body twist `[v; ω]` in the end-effector frame, applied exactly
 //! with the SE(3) exponential.
 
-use super::{Dynamics, JointLimits, Robot};
+use super::{Dynamics, JointLimits, Robot, RobotKind};
 use crate::math::{integrate_body_twist, DVec, Iso3, Jac6, Real, Rot3, Twist, Vec3};
 
 /// A 6-DOF velocity-controlled free-flying body carrying the camera.
@@ -47,8 +47,8 @@ impl Default for FreeCamera {
 }
 
 impl Robot for FreeCamera {
-    fn kind(&self) -> &'static str {
-        "free_camera"
+    fn kind(&self) -> RobotKind {
+        RobotKind::FreeCamera
     }
 
     fn dof(&self) -> usize {

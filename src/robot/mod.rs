@@ -19,6 +19,46 @@ pub use dh::{DhConvention, DhLink, DhRobot};
 pub use free_camera::FreeCamera;
 pub use planar2r::{Planar2R, Planar2RParams};
 
+/// What kind of robot carries the camera (the scene's `robot.kind`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RobotKind {
+    /// [`Planar2R`]: Han 2024's torque-controlled planar 2-link arm.
+    Planar2r,
+    /// [`DhRobot`]: a serial revolute arm in D-H parameters.
+    Dh,
+    /// [`FreeCamera`]: a velocity-controlled free-flying camera (no arm).
+    FreeCamera,
+}
+
+impl RobotKind {
+    /// Every kind, in the order the docs list them.
+    pub const ALL: [RobotKind; 3] = [RobotKind::Planar2r, RobotKind::Dh, RobotKind::FreeCamera];
+
+    /// The name used in scene files and telemetry: `planar2r`, `dh`, `free_camera`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            RobotKind::Planar2r => "planar2r",
+            RobotKind::Dh => "dh",
+            RobotKind::FreeCamera => "free_camera",
+        }
+    }
+}
+
+impl std::fmt::Display for RobotKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// Compares with the scene-file name (`kind == "dh"`), for assertions in tests; code
+/// matches on the variants.
+impl PartialEq<&str> for RobotKind {
+    fn eq(&self, other: &&str) -> bool {
+        self.as_str() == *other
+    }
+}
+
 /// Position, velocity and torque limits, one entry per joint. Infinity means unlimited.
 #[derive(Debug, Clone, PartialEq)]
 pub struct JointLimits {
@@ -93,8 +133,8 @@ impl JointLimits {
 /// Every method taking `q` (or `qd`) expects exactly [`Robot::dof`] entries; passing a vector
 /// of another length is a programming error and panics.
 pub trait Robot: Send + Sync + std::fmt::Debug {
-    /// Short type name: `"planar2r"`, `"dh"` or `"free_camera"`.
-    fn kind(&self) -> &'static str;
+    /// What kind of robot this is.
+    fn kind(&self) -> RobotKind;
 
     /// Number of joints (length of `q`).
     fn dof(&self) -> usize;

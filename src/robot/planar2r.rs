@@ -15,7 +15,7 @@ use std::f64::consts::FRAC_PI_2;
 
 use serde::{Deserialize, Serialize};
 
-use super::{Dynamics, JointLimits, Robot};
+use super::{Dynamics, JointLimits, Robot, RobotKind};
 use crate::math::{DMat, DVec, Iso3, Jac6, Real, Rot3, Vec3};
 
 /// Physical parameters of the planar 2-link arm (defaults: Han 2024, Table 1).
@@ -183,8 +183,8 @@ fn planar_frame(point: Vec3, angle_rad: Real) -> Iso3 {
 }
 
 impl Robot for Planar2R {
-    fn kind(&self) -> &'static str {
-        "planar2r"
+    fn kind(&self) -> RobotKind {
+        RobotKind::Planar2r
     }
 
     fn dof(&self) -> usize {

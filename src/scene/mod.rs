@@ -4,6 +4,7 @@
 //! run starts.
 
 mod bundled;
+pub mod range;
 mod raw;
 pub mod solve;
 mod validate;
@@ -123,15 +124,27 @@ pub enum SceneError {
         available: String,
     },
     /// The scene parses but describes something invalid (physics, dimensions, geometry).
-    #[error("{path}: invalid scene: `{key}`: {message}")]
+    #[error("{path}{}: invalid scene: `{key}`: {message}", location(*.line, *.column))]
     Invalid {
         /// File path.
         path: String,
+        /// 1-based line of the value (or of the nearest enclosing table written in the
+        /// file); `None` when the key is not in the file (a default).
+        line: Option<usize>,
+        /// 1-based column, with `line`.
+        column: Option<usize>,
         /// Dotted key path of the offending value.
         key: String,
         /// What is wrong with it.
         message: String,
     },
+}
+
+fn location(line: Option<usize>, column: Option<usize>) -> String {
+    match (line, column) {
+        (Some(l), Some(c)) => format!(":{l}:{c}"),
+        _ => String::new(),
+    }
 }
 
 /// Loads a scene from a path, or from the bundled scenes when `name_or_path` is not a file.
@@ -161,7 +174,77 @@ pub fn load(name_or_path: &str) -> Result<Scene, SceneError> {
 /// has no `name`.
 pub fn parse(text: &str, path: &str, default_name: &str) -> Result<Scene, SceneError> {
     let raw = parse_raw(text, path)?;
-    validate::validate(raw, path, default_name)
+    validate::validate(raw, path, default_name).map_err(|e| match e {
+        SceneError::Invalid {
+            path, key, message, ..
+        } => {
+            let (line, column) = locate(text, &key).unzip();
+            SceneError::Invalid {
+                path,
+                line,
+                column,
+                key,
+                message,
+            }
+        }
+        e => e,
+    })
+}
+
+/// One step of a dotted key path: a table key or an array index.
+enum Step<'a> {
+    Key(&'a str),
+    Index(usize),
+}
+
+/// `robot.links[2].a_m` → Key(robot), Key(links), Index(2), Key(a_m).
+fn key_steps(key: &str) -> Vec<Step<'_>> {
+    let mut steps = Vec::new();
+    for part in key.split('.') {
+        let (name, mut rest) = part.split_once('[').map_or((part, ""), |(n, r)| (n, r));
+        if !name.is_empty() {
+            steps.push(Step::Key(name));
+        }
+        while let Some((index, tail)) = rest.split_once(']') {
+            if let Ok(i) = index.parse() {
+                steps.push(Step::Index(i));
+            }
+            rest = tail.strip_prefix('[').unwrap_or(tail);
+        }
+    }
+    steps
+}
+
+/// Line and column of the value at `key` in the TOML text, or of the deepest enclosing
+/// value that is written there (a defaulted key points at its table).
+fn locate(text: &str, key: &str) -> Option<(usize, usize)> {
+    use toml::de::{DeTable, DeValue};
+    let doc = DeTable::parse(text).ok()?;
+    let mut span: Option<std::ops::Range<usize>> = None;
+    let mut table = Some(doc.get_ref());
+    let mut value: Option<&toml::Spanned<DeValue>> = None;
+    for step in key_steps(key) {
+        let next = match (step, table, value.map(|v| v.get_ref())) {
+            (Step::Key(k), Some(t), _) => t.get(k),
+            (Step::Key(k), None, Some(DeValue::Table(t))) => t.get(k),
+            (Step::Index(i), None, Some(DeValue::Array(a))) => a.get(i),
+            _ => None,
+        };
+        let Some(next) = next else { break };
+        span = Some(next.span());
+        value = Some(next);
+        table = None;
+    }
+    let offset = span?.start.min(text.len());
+    Some(line_column(text, offset))
+}
+
+/// 1-based line and column (in characters) of a byte offset.
+fn line_column(text: &str, offset: usize) -> (usize, usize) {
+    let before = &text[..offset];
+    let line = before.matches('\n').count() + 1;
+    let line_start = before.rfind('\n').map(|i| i + 1).unwrap_or(0);
+    (line, text[line_start..offset].chars().count() + 1)
 }
 
 fn parse_raw(text: &str, path: &str) -> Result<raw::RawScene, SceneError> {
@@ -174,10 +257,19 @@ fn parse_raw(text: &str, path: &str) -> Result<raw::RawScene, SceneError> {
 
 fn toml_error(text: &str, path: &str, err: toml::de::Error, key: Option<String>) -> SceneError {
     let offset = err.span().map(|s| s.start).unwrap_or(0).min(text.len());
-    let before = &text[..offset];
-    let line = before.matches('\n').count() + 1;
-    let line_start = before.rfind('\n').map(|i| i + 1).unwrap_or(0);
-    let column = text[line_start..offset].chars().count() + 1;
+    let (line, column) = line_column(text, offset);
+    let line_start = text[..offset].rfind('\n').map(|i| i + 1).unwrap_or(0);
+    // A missing field is named by its full key (serde's path ends at its table).
+    let missing = err
+        .message()
+        .strip_prefix("missing field `")
+        .and_then(|m| m.split('`').next())
+        .map(str::to_string);
+    let key = match (key, missing) {
+        (Some(k), Some(field)) if k == "." => Some(field),
+        (Some(k), Some(field)) => Some(format!("{k}.{field}")),
+        (key, _) => key,
+    };
     // Without a serde path (a syntax error), name the key written on the offending line.
     let key = key.filter(|k| k != ".").unwrap_or_else(|| {
         let line_text = text[line_start..].lines().next().unwrap_or("");

@@ -37,7 +37,7 @@ pub struct RawScene {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawRobot {
-    pub kind: String,
+    pub kind: crate::robot::RobotKind,
     #[serde(default)]
     pub base: RawPose,
     pub link_radius_m: Option<f64>,

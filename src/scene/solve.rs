@@ -93,10 +93,18 @@ fn residuals(task: &PixelTask, x: &DVec) -> DVec {
     r
 }
 
+/// Iteration cap of the planar PnP's Levenberg–Marquardt (each iteration tries at most
+/// [`LM_MAX_DAMPING_TRIES`] dampings).
+pub const LM_MAX_ITERATIONS: usize = 500;
+/// Damping increases tried per Levenberg–Marquardt iteration before it stops.
+pub const LM_MAX_DAMPING_TRIES: usize = 20;
+/// Iteration cap of the damped least-squares inverse kinematics.
+pub const IK_MAX_ITERATIONS: usize = 5000;
+
 fn levenberg_marquardt(task: &PixelTask, mut x: DVec) -> DVec {
     let mut mu = 1e-3;
     let mut r = residuals(task, &x);
-    for _ in 0..500 {
+    for _ in 0..LM_MAX_ITERATIONS {
         let n = x.len();
         let mut jac = DMat::zeros(r.len(), n);
         for c in 0..n {
@@ -108,7 +116,7 @@ fn levenberg_marquardt(task: &PixelTask, mut x: DVec) -> DVec {
         let g = jac.transpose() * &r;
         let jtj = jac.transpose() * &jac;
         let mut improved = false;
-        for _ in 0..20 {
+        for _ in 0..LM_MAX_DAMPING_TRIES {
             let a = &jtj + DMat::from_diagonal(&jtj.diagonal().map(|d| d * mu + 1e-12));
             let Some(step) = a.cholesky().map(|c| c.solve(&(-&g))) else {
                 mu *= 10.0;
@@ -125,7 +133,7 @@ fn levenberg_marquardt(task: &PixelTask, mut x: DVec) -> DVec {
             }
             mu *= 10.0;
         }
-        if !improved || r.norm() < 1e-10 {
+        if !improved || !r.norm().is_finite() || r.norm() < 1e-10 {
             break;
         }
     }
@@ -148,11 +156,21 @@ pub fn camera_inverse_kinematics(
     q_start: &DVec,
 ) -> Result<DVec, String> {
     let target_ee = world_from_camera * ee_from_camera.inverse();
+    let finite = |v: &[Real]| v.iter().all(|x| x.is_finite());
+    if !finite(q_start.as_slice())
+        || !finite(world_from_camera.translation.vector.as_slice())
+        || !finite(world_from_camera.rotation.coords.as_slice())
+    {
+        return Err("inverse kinematics: the start configuration and the camera pose must be finite".into());
+    }
     let mut q = q_start.clone();
-    for _ in 0..5000 {
+    for _ in 0..IK_MAX_ITERATIONS {
         let e = pose_error(&target_ee, &robot.fk(&q));
         if e.norm() < 1e-12 {
             break;
+        }
+        if !e.norm().is_finite() {
+            return Err("inverse kinematics diverged (non-finite pose error)".into());
         }
         // The world Jacobian's linear part is the velocity of the ee origin.
         let j = DMat::from_column_slice(6, q.len(), robot.jacobian_world(&q).as_slice());
@@ -175,9 +193,9 @@ pub fn camera_inverse_kinematics(
             - std::f64::consts::PI;
     }
     let e = pose_error(&target_ee, &robot.fk(&q));
-    if e.norm() > 1e-8 {
+    if e.norm().is_nan() || e.norm() > 1e-8 {
         return Err(format!(
-            "inverse kinematics did not converge (pose error {:.2e})",
+            "inverse kinematics did not converge within {IK_MAX_ITERATIONS} iterations (pose error {:.2e})",
             e.norm()
         ));
     }
@@ -187,7 +205,22 @@ pub fn camera_inverse_kinematics(
 /// Solves the task (see the module docs).
 pub fn solve(task: &PixelTask) -> Result<SolvedTask, String> {
     if task.desired_px.len() != 4 || task.initial_px.len() != 4 {
-        return Err("need exactly 4 desired and 4 initial pixels".into());
+        return Err("`desired_px` / `initial_px`: need exactly 4 desired and 4 initial pixels".into());
+    }
+    for (key, pixels) in [("desired_px", task.desired_px), ("initial_px", task.initial_px)] {
+        for (i, p) in pixels.iter().enumerate() {
+            super::range::all_within(
+                &format!("{key}[{i}]"),
+                p.as_slice(),
+                -1e6,
+                1e6,
+            )?;
+        }
+    }
+    super::range::positive("depth_m", task.depth_m, super::range::MAX_DEPTH_M)?;
+    task.intrinsics.validate().map_err(|e| format!("`intrinsics`: {e}"))?;
+    if task.q_desired.iter().any(|v| !v.is_finite()) {
+        return Err("`q_desired`: must be finite".into());
     }
     let k = &task.intrinsics;
     // Start: the initial camera on the optical axis, closer or farther by the image scale,
@@ -227,8 +260,10 @@ pub fn solve(task: &PixelTask) -> Result<SolvedTask, String> {
         }
     }
     let (_, x) = best.expect("four starts");
-    if (6..10).any(|i| x[i].is_nan() || x[i] <= 0.0) {
-        return Err("no solution with the points in front of the camera".into());
+    if (0..10).any(|i| !x[i].is_finite()) || (6..10).any(|i| x[i] <= 0.0) {
+        return Err(format!(
+            "`initial_px`: planar PnP ({LM_MAX_ITERATIONS} Levenberg–Marquardt iterations at most) found no solution with the points in front of the camera"
+        ));
     }
     let world_from_cam_d = task.robot.fk(&task.q_desired) * task.ee_from_camera;
     let world_from_cam_i = world_from_cam_d * relative_pose(&x);

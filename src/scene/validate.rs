@@ -1,11 +1,15 @@
 //! Raw scene → validated [`Scene`]: builds the robot and camera, checks dimensions, physics
 //! and geometry, and projects the desired configuration when pixels are not given.
 
+use super::range;
 use super::raw::{RawLimits, RawNoise, RawObstacle, RawPose, RawScene};
 use super::{Belief, CameraSetup, Scene, SceneError, Task};
-use crate::camera::{Frustum, Obstacle, ObstacleShape, PixelNoise, Sensor};
+use crate::camera::{Frustum, Intrinsics, Obstacle, ObstacleShape, PixelNoise, Sensor};
 use crate::math::{iso_from_xyz_rpy, DVec, Iso3, Real, Vec2, Vec3};
-use crate::robot::{DhConvention, DhRobot, FreeCamera, JointLimits, Planar2R, Robot};
+use crate::robot::{
+    DhConvention, DhLink, DhRobot, FreeCamera, JointLimits, Planar2R, Planar2RParams, Robot,
+    RobotKind,
+};
 use std::sync::Arc;
 
 /// Default joint-velocity servo gain on torque-controlled arms, 1/s.
@@ -19,59 +23,139 @@ impl Ctx<'_> {
     fn err(&self, key: &str, message: impl Into<String>) -> SceneError {
         SceneError::Invalid {
             path: self.path.to_string(),
+            line: None,
+            column: None,
             key: key.to_string(),
             message: message.into(),
         }
     }
 
-    fn positive(&self, key: &str, value: Real) -> Result<Real, SceneError> {
-        if value.is_finite() && value > 0.0 {
-            Ok(value)
-        } else {
-            Err(self.err(key, format!("must be a finite number > 0, got {value}")))
-        }
+    /// A range check's message ("`key` = v: must be ...") as an error on `key`.
+    fn range<T>(&self, key: &str, check: Result<T, String>) -> Result<T, SceneError> {
+        check.map_err(|m| self.err(key, m))
     }
 
-    fn finite_all(&self, key: &str, values: &[Real]) -> Result<(), SceneError> {
-        match values.iter().find(|v| !v.is_finite()) {
-            Some(v) => Err(self.err(key, format!("must be finite, got {v}"))),
-            None => Ok(()),
+    fn within(&self, key: &str, value: Real, lo: Real, hi: Real) -> Result<Real, SceneError> {
+        self.range(key, range::within(key, value, lo, hi))
+    }
+
+    fn positive(&self, key: &str, value: Real, hi: Real) -> Result<Real, SceneError> {
+        self.range(key, range::positive(key, value, hi))
+    }
+
+    fn all_within(&self, key: &str, values: &[Real], lo: Real, hi: Real) -> Result<(), SceneError> {
+        for (i, &v) in values.iter().enumerate() {
+            self.within(&format!("{key}[{i}]"), v, lo, hi)?;
         }
+        Ok(())
     }
 
     fn pose(&self, key: &str, pose: &RawPose) -> Result<Iso3, SceneError> {
-        self.finite_all(&format!("{key}.xyz_m"), &pose.xyz_m)?;
+        self.all_within(
+            &format!("{key}.xyz_m"),
+            &pose.xyz_m,
+            -range::MAX_POSITION_M,
+            range::MAX_POSITION_M,
+        )?;
         let rpy = match pose.rpy_deg {
             Some(deg) => {
                 if pose.rpy_rad != [0.0; 3] {
-                    return Err(self.err(key, "give either rpy_rad or rpy_deg, not both"));
+                    return Err(self.err(
+                        &format!("{key}.rpy_deg"),
+                        "give either rpy_rad or rpy_deg, not both",
+                    ));
                 }
+                let max_deg = range::MAX_ANGLE_RAD.to_degrees();
+                self.all_within(&format!("{key}.rpy_deg"), &deg, -max_deg, max_deg)?;
                 deg.map(Real::to_radians)
             }
-            None => pose.rpy_rad,
+            None => {
+                self.all_within(
+                    &format!("{key}.rpy_rad"),
+                    &pose.rpy_rad,
+                    -range::MAX_ANGLE_RAD,
+                    range::MAX_ANGLE_RAD,
+                )?;
+                pose.rpy_rad
+            }
         };
-        self.finite_all(&format!("{key}.rpy"), &rpy)?;
         Ok(iso_from_xyz_rpy(pose.xyz_m, rpy))
+    }
+
+    fn intrinsics(
+        &self,
+        key: &str,
+        k: &Intrinsics,
+        width_px: u32,
+        height_px: u32,
+    ) -> Result<(), SceneError> {
+        for (name, f) in [("fx_px", k.fx_px), ("fy_px", k.fy_px)] {
+            self.within(
+                &format!("{key}.{name}"),
+                f,
+                range::MIN_FOCAL_PX,
+                range::MAX_FOCAL_PX,
+            )?;
+        }
+        let margin = range::PRINCIPAL_POINT_IMAGES;
+        for (name, c, size) in [("cx_px", k.cx_px, width_px), ("cy_px", k.cy_px, height_px)] {
+            let size = Real::from(size);
+            self.within(&format!("{key}.{name}"), c, -margin * size, (1.0 + margin) * size)?;
+        }
+        k.validate().map_err(|m| self.err(key, m))
     }
 }
 
 pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<Scene, SceneError> {
     let cx = Ctx { path };
 
+    // Timing first: the servo gain's stability depends on the integration step.
+    let t = &raw.task;
+    let dt_secs = cx.within(
+        "task.dt_secs",
+        t.dt_secs.unwrap_or(0.01),
+        range::MIN_DT_SECS,
+        range::MAX_DT_SECS,
+    )?;
+    let substeps = cx.range(
+        "task.substeps",
+        range::count("task.substeps", t.substeps.unwrap_or(10), 1, range::MAX_SUBSTEPS),
+    )?;
+    let max_duration = range::MAX_STEPS as Real * dt_secs;
+    let duration_secs = cx.positive(
+        "task.duration_secs",
+        t.duration_secs.unwrap_or(10.0),
+        max_duration,
+    )?;
+    if duration_secs < dt_secs {
+        return Err(cx.err(
+            "task.duration_secs",
+            format!(
+                "`task.duration_secs` = {}: must be at least one control period (task.dt_secs = {})",
+                range::num(duration_secs),
+                range::num(dt_secs)
+            ),
+        ));
+    }
+
     // Robot.
     let r = &raw.robot;
     let world_from_base = cx.pose("robot.base", &r.base)?;
-    let (robot, dof): (Arc<dyn Robot>, usize) = match r.kind.as_str() {
-        "planar2r" => {
+    if let Some(radius) = r.link_radius_m {
+        cx.within("robot.link_radius_m", radius, 0.0, range::MAX_LINK_RADIUS_M)?;
+    }
+    let (robot, dof): (Arc<dyn Robot>, usize) = match r.kind {
+        RobotKind::Planar2r => {
             let mut params = r.planar2r.clone().unwrap_or_default();
             if let Some(radius) = r.link_radius_m {
                 params.link_radius_m = radius;
             }
+            planar2r_params(&cx, &params)?;
             params.validate().map_err(|m| cx.err("robot.planar2r", m))?;
-            let limits = limits(&cx, &r.limits, 2)?;
+            let limits = limits(&cx, &r.limits, 2, range::MAX_JOINT_RAD)?;
             (Arc::new(Planar2R::new(params, limits, world_from_base)), 2)
         }
-        "dh" => {
+        RobotKind::Dh => {
             let n = r.links.len();
             if n == 0 {
                 return Err(cx.err(
@@ -79,14 +163,27 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
                     "a `dh` robot needs at least one [[robot.links]]",
                 ));
             }
-            let limits = limits(&cx, &r.limits, n)?;
-            let gravity = Vec3::from(r.gravity_m_s2.unwrap_or([0.0, 0.0, -9.81]));
+            cx.range(
+                "robot.links",
+                range::count("robot.links (number of links)", n, 1, range::MAX_LINKS),
+            )?;
+            for (i, link) in r.links.iter().enumerate() {
+                dh_link(&cx, i, link)?;
+            }
+            let limits = limits(&cx, &r.limits, n, range::MAX_JOINT_RAD)?;
+            let gravity = r.gravity_m_s2.unwrap_or([0.0, 0.0, -9.81]);
+            cx.all_within(
+                "robot.gravity_m_s2",
+                &gravity,
+                -range::MAX_GRAVITY_M_S2,
+                range::MAX_GRAVITY_M_S2,
+            )?;
             let dh = DhRobot::new(
                 r.convention.unwrap_or(DhConvention::Standard),
                 r.links.clone(),
                 world_from_base,
                 cx.pose("robot.flange_from_ee", &r.flange_from_ee)?,
-                gravity,
+                Vec3::from(gravity),
                 r.dynamic.unwrap_or(false),
                 r.link_radius_m.unwrap_or(0.03),
                 limits,
@@ -94,32 +191,56 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
             .map_err(|m| cx.err("robot.links", m))?;
             (Arc::new(dh), n)
         }
-        "free_camera" => (Arc::new(FreeCamera::new(limits(&cx, &r.limits, 6)?)), 6),
-        other => {
-            return Err(cx.err(
-                "robot.kind",
-                format!("unknown robot kind `{other}`; valid: planar2r, dh, free_camera"),
-            ))
-        }
+        RobotKind::FreeCamera => (
+            Arc::new(FreeCamera::new(limits(
+                &cx,
+                &r.limits,
+                6,
+                range::MAX_POSITION_M,
+            )?)),
+            6,
+        ),
     };
+    let gain_key = "robot.velocity_servo_gain_per_s";
     let velocity_servo_gain_per_s = cx.positive(
-        "robot.velocity_servo_gain_per_s",
+        gain_key,
         r.velocity_servo_gain_per_s
             .unwrap_or(DEFAULT_VELOCITY_SERVO_GAIN_PER_S),
+        range::MAX_GAIN_PER_S * 10.0,
     )?;
+    if robot.dynamics().is_some() {
+        // The servo is q̈ = k (q̇_cmd − q̇) (computed torque): RK4 on it is stable for
+        // k·h < 2.78 with h = dt / substeps.
+        let h = dt_secs / Real::from(substeps);
+        if velocity_servo_gain_per_s * h > MAX_SERVO_GAIN_STEP {
+            return Err(cx.err(
+                gain_key,
+                format!(
+                    "`{gain_key}` = {}: the joint servo is unstable at the integration step task.dt_secs / task.substeps = {} s (gain × step must be ≤ {MAX_SERVO_GAIN_STEP}); lower the gain or raise task.substeps",
+                    range::num(velocity_servo_gain_per_s),
+                    range::num(h)
+                ),
+            ));
+        }
+    }
 
     // Camera.
     let c = &raw.camera;
-    c.intrinsics
-        .validate()
-        .map_err(|m| cx.err("camera.intrinsics", m))?;
-    if c.width_px == 0 || c.height_px == 0 {
-        return Err(cx.err("camera.width_px", "image size must be at least 1×1 px"));
+    for (key, size) in [("camera.width_px", c.width_px), ("camera.height_px", c.height_px)] {
+        cx.range(key, range::count(key, size, 1, range::MAX_IMAGE_PX))?;
     }
-    let near_m = cx.positive("camera.near_m", c.near_m.unwrap_or(0.01))?;
-    let far_m = cx.positive("camera.far_m", c.far_m.unwrap_or(20.0))?;
+    cx.intrinsics("camera.intrinsics", &c.intrinsics, c.width_px, c.height_px)?;
+    let near_m = cx.positive("camera.near_m", c.near_m.unwrap_or(0.01), range::MAX_DEPTH_M)?;
+    let far_m = cx.positive("camera.far_m", c.far_m.unwrap_or(20.0), range::MAX_DEPTH_M)?;
     if far_m <= near_m {
-        return Err(cx.err("camera.far_m", format!("must exceed near_m = {near_m}")));
+        return Err(cx.err(
+            "camera.far_m",
+            format!(
+                "`camera.far_m` = {}: must exceed camera.near_m = {}",
+                range::num(far_m),
+                range::num(near_m)
+            ),
+        ));
     }
     let sensor = Sensor {
         width_px: c.width_px,
@@ -139,27 +260,50 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
     // Belief (defaults: the true camera, i.e. a calibrated setup, and 1 m depth).
     let b = &raw.belief;
     let belief_intrinsics = b.intrinsics.unwrap_or(c.intrinsics);
-    belief_intrinsics
-        .validate()
-        .map_err(|m| cx.err("belief.intrinsics", m))?;
+    if b.intrinsics.is_some() {
+        cx.intrinsics("belief.intrinsics", &belief_intrinsics, c.width_px, c.height_px)?;
+    }
     let belief = Belief {
         intrinsics: belief_intrinsics,
         ee_from_camera: match &b.mount {
             Some(p) => cx.pose("belief.mount", p)?,
             None => ee_from_camera,
         },
-        depth_m: cx.positive("belief.depth_m", b.depth_m.unwrap_or(1.0))?,
+        depth_m: cx.positive("belief.depth_m", b.depth_m.unwrap_or(1.0), range::MAX_DEPTH_M)?,
     };
 
     // Target and obstacles.
     if raw.target.points_m.is_empty() {
         return Err(cx.err("target.points_m", "needs at least one point"));
     }
+    cx.range(
+        "target.points_m",
+        range::count(
+            "target.points_m (number of points)",
+            raw.target.points_m.len(),
+            1,
+            range::MAX_POINTS,
+        ),
+    )?;
     let mut target_points_world = Vec::new();
     for (i, p) in raw.target.points_m.iter().enumerate() {
-        cx.finite_all(&format!("target.points_m[{i}]"), p)?;
+        cx.all_within(
+            &format!("target.points_m[{i}]"),
+            p,
+            -range::MAX_POSITION_M,
+            range::MAX_POSITION_M,
+        )?;
         target_points_world.push(Vec3::from(*p));
     }
+    cx.range(
+        "obstacles",
+        range::count(
+            "obstacles (number of obstacles)",
+            raw.obstacles.len(),
+            0,
+            range::MAX_OBSTACLES,
+        ),
+    )?;
     let obstacles = raw
         .obstacles
         .iter()
@@ -168,21 +312,17 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
         .collect::<Result<Vec<_>, _>>()?;
 
     // Task.
-    let t = &raw.task;
-    let dt_secs = cx.positive("task.dt_secs", t.dt_secs.unwrap_or(0.01))?;
-    let duration_secs = cx.positive("task.duration_secs", t.duration_secs.unwrap_or(10.0))?;
-    if duration_secs < dt_secs {
-        return Err(cx.err("task.duration_secs", "must be at least one control period"));
-    }
-    let substeps = t.substeps.unwrap_or(10);
-    if substeps == 0 {
-        return Err(cx.err("task.substeps", "must be at least 1"));
-    }
-    let tolerance_px = cx.positive("task.tolerance_px", t.tolerance_px.unwrap_or(1.0))?;
-    let is_free = robot.kind() == "free_camera";
-    let q_init = config(
+    let (w, h) = (Real::from(c.width_px), Real::from(c.height_px));
+    let tolerance_px = cx.positive(
+        "task.tolerance_px",
+        t.tolerance_px.unwrap_or(1.0),
+        (w * w + h * h).sqrt(),
+    )?;
+    let is_free = robot.kind() == RobotKind::FreeCamera;
+    let limits = robot.limits();
+    let (q_init_key, q_init) = config(
         &cx,
-        "task",
+        ("task.q_init", "task.camera_init"),
         t.q_init.as_ref(),
         t.camera_init.as_ref(),
         dof,
@@ -190,7 +330,11 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
     )?
     .ok_or_else(|| {
         cx.err(
-            "task.q_init",
+            if is_free {
+                "task.camera_init"
+            } else {
+                "task.q_init"
+            },
             if is_free {
                 "give task.camera_init"
             } else {
@@ -198,6 +342,10 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
             },
         )
     })?;
+    if !is_free {
+        // (The free camera's limits are not enforced by the plant.)
+        within_limits(&cx, &q_init_key, &q_init, limits)?;
+    }
 
     // Every target point must be in front of the camera at the start.
     let world_from_camera_init = robot.fk(&q_init) * ee_from_camera;
@@ -207,42 +355,82 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
             return Err(cx.err(
                 &format!("target.points_m[{i}]"),
                 format!(
-                    "point is behind the camera at the start (depth {:.3} m); check task.q_init, camera.mount and the target",
+                    "point is behind the camera at the start (depth {:.3} m); check {q_init_key}, camera.mount and the target",
                     p_cam.z
                 ),
             ));
         }
     }
 
-    let desired_px = match (&t.desired_px, config(&cx, "task", t.q_desired.as_ref(), t.camera_desired.as_ref(), dof, is_free)?) {
-        (Some(_), Some(_)) => {
-            return Err(cx.err("task.desired_px", "give desired pixels or a desired configuration, not both"))
+    let desired = config(
+        &cx,
+        ("task.q_desired", "task.camera_desired"),
+        t.q_desired.as_ref(),
+        t.camera_desired.as_ref(),
+        dof,
+        is_free,
+    )?;
+    let inside = |p: &Vec2| (0.0..=w).contains(&p.x) && (0.0..=h).contains(&p.y);
+    let desired_px = match (&t.desired_px, desired) {
+        (Some(_), Some((key, _))) => {
+            return Err(cx.err(
+                "task.desired_px",
+                format!("give desired pixels or a desired configuration ({key}), not both"),
+            ))
         }
         (Some(px), None) => {
             if px.len() != target_points_world.len() {
                 return Err(cx.err(
                     "task.desired_px",
-                    format!("has {} pixels but the target has {} points", px.len(), target_points_world.len()),
+                    format!(
+                        "has {} pixels but the target has {} points",
+                        px.len(),
+                        target_points_world.len()
+                    ),
                 ));
             }
+            // Desired pixels inside the image: a goal the camera cannot see is no goal.
             for (i, p) in px.iter().enumerate() {
-                cx.finite_all(&format!("task.desired_px[{i}]"), p)?;
+                cx.within(&format!("task.desired_px[{i}][0]"), p[0], 0.0, w)?;
+                cx.within(&format!("task.desired_px[{i}][1]"), p[1], 0.0, h)?;
             }
             px.iter().map(|p| Vec2::new(p[0], p[1])).collect()
         }
-        (None, Some(q_desired)) => {
+        (None, Some((key, q_desired))) => {
+            if !is_free {
+                within_limits(&cx, &key, &q_desired, limits)?;
+            }
             let world_from_camera = robot.fk(&q_desired) * ee_from_camera;
             let mut px = Vec::new();
             for (i, p) in target_points_world.iter().enumerate() {
                 let p_cam = world_from_camera.inverse_transform_point(&(*p).into()).coords;
-                px.push(c.intrinsics.project(&p_cam).ok_or_else(|| {
-                    cx.err(&format!("target.points_m[{i}]"), "point is behind the camera at the desired configuration")
-                })?);
+                let pixel = c.intrinsics.project(&p_cam).ok_or_else(|| {
+                    cx.err(
+                        &key,
+                        format!("target point {i} is behind the camera at the desired configuration"),
+                    )
+                })?;
+                if !inside(&pixel) {
+                    return Err(cx.err(
+                        &key,
+                        format!(
+                            "target point {i} projects to ({}, {}) px at the desired configuration, outside the {}×{} image",
+                            range::num(pixel.x),
+                            range::num(pixel.y),
+                            c.width_px,
+                            c.height_px
+                        ),
+                    ));
+                }
+                px.push(pixel);
             }
             px
         }
         (None, None) => {
-            return Err(cx.err("task.desired_px", "give task.desired_px or a desired configuration (task.q_desired / task.camera_desired)"))
+            return Err(cx.err(
+                "task.desired_px",
+                "give task.desired_px or a desired configuration (task.q_desired / task.camera_desired)",
+            ))
         }
     };
 
@@ -290,40 +478,75 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
     })
 }
 
-/// A configuration given as joint values or, for the free camera, as a camera pose.
+/// Largest servo gain × integration step (RK4 on ẋ = −k x is stable below 2.785).
+const MAX_SERVO_GAIN_STEP: Real = 2.5;
+
+/// A configuration given as joint values or, for the free camera, as a camera pose; returns
+/// the key it was given under with it. `keys` = (joint-values key, camera-pose key).
 fn config(
     cx: &Ctx,
-    section: &str,
+    keys: (&str, &str),
     q: Option<&Vec<Real>>,
     camera_pose: Option<&RawPose>,
     dof: usize,
     is_free: bool,
-) -> Result<Option<DVec>, SceneError> {
+) -> Result<Option<(String, DVec)>, SceneError> {
+    let (q_key, pose_key) = keys;
     match (q, camera_pose) {
-        (Some(_), Some(_)) => Err(cx.err(section, "give joint values or a camera pose, not both")),
+        (Some(_), Some(_)) => Err(cx.err(
+            pose_key,
+            format!("give joint values ({q_key}) or a camera pose ({pose_key}), not both"),
+        )),
         (Some(q), None) => {
-            let key = format!("{section}.q");
             if q.len() != dof {
                 return Err(cx.err(
-                    &key,
+                    q_key,
                     format!("has {} values but the robot has {dof} joints", q.len()),
                 ));
             }
-            cx.finite_all(&key, q)?;
-            Ok(Some(DVec::from_column_slice(q)))
+            let bound = if is_free {
+                range::MAX_POSITION_M
+            } else {
+                range::MAX_JOINT_RAD
+            };
+            cx.all_within(q_key, q, -bound, bound)?;
+            Ok(Some((q_key.to_string(), DVec::from_column_slice(q))))
         }
         (None, Some(pose)) => {
             if !is_free {
-                return Err(cx.err(section, "a camera pose is only valid for robot.kind = \"free_camera\"; give joint values"));
+                return Err(cx.err(
+                    pose_key,
+                    format!("a camera pose is only valid for robot.kind = \"free_camera\"; give joint values ({q_key})"),
+                ));
             }
-            let iso = cx.pose(&format!("{section}.camera"), pose)?;
-            Ok(Some(FreeCamera::q_from_pose(&iso)))
+            let iso = cx.pose(pose_key, pose)?;
+            Ok(Some((pose_key.to_string(), FreeCamera::q_from_pose(&iso))))
         }
         (None, None) => Ok(None),
     }
 }
 
-fn limits(cx: &Ctx, raw: &RawLimits, n: usize) -> Result<JointLimits, SceneError> {
+/// A configuration inside the joint position limits.
+fn within_limits(cx: &Ctx, key: &str, q: &DVec, limits: &JointLimits) -> Result<(), SceneError> {
+    for (i, &v) in q.iter().enumerate() {
+        let (lo, hi) = (limits.q_min_rad[i], limits.q_max_rad[i]);
+        if !(lo..=hi).contains(&v) {
+            return Err(cx.err(
+                &format!("{key}[{i}]"),
+                format!(
+                    "`{key}[{i}]` = {}: outside the joint limits [{}, {}] (robot.limits.q_min_rad / q_max_rad)",
+                    range::num(v),
+                    range::num(lo),
+                    range::num(hi)
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// `bound`: the largest |finite position limit| (rad on arms, m or rad on the free camera).
+fn limits(cx: &Ctx, raw: &RawLimits, n: usize, bound: Real) -> Result<JointLimits, SceneError> {
     let mut l = JointLimits::unlimited(n);
     let fields: [(&str, &Option<Vec<Real>>, &mut DVec); 4] = [
         ("robot.limits.q_min_rad", &raw.q_min_rad, &mut l.q_min_rad),
@@ -347,41 +570,128 @@ fn limits(cx: &Ctx, raw: &RawLimits, n: usize) -> Result<JointLimits, SceneError
                     format!("has {} values but the robot has {n} joints", v.len()),
                 ));
             }
-            if v.iter().any(|x| x.is_nan()) {
-                return Err(cx.err(key, "must not be NaN"));
+            for (i, &x) in v.iter().enumerate() {
+                let k = format!("{key}[{i}]");
+                let check = match key {
+                    // Position limits: finite and plausible, or infinite in their own
+                    // direction (unlimited).
+                    "robot.limits.q_min_rad" if x == Real::NEG_INFINITY => Ok(x),
+                    "robot.limits.q_max_rad" if x == Real::INFINITY => Ok(x),
+                    "robot.limits.q_min_rad" | "robot.limits.q_max_rad" => {
+                        range::within(&k, x, -bound, bound)
+                            .map_err(|m| format!("{m} (or {} for no limit)", if key.ends_with("min_rad") { "-inf" } else { "inf" }))
+                    }
+                    "robot.limits.qd_max_rad_s" => {
+                        range::positive_or_unlimited(&k, x, range::MAX_SPEED)
+                    }
+                    _ => range::positive_or_unlimited(&k, x, range::MAX_TORQUE_NM),
+                };
+                cx.range(&k, check)?;
             }
             *slot = DVec::from_column_slice(v);
         }
     }
     for i in 0..n {
         if l.q_min_rad[i] >= l.q_max_rad[i] {
+            let key = if raw.q_min_rad.is_some() {
+                "robot.limits.q_min_rad"
+            } else {
+                "robot.limits.q_max_rad"
+            };
             return Err(cx.err(
-                "robot.limits.q_min_rad",
-                format!("joint {i}: q_min must be below q_max"),
-            ));
-        }
-        if l.qd_max_rad_s[i] <= 0.0 || l.tau_max_nm[i] <= 0.0 {
-            return Err(cx.err(
-                "robot.limits",
-                format!("joint {i}: velocity and torque limits must be > 0"),
+                &format!("{key}[{i}]"),
+                format!(
+                    "joint {i}: q_min_rad = {} must be below q_max_rad = {}",
+                    range::num(l.q_min_rad[i]),
+                    range::num(l.q_max_rad[i])
+                ),
             ));
         }
     }
+    l.validate(n).map_err(|m| cx.err("robot.limits", m))?;
     Ok(l)
+}
+
+fn planar2r_params(cx: &Ctx, p: &Planar2RParams) -> Result<(), SceneError> {
+    let key = |f: &str| format!("robot.planar2r.{f}");
+    for (f, v) in [
+        ("l1_m", p.l1_m),
+        ("l2_m", p.l2_m),
+        ("lc1_m", p.lc1_m),
+        ("lc2_m", p.lc2_m),
+    ] {
+        cx.positive(&key(f), v, range::MAX_LINK_M)?;
+    }
+    for (f, v) in [("m1_kg", p.m1_kg), ("m2_kg", p.m2_kg)] {
+        cx.positive(&key(f), v, range::MAX_MASS_KG)?;
+    }
+    for (f, v) in [("h1_kgm2", p.h1_kgm2), ("h2_kgm2", p.h2_kgm2)] {
+        cx.positive(&key(f), v, range::MAX_INERTIA_KGM2)?;
+    }
+    cx.within(&key("gravity_m_s2"), p.gravity_m_s2, 0.0, range::MAX_GRAVITY_M_S2)?;
+    cx.within(&key("link_radius_m"), p.link_radius_m, 0.0, range::MAX_LINK_RADIUS_M)?;
+    for (c, l, fc) in [(p.lc1_m, p.l1_m, "lc1_m"), (p.lc2_m, p.l2_m, "lc2_m")] {
+        if c > l {
+            return Err(cx.err(
+                &key(fc),
+                format!("`{fc}` = {}: the centre of mass must lie on its link (≤ {})", range::num(c), range::num(l)),
+            ));
+        }
+    }
+    Ok(())
+}
+
+fn dh_link(cx: &Ctx, i: usize, link: &DhLink) -> Result<(), SceneError> {
+    let key = |f: &str| format!("robot.links[{i}].{f}");
+    for (f, v) in [("a_m", link.a_m), ("d_m", link.d_m)] {
+        cx.within(&key(f), v, -range::MAX_LINK_M, range::MAX_LINK_M)?;
+    }
+    for (f, v) in [
+        ("alpha_rad", link.alpha_rad),
+        ("theta_offset_rad", link.theta_offset_rad),
+    ] {
+        cx.within(&key(f), v, -range::MAX_ANGLE_RAD, range::MAX_ANGLE_RAD)?;
+    }
+    if link.joint_sign != 1.0 && link.joint_sign != -1.0 {
+        return Err(cx.err(
+            &key("joint_sign"),
+            format!("`joint_sign` = {}: must be 1 or -1", range::num(link.joint_sign)),
+        ));
+    }
+    cx.positive(&key("mass_kg"), link.mass_kg, range::MAX_MASS_KG)?;
+    cx.all_within(&key("com_m"), &link.com_m, -range::MAX_LINK_M, range::MAX_LINK_M)?;
+    cx.all_within(
+        &key("inertia_kgm2"),
+        &link.inertia_kgm2,
+        -range::MAX_INERTIA_KGM2,
+        range::MAX_INERTIA_KGM2,
+    )?;
+    // Positive semi-definiteness and the triangle inequality (on bounded, finite values).
+    link.validate().map_err(|m| cx.err(&key("inertia_kgm2"), m))
 }
 
 fn noise(cx: &Ctx, raw: &RawNoise) -> Result<PixelNoise, SceneError> {
     let n = match raw.kind.as_deref().unwrap_or("none") {
         "none" => PixelNoise::None,
         "gaussian" => PixelNoise::Gaussian {
-            sigma_px: raw
-                .sigma_px
-                .ok_or_else(|| cx.err("camera.noise.sigma_px", "gaussian noise needs sigma_px"))?,
+            sigma_px: cx.within(
+                "camera.noise.sigma_px",
+                raw.sigma_px.ok_or_else(|| {
+                    cx.err("camera.noise.sigma_px", "gaussian noise needs sigma_px")
+                })?,
+                0.0,
+                range::MAX_NOISE_PX,
+            )?,
         },
         "uniform" => PixelNoise::Uniform {
-            bound_px: raw
-                .bound_px
-                .ok_or_else(|| cx.err("camera.noise.bound_px", "uniform noise needs bound_px"))?,
+            bound_px: cx.within(
+                "camera.noise.bound_px",
+                raw.bound_px.ok_or_else(|| {
+                    cx.err("camera.noise.bound_px", "uniform noise needs bound_px")
+                })?,
+                0.0,
+                range::MAX_NOISE_PX,
+            )?,
         },
         other => {
             return Err(cx.err(
@@ -403,7 +713,7 @@ fn obstacle(cx: &Ctx, i: usize, o: &RawObstacle) -> Result<Obstacle, SceneError>
                 format!("a {} needs {field}", o.shape),
             )
         })?;
-        cx.positive(&format!("{key}.{field}"), v)
+        cx.positive(&format!("{key}.{field}"), v, range::MAX_POSITION_M)
     };
     let shape = match o.shape.as_str() {
         "ball" => ObstacleShape::Ball {
@@ -420,8 +730,8 @@ fn obstacle(cx: &Ctx, i: usize, o: &RawObstacle) -> Result<Obstacle, SceneError>
                     "a cuboid needs half_extents_m",
                 )
             })?;
-            for v in h {
-                cx.positive(&format!("{key}.half_extents_m"), v)?;
+            for (j, v) in h.iter().enumerate() {
+                cx.positive(&format!("{key}.half_extents_m[{j}]"), *v, range::MAX_POSITION_M)?;
             }
             ObstacleShape::Cuboid {
                 half_extents_m: Vec3::from(h),

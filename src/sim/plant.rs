@@ -4,7 +4,7 @@
 use crate::camera::{interaction_matrix, Frustum, LinkCapsule, Visibility};
 use crate::control::Command;
 use crate::math::{twist_transform, DMat, DVec, Iso3, Real, Vec2, Vec3};
-use crate::robot::rk4_step;
+use crate::robot::{rk4_step, RobotKind};
 use crate::scene::Scene;
 use rand_chacha::rand_core::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -211,7 +211,7 @@ impl<'s> Plant<'s> {
             None => {
                 let qd_cmd = match command {
                     Command::JointVelocity(qd) => qd.clone(),
-                    Command::CameraTwist(t) if robot.kind() == "free_camera" => {
+                    Command::CameraTwist(t) if robot.kind() == RobotKind::FreeCamera => {
                         DVec::from_column_slice(t.as_slice())
                     }
                     Command::CameraTwist(_) | Command::Torque(_) => {
@@ -231,7 +231,7 @@ impl<'s> Plant<'s> {
 
         // Joint position limits: stop at the limit.
         let mut joint_limit_hits = Vec::new();
-        if robot.kind() != "free_camera" {
+        if robot.kind() != RobotKind::FreeCamera {
             for i in 0..n {
                 let (lo, hi) = (limits.q_min_rad[i], limits.q_max_rad[i]);
                 if self.q[i] < lo || self.q[i] > hi {

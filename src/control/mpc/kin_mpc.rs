@@ -23,6 +23,7 @@ use crate::control::{
     VisibleFeatures,
 };
 use crate::estimation::{ArkfSettings, EstimatorKind, KfSettings};
+use crate::scene::range;
 use crate::math::{DMat, DVec, Real};
 use crate::robot::Robot;
 use crate::telemetry::SolverStats;
@@ -142,36 +143,49 @@ impl Default for KinMpcSettings {
 impl KinMpcSettings {
     /// Checks the settings.
     pub fn validate(&self) -> Result<(), String> {
-        if self.horizon_steps < 1 {
-            return Err("horizon_steps must be ≥ 1".into());
+        range::count("horizon_steps", self.horizon_steps, 1, range::MAX_HORIZON_STEPS)?;
+        for (name, v) in [
+            ("feature_weight", self.feature_weight),
+            ("terminal_weight", self.terminal_weight),
+            ("slack_weight", self.slack_weight),
+        ] {
+            range::non_negative(name, v, range::MAX_WEIGHT)?;
         }
-        if self.velocity_weight <= 0.0 || !self.velocity_weight.is_finite() {
-            return Err("velocity_weight must be > 0".into());
-        }
+        range::positive("velocity_weight", self.velocity_weight, range::MAX_WEIGHT)?;
         if let Some(c) = self.max_joint_speed_rad_s {
-            if c.is_nan() || c <= 0.0 {
-                return Err("max_joint_speed_rad_s must be > 0".into());
-            }
+            range::positive("max_joint_speed_rad_s", c, range::MAX_SPEED)?;
         }
+        range::non_negative(
+            "visibility_margin_px",
+            self.visibility_margin_px,
+            Real::from(range::MAX_IMAGE_PX),
+        )?;
         if !matches!(self.estimator, EstimatorKind::Kf | EstimatorKind::Arkf) {
-            return Err("estimator must be `kf` or `arkf`".into());
+            return Err("`estimator`: must be `kf` or `arkf`".into());
         }
-        if self.tau_rate_max_nm.is_nan() || self.tau_rate_max_nm <= 0.0 {
-            return Err("tau_rate_max_nm must be > 0".into());
+        range::positive("tau_rate_max_nm", self.tau_rate_max_nm, range::MAX_TORQUE_NM)?;
+        for (name, v) in [("kp", self.pid.kp), ("ki", self.pid.ki), ("kd", self.pid.kd)] {
+            range::non_negative(&format!("pid.{name}"), v, 1e6)?;
         }
         let inner = &self.nmpc;
-        if inner.horizon_steps < 1 {
-            return Err("nmpc.horizon_steps must be ≥ 1".into());
-        }
-        if !(inner.velocity_weight.is_finite() && inner.velocity_weight > 0.0) {
-            return Err("nmpc.velocity_weight must be > 0".into());
-        }
-        if !(inner.torque_rate_weight.is_finite() && inner.torque_rate_weight > 0.0) {
-            return Err("nmpc.torque_rate_weight must be > 0".into());
-        }
-        inner.sqp.validate().map_err(|e| format!("nmpc.sqp: {e}"))?;
-        self.kf.validate().map_err(|e| format!("kf: {e}"))?;
-        self.arkf.validate().map_err(|e| format!("arkf: {e}"))
+        range::count(
+            "nmpc.horizon_steps",
+            inner.horizon_steps,
+            1,
+            range::MAX_HORIZON_STEPS,
+        )?;
+        range::positive("nmpc.velocity_weight", inner.velocity_weight, range::MAX_WEIGHT)?;
+        range::positive(
+            "nmpc.torque_rate_weight",
+            inner.torque_rate_weight,
+            range::MAX_WEIGHT,
+        )?;
+        inner
+            .sqp
+            .validate()
+            .map_err(|e| range::nested("nmpc.sqp", e))?;
+        self.kf.validate().map_err(|e| range::nested("kf", e))?;
+        self.arkf.validate().map_err(|e| range::nested("arkf", e))
     }
 }
 

@@ -29,6 +29,7 @@ use crate::control::{
 };
 use crate::estimation::{ArkfSettings, EstimatorKind, KfSettings};
 use crate::koopman::KoopmanModel;
+use crate::scene::range;
 use crate::math::{DMat, DVec, Real};
 use crate::telemetry::SolverStats;
 use serde::Deserialize;
@@ -121,37 +122,39 @@ impl KmpcSettings {
 
     /// Checks weights, horizon and limits.
     pub fn validate(&self) -> Result<(), String> {
-        if self.horizon_steps < 2 {
-            return Err("horizon_steps must be ≥ 2".into());
-        }
+        range::count("horizon_steps", self.horizon_steps, 2, range::MAX_HORIZON_STEPS)?;
         for (name, v) in [
             ("feature_weight", self.feature_weight),
             ("terminal_weight", self.terminal_weight),
-            ("torque_weight", self.torque_weight),
             ("slack_weight", self.slack_weight),
         ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(format!("{name} must be ≥ 0, got {v}"));
-            }
+            range::non_negative(name, v, range::MAX_WEIGHT)?;
         }
-        if self.torque_weight <= 0.0 {
-            return Err(
-                "torque_weight must be > 0 (the QP needs a positive definite Hessian)".into(),
-            );
-        }
-        if !(self.tau_rate_max_nm.is_finite() && self.tau_rate_max_nm > 0.0) {
-            return Err(format!(
-                "tau_rate_max_nm must be > 0, got {}",
-                self.tau_rate_max_nm
-            ));
-        }
+        range::positive("torque_weight", self.torque_weight, range::MAX_WEIGHT)
+            .map_err(|e| format!("{e} (the QP needs a positive definite Hessian)"))?;
+        range::positive("tau_rate_max_nm", self.tau_rate_max_nm, range::MAX_TORQUE_NM)?;
+        range::non_negative(
+            "visibility_margin_px",
+            self.visibility_margin_px,
+            Real::from(range::MAX_IMAGE_PX),
+        )?;
+        range::count("n_lift", self.n_lift, 1, MAX_N_LIFT)?;
+        range::within(
+            "qp_tolerance",
+            self.qp_tolerance,
+            range::MIN_TOLERANCE,
+            range::MAX_TOLERANCE,
+        )?;
         if !matches!(self.estimator, EstimatorKind::Kf | EstimatorKind::Arkf) {
-            return Err("estimator must be `kf` or `arkf`".into());
+            return Err("`estimator`: must be `kf` or `arkf`".into());
         }
-        self.kf.validate().map_err(|e| format!("kf: {e}"))?;
-        self.arkf.validate().map_err(|e| format!("arkf: {e}"))
+        self.kf.validate().map_err(|e| range::nested("kf", e))?;
+        self.arkf.validate().map_err(|e| range::nested("arkf", e))
     }
 }
+
+/// Largest N_lift of the Koopman model (the fit and every MPC step grow with N_lift²).
+pub const MAX_N_LIFT: usize = 1000;
 
 /// The Koopman MPC controller.
 pub struct Kmpc {
@@ -440,7 +443,7 @@ mod tests {
             b,
             provenance: Provenance {
                 scene: "test".into(),
-                robot_kind: "planar2r".into(),
+                robot_kind: crate::robot::RobotKind::Planar2r.as_str().into(),
                 dof: 2,
                 dt_secs: 0.01,
                 substeps: 1,

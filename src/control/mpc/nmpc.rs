@@ -27,6 +27,7 @@
 
 use super::qp::{DenseQp, QpSettings, QpSolver};
 use super::tracking::{self, InputBounds, InputCost, Prediction, TrackingCost, VisibilityBounds};
+use crate::scene::range;
 use crate::math::{DMat, DVec, Real};
 use crate::robot::{rk4_step, Dynamics};
 use serde::Deserialize;
@@ -69,22 +70,17 @@ impl Default for SqpSettings {
 impl SqpSettings {
     /// Checks the settings.
     pub fn validate(&self) -> Result<(), String> {
-        if self.max_iterations < 1 {
-            return Err("max_iterations must be ≥ 1".into());
-        }
-        if self.model_substeps < 1 {
-            return Err("model_substeps must be ≥ 1".into());
-        }
-        for (name, v) in [
-            ("damping", self.damping),
-            ("tolerance", self.tolerance),
-            ("difference_step_nm", self.difference_step_nm),
-            ("qp_tolerance", self.qp_tolerance),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!("{name} must be > 0, got {v}"));
-            }
-        }
+        range::count("max_iterations", self.max_iterations, 1, 1000)?;
+        range::count("model_substeps", self.model_substeps, 1, range::MAX_SUBSTEPS)?;
+        range::positive("damping", self.damping, range::MAX_WEIGHT)?;
+        range::positive("tolerance", self.tolerance, 1.0)?;
+        range::within("difference_step_nm", self.difference_step_nm, 1e-12, 1.0)?;
+        range::within(
+            "qp_tolerance",
+            self.qp_tolerance,
+            range::MIN_TOLERANCE,
+            range::MAX_TOLERANCE,
+        )?;
         Ok(())
     }
 }

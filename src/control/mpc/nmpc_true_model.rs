@@ -16,6 +16,7 @@ use crate::camera::Intrinsics;
 use crate::control::{
     Command, ControlError, ControlOutput, Controller, Observation, Oracle, Prior,
 };
+use crate::scene::range;
 use crate::math::{DVec, Iso3, Real, Vec3};
 use crate::robot::Robot;
 use crate::telemetry::SolverStats;
@@ -71,25 +72,22 @@ impl Default for NmpcSettings {
 impl NmpcSettings {
     /// Checks the settings.
     pub fn validate(&self) -> Result<(), String> {
-        if self.horizon_steps < 1 {
-            return Err("horizon_steps must be ≥ 1".into());
-        }
+        range::count("horizon_steps", self.horizon_steps, 1, range::MAX_HORIZON_STEPS)?;
         for (name, v) in [
             ("feature_weight", self.feature_weight),
             ("terminal_weight", self.terminal_weight),
             ("slack_weight", self.slack_weight),
         ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(format!("{name} must be ≥ 0, got {v}"));
-            }
+            range::non_negative(name, v, range::MAX_WEIGHT)?;
         }
-        if !(self.torque_weight.is_finite() && self.torque_weight > 0.0) {
-            return Err("torque_weight must be > 0".into());
-        }
-        if !(self.tau_rate_max_nm.is_finite() && self.tau_rate_max_nm > 0.0) {
-            return Err("tau_rate_max_nm must be > 0".into());
-        }
-        self.sqp.validate().map_err(|e| format!("sqp: {e}"))
+        range::positive("torque_weight", self.torque_weight, range::MAX_WEIGHT)?;
+        range::positive("tau_rate_max_nm", self.tau_rate_max_nm, range::MAX_TORQUE_NM)?;
+        range::non_negative(
+            "visibility_margin_px",
+            self.visibility_margin_px,
+            Real::from(range::MAX_IMAGE_PX),
+        )?;
+        self.sqp.validate().map_err(|e| range::nested("sqp", e))
     }
 }
 
