@@ -218,11 +218,7 @@ fn base_table(scene_name: &str) -> toml::Table {
 fn mutations_of(value: &toml::Value, in_table: bool) -> Vec<Mutation> {
     let mut m = match value {
         toml::Value::Float(_) | toml::Value::Integer(_) => Mutation::NUMERIC.to_vec(),
-        toml::Value::Array(_) => vec![
-            Mutation::EmptyList,
-            Mutation::LongList,
-            Mutation::WrongType,
-        ],
+        toml::Value::Array(_) => vec![Mutation::EmptyList, Mutation::LongList, Mutation::WrongType],
         _ => vec![Mutation::WrongType],
     };
     if in_table {
@@ -398,9 +394,8 @@ fn names_key(message: &str, path: &[Step]) -> bool {
 /// `None` when the outcome is acceptable, else why not.
 fn judge(case: &Case, outcome: &Outcome) -> Option<String> {
     match outcome {
-        Outcome::SceneError(message) => {
-            (!names_key(message, &case.path)).then(|| format!("scene error does not name the key: {message}"))
-        }
+        Outcome::SceneError(message) => (!names_key(message, &case.path))
+            .then(|| format!("scene error does not name the key: {message}")),
         Outcome::Runs(runs) => {
             // A mutation inside a preset may fail that preset's build naming the key
             // relative to the preset; every other controller must run.
@@ -420,7 +415,9 @@ fn judge(case: &Case, outcome: &Outcome) -> Option<String> {
                     _ => names_key(message, &case.path),
                 };
                 if !named {
-                    return Some(format!("controller `{name}` failed without naming the key: {message}"));
+                    return Some(format!(
+                        "controller `{name}` failed without naming the key: {message}"
+                    ));
                 }
             }
             None
@@ -429,7 +426,10 @@ fn judge(case: &Case, outcome: &Outcome) -> Option<String> {
 }
 
 /// Runs one case in its own thread under a timeout, panics caught.
-fn execute(case: &Case, timeout: Duration) -> Result<(String, Duration), String> {
+/// A case's outcome class and time, or why it failed.
+type CaseResult = Result<(String, Duration), String>;
+
+fn execute(case: &Case, timeout: Duration) -> CaseResult {
     let text = mutated_text(case);
     let scene_name = case.scene;
     let (tx, rx) = mpsc::channel();
@@ -437,13 +437,12 @@ fn execute(case: &Case, timeout: Duration) -> Result<(String, Duration), String>
     std::thread::Builder::new()
         .name(case.id())
         .spawn(move || {
-            let outcome =
-                std::panic::catch_unwind(|| run_case(scene_name, &text)).map_err(|p| {
-                    p.downcast_ref::<String>()
-                        .cloned()
-                        .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
-                        .unwrap_or_else(|| "non-string panic".into())
-                });
+            let outcome = std::panic::catch_unwind(|| run_case(scene_name, &text)).map_err(|p| {
+                p.downcast_ref::<String>()
+                    .cloned()
+                    .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
+                    .unwrap_or_else(|| "non-string panic".into())
+            });
             let _ = tx.send(outcome);
         })
         .expect("spawn");
@@ -535,7 +534,7 @@ fn mutated_scenes_give_a_named_input_error_or_finish() {
     };
     let started = Instant::now();
     let next = std::sync::atomic::AtomicUsize::new(0);
-    let results: Vec<(usize, Result<(String, Duration), String>)> = std::thread::scope(|s| {
+    let results: Vec<(usize, CaseResult)> = std::thread::scope(|s| {
         let handles: Vec<_> = (0..workers)
             .map(|_| {
                 s.spawn(|| {

@@ -208,7 +208,11 @@ fn invalid(text: &str) -> (String, Option<usize>, String) {
 #[test]
 fn an_invalid_value_names_its_line_and_column() {
     let text = GOOD.replace("dt_secs = 0.01", "dt_secs = 0.0");
-    let line = text.lines().position(|l| l.contains("dt_secs = 0.0")).unwrap() + 1;
+    let line = text
+        .lines()
+        .position(|l| l.contains("dt_secs = 0.0"))
+        .unwrap()
+        + 1;
     let err = parse(&text).unwrap_err();
     match &err {
         SceneError::Invalid {
@@ -220,8 +224,9 @@ fn an_invalid_value_names_its_line_and_column() {
         other => panic!("{other:?}"),
     }
     assert!(
-        err.to_string()
-            .starts_with(&format!("test.toml:{line}:11: invalid scene: `task.dt_secs`")),
+        err.to_string().starts_with(&format!(
+            "test.toml:{line}:11: invalid scene: `task.dt_secs`"
+        )),
         "{err}"
     );
     // A value inside an inline table and a list.
@@ -273,23 +278,103 @@ fn an_unknown_robot_kind_lists_the_valid_ones() {
 /// (scene, text to replace, replacement, key the error must name).
 const OUT_OF_RANGE: &[(&str, &str, &str, &str)] = &[
     // The two reported hangs' scene side and their relatives.
-    ("he2022_task1", "[[427.0, 522.0]", "[[1e300, 522.0]", "task.desired_px[0][0]"),
-    ("he2022_task1", "[[427.0, 522.0]", "[[-1.0, 522.0]", "task.desired_px[0][0]"),
-    ("he2022_task1", "[[427.0, 522.0]", "[[427.0, 961.0]", "task.desired_px[0][1]"),
-    ("he2022_task1", "fx_px = 886.1879", "fx_px = 1e300", "camera.intrinsics.fx_px"),
-    ("he2022_task1", "cx_px = 696.1657", "cx_px = 1e9", "camera.intrinsics.cx_px"),
-    ("he2022_task1", "cx_px = 686.1657", "cx_px = -1e9", "belief.intrinsics.cx_px"),
-    ("he2022_task1", "depth_m = 0.5", "depth_m = 1e300", "belief.depth_m"),
-    ("he2022_task1", "d_m = 0.242", "d_m = 1e300", "robot.links[0].d_m"),
-    ("he2022_task1", "joint_sign = -1.0", "joint_sign = 0.5", "robot.links[4].joint_sign"),
-    ("he2022_task1", "far_m = 5.0", "far_m = 1e300", "camera.far_m"),
-    ("he2022_task1", "dt_secs = 0.04", "dt_secs = 1e300", "task.dt_secs"),
-    ("he2022_task1", "dt_secs = 0.04", "dt_secs = 1e-300", "task.dt_secs"),
-    ("he2022_task1", "substeps = 1", "substeps = 100000", "task.substeps"),
+    (
+        "he2022_task1",
+        "[[427.0, 522.0]",
+        "[[1e300, 522.0]",
+        "task.desired_px[0][0]",
+    ),
+    (
+        "he2022_task1",
+        "[[427.0, 522.0]",
+        "[[-1.0, 522.0]",
+        "task.desired_px[0][0]",
+    ),
+    (
+        "he2022_task1",
+        "[[427.0, 522.0]",
+        "[[427.0, 961.0]",
+        "task.desired_px[0][1]",
+    ),
+    (
+        "he2022_task1",
+        "fx_px = 886.1879",
+        "fx_px = 1e300",
+        "camera.intrinsics.fx_px",
+    ),
+    (
+        "he2022_task1",
+        "cx_px = 696.1657",
+        "cx_px = 1e9",
+        "camera.intrinsics.cx_px",
+    ),
+    (
+        "he2022_task1",
+        "cx_px = 686.1657",
+        "cx_px = -1e9",
+        "belief.intrinsics.cx_px",
+    ),
+    (
+        "he2022_task1",
+        "depth_m = 0.5",
+        "depth_m = 1e300",
+        "belief.depth_m",
+    ),
+    (
+        "he2022_task1",
+        "d_m = 0.242",
+        "d_m = 1e300",
+        "robot.links[0].d_m",
+    ),
+    (
+        "he2022_task1",
+        "joint_sign = -1.0",
+        "joint_sign = 0.5",
+        "robot.links[4].joint_sign",
+    ),
+    (
+        "he2022_task1",
+        "far_m = 5.0",
+        "far_m = 1e300",
+        "camera.far_m",
+    ),
+    (
+        "he2022_task1",
+        "dt_secs = 0.04",
+        "dt_secs = 1e300",
+        "task.dt_secs",
+    ),
+    (
+        "he2022_task1",
+        "dt_secs = 0.04",
+        "dt_secs = 1e-300",
+        "task.dt_secs",
+    ),
+    (
+        "he2022_task1",
+        "substeps = 1",
+        "substeps = 100000",
+        "task.substeps",
+    ),
     // 50 000 s at 40 ms is 1.25·10⁶ steps, over the bound.
-    ("he2022_task1", "duration_secs = 8.0", "duration_secs = 50000.0", "task.duration_secs"),
-    ("he2022_task1", "duration_secs = 8.0", "duration_secs = 1e300", "task.duration_secs"),
-    ("he2022_task1", "tolerance_px = 5.0", "tolerance_px = 1e300", "task.tolerance_px"),
+    (
+        "he2022_task1",
+        "duration_secs = 8.0",
+        "duration_secs = 50000.0",
+        "task.duration_secs",
+    ),
+    (
+        "he2022_task1",
+        "duration_secs = 8.0",
+        "duration_secs = 1e300",
+        "task.duration_secs",
+    ),
+    (
+        "he2022_task1",
+        "tolerance_px = 5.0",
+        "tolerance_px = 1e300",
+        "task.tolerance_px",
+    ),
     (
         "he2022_task1",
         "q_init = [-0.0008121,",
@@ -297,7 +382,12 @@ const OUT_OF_RANGE: &[(&str, &str, &str, &str)] = &[
         "task.q_init[0]",
     ),
     // q_init outside the joint limits.
-    ("he2022_task1", "q_init = [-0.0008121,", "q_init = [3.5,", "task.q_init[0]"),
+    (
+        "he2022_task1",
+        "q_init = [-0.0008121,",
+        "q_init = [3.5,",
+        "task.q_init[0]",
+    ),
     (
         "he2022_task1",
         "q_min_rad = [-3.14,",
@@ -392,7 +482,10 @@ fn out_of_range_values_are_rejected_naming_the_key() {
             }) => assert_eq!(got, *key, "{name}: {to}: {message}"),
             other => panic!("{name}: {to}: expected an error on `{key}`, got {other:?}"),
         }
-        assert!(started.elapsed().as_secs_f64() < 1.0, "{name}: {to} took long");
+        assert!(
+            started.elapsed().as_secs_f64() < 1.0,
+            "{name}: {to} took long"
+        );
     }
 }
 
@@ -404,7 +497,9 @@ fn the_reported_hangs_end_with_named_errors() {
     let run = |name: &'static str, from: &'static str, to: &'static str| {
         let (tx, rx) = std::sync::mpsc::channel();
         std::thread::spawn(move || {
-            let text = scene::bundled_scene_source(name).unwrap().replacen(from, to, 1);
+            let text = scene::bundled_scene_source(name)
+                .unwrap()
+                .replacen(from, to, 1);
             let result = scene::parse(&text, "edited.toml", name)
                 .map_err(|e| e.to_string())
                 .and_then(|s| {
@@ -426,7 +521,11 @@ fn the_reported_hangs_end_with_named_errors() {
     };
     let e = run("he2022_task1", "[[427.0, 522.0]", "[[1e300, 522.0]").unwrap_err();
     assert!(e.contains("task.desired_px[0][0]"), "{e}");
-    let e = run("wang_irb120_task1", "omega_u_px = [-289.0, 352.0]", "omega_u_px = [-289.0, 1e300]")
-        .unwrap_err();
+    let e = run(
+        "wang_irb120_task1",
+        "omega_u_px = [-289.0, 352.0]",
+        "omega_u_px = [-289.0, 1e300]",
+    )
+    .unwrap_err();
     assert!(e.contains("qmm_mpc") && e.contains("omega_u_px"), "{e}");
 }

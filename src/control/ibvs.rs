@@ -44,7 +44,7 @@ impl AdaptiveGain {
 
 /// Settings of [`Ibvs`] (scene table `[controllers.<name>]` with `kind = "ibvs"`).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+#[serde(remote = "Self", default, deny_unknown_fields)]
 pub struct IbvsSettings {
     /// Constant gain λ, 1/s. Default 1.0. Ignored when `adaptive_gain` is set.
     pub gain: Real,
@@ -69,6 +69,8 @@ pub struct IbvsSettings {
     pub max_joint_speed_rad_s: Option<Real>,
 }
 
+range::deserialize_naming_keys!(IbvsSettings);
+
 impl Default for IbvsSettings {
     fn default() -> Self {
         Self {
@@ -92,7 +94,11 @@ impl IbvsSettings {
     pub fn validate(&self) -> Result<(), String> {
         range::positive("gain", self.gain, range::MAX_GAIN_PER_S)?;
         if let Some(a) = &self.adaptive_gain {
-            range::positive("adaptive_gain.gain_at_zero", a.gain_at_zero, range::MAX_GAIN_PER_S)?;
+            range::positive(
+                "adaptive_gain.gain_at_zero",
+                a.gain_at_zero,
+                range::MAX_GAIN_PER_S,
+            )?;
             range::positive(
                 "adaptive_gain.gain_at_infinity",
                 a.gain_at_infinity,

@@ -32,8 +32,8 @@ use super::{
     joint_velocity_for_twist, Command, ControlError, ControlOutput, Controller, Observation, Prior,
     VisibleFeatures,
 };
-use crate::scene::range;
 use crate::math::{DMat, DVec, Real, Twist};
+use crate::scene::range;
 use crate::telemetry::SolverStats;
 use crate::tp::model::{efficient_tp, TpModel, TpSettings};
 use crate::tp::{interaction_13, TransformationSpace};
@@ -50,7 +50,7 @@ pub const MAX_VERTICES: usize = 64;
 
 /// Settings of `qmm_mpc` and `qmm_mpc_nominal`.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+#[serde(remote = "Self", default, deny_unknown_fields)]
 pub struct QmmSettings {
     /// Range of ū = u − û0, px. Default: the image around the believed principal point,
     /// [−û0, width − û0]. (The paper's Ω, set by `wang_sim`: [−176, 176].)
@@ -90,6 +90,8 @@ pub struct QmmSettings {
     pub max_joint_speed_rad_s: Option<Real>,
 }
 
+range::deserialize_naming_keys!(QmmSettings);
+
 impl Default for QmmSettings {
     fn default() -> Self {
         Self {
@@ -124,9 +126,24 @@ impl QmmSettings {
         for (name, given, lo, hi) in [
             ("omega_u_px", self.omega_u_px, -pixel, pixel),
             ("omega_v_px", self.omega_v_px, -pixel, pixel),
-            ("omega_inverse_depth_per_m", self.omega_inverse_depth_per_m, 0.0, MAX_INVERSE_DEPTH_PER_M),
-            ("omega_fx_px", self.omega_fx_px, range::MIN_FOCAL_PX, range::MAX_FOCAL_PX),
-            ("omega_fy_px", self.omega_fy_px, range::MIN_FOCAL_PX, range::MAX_FOCAL_PX),
+            (
+                "omega_inverse_depth_per_m",
+                self.omega_inverse_depth_per_m,
+                0.0,
+                MAX_INVERSE_DEPTH_PER_M,
+            ),
+            (
+                "omega_fx_px",
+                self.omega_fx_px,
+                range::MIN_FOCAL_PX,
+                range::MAX_FOCAL_PX,
+            ),
+            (
+                "omega_fy_px",
+                self.omega_fy_px,
+                range::MIN_FOCAL_PX,
+                range::MAX_FOCAL_PX,
+            ),
         ] {
             let Some(r) = given else { continue };
             range::interval(name, r, lo, hi)?;

@@ -36,7 +36,7 @@ use std::collections::VecDeque;
 
 /// Settings of the VSC kinds (He 2022 §V-A defaults).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+#[serde(remote = "Self", default, deny_unknown_fields)]
 pub struct VscSettings {
     /// Scale factor λ of the base law F = λ L_e*⁺, 1/s. Default 1 (not given in the paper).
     pub gain: Real,
@@ -55,6 +55,8 @@ pub struct VscSettings {
     /// Cap on every joint speed, rad/s. Default: the robot's limits.
     pub max_joint_speed_rad_s: Option<Real>,
 }
+
+range::deserialize_naming_keys!(VscSettings);
 
 impl Default for VscSettings {
     fn default() -> Self {

@@ -20,8 +20,8 @@ use super::{
     cap_block, initial_matrix, row6, EstimatorInput, EstimatorReport, InitialEstimate,
     JacobianEstimator, PixelHistory, RestTracker, RoughModel,
 };
-use crate::scene::range;
 use crate::math::{DMat, DVec, Real, Twist};
+use crate::scene::range;
 use nalgebra as na;
 use serde::Deserialize;
 use std::collections::VecDeque;

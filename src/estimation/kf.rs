@@ -8,8 +8,8 @@ use super::{
     cap_block, initial_matrix, row6, EstimatorInput, EstimatorReport, InitialEstimate,
     JacobianEstimator, PixelHistory, RestTracker, RoughModel,
 };
-use crate::scene::range;
 use crate::math::{DMat, Real};
+use crate::scene::range;
 use nalgebra as na;
 use serde::Deserialize;
 

@@ -23,8 +23,8 @@ pub use kf::{Kf, KfSettings};
 pub use oracle::OracleTruth;
 
 use crate::camera::Intrinsics;
-use crate::scene::range;
 use crate::math::{DMat, Iso3, Real, Twist, Vec2};
+use crate::scene::range;
 use nalgebra as na;
 use serde::Deserialize;
 

@@ -185,7 +185,9 @@ where
     if value >= lo && value <= hi {
         Ok(value)
     } else {
-        Err(format!("`{key}` = {value}: must be an integer in [{lo}, {hi}]"))
+        Err(format!(
+            "`{key}` = {value}: must be an integer in [{lo}, {hi}]"
+        ))
     }
 }
 
@@ -197,3 +199,38 @@ pub fn nested(prefix: &str, message: String) -> String {
         None => format!("`{prefix}`: {message}"),
     }
 }
+
+/// An error raised at `path` inside a settings table, reworded to name the key:
+/// "`kf.p0`: invalid type: ...". Errors at the root (unknown or missing fields, which serde
+/// already names) are kept as they are.
+pub fn keyed_error<E: serde::de::Error>(path: serde_path_to_error::Path, error: E) -> E {
+    let path = path.to_string();
+    if path == "." {
+        return error;
+    }
+    let message = error.to_string();
+    // A nested error already keyed relative to `path`.
+    match message.strip_prefix('`') {
+        Some(rest) => E::custom(format!("`{path}.{rest}")),
+        None => E::custom(format!("`{path}`: {message}")),
+    }
+}
+
+/// Implements `Deserialize` for a settings struct derived with `#[serde(remote = "Self")]`,
+/// so that a type error inside it names the key ("`omega_u_px`: invalid length 0, expected
+/// an array of length 2") wherever the table is deserialized from.
+macro_rules! deserialize_naming_keys {
+    ($t:ty) => {
+        impl<'de> serde::Deserialize<'de> for $t {
+            fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+                let mut track = serde_path_to_error::Track::new();
+                let result = <$t>::deserialize(serde_path_to_error::Deserializer::new(
+                    deserializer,
+                    &mut track,
+                ));
+                result.map_err(|e| $crate::scene::range::keyed_error(track.path(), e))
+            }
+        }
+    };
+}
+pub(crate) use deserialize_naming_keys;

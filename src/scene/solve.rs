@@ -161,7 +161,9 @@ pub fn camera_inverse_kinematics(
         || !finite(world_from_camera.translation.vector.as_slice())
         || !finite(world_from_camera.rotation.coords.as_slice())
     {
-        return Err("inverse kinematics: the start configuration and the camera pose must be finite".into());
+        return Err(
+            "inverse kinematics: the start configuration and the camera pose must be finite".into(),
+        );
     }
     let mut q = q_start.clone();
     for _ in 0..IK_MAX_ITERATIONS {
@@ -205,20 +207,22 @@ pub fn camera_inverse_kinematics(
 /// Solves the task (see the module docs).
 pub fn solve(task: &PixelTask) -> Result<SolvedTask, String> {
     if task.desired_px.len() != 4 || task.initial_px.len() != 4 {
-        return Err("`desired_px` / `initial_px`: need exactly 4 desired and 4 initial pixels".into());
+        return Err(
+            "`desired_px` / `initial_px`: need exactly 4 desired and 4 initial pixels".into(),
+        );
     }
-    for (key, pixels) in [("desired_px", task.desired_px), ("initial_px", task.initial_px)] {
+    for (key, pixels) in [
+        ("desired_px", task.desired_px),
+        ("initial_px", task.initial_px),
+    ] {
         for (i, p) in pixels.iter().enumerate() {
-            super::range::all_within(
-                &format!("{key}[{i}]"),
-                p.as_slice(),
-                -1e6,
-                1e6,
-            )?;
+            super::range::all_within(&format!("{key}[{i}]"), p.as_slice(), -1e6, 1e6)?;
         }
     }
     super::range::positive("depth_m", task.depth_m, super::range::MAX_DEPTH_M)?;
-    task.intrinsics.validate().map_err(|e| format!("`intrinsics`: {e}"))?;
+    task.intrinsics
+        .validate()
+        .map_err(|e| format!("`intrinsics`: {e}"))?;
     if task.q_desired.iter().any(|v| !v.is_finite()) {
         return Err("`q_desired`: must be finite".into());
     }

@@ -100,7 +100,12 @@ impl Ctx<'_> {
         let margin = range::PRINCIPAL_POINT_IMAGES;
         for (name, c, size) in [("cx_px", k.cx_px, width_px), ("cy_px", k.cy_px, height_px)] {
             let size = Real::from(size);
-            self.within(&format!("{key}.{name}"), c, -margin * size, (1.0 + margin) * size)?;
+            self.within(
+                &format!("{key}.{name}"),
+                c,
+                -margin * size,
+                (1.0 + margin) * size,
+            )?;
         }
         k.validate().map_err(|m| self.err(key, m))
     }
@@ -119,7 +124,12 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
     )?;
     let substeps = cx.range(
         "task.substeps",
-        range::count("task.substeps", t.substeps.unwrap_or(10), 1, range::MAX_SUBSTEPS),
+        range::count(
+            "task.substeps",
+            t.substeps.unwrap_or(10),
+            1,
+            range::MAX_SUBSTEPS,
+        ),
     )?;
     let max_duration = range::MAX_STEPS as Real * dt_secs;
     let duration_secs = cx.positive(
@@ -226,11 +236,18 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
 
     // Camera.
     let c = &raw.camera;
-    for (key, size) in [("camera.width_px", c.width_px), ("camera.height_px", c.height_px)] {
+    for (key, size) in [
+        ("camera.width_px", c.width_px),
+        ("camera.height_px", c.height_px),
+    ] {
         cx.range(key, range::count(key, size, 1, range::MAX_IMAGE_PX))?;
     }
     cx.intrinsics("camera.intrinsics", &c.intrinsics, c.width_px, c.height_px)?;
-    let near_m = cx.positive("camera.near_m", c.near_m.unwrap_or(0.01), range::MAX_DEPTH_M)?;
+    let near_m = cx.positive(
+        "camera.near_m",
+        c.near_m.unwrap_or(0.01),
+        range::MAX_DEPTH_M,
+    )?;
     let far_m = cx.positive("camera.far_m", c.far_m.unwrap_or(20.0), range::MAX_DEPTH_M)?;
     if far_m <= near_m {
         return Err(cx.err(
@@ -261,7 +278,12 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
     let b = &raw.belief;
     let belief_intrinsics = b.intrinsics.unwrap_or(c.intrinsics);
     if b.intrinsics.is_some() {
-        cx.intrinsics("belief.intrinsics", &belief_intrinsics, c.width_px, c.height_px)?;
+        cx.intrinsics(
+            "belief.intrinsics",
+            &belief_intrinsics,
+            c.width_px,
+            c.height_px,
+        )?;
     }
     let belief = Belief {
         intrinsics: belief_intrinsics,
@@ -269,7 +291,11 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
             Some(p) => cx.pose("belief.mount", p)?,
             None => ee_from_camera,
         },
-        depth_m: cx.positive("belief.depth_m", b.depth_m.unwrap_or(1.0), range::MAX_DEPTH_M)?,
+        depth_m: cx.positive(
+            "belief.depth_m",
+            b.depth_m.unwrap_or(1.0),
+            range::MAX_DEPTH_M,
+        )?,
     };
 
     // Target and obstacles.
@@ -578,8 +604,16 @@ fn limits(cx: &Ctx, raw: &RawLimits, n: usize, bound: Real) -> Result<JointLimit
                     "robot.limits.q_min_rad" if x == Real::NEG_INFINITY => Ok(x),
                     "robot.limits.q_max_rad" if x == Real::INFINITY => Ok(x),
                     "robot.limits.q_min_rad" | "robot.limits.q_max_rad" => {
-                        range::within(&k, x, -bound, bound)
-                            .map_err(|m| format!("{m} (or {} for no limit)", if key.ends_with("min_rad") { "-inf" } else { "inf" }))
+                        range::within(&k, x, -bound, bound).map_err(|m| {
+                            format!(
+                                "{m} (or {} for no limit)",
+                                if key.ends_with("min_rad") {
+                                    "-inf"
+                                } else {
+                                    "inf"
+                                }
+                            )
+                        })
                     }
                     "robot.limits.qd_max_rad_s" => {
                         range::positive_or_unlimited(&k, x, range::MAX_SPEED)
@@ -628,13 +662,27 @@ fn planar2r_params(cx: &Ctx, p: &Planar2RParams) -> Result<(), SceneError> {
     for (f, v) in [("h1_kgm2", p.h1_kgm2), ("h2_kgm2", p.h2_kgm2)] {
         cx.positive(&key(f), v, range::MAX_INERTIA_KGM2)?;
     }
-    cx.within(&key("gravity_m_s2"), p.gravity_m_s2, 0.0, range::MAX_GRAVITY_M_S2)?;
-    cx.within(&key("link_radius_m"), p.link_radius_m, 0.0, range::MAX_LINK_RADIUS_M)?;
+    cx.within(
+        &key("gravity_m_s2"),
+        p.gravity_m_s2,
+        0.0,
+        range::MAX_GRAVITY_M_S2,
+    )?;
+    cx.within(
+        &key("link_radius_m"),
+        p.link_radius_m,
+        0.0,
+        range::MAX_LINK_RADIUS_M,
+    )?;
     for (c, l, fc) in [(p.lc1_m, p.l1_m, "lc1_m"), (p.lc2_m, p.l2_m, "lc2_m")] {
         if c > l {
             return Err(cx.err(
                 &key(fc),
-                format!("`{fc}` = {}: the centre of mass must lie on its link (≤ {})", range::num(c), range::num(l)),
+                format!(
+                    "`{fc}` = {}: the centre of mass must lie on its link (≤ {})",
+                    range::num(c),
+                    range::num(l)
+                ),
             ));
         }
     }
@@ -655,11 +703,19 @@ fn dh_link(cx: &Ctx, i: usize, link: &DhLink) -> Result<(), SceneError> {
     if link.joint_sign != 1.0 && link.joint_sign != -1.0 {
         return Err(cx.err(
             &key("joint_sign"),
-            format!("`joint_sign` = {}: must be 1 or -1", range::num(link.joint_sign)),
+            format!(
+                "`joint_sign` = {}: must be 1 or -1",
+                range::num(link.joint_sign)
+            ),
         ));
     }
     cx.positive(&key("mass_kg"), link.mass_kg, range::MAX_MASS_KG)?;
-    cx.all_within(&key("com_m"), &link.com_m, -range::MAX_LINK_M, range::MAX_LINK_M)?;
+    cx.all_within(
+        &key("com_m"),
+        &link.com_m,
+        -range::MAX_LINK_M,
+        range::MAX_LINK_M,
+    )?;
     cx.all_within(
         &key("inertia_kgm2"),
         &link.inertia_kgm2,
@@ -731,7 +787,11 @@ fn obstacle(cx: &Ctx, i: usize, o: &RawObstacle) -> Result<Obstacle, SceneError>
                 )
             })?;
             for (j, v) in h.iter().enumerate() {
-                cx.positive(&format!("{key}.half_extents_m[{j}]"), *v, range::MAX_POSITION_M)?;
+                cx.positive(
+                    &format!("{key}.half_extents_m[{j}]"),
+                    *v,
+                    range::MAX_POSITION_M,
+                )?;
             }
             ObstacleShape::Cuboid {
                 half_extents_m: Vec3::from(h),

@@ -23,9 +23,9 @@ use crate::control::{
     VisibleFeatures,
 };
 use crate::estimation::{ArkfSettings, EstimatorKind, KfSettings};
-use crate::scene::range;
 use crate::math::{DMat, DVec, Real};
 use crate::robot::Robot;
+use crate::scene::range;
 use crate::telemetry::SolverStats;
 use serde::Deserialize;
 use std::sync::Arc;
@@ -83,7 +83,7 @@ impl Default for PidGains {
 
 /// Settings of `kin_mpc` and `kin_mpc_pid`.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+#[serde(remote = "Self", default, deny_unknown_fields)]
 pub struct KinMpcSettings {
     /// Prediction horizon, steps. Default 15.
     pub horizon_steps: usize,
@@ -119,6 +119,8 @@ pub struct KinMpcSettings {
     pub tau_rate_max_nm: Real,
 }
 
+range::deserialize_naming_keys!(KinMpcSettings);
+
 impl Default for KinMpcSettings {
     fn default() -> Self {
         Self {
@@ -143,7 +145,12 @@ impl Default for KinMpcSettings {
 impl KinMpcSettings {
     /// Checks the settings.
     pub fn validate(&self) -> Result<(), String> {
-        range::count("horizon_steps", self.horizon_steps, 1, range::MAX_HORIZON_STEPS)?;
+        range::count(
+            "horizon_steps",
+            self.horizon_steps,
+            1,
+            range::MAX_HORIZON_STEPS,
+        )?;
         for (name, v) in [
             ("feature_weight", self.feature_weight),
             ("terminal_weight", self.terminal_weight),
@@ -163,8 +170,16 @@ impl KinMpcSettings {
         if !matches!(self.estimator, EstimatorKind::Kf | EstimatorKind::Arkf) {
             return Err("`estimator`: must be `kf` or `arkf`".into());
         }
-        range::positive("tau_rate_max_nm", self.tau_rate_max_nm, range::MAX_TORQUE_NM)?;
-        for (name, v) in [("kp", self.pid.kp), ("ki", self.pid.ki), ("kd", self.pid.kd)] {
+        range::positive(
+            "tau_rate_max_nm",
+            self.tau_rate_max_nm,
+            range::MAX_TORQUE_NM,
+        )?;
+        for (name, v) in [
+            ("kp", self.pid.kp),
+            ("ki", self.pid.ki),
+            ("kd", self.pid.kd),
+        ] {
             range::non_negative(&format!("pid.{name}"), v, 1e6)?;
         }
         let inner = &self.nmpc;
@@ -174,7 +189,11 @@ impl KinMpcSettings {
             1,
             range::MAX_HORIZON_STEPS,
         )?;
-        range::positive("nmpc.velocity_weight", inner.velocity_weight, range::MAX_WEIGHT)?;
+        range::positive(
+            "nmpc.velocity_weight",
+            inner.velocity_weight,
+            range::MAX_WEIGHT,
+        )?;
         range::positive(
             "nmpc.torque_rate_weight",
             inner.torque_rate_weight,

@@ -29,8 +29,8 @@ use crate::control::{
 };
 use crate::estimation::{ArkfSettings, EstimatorKind, KfSettings};
 use crate::koopman::KoopmanModel;
-use crate::scene::range;
 use crate::math::{DMat, DVec, Real};
+use crate::scene::range;
 use crate::telemetry::SolverStats;
 use serde::Deserialize;
 use std::sync::Arc;
@@ -39,7 +39,7 @@ pub use super::tracking::InputCost as TorqueCost;
 
 /// Settings of the KMPC kinds (scene table `[controllers.<name>]`).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+#[serde(remote = "Self", default, deny_unknown_fields)]
 pub struct KmpcSettings {
     /// Prediction horizon N_p, steps. Default 15 (0.15 s).
     pub horizon_steps: usize,
@@ -84,6 +84,8 @@ pub struct KmpcSettings {
     pub qp_dual_active_set: bool,
 }
 
+range::deserialize_naming_keys!(KmpcSettings);
+
 impl Default for KmpcSettings {
     fn default() -> Self {
         Self::for_kind("arkf_kmpc")
@@ -122,7 +124,12 @@ impl KmpcSettings {
 
     /// Checks weights, horizon and limits.
     pub fn validate(&self) -> Result<(), String> {
-        range::count("horizon_steps", self.horizon_steps, 2, range::MAX_HORIZON_STEPS)?;
+        range::count(
+            "horizon_steps",
+            self.horizon_steps,
+            2,
+            range::MAX_HORIZON_STEPS,
+        )?;
         for (name, v) in [
             ("feature_weight", self.feature_weight),
             ("terminal_weight", self.terminal_weight),
@@ -132,7 +139,11 @@ impl KmpcSettings {
         }
         range::positive("torque_weight", self.torque_weight, range::MAX_WEIGHT)
             .map_err(|e| format!("{e} (the QP needs a positive definite Hessian)"))?;
-        range::positive("tau_rate_max_nm", self.tau_rate_max_nm, range::MAX_TORQUE_NM)?;
+        range::positive(
+            "tau_rate_max_nm",
+            self.tau_rate_max_nm,
+            range::MAX_TORQUE_NM,
+        )?;
         range::non_negative(
             "visibility_margin_px",
             self.visibility_margin_px,

@@ -27,9 +27,9 @@
 
 use super::qp::{DenseQp, QpSettings, QpSolver};
 use super::tracking::{self, InputBounds, InputCost, Prediction, TrackingCost, VisibilityBounds};
-use crate::scene::range;
 use crate::math::{DMat, DVec, Real};
 use crate::robot::{rk4_step, Dynamics};
+use crate::scene::range;
 use serde::Deserialize;
 
 /// Settings of the SQP iterations (both NMPCs).
@@ -71,7 +71,12 @@ impl SqpSettings {
     /// Checks the settings.
     pub fn validate(&self) -> Result<(), String> {
         range::count("max_iterations", self.max_iterations, 1, 1000)?;
-        range::count("model_substeps", self.model_substeps, 1, range::MAX_SUBSTEPS)?;
+        range::count(
+            "model_substeps",
+            self.model_substeps,
+            1,
+            range::MAX_SUBSTEPS,
+        )?;
         range::positive("damping", self.damping, range::MAX_WEIGHT)?;
         range::positive("tolerance", self.tolerance, 1.0)?;
         range::within("difference_step_nm", self.difference_step_nm, 1e-12, 1.0)?;

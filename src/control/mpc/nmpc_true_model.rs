@@ -16,16 +16,16 @@ use crate::camera::Intrinsics;
 use crate::control::{
     Command, ControlError, ControlOutput, Controller, Observation, Oracle, Prior,
 };
-use crate::scene::range;
 use crate::math::{DVec, Iso3, Real, Vec3};
 use crate::robot::Robot;
+use crate::scene::range;
 use crate::telemetry::SolverStats;
 use serde::Deserialize;
 use std::time::Instant;
 
 /// Settings of `nmpc_true_model`.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+#[serde(remote = "Self", default, deny_unknown_fields)]
 pub struct NmpcSettings {
     /// Prediction horizon, steps. Default 30 (0.3 s). With ARKF-KMPC's 15 the arm swings
     /// out on `han2024_2dof` (1267 px final error, features lost): within 0.15 s and
@@ -52,6 +52,8 @@ pub struct NmpcSettings {
     pub sqp: SqpSettings,
 }
 
+range::deserialize_naming_keys!(NmpcSettings);
+
 impl Default for NmpcSettings {
     fn default() -> Self {
         Self {
@@ -72,7 +74,12 @@ impl Default for NmpcSettings {
 impl NmpcSettings {
     /// Checks the settings.
     pub fn validate(&self) -> Result<(), String> {
-        range::count("horizon_steps", self.horizon_steps, 1, range::MAX_HORIZON_STEPS)?;
+        range::count(
+            "horizon_steps",
+            self.horizon_steps,
+            1,
+            range::MAX_HORIZON_STEPS,
+        )?;
         for (name, v) in [
             ("feature_weight", self.feature_weight),
             ("terminal_weight", self.terminal_weight),
@@ -81,7 +88,11 @@ impl NmpcSettings {
             range::non_negative(name, v, range::MAX_WEIGHT)?;
         }
         range::positive("torque_weight", self.torque_weight, range::MAX_WEIGHT)?;
-        range::positive("tau_rate_max_nm", self.tau_rate_max_nm, range::MAX_TORQUE_NM)?;
+        range::positive(
+            "tau_rate_max_nm",
+            self.tau_rate_max_nm,
+            range::MAX_TORQUE_NM,
+        )?;
         range::non_negative(
             "visibility_margin_px",
             self.visibility_margin_px,
