@@ -16,7 +16,7 @@ fn interrupt(
     ready: impl Fn() -> bool,
     wait: Duration,
 ) -> std::process::Output {
-    let child = Command::new(env!("CARGO_BIN_EXE_servoscope"))
+    let mut child = Command::new(env!("CARGO_BIN_EXE_servoscope"))
         .args(args)
         .current_dir(dir)
         .stdout(Stdio::piped())
@@ -25,10 +25,10 @@ fn interrupt(
         .unwrap();
     let started = Instant::now();
     while !ready() || started.elapsed() < wait {
-        assert!(
-            started.elapsed() < Duration::from_secs(90),
-            "{args:?}: never ready"
-        );
+        if started.elapsed() > Duration::from_secs(90) {
+            let _ = child.kill();
+            panic!("{args:?}: never ready");
+        }
         std::thread::sleep(Duration::from_millis(50));
     }
     let killed = Command::new("kill")
@@ -36,6 +36,15 @@ fn interrupt(
         .status()
         .unwrap();
     assert!(killed.success());
+    // It must stop soon after the signal; never hang the suite.
+    let signalled = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if signalled.elapsed() > Duration::from_secs(60) {
+            let _ = child.kill();
+            panic!("{args:?}: still running 60 s after Ctrl-C");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
     let out = child.wait_with_output().unwrap();
     assert_eq!(
         out.status.code(),
