@@ -211,6 +211,14 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
             6,
         ),
     };
+    // The keys that shape the arm's kinematics, for errors about the geometry as a whole.
+    let robot_keys = match r.kind {
+        RobotKind::Planar2r => "the arm (robot.base, robot.planar2r)",
+        RobotKind::Dh => {
+            "the arm (robot.base, robot.convention, robot.links, robot.flange_from_ee)"
+        }
+        RobotKind::FreeCamera => "the camera pose",
+    };
     let gain_key = "robot.velocity_servo_gain_per_s";
     let velocity_servo_gain_per_s = cx.positive(
         gain_key,
@@ -319,7 +327,19 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
             -range::MAX_POSITION_M,
             range::MAX_POSITION_M,
         )?;
-        target_points_world.push(Vec3::from(*p));
+        let p = Vec3::from(*p);
+        // Coincident points are one feature twice (a copy-paste slip): the stacked
+        // interaction matrix loses rank and every controller divides by it.
+        if let Some(j) = target_points_world
+            .iter()
+            .position(|q: &Vec3| (q - p).norm() < MIN_POINT_SEPARATION_M)
+        {
+            return Err(cx.err(
+                &format!("target.points_m[{i}]"),
+                format!("coincides with target.points_m[{j}]: the target points must be distinct"),
+            ));
+        }
+        target_points_world.push(p);
     }
     cx.range(
         "obstacles",
@@ -381,7 +401,7 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
             return Err(cx.err(
                 &format!("target.points_m[{i}]"),
                 format!(
-                    "point is behind the camera at the start (depth {:.3} m); check {q_init_key}, camera.mount and the target",
+                    "point is behind the camera at the start (depth {:.3} m); check {q_init_key}, {robot_keys}, camera.mount and target.points_m",
                     p_cam.z
                 ),
             ));
@@ -409,7 +429,7 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
                 return Err(cx.err(
                     "task.desired_px",
                     format!(
-                        "has {} pixels but the target has {} points",
+                        "has {} pixels but target.points_m has {} points",
                         px.len(),
                         target_points_world.len()
                     ),
@@ -433,14 +453,14 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
                 let pixel = c.intrinsics.project(&p_cam).ok_or_else(|| {
                     cx.err(
                         &key,
-                        format!("target point {i} is behind the camera at the desired configuration"),
+                        format!("target point {i} is behind the camera at the desired configuration; check {key}, {robot_keys}, camera.mount and target.points_m"),
                     )
                 })?;
                 if !inside(&pixel) {
                     return Err(cx.err(
                         &key,
                         format!(
-                            "target point {i} projects to ({}, {}) px at the desired configuration, outside the {}×{} image",
+                            "target point {i} projects to ({}, {}) px at the desired configuration, outside the {}×{} image; check {key}, {robot_keys}, camera.mount, camera.intrinsics and target.points_m",
                             range::num(pixel.x),
                             range::num(pixel.y),
                             c.width_px,
@@ -503,6 +523,9 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
         controller_presets: raw.controllers,
     })
 }
+
+/// Target points closer than this are the same point, m.
+const MIN_POINT_SEPARATION_M: Real = 1e-6;
 
 /// Largest servo gain × integration step (RK4 on ẋ = −k x is stable below 2.785).
 const MAX_SERVO_GAIN_STEP: Real = 2.5;
