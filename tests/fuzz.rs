@@ -26,7 +26,7 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 /// Cases of the default sample (on top of [`REGRESSIONS`]).
-const SAMPLE_CASES: usize = 40;
+const SAMPLE_CASES: usize = 100;
 /// Seed of the default sample.
 const SAMPLE_SEED: u64 = 14;
 /// Control periods each controller runs per case.
@@ -601,7 +601,7 @@ fn mutated_scenes_give_a_named_input_error_or_finish() {
                         let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                         let Some(case) = cases.get(i) else { break };
                         out.push((i, execute(case, timeout)));
-                        if workers > 1 && (i + 1) % 500 == 0 {
+                        if workers > 1 && (i + 1).is_multiple_of(500) {
                             eprintln!(
                                 "fuzz: {} of {} cases started after {:.0} s",
                                 i + 1,

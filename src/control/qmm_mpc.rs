@@ -191,7 +191,7 @@ impl QmmSettings {
         Ok(())
     }
 
-    /// ū and v̄ of Ω within [`OMEGA_IMAGE_SIZES`] image sizes of the principal point
+    /// ū and v̄ of Ω within 4 image sizes of the principal point
     /// (a TP model over a far larger box models pixels no camera of this size measures).
     pub fn validate_for_image(&self, image_size_px: (u32, u32)) -> Result<(), String> {
         let (w, h) = image_size_px;
