@@ -7,7 +7,6 @@
 //! [`control::Prior`]; ground truth stays in the plant and in telemetry.
 #![warn(missing_docs)]
 
-pub mod blas_lapack;
 pub mod camera;
 pub mod control;
 pub mod estimation;

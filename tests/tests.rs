@@ -1,6 +1,5 @@
 //! The one integration-test binary: one module per area.
 
-mod blas_lapack;
 mod camera;
 mod cli;
 mod compare;

@@ -3,8 +3,8 @@
 //!
 //! Each PSD block is stored entry by entry (upper triangle) and handed to clarabel as a
 //! `PSDTriangleConeT`, whose vectorisation is the upper triangle by columns with the
-//! off-diagonal entries scaled by √2. The BLAS/LAPACK that the PSD cone needs come from
-//! [`crate::blas_lapack`] (pure Rust).
+//! off-diagonal entries scaled by √2. The BLAS/LAPACK that the PSD cone needs come from the
+//! `servoscope-blas-lapack` crate (pure Rust; default feature `bundled-blas-lapack`).
 
 use crate::math::{DMat, Real};
 use clarabel::algebra::CscMatrix;
@@ -185,7 +185,8 @@ impl LmiProblem {
 
     /// Solves it with clarabel.
     pub fn solve(&self, settings: &LmiSettings) -> LmiSolution {
-        crate::blas_lapack::ensure_linked();
+        #[cfg(feature = "bundled-blas-lapack")]
+        servoscope_blas_lapack::ensure_linked();
         let (mut rows, mut cols, mut vals) = (Vec::new(), Vec::new(), Vec::new());
         let mut b = Vec::with_capacity(self.rows());
         let mut cones = Vec::new();

@@ -1,4 +1,4 @@
-//! Pure-Rust BLAS/LAPACK routines (`servoscope::blas_lapack`) against direct nalgebra
+//! Pure-Rust BLAS/LAPACK routines (`servoscope_blas_lapack`) against direct nalgebra
 //! computations: every transpose/uplo/job/range option, edge sizes (1×1, n = 0), non-square
 //! shapes, leading dimensions larger than the row count (the padding must stay untouched),
 //! arrays the routine must not read (NaN garbage), `info` for failures and bad arguments, and
@@ -8,7 +8,7 @@
 use nalgebra::{DMatrix, RealField};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use servoscope::blas_lapack::{
+use servoscope_blas_lapack::{
     dgemm_, dgesdd_, dgesvd_, dpotrf_, dpotrs_, dsyevr_, dsyr2k_, dsyrk_, sgemm_, sgesdd_, sgesvd_,
     spotrf_, spotrs_, ssyevr_, ssyr2k_, ssyrk_,
 };
@@ -1738,7 +1738,7 @@ fn svd_rejects_bad_job_letters() {
 
 const CHILD_ENV: &str = "SERVOSCOPE_BLAS_LAPACK_CHILD";
 
-/// Runs `body` in a child process that runs only the test `name` of this module.
+/// Runs `body` in a child process that runs only the test `name` of this binary.
 fn in_child_process(name: &str, body: fn()) {
     if std::env::var_os(CHILD_ENV).is_some() {
         // Report the first panic and stop: no slow forced backtrace of the abort that would
@@ -1751,7 +1751,7 @@ fn in_child_process(name: &str, body: fn()) {
     }
     let exe = std::env::current_exe().expect("test binary");
     let output = std::process::Command::new(exe)
-        .args([&format!("blas_lapack::{name}"), "--exact", "--nocapture"])
+        .args([name, "--exact", "--nocapture"])
         .env(CHILD_ENV, "1")
         .output()
         .expect("spawn the test binary");
