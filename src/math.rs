@@ -104,17 +104,29 @@ pub fn camera_jacobian(world_from_ee: &Iso3, ee_from_camera: &Iso3, jac_world: &
     out
 }
 
-/// Moore–Penrose pseudo-inverse by SVD with a relative singular-value tolerance.
+/// The crate's one SVD and symmetric eigendecomposition (`servoscope-dense`): one-sided
+/// Jacobi for the SVD, nalgebra's implicit QR checked by its residuals (Jacobi as the
+/// fallback) for the eigenproblem. nalgebra's own `.svd()` and `.pseudo_inverse()` are not
+/// used: they return wrong factors for some rank-deficient matrices (dimforge/nalgebra#1172).
+pub use servoscope_dense::{svd, symmetric_eigen, DenseError, EigenMethod, Svd, SymmetricEigen};
+
+/// Moore–Penrose pseudo-inverse by SVD ([`svd`]) with a relative singular-value tolerance:
+/// singular values at or below `σ_max · max(rows, cols) · 10 ε` (and at least 1e-300) are
+/// taken as zero. An empty matrix gives the empty transpose-shaped matrix; a matrix with a
+/// NaN or infinite entry gives all NaN (n × m).
 pub fn pinv(m: &DMat) -> DMat {
     let (r, c) = m.shape();
     if r == 0 || c == 0 {
         return DMat::zeros(c, r);
     }
-    let svd = m.clone().svd(true, true);
-    let smax = svd.singular_values.max();
-    let tol = smax * (r.max(c) as Real) * Real::EPSILON * 10.0;
-    svd.pseudo_inverse(tol.max(1e-300))
-        .unwrap_or_else(|_| DMat::zeros(c, r))
+    match svd(m) {
+        Ok(svd) => {
+            let smax = svd.singular_values.max();
+            let tol = smax * (r.max(c) as Real) * Real::EPSILON * 10.0;
+            svd.pseudo_inverse(tol.max(1e-300))
+        }
+        Err(_) => DMat::from_element(c, r, Real::NAN),
+    }
 }
 
 /// nalgebra (f64) vector to parry3d's glam (f32) vector.

@@ -6,6 +6,7 @@ mod compare;
 mod estimation;
 mod he2022;
 mod koopman;
+mod linalg;
 mod lmi;
 mod mpc;
 mod record;

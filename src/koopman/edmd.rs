@@ -5,13 +5,14 @@
 //! G = ΨΨᵀ and H = X₂Ψᵀ (Ψ = [X₁; U]) summed over the chunks in chunk order (so the result
 //! does not depend on the thread count). For stability the rows of Ψ are equilibrated (unit RMS),
 //! the pseudo-inverse of the equilibrated G keeps the singular directions of Ψ above
-//! `rank_tolerance`·σ_max (the rank and condition number are reported), and one step of
+//! `rank_tolerance`·σ_max (the rank and condition number are reported; the eigenvectors of
+//! G come from `math::symmetric_eigen`, residual-checked), and one step of
 //! iterative refinement with residuals computed from the data recovers the accuracy the
 //! normal equations lose.
 
 use super::data::Dataset;
 use super::observables::Observables;
-use crate::math::{DMat, Real};
+use crate::math::{DMat, DVec, Real};
 
 /// Pairs per chunk of the Gram accumulation.
 const CHUNK_PAIRS: usize = 4096;
@@ -163,7 +164,13 @@ pub fn fit(data: &Dataset, basis: &dyn Observables, settings: &FitSettings) -> F
         })
         .collect();
     let gs = DMat::from_fn(k, k, |i, j| g[(i, j)] / (d[i] * d[j]));
-    let eig = nalgebra::SymmetricEigen::new(gs);
+    // The crate's checked eigensolver (nalgebra's QR, Jacobi if its residuals are off). A
+    // non-finite Gram matrix (NaN in the data) keeps no direction: rank 0, not a hang.
+    let eig = crate::math::symmetric_eigen(&gs).unwrap_or_else(|_| crate::math::SymmetricEigen {
+        eigenvalues: DVec::from_element(k, Real::NAN),
+        eigenvectors: DMat::zeros(k, k),
+        method: crate::math::EigenMethod::Jacobi,
+    });
     let lambda_max = eig.eigenvalues.max().max(0.0);
     let floor = lambda_max * settings.rank_tolerance.powi(2);
     let kept: Vec<usize> = (0..k).filter(|&i| eig.eigenvalues[i] > floor).collect();
@@ -221,10 +228,14 @@ pub fn fit(data: &Dataset, basis: &dyn Observables, settings: &FitSettings) -> F
     }
 }
 
-/// max |λ| of a square matrix.
+/// max |λ| of a square matrix (NaN if an entry is not finite: nalgebra's Schur iteration has
+/// no cap and would not end).
 pub fn spectral_radius(a: &DMat) -> Real {
     if a.is_empty() {
         return 0.0;
+    }
+    if !a.iter().all(|v| v.is_finite()) {
+        return Real::NAN;
     }
     a.clone()
         .complex_eigenvalues()

@@ -13,7 +13,10 @@
 
 use super::simplex::{enclosing_simplex, Simplex};
 use super::uniform::glp_design;
-use super::{first_mode_singular_values, interaction_13, sample_interaction, TransformationSpace};
+use super::{
+    check_samples, first_mode_singular_values, interaction_13, sample_interaction,
+    TransformationSpace,
+};
 use crate::math::{DMat, DVec, Real};
 
 /// Settings of the efficient (uniform-design) TP transformation.
@@ -81,25 +84,33 @@ fn centred_reduction(
     samples: &DMat,
     keep: Option<usize>,
     tol: Real,
-) -> (DVec, DMat, DMat, Vec<Real>) {
+) -> Result<(DVec, DMat, DMat, Vec<Real>), String> {
     let mean = samples.row_mean().transpose();
     let centred = DMat::from_fn(samples.nrows(), samples.ncols(), |r, c| {
         samples[(r, c)] - mean[c]
     });
-    let svd = centred.clone().svd(true, true);
-    let u = svd.u.expect("u");
-    let vt = svd.v_t.expect("v_t");
-    let mut order: Vec<usize> = (0..svd.singular_values.len()).collect();
-    order.sort_by(|&a, &b| svd.singular_values[b].total_cmp(&svd.singular_values[a]));
-    let sv: Vec<Real> = order.iter().map(|&i| svd.singular_values[i]).collect();
+    let svd = crate::math::svd(&centred).map_err(|e| {
+        format!(
+            "SVD of the centred {}×{} samples: {e}",
+            centred.nrows(),
+            centred.ncols()
+        )
+    })?;
+    // Descending already.
+    let sv: Vec<Real> = svd.singular_values.iter().copied().collect();
     // Relative to the largest centred value, with a floor at rounding level of the data
     // itself (a parameter whose range is a single value gives only rounding noise).
     let floor = 1e-12 * samples.norm();
-    let k = keep.unwrap_or_else(|| sv.iter().filter(|&&s| s > tol * sv[0] && s > floor).count());
+    let largest = sv.first().copied().unwrap_or(0.0);
+    let k = keep.unwrap_or_else(|| {
+        sv.iter()
+            .filter(|&&s| s > tol * largest && s > floor)
+            .count()
+    });
     let k = k.min(sv.len());
-    let directions = DMat::from_fn(k, samples.ncols(), |r, c| vt[(order[r], c)]);
-    let coords = DMat::from_fn(samples.nrows(), k, |r, c| u[(r, order[c])] * sv[c]);
-    (mean, directions, coords, sv)
+    let directions = DMat::from_fn(k, samples.ncols(), |r, c| svd.v_t[(r, c)]);
+    let coords = DMat::from_fn(samples.nrows(), k, |r, c| svd.u[(r, c)] * sv[c]);
+    Ok((mean, directions, coords, sv))
 }
 
 fn lift(mean: &DVec, directions: &DMat, coords: &DMat) -> Vec<[Real; 12]> {
@@ -134,16 +145,24 @@ fn reconstruction(samples: &DMat, weights: &DMat, vertices: &[[Real; 12]]) -> Re
 
 /// Wang et al.'s efficient TP transformation: (13) sampled on U_M(M⁵) over Ω, HOSVD on the
 /// first mode (centred), the convex-hull step.
+///
+/// # Errors
+/// An invalid Ω ([`TransformationSpace::validate`]), a design of too many or too few runs
+/// ([`glp_design`]), more vertices than runs, samples of (13) that are not finite or beyond
+/// [`super::MAX_INTERACTION_ENTRY`], and a failed SVD or simplex step. Each message says
+/// which.
 pub fn efficient_tp(omega: &TransformationSpace, settings: &TpSettings) -> Result<TpModel, String> {
+    omega.validate()?;
     let design = glp_design(settings.design_runs, 5)?;
-    let samples = sample_interaction(&design, omega);
-    let singular_values = first_mode_singular_values(&samples);
     let keep = settings.vertices.map(|r| r.saturating_sub(1));
     if keep.is_some_and(|k| k >= design.runs()) {
         return Err("more vertices than design runs".into());
     }
+    let samples = sample_interaction(&design, omega);
+    check_samples(&samples, omega)?;
+    let singular_values = first_mode_singular_values(&samples)?;
     let (mean, directions, coords, centred_singular_values) =
-        centred_reduction(&samples, keep, settings.relative_tolerance);
+        centred_reduction(&samples, keep, settings.relative_tolerance)?;
     if coords.ncols() >= design.runs() {
         return Err(format!(
             "{} design runs cannot span {} directions",
@@ -151,8 +170,11 @@ pub fn efficient_tp(omega: &TransformationSpace, settings: &TpSettings) -> Resul
             coords.ncols()
         ));
     }
-    let simplex = enclosing_simplex(&coords);
+    let simplex = enclosing_simplex(&coords)?;
     let vertices = lift(&mean, &directions, &simplex.vertices);
+    if !vertices.iter().flatten().all(|v| v.is_finite()) {
+        return Err("the TP vertices are not finite".into());
+    }
     let reconstruction = reconstruction(&samples, &simplex.weights, &vertices);
     Ok(TpModel {
         omega: *omega,
@@ -256,10 +278,37 @@ fn unfold(data: &[Real], shape: &[usize], mode: usize) -> DMat {
     })
 }
 
-/// The classic TP transformation on a full grid of `grid_points` per parameter (endpoints
-/// included): each mode's centred rank (relative tolerance 1e-9) + 1 vertices, the
-/// convex-hull step per mode, and the core tensor by pseudo-inverses of the weight matrices.
+/// Most grid points per parameter of [`try_classic_tp`]: the grid has g⁵ points (12⁵ ≈
+/// 2.5·10⁵, 3·10⁶ numbers), and memory and time grow as g⁵.
+pub const MAX_CLASSIC_GRID: usize = 12;
+
+/// [`try_classic_tp`], for an Ω and grid known to be valid (the paper's Ω, grid ≤
+/// [`MAX_CLASSIC_GRID`]).
+///
+/// # Panics
+/// On any error of [`try_classic_tp`].
 pub fn classic_tp(omega: &TransformationSpace, grid_points: usize) -> ClassicTp {
+    try_classic_tp(omega, grid_points).unwrap_or_else(|e| panic!("classic TP: {e}"))
+}
+
+/// The classic TP transformation on a full grid of `grid_points` per parameter (endpoints
+/// included; at least 2): each mode's centred rank (relative tolerance 1e-9) + 1 vertices,
+/// the convex-hull step per mode, and the core tensor by pseudo-inverses of the weight
+/// matrices.
+///
+/// # Errors
+/// An invalid Ω, more than [`MAX_CLASSIC_GRID`] grid points, samples of (13) beyond
+/// [`super::MAX_INTERACTION_ENTRY`], or a failed SVD or simplex step.
+pub fn try_classic_tp(
+    omega: &TransformationSpace,
+    grid_points: usize,
+) -> Result<ClassicTp, String> {
+    omega.validate()?;
+    if grid_points > MAX_CLASSIC_GRID {
+        return Err(format!(
+            "classic TP grid of {grid_points} points per parameter: at most {MAX_CLASSIC_GRID}"
+        ));
+    }
     let g = grid_points.max(2);
     let axis = |j: usize, i: usize| {
         let [lo, hi] = omega.ranges[j];
@@ -285,19 +334,22 @@ pub fn classic_tp(omega: &TransformationSpace, grid_points: usize) -> ClassicTp 
             }
         }
     }
+    check_samples(&DMat::from_column_slice(data.len(), 1, &data), omega)?;
     let mut weights = Vec::new();
     let mut per_mode = [0usize; 5];
     for (mode, count) in per_mode.iter_mut().enumerate() {
         let x = unfold(&data, &shape, mode);
-        let (_, _, coords, _) = centred_reduction(&x, None, 1e-9);
-        let s = enclosing_simplex(&coords);
+        let (_, _, coords, _) = centred_reduction(&x, None, 1e-9)?;
+        let s = enclosing_simplex(&coords).map_err(|e| format!("mode {mode}: {e}"))?;
         *count = s.weights.ncols();
         weights.push(s.weights);
     }
     // Core: D ×_d W_d⁺ for every mode; rebuild: core ×_d W_d.
     let (mut core, mut core_shape) = (data.clone(), shape.clone());
     for (mode, w) in weights.iter().enumerate() {
-        let pinv = w.clone().pseudo_inverse(1e-12).expect("pseudo-inverse");
+        let pinv = crate::math::svd(w)
+            .map_err(|e| format!("mode {mode} weights: {e}"))?
+            .pseudo_inverse(1e-12);
         (core, core_shape) = mode_product(&core, &core_shape, mode, &pinv);
     }
     let (mut rebuilt, mut rebuilt_shape) = (core, core_shape);
@@ -317,7 +369,7 @@ pub fn classic_tp(omega: &TransformationSpace, grid_points: usize) -> ClassicTp 
         .iter()
         .flat_map(|w| (0..w.nrows()).map(move |r| (w.row(r).sum() - 1.0).abs()))
         .fold(0.0, Real::max);
-    ClassicTp {
+    Ok(ClassicTp {
         grid_points: g,
         vertices_per_mode: per_mode,
         vertex_count: per_mode.iter().product(),
@@ -327,7 +379,7 @@ pub fn classic_tp(omega: &TransformationSpace, grid_points: usize) -> ClassicTp 
             min_weight,
             max_sum_error,
         },
-    }
+    })
 }
 
 #[cfg(test)]

@@ -10,8 +10,16 @@
 //!    the new coordinates are w_f = (λ_f − μ_f) / (1 − Σ μ): non-negative on every point,
 //!    summing to one, and affine in the point, so a convex combination of the lifted vertices
 //!    reproduces every sample's coordinates exactly.
+//!
+//! Both steps are bounded: step 1 picks d + 1 points and makes at most [`MAX_SWAP_PASSES`]
+//! swap passes, step 2 is one pass over the points. The points are scaled by a power of two
+//! (exact) so that volumes do not overflow; non-finite points, too few points, a degenerate
+//! spanning simplex and non-finite weights are errors.
 
 use crate::math::{DMat, DVec, Real};
+
+/// Most swap passes of step 1 (each visits every vertex slot and every point once).
+pub const MAX_SWAP_PASSES: usize = 10;
 
 /// An enclosing simplex and the points' convex weights.
 #[derive(Debug, Clone)]
@@ -51,35 +59,67 @@ fn volume(points: &DMat, chosen: &[usize]) -> Real {
     edges.determinant().abs()
 }
 
-/// Distance of `p` from the affine hull of the `chosen` rows (least squares).
-fn distance_from_hull(points: &DMat, chosen: &[usize], p: usize) -> Real {
-    let d = points.ncols();
+/// Distances of every row of `points` from the affine hull of the `chosen` rows (least
+/// squares by the crate's SVD of the hull's edges, singular values ≤ `eps` dropped).
+fn hull_distances(points: &DMat, chosen: &[usize], eps: Real) -> Result<Vec<Real>, String> {
+    let (m, d) = points.shape();
     let p0 = points.row(chosen[0]).transpose();
-    let target = points.row(p).transpose() - &p0;
+    let target = |p: usize| points.row(p).transpose() - &p0;
     if chosen.len() == 1 {
-        return target.norm();
+        return Ok((0..m).map(|p| target(p).norm()).collect());
     }
     let edges = DMat::from_fn(d, chosen.len() - 1, |r, c| {
         points[(chosen[c + 1], r)] - p0[r]
     });
-    let svd = edges.clone().svd(true, true);
-    let coef = svd
-        .solve(&target, 1e-12)
-        .unwrap_or_else(|_| DVec::zeros(chosen.len() - 1));
-    (target - edges * coef).norm()
+    let svd = crate::math::svd(&edges).map_err(|e| format!("simplex: {e}"))?;
+    Ok((0..m)
+        .map(|p| {
+            let t = target(p);
+            let coef = svd.solve(&t, eps);
+            (t - &edges * coef).norm()
+        })
+        .collect())
+}
+
+/// A power of two `p` with `max_abs · p` about 1 (1 if `max_abs` is 0): scaling by it is
+/// exact.
+fn power_of_two_scale(max_abs: Real) -> Real {
+    if max_abs > 0.0 && max_abs.is_finite() {
+        let p = (2.0 as Real).powi(-(max_abs.log2().floor() as i32));
+        if p.is_finite() && p > 0.0 {
+            return p;
+        }
+    }
+    1.0
 }
 
 /// Encloses the rows of `points` (M × d, rank d) in a simplex of d + 1 vertices.
-pub fn enclosing_simplex(points: &DMat) -> Simplex {
+///
+/// # Errors
+/// When M ≤ d, a point is not finite, the points do not span d dimensions (the spanning
+/// simplex is degenerate), or the weights come out non-finite.
+pub fn enclosing_simplex(points: &DMat) -> Result<Simplex, String> {
     let (m, d) = points.shape();
-    assert!(m > d, "need more points than dimensions");
+    if m <= d {
+        return Err(format!(
+            "simplex: {m} points cannot span {d} dimensions (need more points than dimensions)"
+        ));
+    }
+    if !points.iter().all(|v| v.is_finite()) {
+        return Err("simplex: a point is not finite".into());
+    }
     if d == 0 {
-        return Simplex {
+        return Ok(Simplex {
             vertices: DMat::zeros(1, 0),
             weights: DMat::from_element(m, 1, 1.0),
-        };
+        });
     }
-    // 1. Greedy spanning simplex from the point farthest from the centroid.
+    // Exact rescaling: every comparison below is unchanged by it, and volumes (products of d
+    // coordinates) stay far from overflow.
+    let scale = power_of_two_scale(points.amax());
+    let points = &points.scale(scale);
+    // 1. Greedy spanning simplex from the point farthest from the centroid. (Edges with
+    //    singular values ≤ 1e-12 in the points' units count as degenerate.)
     let centroid = points.row_mean();
     let first = (0..m)
         .max_by(|&a, &b| {
@@ -90,17 +130,15 @@ pub fn enclosing_simplex(points: &DMat) -> Simplex {
         .expect("m > 0");
     let mut chosen = vec![first];
     while chosen.len() < d + 1 {
+        let distances = hull_distances(points, &chosen, 1e-12 * scale)?;
         let next = (0..m)
             .filter(|p| !chosen.contains(p))
-            .max_by(|&a, &b| {
-                distance_from_hull(points, &chosen, a)
-                    .total_cmp(&distance_from_hull(points, &chosen, b))
-            })
+            .max_by(|&a, &b| distances[a].total_cmp(&distances[b]))
             .expect("m > d");
         chosen.push(next);
     }
     // Swap passes: replace a vertex by any point that enlarges the volume.
-    for _ in 0..10 {
+    for _ in 0..MAX_SWAP_PASSES {
         let mut improved = false;
         for slot in 0..=d {
             let mut best = volume(points, &chosen);
@@ -123,6 +161,12 @@ pub fn enclosing_simplex(points: &DMat) -> Simplex {
             break;
         }
     }
+    let spanning_volume = volume(points, &chosen);
+    if !(spanning_volume > 0.0 && spanning_volume.is_finite()) {
+        return Err(format!(
+            "simplex: the points do not span {d} dimensions (spanning volume {spanning_volume:e})"
+        ));
+    }
     let spanning = Simplex {
         vertices: DMat::from_fn(d + 1, d, |r, c| points[(chosen[r], c)]),
         weights: DMat::zeros(0, d + 1),
@@ -134,9 +178,14 @@ pub fn enclosing_simplex(points: &DMat) -> Simplex {
         let w = spanning.weights_of(&points.row(p).transpose());
         lambda.row_mut(p).copy_from(&w.transpose());
     }
+    if !lambda.iter().all(|v| v.is_finite()) {
+        return Err("simplex: non-finite barycentric coordinates".into());
+    }
     let mu: Vec<Real> = (0..=d).map(|f| lambda.column(f).min().min(0.0)).collect();
-    let scale = 1.0 - mu.iter().sum::<Real>();
-    let weights = DMat::from_fn(m, d + 1, |p, f| ((lambda[(p, f)] - mu[f]) / scale).max(0.0));
+    let scale_weights = 1.0 - mu.iter().sum::<Real>();
+    let weights = DMat::from_fn(m, d + 1, |p, f| {
+        ((lambda[(p, f)] - mu[f]) / scale_weights).max(0.0)
+    });
     // Vertex r: λ_f = μ_f for f ≠ r, λ_r = 1 − Σ_{f≠r} μ_f.
     let mu_sum: Real = mu.iter().sum();
     let vertices = DMat::from_fn(d + 1, d, |r, c| {
@@ -149,9 +198,13 @@ pub fn enclosing_simplex(points: &DMat) -> Simplex {
                 };
                 lf * spanning.vertices[(f, c)]
             })
-            .sum()
+            .sum::<Real>()
+            / scale
     });
-    Simplex { vertices, weights }
+    if !vertices.iter().chain(weights.iter()).all(|v| v.is_finite()) {
+        return Err("simplex: non-finite vertices or weights".into());
+    }
+    Ok(Simplex { vertices, weights })
 }
 
 #[cfg(test)]
@@ -164,7 +217,7 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         for d in 1..=4 {
             let points = DMat::from_fn(60, d, |_, c| rng.random_range(-1.0..1.0) * (c + 1) as Real);
-            let s = enclosing_simplex(&points);
+            let s = enclosing_simplex(&points).unwrap();
             assert_eq!(s.vertices.shape(), (d + 1, d));
             for p in 0..60 {
                 let w = s.weights.row(p);

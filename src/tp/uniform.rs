@@ -4,6 +4,11 @@
 
 use crate::math::Real;
 
+/// Most runs n of a design [`glp_design`] builds. The search tries every generator a < n
+/// coprime with n and evaluates the O(n² s) discrepancy of each, O(n³ s) in all: n = 200
+/// (the paper's) takes milliseconds, n = 1000 about a second (measured at opt-level 1).
+pub const MAX_DESIGN_RUNS: u32 = 1000;
+
 /// A design: `levels[i][j]` ∈ 1..=n is the level of factor j in run i.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Design {
@@ -90,12 +95,21 @@ fn table(n: u32, generator: &[u32]) -> Vec<Vec<u32>> {
 
 /// The GLP design U_n(n^s) with the power generator (1, a, a², …) mod n of least CD2 over
 /// every a coprime with n whose powers are distinct mod n (so every column is a
-/// permutation of the levels). Errors when n < 2, s < 1, or no such a exists.
+/// permutation of the levels). Errors when n < 2, n > [`MAX_DESIGN_RUNS`], s < 1, s > n,
+/// or no such a exists.
 pub fn glp_design(n: u32, s: usize) -> Result<Design, String> {
     if n < 2 || s < 1 {
         return Err(format!(
             "need n ≥ 2 runs and s ≥ 1 factors, got n = {n}, s = {s}"
         ));
+    }
+    if n > MAX_DESIGN_RUNS {
+        return Err(format!(
+            "a uniform design of {n} runs: at most {MAX_DESIGN_RUNS} (the search is O(n³))"
+        ));
+    }
+    if s > n as usize {
+        return Err(format!("{s} factors need at least {s} runs, got n = {n}"));
     }
     let mut best: Option<Design> = None;
     for a in 1..n as u64 {
