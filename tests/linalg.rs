@@ -475,7 +475,7 @@ fn efficient_tp_rejects_extreme_omega_quickly() {
 
 #[test]
 fn tp_design_and_grid_sizes_are_capped() {
-    for runs in [1001, 100_000, u32::MAX] {
+    for runs in [501, 100_000, u32::MAX] {
         let err = within(Duration::from_secs(1), "design", || glp_design(runs, 5)).unwrap_err();
         assert!(err.contains("at most"), "{err}");
         let settings = TpSettings {

@@ -279,7 +279,8 @@ fn unfold(data: &[Real], shape: &[usize], mode: usize) -> DMat {
 }
 
 /// Most grid points per parameter of [`try_classic_tp`]: the grid has g⁵ points (12⁵ ≈
-/// 2.5·10⁵, 3·10⁶ numbers), and memory and time grow as g⁵.
+/// 2.5·10⁵, 3·10⁶ numbers), and memory and time grow as g⁵ (measured with the dev profile,
+/// `tp vertices --classic-grid g`, whole command: g = 7 0.3 s, g = 12 2.9 s).
 pub const MAX_CLASSIC_GRID: usize = 12;
 
 /// [`try_classic_tp`], for an Ω and grid known to be valid (the paper's Ω, grid ≤

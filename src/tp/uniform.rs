@@ -5,9 +5,10 @@
 use crate::math::Real;
 
 /// Most runs n of a design [`glp_design`] builds. The search tries every generator a < n
-/// coprime with n and evaluates the O(n² s) discrepancy of each, O(n³ s) in all: n = 200
-/// (the paper's) takes milliseconds, n = 1000 about a second (measured at opt-level 1).
-pub const MAX_DESIGN_RUNS: u32 = 1000;
+/// coprime with n and evaluates the O(n² s) discrepancy of each, O(n³ s) in all: measured
+/// with the dev profile (`tp vertices --m n`, whole command), n = 200 (the paper's) 0.3 s,
+/// n = 500 2.2 s, n = 1000 9.7 s.
+pub const MAX_DESIGN_RUNS: u32 = 500;
 
 /// A design: `levels[i][j]` ∈ 1..=n is the level of factor j in run i.
 #[derive(Debug, Clone, PartialEq)]

@@ -6,7 +6,9 @@
 //! singular value with a small error relative to ‖A‖ (small ones included, which is what a
 //! pseudo-inverse's rank decision needs) and orthonormal singular vectors, for any rank; it
 //! is slower than bidiagonalisation (O(m n²) per sweep, a handful of sweeps), which does not
-//! matter at the sizes here (interaction matrices, TP unfoldings of 200×12, LMI blocks).
+//! matter at the sizes here (interaction matrices, LMI blocks). A tall matrix (m > 2n, such
+//! as the TP unfoldings of 200×12 up to 10⁵×12) is first factored A = QR by Householder
+//! reflections and the sweeps run on R (as LAPACK's dgesvj suggests), then U = Q U_R.
 
 use crate::{power_of_two_scale, DenseError};
 use nalgebra::{DMatrix, DVector, RealField};
@@ -55,10 +57,36 @@ pub fn svd<T: RealField + Copy>(a: &DMatrix<T>) -> Result<Svd<T>, DenseError> {
         });
     }
     let scale = power_of_two_scale(a.amax());
-    let mut w = a.scale(scale);
+    let w = a.scale(scale);
+    let (u, sigma, v_t) = if m > TALL * n {
+        // Tall: Householder QR first (direct, O(m n²) once), Jacobi on the n×n factor R.
+        let qr = w.qr();
+        let (q, r) = (qr.q(), qr.r());
+        let (u_r, sigma, v_t) = jacobi(r)?;
+        (q * u_r, sigma, v_t)
+    } else {
+        jacobi(w)?
+    };
+    Ok(Svd {
+        u,
+        singular_values: DVector::from_iterator(n, sigma.iter().map(|&s| s / scale)),
+        v_t,
+    })
+}
+
+/// Above this ratio of rows to columns the SVD starts with a QR factorisation: the Jacobi
+/// sweeps then run on n×n instead of m×n (the TP transformation's unfoldings are 10⁵ × 12).
+const TALL: usize = 2;
+
+/// The thin SVD of `w` (m × n, m ≥ n ≥ 1, entries at most about 1) by one-sided Jacobi:
+/// (U m×n, σ descending, Vᵀ n×n).
+#[allow(clippy::type_complexity)]
+fn jacobi<T: RealField + Copy>(
+    mut w: DMatrix<T>,
+) -> Result<(DMatrix<T>, Vec<T>, DMatrix<T>), DenseError> {
+    let (m, n) = w.shape();
     let mut v = DMatrix::<T>::identity(n, n);
     orthogonalise_columns(&mut w, &mut v)?;
-
     let norms: Vec<T> = (0..n).map(|j| w.column(j).norm()).collect();
     let mut order: Vec<usize> = (0..n).collect();
     order.sort_by(|&i, &j| {
@@ -86,11 +114,9 @@ pub fn svd<T: RealField + Copy>(a: &DMatrix<T>) -> Result<Svd<T>, DenseError> {
     } else {
         u_rank
     };
-    Ok(Svd {
-        u,
-        singular_values: DVector::from_iterator(n, order.iter().map(|&j| norms[j] / scale)),
-        v_t: DMatrix::from_fn(n, n, |r, c| v[(c, order[r])]),
-    })
+    let sigma = order.iter().map(|&j| norms[j]).collect();
+    let v_t = DMatrix::from_fn(n, n, |r, c| v[(c, order[r])]);
+    Ok((u, sigma, v_t))
 }
 
 fn from_usize<T: RealField>(n: usize) -> T {
