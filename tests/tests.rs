@@ -1,6 +1,5 @@
 //! The one integration-test binary: one module per area.
 
-mod blas_lapack;
 mod camera;
 mod cli;
 mod compare;
@@ -9,6 +8,7 @@ mod fuzz;
 mod he2022;
 mod interrupt;
 mod koopman;
+mod linalg;
 mod lmi;
 mod mpc;
 mod record;
