@@ -33,19 +33,12 @@ const SAMPLE_SEED: u64 = 14;
 const RUN_PERIODS: f64 = 10.0;
 /// Per-case timeout, seconds (dev profile; a case takes well under a second).
 const CASE_TIMEOUT_SECS: u64 = 20;
-/// The reported hangs (issue 14), always in the sample.
+/// The reported hangs (issue 14) and the `n_lift` cases that once reached the Koopman fit
+/// before validation (0: an error not naming the key; 2⁶³ − 1: an allocation panic), always
+/// in the sample.
 const REGRESSIONS: &[&str] = &[
     "he2022_task1/task.desired_px[0][0]/huge",
     "wang_irb120_task1/controllers.qmm_mpc.omega_u_px[1]/huge",
-];
-
-/// Cases that fail in code outside the scene and the controllers' settings, left out of
-/// every selection except an explicit filter (`SERVOSCOPE_FUZZ_CASES=n_lift`) until fixed:
-/// `sim::build_controller` reads `n_lift` from the raw table and fits a Koopman model
-/// before `KmpcSettings::validate` (which bounds it to [1, 1000]) runs, so 0 reaches
-/// `koopman::Basis::thin_plate_seeded` ("N_lift = 0 is below the state dimension", not
-/// naming the key) and 2⁶³ − 1 overflows its allocation (a panic).
-const KNOWN_OUTSIDE: &[&str] = &[
     "han2024_2dof/controllers.fuzz_arkf_kmpc.n_lift/zero",
     "han2024_2dof/controllers.fuzz_arkf_kmpc.n_lift/huge",
 ];
@@ -531,7 +524,6 @@ fn selection(all: &[Case]) -> Vec<Case> {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(SAMPLE_SEED);
-    let known = |c: &Case| KNOWN_OUTSIDE.contains(&c.id().as_str());
     let sample = |n: usize| {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut picked: Vec<Case> = all
@@ -541,7 +533,7 @@ fn selection(all: &[Case]) -> Vec<Case> {
             .collect();
         let mut rest: Vec<&Case> = all
             .iter()
-            .filter(|c| !REGRESSIONS.contains(&c.id().as_str()) && !known(c))
+            .filter(|c| !REGRESSIONS.contains(&c.id().as_str()))
             .collect();
         rest.shuffle(&mut rng);
         picked.extend(rest.into_iter().take(n).cloned());
@@ -549,7 +541,7 @@ fn selection(all: &[Case]) -> Vec<Case> {
     };
     match std::env::var("SERVOSCOPE_FUZZ_CASES").ok().as_deref() {
         None | Some("") => sample(SAMPLE_CASES),
-        Some("all") => all.iter().filter(|c| !known(c)).cloned().collect(),
+        Some("all") => all.to_vec(),
         Some(v) => match v.parse::<usize>() {
             Ok(n) => sample(n),
             Err(_) => all.iter().filter(|c| c.id().contains(v)).cloned().collect(),

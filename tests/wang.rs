@@ -315,12 +315,14 @@ fn the_experiment_and_tp_vertices_write_their_json() {
 }
 
 /// On he2022_task1's wide field of view (normalised coordinates up to 0.8) with the default
-/// Ω (9 vertices), clarabel fails on the robust LMIs of some steps (InsufficientProgress,
-/// seen with a debug print; most other steps end `almost_solved`): such a step falls back to
-/// the current Jacobians as the only vertices and says so, and the camera still converges
-/// (measured: 775 px at the start, 4.3 px after 1 s).
+/// Ω (9 vertices), the LMIs with the output bound (20)–(21) fail on some steps (measured
+/// 2026-12-16): such a step solves again without the bound and says so, and the
+/// camera still converges (measured: 775 px at the start, 3.6 px after 1 s). Before the
+/// crate's own SVD and checked eigensolver backed clarabel's routines, some steps failed the robust LMI
+/// altogether; that second fallback is tested on an unsolvable robust LMI in
+/// `control::qmm_mpc`'s unit tests.
 #[test]
-fn a_failing_robust_lmi_degrades_to_the_current_jacobians() {
+fn a_failing_output_bound_degrades_to_the_lmis_without_it() {
     let scene = scene::load("he2022_task1").unwrap();
     let spec = RunSpec {
         controller: control::resolve("qmm_mpc", &scene.controller_presets).unwrap(),
@@ -330,7 +332,7 @@ fn a_failing_robust_lmi_degrades_to_the_current_jacobians() {
     let (trace, events) = crate::sim::run_with_events(&scene, &spec);
     let degraded = events
         .iter()
-        .filter(|e| e.contains("this step uses the current Jacobians as vertices"))
+        .filter(|e| e.contains("solved again without it"))
         .count();
     assert!(degraded >= 1, "no degraded step: {events:?}");
     assert!(trace.rows[0].error_norm_px > 700.0);

@@ -615,3 +615,47 @@ impl std::fmt::Debug for QmmMpc {
             .finish_non_exhaustive()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A robust LMI that clarabel cannot solve (here: a vertex with a non-finite entry, as a
+    /// broken TP model would give; without the output bound the LMIs are always feasible,
+    /// Y = 0, so only a solver failure reaches this path) falls back to the current
+    /// Jacobians as the only vertices, says so, and still commands a finite motion.
+    #[test]
+    fn an_unsolvable_robust_lmi_falls_back_to_the_current_jacobians() {
+        let scene = crate::scene::load("he2022_task1").unwrap();
+        let prior = crate::sim::prior_from_scene(&scene);
+        let mut c = QmmMpc::new("qmm", QmmSettings::default(), false, prior.clone()).unwrap();
+        let offset = crate::math::Vec2::new(40.0, -30.0);
+        let pixels: Vec<Option<crate::math::Vec2>> =
+            prior.desired_px.iter().map(|d| Some(d + offset)).collect();
+        let mut broken = c.vertices[0].clone();
+        broken[(0, 0)] = Real::NAN;
+        c.vertices.push(broken);
+        let q = scene.task.q_init.clone();
+        let qd = DVec::zeros(q.len());
+        let out = c.step(&Observation {
+            step: 1,
+            time_secs: prior.dt_secs,
+            features_px: &pixels,
+            q: &q,
+            qd: &qd,
+        });
+        assert!(
+            out.events
+                .iter()
+                .any(|e| e.contains("this step uses the current Jacobians as vertices")),
+            "{:?}",
+            out.events
+        );
+        let degraded = out.scalars.iter().find(|(n, _)| n == "lmi_degraded");
+        assert_eq!(degraded.map(|(_, v)| *v), Some(2.0));
+        let Command::JointVelocity(qd) = &out.command else {
+            panic!("no joint velocity: {:?}", out.command);
+        };
+        assert!(qd.norm() > 0.0 && qd.iter().all(|v| v.is_finite()));
+    }
+}

@@ -459,6 +459,12 @@ impl ResolvedController {
             return Ok(None);
         }
         let s: KmpcSettings = settings(self)?;
+        // Validated here, before the (possibly long) model fit, so that a bad `n_lift` (or any
+        // other key) is reported by name instead of failing inside the identification.
+        s.validate().map_err(|message| ControlError::Invalid {
+            name: self.name.clone(),
+            message,
+        })?;
         Ok(Some(s.n_lift))
     }
 
