@@ -40,6 +40,37 @@ impl PixelNoise {
         }
     }
 
+    /// A short description: `none`, `gaussian σ 0.5 px`, `uniform ±5 px`.
+    pub fn label(&self) -> String {
+        match *self {
+            PixelNoise::None => "none".into(),
+            PixelNoise::Gaussian { sigma_px } => format!("gaussian σ {sigma_px} px"),
+            PixelNoise::Uniform { bound_px } => format!("uniform ±{bound_px} px"),
+        }
+    }
+
+    /// The noise as results-JSON: `{"kind": "gaussian", "sigma_px": 0.5}` and the like.
+    pub fn to_json(&self) -> serde_json::Value {
+        match *self {
+            PixelNoise::None => serde_json::json!({ "kind": "none" }),
+            PixelNoise::Gaussian { sigma_px } => {
+                serde_json::json!({ "kind": "gaussian", "sigma_px": sigma_px })
+            }
+            PixelNoise::Uniform { bound_px } => {
+                serde_json::json!({ "kind": "uniform", "bound_px": bound_px })
+            }
+        }
+    }
+
+    /// The standard deviation per axis, px (a uniform bound b has b/√3).
+    pub fn sigma_px(&self) -> Real {
+        match *self {
+            PixelNoise::None => 0.0,
+            PixelNoise::Gaussian { sigma_px } => sigma_px,
+            PixelNoise::Uniform { bound_px } => bound_px / 3f64.sqrt(),
+        }
+    }
+
     /// Checks that `sigma_px` / `bound_px` is finite and non-negative.
     pub fn validate(&self) -> Result<(), String> {
         let (name, value) = match *self {

@@ -2,8 +2,10 @@
 //! (`#[command(flatten)]`) into each.
 
 use clap::Args;
+use servoscope::camera::PixelNoise;
 use servoscope::experiment::{check_writable, ExperimentError};
 use servoscope::record::SinkOptions;
+use servoscope::scene::range::MAX_NOISE_PX;
 use std::path::PathBuf;
 
 /// Where the recording goes.
@@ -65,4 +67,38 @@ pub struct SeedArg {
     /// Base seed of the experiment's random numbers (pixel noise, Monte Carlo draws).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+}
+
+/// Pixel noise for every run, replacing the scene's `camera.noise` without editing the file.
+#[derive(Args, Debug, Clone, Default)]
+pub struct NoiseArgs {
+    /// Gaussian pixel noise: standard deviation σ per axis, px, in every run (replacing the
+    /// scene's `camera.noise`; 0 measures exact pixels).
+    #[arg(long, value_name = "SIGMA_PX", conflicts_with = "pixel_noise_uniform")]
+    pub pixel_noise: Option<f64>,
+    /// Uniform pixel noise in [−B, B) px per axis in every run (replacing the scene's).
+    #[arg(long, value_name = "B_PX")]
+    pub pixel_noise_uniform: Option<f64>,
+}
+
+impl NoiseArgs {
+    /// The override, checked (finite, 0 ≤ value ≤ the scene limit); `None` when not given.
+    pub fn noise(&self) -> Result<Option<PixelNoise>, ExperimentError> {
+        let check = |flag: &str, v: f64| {
+            if v.is_finite() && (0.0..=MAX_NOISE_PX).contains(&v) {
+                Ok(v)
+            } else {
+                Err(ExperimentError::Invalid(format!(
+                    "{flag} {v}: must be a number of pixels in [0, {MAX_NOISE_PX}]"
+                )))
+            }
+        };
+        Ok(match (self.pixel_noise, self.pixel_noise_uniform) {
+            (Some(s), _) if check("--pixel-noise", s)? == 0.0 => Some(PixelNoise::None),
+            (Some(sigma_px), _) => Some(PixelNoise::Gaussian { sigma_px }),
+            (None, Some(b)) if check("--pixel-noise-uniform", b)? == 0.0 => Some(PixelNoise::None),
+            (None, Some(bound_px)) => Some(PixelNoise::Uniform { bound_px }),
+            (None, None) => None,
+        })
+    }
 }

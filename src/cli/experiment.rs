@@ -1,7 +1,7 @@
 //! `servoscope experiment ...`: arguments → each experiment's settings; the experiments
 //! themselves are library modules ([`servoscope::experiment`]).
 
-use super::args::{OutputArgs, SeedArg, SinkArgs};
+use super::args::{NoiseArgs, OutputArgs, SeedArg, SinkArgs};
 use super::{context, finish, Failure, DEFAULT_SCENE};
 use clap::{Args, Subcommand};
 use servoscope::experiment::{
@@ -63,6 +63,8 @@ pub struct JacobianRmsdArgs {
     sinks: SinkArgs,
     /// The results JSON: rows per estimator, every run in `details`.
     #[command(flatten)]
+    noise: NoiseArgs,
+    #[command(flatten)]
     output: OutputArgs,
 }
 
@@ -106,6 +108,8 @@ pub struct Table4Args {
     #[command(flatten)]
     sinks: SinkArgs,
     #[command(flatten)]
+    noise: NoiseArgs,
+    #[command(flatten)]
     output: OutputArgs,
 }
 
@@ -120,12 +124,11 @@ pub struct Table3Args {
     /// Run length, seconds (default: the scene's 6 s).
     #[arg(long)]
     duration: Option<f64>,
-    /// Gaussian pixel noise σ, px, in every run.
-    #[arg(long, default_value_t = 0.0, value_name = "PX")]
-    pixel_noise: f64,
     /// Base seed (run r of N_lift n uses a seed derived from it, n and r).
     #[command(flatten)]
     seed: SeedArg,
+    #[command(flatten)]
+    noise: NoiseArgs,
     #[command(flatten)]
     output: OutputArgs,
 }
@@ -147,6 +150,8 @@ pub struct He2022Args {
     #[command(flatten)]
     sinks: SinkArgs,
     #[command(flatten)]
+    noise: NoiseArgs,
+    #[command(flatten)]
     output: OutputArgs,
 }
 
@@ -166,6 +171,8 @@ pub struct WangArgs {
     #[command(flatten)]
     sinks: SinkArgs,
     #[command(flatten)]
+    noise: NoiseArgs,
+    #[command(flatten)]
     output: OutputArgs,
 }
 
@@ -183,7 +190,7 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
             };
             a.output.check()?;
             let sinks = a.sinks.options();
-            let ctx = context(a.output.quiet, Some(&sinks));
+            let ctx = context(a.output.quiet, Some(&sinks), a.noise.noise()?);
             finish(&jacobian_rmsd::run(&ctx, &scene, &settings)?, &a.output)
         }
         Experiment::KoopmanRmsd(a) => {
@@ -203,7 +210,7 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
             }
             a.output.check()?;
             let sinks = a.sinks.options();
-            let ctx = context(a.output.quiet, Some(&sinks));
+            let ctx = context(a.output.quiet, Some(&sinks), None);
             finish(&koopman_rmsd::run(&ctx, &scene, &settings)?, &a.output)
         }
         Experiment::Table4(a) => {
@@ -213,7 +220,7 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
             };
             a.output.check()?;
             let sinks = a.sinks.options();
-            let ctx = context(a.output.quiet, Some(&sinks));
+            let ctx = context(a.output.quiet, Some(&sinks), a.noise.noise()?);
             finish(&table4::run(&ctx, &settings)?, &a.output)
         }
         Experiment::Table3(a) => {
@@ -222,14 +229,13 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
                 runs: a.runs,
                 seed: a.seed.seed,
                 duration_secs: a.duration,
-                pixel_noise_px: a.pixel_noise,
                 ..Default::default()
             };
             if !a.nlift.is_empty() {
                 settings.n_lifts = a.nlift.clone();
             }
             a.output.check()?;
-            let ctx = context(a.output.quiet, None);
+            let ctx = context(a.output.quiet, None, a.noise.noise()?);
             finish(&table3::run(&ctx, &scene, &settings)?, &a.output)
         }
         Experiment::He2022(a) => {
@@ -247,7 +253,7 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
             };
             a.output.check()?;
             let sinks = a.sinks.options();
-            let ctx = context(a.output.quiet, Some(&sinks));
+            let ctx = context(a.output.quiet, Some(&sinks), a.noise.noise()?);
             finish(&he2022::run(&ctx, &settings)?, &a.output)
         }
         Experiment::Wang(a) => {
@@ -261,7 +267,7 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
             }
             a.output.check()?;
             let sinks = a.sinks.options();
-            let ctx = context(a.output.quiet, Some(&sinks));
+            let ctx = context(a.output.quiet, Some(&sinks), a.noise.noise()?);
             finish(&wang::run(&ctx, &settings)?, &a.output)
         }
     }

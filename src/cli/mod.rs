@@ -112,12 +112,18 @@ pub fn show_progress(quiet: bool) -> bool {
     !quiet && std::io::stderr().is_terminal()
 }
 
-/// The experiment context of a command: the process's stop flag, progress, the sinks.
-pub fn context<'a>(quiet: bool, recording: Option<&'a SinkOptions>) -> Context<'a> {
+/// The experiment context of a command: the process's stop flag, progress, the sinks, the
+/// pixel-noise override.
+pub fn context<'a>(
+    quiet: bool,
+    recording: Option<&'a SinkOptions>,
+    pixel_noise: Option<servoscope::camera::PixelNoise>,
+) -> Context<'a> {
     Context {
         stop: &STOP,
         progress: show_progress(quiet),
         recording,
+        pixel_noise,
     }
 }
 

@@ -1,6 +1,6 @@
 //! `servoscope run` and `servoscope compare`: arguments → [`SessionSettings`].
 
-use super::args::{OutputArgs, SinkArgs};
+use super::args::{NoiseArgs, OutputArgs, SinkArgs};
 use super::{context, finish, Failure, DEFAULT_SCENE};
 use clap::Args;
 use servoscope::experiment::session::{self, Selection, SessionSettings};
@@ -60,6 +60,8 @@ pub struct SessionArgs {
     #[arg(long, value_name = "NAME")]
     pub estimator: Option<String>,
     #[command(flatten)]
+    pub noise: NoiseArgs,
+    #[command(flatten)]
     pub sinks: SinkArgs,
     #[command(flatten)]
     pub output: OutputArgs,
@@ -111,6 +113,10 @@ fn session_command(
             scene.name
         )));
     }
-    let outcome = session::run(&context(a.output.quiet, Some(&sinks)), &scene, &settings)?;
+    let outcome = session::run(
+        &context(a.output.quiet, Some(&sinks), a.noise.noise()?),
+        &scene,
+        &settings,
+    )?;
     finish(&outcome, &a.output)
 }

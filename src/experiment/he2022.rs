@@ -308,7 +308,7 @@ pub fn run(ctx: &Context, settings: &He2022Settings) -> Result<He2022Outcome, Ex
     // Every scene and controller is checked before the first run.
     let mut planned = Vec::new();
     for name in &settings.tasks {
-        let scene = crate::scene::load(name)?;
+        let scene = ctx.load_scene(name)?;
         let specs = runs(&scene, &settings.sweeps)?;
         let mut built = Vec::new();
         let mut notes = Vec::new();
@@ -324,7 +324,7 @@ pub fn run(ctx: &Context, settings: &He2022Settings) -> Result<He2022Outcome, Ex
         }
         planned.push((scene, specs, built, notes));
     }
-    let mut meta = Meta::default();
+    let mut meta = Meta::of(ctx);
     let mut rows = Vec::new();
     let mut summaries = Vec::new();
     for (t, (scene, specs, built, notes)) in planned.into_iter().enumerate() {

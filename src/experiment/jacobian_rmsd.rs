@@ -223,8 +223,9 @@ pub fn run(
     scene: &Scene,
     settings: &JacobianRmsdSettings,
 ) -> Result<JacobianRmsdOutcome, ExperimentError> {
+    let scene = &ctx.scene(scene);
     validate(scene, settings)?;
-    let mut meta = Meta::default();
+    let mut meta = Meta::of(ctx);
     let recorder = ctx.open_recorder(
         &format!("{} · jacobian-rmsd run 0", scene.name),
         None,

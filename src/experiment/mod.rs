@@ -20,10 +20,11 @@ pub mod table4;
 pub mod tp_vertices;
 pub mod wang;
 
+use crate::camera::PixelNoise;
 use crate::control::ControlError;
 use crate::record::{RecordError, Recorder, SinkOptions};
 use crate::report::Results;
-use crate::scene::SceneError;
+use crate::scene::{Scene, SceneError};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -38,6 +39,9 @@ pub struct Context<'a> {
     /// Where the recording goes; `None`: nothing is recorded (experiments that write several
     /// recordings derive one file per part from `save`).
     pub recording: Option<&'a SinkOptions>,
+    /// Pixel noise of every run, replacing each scene's `camera.noise` (CLI `--pixel-noise`,
+    /// `--pixel-noise-uniform`); `None`: each scene's own.
+    pub pixel_noise: Option<PixelNoise>,
 }
 
 impl<'a> Context<'a> {
@@ -47,7 +51,32 @@ impl<'a> Context<'a> {
             stop,
             progress: false,
             recording: None,
+            pixel_noise: None,
         }
+    }
+
+    /// `scene` with this context's overrides applied (the pixel noise).
+    pub fn scene(&self, scene: &Scene) -> Scene {
+        let mut scene = scene.clone();
+        if let Some(noise) = self.pixel_noise {
+            scene.camera.noise = noise;
+        }
+        scene
+    }
+
+    /// Loads a scene (path or bundled name) and applies this context's overrides.
+    pub fn load_scene(&self, name: &str) -> Result<Scene, ExperimentError> {
+        Ok(self.scene(&crate::scene::load(name)?))
+    }
+
+    /// The note an outcome carries when the pixel noise was overridden.
+    pub fn noise_note(&self) -> Option<String> {
+        self.pixel_noise.map(|n| {
+            format!(
+                "pixel noise {} in every run (replacing the scenes' own)",
+                n.label()
+            )
+        })
     }
 
     /// True once a stop was requested.
@@ -122,9 +151,21 @@ pub struct Meta {
     /// The recorder's error, if recording failed part-way (the results are still complete;
     /// the file holds what was written before the failure).
     pub record_error: Option<RecordError>,
+    /// The pixel noise that replaced the scenes' own (`--pixel-noise`); written to the
+    /// results JSON as `pixel_noise`.
+    pub pixel_noise: Option<PixelNoise>,
 }
 
 impl Meta {
+    /// The meta of an experiment run in `ctx`: the pixel-noise override and its note.
+    pub fn of(ctx: &Context) -> Self {
+        Self {
+            notes: ctx.noise_note().into_iter().collect(),
+            pixel_noise: ctx.pixel_noise,
+            ..Self::default()
+        }
+    }
+
     /// Keeps the first recording error.
     pub fn record_failed(&mut self, error: Option<RecordError>) {
         if let Some(e) = error {
@@ -139,7 +180,11 @@ pub trait Outcome {
     fn results(&self) -> Results;
     /// What `--json` writes: the results document unless the command says otherwise.
     fn json(&self) -> serde_json::Value {
-        serde_json::to_value(self.results()).unwrap_or_default()
+        let mut doc = serde_json::to_value(self.results()).unwrap_or_default();
+        if let (Some(noise), Some(map)) = (self.meta().pixel_noise, doc.as_object_mut()) {
+            map.insert("pixel_noise".into(), noise.to_json());
+        }
+        doc
     }
     /// The terminal report: the table, the paper's statements beside ours.
     fn render(&self) -> String;

@@ -3,8 +3,8 @@
 //!
 //! The paper does not say what varies between its runs. Here each run (its own seed)
 //! perturbs the start, q_init + U[−0.02, 0.02] rad per joint, and optionally measures the
-//! pixels with Gaussian noise (`pixel_noise_px`, default 0: the paper's simulations show no
-//! noise, and with σ = 0.5 px the estimators degrade near convergence, where Δr is small and
+//! pixels with the scene's pixel noise (han2024_2dof has none, as the paper's simulations
+//! show none; `--pixel-noise` adds it, and with σ = 0.5 px the estimators degrade near convergence, where Δr is small and
 //! Δs is mostly noise); the Koopman model of each N_lift is identified once (the
 //! shipped file for 66, fitted with the paper's data sizes and seed 1 otherwise), as a user
 //! would deploy it. Runs go in parallel on all cores; results do not depend on the number
@@ -48,8 +48,6 @@ pub struct Table3Settings {
     pub duration_secs: Option<Real>,
     /// Half-width of the start perturbation per joint, rad. Default 0.02.
     pub q_jitter_rad: Real,
-    /// Pixel noise σ, px. Default 0.
-    pub pixel_noise_px: Real,
     /// Worker threads. Default: the available cores.
     pub threads: Option<usize>,
 }
@@ -62,7 +60,6 @@ impl Default for Table3Settings {
             n_lifts: PAPER_TABLE_3.iter().map(|(n, _)| *n).collect(),
             duration_secs: None,
             q_jitter_rad: 0.02,
-            pixel_noise_px: 0.0,
             threads: None,
         }
     }
@@ -116,13 +113,6 @@ fn one_run(
             0.0
         };
     }
-    scene.camera.noise = if settings.pixel_noise_px > 0.0 {
-        PixelNoise::Gaussian {
-            sigma_px: settings.pixel_noise_px,
-        }
-    } else {
-        PixelNoise::None
-    };
     let spec = RunSpec {
         controller: control::resolve("arkf_kmpc", &scene.controller_presets)?,
         seed,
@@ -146,6 +136,8 @@ pub struct Table3Outcome {
     pub scene: String,
     /// The settings it ran with.
     pub settings: Table3Settings,
+    /// The pixel noise of every run (the scene's, or the `--pixel-noise` override).
+    pub pixel_noise: PixelNoise,
     /// One row per N_lift.
     pub rows: Vec<Table3Row>,
     /// Wall time, seconds.
@@ -161,12 +153,6 @@ fn validate(scene: &Scene, settings: &Table3Settings) -> Result<(), ExperimentEr
     }
     if settings.n_lifts.is_empty() {
         return bad("--nlift needs at least one value".into());
-    }
-    if !(settings.pixel_noise_px.is_finite() && settings.pixel_noise_px >= 0.0) {
-        return bad(format!(
-            "--pixel-noise must be ≥ 0 px, got {}",
-            settings.pixel_noise_px
-        ));
     }
     if !(settings.q_jitter_rad.is_finite() && settings.q_jitter_rad >= 0.0) {
         return bad(format!(
@@ -192,9 +178,10 @@ pub fn run(
     scene: &Scene,
     settings: &Table3Settings,
 ) -> Result<Table3Outcome, ExperimentError> {
+    let scene = &ctx.scene(scene);
     validate(scene, settings)?;
     let started = std::time::Instant::now();
-    let mut meta = Meta::default();
+    let mut meta = Meta::of(ctx);
     let stop = ctx.stop;
     let bar = ctx.progress_bar((settings.runs * settings.n_lifts.len()) as u64, "runs");
     let progress = bar.as_ref();
@@ -264,6 +251,7 @@ pub fn run(
     Ok(Table3Outcome {
         scene: scene.name.clone(),
         settings: settings.clone(),
+        pixel_noise: scene.camera.noise,
         rows,
         wall_secs: started.elapsed().as_secs_f64(),
         meta,
@@ -281,7 +269,7 @@ impl Outcome for Table3Outcome {
                 "experiment": "table3",
                 "runs_per_n_lift": s.runs,
                 "q_jitter_rad": s.q_jitter_rad,
-                "pixel_noise_px": s.pixel_noise_px,
+                "pixel_noise": self.pixel_noise.to_json(),
                 "wall_secs": self.wall_secs,
             }),
         )
@@ -306,11 +294,11 @@ impl Outcome for Table3Outcome {
             })
             .collect();
         format!(
-            "Table 3 on {}: arkf_kmpc, {} runs per N_lift (start ± {} rad, pixel noise σ {} px), seed {} ({:.1} s wall)\n{}",
+            "Table 3 on {}: arkf_kmpc, {} runs per N_lift (start ± {} rad, pixel noise {}), seed {} ({:.1} s wall)\n{}",
             self.scene,
             s.runs,
             s.q_jitter_rad,
-            s.pixel_noise_px,
+            self.pixel_noise.label(),
             s.seed,
             self.wall_secs,
             report::render(

@@ -95,10 +95,10 @@ pub struct Table4Outcome {
 
 /// Runs the controllers of [`ROWS`] on `han2024_2dof` side by side (one recording).
 pub fn run(ctx: &Context, settings: &Table4Settings) -> Result<Table4Outcome, ExperimentError> {
-    let scene = crate::scene::load("han2024_2dof")?;
+    let scene = ctx.load_scene("han2024_2dof")?;
     let duration_secs = settings.duration_secs.unwrap_or(scene.task.duration_secs);
     super::check_duration("duration", duration_secs)?;
-    let mut meta = Meta::default();
+    let mut meta = Meta::of(ctx);
     let mut runs = Vec::new();
     for (kind, _, _) in ROWS {
         let spec = RunSpec {

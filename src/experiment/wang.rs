@@ -229,7 +229,7 @@ pub fn run(ctx: &Context, settings: &WangSettings) -> Result<WangOutcome, Experi
     // vertex count) before the first run.
     let mut planned = Vec::new();
     for name in &settings.scenes {
-        let scene = crate::scene::load(name)?;
+        let scene = ctx.load_scene(name)?;
         let mut runs = Vec::new();
         let mut vertex_counts = Vec::new();
         for kind in CONTROLLERS {
@@ -253,7 +253,7 @@ pub fn run(ctx: &Context, settings: &WangSettings) -> Result<WangOutcome, Experi
         .vertices
         .len();
     let classic_vertices = classic_tp(&omega, 7).vertex_count;
-    let mut meta = Meta::default();
+    let mut meta = Meta::of(ctx);
     let mut rows = Vec::new();
     let mut summaries = Vec::new();
     for (scene, runs, vertex_counts) in planned {
