@@ -129,6 +129,32 @@ pub fn pinv(m: &DMat) -> DMat {
     }
 }
 
+/// Damped least-squares (Levenberg–Marquardt) pseudo-inverse, `V diag(σᵢ / (σᵢ² + μ²)) Uᵀ`
+/// with μ = `damping` · σ_max (Wampler 1986; Nakamura & Hanafusa 1986): directions with
+/// σᵢ ≫ μ are inverted as by [`pinv`], those with σᵢ ≲ μ are attenuated instead of amplified
+/// by 1/σᵢ. `damping` = 0 is [`pinv`]. Non-finite input gives all NaN, as [`pinv`].
+pub fn damped_pinv(m: &DMat, damping: Real) -> DMat {
+    if damping <= 0.0 {
+        return pinv(m);
+    }
+    let (r, c) = m.shape();
+    if r == 0 || c == 0 {
+        return DMat::zeros(c, r);
+    }
+    match svd(m) {
+        Ok(svd) => {
+            let mu2 = (damping * svd.singular_values.max()).powi(2);
+            let mut vt = svd.v_t.clone();
+            for (i, &s) in svd.singular_values.iter().enumerate() {
+                let inv = if s > 0.0 { s / (s * s + mu2) } else { 0.0 };
+                vt.row_mut(i).scale_mut(inv);
+            }
+            vt.tr_mul(&svd.u.transpose())
+        }
+        Err(_) => DMat::from_element(c, r, Real::NAN),
+    }
+}
+
 /// nalgebra (f64) vector to parry3d's glam (f32) vector.
 pub fn to_parry_vec(v: &Vec3) -> parry3d::math::Vector {
     parry3d::math::Vector::new(v.x as f32, v.y as f32, v.z as f32)

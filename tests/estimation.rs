@@ -119,7 +119,7 @@ fn kf_and_arkf_converge_to_a_constant_linear_map() {
     let mut arkf_continuous = Arkf::new(
         ArkfSettings {
             initial: InitialEstimate::Zero,
-            alpha_shape: AlphaShape::Continuous,
+            alpha_shape: Some(AlphaShape::Continuous),
             innovation_covariance: InnovationCovariance::WithR,
             ..ArkfSettings::default()
         },
@@ -181,7 +181,7 @@ fn arkf_block_path_equals_full_form() {
         (AlphaShape::Printed, InnovationCovariance::Printed, 1.0),
     ] {
         let settings = ArkfSettings {
-            alpha_shape: shape,
+            alpha_shape: Some(shape),
             innovation_covariance: innovation,
             pose_unit: unit,
             ..ArkfSettings::default()
@@ -317,7 +317,7 @@ fn at_rest_or_with_features_missing_nothing_blows_up() {
         Box::new(Arkf::new(
             ArkfSettings {
                 form: ArkfForm::Full,
-                alpha_shape: AlphaShape::Continuous,
+                alpha_shape: Some(AlphaShape::Continuous),
                 ..ArkfSettings::default()
             },
             model(),

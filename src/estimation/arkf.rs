@@ -7,8 +7,19 @@
 //! - α(k) from Δε by eq. (20) with breakpoints c0 < c1;
 //! - K = (1/α) P Hᵀ [(1/α) H P Hᵀ + R]⁻¹ (14), Φ̂ += K ε (13), P = (I − KH) P / α (15).
 //!
-//! α(k) = 0 (Δε beyond c1) would make (14)–(15) infinite: the measurement is rejected — the
-//! state and covariance stay at their prediction — and an event says so.
+//! α(k) → 0 (Δε beyond c1) is the limit the adaptively robust filter means (Yang, He & Xu
+//! 2001): the prediction is contradicted, so trust the measurement. (13)–(15) have a finite
+//! limit there, K = P Hᵀ (H P Hᵀ)⁻¹ (the update that fits the measurement exactly), with P
+//! growing as 1/α in the directions H does not see. It is computed with α floored at
+//! `alpha_floor` (default 10⁻³) and P bounded (`covariance_cap`, and the robust settings'
+//! eigenvalue bound). `alpha_zero = "reject"` instead keeps state and covariance at their
+//! prediction (outlier rejection: a measurement that contradicts the prediction is discarded),
+//! with an event.
+//!
+//! With the noise-aware techniques on (`robust`, see [`super::robust`]), R is estimated from
+//! the innovations and C_ε always includes it (H P Hᵀ + R̂): under pixel noise H P Hᵀ alone
+//! is far below the residual's variance and α would drop for noise rather than for a
+//! contradicted model.
 //!
 //! Two forms compute the same thing: [`ArkfForm::Blocks`] keeps one 6×6 covariance block per
 //! row of L (exact because P₀, Q and R are multiples of the identity and every row sees the
@@ -16,9 +27,10 @@
 //! the reference the fast one is tested against.
 
 use super::kf::{check_filter_settings, check_pose_unit};
+use super::robust::{self, NoiseEstimate, RobustSettings};
 use super::{
-    cap_block, initial_matrix, row6, EstimatorInput, EstimatorReport, InitialEstimate,
-    JacobianEstimator, PixelHistory, RestTracker, RoughModel,
+    analytic_matrix, cap_block, initial_matrix, row6, EstimatorInput, EstimatorReport, GateTracker,
+    InitialEstimate, InteractionChoice, JacobianEstimator, PixelHistory, RestTracker, RoughModel,
 };
 use crate::math::{DMat, DVec, Real, Twist};
 use crate::scene::range;
@@ -50,6 +62,17 @@ pub enum InnovationCovariance {
     WithR,
 }
 
+/// What happens when α(k) = 0 (Δε beyond c1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum AlphaZero {
+    /// The limit α → 0 of (13)–(15), computed at α = `alpha_floor`. Default.
+    #[default]
+    Limit,
+    /// Reject the measurement: state and covariance keep their prediction.
+    Reject,
+}
+
 /// Which implementation runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
@@ -77,8 +100,10 @@ pub struct ArkfSettings {
     pub c1: Real,
     /// Residual window N of eq. (18), steps. Default 1.
     pub window: usize,
-    /// α between the breakpoints. Default `printed`.
-    pub alpha_shape: AlphaShape,
+    /// α between the breakpoints. Default: `continuous` with the noise-aware techniques on
+    /// (the printed α drops to ≈ 0 just above c0, so under pixel noise, where Δε scatters
+    /// around 1, it discards the prediction at random), `printed` with `robust = false`.
+    pub alpha_shape: Option<AlphaShape>,
     /// C_ε of eq. (17). Default `printed`.
     pub innovation_covariance: InnovationCovariance,
     /// When set, α(k) is this constant instead of eq. (20) (1.0 gives the plain KF).
@@ -97,6 +122,14 @@ pub struct ArkfSettings {
     pub pose_unit: Real,
     /// Largest variance any covariance block may reach (scaled down beyond). Default 1e6.
     pub covariance_cap: Real,
+    /// At α(k) = 0: the limit of (13)–(15) or rejection. Default `limit`.
+    pub alpha_zero: AlphaZero,
+    /// Smallest α used in (13)–(15) (the limit α → 0 is computed here). Default 1e-3.
+    pub alpha_floor: Real,
+    /// Noise-aware estimation (see [`RobustSettings`]): `false` is Algorithm 1 as printed.
+    /// Default on.
+    #[serde(deserialize_with = "robust::deserialize")]
+    pub robust: RobustSettings,
 }
 
 impl Default for ArkfSettings {
@@ -108,7 +141,7 @@ impl Default for ArkfSettings {
             c0: 1.0,
             c1: 3.0,
             window: 1,
-            alpha_shape: AlphaShape::Printed,
+            alpha_shape: None,
             innovation_covariance: InnovationCovariance::Printed,
             alpha_override: None,
             form: ArkfForm::Blocks,
@@ -116,11 +149,23 @@ impl Default for ArkfSettings {
             min_pose_change: 1e-9,
             pose_unit: 1e-3,
             covariance_cap: 1e6,
+            alpha_zero: AlphaZero::Limit,
+            alpha_floor: 1e-3,
+            robust: RobustSettings::default(),
         }
     }
 }
 
 impl ArkfSettings {
+    /// The α shape in use (see `alpha_shape`).
+    pub fn shape(&self) -> AlphaShape {
+        self.alpha_shape.unwrap_or(if self.robust.enabled {
+            AlphaShape::Continuous
+        } else {
+            AlphaShape::Printed
+        })
+    }
+
     /// Checks covariances, breakpoints (0 < c0 < c1), the window and the override.
     pub fn validate(&self) -> Result<(), String> {
         check_filter_settings(
@@ -144,7 +189,8 @@ impl ArkfSettings {
         if let Some(a) = self.alpha_override {
             range::positive("alpha_override", a, 1.0)?;
         }
-        Ok(())
+        range::within("alpha_floor", self.alpha_floor, 1e-12, 1.0)?;
+        self.robust.validate()
     }
 }
 
@@ -184,6 +230,11 @@ pub struct Arkf {
     residuals_sq: VecDeque<Real>,
     rest: RestTracker,
     rejected: u64,
+    noise: NoiseEstimate,
+    gate: GateTracker,
+    prediction: robust::ModelPrediction,
+    /// P₀ per row (the bound of the robust settings is relative to it).
+    p0_rows: Vec<Real>,
 }
 
 /// One measured row of Z: (row of L, Z value).
@@ -202,16 +253,20 @@ impl Arkf {
         Self {
             l: DMat::zeros(rows, 6),
             p,
+            noise: NoiseEstimate::new(settings.r),
+            p0_rows: vec![settings.p0; rows],
             settings,
             model,
             history: PixelHistory::default(),
             residuals_sq: VecDeque::new(),
             rest: RestTracker::default(),
             rejected: 0,
+            gate: GateTracker::default(),
+            prediction: robust::ModelPrediction::default(),
         }
     }
 
-    /// Measurements rejected so far (α(k) = 0).
+    /// Measurements rejected so far (α(k) = 0 with `alpha_zero = "reject"`).
     pub fn rejected(&self) -> u64 {
         self.rejected
     }
@@ -224,18 +279,26 @@ impl Arkf {
         }
     }
 
-    /// Step 1 of Algorithm 1: P(k|k−1) = P(k−1) + Q (the state prediction is the identity).
-    fn predict(&mut self) {
-        let q = self.settings.q;
+    /// Step 1 of Algorithm 1: P(k|k−1) = P(k−1) + Q (the state prediction is the identity);
+    /// Q per row of L is the constant q or, robust, the motion-scaled one for `dr` (SI).
+    fn predict(&mut self, dr: &Twist) {
+        let s = &self.settings;
+        let q: Vec<Real> = (0..self.l.nrows())
+            .map(|r| {
+                s.robust
+                    .process_noise(&row6(&self.l, r), dr, self.model.depth_m, s.pose_unit)
+                    .unwrap_or(s.q)
+            })
+            .collect();
         match &mut self.p {
             Covariance::Blocks(blocks) => {
-                for b in blocks {
-                    *b += na::Matrix6::identity() * q;
+                for (b, q) in blocks.iter_mut().zip(&q) {
+                    *b += na::Matrix6::identity() * *q;
                 }
             }
             Covariance::Full(p) => {
                 for i in 0..p.nrows() {
-                    p[(i, i)] += q;
+                    p[(i, i)] += q[i / 6];
                 }
             }
         }
@@ -264,8 +327,14 @@ impl Arkf {
 
     /// Step 3: (13)–(15) with the adaptive factor `alpha` > 0 (`dr` in pose units; L̂ stays
     /// in px per metre and radian).
-    fn correct(&mut self, rows: &[MeasuredRow], dr: &Twist, eps: &DVec, alpha: Real) {
-        let r_noise = self.settings.r;
+    fn correct(
+        &mut self,
+        rows: &[MeasuredRow],
+        dr: &Twist,
+        eps: &DVec,
+        alpha: Real,
+        r_noise: Real,
+    ) {
         let unit = self.settings.pose_unit;
         match &mut self.p {
             Covariance::Blocks(blocks) => {
@@ -310,12 +379,26 @@ impl Arkf {
         }
     }
 
-    /// Scales covariance blocks whose variance passed the cap.
+    /// Clips the covariance's eigenvalues at the robust bound and scales blocks whose
+    /// variance passed the cap.
     fn cap(&mut self) {
         let cap = self.settings.covariance_cap;
+        let robust = &self.settings.robust;
         match &mut self.p {
-            Covariance::Blocks(blocks) => blocks.iter_mut().for_each(|b| cap_block(b, cap)),
+            Covariance::Blocks(blocks) => {
+                for (b, p0) in blocks.iter_mut().zip(&self.p0_rows) {
+                    if let Some(bound) = robust.bound(*p0) {
+                        robust::bound_block(b, bound);
+                    }
+                    cap_block(b, cap)
+                }
+            }
             Covariance::Full(p) => {
+                // The reference form: one bound for the whole matrix (the largest row's).
+                let p0 = self.p0_rows.iter().copied().fold(0.0, Real::max);
+                if let Some(clipped) = robust.bound(p0).and_then(|b| robust::clip_eigenvalues(p, b)) {
+                    *p = clipped;
+                }
                 for blk in 0..p.nrows() / 6 {
                     let max = (0..6)
                         .map(|i| p[(6 * blk + i, 6 * blk + i)])
@@ -340,14 +423,40 @@ impl JacobianEstimator for Arkf {
         let mut report = EstimatorReport::default();
         let Some(changes) = self.history.advance(input.features_px) else {
             self.l = initial_matrix(&self.model, self.settings.initial, input.features_px);
+            let s = &self.settings;
+            let prior = analytic_matrix(&self.model, InteractionChoice::Current, input.features_px);
+            self.p0_rows = s.robust.prior_variances(&prior, s.p0, s.pose_unit);
+            match &mut self.p {
+                Covariance::Blocks(blocks) => {
+                    for (b, v) in blocks.iter_mut().zip(&self.p0_rows) {
+                        *b = na::Matrix6::identity() * *v;
+                    }
+                }
+                Covariance::Full(p) => {
+                    p.fill(0.0);
+                    for i in 0..p.nrows() {
+                        p[(i, i)] = self.p0_rows[i / 6];
+                    }
+                }
+            }
+            if self.settings.robust.predicts_with_model() {
+                // Remembers L_a at the first pixels.
+                let mut scratch = self.l.clone();
+                self.prediction
+                    .predict(&self.model, input.features_px, &mut scratch);
+            }
             return report;
         };
-        self.predict();
+        if self.settings.robust.predicts_with_model() {
+            self.prediction
+                .predict(&self.model, input.features_px, &mut self.l);
+        }
+        let dr = input.pose_change.unwrap_or_default();
+        self.predict(&dr);
         let rows: Vec<MeasuredRow> = changes
             .into_iter()
             .flat_map(|(i, dz)| [(2 * i, dz.x), (2 * i + 1, dz.y)])
             .collect();
-        let dr = input.pose_change.unwrap_or_default();
         let s = self.settings.clone();
         if dr.norm() < s.min_pose_change || rows.is_empty() {
             report
@@ -357,10 +466,33 @@ impl JacobianEstimator for Arkf {
             report.events.extend(self.rest.active());
             let dr = dr / s.pose_unit;
             let (eps, tr_hph) = self.residual(&rows, &dr);
-            let tr_c = match s.innovation_covariance {
-                InnovationCovariance::Printed => tr_hph,
-                InnovationCovariance::WithR => tr_hph + s.r * rows.len() as Real,
+            let r_noise = if s.robust.estimates_noise() {
+                self.noise.r_px2()
+            } else {
+                s.r
             };
+            let tr_c = match (s.innovation_covariance, s.robust.enabled) {
+                (InnovationCovariance::Printed, false) => tr_hph,
+                _ => tr_hph + r_noise * rows.len() as Real,
+            };
+            // The expected signal ‖L̂Δr‖² (px²) = ‖Z − ε‖².
+            let signal_sq: Real = rows
+                .iter()
+                .zip(eps.iter())
+                .map(|(&(_, z), e)| (z - e).powi(2))
+                .sum();
+            let open = robust::gate_open(s.robust.gate_factor(), signal_sq, rows.len(), r_noise);
+            if s.robust.estimates_noise() {
+                self.noise
+                    .observe(&s.robust, eps.norm_squared(), tr_hph, rows.len());
+                report.scalars.push(("noise_r_px2", self.noise.r_px2()));
+            }
+            report
+                .events
+                .extend(self.gate.step(open, signal_sq, rows.len(), r_noise));
+            if s.robust.gate_factor() > 0.0 {
+                report.scalars.push(("gated", if open { 0.0 } else { 1.0 }));
+            }
             self.residuals_sq.push_back(eps.norm_squared());
             while self.residuals_sq.len() > s.window {
                 self.residuals_sq.pop_front();
@@ -369,14 +501,18 @@ impl JacobianEstimator for Arkf {
             let delta_eps = (tr_c_hat / tr_c).sqrt();
             let alpha = s
                 .alpha_override
-                .unwrap_or_else(|| adaptive_factor(delta_eps, s.c0, s.c1, s.alpha_shape));
+                .unwrap_or_else(|| adaptive_factor(delta_eps, s.c0, s.c1, s.shape()));
             report.scalars.extend([
                 ("alpha", alpha),
                 ("delta_eps", delta_eps),
                 ("innovation_norm_px", eps.norm()),
             ]);
-            if alpha > 0.0 && alpha.is_finite() {
-                self.correct(&rows, &dr, &eps, alpha);
+            if !open {
+                // Gated: the prediction stands (Z is mostly noise).
+            } else if alpha > 0.0 && alpha.is_finite() {
+                self.correct(&rows, &dr, &eps, alpha.max(s.alpha_floor), r_noise);
+            } else if s.alpha_zero == AlphaZero::Limit && !delta_eps.is_nan() {
+                self.correct(&rows, &dr, &eps, s.alpha_floor, r_noise);
             } else {
                 self.rejected += 1;
                 report.events.push(format!(

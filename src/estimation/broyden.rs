@@ -4,9 +4,10 @@
 //! recursive least-squares form of Hosoda & Asada 1994 / Piepmeier et al. 2004:
 //! g = PΔr / (λ + ΔrᵀPΔr), L̂ ← L̂ + (Z − L̂Δr) gᵀ, P ← (P − g ΔrᵀP) / λ.
 
+use super::robust::{self, NoiseEstimate, RobustSettings};
 use super::{
-    cap_block, initial_matrix, EstimatorInput, EstimatorReport, InitialEstimate, JacobianEstimator,
-    PixelHistory, RestTracker, RoughModel,
+    cap_block, initial_matrix, EstimatorInput, EstimatorReport, GateTracker, InitialEstimate,
+    JacobianEstimator, PixelHistory, RestTracker, RoughModel,
 };
 use crate::math::{DMat, Real};
 use crate::scene::range;
@@ -30,6 +31,11 @@ pub struct BroydenSettings {
     pub min_pose_change: Real,
     /// Largest variance of the RLS covariance (scaled down beyond). Default 1e6.
     pub covariance_cap: Real,
+    /// Noise-aware estimation (see [`RobustSettings`]; Broyden has no R: the noise estimate
+    /// only sets the gate, starting at 0.1 px², and the bound applies to the RLS covariance):
+    /// `false` is the update as printed. Default on.
+    #[serde(deserialize_with = "robust::deserialize")]
+    pub robust: RobustSettings,
 }
 
 impl Default for BroydenSettings {
@@ -41,6 +47,7 @@ impl Default for BroydenSettings {
             initial: InitialEstimate::Analytic,
             min_pose_change: 1e-6,
             covariance_cap: 1e6,
+            robust: RobustSettings::default(),
         }
     }
 }
@@ -55,7 +62,7 @@ impl BroydenSettings {
         range::positive("p0", self.p0, range::MAX_WEIGHT)?;
         super::kf::check_covariance_cap(self.covariance_cap, self.p0)?;
         range::non_negative("min_pose_change", self.min_pose_change, 1.0)?;
-        Ok(())
+        self.robust.validate()
     }
 }
 
@@ -68,6 +75,8 @@ pub struct Broyden {
     p: na::Matrix6<Real>,
     history: PixelHistory,
     rest: RestTracker,
+    noise: NoiseEstimate,
+    gate: GateTracker,
 }
 
 impl Broyden {
@@ -80,6 +89,8 @@ impl Broyden {
             model,
             history: PixelHistory::default(),
             rest: RestTracker::default(),
+            noise: NoiseEstimate::new(0.1),
+            gate: GateTracker::default(),
         }
     }
 }
@@ -104,6 +115,36 @@ impl JacobianEstimator for Broyden {
             return report;
         }
         report.events.extend(self.rest.active());
+        let rows: Vec<(usize, Real)> = changes
+            .iter()
+            .flat_map(|&(i, dz)| [(2 * i, dz.x), (2 * i + 1, dz.y)])
+            .collect();
+        let predicted = |l: &DMat, r: usize| (0..6).map(|c| l[(r, c)] * dr[c]).sum::<Real>();
+        let (mut innovation_sq, mut signal_sq) = (0.0, 0.0);
+        for &(r, z) in &rows {
+            let p = predicted(&self.l, r);
+            innovation_sq += (z - p).powi(2);
+            signal_sq += p * p;
+        }
+        let r_noise = self.noise.r_px2();
+        let open = robust::gate_open(s.robust.gate_factor(), signal_sq, rows.len(), r_noise);
+        if s.robust.estimates_noise() {
+            self.noise
+                .observe(&s.robust, innovation_sq, 0.0, rows.len());
+            report.scalars.push(("noise_r_px2", self.noise.r_px2()));
+        }
+        report
+            .events
+            .extend(self.gate.step(open, signal_sq, rows.len(), r_noise));
+        if s.robust.gate_factor() > 0.0 {
+            report.scalars.push(("gated", if open { 0.0 } else { 1.0 }));
+        }
+        report
+            .scalars
+            .push(("innovation_norm_px", innovation_sq.sqrt()));
+        if !open {
+            return report;
+        }
         // The gain row gᵀ shared by every row of L̂.
         let gain: na::Vector6<Real> = match s.forgetting {
             None => dr * (s.step / dr.norm_squared()),
@@ -112,23 +153,19 @@ impl JacobianEstimator for Broyden {
                 let g = pd / (lambda + dr.dot(&pd));
                 self.p = (self.p - g * pd.transpose()) / lambda;
                 self.p = (self.p + self.p.transpose()) * 0.5;
+                if let Some(bound) = s.robust.bound(s.p0) {
+                    robust::bound_block(&mut self.p, bound);
+                }
                 cap_block(&mut self.p, s.covariance_cap);
                 g
             }
         };
-        let mut innovation_sq = 0.0;
-        for (i, dz) in changes {
-            for (r, z) in [(2 * i, dz.x), (2 * i + 1, dz.y)] {
-                let eps = z - (0..6).map(|c| self.l[(r, c)] * dr[c]).sum::<Real>();
-                innovation_sq += eps * eps;
-                for c in 0..6 {
-                    self.l[(r, c)] += eps * gain[c];
-                }
+        for &(r, z) in &rows {
+            let eps = z - predicted(&self.l, r);
+            for c in 0..6 {
+                self.l[(r, c)] += eps * gain[c];
             }
         }
-        report
-            .scalars
-            .push(("innovation_norm_px", innovation_sq.sqrt()));
         report
     }
 

@@ -4,9 +4,10 @@
 //! covariance stays block-diagonal, one 6×6 block per row of L; this filter keeps one block
 //! per row (rows of features that are not seen only predict), which is exact.
 
+use super::robust::{self, NoiseEstimate, RobustSettings};
 use super::{
-    cap_block, initial_matrix, row6, EstimatorInput, EstimatorReport, InitialEstimate,
-    JacobianEstimator, PixelHistory, RestTracker, RoughModel,
+    analytic_matrix, cap_block, initial_matrix, row6, EstimatorInput, EstimatorReport, GateTracker,
+    InitialEstimate, InteractionChoice, JacobianEstimator, PixelHistory, RestTracker, RoughModel,
 };
 use crate::math::{DMat, Real};
 use crate::scene::range;
@@ -35,6 +36,10 @@ pub struct KfSettings {
     /// Largest variance any covariance block may reach (it is scaled down beyond).
     /// Default 1e6.
     pub covariance_cap: Real,
+    /// Noise-aware estimation (R from the innovations, excitation gating, bounded
+    /// covariance; see [`RobustSettings`]): `false` is the filter as printed. Default on.
+    #[serde(deserialize_with = "robust::deserialize")]
+    pub robust: RobustSettings,
 }
 
 impl Default for KfSettings {
@@ -47,6 +52,7 @@ impl Default for KfSettings {
             min_pose_change: 1e-9,
             pose_unit: 1e-3,
             covariance_cap: 1e6,
+            robust: RobustSettings::default(),
         }
     }
 }
@@ -61,7 +67,8 @@ impl KfSettings {
             self.min_pose_change,
             self.covariance_cap,
         )?;
-        check_pose_unit(self.pose_unit)
+        check_pose_unit(self.pose_unit)?;
+        self.robust.validate()
     }
 }
 
@@ -108,6 +115,11 @@ pub struct Kf {
     p: Vec<na::Matrix6<Real>>,
     history: PixelHistory,
     rest: RestTracker,
+    noise: NoiseEstimate,
+    gate: GateTracker,
+    prediction: robust::ModelPrediction,
+    /// P₀ per row (the bound of the robust settings is relative to it).
+    p0_rows: Vec<Real>,
 }
 
 impl Kf {
@@ -117,10 +129,14 @@ impl Kf {
         Self {
             l: DMat::zeros(rows, 6),
             p: vec![na::Matrix6::identity() * settings.p0; rows],
+            noise: NoiseEstimate::new(settings.r),
+            p0_rows: vec![settings.p0; rows],
             settings,
             model,
             history: PixelHistory::default(),
             rest: RestTracker::default(),
+            gate: GateTracker::default(),
+            prediction: robust::ModelPrediction::default(),
         }
     }
 
@@ -139,13 +155,33 @@ impl JacobianEstimator for Kf {
         let mut report = EstimatorReport::default();
         let Some(changes) = self.history.advance(input.features_px) else {
             self.l = initial_matrix(&self.model, self.settings.initial, input.features_px);
+            let s = &self.settings;
+            let prior = analytic_matrix(&self.model, InteractionChoice::Current, input.features_px);
+            self.p0_rows = s.robust.prior_variances(&prior, s.p0, s.pose_unit);
+            for (b, v) in self.p.iter_mut().zip(&self.p0_rows) {
+                *b = na::Matrix6::identity() * *v;
+            }
+            if self.settings.robust.predicts_with_model() {
+                // Remembers L_a at the first pixels.
+                let mut scratch = self.l.clone();
+                self.prediction
+                    .predict(&self.model, input.features_px, &mut scratch);
+            }
             return report;
         };
-        let s = &self.settings;
-        for b in &mut self.p {
-            *b += na::Matrix6::identity() * s.q;
+        if self.settings.robust.predicts_with_model() {
+            self.prediction
+                .predict(&self.model, input.features_px, &mut self.l);
         }
+        let s = &self.settings;
         let dr = input.pose_change.unwrap_or_default();
+        for (r, b) in self.p.iter_mut().enumerate() {
+            let q = s
+                .robust
+                .process_noise(&row6(&self.l, r), &dr, self.model.depth_m, s.pose_unit)
+                .unwrap_or(s.q);
+            *b += na::Matrix6::identity() * q;
+        }
         if dr.norm() < s.min_pose_change || changes.is_empty() {
             report
                 .events
@@ -155,14 +191,38 @@ impl JacobianEstimator for Kf {
             // Work in pose units: L̂Δr is unit-free, the gain is per unit.
             let dr_si = dr;
             let dr = dr / s.pose_unit;
-            let mut innovation_sq = 0.0;
-            for (i, dz) in changes {
-                for (r, z) in [(2 * i, dz.x), (2 * i + 1, dz.y)] {
+            let rows: Vec<(usize, Real)> = changes
+                .iter()
+                .flat_map(|&(i, dz)| [(2 * i, dz.x), (2 * i + 1, dz.y)])
+                .collect();
+            // The innovations and the expected signal at the prediction.
+            let (mut innovation_sq, mut hph, mut signal_sq) = (0.0, 0.0, 0.0);
+            for &(r, z) in &rows {
+                let predicted = row6(&self.l, r).dot(&dr_si);
+                innovation_sq += (z - predicted).powi(2);
+                hph += dr.dot(&(self.p[r] * dr));
+                signal_sq += predicted * predicted;
+            }
+            let r_noise = if s.robust.estimates_noise() {
+                self.noise.r_px2()
+            } else {
+                s.r
+            };
+            let open = robust::gate_open(s.robust.gate_factor(), signal_sq, rows.len(), r_noise);
+            if s.robust.estimates_noise() {
+                self.noise.observe(&s.robust, innovation_sq, hph, rows.len());
+                report.scalars.push(("noise_r_px2", self.noise.r_px2()));
+            }
+            report.events.extend(self.gate.step(open, signal_sq, rows.len(), r_noise));
+            if s.robust.gate_factor() > 0.0 {
+                report.scalars.push(("gated", if open { 0.0 } else { 1.0 }));
+            }
+            if open {
+                for &(r, z) in &rows {
                     let p = &mut self.p[r];
                     let pd = *p * dr;
-                    let gain = pd / (dr.dot(&pd) + s.r);
+                    let gain = pd / (dr.dot(&pd) + r_noise);
                     let eps = z - row6(&self.l, r).dot(&dr_si);
-                    innovation_sq += eps * eps;
                     for c in 0..6 {
                         self.l[(r, c)] += gain[c] * eps / s.pose_unit;
                     }
@@ -174,7 +234,10 @@ impl JacobianEstimator for Kf {
                 .scalars
                 .push(("innovation_norm_px", innovation_sq.sqrt()));
         }
-        for b in &mut self.p {
+        for (b, p0) in self.p.iter_mut().zip(&self.p0_rows) {
+            if let Some(bound) = s.robust.bound(*p0) {
+                robust::bound_block(b, bound);
+            }
             cap_block(b, s.covariance_cap);
         }
         report

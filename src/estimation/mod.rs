@@ -15,12 +15,16 @@ mod arkf;
 mod broyden;
 mod kf;
 mod oracle;
+pub mod robust;
 
 pub use analytic::AnalyticJacobian;
-pub use arkf::{adaptive_factor, AlphaShape, Arkf, ArkfForm, ArkfSettings, InnovationCovariance};
+pub use arkf::{
+    adaptive_factor, AlphaShape, AlphaZero, Arkf, ArkfForm, ArkfSettings, InnovationCovariance,
+};
 pub use broyden::{Broyden, BroydenSettings};
 pub use kf::{Kf, KfSettings};
 pub use oracle::OracleTruth;
+pub use robust::RobustSettings;
 
 use crate::camera::Intrinsics;
 use crate::math::{DMat, Iso3, Real, Twist, Vec2};
@@ -269,6 +273,32 @@ impl RestTracker {
     pub fn active(&mut self) -> Option<String> {
         let idle = std::mem::take(&mut self.idle_steps);
         (idle > 0).then(|| format!("Jacobian updates resumed after {idle} idle steps"))
+    }
+}
+
+/// Tracks whether updates are gated (expected signal below the noise), so that an event is
+/// emitted when gating starts and when it ends.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct GateTracker {
+    gated_steps: u64,
+}
+
+impl GateTracker {
+    /// Notes a step with the gate `open` or closed; returns the event text at a change.
+    pub fn step(&mut self, open: bool, signal_sq: Real, rows: usize, r_px2: Real) -> Option<String> {
+        if open {
+            let gated = std::mem::take(&mut self.gated_steps);
+            (gated > 0).then(|| format!("Jacobian updates resumed after {gated} gated steps"))
+        } else {
+            self.gated_steps += 1;
+            (self.gated_steps == 1).then(|| {
+                format!(
+                    "Jacobian updates gated: expected signal {:.3} px RMS below the noise {:.3} px",
+                    (signal_sq / rows.max(1) as Real).sqrt(),
+                    r_px2.sqrt()
+                )
+            })
+        }
     }
 }
 

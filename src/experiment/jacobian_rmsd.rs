@@ -116,7 +116,7 @@ fn contenders() -> Vec<Contender> {
             build: |m, unit| {
                 let settings = ArkfSettings {
                     pose_unit: unit,
-                    alpha_shape: AlphaShape::Continuous,
+                    alpha_shape: Some(AlphaShape::Continuous),
                     innovation_covariance: InnovationCovariance::WithR,
                     ..ArkfSettings::default()
                 };

@@ -1,0 +1,365 @@
+//! Noise-aware estimation, shared by `kf`, `arkf` and `broyden` (scene key `robust` in each
+//! estimator's table). A camera measures pixels with noise of σ px per axis; the estimators
+//! learn from Z(k) = s(k) − s(k−1), whose noise has covariance 2σ²I, against an expected
+//! signal L̂Δr that shrinks to nothing as the controller converges. Three techniques, each
+//! switchable so that the estimators as printed in their papers stay reproducible
+//! (`robust = false`):
+//!
+//! - **A prior from the rough model** (`prior_relative_error`). The paper's P₀ = p0·I claims
+//!   nothing about how good the starting estimate is; the starting estimate is the rough
+//!   analytic model, whose error is what the calibration error makes it (tens of percent).
+//!   With this set to ρ₀, the prior of each row l_a of the rough model is
+//!   P₀ = (ρ₀ · ‖l_a‖)² / 6 · I in pose units: a KF/ARKF that starts from a prior as uncertain
+//!   as p0 = 10 lets the first few noisy Z (Δs of a pixel or two against 0.7 px of noise)
+//!   rewrite the directions they barely excite, and on a 2-DOF arm whose two joints rotate
+//!   the camera about parallel axes that flips the small joint's column of L̂Ĵc (measured:
+//!   `ibvs_kf` on han2024_2dof at σ = 0.5 px moved joint 2 the wrong way and stopped at
+//!   76 px; with ρ₀ = 0.3, 0.05 px).
+//! - **Process noise that follows the motion** (`motion_process_noise`). The paper's random
+//!   walk adds Q = q·I every step, so the filter's memory is a few steps whatever the
+//!   noise: each estimate then averages only a few noisy Z. But L changes with the pose,
+//!   not with time: to first order a row l of the interaction matrix changes by
+//!   ‖l‖·(‖Δp‖/Ẑ + ‖Δθ‖) over a pose change (Δp, Δθ) at depth Ẑ (its translational
+//!   entries scale as f/Z, its rotational ones with the pixel position, which moves by
+//!   about f·Δθ). With this on, Q(k) = (`process_noise_factor` · ‖l̂‖ · (‖Δp‖/Ẑ + ‖Δθ‖))² / 6
+//!   per entry, with the assumed depth Ẑ of the rough model: no growth at rest, and a memory
+//!   as long as the Jacobian stays the same.
+//! - **The rough model's prediction of L** (`model_prediction`, `kf` and `arkf`). The paper's
+//!   state model is a random walk, L(k|k−1) = L(k−1): when the measurements carry little
+//!   information (noise, a direction the motion does not excite) the estimate stays where it
+//!   was learnt while the true L moves with the features. With this on, the prediction adds
+//!   the change the rough analytic model expects, L̂(k|k−1) = L̂(k−1) + L_a(s(k)) − L_a(s(k−1))
+//!   (believed intrinsics, assumed depth, each feature's last and current pixels): the filter
+//!   then estimates the rough model's error, which varies far more slowly than L itself (a
+//!   grey-box state model: the known structure in the prediction, the unknown in the
+//!   state).
+//! - **Measurement noise from the innovations** (`estimate_noise`). The controller is not
+//!   told σ. The innovation ε = Z − L̂Δr of a row has E[ε²] = ΔrᵀPΔr + R, so R̂ is the
+//!   fading-memory mean of ε² − ΔrᵀPΔr over the measured rows (the innovation-based
+//!   estimate of Mehra 1972 and Sage & Husa 1969), each sample clamped at 0, weighted
+//!   max(1/(k+1), 1/`noise_window`) with the configured `r` as the first sample, and floored.
+//!   It needs an honest P (the prior from the rough model above): with the paper's P₀ = 10,
+//!   ΔrᵀPΔr dwarfs ε² at the start and the estimate collapses to the floor. It is updated on
+//!   every step with a measurement, gated or not, so it keeps learning at rest, where Z is
+//!   pure noise.
+//! - **Excitation gating** (`gate`). An update is made only when the expected signal clearly
+//!   exceeds the noise: ‖L̂Δr‖² ≥ `gate`² · m · R̂ over the m measured rows. Below it, Z is
+//!   mostly noise and an update fits the noise (by 1/‖Δr‖: the Jacobian estimate then
+//!   diverges exactly when the controller converges).
+//! - **Bounded covariance** (`covariance_bound`). The random walk adds Q every step in every
+//!   direction, and a 2-DOF arm (or a converged one) excites few of them: without a bound the
+//!   unexcited variances wind up, and the first small motion in such a direction moves L̂ by
+//!   noise/‖Δr‖. The eigenvalues of every covariance block are clipped at
+//!   `covariance_bound` · P₀ (the filter is never less certain than its prior), as in the
+//!   exponential forgetting and resetting algorithm of Salgado, Goodwin & Middleton 1988.
+//!
+//! The fourth technique of the noise-robust controllers, a damped (Levenberg–Marquardt)
+//! pseudo-inverse of L̂ in the control laws, is in [`crate::math::damped_pinv`] and the laws'
+//! `damping` settings.
+
+use crate::math::{DMat, Real, Vec2};
+use crate::scene::range;
+use nalgebra as na;
+use serde::{Deserialize, Deserializer};
+
+/// Settings of the noise-aware techniques (scene key `robust` of `kf`, `arkf`, `broyden`:
+/// `robust = false`, or a table of the fields below).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RobustSettings {
+    /// Master switch: `false` is the estimator as printed in its paper. Default true.
+    pub enabled: bool,
+    /// Relative accuracy ρ₀ of the rough model that sets each row's prior P₀ (`kf`, `arkf`);
+    /// `None`: the constant p0. Default 0.3.
+    pub prior_relative_error: Option<Real>,
+    /// Predict L̂ with the rough model's change (`kf`, `arkf`). Default true.
+    pub model_prediction: bool,
+    /// Replace the constant Q by the motion-scaled one (`kf`, `arkf`). Default true.
+    pub motion_process_noise: bool,
+    /// Safety factor κ of the motion-scaled Q (1: the first-order change of L). Default 1.
+    pub process_noise_factor: Real,
+    /// Estimate R online from the innovations (else the setting `r`). Default true.
+    pub estimate_noise: bool,
+    /// Memory of the noise estimate, steps. Default 50.
+    pub noise_window: usize,
+    /// Gating factor: update only when ‖L̂Δr‖² ≥ gate² · m · R̂; 0 turns gating off.
+    /// Default 1.
+    pub gate: Real,
+    /// Largest covariance eigenvalue, as a multiple of P₀; `inf` turns the bound off (the
+    /// estimator's `covariance_cap` still applies). Default 1.
+    pub covariance_bound: Real,
+    /// Smallest R̂, px². Default 1e-4 (σ ≈ 0.007 px).
+    pub noise_floor_px2: Real,
+}
+
+impl Default for RobustSettings {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            prior_relative_error: Some(0.3),
+            model_prediction: true,
+            motion_process_noise: true,
+            process_noise_factor: 1.0,
+            estimate_noise: true,
+            noise_window: 50,
+            gate: 1.0,
+            covariance_bound: 1.0,
+            noise_floor_px2: 1e-4,
+        }
+    }
+}
+
+impl RobustSettings {
+    /// Everything off: the estimator as printed.
+    pub fn off() -> Self {
+        Self {
+            enabled: false,
+            ..Self::default()
+        }
+    }
+
+    /// Checks the window, the gate, the bound and the floor.
+    pub fn validate(&self) -> Result<(), String> {
+        let n = |e: String| range::nested("robust", e);
+        if let Some(rho) = self.prior_relative_error {
+            range::positive("prior_relative_error", rho, 100.0).map_err(n)?;
+        }
+        range::positive("process_noise_factor", self.process_noise_factor, 1e6).map_err(n)?;
+        range::count("noise_window", self.noise_window, 1, 1_000_000).map_err(n)?;
+        range::non_negative("gate", self.gate, 1e3).map_err(n)?;
+        range::positive_or_unlimited("covariance_bound", self.covariance_bound, 1e12)
+            .map_err(n)?;
+        range::positive("noise_floor_px2", self.noise_floor_px2, 1e6).map_err(n)?;
+        Ok(())
+    }
+
+    /// The motion-scaled process noise of a row `l` (px per metre and radian) for the pose
+    /// change `dr` and assumed depth `depth_m`, in (px per `pose_unit`)² per entry; `None`
+    /// when the constant Q applies.
+    pub fn process_noise(
+        &self,
+        l: &na::Vector6<Real>,
+        dr: &crate::math::Twist,
+        depth_m: Real,
+        pose_unit: Real,
+    ) -> Option<Real> {
+        (self.enabled && self.motion_process_noise).then(|| {
+            let rho = dr.fixed_rows::<3>(0).norm() / depth_m + dr.fixed_rows::<3>(3).norm();
+            (self.process_noise_factor * l.norm() * pose_unit * rho).powi(2) / 6.0
+        })
+    }
+
+    /// The prior variance per entry of each row of `l` (px per metre and radian; the rough
+    /// model's starting estimate), in (px per `pose_unit`)²: `p0` for every row unless the
+    /// prior comes from the rough model. A row of zeros (nothing known) gets `p0`.
+    pub fn prior_variances(&self, l: &DMat, p0: Real, pose_unit: Real) -> Vec<Real> {
+        (0..l.nrows())
+            .map(|r| match self.prior_relative_error {
+                Some(rho) if self.enabled => {
+                    let v = (rho * l.row(r).norm() * pose_unit).powi(2) / 6.0;
+                    if v > 0.0 && v.is_finite() {
+                        v
+                    } else {
+                        p0
+                    }
+                }
+                _ => p0,
+            })
+            .collect()
+    }
+
+    /// True when L̂ is predicted with the rough model's change.
+    pub fn predicts_with_model(&self) -> bool {
+        self.enabled && self.model_prediction
+    }
+
+    /// True when R is estimated.
+    pub fn estimates_noise(&self) -> bool {
+        self.enabled && self.estimate_noise
+    }
+
+    /// The gate factor in use (0: no gating).
+    pub fn gate_factor(&self) -> Real {
+        if self.enabled {
+            self.gate
+        } else {
+            0.0
+        }
+    }
+
+    /// The covariance eigenvalue bound for prior `p0` (`None`: unbounded).
+    pub fn bound(&self, p0: Real) -> Option<Real> {
+        (self.enabled && self.covariance_bound.is_finite()).then(|| self.covariance_bound * p0)
+    }
+}
+
+/// `robust = false` / `true`, or a table.
+pub(crate) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<RobustSettings, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Form {
+        Switch(bool),
+        Table(RobustSettings),
+    }
+    Ok(match Form::deserialize(d)? {
+        Form::Switch(true) => RobustSettings::default(),
+        Form::Switch(false) => RobustSettings::off(),
+        Form::Table(t) => t,
+    })
+}
+
+/// The rough model's change of L between steps (see the module docs), per feature.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct ModelPrediction {
+    /// Each feature's rows of L_a at its last visible pixels.
+    last: Vec<Option<na::Matrix2x6<Real>>>,
+}
+
+impl ModelPrediction {
+    /// Adds L_a(s(k)) − L_a(s_last) to the rows of `l` of every feature visible now and
+    /// before, and remembers L_a(s(k)) of the visible ones.
+    pub fn predict(&mut self, model: &super::RoughModel, px: &[Option<Vec2>], l: &mut DMat) {
+        self.last.resize(px.len(), None);
+        for (i, p) in px.iter().enumerate() {
+            let Some(p) = p else { continue };
+            let now = model.intrinsics.interaction_matrix_point(p, model.depth_m);
+            if let Some(last) = self.last[i] {
+                let mut rows = l.fixed_view_mut::<2, 6>(2 * i, 0);
+                rows += now - last;
+            }
+            self.last[i] = Some(now);
+        }
+    }
+}
+
+/// The online estimate of R (px² per row of Z).
+#[derive(Debug, Clone)]
+pub(crate) struct NoiseEstimate {
+    r_px2: Real,
+    samples: u64,
+}
+
+impl NoiseEstimate {
+    /// Starts at the configured `r`.
+    pub fn new(r_px2: Real) -> Self {
+        Self { r_px2, samples: 0 }
+    }
+
+    /// R̂.
+    pub fn r_px2(&self) -> Real {
+        self.r_px2
+    }
+
+    /// One step's innovations: Σε² and ΣΔrᵀPΔr (the prediction's) over `rows` measured rows.
+    pub fn observe(&mut self, settings: &RobustSettings, eps_sq: Real, hph: Real, rows: usize) {
+        if rows == 0 || !eps_sq.is_finite() || !hph.is_finite() {
+            return;
+        }
+        self.samples += 1;
+        let weight = (1.0 / (self.samples + 1) as Real).max(1.0 / settings.noise_window as Real);
+        let sample = ((eps_sq - hph) / rows as Real).max(0.0);
+        self.r_px2 = ((1.0 - weight) * self.r_px2 + weight * sample).max(settings.noise_floor_px2);
+    }
+}
+
+/// Whether the expected signal ‖L̂Δr‖² over `rows` rows passes the gate for noise `r_px2`.
+pub(crate) fn gate_open(gate: Real, signal_sq: Real, rows: usize, r_px2: Real) -> bool {
+    gate <= 0.0 || signal_sq >= gate * gate * rows as Real * r_px2
+}
+
+/// Clips the eigenvalues of a symmetric 6×6 covariance block at `bound` (directions below it
+/// are untouched).
+pub(crate) fn bound_block(p: &mut na::Matrix6<Real>, bound: Real) {
+    // λ_max ≤ the largest Gershgorin disc's edge: nothing to clip below it.
+    let disc = (0..6)
+        .map(|i| (0..6).map(|j| p[(i, j)].abs()).sum::<Real>())
+        .fold(0.0, Real::max);
+    if disc <= bound {
+        return;
+    }
+    let dense = DMat::from_fn(6, 6, |i, j| p[(i, j)]);
+    if let Some(clipped) = clip_eigenvalues(&dense, bound) {
+        *p = na::Matrix6::from_fn(|i, j| clipped[(i, j)]);
+    }
+}
+
+/// `V min(Λ, bound) Vᵀ` of a symmetric matrix; `None` when the eigensolver fails (non-finite
+/// entries), leaving the caller's matrix as it is.
+pub(crate) fn clip_eigenvalues(p: &DMat, bound: Real) -> Option<DMat> {
+    let e = crate::math::symmetric_eigen(p).ok()?;
+    if e.eigenvalues.iter().all(|&l| l <= bound) {
+        return None;
+    }
+    let clipped = e.eigenvalues.map(|l| l.min(bound));
+    let v = &e.eigenvectors;
+    let out = v * DMat::from_diagonal(&clipped) * v.transpose();
+    Some((&out + out.transpose()) * 0.5)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_noise_estimate_converges_to_the_innovation_variance() {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Normal};
+        let s = RobustSettings::default();
+        let mut est = NoiseEstimate::new(0.1);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        // Z = n(k) − n(k−1) with σ = 0.5 px: variance 2σ² = 0.5 px².
+        let n = Normal::new(0.0, 0.5).unwrap();
+        let mut prev: Vec<f64> = (0..8).map(|_| n.sample(&mut rng)).collect();
+        let mut mean = 0.0;
+        for k in 0..4000 {
+            let next: Vec<f64> = (0..8).map(|_| n.sample(&mut rng)).collect();
+            let eps_sq: f64 = next.iter().zip(&prev).map(|(a, b)| (a - b).powi(2)).sum();
+            est.observe(&s, eps_sq, 0.0, 8);
+            prev = next;
+            if k >= 2000 {
+                mean += est.r_px2() / 2000.0;
+            }
+        }
+        assert!((mean - 0.5).abs() < 0.05, "mean R̂ {mean}");
+    }
+
+    #[test]
+    fn the_gate_compares_signal_with_noise() {
+        assert!(gate_open(0.0, 0.0, 8, 1.0));
+        assert!(!gate_open(1.0, 7.9, 8, 1.0));
+        assert!(gate_open(1.0, 8.0, 8, 1.0));
+        assert!(!gate_open(2.0, 8.0, 8, 1.0));
+    }
+
+    #[test]
+    fn bounding_clips_only_the_large_directions() {
+        let v = na::Matrix6::<f64>::from_fn(|i, j| ((i * 7 + j * 3) % 5) as f64 - 2.0);
+        let q = v.qr().q();
+        let lambda = na::Vector6::new(100.0, 50.0, 5.0, 1.0, 0.5, 0.1);
+        let mut p = q * na::Matrix6::from_diagonal(&lambda) * q.transpose();
+        bound_block(&mut p, 10.0);
+        let mut got: Vec<f64> = p.symmetric_eigenvalues().iter().copied().collect();
+        got.sort_by(|a, b| b.total_cmp(a));
+        for (g, w) in got.iter().zip([10.0, 10.0, 5.0, 1.0, 0.5, 0.1]) {
+            assert!((g - w).abs() < 1e-9, "{got:?}");
+        }
+        // Below the bound: untouched.
+        let mut small = na::Matrix6::<f64>::identity() * 0.5;
+        bound_block(&mut small, 10.0);
+        assert_eq!(small, na::Matrix6::identity() * 0.5);
+    }
+
+    #[test]
+    fn robust_is_a_switch_or_a_table() {
+        #[derive(Deserialize)]
+        struct T {
+            #[serde(deserialize_with = "deserialize")]
+            robust: RobustSettings,
+        }
+        let t: T = toml::from_str("robust = false").unwrap();
+        assert!(!t.robust.enabled);
+        let t: T = toml::from_str("robust = { gate = 2.0 }").unwrap();
+        assert!(t.robust.enabled && t.robust.gate == 2.0);
+        assert!(toml::from_str::<T>("robust = { gat = 2.0 }").is_err());
+    }
+}
