@@ -8,9 +8,9 @@ use rand_distr::{Distribution, Normal};
 use servoscope::camera::Intrinsics;
 use servoscope::control::{Command, Kinematics};
 use servoscope::estimation::{
-    adaptive_factor, pose_change, AlphaShape, Arkf, ArkfForm, ArkfSettings, Broyden,
+    adaptive_factor, pose_change, AlphaShape, AlphaZero, Arkf, ArkfForm, ArkfSettings, Broyden,
     BroydenSettings, EstimatorInput, InitialEstimate, InnovationCovariance, JacobianEstimator, Kf,
-    KfSettings, RoughModel,
+    KfSettings, RobustSettings, RoughModel,
 };
 use servoscope::math::{DMat, DVec, Iso3, Real, Twist, Vec2};
 use servoscope::sim::Plant;
@@ -105,6 +105,7 @@ fn kf_and_arkf_converge_to_a_constant_linear_map() {
     let mut kf = Kf::new(
         KfSettings {
             initial: InitialEstimate::Zero,
+            robust: RobustSettings::off(),
             ..KfSettings::default()
         },
         model(),
@@ -112,6 +113,7 @@ fn kf_and_arkf_converge_to_a_constant_linear_map() {
     let mut arkf = Arkf::new(
         ArkfSettings {
             initial: InitialEstimate::Zero,
+            robust: RobustSettings::off(),
             ..ArkfSettings::default()
         },
         model(),
@@ -119,6 +121,7 @@ fn kf_and_arkf_converge_to_a_constant_linear_map() {
     let mut arkf_continuous = Arkf::new(
         ArkfSettings {
             initial: InitialEstimate::Zero,
+            robust: RobustSettings::off(),
             alpha_shape: Some(AlphaShape::Continuous),
             innovation_covariance: InnovationCovariance::WithR,
             ..ArkfSettings::default()
@@ -141,6 +144,65 @@ fn kf_and_arkf_converge_to_a_constant_linear_map() {
     ] {
         let err = rel_error(e, &l);
         assert!(err < 1e-6, "{name}: relative error {err:e}");
+    }
+}
+
+/// Under 0.5 px of pixel noise on a constant map, the noise-aware estimators end closer to
+/// the truth than the same estimators as printed (which track the noise: the paper's Q
+/// keeps a memory of a few steps, Broyden's secant step fits every Z exactly).
+#[test]
+fn noise_aware_estimators_beat_the_printed_ones_under_pixel_noise() {
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let l = constant_map(&mut rng);
+    let data = linear_sequence(&l, 400, 1e-3, 0.5, None, 17);
+    let mut errors = Vec::new();
+    for robust in [RobustSettings::default(), RobustSettings::off()] {
+        let mut estimators: Vec<Box<dyn JacobianEstimator>> = vec![
+            Box::new(Kf::new(
+                KfSettings {
+                    robust: robust.clone(),
+                    ..KfSettings::default()
+                },
+                model(),
+            )),
+            Box::new(Arkf::new(
+                ArkfSettings {
+                    robust: robust.clone(),
+                    ..ArkfSettings::default()
+                },
+                model(),
+            )),
+            Box::new(Broyden::new(
+                BroydenSettings {
+                    robust: robust.clone(),
+                    ..BroydenSettings::default()
+                },
+                model(),
+            )),
+        ];
+        for step in &data {
+            for e in estimators.iter_mut() {
+                e.update(&EstimatorInput {
+                    features_px: &step.px,
+                    pose_change: step.dr,
+                });
+            }
+        }
+        errors.push(
+            estimators
+                .iter()
+                .map(|e| rel_error(e.estimate(), &l))
+                .collect::<Vec<_>>(),
+        );
+    }
+    println!("robust {:?}, printed {:?}", errors[0], errors[1]);
+    for (k, name) in ["kf", "arkf", "broyden"].iter().enumerate() {
+        assert!(
+            errors[0][k] < 0.5 * errors[1][k],
+            "{name}: robust {:.3} vs printed {:.3}",
+            errors[0][k],
+            errors[1][k]
+        );
     }
 }
 
@@ -184,6 +246,11 @@ fn arkf_block_path_equals_full_form() {
             alpha_shape: Some(shape),
             innovation_covariance: innovation,
             pose_unit: unit,
+            robust: RobustSettings::off(),
+            // The limit α → 0 divides P by the floor 10⁻³ until the cap scales it, and the two
+            // forms scale a capped P differently (a block vs its rows and columns): the forms
+            // are compared on the paper's update with rejection at α = 0.
+            alpha_zero: AlphaZero::Reject,
             ..ArkfSettings::default()
         };
         let mut fast = Arkf::new(settings.clone(), model());
@@ -269,7 +336,13 @@ fn broyden_satisfies_the_secant_condition() {
     let mut rng = ChaCha8Rng::seed_from_u64(21);
     let l = constant_map(&mut rng);
     let data = linear_sequence(&l, 50, 1e-3, 0.5, Some(3), 2);
-    let mut b = Broyden::new(BroydenSettings::default(), model());
+    let mut b = Broyden::new(
+        BroydenSettings {
+            robust: RobustSettings::off(),
+            ..BroydenSettings::default()
+        },
+        model(),
+    );
     feed(&mut b, &data[0]);
     for (k, step) in data.iter().enumerate().skip(1) {
         feed(&mut b, step);
@@ -294,6 +367,7 @@ fn broyden_satisfies_the_secant_condition() {
     let mut rls = Broyden::new(
         BroydenSettings {
             forgetting: Some(0.9),
+            robust: RobustSettings::off(),
             ..BroydenSettings::default()
         },
         model(),

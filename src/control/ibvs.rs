@@ -13,7 +13,7 @@ use crate::estimation::{
     self, ArkfSettings, BroydenSettings, EstimatorKind, EstimatorSettings, InteractionChoice,
     KfSettings,
 };
-use crate::math::{pinv, DMat, DVec, Real, Twist};
+use crate::math::{damped_pinv, DMat, DVec, Real, Twist};
 use crate::scene::range;
 use serde::Deserialize;
 
@@ -67,6 +67,9 @@ pub struct IbvsSettings {
     pub max_angular_speed_rad_s: Real,
     /// Cap on every commanded joint speed, rad/s (arms). Default: the robot's velocity limits.
     pub max_joint_speed_rad_s: Option<Real>,
+    /// Damping of the pseudo-inverse in the law, relative to the largest singular value
+    /// (Levenberg–Marquardt, [`crate::math::damped_pinv`]); 0 is the plain L̂⁺. Default 0.
+    pub damping: Real,
 }
 
 range::deserialize_naming_keys!(IbvsSettings);
@@ -84,6 +87,7 @@ impl Default for IbvsSettings {
             max_linear_speed_m_s: Real::INFINITY,
             max_angular_speed_rad_s: Real::INFINITY,
             max_joint_speed_rad_s: None,
+            damping: 0.0,
         }
     }
 }
@@ -120,6 +124,7 @@ impl IbvsSettings {
             self.max_angular_speed_rad_s,
             range::MAX_SPEED,
         )?;
+        range::non_negative("damping", self.damping, 10.0)?;
         if let Some(c) = self.max_joint_speed_rad_s {
             range::positive("max_joint_speed_rad_s", c, range::MAX_SPEED)?;
         }
@@ -228,7 +233,7 @@ impl Controller for Ibvs {
         let lambda = self.gain(e_vis.norm());
         let mut out;
         if self.prior.kinematics.is_free_camera() {
-            let v = -(pinv(&l_vis) * &e_vis) * lambda;
+            let v = -(damped_pinv(&l_vis, self.settings.damping) * &e_vis) * lambda;
             let mut twist = Twist::from_column_slice(v.as_slice());
             twist *= self.twist_scale(&twist);
             out = ControlOutput::command(Command::CameraTwist(twist));
@@ -237,7 +242,7 @@ impl Controller for Ibvs {
             let j_cam = self.prior.camera_jacobian(obs.q);
             let j_cam = DMat::from_column_slice(6, n, j_cam.as_slice());
             let j_feat = &l_vis * &j_cam;
-            let mut qd = -(pinv(&j_feat) * &e_vis) * lambda;
+            let mut qd = -(damped_pinv(&j_feat, self.settings.damping) * &e_vis) * lambda;
             let twist_vec = &j_cam * &qd;
             let twist = Twist::from_column_slice(twist_vec.as_slice());
             let mut scale = self.twist_scale(&twist);

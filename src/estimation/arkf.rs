@@ -396,7 +396,10 @@ impl Arkf {
             Covariance::Full(p) => {
                 // The reference form: one bound for the whole matrix (the largest row's).
                 let p0 = self.p0_rows.iter().copied().fold(0.0, Real::max);
-                if let Some(clipped) = robust.bound(p0).and_then(|b| robust::clip_eigenvalues(p, b)) {
+                if let Some(clipped) = robust
+                    .bound(p0)
+                    .and_then(|b| robust::clip_eigenvalues(p, b))
+                {
                     *p = clipped;
                 }
                 for blk in 0..p.nrows() / 6 {
@@ -421,6 +424,10 @@ impl JacobianEstimator for Arkf {
 
     fn update(&mut self, input: &EstimatorInput) -> EstimatorReport {
         let mut report = EstimatorReport::default();
+        if self.settings.robust.estimates_noise() {
+            self.noise.observe(&self.settings.robust, input.features_px);
+            report.scalars.push(("noise_r_px2", self.noise.r_px2()));
+        }
         let Some(changes) = self.history.advance(input.features_px) else {
             self.l = initial_matrix(&self.model, self.settings.initial, input.features_px);
             let s = &self.settings;
@@ -482,11 +489,6 @@ impl JacobianEstimator for Arkf {
                 .map(|(&(_, z), e)| (z - e).powi(2))
                 .sum();
             let open = robust::gate_open(s.robust.gate_factor(), signal_sq, rows.len(), r_noise);
-            if s.robust.estimates_noise() {
-                self.noise
-                    .observe(&s.robust, eps.norm_squared(), tr_hph, rows.len());
-                report.scalars.push(("noise_r_px2", self.noise.r_px2()));
-            }
             report
                 .events
                 .extend(self.gate.step(open, signal_sq, rows.len(), r_noise));

@@ -6,8 +6,8 @@
 
 use super::robust::{self, NoiseEstimate, RobustSettings};
 use super::{
-    cap_block, initial_matrix, EstimatorInput, EstimatorReport, GateTracker, InitialEstimate,
-    JacobianEstimator, PixelHistory, RestTracker, RoughModel,
+    analytic_matrix, cap_block, initial_matrix, EstimatorInput, EstimatorReport, GateTracker,
+    InitialEstimate, InteractionChoice, JacobianEstimator, PixelHistory, RestTracker, RoughModel,
 };
 use crate::math::{DMat, Real};
 use crate::scene::range;
@@ -31,9 +31,14 @@ pub struct BroydenSettings {
     pub min_pose_change: Real,
     /// Largest variance of the RLS covariance (scaled down beyond). Default 1e6.
     pub covariance_cap: Real,
-    /// Noise-aware estimation (see [`RobustSettings`]; Broyden has no R: the noise estimate
-    /// only sets the gate, starting at 0.1 px², and the bound applies to the RLS covariance):
-    /// `false` is the update as printed. Default on.
+    /// Noise-aware estimation (see [`RobustSettings`]): `false` is the update as printed.
+    /// Default on. With it on, the update is always the RLS form in its Kalman reading:
+    /// g = PΔr / (R̂ + ΔrᵀPΔr) with R̂ estimated from the innovations (starting at 0.1 px²),
+    /// P₀ = w·I from the rough model's prior (`prior_relative_error`), P growing with the
+    /// motion (the motion-scaled process noise) and by 1/λ with `forgetting`, bounded. The
+    /// plain secant step (γ = 1) fits every Z exactly and so every pixel of noise, divided by
+    /// ‖Δr‖; the Kalman form averages over the motion. Gating and the rough model's
+    /// prediction of L apply as for `kf`.
     #[serde(deserialize_with = "robust::deserialize")]
     pub robust: RobustSettings,
 }
@@ -77,6 +82,9 @@ pub struct Broyden {
     rest: RestTracker,
     noise: NoiseEstimate,
     gate: GateTracker,
+    prediction: robust::ModelPrediction,
+    /// Prior variance per entry of each row (SI), for the robust step.
+    w_rows: Vec<Real>,
 }
 
 impl Broyden {
@@ -91,6 +99,8 @@ impl Broyden {
             rest: RestTracker::default(),
             noise: NoiseEstimate::new(0.1),
             gate: GateTracker::default(),
+            prediction: robust::ModelPrediction::default(),
+            w_rows: Vec::new(),
         }
     }
 }
@@ -102,12 +112,33 @@ impl JacobianEstimator for Broyden {
 
     fn update(&mut self, input: &EstimatorInput) -> EstimatorReport {
         let mut report = EstimatorReport::default();
+        if self.settings.robust.estimates_noise() {
+            self.noise.observe(&self.settings.robust, input.features_px);
+            report.scalars.push(("noise_r_px2", self.noise.r_px2()));
+        }
         let Some(changes) = self.history.advance(input.features_px) else {
             self.l = initial_matrix(&self.model, self.settings.initial, input.features_px);
+            let s = &self.settings;
+            let prior = analytic_matrix(&self.model, InteractionChoice::Current, input.features_px);
+            self.w_rows = s.robust.prior_variances(&prior, s.p0, 1.0);
+            if s.robust.enabled && s.robust.prior_relative_error.is_some() {
+                let mean = self.w_rows.iter().sum::<Real>() / self.w_rows.len().max(1) as Real;
+                self.p = na::Matrix6::identity() * mean;
+            }
+            if s.robust.predicts_with_model() {
+                let mut scratch = self.l.clone();
+                self.prediction
+                    .predict(&self.model, input.features_px, &mut scratch);
+            }
             return report;
         };
+        if self.settings.robust.predicts_with_model() {
+            self.prediction
+                .predict(&self.model, input.features_px, &mut self.l);
+        }
         let dr = input.pose_change.unwrap_or_default();
         let s = &self.settings;
+        let robust_step = s.robust.enabled;
         if dr.norm() < s.min_pose_change || changes.is_empty() {
             report
                 .events
@@ -120,19 +151,15 @@ impl JacobianEstimator for Broyden {
             .flat_map(|&(i, dz)| [(2 * i, dz.x), (2 * i + 1, dz.y)])
             .collect();
         let predicted = |l: &DMat, r: usize| (0..6).map(|c| l[(r, c)] * dr[c]).sum::<Real>();
-        let (mut innovation_sq, mut signal_sq) = (0.0, 0.0);
+        let (mut innovation_sq, mut signal_sq, mut hph) = (0.0, 0.0, 0.0);
         for &(r, z) in &rows {
             let p = predicted(&self.l, r);
             innovation_sq += (z - p).powi(2);
             signal_sq += p * p;
+            hph += dr.dot(&(self.p * dr));
         }
         let r_noise = self.noise.r_px2();
         let open = robust::gate_open(s.robust.gate_factor(), signal_sq, rows.len(), r_noise);
-        if s.robust.estimates_noise() {
-            self.noise
-                .observe(&s.robust, innovation_sq, 0.0, rows.len());
-            report.scalars.push(("noise_r_px2", self.noise.r_px2()));
-        }
         report
             .events
             .extend(self.gate.step(open, signal_sq, rows.len(), r_noise));
@@ -145,23 +172,45 @@ impl JacobianEstimator for Broyden {
         if !open {
             return report;
         }
-        // The gain row gᵀ shared by every row of L̂.
-        let gain: na::Vector6<Real> = match s.forgetting {
-            None => dr * (s.step / dr.norm_squared()),
-            Some(lambda) => {
+        // The gain row gᵀ shared by every row of L̂ (the robust plain step has one per row).
+        let shared: Option<na::Vector6<Real>> = match (s.forgetting, robust_step) {
+            (None, false) => Some(dr * (s.step / dr.norm_squared())),
+            (forgetting, _) => {
+                let lambda = forgetting.unwrap_or(1.0);
+                if robust_step {
+                    // The Kalman reading of the secant update: P grows with the motion (the
+                    // motion-scaled process noise of the mean row), not with time.
+                    let mean_row = (0..self.l.nrows())
+                        .map(|r| self.l.row(r).norm())
+                        .sum::<Real>()
+                        / self.l.nrows().max(1) as Real;
+                    let q = s
+                        .robust
+                        .process_noise(
+                            &na::Vector6::from_element(mean_row / 6f64.sqrt()),
+                            &dr,
+                            self.model.depth_m,
+                            1.0,
+                        )
+                        .unwrap_or(0.0);
+                    self.p += na::Matrix6::identity() * q;
+                }
                 let pd = self.p * dr;
-                let g = pd / (lambda + dr.dot(&pd));
+                let denominator = if robust_step { r_noise } else { lambda };
+                let g = pd / (denominator + dr.dot(&pd));
                 self.p = (self.p - g * pd.transpose()) / lambda;
                 self.p = (self.p + self.p.transpose()) * 0.5;
-                if let Some(bound) = s.robust.bound(s.p0) {
+                let p0 = self.w_rows.iter().copied().fold(0.0, Real::max);
+                if let Some(bound) = s.robust.bound(if p0 > 0.0 { p0 } else { s.p0 }) {
                     robust::bound_block(&mut self.p, bound);
                 }
                 cap_block(&mut self.p, s.covariance_cap);
-                g
+                Some(g)
             }
         };
         for &(r, z) in &rows {
             let eps = z - predicted(&self.l, r);
+            let gain = shared.unwrap_or_default();
             for c in 0..6 {
                 self.l[(r, c)] += eps * gain[c];
             }

@@ -153,6 +153,10 @@ impl JacobianEstimator for Kf {
 
     fn update(&mut self, input: &EstimatorInput) -> EstimatorReport {
         let mut report = EstimatorReport::default();
+        if self.settings.robust.estimates_noise() {
+            self.noise.observe(&self.settings.robust, input.features_px);
+            report.scalars.push(("noise_r_px2", self.noise.r_px2()));
+        }
         let Some(changes) = self.history.advance(input.features_px) else {
             self.l = initial_matrix(&self.model, self.settings.initial, input.features_px);
             let s = &self.settings;
@@ -175,6 +179,18 @@ impl JacobianEstimator for Kf {
         }
         let s = &self.settings;
         let dr = input.pose_change.unwrap_or_default();
+        if let Some(a) = s.robust.reversion(&dr, self.model.depth_m) {
+            // Towards the rough model, as a Gauss–Markov process with stationary variance P₀.
+            for (r, b) in self.p.iter_mut().enumerate() {
+                if let Some(la) = self.prediction.analytic_rows(r / 2) {
+                    for c in 0..6 {
+                        let prior = la[(r % 2, c)];
+                        self.l[(r, c)] = prior + a * (self.l[(r, c)] - prior);
+                    }
+                    *b = *b * (a * a) + na::Matrix6::identity() * ((1.0 - a * a) * self.p0_rows[r]);
+                }
+            }
+        }
         for (r, b) in self.p.iter_mut().enumerate() {
             let q = s
                 .robust
@@ -209,11 +225,9 @@ impl JacobianEstimator for Kf {
                 s.r
             };
             let open = robust::gate_open(s.robust.gate_factor(), signal_sq, rows.len(), r_noise);
-            if s.robust.estimates_noise() {
-                self.noise.observe(&s.robust, innovation_sq, hph, rows.len());
-                report.scalars.push(("noise_r_px2", self.noise.r_px2()));
-            }
-            report.events.extend(self.gate.step(open, signal_sq, rows.len(), r_noise));
+            report
+                .events
+                .extend(self.gate.step(open, signal_sq, rows.len(), r_noise));
             if s.robust.gate_factor() > 0.0 {
                 report.scalars.push(("gated", if open { 0.0 } else { 1.0 }));
             }

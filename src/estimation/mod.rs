@@ -285,7 +285,13 @@ pub(crate) struct GateTracker {
 
 impl GateTracker {
     /// Notes a step with the gate `open` or closed; returns the event text at a change.
-    pub fn step(&mut self, open: bool, signal_sq: Real, rows: usize, r_px2: Real) -> Option<String> {
+    pub fn step(
+        &mut self,
+        open: bool,
+        signal_sq: Real,
+        rows: usize,
+        r_px2: Real,
+    ) -> Option<String> {
         if open {
             let gated = std::mem::take(&mut self.gated_steps);
             (gated > 0).then(|| format!("Jacobian updates resumed after {gated} gated steps"))

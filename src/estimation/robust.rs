@@ -33,15 +33,18 @@
 //!   then estimates the rough model's error, which varies far more slowly than L itself (a
 //!   grey-box state model: the known structure in the prediction, the unknown in the
 //!   state).
-//! - **Measurement noise from the innovations** (`estimate_noise`). The controller is not
-//!   told σ. The innovation ε = Z − L̂Δr of a row has E[ε²] = ΔrᵀPΔr + R, so R̂ is the
-//!   fading-memory mean of ε² − ΔrᵀPΔr over the measured rows (the innovation-based
-//!   estimate of Mehra 1972 and Sage & Husa 1969), each sample clamped at 0, weighted
-//!   max(1/(k+1), 1/`noise_window`) with the configured `r` as the first sample, and floored.
-//!   It needs an honest P (the prior from the rough model above): with the paper's P₀ = 10,
-//!   ΔrᵀPΔr dwarfs ε² at the start and the estimate collapses to the floor. It is updated on
-//!   every step with a measurement, gated or not, so it keeps learning at rest, where Z is
-//!   pure noise.
+//! - **Measurement noise from the pixels** (`estimate_noise`). The controller is not told
+//!   σ. The third difference of each pixel coordinate, s(k) − 3s(k−1) + 3s(k−2) − s(k−3),
+//!   cancels any motion of constant acceleration and leaves 20σ² of noise variance (the
+//!   variate-difference method of Tintner 1940; von Neumann 1941 for first differences): at
+//!   these control rates the motion's third difference is far below a tenth of a pixel
+//!   (he2022_task1 at its fastest, e₀T³ ≈ 0.05 px). So R̂ = 2σ̂² (the variance of Z) is the
+//!   fading-memory mean of the squared third differences / 20 · 2 over the features seen at
+//!   four steps in a row, weighted max(1/(k+1), 1/`noise_window`) with the configured `r` as
+//!   the first sample, and floored. Unlike innovation-based estimates (Mehra 1972; Sage &
+//!   Husa 1969) it needs no Jacobian and no honest P: those collapse to 0 when P is
+//!   pessimistic (measured on he2022_task1: R̂ = 0.005 px² against the true 0.5 px²) and grow
+//!   with the model error when the estimate is off.
 //! - **Excitation gating** (`gate`). An update is made only when the expected signal clearly
 //!   exceeds the noise: ‖L̂Δr‖² ≥ `gate`² · m · R̂ over the m measured rows. Below it, Z is
 //!   mostly noise and an update fits the noise (by 1/‖Δr‖: the Jacobian estimate then
@@ -74,6 +77,10 @@ pub struct RobustSettings {
     pub prior_relative_error: Option<Real>,
     /// Predict L̂ with the rough model's change (`kf`, `arkf`). Default true.
     pub model_prediction: bool,
+    /// Correlation length ρ_c of the rough model's error along the motion (`kf`, `arkf`):
+    /// when set, the estimate reverts towards the rough model as a first-order Gauss–Markov
+    /// process in the pose, and this replaces the motion-scaled Q. Default none.
+    pub prior_reversion: Option<Real>,
     /// Replace the constant Q by the motion-scaled one (`kf`, `arkf`). Default true.
     pub motion_process_noise: bool,
     /// Safety factor κ of the motion-scaled Q (1: the first-order change of L). Default 1.
@@ -98,6 +105,7 @@ impl Default for RobustSettings {
             enabled: true,
             prior_relative_error: Some(0.3),
             model_prediction: true,
+            prior_reversion: None,
             motion_process_noise: true,
             process_noise_factor: 1.0,
             estimate_noise: true,
@@ -127,8 +135,7 @@ impl RobustSettings {
         range::positive("process_noise_factor", self.process_noise_factor, 1e6).map_err(n)?;
         range::count("noise_window", self.noise_window, 1, 1_000_000).map_err(n)?;
         range::non_negative("gate", self.gate, 1e3).map_err(n)?;
-        range::positive_or_unlimited("covariance_bound", self.covariance_bound, 1e12)
-            .map_err(n)?;
+        range::positive_or_unlimited("covariance_bound", self.covariance_bound, 1e12).map_err(n)?;
         range::positive("noise_floor_px2", self.noise_floor_px2, 1e6).map_err(n)?;
         Ok(())
     }
@@ -143,7 +150,7 @@ impl RobustSettings {
         depth_m: Real,
         pose_unit: Real,
     ) -> Option<Real> {
-        (self.enabled && self.motion_process_noise).then(|| {
+        (self.enabled && self.motion_process_noise && self.prior_reversion.is_none()).then(|| {
             let rho = dr.fixed_rows::<3>(0).norm() / depth_m + dr.fixed_rows::<3>(3).norm();
             (self.process_noise_factor * l.norm() * pose_unit * rho).powi(2) / 6.0
         })
@@ -166,6 +173,14 @@ impl RobustSettings {
                 _ => p0,
             })
             .collect()
+    }
+
+    /// The Gauss–Markov factor a = exp(−ρ/ρ_c) of the pose change `dr` (SI) at depth
+    /// `depth_m`; `None` without prior reversion.
+    pub fn reversion(&self, dr: &crate::math::Twist, depth_m: Real) -> Option<Real> {
+        let rho_c = self.prior_reversion.filter(|_| self.enabled)?;
+        let rho = dr.fixed_rows::<3>(0).norm() / depth_m + dr.fixed_rows::<3>(3).norm();
+        Some((-rho / rho_c).exp())
     }
 
     /// True when L̂ is predicted with the rough model's change.
@@ -216,6 +231,11 @@ pub(crate) struct ModelPrediction {
 }
 
 impl ModelPrediction {
+    /// L_a at feature `i`'s last visible pixels.
+    pub fn analytic_rows(&self, i: usize) -> Option<na::Matrix2x6<Real>> {
+        self.last.get(i).copied().flatten()
+    }
+
     /// Adds L_a(s(k)) − L_a(s_last) to the rows of `l` of every feature visible now and
     /// before, and remembers L_a(s(k)) of the visible ones.
     pub fn predict(&mut self, model: &super::RoughModel, px: &[Option<Vec2>], l: &mut DMat) {
@@ -232,17 +252,23 @@ impl ModelPrediction {
     }
 }
 
-/// The online estimate of R (px² per row of Z).
+/// The online estimate of R (px² per row of Z) from the pixels' third differences.
 #[derive(Debug, Clone)]
 pub(crate) struct NoiseEstimate {
     r_px2: Real,
     samples: u64,
+    /// s(k−1), s(k−2), s(k−3).
+    history: std::collections::VecDeque<Vec<Option<Vec2>>>,
 }
 
 impl NoiseEstimate {
     /// Starts at the configured `r`.
     pub fn new(r_px2: Real) -> Self {
-        Self { r_px2, samples: 0 }
+        Self {
+            r_px2,
+            samples: 0,
+            history: std::collections::VecDeque::with_capacity(3),
+        }
     }
 
     /// R̂.
@@ -250,15 +276,34 @@ impl NoiseEstimate {
         self.r_px2
     }
 
-    /// One step's innovations: Σε² and ΣΔrᵀPΔr (the prediction's) over `rows` measured rows.
-    pub fn observe(&mut self, settings: &RobustSettings, eps_sq: Real, hph: Real, rows: usize) {
-        if rows == 0 || !eps_sq.is_finite() || !hph.is_finite() {
-            return;
+    /// This step's pixels s(k).
+    pub fn observe(&mut self, settings: &RobustSettings, px: &[Option<Vec2>]) {
+        if self.history.len() == 3 {
+            let (mut sum, mut count) = (0.0, 0usize);
+            for (i, p0) in px.iter().enumerate() {
+                let get = |h: &Vec<Option<Vec2>>| h.get(i).copied().flatten();
+                if let (Some(p0), Some(p1), Some(p2), Some(p3)) = (
+                    *p0,
+                    get(&self.history[0]),
+                    get(&self.history[1]),
+                    get(&self.history[2]),
+                ) {
+                    let d3 = p0 - p1 * 3.0 + p2 * 3.0 - p3;
+                    sum += d3.norm_squared();
+                    count += 2;
+                }
+            }
+            if count > 0 && sum.is_finite() {
+                self.samples += 1;
+                let weight =
+                    (1.0 / (self.samples + 1) as Real).max(1.0 / settings.noise_window as Real);
+                let sample = 2.0 * sum / (20.0 * count as Real);
+                self.r_px2 =
+                    ((1.0 - weight) * self.r_px2 + weight * sample).max(settings.noise_floor_px2);
+            }
+            self.history.pop_back();
         }
-        self.samples += 1;
-        let weight = (1.0 / (self.samples + 1) as Real).max(1.0 / settings.noise_window as Real);
-        let sample = ((eps_sq - hph) / rows as Real).max(0.0);
-        self.r_px2 = ((1.0 - weight) * self.r_px2 + weight * sample).max(settings.noise_floor_px2);
+        self.history.push_front(px.to_vec());
     }
 }
 
@@ -301,21 +346,25 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_noise_estimate_converges_to_the_innovation_variance() {
+    fn the_noise_estimate_finds_the_pixel_noise_under_motion() {
         use rand::SeedableRng;
         use rand_distr::{Distribution, Normal};
         let s = RobustSettings::default();
         let mut est = NoiseEstimate::new(0.1);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-        // Z = n(k) − n(k−1) with σ = 0.5 px: variance 2σ² = 0.5 px².
         let n = Normal::new(0.0, 0.5).unwrap();
-        let mut prev: Vec<f64> = (0..8).map(|_| n.sample(&mut rng)).collect();
         let mut mean = 0.0;
         for k in 0..4000 {
-            let next: Vec<f64> = (0..8).map(|_| n.sample(&mut rng)).collect();
-            let eps_sq: f64 = next.iter().zip(&prev).map(|(a, b)| (a - b).powi(2)).sum();
-            est.observe(&s, eps_sq, 0.0, 8);
-            prev = next;
+            // Four features on an exponentially converging path (the IBVS shape), σ = 0.5 px:
+            // R = 2σ² = 0.5 px².
+            let t = k as f64 * 0.04;
+            let px: Vec<Option<Vec2>> = (0..4)
+                .map(|i| {
+                    let exact = Vec2::new(300.0 + 100.0 * i as f64, 200.0) * (-t).exp();
+                    Some(exact + Vec2::new(n.sample(&mut rng), n.sample(&mut rng)))
+                })
+                .collect();
+            est.observe(&s, &px);
             if k >= 2000 {
                 mean += est.r_px2() / 2000.0;
             }
