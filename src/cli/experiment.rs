@@ -5,7 +5,7 @@ use super::args::{NoiseArgs, OutputArgs, SeedArg, SinkArgs};
 use super::{context, finish, Failure, DEFAULT_SCENE};
 use clap::{Args, Subcommand};
 use servoscope::experiment::{
-    he2022, jacobian_rmsd, koopman_rmsd, table3, table4, wang, ExperimentError,
+    he2022, jacobian_rmsd, koopman_rmsd, noise, table3, table4, wang, ExperimentError,
 };
 use servoscope::{koopman, scene};
 use std::process::ExitCode;
@@ -37,6 +37,41 @@ pub enum Experiment {
     /// error, violations, step time, oscillation = RMS error over the last second), and the
     /// TP vertex counts (paper: 5 with the uniform design vs 162 classic).
     Wang(WangArgs),
+    /// Convergence against pixel noise: for every scene × controller × Gaussian σ, Monte
+    /// Carlo over seeds (common random numbers); convergence rate, median and p90 of the true
+    /// final error, violations, visibility losses, and each controller's breakdown σ (the
+    /// largest σ with ≥ 90 % of the runs converged at it and every smaller σ).
+    Noise(NoiseExperimentArgs),
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct NoiseExperimentArgs {
+    /// Scenes (repeatable; default: han2024_2dof, he2022_task1, he2022_task2).
+    #[arg(long, value_name = "NAME")]
+    scene: Vec<String>,
+    /// Comma-separated Gaussian σ per axis, px.
+    #[arg(long, value_delimiter = ',', default_value = "0,0.1,0.25,0.5,1,2")]
+    sigmas: Vec<f64>,
+    /// Seeds per scene, controller and σ (seed index i is the same noise for every
+    /// controller and σ).
+    #[arg(long, default_value_t = 5)]
+    seeds: usize,
+    /// Comma-separated controllers or presets (default: ibvs, ibvs_kf, ibvs_arkf,
+    /// ibvs_broyden, kf_kmpc, arkf_kmpc, kin_mpc, kin_mpc_pid, vsc, vsc_qn, vsc_dij — those
+    /// each scene has).
+    #[arg(long, value_delimiter = ',')]
+    controllers: Vec<String>,
+    /// Simulated seconds per run (default: each scene's `task.duration_secs`).
+    #[arg(long, value_name = "SECS")]
+    duration: Option<f64>,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Base seed: seed index i uses base + i.
+    #[command(flatten)]
+    seed: SeedArg,
+    #[command(flatten)]
+    output: OutputArgs,
 }
 
 #[derive(Args, Debug, Clone)]
@@ -255,6 +290,23 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
             let sinks = a.sinks.options();
             let ctx = context(a.output.quiet, Some(&sinks), a.noise.noise()?);
             finish(&he2022::run(&ctx, &settings)?, &a.output)
+        }
+        Experiment::Noise(a) => {
+            let mut settings = noise::NoiseSettings {
+                sigmas_px: a.sigmas.clone(),
+                seeds: a.seeds,
+                seed: a.seed.seed,
+                duration_secs: a.duration,
+                threads: a.threads,
+                controllers: (!a.controllers.is_empty()).then(|| a.controllers.clone()),
+                ..Default::default()
+            };
+            if !a.scene.is_empty() {
+                settings.scenes = a.scene.clone();
+            }
+            a.output.check()?;
+            let ctx = context(a.output.quiet, None, None);
+            finish(&noise::run(&ctx, &settings)?, &a.output)
         }
         Experiment::Wang(a) => {
             let mut settings = wang::WangSettings {

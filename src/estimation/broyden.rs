@@ -151,12 +151,11 @@ impl JacobianEstimator for Broyden {
             .flat_map(|&(i, dz)| [(2 * i, dz.x), (2 * i + 1, dz.y)])
             .collect();
         let predicted = |l: &DMat, r: usize| (0..6).map(|c| l[(r, c)] * dr[c]).sum::<Real>();
-        let (mut innovation_sq, mut signal_sq, mut hph) = (0.0, 0.0, 0.0);
+        let (mut innovation_sq, mut signal_sq) = (0.0, 0.0);
         for &(r, z) in &rows {
             let p = predicted(&self.l, r);
             innovation_sq += (z - p).powi(2);
             signal_sq += p * p;
-            hph += dr.dot(&(self.p * dr));
         }
         let r_noise = self.noise.r_px2();
         let open = robust::gate_open(s.robust.gate_factor(), signal_sq, rows.len(), r_noise);

@@ -212,11 +212,10 @@ impl JacobianEstimator for Kf {
                 .flat_map(|&(i, dz)| [(2 * i, dz.x), (2 * i + 1, dz.y)])
                 .collect();
             // The innovations and the expected signal at the prediction.
-            let (mut innovation_sq, mut hph, mut signal_sq) = (0.0, 0.0, 0.0);
+            let (mut innovation_sq, mut signal_sq) = (0.0, 0.0);
             for &(r, z) in &rows {
                 let predicted = row6(&self.l, r).dot(&dr_si);
                 innovation_sq += (z - predicted).powi(2);
-                hph += dr.dot(&(self.p[r] * dr));
                 signal_sq += predicted * predicted;
             }
             let r_noise = if s.robust.estimates_noise() {

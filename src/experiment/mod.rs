@@ -9,11 +9,13 @@
 //! - [`session`]: `run` and `compare` (one or several controllers on a scene, side by side),
 //! - [`jacobian_rmsd`]: Han 2024 Fig. 5, [`koopman_rmsd`]: Table 2, [`table3`], [`table4`],
 //! - [`he2022`]: He 2022 Figs. 8, 10–12, [`wang`]: Wang et al. §4,
+//! - [`noise`]: convergence against pixel noise, per scene, controller and σ,
 //! - [`tp_vertices`]: the TP model of Wang et al. (vertex counts, reconstruction).
 
 pub mod he2022;
 pub mod jacobian_rmsd;
 pub mod koopman_rmsd;
+pub mod noise;
 pub mod session;
 pub mod table3;
 pub mod table4;

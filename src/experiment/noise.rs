@@ -1,0 +1,448 @@
+//! `experiment noise` — how much pixel noise each controller survives. For every scene ×
+//! controller × Gaussian σ, Monte Carlo over seeds with common random numbers (seed index i
+//! is the same noise stream for every controller and σ of a scene); the table gives the
+//! convergence rate, the median and 90th percentile of the true final error, the runs with
+//! constraint violations and the visibility losses, and each controller's breakdown σ: the
+//! largest σ up to which (every σ at or below it) at least 90 % of the runs converge.
+//!
+//! The controllers default to the estimator-driven ones of the three papers plus the
+//! analytic baselines (`ibvs`, `vsc`), each where the scene has it (a preset or a kind that
+//! applies to its robot); runs go in parallel on all cores and do not depend on the number
+//! of threads.
+
+use super::{Context, ExperimentError, Meta, Outcome};
+use crate::camera::PixelNoise;
+use crate::control::{self, ControlError};
+use crate::math::Real;
+use crate::report::{self, summarize, Results, RunSummary};
+use crate::scene::Scene;
+use crate::sim::{self, RunIo, RunSpec};
+use serde::Serialize;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+
+/// The controllers tried on every scene by default (those the scene has).
+pub const DEFAULT_CONTROLLERS: &[&str] = &[
+    "ibvs",
+    "ibvs_kf",
+    "ibvs_arkf",
+    "ibvs_broyden",
+    "kf_kmpc",
+    "arkf_kmpc",
+    "kin_mpc",
+    "kin_mpc_pid",
+    "vsc",
+    "vsc_qn",
+    "vsc_dij",
+];
+
+/// The share of converged runs that defines the breakdown σ.
+pub const BREAKDOWN_CONVERGED: Real = 0.9;
+
+/// Settings of the experiment.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NoiseSettings {
+    /// Scenes (paths or bundled names). Default han2024_2dof, he2022_task1, he2022_task2.
+    pub scenes: Vec<String>,
+    /// Controllers or presets; `None`: [`DEFAULT_CONTROLLERS`] that each scene has.
+    pub controllers: Option<Vec<String>>,
+    /// Gaussian σ per axis, px. Default 0, 0.1, 0.25, 0.5, 1, 2.
+    pub sigmas_px: Vec<Real>,
+    /// Seeds per scene, controller and σ. Default 5.
+    pub seeds: usize,
+    /// Base seed: seed index i uses base + i. Default 1.
+    pub seed: u64,
+    /// Run length, seconds. Default: each scene's.
+    pub duration_secs: Option<Real>,
+    /// Worker threads. Default: the available cores.
+    pub threads: Option<usize>,
+}
+
+impl Default for NoiseSettings {
+    fn default() -> Self {
+        Self {
+            scenes: vec![
+                "han2024_2dof".into(),
+                "he2022_task1".into(),
+                "he2022_task2".into(),
+            ],
+            controllers: None,
+            sigmas_px: vec![0.0, 0.1, 0.25, 0.5, 1.0, 2.0],
+            seeds: 5,
+            seed: 1,
+            duration_secs: None,
+            threads: None,
+        }
+    }
+}
+
+/// One row per scene, controller and σ.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct NoiseRow {
+    /// Scene name.
+    pub scene: String,
+    /// Controller or preset.
+    pub controller: String,
+    /// Gaussian σ per axis, px.
+    pub sigma_px: Real,
+    /// Runs (seeds).
+    pub runs: usize,
+    /// Share of runs within the scene's tolerance at the end.
+    pub converged_fraction: Real,
+    /// Median true final error, px.
+    pub final_error_px_median: Real,
+    /// 90th percentile of the true final error, px.
+    pub final_error_px_p90: Real,
+    /// Runs with at least one constraint violation.
+    pub runs_with_violations: usize,
+    /// Visibility losses over all runs.
+    pub visibility_losses: u32,
+}
+
+/// The breakdown σ of a controller on a scene.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Breakdown {
+    /// Scene name.
+    pub scene: String,
+    /// Controller or preset.
+    pub controller: String,
+    /// Largest σ (px) such that at every σ up to it ≥ 90 % of the runs converge; `None`
+    /// when even the smallest σ tried fails.
+    pub breakdown_sigma_px: Option<Real>,
+}
+
+/// One Monte Carlo run, for the JSON details.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct NoiseRun {
+    /// Scene name.
+    pub scene: String,
+    /// Controller or preset.
+    pub controller: String,
+    /// σ, px.
+    pub sigma_px: Real,
+    /// Seed of the noise stream.
+    pub seed: u64,
+    /// True final error, px.
+    pub final_error_px: Real,
+    /// Converged.
+    pub converged: bool,
+}
+
+/// The experiment's result.
+#[derive(Debug)]
+pub struct NoiseOutcome {
+    /// The settings it ran with.
+    pub settings: NoiseSettings,
+    /// One row per scene, controller and σ (in that order).
+    pub rows: Vec<NoiseRow>,
+    /// One breakdown σ per scene and controller.
+    pub breakdowns: Vec<Breakdown>,
+    /// Every run.
+    pub runs: Vec<NoiseRun>,
+    /// Wall time, seconds.
+    pub wall_secs: Real,
+    /// Notes, interruption.
+    pub meta: Meta,
+}
+
+fn validate(settings: &NoiseSettings) -> Result<(), ExperimentError> {
+    let bad = |m: String| Err(ExperimentError::Invalid(m));
+    if settings.scenes.is_empty() {
+        return bad("--scene: at least one scene".into());
+    }
+    if settings.sigmas_px.is_empty() {
+        return bad("--sigmas needs at least one value".into());
+    }
+    for &s in &settings.sigmas_px {
+        if !(s.is_finite() && (0.0..=crate::scene::range::MAX_NOISE_PX).contains(&s)) {
+            return bad(format!(
+                "--sigmas {s}: every σ must be a number of pixels in [0, {}]",
+                crate::scene::range::MAX_NOISE_PX
+            ));
+        }
+    }
+    if settings.seeds == 0 || settings.seeds > 1_000_000 {
+        return bad(format!(
+            "--seeds {}: must be in [1, 1000000]",
+            settings.seeds
+        ));
+    }
+    if let Some(d) = settings.duration_secs {
+        super::check_duration("--duration", d)?;
+    }
+    if matches!(&settings.controllers, Some(c) if c.is_empty()) {
+        return bad("--controllers needs at least one name".into());
+    }
+    Ok(())
+}
+
+/// The controllers of a scene: the named ones (each must resolve and build), or the
+/// defaults the scene has.
+fn controllers_of(
+    scene: &Scene,
+    settings: &NoiseSettings,
+) -> Result<Vec<control::ResolvedController>, ExperimentError> {
+    let duration_secs = settings.duration_secs.unwrap_or(scene.task.duration_secs);
+    let spec = |c: control::ResolvedController| RunSpec {
+        controller: c,
+        seed: settings.seed,
+        duration_secs,
+    };
+    match &settings.controllers {
+        Some(names) => names
+            .iter()
+            .map(|n| {
+                let c = control::resolve(n, &scene.controller_presets)?;
+                sim::prepare_controller(scene, &spec(c.clone()))?;
+                Ok(c)
+            })
+            .collect(),
+        None => Ok(DEFAULT_CONTROLLERS
+            .iter()
+            .filter_map(|n| control::resolve(n, &scene.controller_presets).ok())
+            .filter(|c| sim::prepare_controller(scene, &spec(c.clone())).is_ok())
+            .collect()),
+    }
+}
+
+/// The value at quantile `q` (nearest rank) of sorted `v`.
+fn quantile(v: &[Real], q: Real) -> Real {
+    if v.is_empty() {
+        return Real::NAN;
+    }
+    let i = ((q * v.len() as Real).ceil() as usize).clamp(1, v.len()) - 1;
+    v[i]
+}
+
+/// Runs the experiment.
+pub fn run(ctx: &Context, settings: &NoiseSettings) -> Result<NoiseOutcome, ExperimentError> {
+    validate(settings)?;
+    let started = std::time::Instant::now();
+    let mut meta = Meta::default();
+    // Every scene and controller is checked before the first run.
+    let mut planned = Vec::new();
+    for name in &settings.scenes {
+        let scene = crate::scene::load(name)?;
+        let controllers = controllers_of(&scene, settings)?;
+        if controllers.is_empty() {
+            meta.notes.push(format!(
+                "scene `{}` has none of the default controllers; skipped",
+                scene.name
+            ));
+        }
+        planned.push((scene, controllers));
+    }
+    // The job list: (scene, controller, σ, seed index).
+    let mut jobs = Vec::new();
+    for (s, (_, controllers)) in planned.iter().enumerate() {
+        for c in 0..controllers.len() {
+            for g in 0..settings.sigmas_px.len() {
+                for i in 0..settings.seeds {
+                    jobs.push((s, c, g, i));
+                }
+            }
+        }
+    }
+    let bar = ctx.progress_bar(jobs.len() as u64, "runs");
+    let threads = super::worker_threads(settings.threads);
+    let next = AtomicUsize::new(0);
+    type Done = (usize, Result<RunSummary, ControlError>);
+    let results: Mutex<Vec<Done>> = Mutex::new(Vec::with_capacity(jobs.len()));
+    std::thread::scope(|scope| {
+        for _ in 0..threads.min(jobs.len()) {
+            scope.spawn(|| loop {
+                let j = next.fetch_add(1, Ordering::Relaxed);
+                if j >= jobs.len() || ctx.stopped() {
+                    break;
+                }
+                let (s, c, g, i) = jobs[j];
+                let (scene, controllers) = &planned[s];
+                let sigma_px = settings.sigmas_px[g];
+                let mut scene = scene.clone();
+                scene.camera.noise = if sigma_px > 0.0 {
+                    PixelNoise::Gaussian { sigma_px }
+                } else {
+                    PixelNoise::None
+                };
+                let spec = RunSpec {
+                    controller: controllers[c].clone(),
+                    seed: settings.seed.wrapping_add(i as u64),
+                    duration_secs: settings.duration_secs.unwrap_or(scene.task.duration_secs),
+                };
+                let out = sim::build_controller(&scene, &spec).map(|controller| {
+                    let io = RunIo {
+                        telemetry: None,
+                        stop: ctx.stop,
+                        steps_done: None,
+                    };
+                    summarize(&sim::run(&scene, &spec, controller, io))
+                });
+                results
+                    .lock()
+                    .unwrap_or_else(std::sync::PoisonError::into_inner)
+                    .push((j, out));
+                if let Some(bar) = &bar {
+                    bar.inc(1);
+                }
+            });
+        }
+    });
+    if let Some(bar) = &bar {
+        bar.finish_and_clear();
+    }
+    let mut results = results
+        .into_inner()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    results.sort_by_key(|(j, _)| *j);
+    let mut done: Vec<Option<RunSummary>> = vec![None; jobs.len()];
+    for (j, r) in results {
+        done[j] = Some(r?);
+    }
+    meta.interrupted = ctx.stopped();
+
+    let mut rows = Vec::new();
+    let mut breakdowns = Vec::new();
+    let mut runs = Vec::new();
+    let per_controller = settings.sigmas_px.len() * settings.seeds;
+    let mut j = 0;
+    for (scene, controllers) in &planned {
+        for c in controllers {
+            let mut breakdown = None;
+            let mut holding = true;
+            for &sigma_px in &settings.sigmas_px {
+                let mut errors = Vec::new();
+                let (mut converged, mut violations, mut losses) = (0, 0, 0);
+                for i in 0..settings.seeds {
+                    let Some(s) = &done[j] else {
+                        j += 1;
+                        continue;
+                    };
+                    j += 1;
+                    errors.push(s.final_error_px);
+                    converged += usize::from(s.converged);
+                    violations += usize::from(s.constraint_violations > 0);
+                    losses += s.visibility_losses;
+                    runs.push(NoiseRun {
+                        scene: scene.name.clone(),
+                        controller: c.name.clone(),
+                        sigma_px,
+                        seed: settings.seed.wrapping_add(i as u64),
+                        final_error_px: s.final_error_px,
+                        converged: s.converged,
+                    });
+                }
+                if errors.is_empty() {
+                    continue;
+                }
+                errors.sort_by(|a, b| a.total_cmp(b));
+                let fraction = converged as Real / errors.len() as Real;
+                holding &= fraction >= BREAKDOWN_CONVERGED;
+                if holding {
+                    breakdown = Some(sigma_px);
+                }
+                rows.push(NoiseRow {
+                    scene: scene.name.clone(),
+                    controller: c.name.clone(),
+                    sigma_px,
+                    runs: errors.len(),
+                    converged_fraction: fraction,
+                    final_error_px_median: quantile(&errors, 0.5),
+                    final_error_px_p90: quantile(&errors, 0.9),
+                    runs_with_violations: violations,
+                    visibility_losses: losses,
+                });
+            }
+            debug_assert!(j % per_controller == 0);
+            breakdowns.push(Breakdown {
+                scene: scene.name.clone(),
+                controller: c.name.clone(),
+                breakdown_sigma_px: breakdown,
+            });
+        }
+    }
+    Ok(NoiseOutcome {
+        settings: settings.clone(),
+        rows,
+        breakdowns,
+        runs,
+        wall_secs: started.elapsed().as_secs_f64(),
+        meta,
+    })
+}
+
+impl Outcome for NoiseOutcome {
+    fn results(&self) -> Results {
+        let s = &self.settings;
+        Results::experiment(
+            &s.scenes.join(","),
+            s.seed,
+            &self.rows,
+            serde_json::json!({
+                "experiment": "noise",
+                "sigmas_px": s.sigmas_px,
+                "seeds": s.seeds,
+                "breakdown_converged_fraction": BREAKDOWN_CONVERGED,
+                "breakdowns": self.breakdowns,
+                "runs": self.runs,
+                "wall_secs": self.wall_secs,
+            }),
+        )
+    }
+
+    fn render(&self) -> String {
+        let s = &self.settings;
+        let table: Vec<Vec<String>> = self
+            .rows
+            .iter()
+            .map(|r| {
+                vec![
+                    r.scene.clone(),
+                    r.controller.clone(),
+                    format!("{}", r.sigma_px),
+                    format!("{:.0}%", 100.0 * r.converged_fraction),
+                    format!("{:.3}", r.final_error_px_median),
+                    format!("{:.3}", r.final_error_px_p90),
+                    r.runs_with_violations.to_string(),
+                    r.visibility_losses.to_string(),
+                ]
+            })
+            .collect();
+        let breakdown: Vec<Vec<String>> = self
+            .breakdowns
+            .iter()
+            .map(|b| {
+                vec![
+                    b.scene.clone(),
+                    b.controller.clone(),
+                    b.breakdown_sigma_px
+                        .map_or("< smallest σ".into(), |v| format!("{v}")),
+                ]
+            })
+            .collect();
+        format!(
+            "noise: Gaussian σ per axis, {} seeds each (common random numbers), base seed {} ({:.1} s wall)\n{}\nbreakdown σ (largest σ with ≥ {:.0} % converged at it and every smaller σ)\n{}",
+            s.seeds,
+            s.seed,
+            self.wall_secs,
+            report::render(
+                &[
+                    "scene",
+                    "controller",
+                    "σ px",
+                    "converged",
+                    "median px",
+                    "p90 px",
+                    "runs w/ violations",
+                    "vis. losses"
+                ],
+                &table
+            ),
+            100.0 * BREAKDOWN_CONVERGED,
+            report::render(&["scene", "controller", "breakdown σ px"], &breakdown)
+        )
+    }
+
+    fn meta(&self) -> &Meta {
+        &self.meta
+    }
+}
