@@ -206,6 +206,61 @@ fn noise_aware_estimators_beat_the_printed_ones_under_pixel_noise() {
     }
 }
 
+/// α(k) = 0 (Δε beyond c1): the limit of (13)–(15) fits the measurement (K → P Hᵀ (H P Hᵀ)⁻¹,
+/// computed at α = `alpha_floor`), rejection keeps the prediction.
+#[test]
+fn arkf_at_alpha_zero_fits_the_measurement_or_rejects_it() {
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let l = constant_map(&mut rng);
+    let data = linear_sequence(&l, 2, 1e-3, 0.0, None, 3);
+    for zero in [AlphaZero::Limit, AlphaZero::Reject] {
+        let mut arkf = Arkf::new(
+            ArkfSettings {
+                c0: 1e-6,
+                c1: 2e-6,
+                alpha_zero: zero,
+                robust: RobustSettings::off(),
+                ..ArkfSettings::default()
+            },
+            model(),
+        );
+        feed(&mut arkf, &data[0]);
+        let before = arkf.estimate().clone();
+        let report = arkf.update(&EstimatorInput {
+            features_px: &data[1].px,
+            pose_change: data[1].dr,
+        });
+        let alpha = report
+            .scalars
+            .iter()
+            .find(|(n, _)| *n == "alpha")
+            .unwrap()
+            .1;
+        assert_eq!(alpha, 0.0, "{zero:?}");
+        let dr = DVec::from_column_slice(data[1].dr.unwrap().as_slice());
+        let z = DVec::from_fn(2 * FEATURES, |r, _| {
+            let (now, prev) = (data[1].px[r / 2].unwrap(), data[0].px[r / 2].unwrap());
+            (now - prev)[r % 2]
+        });
+        let residual = |e: &DMat| (&z - e * &dr).norm();
+        match zero {
+            AlphaZero::Limit => {
+                assert!(
+                    residual(arkf.estimate()) < 1e-2 * residual(&before),
+                    "{} vs {}",
+                    residual(arkf.estimate()),
+                    residual(&before)
+                );
+                assert_eq!(arkf.rejected(), 0);
+            }
+            AlphaZero::Reject => {
+                assert_eq!(arkf.estimate(), &before);
+                assert_eq!(arkf.rejected(), 1);
+            }
+        }
+    }
+}
+
 #[test]
 fn arkf_with_alpha_one_equals_kf() {
     let mut rng = ChaCha8Rng::seed_from_u64(3);

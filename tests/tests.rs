@@ -11,6 +11,7 @@ mod koopman;
 mod linalg;
 mod lmi;
 mod mpc;
+mod noise;
 mod record;
 mod robot;
 mod scene;
