@@ -67,6 +67,10 @@ pub struct NoiseExperimentArgs {
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
+    /// Also run every controller with an online estimator with each noise-aware technique
+    /// switched off in turn (`<name>-no_<technique>`) and as printed (`<name>-printed`).
+    #[arg(long)]
+    ablation: bool,
     /// Base seed: seed index i uses base + i.
     #[command(flatten)]
     seed: SeedArg,
@@ -298,6 +302,7 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
                 seed: a.seed.seed,
                 duration_secs: a.duration,
                 threads: a.threads,
+                ablation: a.ablation,
                 controllers: (!a.controllers.is_empty()).then(|| a.controllers.clone()),
                 ..Default::default()
             };

@@ -16,10 +16,12 @@
 //! prediction (outlier rejection: a measurement that contradicts the prediction is discarded),
 //! with an event.
 //!
-//! With the noise-aware techniques on (`robust`, see [`super::robust`]), R is estimated from
-//! the innovations and C_ε always includes it (H P Hᵀ + R̂): under pixel noise H P Hᵀ alone
-//! is far below the residual's variance and α would drop for noise rather than for a
-//! contradicted model.
+//! With the noise-aware techniques on (`robust`, see [`super::robust`]), R is estimated and
+//! C_ε always includes it (H P Hᵀ + R̂): under pixel noise H P Hᵀ alone is far below the
+//! residual's variance and α would drop for noise rather than for a contradicted model. For
+//! the same reason the breakpoints are then scaled by the 95 % point of Δε under pure noise,
+//! √(χ²_{n,0.95}/n) for the n = window × measured rows in (18): Δε² of a consistent filter
+//! is χ²_n/n, which exceeds 1 (the paper's c0) in about half of the steps.
 //!
 //! Two forms compute the same thing: [`ArkfForm::Blocks`] keeps one 6×6 covariance block per
 //! row of L (exact because P₀, Q and R are multiples of the identity and every row sees the
@@ -501,9 +503,16 @@ impl JacobianEstimator for Arkf {
             }
             let tr_c_hat = self.residuals_sq.iter().sum::<Real>() / self.residuals_sq.len() as Real;
             let delta_eps = (tr_c_hat / tr_c).sqrt();
+            // Robust: the breakpoints in units of Δε's spread under pure noise (see
+            // `robust::noise_quantile`), so that noise alone leaves α = 1 in 95 % of steps.
+            let k = if s.robust.enabled {
+                robust::noise_quantile(rows.len() * self.residuals_sq.len())
+            } else {
+                1.0
+            };
             let alpha = s
                 .alpha_override
-                .unwrap_or_else(|| adaptive_factor(delta_eps, s.c0, s.c1, s.shape()));
+                .unwrap_or_else(|| adaptive_factor(delta_eps, k * s.c0, k * s.c1, s.shape()));
             report.scalars.extend([
                 ("alpha", alpha),
                 ("delta_eps", delta_eps),

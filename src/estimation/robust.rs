@@ -72,15 +72,15 @@ use serde::{Deserialize, Deserializer};
 pub struct RobustSettings {
     /// Master switch: `false` is the estimator as printed in its paper. Default true.
     pub enabled: bool,
-    /// Relative accuracy ρ₀ of the rough model that sets each row's prior P₀ (`kf`, `arkf`);
-    /// `None`: the constant p0. Default 0.3.
-    pub prior_relative_error: Option<Real>,
+    /// Relative accuracy ρ₀ of the rough model that sets each row's prior P₀ (`kf`, `arkf`,
+    /// `broyden`); 0: the constant p0. Default 0.3.
+    pub prior_relative_error: Real,
     /// Predict L̂ with the rough model's change (`kf`, `arkf`). Default true.
     pub model_prediction: bool,
-    /// Correlation length ρ_c of the rough model's error along the motion (`kf`, `arkf`):
-    /// when set, the estimate reverts towards the rough model as a first-order Gauss–Markov
-    /// process in the pose, and this replaces the motion-scaled Q. Default none.
-    pub prior_reversion: Option<Real>,
+    /// Correlation length ρ_c of the rough model's error along the motion (`kf`): when > 0,
+    /// the estimate reverts towards the rough model as a first-order Gauss–Markov process in
+    /// the pose, and this replaces the motion-scaled Q. Default 0 (off).
+    pub prior_reversion: Real,
     /// Replace the constant Q by the motion-scaled one (`kf`, `arkf`). Default true.
     pub motion_process_noise: bool,
     /// Safety factor κ of the motion-scaled Q (1: the first-order change of L). Default 1.
@@ -103,9 +103,9 @@ impl Default for RobustSettings {
     fn default() -> Self {
         Self {
             enabled: true,
-            prior_relative_error: Some(0.3),
+            prior_relative_error: 0.3,
             model_prediction: true,
-            prior_reversion: None,
+            prior_reversion: 0.0,
             motion_process_noise: true,
             process_noise_factor: 1.0,
             estimate_noise: true,
@@ -129,9 +129,9 @@ impl RobustSettings {
     /// Checks the window, the gate, the bound and the floor.
     pub fn validate(&self) -> Result<(), String> {
         let n = |e: String| range::nested("robust", e);
-        if let Some(rho) = self.prior_relative_error {
-            range::positive("prior_relative_error", rho, 100.0).map_err(n)?;
-        }
+        range::non_negative("prior_relative_error", self.prior_relative_error, 100.0)
+            .map_err(n)?;
+        range::non_negative("prior_reversion", self.prior_reversion, 1e3).map_err(n)?;
         range::positive("process_noise_factor", self.process_noise_factor, 1e6).map_err(n)?;
         range::count("noise_window", self.noise_window, 1, 1_000_000).map_err(n)?;
         range::non_negative("gate", self.gate, 1e3).map_err(n)?;
@@ -150,7 +150,7 @@ impl RobustSettings {
         depth_m: Real,
         pose_unit: Real,
     ) -> Option<Real> {
-        (self.enabled && self.motion_process_noise && self.prior_reversion.is_none()).then(|| {
+        (self.enabled && self.motion_process_noise && self.prior_reversion <= 0.0).then(|| {
             let rho = dr.fixed_rows::<3>(0).norm() / depth_m + dr.fixed_rows::<3>(3).norm();
             (self.process_noise_factor * l.norm() * pose_unit * rho).powi(2) / 6.0
         })
@@ -162,7 +162,7 @@ impl RobustSettings {
     pub fn prior_variances(&self, l: &DMat, p0: Real, pose_unit: Real) -> Vec<Real> {
         (0..l.nrows())
             .map(|r| match self.prior_relative_error {
-                Some(rho) if self.enabled => {
+                rho if self.enabled && rho > 0.0 => {
                     let v = (rho * l.row(r).norm() * pose_unit).powi(2) / 6.0;
                     if v > 0.0 && v.is_finite() {
                         v
@@ -178,7 +178,10 @@ impl RobustSettings {
     /// The Gauss–Markov factor a = exp(−ρ/ρ_c) of the pose change `dr` (SI) at depth
     /// `depth_m`; `None` without prior reversion.
     pub fn reversion(&self, dr: &crate::math::Twist, depth_m: Real) -> Option<Real> {
-        let rho_c = self.prior_reversion.filter(|_| self.enabled)?;
+        let rho_c = self.prior_reversion;
+        if !self.enabled || rho_c <= 0.0 {
+            return None;
+        }
         let rho = dr.fixed_rows::<3>(0).norm() / depth_m + dr.fixed_rows::<3>(3).norm();
         Some((-rho / rho_c).exp())
     }
@@ -307,6 +310,18 @@ impl NoiseEstimate {
     }
 }
 
+/// √(χ²_{n,0.95}/n): the 95 % point of Δε = (mean of n squared standardised residuals)^½
+/// under pure noise (Wilson & Hilferty 1931's approximation of the χ² quantile; 1.39 for
+/// n = 8, 1.10 for n = 100). 1 for n = 0.
+pub fn noise_quantile(n: usize) -> Real {
+    if n == 0 {
+        return 1.0;
+    }
+    let n = n as Real;
+    let a = 2.0 / (9.0 * n);
+    (1.0 - a + 1.644_853_6 * a.sqrt()).powi(3).sqrt()
+}
+
 /// Whether the expected signal ‖L̂Δr‖² over `rows` rows passes the gate for noise `r_px2`.
 pub(crate) fn gate_open(gate: Real, signal_sq: Real, rows: usize, r_px2: Real) -> bool {
     gate <= 0.0 || signal_sq >= gate * gate * rows as Real * r_px2
@@ -370,6 +385,14 @@ mod tests {
             }
         }
         assert!((mean - 0.5).abs() < 0.05, "mean R̂ {mean}");
+    }
+
+    #[test]
+    fn the_noise_quantile_matches_the_chi_square_table() {
+        // χ²_{8,0.95} = 15.507, χ²_{100,0.95} = 124.342.
+        assert!((noise_quantile(8) - (15.507f64 / 8.0).sqrt()).abs() < 2e-3);
+        assert!((noise_quantile(100) - (124.342f64 / 100.0).sqrt()).abs() < 1e-3);
+        assert_eq!(noise_quantile(0), 1.0);
     }
 
     #[test]

@@ -6,6 +6,11 @@
 //! front of the camera), with L in px per metre and px per radian for twists in the believed
 //! camera frame.
 //!
+//! `kf`, `arkf`, `arkf_continuous` and `broyden` are the estimators as printed
+//! (`robust = false`), the paper's reproduction; `kf_robust`, `arkf_robust` and
+//! `broyden_robust` are the same with the noise-aware techniques of
+//! [`crate::estimation::robust`] (the defaults of the controllers).
+//!
 //! The arm starts at rest where gravity holds it (hanging, q = 0 for the 2-DOF scene), which
 //! keeps the features in view; runs in which a feature leaves the view anyway are reported
 //! with the step and feature, never dropped.
@@ -17,7 +22,8 @@ use crate::control::{
 use crate::estimation::AnalyticJacobian;
 use crate::estimation::{
     pose_change, AlphaShape, Arkf, ArkfSettings, Broyden, BroydenSettings, EstimatorInput,
-    InnovationCovariance, InteractionChoice, JacobianEstimator, Kf, KfSettings, RoughModel,
+    InnovationCovariance, InteractionChoice, JacobianEstimator, Kf, KfSettings, RobustSettings,
+    RoughModel,
 };
 use crate::math::{DMat, DVec, Real};
 use crate::report::{self, Results};
@@ -94,6 +100,7 @@ fn contenders() -> Vec<Contender> {
             build: |m, unit| {
                 let settings = KfSettings {
                     pose_unit: unit,
+                    robust: RobustSettings::off(),
                     ..KfSettings::default()
                 };
                 Box::new(Kf::new(settings, m.clone()))
@@ -105,6 +112,7 @@ fn contenders() -> Vec<Contender> {
             build: |m, unit| {
                 let settings = ArkfSettings {
                     pose_unit: unit,
+                    robust: RobustSettings::off(),
                     ..ArkfSettings::default()
                 };
                 Box::new(Arkf::new(settings, m.clone()))
@@ -118,6 +126,7 @@ fn contenders() -> Vec<Contender> {
                     pose_unit: unit,
                     alpha_shape: Some(AlphaShape::Continuous),
                     innovation_covariance: InnovationCovariance::WithR,
+                    robust: RobustSettings::off(),
                     ..ArkfSettings::default()
                 };
                 Box::new(Arkf::new(settings, m.clone()))
@@ -125,6 +134,39 @@ fn contenders() -> Vec<Contender> {
         },
         Contender {
             name: "broyden",
+            paper_rmsd: None,
+            build: |m, _| {
+                let settings = BroydenSettings {
+                    robust: RobustSettings::off(),
+                    ..BroydenSettings::default()
+                };
+                Box::new(Broyden::new(settings, m.clone()))
+            },
+        },
+        Contender {
+            name: "kf_robust",
+            paper_rmsd: None,
+            build: |m, unit| {
+                let settings = KfSettings {
+                    pose_unit: unit,
+                    ..KfSettings::default()
+                };
+                Box::new(Kf::new(settings, m.clone()))
+            },
+        },
+        Contender {
+            name: "arkf_robust",
+            paper_rmsd: None,
+            build: |m, unit| {
+                let settings = ArkfSettings {
+                    pose_unit: unit,
+                    ..ArkfSettings::default()
+                };
+                Box::new(Arkf::new(settings, m.clone()))
+            },
+        },
+        Contender {
+            name: "broyden_robust",
             paper_rmsd: None,
             build: |m, _| Box::new(Broyden::new(BroydenSettings::default(), m.clone())),
         },

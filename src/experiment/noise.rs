@@ -56,6 +56,10 @@ pub struct NoiseSettings {
     pub duration_secs: Option<Real>,
     /// Worker threads. Default: the available cores.
     pub threads: Option<usize>,
+    /// Also run, for every controller with an online estimator, one variant per noise-aware
+    /// technique switched off (`<name>-no_<technique>`) and the estimator as printed
+    /// (`<name>-printed`). Default false.
+    pub ablation: bool,
 }
 
 impl Default for NoiseSettings {
@@ -72,6 +76,7 @@ impl Default for NoiseSettings {
             seed: 1,
             duration_secs: None,
             threads: None,
+            ablation: false,
         }
     }
 }
@@ -93,6 +98,8 @@ pub struct NoiseRow {
     pub final_error_px_median: Real,
     /// 90th percentile of the true final error, px.
     pub final_error_px_p90: Real,
+    /// Median settle time of the converged runs, s (`None` when none converged).
+    pub settle_time_secs_median: Option<Real>,
     /// Runs with at least one constraint violation.
     pub runs_with_violations: usize,
     /// Visibility losses over all runs.
@@ -188,7 +195,7 @@ fn controllers_of(
         seed: settings.seed,
         duration_secs,
     };
-    match &settings.controllers {
+    let base: Vec<control::ResolvedController> = match &settings.controllers {
         Some(names) => names
             .iter()
             .map(|n| {
@@ -196,13 +203,90 @@ fn controllers_of(
                 sim::prepare_controller(scene, &spec(c.clone()))?;
                 Ok(c)
             })
-            .collect(),
-        None => Ok(DEFAULT_CONTROLLERS
+            .collect::<Result<_, ExperimentError>>()?,
+        None => DEFAULT_CONTROLLERS
             .iter()
             .filter_map(|n| control::resolve(n, &scene.controller_presets).ok())
             .filter(|c| sim::prepare_controller(scene, &spec(c.clone())).is_ok())
-            .collect()),
+            .collect(),
+    };
+    if !settings.ablation {
+        return Ok(base);
     }
+    let mut out = Vec::new();
+    for c in base {
+        let variants = ablation_variants(scene, &c, duration_secs);
+        out.push(c);
+        out.extend(variants);
+    }
+    Ok(out)
+}
+
+/// The ablation variants: a suffix and the `robust` value that switches one technique off
+/// (see [`crate::estimation::robust`]).
+pub const ABLATION: &[(&str, &str)] = &[
+    ("printed", "false"),
+    ("no_prior", "{ prior_relative_error = 0.0 }"),
+    ("no_prediction", "{ model_prediction = false }"),
+    ("no_motion_q", "{ motion_process_noise = false }"),
+    ("no_noise_estimate", "{ estimate_noise = false }"),
+    ("no_gate", "{ gate = 0.0 }"),
+    ("no_bound", "{ covariance_bound = inf }"),
+];
+
+/// The ablation variants of `c`: for each of [`ABLATION`], `robust` set in every estimator
+/// table (`kf`, `arkf`, `broyden`) the controller's settings accept; none when it accepts
+/// none (no online estimator).
+fn ablation_variants(
+    scene: &Scene,
+    c: &control::ResolvedController,
+    duration_secs: Real,
+) -> Vec<control::ResolvedController> {
+    let builds = |r: &control::ResolvedController| {
+        sim::prepare_controller(
+            scene,
+            &RunSpec {
+                controller: r.clone(),
+                seed: 1,
+                duration_secs,
+            },
+        )
+        .is_ok()
+    };
+    let with = |tables: &[&str], robust: &str| {
+        let value: toml::Value = toml::from_str::<toml::Table>(&format!("robust = {robust}"))
+            .ok()
+            .and_then(|t| t.get("robust").cloned())
+            .unwrap_or(toml::Value::Boolean(false));
+        let mut r = c.clone();
+        for t in tables {
+            let entry = r
+                .settings
+                .entry(t.to_string())
+                .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+            if let toml::Value::Table(table) = entry {
+                table.insert("robust".into(), value.clone());
+            }
+        }
+        r
+    };
+    // The estimator tables this controller accepts.
+    let tables: Vec<&str> = ["kf", "arkf", "broyden"]
+        .into_iter()
+        .filter(|t| builds(&with(&[t], "false")))
+        .collect();
+    if tables.is_empty() {
+        return Vec::new();
+    }
+    ABLATION
+        .iter()
+        .map(|(suffix, robust)| {
+            let mut r = with(&tables, robust);
+            r.name = format!("{}-{suffix}", c.name);
+            r
+        })
+        .filter(|r| builds(r))
+        .collect()
 }
 
 /// The value at quantile `q` (nearest rank) of sorted `v`.
@@ -311,6 +395,7 @@ pub fn run(ctx: &Context, settings: &NoiseSettings) -> Result<NoiseOutcome, Expe
             let mut holding = true;
             for &sigma_px in &settings.sigmas_px {
                 let mut errors = Vec::new();
+                let mut settles = Vec::new();
                 let (mut converged, mut violations, mut losses) = (0, 0, 0);
                 for i in 0..settings.seeds {
                     let Some(s) = &done[j] else {
@@ -319,6 +404,7 @@ pub fn run(ctx: &Context, settings: &NoiseSettings) -> Result<NoiseOutcome, Expe
                     };
                     j += 1;
                     errors.push(s.final_error_px);
+                    settles.extend(s.settle_time_secs);
                     converged += usize::from(s.converged);
                     violations += usize::from(s.constraint_violations > 0);
                     losses += s.visibility_losses;
@@ -335,6 +421,7 @@ pub fn run(ctx: &Context, settings: &NoiseSettings) -> Result<NoiseOutcome, Expe
                     continue;
                 }
                 errors.sort_by(|a, b| a.total_cmp(b));
+                settles.sort_by(|a, b| a.total_cmp(b));
                 let fraction = converged as Real / errors.len() as Real;
                 holding &= fraction >= BREAKDOWN_CONVERGED;
                 if holding {
@@ -348,6 +435,8 @@ pub fn run(ctx: &Context, settings: &NoiseSettings) -> Result<NoiseOutcome, Expe
                     converged_fraction: fraction,
                     final_error_px_median: quantile(&errors, 0.5),
                     final_error_px_p90: quantile(&errors, 0.9),
+                    settle_time_secs_median: (!settles.is_empty())
+                        .then(|| quantile(&settles, 0.5)),
                     runs_with_violations: violations,
                     visibility_losses: losses,
                 });
@@ -402,6 +491,8 @@ impl Outcome for NoiseOutcome {
                     format!("{:.0}%", 100.0 * r.converged_fraction),
                     format!("{:.3}", r.final_error_px_median),
                     format!("{:.3}", r.final_error_px_p90),
+                    r.settle_time_secs_median
+                        .map_or("-".into(), |t| format!("{t:.2}")),
                     r.runs_with_violations.to_string(),
                     r.visibility_losses.to_string(),
                 ]
@@ -432,6 +523,7 @@ impl Outcome for NoiseOutcome {
                     "converged",
                     "median px",
                     "p90 px",
+                    "settle s",
                     "runs w/ violations",
                     "vis. losses"
                 ],
