@@ -121,7 +121,7 @@ impl JacobianEstimator for Broyden {
             let s = &self.settings;
             let prior = analytic_matrix(&self.model, InteractionChoice::Current, input.features_px);
             self.w_rows = s.robust.prior_variances(&prior, s.p0, 1.0);
-            if s.robust.enabled && s.robust.prior_relative_error > 0.0 {
+            if s.robust.prior_from_model() {
                 let mean = self.w_rows.iter().sum::<Real>() / self.w_rows.len().max(1) as Real;
                 self.p = na::Matrix6::identity() * mean;
             }

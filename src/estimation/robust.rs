@@ -65,6 +65,9 @@ use crate::scene::range;
 use nalgebra as na;
 use serde::{Deserialize, Deserializer};
 
+/// `prior_relative_error` when neither the scene nor the controller sets it.
+pub const DEFAULT_PRIOR_RELATIVE_ERROR: Real = 0.3;
+
 /// Settings of the noise-aware techniques (scene key `robust` of `kf`, `arkf`, `broyden`:
 /// `robust = false`, or a table of the fields below).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -73,8 +76,10 @@ pub struct RobustSettings {
     /// Master switch: `false` is the estimator as printed in its paper. Default true.
     pub enabled: bool,
     /// Relative accuracy ρ₀ of the rough model that sets each row's prior P₀ (`kf`, `arkf`,
-    /// `broyden`); 0: the constant p0. Default 0.3.
-    pub prior_relative_error: Real,
+    /// `broyden`); 0: the constant p0. Default: 0.3 for the estimators of `ibvs` and `vsc`,
+    /// 0 (p0) for those of the MPCs (`arkf_kmpc`, `kf_kmpc`, `arkf_kmpc_of`, `kin_mpc*`),
+    /// whose faster motion needs the looser prior (measured in docs/noise.md).
+    pub prior_relative_error: Option<Real>,
     /// Predict L̂ with the rough model's change (`kf`, `arkf`). Default true.
     pub model_prediction: bool,
     /// Correlation length ρ_c of the rough model's error along the motion (`kf`): when > 0,
@@ -103,7 +108,7 @@ impl Default for RobustSettings {
     fn default() -> Self {
         Self {
             enabled: true,
-            prior_relative_error: 0.3,
+            prior_relative_error: None,
             model_prediction: true,
             prior_reversion: 0.0,
             motion_process_noise: true,
@@ -118,6 +123,17 @@ impl Default for RobustSettings {
 }
 
 impl RobustSettings {
+    /// These settings with `prior_relative_error` set to `rho` unless it was given.
+    pub fn with_prior_default(mut self, rho: Real) -> Self {
+        self.prior_relative_error.get_or_insert(rho);
+        self
+    }
+
+    /// True when the prior comes from the rough model.
+    pub fn prior_from_model(&self) -> bool {
+        self.enabled && self.prior_relative_error.unwrap_or(DEFAULT_PRIOR_RELATIVE_ERROR) > 0.0
+    }
+
     /// Everything off: the estimator as printed.
     pub fn off() -> Self {
         Self {
@@ -129,8 +145,9 @@ impl RobustSettings {
     /// Checks the window, the gate, the bound and the floor.
     pub fn validate(&self) -> Result<(), String> {
         let n = |e: String| range::nested("robust", e);
-        range::non_negative("prior_relative_error", self.prior_relative_error, 100.0)
-            .map_err(n)?;
+        if let Some(rho) = self.prior_relative_error {
+            range::non_negative("prior_relative_error", rho, 100.0).map_err(n)?;
+        }
         range::non_negative("prior_reversion", self.prior_reversion, 1e3).map_err(n)?;
         range::positive("process_noise_factor", self.process_noise_factor, 1e6).map_err(n)?;
         range::count("noise_window", self.noise_window, 1, 1_000_000).map_err(n)?;
@@ -161,7 +178,7 @@ impl RobustSettings {
     /// prior comes from the rough model. A row of zeros (nothing known) gets `p0`.
     pub fn prior_variances(&self, l: &DMat, p0: Real, pose_unit: Real) -> Vec<Real> {
         (0..l.nrows())
-            .map(|r| match self.prior_relative_error {
+            .map(|r| match self.prior_relative_error.unwrap_or(DEFAULT_PRIOR_RELATIVE_ERROR) {
                 rho if self.enabled && rho > 0.0 => {
                     let v = (rho * l.row(r).norm() * pose_unit).powi(2) / 6.0;
                     if v > 0.0 && v.is_finite() {

@@ -227,6 +227,7 @@ fn controllers_of(
 pub const ABLATION: &[(&str, &str)] = &[
     ("printed", "false"),
     ("no_prior", "{ prior_relative_error = 0.0 }"),
+    ("model_prior", "{ prior_relative_error = 0.3 }"),
     ("no_prediction", "{ model_prediction = false }"),
     ("no_motion_q", "{ motion_process_noise = false }"),
     ("no_noise_estimate", "{ estimate_noise = false }"),
