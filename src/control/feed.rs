@@ -26,24 +26,16 @@ impl JacobianFeed {
     }
 
     /// A feed with the Kalman-type estimator `kind` (`kf` or `arkf`) of these settings,
-    /// starting from the prior's rough model (the MPCs' feed: `prior_relative_error`
-    /// defaults to 0 here, see [`crate::estimation::RobustSettings`]).
+    /// starting from the prior's rough model.
     pub fn kalman(
         kind: EstimatorKind,
         kf: &KfSettings,
         arkf: &ArkfSettings,
         prior: &Prior,
     ) -> Self {
-        // The MPCs move faster than IBVS: their estimators start from the looser prior p0
-        // unless the scene says otherwise (measured in docs/noise.md: `arkf_kmpc` at
-        // σ = 0.5 px converges in 5 of 5 seeds with it, 3 of 5 with the rough model's).
-        let mut kf = kf.clone();
-        kf.robust = kf.robust.with_prior_default(0.0);
-        let mut arkf = arkf.clone();
-        arkf.robust = arkf.robust.with_prior_default(0.0);
         let settings = EstimatorSettings {
-            kf,
-            arkf,
+            kf: kf.clone(),
+            arkf: arkf.clone(),
             ..EstimatorSettings::default()
         };
         Self::new(estimation::build(kind, &settings, &prior.rough_model()))

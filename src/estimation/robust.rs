@@ -76,9 +76,9 @@ pub struct RobustSettings {
     /// Master switch: `false` is the estimator as printed in its paper. Default true.
     pub enabled: bool,
     /// Relative accuracy ρ₀ of the rough model that sets each row's prior P₀ (`kf`, `arkf`,
-    /// `broyden`); 0: the constant p0. Default: 0.3 for the estimators of `ibvs` and `vsc`,
-    /// 0 (p0) for those of the MPCs (`arkf_kmpc`, `kf_kmpc`, `arkf_kmpc_of`, `kin_mpc*`),
-    /// whose faster motion needs the looser prior (measured in docs/noise.md).
+    /// `broyden`); 0: the constant p0. Default 0.3, except 0 (p0) for the Koopman MPCs
+    /// (`arkf_kmpc`, `kf_kmpc`, `arkf_kmpc_of`), whose faster motion needs the looser prior
+    /// (measured in docs/noise.md).
     pub prior_relative_error: Option<Real>,
     /// Predict L̂ with the rough model's change (`kf`, `arkf`). Default true.
     pub model_prediction: bool,

@@ -205,7 +205,13 @@ impl Kmpc {
                 model.input_dim()
             )));
         }
-        let feed = JacobianFeed::kalman(settings.estimator, &settings.kf, &settings.arkf, &prior);
+        // The KMPC moves faster than IBVS: its estimator starts from the looser prior p0
+        // unless the scene says otherwise (measured in docs/noise.md: `arkf_kmpc` at
+        // σ = 0.5 px converges in 5 of 5 seeds with it, 3 of 5 with the rough model's).
+        let (mut kf, mut arkf) = (settings.kf.clone(), settings.arkf.clone());
+        kf.robust = kf.robust.with_prior_default(0.0);
+        arkf.robust = arkf.robust.with_prior_default(0.0);
+        let feed = JacobianFeed::kalman(settings.estimator, &kf, &arkf, &prior);
         let tau_max = prior.kinematics.limits().tau_max_nm.clone();
         Ok(Self {
             settings,
