@@ -131,7 +131,11 @@ impl RobustSettings {
 
     /// True when the prior comes from the rough model.
     pub fn prior_from_model(&self) -> bool {
-        self.enabled && self.prior_relative_error.unwrap_or(DEFAULT_PRIOR_RELATIVE_ERROR) > 0.0
+        self.enabled
+            && self
+                .prior_relative_error
+                .unwrap_or(DEFAULT_PRIOR_RELATIVE_ERROR)
+                > 0.0
     }
 
     /// Everything off: the estimator as printed.
@@ -178,16 +182,21 @@ impl RobustSettings {
     /// prior comes from the rough model. A row of zeros (nothing known) gets `p0`.
     pub fn prior_variances(&self, l: &DMat, p0: Real, pose_unit: Real) -> Vec<Real> {
         (0..l.nrows())
-            .map(|r| match self.prior_relative_error.unwrap_or(DEFAULT_PRIOR_RELATIVE_ERROR) {
-                rho if self.enabled && rho > 0.0 => {
-                    let v = (rho * l.row(r).norm() * pose_unit).powi(2) / 6.0;
-                    if v > 0.0 && v.is_finite() {
-                        v
-                    } else {
-                        p0
+            .map(|r| {
+                match self
+                    .prior_relative_error
+                    .unwrap_or(DEFAULT_PRIOR_RELATIVE_ERROR)
+                {
+                    rho if self.enabled && rho > 0.0 => {
+                        let v = (rho * l.row(r).norm() * pose_unit).powi(2) / 6.0;
+                        if v > 0.0 && v.is_finite() {
+                            v
+                        } else {
+                            p0
+                        }
                     }
+                    _ => p0,
                 }
-                _ => p0,
             })
             .collect()
     }
@@ -224,7 +233,7 @@ impl RobustSettings {
 
     /// The covariance eigenvalue bound for prior `p0` (`None`: unbounded).
     pub fn bound(&self, p0: Real) -> Option<Real> {
-        (self.enabled && self.covariance_bound.is_finite()).then(|| self.covariance_bound * p0)
+        (self.enabled && self.covariance_bound.is_finite()).then_some(self.covariance_bound * p0)
     }
 }
 

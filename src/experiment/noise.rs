@@ -436,8 +436,7 @@ pub fn run(ctx: &Context, settings: &NoiseSettings) -> Result<NoiseOutcome, Expe
                     converged_fraction: fraction,
                     final_error_px_median: quantile(&errors, 0.5),
                     final_error_px_p90: quantile(&errors, 0.9),
-                    settle_time_secs_median: (!settles.is_empty())
-                        .then(|| quantile(&settles, 0.5)),
+                    settle_time_secs_median: (!settles.is_empty()).then(|| quantile(&settles, 0.5)),
                     runs_with_violations: violations,
                     visibility_losses: losses,
                 });
