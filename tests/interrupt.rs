@@ -145,6 +145,32 @@ fn table3_stops_and_writes_complete_json() {
 }
 
 #[test]
+fn noise_stops_and_writes_complete_json() {
+    let dir = tempfile::tempdir().unwrap();
+    let args = [
+        "experiment",
+        "noise",
+        "--scene",
+        "han2024_2dof",
+        "--controllers",
+        "ibvs_kf",
+        "--seeds",
+        "100000",
+        "--sigmas",
+        "0.5",
+        "--json",
+        "n.json",
+    ];
+    interrupt(&args, dir.path(), || true, SOON);
+    let json = crate::cli::read_json(dir.path(), "n.json");
+    let rows = json["table"].as_array().unwrap();
+    assert_eq!(rows.len(), 1);
+    // Interrupted: fewer runs than asked, each reported.
+    let runs = rows[0]["runs"].as_u64().unwrap();
+    assert!(runs > 0 && runs < 100_000, "{runs}");
+}
+
+#[test]
 fn table4_stops_and_keeps_the_recording() {
     let dir = tempfile::tempdir().unwrap();
     let args = [
