@@ -354,14 +354,30 @@ pub(crate) fn gate_open(gate: Real, signal_sq: Real, rows: usize, r_px2: Real) -
 }
 
 /// Clips the eigenvalues of a symmetric 6×6 covariance block at `bound` (directions below it
-/// are untouched).
+/// are untouched). The fixed-size eigensolver runs on the stack (this is called for every
+/// row of L at every step); its result is checked (‖VΛVᵀ − P‖ relative to ‖P‖, as the crate's
+/// eigensolver does) and the checked dense solver takes over if it is off.
 pub(crate) fn bound_block(p: &mut na::Matrix6<Real>, bound: Real) {
     // λ_max ≤ the largest Gershgorin disc's edge: nothing to clip below it.
     let disc = (0..6)
         .map(|i| (0..6).map(|j| p[(i, j)].abs()).sum::<Real>())
         .fold(0.0, Real::max);
-    if disc <= bound {
+    if disc <= bound || !disc.is_finite() {
         return;
+    }
+    let scale = p.norm();
+    if let Some(e) = na::SymmetricEigen::try_new(*p, Real::EPSILON, 200) {
+        let v = &e.eigenvectors;
+        let rebuilt = v * na::Matrix6::from_diagonal(&e.eigenvalues) * v.transpose();
+        if (rebuilt - *p).norm() <= 1e-10 * scale {
+            if e.eigenvalues.iter().all(|&l| l <= bound) {
+                return;
+            }
+            let clipped = e.eigenvalues.map(|l| l.min(bound));
+            let out = v * na::Matrix6::from_diagonal(&clipped) * v.transpose();
+            *p = (out + out.transpose()) * 0.5;
+            return;
+        }
     }
     let dense = DMat::from_fn(6, 6, |i, j| p[(i, j)]);
     if let Some(clipped) = clip_eigenvalues(&dense, bound) {
