@@ -90,7 +90,9 @@ pub fn omega(
 ) -> Result<TransformationSpace, String> {
     let (settings, nominal) = settings_of(resolved)?;
     settings.validate()?;
-    Ok(settings.omega(&crate::sim::prior_from_scene(scene), nominal))
+    let prior = crate::sim::prior_from_scene(scene);
+    settings.validate_for_image(prior.image_size_px)?;
+    Ok(settings.omega(&prior, nominal))
 }
 
 /// The `qmm_mpc*` controller `resolved` names, built for `scene` (its TP model included).
