@@ -29,10 +29,10 @@
 //! the reference the fast one is tested against.
 
 use super::kf::{check_filter_settings, check_pose_unit};
-use super::robust::{self, NoiseEstimate, RobustSettings};
+use super::robust::{self, RobustSettings, RobustState};
 use super::{
-    analytic_matrix, cap_block, initial_matrix, row6, EstimatorInput, EstimatorReport, GateTracker,
-    InitialEstimate, InteractionChoice, JacobianEstimator, PixelHistory, RestTracker, RoughModel,
+    cap_block, initial_matrix, row6, EstimatorInput, EstimatorReport, InitialEstimate,
+    JacobianEstimator, PixelHistory, RestTracker, RoughModel,
 };
 use crate::math::{DMat, DVec, Real, Twist};
 use crate::scene::range;
@@ -232,9 +232,7 @@ pub struct Arkf {
     residuals_sq: VecDeque<Real>,
     rest: RestTracker,
     rejected: u64,
-    noise: NoiseEstimate,
-    gate: GateTracker,
-    prediction: robust::ModelPrediction,
+    robust: RobustState,
     /// P₀ per row (the bound of the robust settings is relative to it).
     p0_rows: Vec<Real>,
 }
@@ -255,7 +253,7 @@ impl Arkf {
         Self {
             l: DMat::zeros(rows, 6),
             p,
-            noise: NoiseEstimate::new(settings.r),
+            robust: RobustState::new(settings.r),
             p0_rows: vec![settings.p0; rows],
             settings,
             model,
@@ -263,8 +261,6 @@ impl Arkf {
             residuals_sq: VecDeque::new(),
             rest: RestTracker::default(),
             rejected: 0,
-            gate: GateTracker::default(),
-            prediction: robust::ModelPrediction::default(),
         }
     }
 
@@ -426,15 +422,14 @@ impl JacobianEstimator for Arkf {
 
     fn update(&mut self, input: &EstimatorInput) -> EstimatorReport {
         let mut report = EstimatorReport::default();
-        if self.settings.robust.estimates_noise() {
-            self.noise.observe(&self.settings.robust, input.features_px);
-            report.scalars.push(("noise_r_px2", self.noise.r_px2()));
-        }
-        let Some(changes) = self.history.advance(input.features_px) else {
-            self.l = initial_matrix(&self.model, self.settings.initial, input.features_px);
+        let px = input.features_px;
+        self.robust.observe(&self.settings.robust, px, &mut report);
+        let Some(changes) = self.history.advance(px) else {
             let s = &self.settings;
-            let prior = analytic_matrix(&self.model, InteractionChoice::Current, input.features_px);
-            self.p0_rows = s.robust.prior_variances(&prior, s.p0, s.pose_unit);
+            self.l = initial_matrix(&self.model, s.initial, px);
+            self.p0_rows = self
+                .robust
+                .start(&s.robust, &self.model, px, s.p0, s.pose_unit);
             match &mut self.p {
                 Covariance::Blocks(blocks) => {
                     for (b, v) in blocks.iter_mut().zip(&self.p0_rows) {
@@ -448,18 +443,10 @@ impl JacobianEstimator for Arkf {
                     }
                 }
             }
-            if self.settings.robust.predicts_with_model() {
-                // Remembers L_a at the first pixels.
-                let mut scratch = self.l.clone();
-                self.prediction
-                    .predict(&self.model, input.features_px, &mut scratch);
-            }
             return report;
         };
-        if self.settings.robust.predicts_with_model() {
-            self.prediction
-                .predict(&self.model, input.features_px, &mut self.l);
-        }
+        self.robust
+            .predict(&self.settings.robust, &self.model, px, &mut self.l);
         let dr = input.pose_change.unwrap_or_default();
         self.predict(&dr);
         let rows: Vec<MeasuredRow> = changes
@@ -475,11 +462,7 @@ impl JacobianEstimator for Arkf {
             report.events.extend(self.rest.active());
             let dr = dr / s.pose_unit;
             let (eps, tr_hph) = self.residual(&rows, &dr);
-            let r_noise = if s.robust.estimates_noise() {
-                self.noise.r_px2()
-            } else {
-                s.r
-            };
+            let r_noise = self.robust.r_px2(&s.robust, s.r);
             let tr_c = match (s.innovation_covariance, s.robust.enabled) {
                 (InnovationCovariance::Printed, false) => tr_hph,
                 _ => tr_hph + r_noise * rows.len() as Real,
@@ -490,13 +473,9 @@ impl JacobianEstimator for Arkf {
                 .zip(eps.iter())
                 .map(|(&(_, z), e)| (z - e).powi(2))
                 .sum();
-            let open = robust::gate_open(s.robust.gate_factor(), signal_sq, rows.len(), r_noise);
-            report
-                .events
-                .extend(self.gate.step(open, signal_sq, rows.len(), r_noise));
-            if s.robust.gate_factor() > 0.0 {
-                report.scalars.push(("gated", if open { 0.0 } else { 1.0 }));
-            }
+            let open = self
+                .robust
+                .gate(&s.robust, signal_sq, rows.len(), r_noise, &mut report);
             self.residuals_sq.push_back(eps.norm_squared());
             while self.residuals_sq.len() > s.window {
                 self.residuals_sq.pop_front();

@@ -4,10 +4,10 @@
 //! recursive least-squares form of Hosoda & Asada 1994 / Piepmeier et al. 2004:
 //! g = PΔr / (λ + ΔrᵀPΔr), L̂ ← L̂ + (Z − L̂Δr) gᵀ, P ← (P − g ΔrᵀP) / λ.
 
-use super::robust::{self, NoiseEstimate, RobustSettings};
+use super::robust::{self, RobustSettings, RobustState};
 use super::{
-    analytic_matrix, cap_block, initial_matrix, EstimatorInput, EstimatorReport, GateTracker,
-    InitialEstimate, InteractionChoice, JacobianEstimator, PixelHistory, RestTracker, RoughModel,
+    cap_block, initial_matrix, EstimatorInput, EstimatorReport, InitialEstimate, JacobianEstimator,
+    PixelHistory, RestTracker, RoughModel,
 };
 use crate::math::{DMat, Real};
 use crate::scene::range;
@@ -71,6 +71,9 @@ impl BroydenSettings {
     }
 }
 
+/// R̂ of the noise-aware form before any measurement (Broyden has no `r` setting), px².
+const INITIAL_NOISE_PX2: Real = 0.1;
+
 /// The Broyden estimator.
 pub struct Broyden {
     settings: BroydenSettings,
@@ -80,9 +83,7 @@ pub struct Broyden {
     p: na::Matrix6<Real>,
     history: PixelHistory,
     rest: RestTracker,
-    noise: NoiseEstimate,
-    gate: GateTracker,
-    prediction: robust::ModelPrediction,
+    robust: RobustState,
     /// Prior variance per entry of each row (SI), for the robust step.
     w_rows: Vec<Real>,
 }
@@ -97,9 +98,7 @@ impl Broyden {
             model,
             history: PixelHistory::default(),
             rest: RestTracker::default(),
-            noise: NoiseEstimate::new(0.1),
-            gate: GateTracker::default(),
-            prediction: robust::ModelPrediction::default(),
+            robust: RobustState::new(INITIAL_NOISE_PX2),
             w_rows: Vec::new(),
         }
     }
@@ -112,30 +111,20 @@ impl JacobianEstimator for Broyden {
 
     fn update(&mut self, input: &EstimatorInput) -> EstimatorReport {
         let mut report = EstimatorReport::default();
-        if self.settings.robust.estimates_noise() {
-            self.noise.observe(&self.settings.robust, input.features_px);
-            report.scalars.push(("noise_r_px2", self.noise.r_px2()));
-        }
-        let Some(changes) = self.history.advance(input.features_px) else {
-            self.l = initial_matrix(&self.model, self.settings.initial, input.features_px);
+        let px = input.features_px;
+        self.robust.observe(&self.settings.robust, px, &mut report);
+        let Some(changes) = self.history.advance(px) else {
             let s = &self.settings;
-            let prior = analytic_matrix(&self.model, InteractionChoice::Current, input.features_px);
-            self.w_rows = s.robust.prior_variances(&prior, s.p0, 1.0);
+            self.l = initial_matrix(&self.model, s.initial, px);
+            self.w_rows = self.robust.start(&s.robust, &self.model, px, s.p0, 1.0);
             if s.robust.prior_from_model() {
                 let mean = self.w_rows.iter().sum::<Real>() / self.w_rows.len().max(1) as Real;
                 self.p = na::Matrix6::identity() * mean;
             }
-            if s.robust.predicts_with_model() {
-                let mut scratch = self.l.clone();
-                self.prediction
-                    .predict(&self.model, input.features_px, &mut scratch);
-            }
             return report;
         };
-        if self.settings.robust.predicts_with_model() {
-            self.prediction
-                .predict(&self.model, input.features_px, &mut self.l);
-        }
+        self.robust
+            .predict(&self.settings.robust, &self.model, px, &mut self.l);
         let dr = input.pose_change.unwrap_or_default();
         let s = &self.settings;
         let robust_step = s.robust.enabled;
@@ -157,14 +146,10 @@ impl JacobianEstimator for Broyden {
             innovation_sq += (z - p).powi(2);
             signal_sq += p * p;
         }
-        let r_noise = self.noise.r_px2();
-        let open = robust::gate_open(s.robust.gate_factor(), signal_sq, rows.len(), r_noise);
-        report
-            .events
-            .extend(self.gate.step(open, signal_sq, rows.len(), r_noise));
-        if s.robust.gate_factor() > 0.0 {
-            report.scalars.push(("gated", if open { 0.0 } else { 1.0 }));
-        }
+        let r_noise = self.robust.r_px2(&s.robust, INITIAL_NOISE_PX2);
+        let open = self
+            .robust
+            .gate(&s.robust, signal_sq, rows.len(), r_noise, &mut report);
         report
             .scalars
             .push(("innovation_norm_px", innovation_sq.sqrt()));

@@ -4,10 +4,10 @@
 //! covariance stays block-diagonal, one 6×6 block per row of L; this filter keeps one block
 //! per row (rows of features that are not seen only predict), which is exact.
 
-use super::robust::{self, NoiseEstimate, RobustSettings};
+use super::robust::{self, RobustSettings, RobustState};
 use super::{
-    analytic_matrix, cap_block, initial_matrix, row6, EstimatorInput, EstimatorReport, GateTracker,
-    InitialEstimate, InteractionChoice, JacobianEstimator, PixelHistory, RestTracker, RoughModel,
+    cap_block, initial_matrix, row6, EstimatorInput, EstimatorReport, InitialEstimate,
+    JacobianEstimator, PixelHistory, RestTracker, RoughModel,
 };
 use crate::math::{DMat, Real};
 use crate::scene::range;
@@ -115,9 +115,7 @@ pub struct Kf {
     p: Vec<na::Matrix6<Real>>,
     history: PixelHistory,
     rest: RestTracker,
-    noise: NoiseEstimate,
-    gate: GateTracker,
-    prediction: robust::ModelPrediction,
+    robust: RobustState,
     /// P₀ per row (the bound of the robust settings is relative to it).
     p0_rows: Vec<Real>,
 }
@@ -129,14 +127,12 @@ impl Kf {
         Self {
             l: DMat::zeros(rows, 6),
             p: vec![na::Matrix6::identity() * settings.p0; rows],
-            noise: NoiseEstimate::new(settings.r),
+            robust: RobustState::new(settings.r),
             p0_rows: vec![settings.p0; rows],
             settings,
             model,
             history: PixelHistory::default(),
             rest: RestTracker::default(),
-            gate: GateTracker::default(),
-            prediction: robust::ModelPrediction::default(),
         }
     }
 
@@ -153,36 +149,25 @@ impl JacobianEstimator for Kf {
 
     fn update(&mut self, input: &EstimatorInput) -> EstimatorReport {
         let mut report = EstimatorReport::default();
-        if self.settings.robust.estimates_noise() {
-            self.noise.observe(&self.settings.robust, input.features_px);
-            report.scalars.push(("noise_r_px2", self.noise.r_px2()));
-        }
-        let Some(changes) = self.history.advance(input.features_px) else {
-            self.l = initial_matrix(&self.model, self.settings.initial, input.features_px);
-            let s = &self.settings;
-            let prior = analytic_matrix(&self.model, InteractionChoice::Current, input.features_px);
-            self.p0_rows = s.robust.prior_variances(&prior, s.p0, s.pose_unit);
+        let s = &self.settings;
+        let px = input.features_px;
+        self.robust.observe(&s.robust, px, &mut report);
+        let Some(changes) = self.history.advance(px) else {
+            self.l = initial_matrix(&self.model, s.initial, px);
+            self.p0_rows = self
+                .robust
+                .start(&s.robust, &self.model, px, s.p0, s.pose_unit);
             for (b, v) in self.p.iter_mut().zip(&self.p0_rows) {
                 *b = na::Matrix6::identity() * *v;
             }
-            if self.settings.robust.predicts_with_model() {
-                // Remembers L_a at the first pixels.
-                let mut scratch = self.l.clone();
-                self.prediction
-                    .predict(&self.model, input.features_px, &mut scratch);
-            }
             return report;
         };
-        if self.settings.robust.predicts_with_model() {
-            self.prediction
-                .predict(&self.model, input.features_px, &mut self.l);
-        }
-        let s = &self.settings;
+        self.robust.predict(&s.robust, &self.model, px, &mut self.l);
         let dr = input.pose_change.unwrap_or_default();
         if let Some(a) = s.robust.reversion(&dr, self.model.depth_m) {
             // Towards the rough model, as a Gauss–Markov process with stationary variance P₀.
             for (r, b) in self.p.iter_mut().enumerate() {
-                if let Some(la) = self.prediction.analytic_rows(r / 2) {
+                if let Some(la) = self.robust.analytic_rows(r / 2) {
                     for c in 0..6 {
                         let prior = la[(r % 2, c)];
                         self.l[(r, c)] = prior + a * (self.l[(r, c)] - prior);
@@ -218,18 +203,10 @@ impl JacobianEstimator for Kf {
                 innovation_sq += (z - predicted).powi(2);
                 signal_sq += predicted * predicted;
             }
-            let r_noise = if s.robust.estimates_noise() {
-                self.noise.r_px2()
-            } else {
-                s.r
-            };
-            let open = robust::gate_open(s.robust.gate_factor(), signal_sq, rows.len(), r_noise);
-            report
-                .events
-                .extend(self.gate.step(open, signal_sq, rows.len(), r_noise));
-            if s.robust.gate_factor() > 0.0 {
-                report.scalars.push(("gated", if open { 0.0 } else { 1.0 }));
-            }
+            let r_noise = self.robust.r_px2(&s.robust, s.r);
+            let open = self
+                .robust
+                .gate(&s.robust, signal_sq, rows.len(), r_noise, &mut report);
             if open {
                 for &(r, z) in &rows {
                     let p = &mut self.p[r];

@@ -276,38 +276,6 @@ impl RestTracker {
     }
 }
 
-/// Tracks whether updates are gated (expected signal below the noise), so that an event is
-/// emitted when gating starts and when it ends.
-#[derive(Debug, Clone, Default)]
-pub(crate) struct GateTracker {
-    gated_steps: u64,
-}
-
-impl GateTracker {
-    /// Notes a step with the gate `open` or closed; returns the event text at a change.
-    pub fn step(
-        &mut self,
-        open: bool,
-        signal_sq: Real,
-        rows: usize,
-        r_px2: Real,
-    ) -> Option<String> {
-        if open {
-            let gated = std::mem::take(&mut self.gated_steps);
-            (gated > 0).then(|| format!("Jacobian updates resumed after {gated} gated steps"))
-        } else {
-            self.gated_steps += 1;
-            (self.gated_steps == 1).then(|| {
-                format!(
-                    "Jacobian updates gated: expected signal {:.3} px RMS below the noise {:.3} px",
-                    (signal_sq / rows.max(1) as Real).sqrt(),
-                    r_px2.sqrt()
-                )
-            })
-        }
-    }
-}
-
 /// Scales a symmetric 6×6 covariance block down so that its largest diagonal entry is at
 /// most `cap` (an unexcited direction otherwise grows without bound, by Q every step, or
 /// geometrically under an adaptive factor or a forgetting factor < 1).

@@ -254,7 +254,7 @@ pub(crate) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<RobustSetti
 
 /// The rough model's change of L between steps (see the module docs), per feature.
 #[derive(Debug, Clone, Default)]
-pub(crate) struct ModelPrediction {
+struct ModelPrediction {
     /// Each feature's rows of L_a at its last visible pixels.
     last: Vec<Option<na::Matrix2x6<Real>>>,
 }
@@ -268,11 +268,25 @@ impl ModelPrediction {
     /// Adds L_a(s(k)) − L_a(s_last) to the rows of `l` of every feature visible now and
     /// before, and remembers L_a(s(k)) of the visible ones.
     pub fn predict(&mut self, model: &super::RoughModel, px: &[Option<Vec2>], l: &mut DMat) {
+        self.advance(model, px, Some(l));
+    }
+
+    /// Remembers L_a(s(k)) of the visible features (the first step).
+    pub fn remember(&mut self, model: &super::RoughModel, px: &[Option<Vec2>]) {
+        self.advance(model, px, None);
+    }
+
+    fn advance(
+        &mut self,
+        model: &super::RoughModel,
+        px: &[Option<Vec2>],
+        mut l: Option<&mut DMat>,
+    ) {
         self.last.resize(px.len(), None);
         for (i, p) in px.iter().enumerate() {
             let Some(p) = p else { continue };
             let now = model.intrinsics.interaction_matrix_point(p, model.depth_m);
-            if let Some(last) = self.last[i] {
+            if let (Some(last), Some(l)) = (self.last[i], l.as_deref_mut()) {
                 let mut rows = l.fixed_view_mut::<2, 6>(2 * i, 0);
                 rows += now - last;
             }
@@ -281,9 +295,138 @@ impl ModelPrediction {
     }
 }
 
+/// What an estimator keeps for the noise-aware techniques: R̂, the gate's event tracker and
+/// the rough model's last rows. Each method does nothing its setting leaves off.
+#[derive(Debug, Clone)]
+pub(crate) struct RobustState {
+    noise: NoiseEstimate,
+    gate: GateTracker,
+    prediction: ModelPrediction,
+}
+
+impl RobustState {
+    /// R̂ starts at the configured `r_px2`.
+    pub fn new(r_px2: Real) -> Self {
+        Self {
+            noise: NoiseEstimate::new(r_px2),
+            gate: GateTracker::default(),
+            prediction: ModelPrediction::default(),
+        }
+    }
+
+    /// Step k's pixels: updates R̂ (reported as `noise_r_px2`).
+    pub fn observe(
+        &mut self,
+        settings: &RobustSettings,
+        px: &[Option<Vec2>],
+        report: &mut super::EstimatorReport,
+    ) {
+        if settings.estimates_noise() {
+            self.noise.observe(settings, px);
+            report.scalars.push(("noise_r_px2", self.noise.r_px2()));
+        }
+    }
+
+    /// The first step: remembers the rough model's rows at `px` and returns the prior
+    /// variance of each row of L there ([`RobustSettings::prior_variances`]).
+    pub fn start(
+        &mut self,
+        settings: &RobustSettings,
+        model: &super::RoughModel,
+        px: &[Option<Vec2>],
+        p0: Real,
+        pose_unit: Real,
+    ) -> Vec<Real> {
+        let prior = super::analytic_matrix(model, super::InteractionChoice::Current, px);
+        if settings.predicts_with_model() {
+            self.prediction.remember(model, px);
+        }
+        settings.prior_variances(&prior, p0, pose_unit)
+    }
+
+    /// Later steps: adds the rough model's change of L since the last step to `l`.
+    pub fn predict(
+        &mut self,
+        settings: &RobustSettings,
+        model: &super::RoughModel,
+        px: &[Option<Vec2>],
+        l: &mut DMat,
+    ) {
+        if settings.predicts_with_model() {
+            self.prediction.predict(model, px, l);
+        }
+    }
+
+    /// L_a at feature `i`'s last visible pixels.
+    pub fn analytic_rows(&self, i: usize) -> Option<na::Matrix2x6<Real>> {
+        self.prediction.analytic_rows(i)
+    }
+
+    /// The R in use, px²: R̂, or `configured` when it is not estimated.
+    pub fn r_px2(&self, settings: &RobustSettings, configured: Real) -> Real {
+        if settings.estimates_noise() {
+            self.noise.r_px2()
+        } else {
+            configured
+        }
+    }
+
+    /// Whether this step updates: the gate for the expected signal ‖L̂Δr‖² over `rows`
+    /// rows against `r_px2`. The event at a change and the `gated` scalar go to `report`.
+    pub fn gate(
+        &mut self,
+        settings: &RobustSettings,
+        signal_sq: Real,
+        rows: usize,
+        r_px2: Real,
+        report: &mut super::EstimatorReport,
+    ) -> bool {
+        let open = gate_open(settings.gate_factor(), signal_sq, rows, r_px2);
+        report
+            .events
+            .extend(self.gate.step(open, signal_sq, rows, r_px2));
+        if settings.gate_factor() > 0.0 {
+            report.scalars.push(("gated", if open { 0.0 } else { 1.0 }));
+        }
+        open
+    }
+}
+
+/// Tracks whether updates are gated (expected signal below the noise), so that an event is
+/// emitted when gating starts and when it ends.
+#[derive(Debug, Clone, Default)]
+struct GateTracker {
+    gated_steps: u64,
+}
+
+impl GateTracker {
+    /// Notes a step with the gate `open` or closed; returns the event text at a change.
+    pub fn step(
+        &mut self,
+        open: bool,
+        signal_sq: Real,
+        rows: usize,
+        r_px2: Real,
+    ) -> Option<String> {
+        if open {
+            let gated = std::mem::take(&mut self.gated_steps);
+            (gated > 0).then(|| format!("Jacobian updates resumed after {gated} gated steps"))
+        } else {
+            self.gated_steps += 1;
+            (self.gated_steps == 1).then(|| {
+                format!(
+                    "Jacobian updates gated: expected signal {:.3} px RMS below the noise {:.3} px",
+                    (signal_sq / rows.max(1) as Real).sqrt(),
+                    r_px2.sqrt()
+                )
+            })
+        }
+    }
+}
+
 /// The online estimate of R (px² per row of Z) from the pixels' third differences.
 #[derive(Debug, Clone)]
-pub(crate) struct NoiseEstimate {
+struct NoiseEstimate {
     r_px2: Real,
     samples: u64,
     /// s(k−1), s(k−2), s(k−3).
@@ -349,7 +492,7 @@ pub fn noise_quantile(n: usize) -> Real {
 }
 
 /// Whether the expected signal ‖L̂Δr‖² over `rows` rows passes the gate for noise `r_px2`.
-pub(crate) fn gate_open(gate: Real, signal_sq: Real, rows: usize, r_px2: Real) -> bool {
+fn gate_open(gate: Real, signal_sq: Real, rows: usize, r_px2: Real) -> bool {
     gate <= 0.0 || signal_sq >= gate * gate * rows as Real * r_px2
 }
 

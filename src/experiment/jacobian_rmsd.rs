@@ -86,6 +86,30 @@ struct Contender {
     build: fn(&RoughModel, Real) -> Box<dyn JacobianEstimator>,
 }
 
+/// A `kf` in pose units `unit` with these noise-aware settings.
+fn kf(m: &RoughModel, unit: Real, robust: RobustSettings) -> Box<dyn JacobianEstimator> {
+    let settings = KfSettings {
+        pose_unit: unit,
+        robust,
+        ..KfSettings::default()
+    };
+    Box::new(Kf::new(settings, m.clone()))
+}
+
+/// An `arkf` with these settings.
+fn arkf(m: &RoughModel, settings: ArkfSettings) -> Box<dyn JacobianEstimator> {
+    Box::new(Arkf::new(settings, m.clone()))
+}
+
+/// A `broyden` with these noise-aware settings.
+fn broyden(m: &RoughModel, robust: RobustSettings) -> Box<dyn JacobianEstimator> {
+    let settings = BroydenSettings {
+        robust,
+        ..BroydenSettings::default()
+    };
+    Box::new(Broyden::new(settings, m.clone()))
+}
+
 /// The estimators compared, in table order.
 fn contenders() -> Vec<Contender> {
     vec![
@@ -97,78 +121,65 @@ fn contenders() -> Vec<Contender> {
         Contender {
             name: "kf",
             paper_rmsd: Some(PAPER_KF_RMSD),
-            build: |m, unit| {
-                let settings = KfSettings {
-                    pose_unit: unit,
-                    robust: RobustSettings::off(),
-                    ..KfSettings::default()
-                };
-                Box::new(Kf::new(settings, m.clone()))
-            },
+            build: |m, unit| kf(m, unit, RobustSettings::off()),
         },
         Contender {
             name: "arkf",
             paper_rmsd: Some(PAPER_ARKF_RMSD),
             build: |m, unit| {
-                let settings = ArkfSettings {
-                    pose_unit: unit,
-                    robust: RobustSettings::off(),
-                    ..ArkfSettings::default()
-                };
-                Box::new(Arkf::new(settings, m.clone()))
+                arkf(
+                    m,
+                    ArkfSettings {
+                        pose_unit: unit,
+                        robust: RobustSettings::off(),
+                        ..ArkfSettings::default()
+                    },
+                )
             },
         },
         Contender {
             name: "arkf_continuous",
             paper_rmsd: None,
             build: |m, unit| {
-                let settings = ArkfSettings {
-                    pose_unit: unit,
-                    alpha_shape: Some(AlphaShape::Continuous),
-                    innovation_covariance: InnovationCovariance::WithR,
-                    robust: RobustSettings::off(),
-                    ..ArkfSettings::default()
-                };
-                Box::new(Arkf::new(settings, m.clone()))
+                arkf(
+                    m,
+                    ArkfSettings {
+                        pose_unit: unit,
+                        alpha_shape: Some(AlphaShape::Continuous),
+                        innovation_covariance: InnovationCovariance::WithR,
+                        robust: RobustSettings::off(),
+                        ..ArkfSettings::default()
+                    },
+                )
             },
         },
         Contender {
             name: "broyden",
             paper_rmsd: None,
-            build: |m, _| {
-                let settings = BroydenSettings {
-                    robust: RobustSettings::off(),
-                    ..BroydenSettings::default()
-                };
-                Box::new(Broyden::new(settings, m.clone()))
-            },
+            build: |m, _| broyden(m, RobustSettings::off()),
         },
         Contender {
             name: "kf_robust",
             paper_rmsd: None,
-            build: |m, unit| {
-                let settings = KfSettings {
-                    pose_unit: unit,
-                    ..KfSettings::default()
-                };
-                Box::new(Kf::new(settings, m.clone()))
-            },
+            build: |m, unit| kf(m, unit, RobustSettings::default()),
         },
         Contender {
             name: "arkf_robust",
             paper_rmsd: None,
             build: |m, unit| {
-                let settings = ArkfSettings {
-                    pose_unit: unit,
-                    ..ArkfSettings::default()
-                };
-                Box::new(Arkf::new(settings, m.clone()))
+                arkf(
+                    m,
+                    ArkfSettings {
+                        pose_unit: unit,
+                        ..ArkfSettings::default()
+                    },
+                )
             },
         },
         Contender {
             name: "broyden_robust",
             paper_rmsd: None,
-            build: |m, _| Box::new(Broyden::new(BroydenSettings::default(), m.clone())),
+            build: |m, _| broyden(m, RobustSettings::default()),
         },
     ]
 }
