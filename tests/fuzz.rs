@@ -65,7 +65,7 @@ broyden = { step = 1.0, forgetting = 0.99, p0 = 1.0, initial = "analytic", min_p
 
 [controllers.fuzz_vsc_dij]
 kind = "vsc_dij"
-depth_rate = 0.5
+depth = { rate = 0.5 }
 "#,
     ),
     (

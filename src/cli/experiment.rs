@@ -74,6 +74,10 @@ pub struct NoiseExperimentArgs {
     /// Base seed: seed index i uses base + i.
     #[command(flatten)]
     seed: SeedArg,
+    /// The recordings: after the Monte Carlo, the base seed at every σ side by side, one
+    /// recording per scene and controller; `--save X.rrd` writes `X-<scene>-<controller>.rrd`.
+    #[command(flatten)]
+    sinks: SinkArgs,
     #[command(flatten)]
     output: OutputArgs,
 }
@@ -310,7 +314,8 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
                 settings.scenes = a.scene.clone();
             }
             a.output.check()?;
-            let ctx = context(a.output.quiet, None, None);
+            let sinks = a.sinks.options();
+            let ctx = context(a.output.quiet, Some(&sinks), None);
             finish(&noise::run(&ctx, &settings)?, &a.output)
         }
         Experiment::Wang(a) => {

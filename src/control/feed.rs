@@ -10,21 +10,15 @@ use crate::estimation::{
 use crate::math::{DMat, DVec, Iso3};
 
 /// An estimator fed from observations: Δr comes from the known kinematics and the believed
-/// mount, never from the true camera.
-pub struct JacobianFeed {
-    estimator: Box<dyn JacobianEstimator>,
+/// mount, never from the true camera. `E` is any estimator (by default a boxed one of the
+/// registry; `vsc_dij` keeps its concrete [`crate::estimation::DepthEstimator`] to log the
+/// depths).
+pub struct JacobianFeed<E: JacobianEstimator + ?Sized = dyn JacobianEstimator> {
+    estimator: Box<E>,
     prev_world_from_camera: Option<Iso3>,
 }
 
 impl JacobianFeed {
-    /// Wraps an estimator.
-    pub fn new(estimator: Box<dyn JacobianEstimator>) -> Self {
-        Self {
-            estimator,
-            prev_world_from_camera: None,
-        }
-    }
-
     /// A feed with the Kalman-type estimator `kind` (`kf` or `arkf`) of these settings,
     /// starting from the prior's rough model.
     pub fn kalman(
@@ -39,6 +33,16 @@ impl JacobianFeed {
             ..EstimatorSettings::default()
         };
         Self::new(estimation::build(kind, &settings, &prior.rough_model()))
+    }
+}
+
+impl<E: JacobianEstimator + ?Sized> JacobianFeed<E> {
+    /// Wraps an estimator.
+    pub fn new(estimator: Box<E>) -> Self {
+        Self {
+            estimator,
+            prev_world_from_camera: None,
+        }
     }
 
     /// Updates L̂ with this step's observation.
@@ -56,6 +60,11 @@ impl JacobianFeed {
     /// The current L̂ (2m × 6).
     pub fn estimate(&self) -> &DMat {
         self.estimator.estimate()
+    }
+
+    /// The estimator.
+    pub fn estimator(&self) -> &E {
+        &self.estimator
     }
 }
 

@@ -13,8 +13,9 @@
 //! - `vsc_dij`: adaptive law in the depth-independent parametrisation — a reduced form of the
 //!   paper's VSC-DIJ baseline. The image motion of a point is ẏ = ρ L_v(y) v + L_ω(y) ω with
 //!   ρ = 1/Z the only unknown entering linearly (L_v, L_ω from the believed intrinsics); each
-//!   point's ρ̂ is updated by a normalised gradient step on the prediction error of the
-//!   measured Δy (Cheah et al.'s depth-only adaptation, the paper's [27]), and
+//!   point's ρ̂ is estimated from the measured Δy and the believed camera's pose change
+//!   ([`crate::estimation::DepthEstimator`]: as printed, Cheah et al.'s normalised gradient
+//!   step, the paper's [27]; by default a noise-aware Kalman filter per point), and
 //!   V_c = −λ L(y, ρ̂)⁺ e. The full DIJ of Liu et al. 2006 / Wang et al. 2018 also adapts the
 //!   camera's intrinsic and extrinsic parameters; this one keeps the rough calibration.
 //!
@@ -27,7 +28,8 @@ use super::{
     Observation, Prior, VisibleFeatures,
 };
 use crate::estimation::{
-    self, BroydenSettings, EstimatorKind, EstimatorSettings, InteractionChoice,
+    self, BroydenSettings, DepthEstimator, DepthSettings, EstimatorKind, EstimatorSettings,
+    InteractionChoice,
 };
 use crate::math::{pinv, DMat, DVec, Real, Twist};
 use crate::scene::range;
@@ -50,8 +52,9 @@ pub struct VscSettings {
     pub q_weight: Real,
     /// Broyden settings (`vsc_qn`).
     pub broyden: BroydenSettings,
-    /// Step γ ∈ (0, 2) of the normalised inverse-depth update (`vsc_dij`). Default 0.5.
-    pub depth_rate: Real,
+    /// The inverse-depth estimate (`vsc_dij`): `rate` γ of the update as printed (default
+    /// 0.5) and its noise-aware `robust` settings (see [`DepthSettings`]).
+    pub depth: DepthSettings,
     /// Cap on every joint speed, rad/s. Default: the robot's limits.
     pub max_joint_speed_rad_s: Option<Real>,
 }
@@ -67,7 +70,7 @@ impl Default for VscSettings {
             min_excitation: 5.0,
             q_weight: 0.1,
             broyden: BroydenSettings::default(),
-            depth_rate: 0.5,
+            depth: DepthSettings::default(),
             max_joint_speed_rad_s: None,
         }
     }
@@ -80,12 +83,9 @@ impl VscSettings {
         range::count("window", self.window, 1, 1000)?;
         range::non_negative("learning_rate", self.learning_rate, range::MAX_GAIN_PER_S)?;
         range::non_negative("min_excitation", self.min_excitation, range::MAX_WEIGHT)?;
-        if !(self.depth_rate > 0.0 && self.depth_rate < 2.0) {
-            return Err(format!(
-                "`depth_rate` = {}: must be in (0, 2)",
-                range::num(self.depth_rate)
-            ));
-        }
+        self.depth
+            .validate()
+            .map_err(|e| range::nested("depth", e))?;
         range::positive("q_weight", self.q_weight, range::MAX_WEIGHT)?;
         if let Some(c) = self.max_joint_speed_rad_s {
             range::positive("max_joint_speed_rad_s", c, range::MAX_SPEED)?;
@@ -138,14 +138,12 @@ pub struct Vsc {
     l_desired: DMat,
     /// The Broyden feed (`vsc_qn`).
     feed: Option<JacobianFeed>,
+    /// The inverse-depth feed (`vsc_dij`).
+    depth: Option<JacobianFeed<DepthEstimator>>,
     /// (Δe(k−i), V_c(k−i)), newest first.
     window: VecDeque<(DVec, DVec)>,
     /// e(k−1) and V_c(k−1), when the previous step had every feature.
     previous: Option<(DVec, DVec)>,
-    /// ρ̂ = 1/Ẑ per point (`vsc_dij`).
-    inverse_depth: Vec<Real>,
-    /// Measured pixels and the camera velocity of the previous step (`vsc_dij`).
-    last_motion: Option<(Vec<Option<crate::math::Vec2>>, Twist)>,
 }
 
 impl Vsc {
@@ -173,48 +171,22 @@ impl Vsc {
             .clone();
         let feed = (variant == VscVariant::QuasiNewton)
             .then(|| JacobianFeed::new(estimation::build(EstimatorKind::Broyden, &est, &model)));
+        let depth = (variant == VscVariant::DepthAdaptive).then(|| {
+            JacobianFeed::new(Box::new(DepthEstimator::new(
+                settings.depth.clone(),
+                model.clone(),
+            )))
+        });
         Ok(Self {
             variant,
             settings,
             l_desired,
             feed,
+            depth,
             window: VecDeque::new(),
             previous: None,
-            inverse_depth: vec![1.0 / prior.depth_m; prior.desired_px.len()],
-            last_motion: None,
             prior,
         })
-    }
-}
-
-impl Vsc {
-    /// `vsc_dij`: updates ρ̂ from the last step's motion, and returns L(y, ρ̂) (2N×6) at the
-    /// measured pixels (the desired pixels for points not seen).
-    fn depth_adaptive_jacobian(&mut self, obs: &Observation) -> DMat {
-        let k = &self.prior.intrinsics;
-        let (lo, hi) = (1.0 / 20.0, 1.0 / 0.02); // depths between 2 cm and 20 m
-        if let Some((prev_px, v_prev)) = &self.last_motion {
-            let v = v_prev.fixed_rows::<3>(0).into_owned();
-            let w = v_prev.fixed_rows::<3>(3).into_owned();
-            let t = self.prior.dt_secs;
-            for (i, (a, b)) in prev_px.iter().zip(obs.features_px).enumerate() {
-                let (Some(a), Some(b)) = (a, b) else { continue };
-                let l1 = k.interaction_matrix_point(a, 1.0);
-                let phi = l1.fixed_columns::<3>(0) * v * t; // ∂Δy/∂ρ
-                let rot = l1.fixed_columns::<3>(3) * w * t;
-                let resid = (b - a) - rot - phi * self.inverse_depth[i];
-                let step = self.settings.depth_rate * phi.dot(&resid) / (1e-6 + phi.norm_squared());
-                self.inverse_depth[i] = (self.inverse_depth[i] + step).clamp(lo, hi);
-            }
-        }
-        let m = self.prior.desired_px.len();
-        let mut l = DMat::zeros(2 * m, 6);
-        for i in 0..m {
-            let px = obs.features_px[i].unwrap_or(self.prior.desired_px[i]);
-            let li = k.interaction_matrix_point(&px, 1.0 / self.inverse_depth[i]);
-            l.view_mut((2 * i, 0), (2, 6)).copy_from(&li);
-        }
-        l
     }
 }
 
@@ -222,15 +194,16 @@ impl Controller for Vsc {
     fn step(&mut self, obs: &Observation) -> ControlOutput {
         let n = self.prior.kinematics.dof();
         let free = self.prior.kinematics.is_free_camera();
-        let (report, l_hat) = match self.feed.as_mut() {
-            Some(feed) => {
+        let (report, l_hat) = match (self.feed.as_mut(), self.depth.as_mut()) {
+            (Some(feed), _) => {
                 let r = feed.update(&self.prior, obs);
                 (Some(r), feed.estimate().clone())
             }
-            None if self.variant == VscVariant::DepthAdaptive => {
-                (None, self.depth_adaptive_jacobian(obs))
+            (None, Some(depth)) => {
+                let r = depth.update(&self.prior, obs);
+                (Some(r), depth.estimate().clone())
             }
-            None => (None, self.l_desired.clone()),
+            (None, None) => (None, self.l_desired.clone()),
         };
         let visible = VisibleFeatures::of(&self.prior, obs);
         let all_visible = visible.indices.len() == self.prior.desired_px.len();
@@ -313,11 +286,9 @@ impl Controller for Vsc {
             out.scalars.push(("error_sq_px2".into(), e.norm_squared()));
             out.scalars.extend(scalars);
             self.previous = all_visible.then(|| (e, DVec::from_column_slice(twist.as_slice())));
-            if self.variant == VscVariant::DepthAdaptive {
-                self.last_motion = Some((obs.features_px.to_vec(), twist));
-                for (i, rho) in self.inverse_depth.iter().enumerate() {
-                    out.scalars
-                        .push((format!("depth_estimate_m_{i}"), 1.0 / rho));
+            if let Some(depth) = &self.depth {
+                for (i, z) in depth.estimator().depths_m().enumerate() {
+                    out.scalars.push((format!("depth_estimate_m_{i}"), z));
                 }
             }
         }

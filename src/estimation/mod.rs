@@ -1,8 +1,9 @@
 //! Online image-Jacobian estimation: the [`JacobianEstimator`] trait and one implementation
 //! per file — `oracle` (the truth, a reference only), `analytic` (the rough model: believed
 //! intrinsics and depth), `kf` (Qian & Su 2002), `arkf` (Han 2024 Algorithm 1, with a fast
-//! block path and the full 48-state reference form) and `broyden` (Jagersand 1997, optionally
-//! with forgetting).
+//! block path and the full 48-state reference form), `broyden` (Jagersand 1997, optionally
+//! with forgetting) and `depth` (the depth-independent parametrisation: one inverse depth per
+//! feature, used by `vsc_dij`).
 //!
 //! Every estimator maps a camera twist expressed in the *believed* camera frame (the frame
 //! the controller can compute from the robot's kinematics and the believed mount) to pixel
@@ -13,6 +14,7 @@
 mod analytic;
 mod arkf;
 mod broyden;
+mod depth;
 mod kf;
 mod oracle;
 pub mod robust;
@@ -22,6 +24,7 @@ pub use arkf::{
     adaptive_factor, AlphaShape, AlphaZero, Arkf, ArkfForm, ArkfSettings, InnovationCovariance,
 };
 pub use broyden::{Broyden, BroydenSettings};
+pub use depth::{DepthEstimator, DepthSettings, DEFAULT_DEPTH_PRIOR_RELATIVE_ERROR};
 pub use kf::{Kf, KfSettings};
 pub use oracle::OracleTruth;
 pub use robust::RobustSettings;

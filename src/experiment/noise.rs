@@ -5,6 +5,10 @@
 //! constraint violations and the visibility losses, and each controller's breakdown σ: the
 //! largest σ up to which (every σ at or below it) at least 90 % of the runs converge.
 //!
+//! With a recording (`--save X.rrd`), the base seed of every σ is run again afterwards, side
+//! by side, one recording per scene and controller (`X-<scene>-<controller>.rrd`, runs named
+//! `<controller> σ=<σ>`): the same trajectory at each noise level, to see where it breaks.
+//!
 //! The controllers default to the estimator-driven ones of the three papers plus the
 //! analytic baselines (`ibvs`, `vsc`), each where the scene has it (a preset or a kind that
 //! applies to its robot); runs go in parallel on all cores and do not depend on the number
@@ -236,7 +240,7 @@ pub const ABLATION: &[(&str, &str)] = &[
 ];
 
 /// The ablation variants of `c`: for each of [`ABLATION`], `robust` set in every estimator
-/// table (`kf`, `arkf`, `broyden`) the controller's settings accept; none when it accepts
+/// table (`kf`, `arkf`, `broyden`, `depth`) the controller's settings accept; none when it accepts
 /// none (no online estimator).
 fn ablation_variants(
     scene: &Scene,
@@ -272,7 +276,7 @@ fn ablation_variants(
         r
     };
     // The estimator tables this controller accepts.
-    let tables: Vec<&str> = ["kf", "arkf", "broyden"]
+    let tables: Vec<&str> = ["kf", "arkf", "broyden", "depth"]
         .into_iter()
         .filter(|t| builds(&with(&[t], "false")))
         .collect();
@@ -297,6 +301,61 @@ fn quantile(v: &[Real], q: Real) -> Real {
     }
     let i = ((q * v.len() as Real).ceil() as usize).clamp(1, v.len()) - 1;
     v[i]
+}
+
+/// `scene` with Gaussian pixel noise σ (none at 0).
+fn with_sigma(scene: &Scene, sigma_px: Real) -> Scene {
+    let mut scene = scene.clone();
+    scene.camera.noise = if sigma_px > 0.0 {
+        PixelNoise::Gaussian { sigma_px }
+    } else {
+        PixelNoise::None
+    };
+    scene
+}
+
+/// The name of the recorded run of controller `name` at σ.
+pub fn recorded_run_name(name: &str, sigma_px: Real) -> String {
+    format!("{name} σ={sigma_px}")
+}
+
+/// With a recording: per scene and controller, the base seed at every σ side by side.
+fn record(
+    ctx: &Context,
+    settings: &NoiseSettings,
+    planned: &[(Scene, Vec<control::ResolvedController>)],
+    meta: &mut Meta,
+) -> Result<(), ExperimentError> {
+    for (scene, controllers) in planned {
+        for c in controllers {
+            if ctx.stopped() {
+                return Ok(());
+            }
+            let part = ctx.part_file(&format!("{}-{}", scene.name, c.name));
+            let title = format!("{} · {} · pixel noise", scene.name, c.name);
+            let Some(recorder) = ctx.open_recorder(&title, part, meta)? else {
+                return Ok(());
+            };
+            let mut runs = Vec::new();
+            for &sigma_px in &settings.sigmas_px {
+                let scene = with_sigma(scene, sigma_px);
+                let mut controller = c.clone();
+                controller.name = recorded_run_name(&c.name, sigma_px);
+                let spec = RunSpec {
+                    controller,
+                    seed: settings.seed,
+                    duration_secs: settings.duration_secs.unwrap_or(scene.task.duration_secs),
+                };
+                let built = sim::build_controller(&scene, &spec)?;
+                runs.push((scene, spec, built));
+            }
+            let outcome =
+                report::run_session_of_scenes(runs, Some(recorder), ctx.stop, ctx.progress);
+            meta.notes.extend(outcome.notes);
+            meta.record_failed(outcome.record_error);
+        }
+    }
+    Ok(())
 }
 
 /// Runs the experiment.
@@ -342,13 +401,7 @@ pub fn run(ctx: &Context, settings: &NoiseSettings) -> Result<NoiseOutcome, Expe
                 }
                 let (s, c, g, i) = jobs[j];
                 let (scene, controllers) = &planned[s];
-                let sigma_px = settings.sigmas_px[g];
-                let mut scene = scene.clone();
-                scene.camera.noise = if sigma_px > 0.0 {
-                    PixelNoise::Gaussian { sigma_px }
-                } else {
-                    PixelNoise::None
-                };
+                let scene = with_sigma(scene, settings.sigmas_px[g]);
                 let spec = RunSpec {
                     controller: controllers[c].clone(),
                     seed: settings.seed.wrapping_add(i as u64),
@@ -375,6 +428,7 @@ pub fn run(ctx: &Context, settings: &NoiseSettings) -> Result<NoiseOutcome, Expe
     if let Some(bar) = &bar {
         bar.finish_and_clear();
     }
+    record(ctx, settings, &planned, &mut meta)?;
     let mut results = results
         .into_inner()
         .unwrap_or_else(std::sync::PoisonError::into_inner);

@@ -9,5 +9,5 @@ mod table;
 
 pub use json::{write_json, JsonError, Results};
 pub use metrics::{summarize, RunSummary, SolverSummary, StepTimeUs};
-pub use session::{run_session, SessionOutcome};
+pub use session::{run_session, run_session_of_scenes, SessionOutcome};
 pub use table::{render, summary_table};

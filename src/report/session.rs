@@ -39,14 +39,29 @@ pub fn run_session(
     stop: &AtomicBool,
     progress: bool,
 ) -> SessionOutcome {
+    let runs = runs
+        .into_iter()
+        .map(|(spec, controller)| (scene.clone(), spec, controller))
+        .collect();
+    run_session_of_scenes(runs, recorder, stop, progress)
+}
+
+/// [`run_session`] with a scene per run: the variants of one scene side by side (for
+/// example the same task at several pixel noises, `experiment noise --save`).
+pub fn run_session_of_scenes(
+    runs: Vec<(Scene, RunSpec, Box<dyn Controller>)>,
+    recorder: Option<Recorder>,
+    stop: &AtomicBool,
+    progress: bool,
+) -> SessionOutcome {
     let total_steps: u64 = runs
         .iter()
-        .map(|(spec, _)| sim::step_count(spec.duration_secs, scene.task.dt_secs))
+        .map(|(scene, spec, _)| sim::step_count(spec.duration_secs, scene.task.dt_secs))
         .sum();
     let steps_done = AtomicU64::new(0);
     let names: Vec<String> = runs
         .iter()
-        .map(|(s, _)| s.controller.name.clone())
+        .map(|(_, s, _)| s.controller.name.clone())
         .collect();
     let bar = progress.then(|| {
         let bar = ProgressBar::new(total_steps);
@@ -57,7 +72,12 @@ pub fn run_session(
             .unwrap_or_else(|_| ProgressStyle::default_bar())
             .progress_chars("=> "),
         );
-        bar.set_message(format!("{} on {}", names.join(", "), scene.name));
+        let mut scenes: Vec<&str> = runs
+            .iter()
+            .map(|(scene, _, _)| scene.name.as_str())
+            .collect();
+        scenes.dedup();
+        bar.set_message(format!("{} on {}", names.join(", "), scenes.join(", ")));
         bar
     });
 
@@ -70,7 +90,7 @@ pub fn run_session(
         let mut logger_threads = Vec::new();
         let handles: Vec<_> = runs
             .into_iter()
-            .map(|(spec, controller)| {
+            .map(|(scene, spec, controller)| {
                 // One logger thread per run, fed by its own bounded channel: runs record in
                 // parallel into the shared stream.
                 let tx = recorder.as_ref().map(|r| {
@@ -95,7 +115,7 @@ pub fn run_session(
                         stop,
                         steps_done: Some(steps_done),
                     };
-                    sim::run(scene, &spec, controller, io)
+                    sim::run(&scene, &spec, controller, io)
                 })
             })
             .collect();
