@@ -156,7 +156,14 @@ fn noise_aware_estimators_beat_the_printed_ones_under_pixel_noise() {
     let l = constant_map(&mut rng);
     let data = linear_sequence(&l, 400, 1e-3, 0.5, None, 17);
     let mut errors = Vec::new();
-    for robust in [RobustSettings::default(), RobustSettings::off()] {
+    // The structured prior claims the rough model's rotational columns to 10 %; this map is
+    // random, unrelated to the model, so it is off here (it is measured on the scenes, in
+    // `noise::the_structured_prior_fixes_the_failing_seeds`).
+    let robust_on = RobustSettings {
+        rotation_prior_relative_error: 0.0,
+        ..RobustSettings::default()
+    };
+    for robust in [robust_on, RobustSettings::off()] {
         let mut estimators: Vec<Box<dyn JacobianEstimator>> = vec![
             Box::new(Kf::new(
                 KfSettings {

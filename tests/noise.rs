@@ -199,3 +199,82 @@ fn pixel_noise_flags_override_the_scene_and_reach_the_json() {
     }
     assert!(!dir.path().join("b.rrd").exists());
 }
+
+/// han2024_2dof with `ibvs_broyden` without the structured prior beside the bundled one.
+fn han_with_unstructured_broyden(dir: &std::path::Path) -> String {
+    let mut text = scene::bundled_scene_source("han2024_2dof")
+        .unwrap()
+        .to_string();
+    text.push_str(
+        "\n[controllers.ibvs_broyden_unstructured]\nkind = \"ibvs\"\ngain = 2.0\nestimator = \"broyden\"\nbroyden = { robust = { rotation_prior_relative_error = 0.0 } }\n",
+    );
+    let path = dir.join("han_unstructured.toml");
+    std::fs::write(&path, text).unwrap();
+    path.display().to_string()
+}
+
+/// The structured prior (rotational columns at 10 %, translational at 30 %) in closed loop:
+/// seeds 9–18 at σ = 0.5 px on han2024_2dof hold the three seeds (9, 16, 18) where
+/// `ibvs_broyden` with one variance per row learnt its rotational columns from the noise and
+/// stopped at 11–13 px (measured 2026-12-17); with the structured prior every seed converges.
+#[test]
+fn the_structured_prior_fixes_the_failing_seeds() {
+    let dir = tempfile::tempdir().unwrap();
+    let settings = NoiseSettings {
+        scenes: vec![han_with_unstructured_broyden(dir.path())],
+        controllers: Some(vec![
+            "ibvs_broyden".into(),
+            "ibvs_broyden_unstructured".into(),
+        ]),
+        sigmas_px: vec![0.5],
+        seeds: 10,
+        seed: 9,
+        ..NoiseSettings::default()
+    };
+    let stop = AtomicBool::new(false);
+    let out = noise::run(&Context::quiet(&stop), &settings).unwrap();
+    let row = |c: &str| out.rows.iter().find(|r| r.controller == c).unwrap();
+    let structured = row("ibvs_broyden");
+    assert_eq!(structured.converged_fraction, 1.0, "{structured:?}");
+    assert!(structured.final_error_px_p90 < 1.0, "{structured:?}");
+    let flat = row("ibvs_broyden_unstructured");
+    assert!(flat.converged_fraction <= 0.8, "{flat:?}");
+}
+
+/// `--save`: one recording per scene and controller, the base seed at every σ side by side.
+#[test]
+fn save_records_every_sigma_side_by_side() {
+    let dir = tempfile::tempdir().unwrap();
+    let sinks = servoscope::record::SinkOptions {
+        save: Some(dir.path().join("n.rrd")),
+        ..Default::default()
+    };
+    let stop = AtomicBool::new(false);
+    let ctx = Context {
+        recording: Some(&sinks),
+        ..Context::quiet(&stop)
+    };
+    let settings = NoiseSettings {
+        scenes: vec!["free_camera_square".into()],
+        controllers: Some(vec!["ibvs".into()]),
+        sigmas_px: vec![0.0, 1.0],
+        seeds: 2,
+        duration_secs: Some(1.0),
+        ..NoiseSettings::default()
+    };
+    let out = noise::run(&ctx, &settings).unwrap();
+    let path = dir.path().join("n-free_camera_square-ibvs.rrd");
+    assert_eq!(out.meta.recordings, vec![path.clone()]);
+    let rrd = servoscope::record::read_rrd(&path).unwrap();
+    assert!(rrd.complete && rrd.has_blueprint);
+    for sigma in [0.0, 1.0] {
+        let name = noise::recorded_run_name("ibvs", sigma);
+        assert!(
+            rrd.entity_paths
+                .iter()
+                .any(|p| p.starts_with("/runs/") && p.contains(&name)),
+            "{name} not in {:?}",
+            rrd.entity_paths.iter().take(5).collect::<Vec<_>>()
+        );
+    }
+}

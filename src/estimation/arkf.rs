@@ -235,6 +235,8 @@ pub struct Arkf {
     robust: RobustState,
     /// P₀ per row (the bound of the robust settings is relative to it).
     p0_rows: Vec<Real>,
+    /// The structured prior per row (`rotation_prior_relative_error`), pose units.
+    p0_diagonals: Vec<Option<na::Vector6<Real>>>,
 }
 
 /// One measured row of Z: (row of L, Z value).
@@ -255,6 +257,7 @@ impl Arkf {
             p,
             robust: RobustState::new(settings.r),
             p0_rows: vec![settings.p0; rows],
+            p0_diagonals: vec![None; rows],
             settings,
             model,
             history: PixelHistory::default(),
@@ -290,13 +293,15 @@ impl Arkf {
             .collect();
         match &mut self.p {
             Covariance::Blocks(blocks) => {
-                for (b, q) in blocks.iter_mut().zip(&q) {
-                    *b += na::Matrix6::identity() * *q;
+                for ((b, q), d) in blocks.iter_mut().zip(&q).zip(&self.p0_diagonals) {
+                    *b += RobustSettings::spread(*q, d.as_ref());
                 }
             }
             Covariance::Full(p) => {
                 for i in 0..p.nrows() {
-                    p[(i, i)] += q[i / 6];
+                    let spread =
+                        RobustSettings::spread(q[i / 6], self.p0_diagonals[i / 6].as_ref());
+                    p[(i, i)] += spread[(i % 6, i % 6)];
                 }
             }
         }
@@ -384,9 +389,18 @@ impl Arkf {
         let robust = &self.settings.robust;
         match &mut self.p {
             Covariance::Blocks(blocks) => {
-                for (b, p0) in blocks.iter_mut().zip(&self.p0_rows) {
-                    if let Some(bound) = robust.bound(*p0) {
-                        robust::bound_block(b, bound);
+                for ((b, p0), d) in blocks.iter_mut().zip(&self.p0_rows).zip(&self.p0_diagonals) {
+                    match d {
+                        Some(d) => {
+                            if let Some(bound) = robust.bound(1.0) {
+                                robust::bound_block_scaled(b, d, bound);
+                            }
+                        }
+                        None => {
+                            if let Some(bound) = robust.bound(*p0) {
+                                robust::bound_block(b, bound);
+                            }
+                        }
                     }
                     cap_block(b, cap)
                 }
@@ -430,16 +444,26 @@ impl JacobianEstimator for Arkf {
             self.p0_rows = self
                 .robust
                 .start(&s.robust, &self.model, px, s.p0, s.pose_unit);
+            self.p0_diagonals =
+                self.robust
+                    .structured_prior(&s.robust, &self.model, px, s.pose_unit);
             match &mut self.p {
                 Covariance::Blocks(blocks) => {
-                    for (b, v) in blocks.iter_mut().zip(&self.p0_rows) {
-                        *b = na::Matrix6::identity() * *v;
+                    for ((b, v), d) in blocks.iter_mut().zip(&self.p0_rows).zip(&self.p0_diagonals)
+                    {
+                        *b = match d {
+                            Some(d) => na::Matrix6::from_diagonal(d),
+                            None => na::Matrix6::identity() * *v,
+                        };
                     }
                 }
                 Covariance::Full(p) => {
                     p.fill(0.0);
                     for i in 0..p.nrows() {
-                        p[(i, i)] = self.p0_rows[i / 6];
+                        p[(i, i)] = match &self.p0_diagonals[i / 6] {
+                            Some(d) => d[i % 6],
+                            None => self.p0_rows[i / 6],
+                        };
                     }
                 }
             }

@@ -86,6 +86,9 @@ pub struct Broyden {
     robust: RobustState,
     /// Prior variance per entry of each row (SI), for the robust step.
     w_rows: Vec<Real>,
+    /// The per-column prior variances of the structured prior
+    /// (`rotation_prior_relative_error`), SI.
+    prior_diagonal: Option<na::Vector6<Real>>,
 }
 
 impl Broyden {
@@ -100,6 +103,7 @@ impl Broyden {
             rest: RestTracker::default(),
             robust: RobustState::new(INITIAL_NOISE_PX2),
             w_rows: Vec::new(),
+            prior_diagonal: None,
         }
     }
 }
@@ -120,6 +124,16 @@ impl JacobianEstimator for Broyden {
             if s.robust.prior_from_model() {
                 let mean = self.w_rows.iter().sum::<Real>() / self.w_rows.len().max(1) as Real;
                 self.p = na::Matrix6::identity() * mean;
+                // The structured prior: the mean of the rows'.
+                let rows = self
+                    .robust
+                    .structured_prior(&s.robust, &self.model, px, 1.0);
+                let n = rows.iter().flatten().count();
+                if n > 0 {
+                    let d = rows.iter().flatten().sum::<na::Vector6<Real>>() / n as Real;
+                    self.p = na::Matrix6::from_diagonal(&d);
+                    self.prior_diagonal = Some(d);
+                }
             }
             return report;
         };
@@ -177,7 +191,7 @@ impl JacobianEstimator for Broyden {
                             1.0,
                         )
                         .unwrap_or(0.0);
-                    self.p += na::Matrix6::identity() * q;
+                    self.p += RobustSettings::spread(q, self.prior_diagonal.as_ref());
                 }
                 let pd = self.p * dr;
                 let denominator = if robust_step { r_noise } else { lambda };
@@ -185,8 +199,17 @@ impl JacobianEstimator for Broyden {
                 self.p = (self.p - g * pd.transpose()) / lambda;
                 self.p = (self.p + self.p.transpose()) * 0.5;
                 let p0 = self.w_rows.iter().copied().fold(0.0, Real::max);
-                if let Some(bound) = s.robust.bound(if p0 > 0.0 { p0 } else { s.p0 }) {
-                    robust::bound_block(&mut self.p, bound);
+                match self.prior_diagonal {
+                    Some(d) => {
+                        if let Some(bound) = s.robust.bound(1.0) {
+                            robust::bound_block_scaled(&mut self.p, &d, bound);
+                        }
+                    }
+                    None => {
+                        if let Some(bound) = s.robust.bound(if p0 > 0.0 { p0 } else { s.p0 }) {
+                            robust::bound_block(&mut self.p, bound);
+                        }
+                    }
                 }
                 cap_block(&mut self.p, s.covariance_cap);
                 Some(g)

@@ -118,6 +118,8 @@ pub struct Kf {
     robust: RobustState,
     /// P₀ per row (the bound of the robust settings is relative to it).
     p0_rows: Vec<Real>,
+    /// The structured prior per row (`rotation_prior_relative_error`), pose units.
+    p0_diagonals: Vec<Option<na::Vector6<Real>>>,
 }
 
 impl Kf {
@@ -129,6 +131,7 @@ impl Kf {
             p: vec![na::Matrix6::identity() * settings.p0; rows],
             robust: RobustState::new(settings.r),
             p0_rows: vec![settings.p0; rows],
+            p0_diagonals: vec![None; rows],
             settings,
             model,
             history: PixelHistory::default(),
@@ -157,8 +160,14 @@ impl JacobianEstimator for Kf {
             self.p0_rows = self
                 .robust
                 .start(&s.robust, &self.model, px, s.p0, s.pose_unit);
-            for (b, v) in self.p.iter_mut().zip(&self.p0_rows) {
-                *b = na::Matrix6::identity() * *v;
+            self.p0_diagonals =
+                self.robust
+                    .structured_prior(&s.robust, &self.model, px, s.pose_unit);
+            for ((b, v), d) in self.p.iter_mut().zip(&self.p0_rows).zip(&self.p0_diagonals) {
+                *b = match d {
+                    Some(d) => na::Matrix6::from_diagonal(d),
+                    None => na::Matrix6::identity() * *v,
+                };
             }
             return report;
         };
@@ -172,7 +181,11 @@ impl JacobianEstimator for Kf {
                         let prior = la[(r % 2, c)];
                         self.l[(r, c)] = prior + a * (self.l[(r, c)] - prior);
                     }
-                    *b = *b * (a * a) + na::Matrix6::identity() * ((1.0 - a * a) * self.p0_rows[r]);
+                    let prior = match &self.p0_diagonals[r] {
+                        Some(d) => na::Matrix6::from_diagonal(d),
+                        None => na::Matrix6::identity() * self.p0_rows[r],
+                    };
+                    *b = *b * (a * a) + prior * (1.0 - a * a);
                 }
             }
         }
@@ -181,7 +194,7 @@ impl JacobianEstimator for Kf {
                 .robust
                 .process_noise(&row6(&self.l, r), &dr, self.model.depth_m, s.pose_unit)
                 .unwrap_or(s.q);
-            *b += na::Matrix6::identity() * q;
+            *b += RobustSettings::spread(q, self.p0_diagonals[r].as_ref());
         }
         if dr.norm() < s.min_pose_change || changes.is_empty() {
             report
@@ -224,9 +237,18 @@ impl JacobianEstimator for Kf {
                 .scalars
                 .push(("innovation_norm_px", innovation_sq.sqrt()));
         }
-        for (b, p0) in self.p.iter_mut().zip(&self.p0_rows) {
-            if let Some(bound) = s.robust.bound(*p0) {
-                robust::bound_block(b, bound);
+        for ((b, p0), d) in self.p.iter_mut().zip(&self.p0_rows).zip(&self.p0_diagonals) {
+            match d {
+                Some(d) => {
+                    if let Some(bound) = s.robust.bound(1.0) {
+                        robust::bound_block_scaled(b, d, bound);
+                    }
+                }
+                None => {
+                    if let Some(bound) = s.robust.bound(*p0) {
+                        robust::bound_block(b, bound);
+                    }
+                }
             }
             cap_block(b, s.covariance_cap);
         }

@@ -15,6 +15,16 @@
 //!   the camera about parallel axes that flips the small joint's column of L̂Ĵc (measured:
 //!   `ibvs_kf` on han2024_2dof at σ = 0.5 px moved joint 2 the wrong way and stopped at
 //!   76 px; with ρ₀ = 0.3, 0.05 px).
+//! - **A structured prior** (`rotation_prior_relative_error`). A row of L has translational
+//!   entries that scale with 1/Z (the unknown depth: tens of percent off) and rotational
+//!   entries that do not depend on the depth at all (only the intrinsics and the mount err,
+//!   a few percent). One variance for all six entries tells the filter the rotational
+//!   entries are as uncertain as the translational ones, so the error of a depth guess is
+//!   spread over the rotational columns too; measured on the 6-DOF arm of he2022_task1, the
+//!   estimate's ω_z column went from 3 % to 57 % off while the arm moved. With it, each
+//!   row's prior is (ρ₀‖l_t‖)²/3 on the translational and (ρ_r‖l_r‖)²/3 on the rotational
+//!   entries, the process noise is spread in the same proportion and the bound is taken in
+//!   the prior's metric (P ≤ bound · P₀).
 //! - **Process noise that follows the motion** (`motion_process_noise`). The paper's random
 //!   walk adds Q = q·I every step, so the filter's memory is a few steps whatever the
 //!   noise: each estimate then averages only a few noisy Z. But L changes with the pose,
@@ -68,6 +78,11 @@ use serde::{Deserialize, Deserializer};
 /// `prior_relative_error` when neither the scene nor the controller sets it.
 pub const DEFAULT_PRIOR_RELATIVE_ERROR: Real = 0.3;
 
+/// `rotation_prior_relative_error` by default: the rotational columns of the rough model
+/// depend only on the intrinsics and the mount, which a rough calibration knows to a few
+/// percent (He 2022's (39)–(40): focal lengths 3 %, the mount 1–1.5°).
+pub const DEFAULT_ROTATION_PRIOR_RELATIVE_ERROR: Real = 0.1;
+
 /// Settings of the noise-aware techniques (scene key `robust` of `kf`, `arkf`, `broyden`:
 /// `robust = false`, or a table of the fields below).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -80,6 +95,14 @@ pub struct RobustSettings {
     /// (`arkf_kmpc`, `kf_kmpc`, `arkf_kmpc_of`), whose faster motion needs the looser prior
     /// (measured in docs/noise.md).
     pub prior_relative_error: Option<Real>,
+    /// Relative accuracy ρ_r of the rough model's rotational columns (`kf`, `arkf`,
+    /// `broyden`, with the prior from the rough model): the prior and the process noise are
+    /// per column block, the translational entries of a row at `prior_relative_error` of
+    /// their norm (the depth error scales them) and the rotational ones at ρ_r (they do not
+    /// depend on the depth: only the intrinsics and the mount err), and the covariance is
+    /// bounded in the prior's metric. 0: one variance for every entry of a row, (ρ₀‖l‖)²/6.
+    /// Default 0.1.
+    pub rotation_prior_relative_error: Real,
     /// Predict L̂ with the rough model's change (`kf`, `arkf`). Default true.
     pub model_prediction: bool,
     /// Correlation length ρ_c of the rough model's error along the motion (`kf`): when > 0,
@@ -109,6 +132,7 @@ impl Default for RobustSettings {
         Self {
             enabled: true,
             prior_relative_error: None,
+            rotation_prior_relative_error: DEFAULT_ROTATION_PRIOR_RELATIVE_ERROR,
             model_prediction: true,
             prior_reversion: 0.0,
             motion_process_noise: true,
@@ -152,6 +176,12 @@ impl RobustSettings {
         if let Some(rho) = self.prior_relative_error {
             range::non_negative("prior_relative_error", rho, 100.0).map_err(n)?;
         }
+        range::non_negative(
+            "rotation_prior_relative_error",
+            self.rotation_prior_relative_error,
+            100.0,
+        )
+        .map_err(n)?;
         range::non_negative("prior_reversion", self.prior_reversion, 1e3).map_err(n)?;
         range::positive("process_noise_factor", self.process_noise_factor, 1e6).map_err(n)?;
         range::count("noise_window", self.noise_window, 1, 1_000_000).map_err(n)?;
@@ -199,6 +229,37 @@ impl RobustSettings {
                 }
             })
             .collect()
+    }
+
+    /// The structured prior of a row `l` of the rough model (px per metre and radian), per
+    /// entry in (px per `pose_unit`)²: (ρ_t‖l_t‖)²/3 on the three translational entries and
+    /// (ρ_r‖l_r‖)²/3 on the rotational ones (ρ_t = `prior_relative_error`, ρ_r =
+    /// `rotation_prior_relative_error`). `None` without it (or for a row of zeros).
+    pub fn prior_diagonal(
+        &self,
+        l: &na::Vector6<Real>,
+        pose_unit: Real,
+    ) -> Option<na::Vector6<Real>> {
+        let rho_r = self.rotation_prior_relative_error;
+        if rho_r <= 0.0 || !self.prior_from_model() {
+            return None;
+        }
+        let rho_t = self
+            .prior_relative_error
+            .unwrap_or(DEFAULT_PRIOR_RELATIVE_ERROR);
+        let t = (rho_t * l.fixed_rows::<3>(0).norm() * pose_unit).powi(2) / 3.0;
+        let r = (rho_r * l.fixed_rows::<3>(3).norm() * pose_unit).powi(2) / 3.0;
+        (t > 0.0 && r > 0.0 && t.is_finite() && r.is_finite())
+            .then(|| na::Vector6::new(t, t, t, r, r, r))
+    }
+
+    /// The process noise `q` per entry spread like the prior `d` (the same relative change
+    /// in every entry): q · d / mean(d); q·I without a structured prior.
+    pub fn spread(q: Real, d: Option<&na::Vector6<Real>>) -> na::Matrix6<Real> {
+        match d {
+            Some(d) => na::Matrix6::from_diagonal(&(d * (q * 6.0 / d.sum()))),
+            None => na::Matrix6::identity() * q,
+        }
     }
 
     /// The Gauss–Markov factor a = exp(−ρ/ρ_c) of the pose change `dr` (SI) at depth
@@ -342,6 +403,21 @@ impl RobustState {
             self.prediction.remember(model, px);
         }
         settings.prior_variances(&prior, p0, pose_unit)
+    }
+
+    /// The structured prior of each row at the first pixels `px`
+    /// ([`RobustSettings::prior_diagonal`]); `None` per row without it.
+    pub fn structured_prior(
+        &self,
+        settings: &RobustSettings,
+        model: &super::RoughModel,
+        px: &[Option<Vec2>],
+        pose_unit: Real,
+    ) -> Vec<Option<na::Vector6<Real>>> {
+        let l = super::analytic_matrix(model, super::InteractionChoice::Current, px);
+        (0..l.nrows())
+            .map(|r| settings.prior_diagonal(&super::row6(&l, r), pose_unit))
+            .collect()
     }
 
     /// Later steps: adds the rough model's change of L since the last step to `l`.
@@ -526,6 +602,15 @@ pub(crate) fn bound_block(p: &mut na::Matrix6<Real>, bound: Real) {
     if let Some(clipped) = clip_eigenvalues(&dense, bound) {
         *p = na::Matrix6::from_fn(|i, j| clipped[(i, j)]);
     }
+}
+
+/// [`bound_block`] in the metric of a diagonal prior `d` (variances): the eigenvalues of
+/// D^{-1/2} P D^{-1/2} are clipped at `bound`, so P ≤ bound · D.
+pub(crate) fn bound_block_scaled(p: &mut na::Matrix6<Real>, d: &na::Vector6<Real>, bound: Real) {
+    let s = d.map(|v| v.max(Real::MIN_POSITIVE).sqrt());
+    let mut w = na::Matrix6::from_fn(|i, j| p[(i, j)] / (s[i] * s[j]));
+    bound_block(&mut w, bound);
+    *p = na::Matrix6::from_fn(|i, j| w[(i, j)] * s[i] * s[j]);
 }
 
 /// `V min(Λ, bound) Vᵀ` of a symmetric matrix; `None` when the eigensolver fails (non-finite

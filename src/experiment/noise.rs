@@ -7,7 +7,7 @@
 //!
 //! With a recording (`--save X.rrd`), the base seed of every σ is run again afterwards, side
 //! by side, one recording per scene and controller (`X-<scene>-<controller>.rrd`, runs named
-//! `<controller> σ=<σ>`): the same trajectory at each noise level, to see where it breaks.
+//! `<controller>_σ<σ>`): the same trajectory at each noise level, to see where it breaks.
 //!
 //! The controllers default to the estimator-driven ones of the three papers plus the
 //! analytic baselines (`ibvs`, `vsc`), each where the scene has it (a preset or a kind that
@@ -232,6 +232,7 @@ pub const ABLATION: &[(&str, &str)] = &[
     ("printed", "false"),
     ("no_prior", "{ prior_relative_error = 0.0 }"),
     ("model_prior", "{ prior_relative_error = 0.3 }"),
+    ("no_structure", "{ rotation_prior_relative_error = 0.0 }"),
     ("no_prediction", "{ model_prediction = false }"),
     ("no_motion_q", "{ motion_process_noise = false }"),
     ("no_noise_estimate", "{ estimate_noise = false }"),
@@ -316,7 +317,7 @@ fn with_sigma(scene: &Scene, sigma_px: Real) -> Scene {
 
 /// The name of the recorded run of controller `name` at σ.
 pub fn recorded_run_name(name: &str, sigma_px: Real) -> String {
-    format!("{name} σ={sigma_px}")
+    format!("{name}_σ{sigma_px}")
 }
 
 /// With a recording: per scene and controller, the base seed at every σ side by side.
