@@ -244,8 +244,9 @@ mod controllers {
                 .map(|(a, b)| (a - b).abs() / b)
                 .fold(0.0, Real::max)
         };
-        // Measured: 43 % at the start (the assumed 0.5 m), 84 % after 1 s (the rough mount and
-        // intrinsics bias the early updates), 1.4 % at the end.
+        // Measured (the depth filter, 2026-12-17): 43 % at the start (the assumed 0.5 m), 14 %
+        // after 1 s, 1.2 % at the end (the printed gradient step: 84 % after 1 s, while the
+        // rough mount and intrinsics bias the early updates, and 1.4 % at the end).
         let (start, end) = (err(0), err(pairs.len() - 1));
         assert!(start > 0.3, "{start}");
         assert!(end < 0.05, "worst relative depth error at the end {end}");
