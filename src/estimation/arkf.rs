@@ -11,8 +11,12 @@
 //! 2001): the prediction is contradicted, so trust the measurement. (13)–(15) have a finite
 //! limit there, K = P Hᵀ (H P Hᵀ)⁻¹ (the update that fits the measurement exactly), with P
 //! growing as 1/α in the directions H does not see. It is computed with α floored at
-//! `alpha_floor` (default 10⁻³) and P bounded (`covariance_cap`, and the robust settings'
-//! eigenvalue bound). `alpha_zero = "reject"` instead keeps state and covariance at their
+//! `alpha_floor` (default 10⁻³ as printed) and P bounded (`covariance_cap`, and the robust
+//! settings' eigenvalue bound). With `robust` on the floor is 0.1: at the limit the gain
+//! ignores R, K = P Hᵀ (H P Hᵀ)⁻¹, so under pixel noise it fits the noise exactly; at
+//! α = 0.1 the gain is P Hᵀ (H P Hᵀ + 0.1 R̂)⁻¹, the prediction discounted tenfold but the
+//! measured noise still weighed (measured on han2024_2dof at σ = 1 px, 20 seeds: `ibvs_arkf`
+//! converges in 95 % instead of 75 %; `kin_mpc` and `arkf_kmpc` unchanged). `alpha_zero = "reject"` instead keeps state and covariance at their
 //! prediction (outlier rejection: a measurement that contradicts the prediction is discarded),
 //! with an event.
 //!
@@ -126,8 +130,9 @@ pub struct ArkfSettings {
     pub covariance_cap: Real,
     /// At α(k) = 0: the limit of (13)–(15) or rejection. Default `limit`.
     pub alpha_zero: AlphaZero,
-    /// Smallest α used in (13)–(15) (the limit α → 0 is computed here). Default 1e-3.
-    pub alpha_floor: Real,
+    /// Smallest α used in (13)–(15) (the limit α → 0 is computed here). Default 1e-3 as
+    /// printed, [`ROBUST_ALPHA_FLOOR`] with `robust` on.
+    pub alpha_floor: Option<Real>,
     /// Noise-aware estimation (see [`RobustSettings`]): `false` is Algorithm 1 as printed.
     /// Default on.
     #[serde(deserialize_with = "robust::deserialize")]
@@ -152,13 +157,26 @@ impl Default for ArkfSettings {
             pose_unit: 1e-3,
             covariance_cap: 1e6,
             alpha_zero: AlphaZero::Limit,
-            alpha_floor: 1e-3,
+            alpha_floor: None,
             robust: RobustSettings::default(),
         }
     }
 }
 
+/// `alpha_floor` with `robust` on (see the module docs).
+pub const ROBUST_ALPHA_FLOOR: Real = 0.1;
+
 impl ArkfSettings {
+    /// The α floor in use: `alpha_floor`, else 10⁻³ as printed or [`ROBUST_ALPHA_FLOOR`]
+    /// with `robust` on.
+    pub fn floor(&self) -> Real {
+        self.alpha_floor.unwrap_or(if self.robust.enabled {
+            ROBUST_ALPHA_FLOOR
+        } else {
+            1e-3
+        })
+    }
+
     /// The α shape in use (see `alpha_shape`).
     pub fn shape(&self) -> AlphaShape {
         self.alpha_shape.unwrap_or(if self.robust.enabled {
@@ -191,7 +209,9 @@ impl ArkfSettings {
         if let Some(a) = self.alpha_override {
             range::positive("alpha_override", a, 1.0)?;
         }
-        range::within("alpha_floor", self.alpha_floor, 1e-12, 1.0)?;
+        if let Some(f) = self.alpha_floor {
+            range::within("alpha_floor", f, 1e-12, 1.0)?;
+        }
         self.robust.validate()
     }
 }
@@ -524,9 +544,9 @@ impl JacobianEstimator for Arkf {
             if !open {
                 // Gated: the prediction stands (Z is mostly noise).
             } else if alpha > 0.0 && alpha.is_finite() {
-                self.correct(&rows, &dr, &eps, alpha.max(s.alpha_floor), r_noise);
+                self.correct(&rows, &dr, &eps, alpha.max(s.floor()), r_noise);
             } else if s.alpha_zero == AlphaZero::Limit && !delta_eps.is_nan() {
-                self.correct(&rows, &dr, &eps, s.alpha_floor, r_noise);
+                self.correct(&rows, &dr, &eps, s.floor(), r_noise);
             } else {
                 self.rejected += 1;
                 report.events.push(format!(
