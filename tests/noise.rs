@@ -5,17 +5,25 @@ use servoscope::experiment::{Context, ExperimentError};
 use servoscope::scene;
 use std::sync::atomic::AtomicBool;
 
-/// han2024_2dof with `ibvs_kf` as printed (`robust = false`) beside the bundled one.
-fn han_with_printed_kf(dir: &std::path::Path) -> String {
+/// han2024_2dof with the preset `preset` (a `[controllers.NAME]` table) beside the bundled
+/// ones, written to `dir/file`.
+fn han_with(dir: &std::path::Path, file: &str, preset: &str) -> String {
     let mut text = scene::bundled_scene_source("han2024_2dof")
         .unwrap()
         .to_string();
-    text.push_str(
-        "\n[controllers.ibvs_kf_printed]\nkind = \"ibvs\"\ngain = 2.0\nestimator = \"kf\"\nkf = { robust = false }\n",
-    );
-    let path = dir.join("han_printed.toml");
+    text.push_str(preset);
+    let path = dir.join(file);
     std::fs::write(&path, text).unwrap();
     path.display().to_string()
+}
+
+/// han2024_2dof with `ibvs_kf` as printed (`robust = false`) beside the bundled one.
+fn han_with_printed_kf(dir: &std::path::Path) -> String {
+    han_with(
+        dir,
+        "han_printed.toml",
+        "\n[controllers.ibvs_kf_printed]\nkind = \"ibvs\"\ngain = 2.0\nestimator = \"kf\"\nkf = { robust = false }\n",
+    )
 }
 
 fn small(scene: String) -> NoiseSettings {
@@ -202,15 +210,11 @@ fn pixel_noise_flags_override_the_scene_and_reach_the_json() {
 
 /// han2024_2dof with `ibvs_broyden` without the structured prior beside the bundled one.
 fn han_with_unstructured_broyden(dir: &std::path::Path) -> String {
-    let mut text = scene::bundled_scene_source("han2024_2dof")
-        .unwrap()
-        .to_string();
-    text.push_str(
+    han_with(
+        dir,
+        "han_unstructured.toml",
         "\n[controllers.ibvs_broyden_unstructured]\nkind = \"ibvs\"\ngain = 2.0\nestimator = \"broyden\"\nbroyden = { robust = { rotation_prior_relative_error = 0.0 } }\n",
-    );
-    let path = dir.join("han_unstructured.toml");
-    std::fs::write(&path, text).unwrap();
-    path.display().to_string()
+    )
 }
 
 /// The structured prior (rotational columns at 10 %, translational at 30 %) in closed loop:

@@ -410,18 +410,7 @@ impl Arkf {
         match &mut self.p {
             Covariance::Blocks(blocks) => {
                 for ((b, p0), d) in blocks.iter_mut().zip(&self.p0_rows).zip(&self.p0_diagonals) {
-                    match d {
-                        Some(d) => {
-                            if let Some(bound) = robust.bound(1.0) {
-                                robust::bound_block_scaled(b, d, bound);
-                            }
-                        }
-                        None => {
-                            if let Some(bound) = robust.bound(*p0) {
-                                robust::bound_block(b, bound);
-                            }
-                        }
-                    }
+                    robust::bound_row(robust, b, *p0, d.as_ref());
                     cap_block(b, cap)
                 }
             }

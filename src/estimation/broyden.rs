@@ -199,18 +199,8 @@ impl JacobianEstimator for Broyden {
                 self.p = (self.p - g * pd.transpose()) / lambda;
                 self.p = (self.p + self.p.transpose()) * 0.5;
                 let p0 = self.w_rows.iter().copied().fold(0.0, Real::max);
-                match self.prior_diagonal {
-                    Some(d) => {
-                        if let Some(bound) = s.robust.bound(1.0) {
-                            robust::bound_block_scaled(&mut self.p, &d, bound);
-                        }
-                    }
-                    None => {
-                        if let Some(bound) = s.robust.bound(if p0 > 0.0 { p0 } else { s.p0 }) {
-                            robust::bound_block(&mut self.p, bound);
-                        }
-                    }
-                }
+                let p0 = if p0 > 0.0 { p0 } else { s.p0 };
+                robust::bound_row(&s.robust, &mut self.p, p0, self.prior_diagonal.as_ref());
                 cap_block(&mut self.p, s.covariance_cap);
                 Some(g)
             }

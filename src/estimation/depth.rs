@@ -210,3 +210,49 @@ impl JacobianEstimator for DepthEstimator {
         &self.l
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::Intrinsics;
+    use crate::math::{Twist, Vec3};
+
+    /// One point 0.3 m in front of a camera that translates sideways and forwards, noise-free
+    /// pixels from the true projection: both updates learn ρ = 1/0.3 from the assumed 0.5 m.
+    #[test]
+    fn both_updates_learn_the_inverse_depth() {
+        let k = Intrinsics {
+            fx_px: 800.0,
+            fy_px: 800.0,
+            cx_px: 320.0,
+            cy_px: 240.0,
+        };
+        let model = RoughModel {
+            intrinsics: k,
+            depth_m: 0.5,
+            desired_px: vec![Vec2::new(320.0, 240.0)],
+        };
+        for robust in [RobustSettings::default(), RobustSettings::off()] {
+            let settings = DepthSettings {
+                robust,
+                ..DepthSettings::default()
+            };
+            let mut est = DepthEstimator::new(settings, model.clone());
+            // The point in the camera frame; the camera moves by dp each step.
+            let mut point = Vec3::new(0.02, -0.01, 0.3);
+            let dp = Vec3::new(0.002, 0.0, 0.0005);
+            let mut dr = None;
+            for _ in 0..200 {
+                let px = k.project(&point).unwrap();
+                est.update(&EstimatorInput {
+                    features_px: &[Some(px)],
+                    pose_change: dr,
+                });
+                point -= dp;
+                dr = Some(Twist::new(dp.x, dp.y, dp.z, 0.0, 0.0, 0.0));
+            }
+            let z = est.depths_m().next().unwrap();
+            assert!((z - point.z).abs() < 0.01, "{z} vs {}", point.z);
+        }
+    }
+}

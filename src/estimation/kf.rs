@@ -238,18 +238,7 @@ impl JacobianEstimator for Kf {
                 .push(("innovation_norm_px", innovation_sq.sqrt()));
         }
         for ((b, p0), d) in self.p.iter_mut().zip(&self.p0_rows).zip(&self.p0_diagonals) {
-            match d {
-                Some(d) => {
-                    if let Some(bound) = s.robust.bound(1.0) {
-                        robust::bound_block_scaled(b, d, bound);
-                    }
-                }
-                None => {
-                    if let Some(bound) = s.robust.bound(*p0) {
-                        robust::bound_block(b, bound);
-                    }
-                }
-            }
+            robust::bound_row(&s.robust, b, *p0, d.as_ref());
             cap_block(b, s.covariance_cap);
         }
         report

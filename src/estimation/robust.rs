@@ -604,6 +604,28 @@ pub(crate) fn bound_block(p: &mut na::Matrix6<Real>, bound: Real) {
     }
 }
 
+/// The robust bound of one covariance block whose prior is `p0` · I, or the structured
+/// `diagonal` when there is one (then in the prior's metric: P ≤ bound · P₀).
+pub(crate) fn bound_row(
+    settings: &RobustSettings,
+    p: &mut na::Matrix6<Real>,
+    p0: Real,
+    diagonal: Option<&na::Vector6<Real>>,
+) {
+    match diagonal {
+        Some(d) => {
+            if let Some(bound) = settings.bound(1.0) {
+                bound_block_scaled(p, d, bound);
+            }
+        }
+        None => {
+            if let Some(bound) = settings.bound(p0) {
+                bound_block(p, bound);
+            }
+        }
+    }
+}
+
 /// [`bound_block`] in the metric of a diagonal prior `d` (variances): the eigenvalues of
 /// D^{-1/2} P D^{-1/2} are clipped at `bound`, so P ≤ bound · D.
 pub(crate) fn bound_block_scaled(p: &mut na::Matrix6<Real>, d: &na::Vector6<Real>, bound: Real) {
@@ -689,6 +711,34 @@ mod tests {
         let mut small = na::Matrix6::<f64>::identity() * 0.5;
         bound_block(&mut small, 10.0);
         assert_eq!(small, na::Matrix6::identity() * 0.5);
+    }
+
+    /// In the prior's metric: each direction is clipped at bound × its own prior, so a
+    /// rotational entry with a small prior is bounded far below a translational one.
+    #[test]
+    fn the_structured_bound_is_relative_to_the_prior() {
+        let d = na::Vector6::new(1.0, 1.0, 1.0, 0.01, 0.01, 0.01);
+        let mut p = na::Matrix6::from_diagonal(&na::Vector6::new(2.0, 0.5, 1.0, 0.05, 0.001, 0.01));
+        bound_block_scaled(&mut p, &d, 1.0);
+        let want = [1.0, 0.5, 1.0, 0.01, 0.001, 0.01];
+        for (i, w) in want.iter().enumerate() {
+            assert!((p[(i, i)] - w).abs() < 1e-12, "{p}");
+        }
+        // The structured prior of a row: ρ₀ on the translational block, ρ_r on the rest.
+        let s = RobustSettings::default();
+        let l = na::Vector6::new(-1000.0, 0.0, 200.0, 50.0, -900.0, 100.0);
+        let prior = s.prior_diagonal(&l, 1.0).unwrap();
+        let t = (0.3 * (1000.0f64.powi(2) + 200.0f64.powi(2)).sqrt()).powi(2) / 3.0;
+        let r =
+            (0.1 * (50.0f64.powi(2) + 900.0f64.powi(2) + 100.0f64.powi(2)).sqrt()).powi(2) / 3.0;
+        for i in 0..3 {
+            assert!((prior[i] - t).abs() < 1e-9 * t && (prior[3 + i] - r).abs() < 1e-9 * r);
+        }
+        let flat = RobustSettings {
+            rotation_prior_relative_error: 0.0,
+            ..RobustSettings::default()
+        };
+        assert!(flat.prior_diagonal(&l, 1.0).is_none());
     }
 
     #[test]
