@@ -16,9 +16,9 @@
 //! ignores R, K = P Hᵀ (H P Hᵀ)⁻¹, so under pixel noise it fits the noise exactly; at
 //! α = 0.1 the gain is P Hᵀ (H P Hᵀ + 0.1 R̂)⁻¹, the prediction discounted tenfold but the
 //! measured noise still weighed (measured on han2024_2dof at σ = 1 px, 20 seeds: `ibvs_arkf`
-//! converges in 95 % instead of 75 %; `kin_mpc` and `arkf_kmpc` unchanged). `alpha_zero = "reject"` instead keeps state and covariance at their
-//! prediction (outlier rejection: a measurement that contradicts the prediction is discarded),
-//! with an event.
+//! converges in 95 % instead of 75 %; `kin_mpc` and `arkf_kmpc` unchanged).
+//! `alpha_zero = "reject"` instead keeps state and covariance at their prediction (outlier
+//! rejection: a measurement that contradicts the prediction is discarded), with an event.
 //!
 //! With the noise-aware techniques on (`robust`, see [`super::robust`]), R is estimated and
 //! C_ε always includes it (H P Hᵀ + R̂): under pixel noise H P Hᵀ alone is far below the
@@ -33,7 +33,7 @@
 //! the reference the fast one is tested against.
 
 use super::kf::{check_filter_settings, check_pose_unit};
-use super::robust::{self, RobustSettings, RobustState};
+use super::robust::{self, RobustSettings, RobustState, RowPrior};
 use super::{
     cap_block, initial_matrix, row6, EstimatorInput, EstimatorReport, InitialEstimate,
     JacobianEstimator, PixelHistory, RestTracker, RoughModel,
@@ -253,10 +253,8 @@ pub struct Arkf {
     rest: RestTracker,
     rejected: u64,
     robust: RobustState,
-    /// P₀ per row (the bound of the robust settings is relative to it).
-    p0_rows: Vec<Real>,
-    /// The structured prior per row (`rotation_prior_relative_error`), pose units.
-    p0_diagonals: Vec<Option<na::Vector6<Real>>>,
+    /// P₀ per row, pose units (the bound of the robust settings is relative to it).
+    p0_rows: Vec<RowPrior>,
 }
 
 /// One measured row of Z: (row of L, Z value).
@@ -276,8 +274,7 @@ impl Arkf {
             l: DMat::zeros(rows, 6),
             p,
             robust: RobustState::new(settings.r),
-            p0_rows: vec![settings.p0; rows],
-            p0_diagonals: vec![None; rows],
+            p0_rows: vec![RowPrior::flat(settings.p0); rows],
             settings,
             model,
             history: PixelHistory::default(),
@@ -313,15 +310,13 @@ impl Arkf {
             .collect();
         match &mut self.p {
             Covariance::Blocks(blocks) => {
-                for ((b, q), d) in blocks.iter_mut().zip(&q).zip(&self.p0_diagonals) {
-                    *b += RobustSettings::spread(*q, d.as_ref());
+                for ((b, q), prior) in blocks.iter_mut().zip(&q).zip(&self.p0_rows) {
+                    *b += prior.spread(*q);
                 }
             }
             Covariance::Full(p) => {
                 for i in 0..p.nrows() {
-                    let spread =
-                        RobustSettings::spread(q[i / 6], self.p0_diagonals[i / 6].as_ref());
-                    p[(i, i)] += spread[(i % 6, i % 6)];
+                    p[(i, i)] += self.p0_rows[i / 6].spread(q[i / 6])[(i % 6, i % 6)];
                 }
             }
         }
@@ -409,14 +404,14 @@ impl Arkf {
         let robust = &self.settings.robust;
         match &mut self.p {
             Covariance::Blocks(blocks) => {
-                for ((b, p0), d) in blocks.iter_mut().zip(&self.p0_rows).zip(&self.p0_diagonals) {
-                    robust::bound_row(robust, b, *p0, d.as_ref());
+                for (b, prior) in blocks.iter_mut().zip(&self.p0_rows) {
+                    prior.bound(robust, b);
                     cap_block(b, cap)
                 }
             }
             Covariance::Full(p) => {
                 // The reference form: one bound for the whole matrix (the largest row's).
-                let p0 = self.p0_rows.iter().copied().fold(0.0, Real::max);
+                let p0 = self.p0_rows.iter().map(|r| r.variance).fold(0.0, Real::max);
                 if let Some(clipped) = robust
                     .bound(p0)
                     .and_then(|b| robust::clip_eigenvalues(p, b))
@@ -453,26 +448,16 @@ impl JacobianEstimator for Arkf {
             self.p0_rows = self
                 .robust
                 .start(&s.robust, &self.model, px, s.p0, s.pose_unit);
-            self.p0_diagonals =
-                self.robust
-                    .structured_prior(&s.robust, &self.model, px, s.pose_unit);
             match &mut self.p {
                 Covariance::Blocks(blocks) => {
-                    for ((b, v), d) in blocks.iter_mut().zip(&self.p0_rows).zip(&self.p0_diagonals)
-                    {
-                        *b = match d {
-                            Some(d) => na::Matrix6::from_diagonal(d),
-                            None => na::Matrix6::identity() * *v,
-                        };
+                    for (b, prior) in blocks.iter_mut().zip(&self.p0_rows) {
+                        *b = prior.block();
                     }
                 }
                 Covariance::Full(p) => {
                     p.fill(0.0);
                     for i in 0..p.nrows() {
-                        p[(i, i)] = match &self.p0_diagonals[i / 6] {
-                            Some(d) => d[i % 6],
-                            None => self.p0_rows[i / 6],
-                        };
+                        p[(i, i)] = self.p0_rows[i / 6].block()[(i % 6, i % 6)];
                     }
                 }
             }

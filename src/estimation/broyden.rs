@@ -4,7 +4,7 @@
 //! recursive least-squares form of Hosoda & Asada 1994 / Piepmeier et al. 2004:
 //! g = PΔr / (λ + ΔrᵀPΔr), L̂ ← L̂ + (Z − L̂Δr) gᵀ, P ← (P − g ΔrᵀP) / λ.
 
-use super::robust::{self, RobustSettings, RobustState};
+use super::robust::{self, RobustSettings, RobustState, RowPrior};
 use super::{
     cap_block, initial_matrix, EstimatorInput, EstimatorReport, InitialEstimate, JacobianEstimator,
     PixelHistory, RestTracker, RoughModel,
@@ -84,11 +84,9 @@ pub struct Broyden {
     history: PixelHistory,
     rest: RestTracker,
     robust: RobustState,
-    /// Prior variance per entry of each row (SI), for the robust step.
-    w_rows: Vec<Real>,
-    /// The per-column prior variances of the structured prior
-    /// (`rotation_prior_relative_error`), SI.
-    prior_diagonal: Option<na::Vector6<Real>>,
+    /// The prior of the shared covariance, SI, for the robust step: the largest row's
+    /// variance (what the bound is relative to) and the mean of the rows' structured priors.
+    prior: RowPrior,
 }
 
 impl Broyden {
@@ -97,13 +95,12 @@ impl Broyden {
         Self {
             l: DMat::zeros(2 * model.desired_px.len(), 6),
             p: na::Matrix6::identity() * settings.p0,
+            prior: RowPrior::flat(settings.p0),
             settings,
             model,
             history: PixelHistory::default(),
             rest: RestTracker::default(),
             robust: RobustState::new(INITIAL_NOISE_PX2),
-            w_rows: Vec::new(),
-            prior_diagonal: None,
         }
     }
 }
@@ -120,19 +117,19 @@ impl JacobianEstimator for Broyden {
         let Some(changes) = self.history.advance(px) else {
             let s = &self.settings;
             self.l = initial_matrix(&self.model, s.initial, px);
-            self.w_rows = self.robust.start(&s.robust, &self.model, px, s.p0, 1.0);
+            let rows = self.robust.start(&s.robust, &self.model, px, s.p0, 1.0);
+            let largest = rows.iter().map(|r| r.variance).fold(0.0, Real::max);
+            self.prior = RowPrior::flat(if largest > 0.0 { largest } else { s.p0 });
             if s.robust.prior_from_model() {
-                let mean = self.w_rows.iter().sum::<Real>() / self.w_rows.len().max(1) as Real;
+                let mean =
+                    rows.iter().map(|r| r.variance).sum::<Real>() / rows.len().max(1) as Real;
                 self.p = na::Matrix6::identity() * mean;
                 // The structured prior: the mean of the rows'.
-                let rows = self
-                    .robust
-                    .structured_prior(&s.robust, &self.model, px, 1.0);
-                let n = rows.iter().flatten().count();
-                if n > 0 {
-                    let d = rows.iter().flatten().sum::<na::Vector6<Real>>() / n as Real;
+                let diagonals: Vec<_> = rows.iter().filter_map(|r| r.diagonal).collect();
+                if !diagonals.is_empty() {
+                    let d = diagonals.iter().sum::<na::Vector6<Real>>() / diagonals.len() as Real;
                     self.p = na::Matrix6::from_diagonal(&d);
-                    self.prior_diagonal = Some(d);
+                    self.prior.diagonal = Some(d);
                 }
             }
             return report;
@@ -191,16 +188,14 @@ impl JacobianEstimator for Broyden {
                             1.0,
                         )
                         .unwrap_or(0.0);
-                    self.p += RobustSettings::spread(q, self.prior_diagonal.as_ref());
+                    self.p += self.prior.spread(q);
                 }
                 let pd = self.p * dr;
                 let denominator = if robust_step { r_noise } else { lambda };
                 let g = pd / (denominator + dr.dot(&pd));
                 self.p = (self.p - g * pd.transpose()) / lambda;
                 self.p = (self.p + self.p.transpose()) * 0.5;
-                let p0 = self.w_rows.iter().copied().fold(0.0, Real::max);
-                let p0 = if p0 > 0.0 { p0 } else { s.p0 };
-                robust::bound_row(&s.robust, &mut self.p, p0, self.prior_diagonal.as_ref());
+                self.prior.bound(&s.robust, &mut self.p);
                 cap_block(&mut self.p, s.covariance_cap);
                 Some(g)
             }

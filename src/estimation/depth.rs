@@ -84,8 +84,6 @@ pub struct DepthEstimator {
     prior_variance: Vec<Real>,
     history: PixelHistory,
     robust: RobustState,
-    /// The last visible pixels of every feature.
-    last_px: Vec<Option<Vec2>>,
     l: DMat,
 }
 
@@ -105,7 +103,6 @@ impl DepthEstimator {
             prior_variance: vec![p0; m],
             history: PixelHistory::default(),
             robust: RobustState::new(INITIAL_NOISE_PX2),
-            last_px: vec![None; m],
             l: DMat::zeros(2 * m, 6),
             settings,
             model,
@@ -155,7 +152,9 @@ impl JacobianEstimator for DepthEstimator {
             let (lo, hi) = INVERSE_DEPTH_RANGE;
             let mut innovation_sq = 0.0;
             for (i, dy) in changes {
-                let Some(a) = self.last_px[i] else { continue };
+                // s(k−1): the history pairs only features seen at both steps.
+                let Some(now) = px[i] else { continue };
+                let a = now - dy;
                 let l1 = k.interaction_matrix_point(&a, 1.0);
                 let phi = l1.fixed_columns::<3>(0) * dp; // ∂Δy/∂ρ
                 let rot = l1.fixed_columns::<3>(3) * dth;
@@ -195,11 +194,6 @@ impl JacobianEstimator for DepthEstimator {
                 report
                     .scalars
                     .push(("covariance_trace", self.variance.iter().sum()));
-            }
-        }
-        for (last, p) in self.last_px.iter_mut().zip(px) {
-            if p.is_some() {
-                *last = *p;
             }
         }
         self.rebuild(px);

@@ -4,7 +4,7 @@
 //! covariance stays block-diagonal, one 6×6 block per row of L; this filter keeps one block
 //! per row (rows of features that are not seen only predict), which is exact.
 
-use super::robust::{self, RobustSettings, RobustState};
+use super::robust::{self, RobustSettings, RobustState, RowPrior};
 use super::{
     cap_block, initial_matrix, row6, EstimatorInput, EstimatorReport, InitialEstimate,
     JacobianEstimator, PixelHistory, RestTracker, RoughModel,
@@ -116,10 +116,8 @@ pub struct Kf {
     history: PixelHistory,
     rest: RestTracker,
     robust: RobustState,
-    /// P₀ per row (the bound of the robust settings is relative to it).
-    p0_rows: Vec<Real>,
-    /// The structured prior per row (`rotation_prior_relative_error`), pose units.
-    p0_diagonals: Vec<Option<na::Vector6<Real>>>,
+    /// P₀ per row, pose units (the bound of the robust settings is relative to it).
+    p0_rows: Vec<RowPrior>,
 }
 
 impl Kf {
@@ -130,8 +128,7 @@ impl Kf {
             l: DMat::zeros(rows, 6),
             p: vec![na::Matrix6::identity() * settings.p0; rows],
             robust: RobustState::new(settings.r),
-            p0_rows: vec![settings.p0; rows],
-            p0_diagonals: vec![None; rows],
+            p0_rows: vec![RowPrior::flat(settings.p0); rows],
             settings,
             model,
             history: PixelHistory::default(),
@@ -160,14 +157,8 @@ impl JacobianEstimator for Kf {
             self.p0_rows = self
                 .robust
                 .start(&s.robust, &self.model, px, s.p0, s.pose_unit);
-            self.p0_diagonals =
-                self.robust
-                    .structured_prior(&s.robust, &self.model, px, s.pose_unit);
-            for ((b, v), d) in self.p.iter_mut().zip(&self.p0_rows).zip(&self.p0_diagonals) {
-                *b = match d {
-                    Some(d) => na::Matrix6::from_diagonal(d),
-                    None => na::Matrix6::identity() * *v,
-                };
+            for (b, prior) in self.p.iter_mut().zip(&self.p0_rows) {
+                *b = prior.block();
             }
             return report;
         };
@@ -181,11 +172,7 @@ impl JacobianEstimator for Kf {
                         let prior = la[(r % 2, c)];
                         self.l[(r, c)] = prior + a * (self.l[(r, c)] - prior);
                     }
-                    let prior = match &self.p0_diagonals[r] {
-                        Some(d) => na::Matrix6::from_diagonal(d),
-                        None => na::Matrix6::identity() * self.p0_rows[r],
-                    };
-                    *b = *b * (a * a) + prior * (1.0 - a * a);
+                    *b = *b * (a * a) + self.p0_rows[r].block() * (1.0 - a * a);
                 }
             }
         }
@@ -194,7 +181,7 @@ impl JacobianEstimator for Kf {
                 .robust
                 .process_noise(&row6(&self.l, r), &dr, self.model.depth_m, s.pose_unit)
                 .unwrap_or(s.q);
-            *b += RobustSettings::spread(q, self.p0_diagonals[r].as_ref());
+            *b += self.p0_rows[r].spread(q);
         }
         if dr.norm() < s.min_pose_change || changes.is_empty() {
             report
@@ -237,8 +224,8 @@ impl JacobianEstimator for Kf {
                 .scalars
                 .push(("innovation_norm_px", innovation_sq.sqrt()));
         }
-        for ((b, p0), d) in self.p.iter_mut().zip(&self.p0_rows).zip(&self.p0_diagonals) {
-            robust::bound_row(&s.robust, b, *p0, d.as_ref());
+        for (b, prior) in self.p.iter_mut().zip(&self.p0_rows) {
+            prior.bound(&s.robust, b);
             cap_block(b, s.covariance_cap);
         }
         report

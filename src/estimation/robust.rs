@@ -253,15 +253,6 @@ impl RobustSettings {
             .then(|| na::Vector6::new(t, t, t, r, r, r))
     }
 
-    /// The process noise `q` per entry spread like the prior `d` (the same relative change
-    /// in every entry): q · d / mean(d); q·I without a structured prior.
-    pub fn spread(q: Real, d: Option<&na::Vector6<Real>>) -> na::Matrix6<Real> {
-        match d {
-            Some(d) => na::Matrix6::from_diagonal(&(d * (q * 6.0 / d.sum()))),
-            None => na::Matrix6::identity() * q,
-        }
-    }
-
     /// The Gauss–Markov factor a = exp(−ρ/ρ_c) of the pose change `dr` (SI) at depth
     /// `depth_m`; `None` without prior reversion.
     pub fn reversion(&self, dr: &crate::math::Twist, depth_m: Real) -> Option<Real> {
@@ -388,8 +379,9 @@ impl RobustState {
         }
     }
 
-    /// The first step: remembers the rough model's rows at `px` and returns the prior
-    /// variance of each row of L there ([`RobustSettings::prior_variances`]).
+    /// The first step: remembers the rough model's rows at `px` and returns the prior of
+    /// each row of L there ([`RobustSettings::prior_variances`] and
+    /// [`RobustSettings::prior_diagonal`]).
     pub fn start(
         &mut self,
         settings: &RobustSettings,
@@ -397,26 +389,19 @@ impl RobustState {
         px: &[Option<Vec2>],
         p0: Real,
         pose_unit: Real,
-    ) -> Vec<Real> {
+    ) -> Vec<RowPrior> {
         let prior = super::analytic_matrix(model, super::InteractionChoice::Current, px);
         if settings.predicts_with_model() {
             self.prediction.remember(model, px);
         }
-        settings.prior_variances(&prior, p0, pose_unit)
-    }
-
-    /// The structured prior of each row at the first pixels `px`
-    /// ([`RobustSettings::prior_diagonal`]); `None` per row without it.
-    pub fn structured_prior(
-        &self,
-        settings: &RobustSettings,
-        model: &super::RoughModel,
-        px: &[Option<Vec2>],
-        pose_unit: Real,
-    ) -> Vec<Option<na::Vector6<Real>>> {
-        let l = super::analytic_matrix(model, super::InteractionChoice::Current, px);
-        (0..l.nrows())
-            .map(|r| settings.prior_diagonal(&super::row6(&l, r), pose_unit))
+        settings
+            .prior_variances(&prior, p0, pose_unit)
+            .into_iter()
+            .enumerate()
+            .map(|(r, variance)| RowPrior {
+                variance,
+                diagonal: settings.prior_diagonal(&super::row6(&prior, r), pose_unit),
+            })
             .collect()
     }
 
@@ -604,23 +589,57 @@ pub(crate) fn bound_block(p: &mut na::Matrix6<Real>, bound: Real) {
     }
 }
 
-/// The robust bound of one covariance block whose prior is `p0` · I, or the structured
-/// `diagonal` when there is one (then in the prior's metric: P ≤ bound · P₀).
-pub(crate) fn bound_row(
-    settings: &RobustSettings,
-    p: &mut na::Matrix6<Real>,
-    p0: Real,
-    diagonal: Option<&na::Vector6<Real>>,
-) {
-    match diagonal {
-        Some(d) => {
-            if let Some(bound) = settings.bound(1.0) {
-                bound_block_scaled(p, d, bound);
-            }
+/// The prior of one row of L: its variance per entry P₀ = `variance` · I, or the structured
+/// `diagonal` when there is one (`rotation_prior_relative_error`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct RowPrior {
+    /// Variance per entry (the unstructured prior, and what the bound is relative to
+    /// without the structure).
+    pub variance: Real,
+    /// The structured prior per entry.
+    pub diagonal: Option<na::Vector6<Real>>,
+}
+
+impl RowPrior {
+    /// The unstructured prior `variance` · I.
+    pub fn flat(variance: Real) -> Self {
+        Self {
+            variance,
+            diagonal: None,
         }
-        None => {
-            if let Some(bound) = settings.bound(p0) {
-                bound_block(p, bound);
+    }
+
+    /// P₀ as a 6×6 block.
+    pub fn block(&self) -> na::Matrix6<Real> {
+        match &self.diagonal {
+            Some(d) => na::Matrix6::from_diagonal(d),
+            None => na::Matrix6::identity() * self.variance,
+        }
+    }
+
+    /// The process noise `q` per entry spread like the prior (the same relative change in
+    /// every entry): q · d / mean(d); q·I without the structure.
+    pub fn spread(&self, q: Real) -> na::Matrix6<Real> {
+        match &self.diagonal {
+            Some(d) => na::Matrix6::from_diagonal(&(d * (q * 6.0 / d.sum()))),
+            None => na::Matrix6::identity() * q,
+        }
+    }
+
+    /// The robust bound of a covariance block with this prior: its eigenvalues clipped at
+    /// `covariance_bound` · `variance`, or with the structure in the prior's metric
+    /// (P ≤ bound · P₀).
+    pub fn bound(&self, settings: &RobustSettings, p: &mut na::Matrix6<Real>) {
+        match &self.diagonal {
+            Some(d) => {
+                if let Some(bound) = settings.bound(1.0) {
+                    bound_block_scaled(p, d, bound);
+                }
+            }
+            None => {
+                if let Some(bound) = settings.bound(self.variance) {
+                    bound_block(p, bound);
+                }
             }
         }
     }
