@@ -91,6 +91,42 @@ impl EventKind {
     }
 }
 
+/// How much a [`Moment`] matters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Level {
+    /// Worth knowing (the settle time).
+    Info,
+    /// Something went wrong but the run went on (a feature lost, a saturation).
+    Warn,
+    /// The run failed (diverging estimate, non-finite state, never within tolerance).
+    Error,
+}
+
+impl Level {
+    /// `"INFO"`, `"WARN"` or `"ERROR"`, as Rerun's text log levels.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Level::Info => "INFO",
+            Level::Warn => "WARN",
+            Level::Error => "ERROR",
+        }
+    }
+}
+
+/// A moment that matters in a finished run ("what went wrong"), found in its trace by
+/// `report::moments`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Moment {
+    /// Step index.
+    pub step: u64,
+    /// Simulated time, seconds.
+    pub time_secs: Real,
+    /// How much it matters.
+    pub level: Level,
+    /// What happened, one line.
+    pub text: String,
+}
+
 /// One event of a step.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Event {

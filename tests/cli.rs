@@ -154,7 +154,17 @@ fn without_a_sink_the_recording_goes_to_a_default_file() {
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
     let expected = "servoscope-free_camera_square-ibvs.rrd";
     assert!(dir.path().join(expected).is_file());
-    assert!(String::from_utf8_lossy(&o.stdout).contains(&format!("rerun {expected}")));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains(&format!("rerun {expected}")));
+    // What went wrong, in the terminal as in the recording; the report in the recording.
+    assert!(stdout.contains("what went wrong"), "{stdout}");
+    assert!(
+        stdout.lines().any(|l| l.contains("ibvs") && l.contains("settled")),
+        "{stdout}"
+    );
+    let contents = servoscope::record::read_rrd(&dir.path().join(expected)).unwrap();
+    assert!(contents.has(servoscope::record::RESULTS_ENTITY));
+    assert!(contents.has("/runs/ibvs/moments"));
 }
 
 #[test]

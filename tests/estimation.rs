@@ -672,9 +672,11 @@ mod experiment {
             recording: Some(&sinks),
             ..Context::quiet(&stop)
         };
-        exp::run(&ctx, &scene, &settings).unwrap();
+        let mut out = exp::run(&ctx, &scene, &settings).unwrap();
+        servoscope::experiment::close_recordings(&mut out);
         let rrd = read_rrd(&path).unwrap();
         assert!(rrd.complete && rrd.has_blueprint);
+        assert!(rrd.has(servoscope::record::RESULTS_ENTITY));
         for name in exp::estimator_names() {
             for leaf in ["estimated", "true", "error", "error_fro", "rmsd"] {
                 let p = format!("/runs/{name}/jacobian/{leaf}");

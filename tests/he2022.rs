@@ -328,7 +328,8 @@ fn the_experiment_writes_rows_for_both_tasks_and_the_sweeps() {
         sweeps: vec![he2022::Sweep::parse("l=2,8").unwrap()],
         ..Default::default()
     };
-    let out = he2022::run(&ctx, &settings).unwrap();
+    let mut out = he2022::run(&ctx, &settings).unwrap();
+    servoscope::experiment::close_recordings(&mut out);
     assert!(!out.meta().interrupted && out.meta().record_error.is_none());
     assert_eq!(out.meta().recordings.len(), 2);
     let json = out.json();

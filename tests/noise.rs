@@ -266,7 +266,8 @@ fn save_records_every_sigma_side_by_side() {
         duration_secs: Some(1.0),
         ..NoiseSettings::default()
     };
-    let out = noise::run(&ctx, &settings).unwrap();
+    let mut out = noise::run(&ctx, &settings).unwrap();
+    servoscope::experiment::close_recordings(&mut out);
     let path = dir.path().join("n-free_camera_square-ibvs.rrd");
     assert_eq!(out.meta.recordings, vec![path.clone()]);
     let rrd = servoscope::record::read_rrd(&path).unwrap();

@@ -49,13 +49,22 @@ fn record(
     let scene = scene::load(scene_name).unwrap();
     let recorder = Recorder::open("servoscope-test", "test", opts).unwrap();
     let notes = recorder.notes().to_vec();
-    let outcome = run_session(
+    let mut outcome = run_session(
         &scene,
         runs(&scene, controllers, duration_secs),
         Some(recorder),
         stop,
         false,
     );
+    let mut notes = notes;
+    if let Some(recorder) = outcome.recorder.take() {
+        match recorder.finish() {
+            Ok(n) => notes.extend(n),
+            Err(e) => {
+                outcome.record_error.get_or_insert(e);
+            }
+        }
+    }
     (outcome, notes)
 }
 
@@ -140,6 +149,20 @@ fn a_recorded_run_holds_the_layout_and_a_blueprint() {
     assert_world_recorded(&contents);
     assert_run_recorded(&contents, "ibvs");
     assert_eq!(contents.max_step, Some(199));
+    // The layout's own entities: what went wrong, Ĵ as numbers; and the view properties
+    // the blueprint adds (legends, image bounds).
+    assert!(contents.has("/runs/ibvs/moments"), "{:#?}", contents.entity_paths);
+    assert!(contents.has("/runs/ibvs/jacobian/numbers"));
+    for property in ["PlotLegend", "VisualBounds2D"] {
+        assert!(
+            contents
+                .blueprint_entity_paths
+                .iter()
+                .any(|p| p.starts_with("/view/") && p.ends_with(property)),
+            "no {property} in {:#?}",
+            contents.blueprint_entity_paths
+        );
+    }
     // Nothing outside the documented prefixes.
     for p in &contents.entity_paths {
         assert!(

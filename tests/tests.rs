@@ -8,6 +8,7 @@ mod fuzz;
 mod he2022;
 mod interrupt;
 mod koopman;
+mod layout;
 mod linalg;
 mod lmi;
 mod mpc;

@@ -228,7 +228,8 @@ fn the_experiment_and_tp_vertices_write_their_json() {
         duration_secs: Some(0.4),
         ..Default::default()
     };
-    let out = wang::run(&ctx, &settings).unwrap();
+    let mut out = wang::run(&ctx, &settings).unwrap();
+    servoscope::experiment::close_recordings(&mut out);
     assert!(out.meta().record_error.is_none() && !out.meta().interrupted);
     let json = out.json();
     let rows = json["table"].as_array().unwrap();

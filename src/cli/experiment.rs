@@ -234,7 +234,7 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
             a.output.check()?;
             let sinks = a.sinks.options();
             let ctx = context(a.output.quiet, Some(&sinks), a.noise.noise()?);
-            finish(&jacobian_rmsd::run(&ctx, &scene, &settings)?, &a.output)
+            finish(&mut jacobian_rmsd::run(&ctx, &scene, &settings)?, &a.output)
         }
         Experiment::KoopmanRmsd(a) => {
             let scene = scene::load(&a.scene).map_err(Failure::input)?;
@@ -254,7 +254,7 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
             a.output.check()?;
             let sinks = a.sinks.options();
             let ctx = context(a.output.quiet, Some(&sinks), None);
-            finish(&koopman_rmsd::run(&ctx, &scene, &settings)?, &a.output)
+            finish(&mut koopman_rmsd::run(&ctx, &scene, &settings)?, &a.output)
         }
         Experiment::Table4(a) => {
             let settings = table4::Table4Settings {
@@ -264,7 +264,7 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
             a.output.check()?;
             let sinks = a.sinks.options();
             let ctx = context(a.output.quiet, Some(&sinks), a.noise.noise()?);
-            finish(&table4::run(&ctx, &settings)?, &a.output)
+            finish(&mut table4::run(&ctx, &settings)?, &a.output)
         }
         Experiment::Table3(a) => {
             let scene = scene::load("han2024_2dof").map_err(Failure::input)?;
@@ -279,7 +279,7 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
             }
             a.output.check()?;
             let ctx = context(a.output.quiet, None, a.noise.noise()?);
-            finish(&table3::run(&ctx, &scene, &settings)?, &a.output)
+            finish(&mut table3::run(&ctx, &scene, &settings)?, &a.output)
         }
         Experiment::He2022(a) => {
             let sweeps = a
@@ -297,7 +297,7 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
             a.output.check()?;
             let sinks = a.sinks.options();
             let ctx = context(a.output.quiet, Some(&sinks), a.noise.noise()?);
-            finish(&he2022::run(&ctx, &settings)?, &a.output)
+            finish(&mut he2022::run(&ctx, &settings)?, &a.output)
         }
         Experiment::Noise(a) => {
             let mut settings = noise::NoiseSettings {
@@ -316,7 +316,7 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
             a.output.check()?;
             let sinks = a.sinks.options();
             let ctx = context(a.output.quiet, Some(&sinks), None);
-            finish(&noise::run(&ctx, &settings)?, &a.output)
+            finish(&mut noise::run(&ctx, &settings)?, &a.output)
         }
         Experiment::Wang(a) => {
             let mut settings = wang::WangSettings {
@@ -330,7 +330,7 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
             a.output.check()?;
             let sinks = a.sinks.options();
             let ctx = context(a.output.quiet, Some(&sinks), a.noise.noise()?);
-            finish(&wang::run(&ctx, &settings)?, &a.output)
+            finish(&mut wang::run(&ctx, &settings)?, &a.output)
         }
     }
 }

@@ -127,10 +127,11 @@ pub fn context<'a>(
     }
 }
 
-/// Prints an outcome (notes on stderr; the report and the recordings on stdout unless
-/// quiet), writes its JSON, and decides the exit code: 1 when the recording failed, 130
-/// when interrupted, else 0.
-pub fn finish(outcome: &dyn Outcome, output: &args::OutputArgs) -> Result<ExitCode, Failure> {
+/// Writes the report into the outcome's recordings and closes them, prints the outcome
+/// (notes on stderr; the report and the recordings on stdout unless quiet), writes its JSON,
+/// and decides the exit code: 1 when the recording failed, 130 when interrupted, else 0.
+pub fn finish(outcome: &mut dyn Outcome, output: &args::OutputArgs) -> Result<ExitCode, Failure> {
+    servoscope::experiment::close_recordings(outcome);
     let meta = outcome.meta();
     for note in &meta.notes {
         eprintln!("note: {note}");

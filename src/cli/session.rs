@@ -113,10 +113,10 @@ fn session_command(
             scene.name
         )));
     }
-    let outcome = session::run(
+    let mut outcome = session::run(
         &context(a.output.quiet, Some(&sinks), a.noise.noise()?),
         &scene,
         &settings,
     )?;
-    finish(&outcome, &a.output)
+    finish(&mut outcome, &a.output)
 }

@@ -52,6 +52,6 @@ pub fn run(t: &Tp) -> Result<ExitCode, Failure> {
         vertices: a.vertices,
         classic_grid: a.classic_grid,
     };
-    let outcome = tp_vertices::run(&context(a.output.quiet, None, None), &settings)?;
-    finish(&outcome, &a.output)
+    let mut outcome = tp_vertices::run(&context(a.output.quiet, None, None), &settings)?;
+    finish(&mut outcome, &a.output)
 }

@@ -334,7 +334,7 @@ pub fn run(ctx: &Context, settings: &He2022Settings) -> Result<He2022Outcome, Ex
         meta.notes.extend(notes);
         let part = ctx.part_file(&format!("task{}", t + 1));
         let recorder = ctx.open_recorder(&format!("{} · He 2022", scene.name), part, &mut meta)?;
-        let outcome = report::run_session(&scene, built, recorder, ctx.stop, ctx.progress);
+        let mut outcome = report::run_session(&scene, built, recorder, ctx.stop, ctx.progress);
         for (trace, (resolved, sweep)) in outcome.traces.iter().zip(&specs) {
             rows.push(row(
                 &scene.name,
@@ -344,8 +344,7 @@ pub fn run(ctx: &Context, settings: &He2022Settings) -> Result<He2022Outcome, Ex
             ));
         }
         summaries.extend(outcome.traces.iter().map(report::summarize));
-        meta.notes.extend(outcome.notes);
-        meta.record_failed(outcome.record_error);
+        meta.absorb(&mut outcome);
     }
     meta.interrupted = ctx.stopped();
     Ok(He2022Outcome {
@@ -417,6 +416,10 @@ impl Outcome for He2022Outcome {
 
     fn meta(&self) -> &Meta {
         &self.meta
+    }
+
+    fn meta_mut(&mut self) -> &mut Meta {
+        &mut self.meta
     }
 }
 

@@ -26,6 +26,7 @@ use crate::estimation::{
     RoughModel,
 };
 use crate::math::{DMat, DVec, Real};
+use crate::record::{Layout, RunPanel};
 use crate::report::{self, Results};
 use crate::scene::Scene;
 use crate::sim::{run_header_for, run_observed, RunIo, RunSpec, StepObserver, StepView};
@@ -318,8 +319,17 @@ pub fn run(
     results.sort_by_key(|(r, _)| r.run);
 
     if let Some(mut recorder) = recorder {
-        let names: Vec<String> = estimator_names().iter().map(|n| n.to_string()).collect();
-        let mut sink_error = recorder.send_blueprint(&names).err();
+        let panels: Vec<RunPanel> = estimator_names()
+            .iter()
+            .map(|n| RunPanel {
+                name: n.to_string(),
+                image_size_px: (
+                    scene.camera.sensor.width_px,
+                    scene.camera.sensor.height_px,
+                ),
+            })
+            .collect();
+        let mut sink_error = recorder.send_blueprint(&Layout::jacobian(&panels)).err();
         {
             let mut sink = |msg: Telemetry| {
                 if sink_error.is_none() {
@@ -329,10 +339,7 @@ pub fn run(
             monte_carlo_run(scene, settings, 0, Some(&mut sink));
         }
         meta.record_failed(sink_error);
-        match recorder.finish() {
-            Ok(notes) => meta.notes.extend(notes),
-            Err(e) => meta.record_failed(Some(e)),
-        }
+        meta.keep_open(Some(recorder));
     }
     meta.interrupted = ctx.stopped();
     let rows = table(&results);
@@ -807,5 +814,9 @@ impl Outcome for JacobianRmsdOutcome {
 
     fn meta(&self) -> &Meta {
         &self.meta
+    }
+
+    fn meta_mut(&mut self) -> &mut Meta {
+        &mut self.meta
     }
 }

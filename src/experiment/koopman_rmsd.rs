@@ -15,7 +15,7 @@ use crate::koopman::{
     Provenance, Stepper, TestSet,
 };
 use crate::math::Real;
-use crate::record::{run_color, RecordError};
+use crate::record::{run_color, Layout, RecordError};
 use crate::report::{self, Results};
 use crate::scene::Scene;
 use serde::Serialize;
@@ -294,7 +294,9 @@ pub fn run(
         let x = &tests.x[..(h + 1) * n];
         let u = &tests.u[..h * stepper.input_dim()];
         let names = state_names(n);
+        let labels: Vec<String> = models.iter().map(|(l, _)| l.clone()).collect();
         let result = (|| -> Result<(), RecordError> {
+            rec.send_blueprint(&Layout::koopman(&names, &labels))?;
             for (i, name) in names.iter().enumerate() {
                 let truth: Vec<Real> = (0..=h).map(|k| x[k * n + i]).collect();
                 rec.log_series(
@@ -318,12 +320,8 @@ pub fn run(
             }
             Ok(())
         })();
-        let closed = rec.finish();
         meta.record_failed(result.err());
-        match closed {
-            Ok(notes) => meta.notes.extend(notes),
-            Err(e) => meta.record_failed(Some(e)),
-        }
+        meta.keep_open(Some(rec));
     }
     if let Some(r) = rows.iter().find(|r| r.fit.spectral_radius > 1.0) {
         meta.notes.push(format!(
@@ -424,5 +422,9 @@ impl Outcome for KoopmanRmsdOutcome {
 
     fn meta(&self) -> &Meta {
         &self.meta
+    }
+
+    fn meta_mut(&mut self) -> &mut Meta {
+        &mut self.meta
     }
 }

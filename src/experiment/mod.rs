@@ -156,6 +156,32 @@ pub struct Meta {
     /// The pixel noise that replaced the scenes' own (`--pixel-noise`); written to the
     /// results JSON as `pixel_noise`.
     pub pixel_noise: Option<PixelNoise>,
+    /// Recordings still open: [`close_recordings`] writes the report into them and closes
+    /// them (dropped unclosed, a file is still complete, without the report).
+    pub open_recordings: OpenRecordings,
+}
+
+/// Recordings an experiment keeps open until its report is known.
+#[derive(Debug, Default)]
+pub struct OpenRecordings(Vec<Recorder>);
+
+/// Writes `outcome`'s report ([`Outcome::render`]) into every recording it keeps open, as the
+/// text document [`crate::record::RESULTS_ENTITY`], and closes them: the files are complete
+/// when this returns. Errors and notes go to the outcome's meta.
+pub fn close_recordings(outcome: &mut dyn Outcome) {
+    if outcome.meta().open_recordings.0.is_empty() {
+        return;
+    }
+    let report = outcome.render();
+    let meta = outcome.meta_mut();
+    for mut recorder in std::mem::take(&mut meta.open_recordings.0) {
+        let logged = recorder.log_results(&report);
+        meta.record_failed(logged.err());
+        match recorder.finish() {
+            Ok(notes) => meta.notes.extend(notes),
+            Err(e) => meta.record_failed(Some(e)),
+        }
+    }
 }
 
 impl Meta {
@@ -173,6 +199,17 @@ impl Meta {
         if let Some(e) = error {
             self.record_error.get_or_insert(e);
         }
+    }
+
+    /// Keeps a recording open for [`close_recordings`].
+    pub fn keep_open(&mut self, recorder: Option<Recorder>) {
+        self.open_recordings.0.extend(recorder);
+    }
+
+    /// Takes what a session left: its recording error, and its recorder kept open.
+    pub fn absorb(&mut self, outcome: &mut crate::report::SessionOutcome) {
+        self.record_failed(outcome.record_error.take());
+        self.keep_open(outcome.recorder.take());
     }
 }
 
@@ -192,6 +229,8 @@ pub trait Outcome {
     fn render(&self) -> String;
     /// Notes, interruption, recordings.
     fn meta(&self) -> &Meta;
+    /// The same, to close the recordings ([`close_recordings`]).
+    fn meta_mut(&mut self) -> &mut Meta;
 }
 
 /// Why an experiment could not run or finish. [`ExperimentError::is_bad_input`] tells the

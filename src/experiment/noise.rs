@@ -350,10 +350,9 @@ fn record(
                 let built = sim::build_controller(&scene, &spec)?;
                 runs.push((scene, spec, built));
             }
-            let outcome =
+            let mut outcome =
                 report::run_session_of_scenes(runs, Some(recorder), ctx.stop, ctx.progress);
-            meta.notes.extend(outcome.notes);
-            meta.record_failed(outcome.record_error);
+            meta.absorb(&mut outcome);
         }
     }
     Ok(())
@@ -591,5 +590,9 @@ impl Outcome for NoiseOutcome {
 
     fn meta(&self) -> &Meta {
         &self.meta
+    }
+
+    fn meta_mut(&mut self) -> &mut Meta {
+        &mut self.meta
     }
 }

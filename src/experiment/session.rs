@@ -7,7 +7,7 @@ use crate::control;
 use crate::report::{self, Results, RunSummary};
 use crate::scene::Scene;
 use crate::sim::{self, RunSpec};
-use crate::telemetry::RunTrace;
+use crate::telemetry::{Moment, RunTrace};
 
 /// Which controllers a session runs.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -50,6 +50,8 @@ pub struct SessionReport {
     pub summaries: Vec<RunSummary>,
     /// One trace per run.
     pub traces: Vec<RunTrace>,
+    /// The moments that matter in each run ("what went wrong"), in run order.
+    pub moments: Vec<(String, Vec<Moment>)>,
     /// Notes, interruption, recordings.
     pub meta: Meta,
 }
@@ -132,15 +134,20 @@ pub fn run(
         None,
         &mut meta,
     )?;
-    let outcome = report::run_session(scene, runs, recorder, ctx.stop, ctx.progress);
-    meta.notes.extend(outcome.notes);
-    meta.record_failed(outcome.record_error);
+    let mut outcome = report::run_session(scene, runs, recorder, ctx.stop, ctx.progress);
+    meta.absorb(&mut outcome);
     meta.interrupted = ctx.stopped();
     Ok(SessionReport {
         scene: scene.name.clone(),
         tolerance_px: scene.task.tolerance_px,
         seed,
         summaries: outcome.traces.iter().map(report::summarize).collect(),
+        moments: outcome
+            .traces
+            .iter()
+            .map(|t| t.run_name.clone())
+            .zip(std::mem::take(&mut outcome.moments))
+            .collect(),
         traces: outcome.traces,
         meta,
     })
@@ -163,6 +170,7 @@ impl Outcome for SessionReport {
             self.scene, self.seed, self.tolerance_px
         );
         out.push_str(&report::summary_table(&self.summaries));
+        out.push_str(&report::render_moments(&self.moments));
         for t in &self.traces {
             let sim_secs = t.rows.len() as f64 * t.dt_secs;
             out.push_str(&format!(
@@ -178,5 +186,9 @@ impl Outcome for SessionReport {
 
     fn meta(&self) -> &Meta {
         &self.meta
+    }
+
+    fn meta_mut(&mut self) -> &mut Meta {
+        &mut self.meta
     }
 }

@@ -111,9 +111,8 @@ pub fn run(ctx: &Context, settings: &Table4Settings) -> Result<Table4Outcome, Ex
         runs.push((spec, controller));
     }
     let recorder = ctx.open_recorder(&format!("{} · Table 4", scene.name), None, &mut meta)?;
-    let outcome = report::run_session(&scene, runs, recorder, ctx.stop, ctx.progress);
-    meta.notes.extend(outcome.notes);
-    meta.record_failed(outcome.record_error);
+    let mut outcome = report::run_session(&scene, runs, recorder, ctx.stop, ctx.progress);
+    meta.absorb(&mut outcome);
     meta.interrupted = ctx.stopped();
     let summaries: Vec<RunSummary> = outcome.traces.iter().map(report::summarize).collect();
     let rows = ROWS
@@ -210,5 +209,9 @@ impl Outcome for Table4Outcome {
 
     fn meta(&self) -> &Meta {
         &self.meta
+    }
+
+    fn meta_mut(&mut self) -> &mut Meta {
+        &mut self.meta
     }
 }

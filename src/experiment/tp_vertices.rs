@@ -218,4 +218,8 @@ impl Outcome for TpVerticesOutcome {
     fn meta(&self) -> &Meta {
         &self.meta
     }
+
+    fn meta_mut(&mut self) -> &mut Meta {
+        &mut self.meta
+    }
 }

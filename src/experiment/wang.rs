@@ -265,14 +265,13 @@ pub fn run(ctx: &Context, settings: &WangSettings) -> Result<WangOutcome, Experi
         let part = ctx.part_file(&scene.name);
         let recorder =
             ctx.open_recorder(&format!("{} · Wang et al.", scene.name), part, &mut meta)?;
-        let outcome = report::run_session(&scene, runs, recorder, ctx.stop, ctx.progress);
+        let mut outcome = report::run_session(&scene, runs, recorder, ctx.stop, ctx.progress);
         for (trace, vertices) in outcome.traces.iter().zip(&vertex_counts) {
             let summary = report::summarize(trace);
             rows.push(row(&scene.name, *vertices, trace, &summary));
             summaries.push(summary);
         }
-        meta.notes.extend(outcome.notes);
-        meta.record_failed(outcome.record_error);
+        meta.absorb(&mut outcome);
     }
     meta.interrupted = ctx.stopped();
     Ok(WangOutcome {
@@ -349,5 +348,9 @@ impl Outcome for WangOutcome {
 
     fn meta(&self) -> &Meta {
         &self.meta
+    }
+
+    fn meta_mut(&mut self) -> &mut Meta {
+        &mut self.meta
     }
 }

@@ -61,7 +61,7 @@ pub enum RecordError {
     },
     /// The blueprint could not be sent.
     #[error("cannot send the viewer blueprint: {0}")]
-    Blueprint(#[source] rerun::RecordingStreamError),
+    Blueprint(String),
     /// A step or end message arrived for a run whose `Begin` was never seen.
     #[error("telemetry for run `{0}` arrived before its Begin message")]
     UnknownRun(String),

@@ -15,6 +15,9 @@ pub struct RrdContents {
     pub entity_paths: BTreeSet<String>,
     /// Whether a blueprint store is present.
     pub has_blueprint: bool,
+    /// Every entity path with data in the blueprint store, e.g. `/viewport` or
+    /// `/view/<id>/PlotLegend`.
+    pub blueprint_entity_paths: BTreeSet<String>,
     /// Largest value on the `step` timeline, if any data is on it.
     pub max_step: Option<i64>,
     /// Number of decoded messages (store infos, chunks, blueprint activations).
@@ -48,11 +51,13 @@ pub fn read_rrd(path: &Path) -> Result<RrdContents, RecordError> {
             out.has_blueprint = true;
         }
         if let LogMsg::ArrowMsg(store_id, arrow_msg) = &msg {
-            if store_id.kind() != rerun::StoreKind::Recording {
-                continue;
-            }
             let chunk =
                 Chunk::from_arrow_msg(arrow_msg).map_err(|e| fail(format!("bad chunk: {e}")))?;
+            if store_id.kind() != rerun::StoreKind::Recording {
+                out.blueprint_entity_paths
+                    .insert(chunk.entity_path().to_string());
+                continue;
+            }
             out.entity_paths.insert(chunk.entity_path().to_string());
             for (timeline, column) in chunk.timelines() {
                 if timeline.as_str() == "step" && column.num_rows() > 0 {

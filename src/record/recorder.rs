@@ -3,7 +3,8 @@
 //! sent in column chunks every [`FLUSH_EVERY_STEPS`] steps of a run (and when it ends);
 //! styling that does not change (names, colours, radii) is logged once as static.
 
-use super::blueprint::session_blueprint;
+use super::blueprint;
+use super::layout::{Layout, RESULTS_ENTITY};
 use super::columns::{
     Points2DRows, Points3DRows, PoseRows, ScalarRows, Series, Strips3DRows, TensorRows,
 };
@@ -13,8 +14,7 @@ use super::style::{feature_color, run_color, shade, TRUE_FEATURE_GREY};
 use super::RecordError;
 use crate::camera::{ObstacleShape, Visibility};
 use crate::math::{DMat, Iso3, Real, Vec2, Vec3};
-use crate::telemetry::{EndReason, RunHeader, StepTelemetry, Telemetry};
-use rerun::blueprint::BlueprintActivation;
+use crate::telemetry::{EndReason, Moment, RunHeader, StepTelemetry, Telemetry};
 use rerun::{AsComponents, EntityPath, RecordingStream};
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -29,6 +29,11 @@ pub const TRAIL_EVERY_STEPS: u64 = 5;
 pub const TRAIL_MAX_POINTS: usize = 200;
 /// Buffered per-step rows of a run are sent every this many steps (and at its end).
 pub const FLUSH_EVERY_STEPS: usize = 100;
+/// Ĵ, J and Ĵ − J are logged as numbers (a markdown table) every this many steps.
+pub const JACOBIAN_NUMBERS_EVERY_STEPS: u64 = 10;
+/// Half size of the squares marking the desired pattern, as a fraction of the image's
+/// larger side.
+const DESIRED_HALF_SIZE: f32 = 0.012;
 /// Distance of the drawn image plane from the camera centre in 3D, metres.
 const IMAGE_PLANE_DISTANCE_M: f32 = 0.1;
 
@@ -43,6 +48,16 @@ pub struct Recorder {
     shared: Arc<Shared>,
     /// Loggers of the runs seen by [`Recorder::log`].
     loggers: HashMap<String, RunLogger>,
+}
+
+impl std::fmt::Debug for Recorder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Recorder")
+            .field("save", &self.save)
+            .field("live", &self.live)
+            .field("runs", &self.loggers.len())
+            .finish_non_exhaustive()
+    }
 }
 
 /// What every logger of one recording shares.
@@ -116,6 +131,7 @@ struct RunState {
     jacobian_error: Series<TensorRows>,
     jacobian_error_fro: Scalar,
     jacobian_rmsd: Scalar,
+    jacobian_numbers: EntityPath,
     step_time: Scalar,
     /// Created (and styled) when first seen.
     controller: Vec<(String, Scalar)>,
@@ -173,6 +189,7 @@ impl RunState {
             jacobian_error: Series::new(&jacobian / "error"),
             jacobian_error_fro: Series::new(&jacobian / "error_fro"),
             jacobian_rmsd: Series::new(&jacobian / "rmsd"),
+            jacobian_numbers: &jacobian / "numbers",
             step_time: Series::new(&root / "timing/step_time_us"),
             controller: Vec::new(),
             estimator: Vec::new(),
@@ -364,25 +381,39 @@ impl Recorder {
         &self.notes
     }
 
-    /// Sends the layout for `run_names` (one or many) into the recording, so it is saved in
-    /// the `.rrd` and applied by the viewer: per-run image planes in a grid, one 3D view of
-    /// `/world` and every run's arm and camera, time-series panels shared by all runs (‖e‖,
-    /// joint torques, joint angles, Jacobian error, controller step time, and more in a
-    /// second tab), the event log, and tabs with the Jacobian tensors. Fixes the run colours
-    /// in this order.
-    pub fn send_blueprint(&mut self, run_names: &[String]) -> Result<(), RecordError> {
-        for name in run_names {
+    /// Sends `layout` into the recording, so it is saved in the `.rrd` and applied by the
+    /// viewer. Fixes the run colours in the layout's order.
+    pub fn send_blueprint(&mut self, layout: &Layout) -> Result<(), RecordError> {
+        for name in &layout.runs {
             self.shared.color_index(name);
         }
-        session_blueprint(run_names)
-            .send(
+        blueprint::send(layout, &self.rec)
+    }
+
+    /// Logs the moments that matter in a run (first feature loss, first saturation, the
+    /// estimator diverging, solver failures, the settle time, ...) as leveled text at
+    /// `/runs/<run>/moments`, each at its own step, so a click on one goes there.
+    pub fn log_moments(&mut self, run_name: &str, moments: &[Moment]) -> Result<(), RecordError> {
+        let path = &run_root(run_name) / "moments";
+        for m in moments {
+            self.rec.set_time_sequence("step", m.step as i64);
+            self.rec.set_duration_secs("sim_time", m.time_secs);
+            put(
                 &self.rec,
-                BlueprintActivation {
-                    make_active: true,
-                    make_default: true,
-                },
-            )
-            .map_err(RecordError::Blueprint)
+                &path,
+                &text(format!("t = {:.2} s: {}", m.time_secs, m.text), m.level.as_str()),
+            )?;
+        }
+        Ok(())
+    }
+
+    /// Logs an experiment's report as the static text document `/results`.
+    pub fn log_results(&mut self, report: &str) -> Result<(), RecordError> {
+        put_static(
+            &self.rec,
+            &EntityPath::from(RESULTS_ENTITY),
+            &rerun::TextDocument::from_markdown(format!("```text\n{}\n```", report.trim_end())),
+        )
     }
 
     /// Logs a whole scalar series at `entity` (value k at step k and time k·`dt_secs`),
@@ -560,17 +591,22 @@ impl RunLogger {
         let image = &run.root / "image";
         let m = h.target_points_world.len();
 
-        // Image plane: desired features, border, and the look of the per-step entities.
+        // Image plane: desired pattern (open squares), border, and the look of the per-step
+        // entities. Radii in UI points keep the markers the same size on screen whatever the
+        // panel's zoom; the squares are in pixels, a fixed fraction of the image.
+        let ui = rerun::components::Radius::new_ui_points;
+        let half_px = DESIRED_HALF_SIZE * h.width_px.max(h.height_px) as f32;
         put_static(
             rec,
             &(&image / "desired"),
-            &rerun::Points2D::new(h.desired_px.iter().map(v2))
-                .with_radii([6.0f32])
-                .with_colors((0..h.desired_px.len()).map(|i| {
-                    let c = feature_color(i);
-                    [c[0], c[1], c[2], 110]
-                }))
-                .with_labels((0..h.desired_px.len()).map(|i| format!("{i}*"))),
+            &rerun::Boxes2D::from_centers_and_half_sizes(
+                h.desired_px.iter().map(v2),
+                h.desired_px.iter().map(|_| [half_px, half_px]),
+            )
+            .with_radii([ui(1.2)])
+            .with_colors((0..h.desired_px.len()).map(feature_color))
+            .with_labels((0..h.desired_px.len()).map(|i| format!("{i}*")))
+            .with_draw_order(10.0),
         )?;
         put_static(
             rec,
@@ -579,26 +615,31 @@ impl RunLogger {
                 [[0.0f32, 0.0]],
                 [[h.width_px as f32, h.height_px as f32]],
             )
+            .with_radii([ui(1.0)])
             .with_colors([color]),
         )?;
         put_static(
             rec,
             run.features.path(),
-            &rerun::Points2D::update_fields().with_radii([4.0f32]),
+            &rerun::Points2D::update_fields()
+                .with_radii([ui(5.0)])
+                .with_draw_order(30.0),
         )?;
         put_static(
             rec,
             run.features_true.path(),
             &rerun::Points2D::update_fields()
-                .with_radii([1.5f32])
-                .with_colors([TRUE_FEATURE_GREY]),
+                .with_radii([ui(2.0)])
+                .with_colors([TRUE_FEATURE_GREY])
+                .with_draw_order(31.0),
         )?;
         put_static(
             rec,
             &run.trail,
             &rerun::LineStrips2D::update_fields()
-                .with_radii([1.0f32])
-                .with_colors((0..m).map(feature_color)),
+                .with_radii([ui(1.2)])
+                .with_colors((0..m).map(feature_color))
+                .with_draw_order(20.0),
         )?;
 
         // 3D: camera with the true intrinsics, arm, frustum.
@@ -793,6 +834,17 @@ impl RunLogger {
                 let error = used - truth;
                 let fro = error.norm();
                 run.jacobian_error.row(step, t).push(tensor(&error));
+                if step.is_multiple_of(JACOBIAN_NUMBERS_EVERY_STEPS) {
+                    rec.set_time_sequence("step", step as i64);
+                    rec.set_duration_secs("sim_time", t);
+                    put(
+                        rec,
+                        &run.jacobian_numbers,
+                        &rerun::TextDocument::from_markdown(jacobian_markdown(
+                            step, t, used, truth, &error,
+                        )),
+                    )?;
+                }
                 run.jacobian_error_fro.push(step, t, fro);
                 if fro.is_finite() {
                     run.fro_sq_sum += fro * fro;
@@ -951,6 +1003,36 @@ fn log_named(
         series[i].1.push(step, t, *v);
     }
     Ok(())
+}
+
+/// Ĵ, J and Ĵ − J of one step as markdown tables (rows `u0 v0 u1 …`, columns the twist
+/// components when there are six).
+fn jacobian_markdown(step: u64, t: Real, used: &DMat, truth: &DMat, error: &DMat) -> String {
+    use std::fmt::Write as _;
+    let cols = used.ncols();
+    let header: Vec<String> = if cols == TWIST_NAMES.len() {
+        TWIST_NAMES.iter().map(|n| n.to_string()).collect()
+    } else {
+        (0..cols).map(|c| format!("c{c}")).collect()
+    };
+    let mut out = format!(
+        "**step {step}, t = {t:.2} s** (updated every {JACOBIAN_NUMBERS_EVERY_STEPS} steps)  \n‖Ĵ − J‖_F = {:.4}\n",
+        error.norm()
+    );
+    for (title, m) in [("Ĵ (used)", used), ("J (true)", truth), ("Ĵ − J", error)] {
+        let _ = write!(out, "\n**{title}**\n\n| row | {} |\n|---|", header.join(" | "));
+        out.push_str(&"---:|".repeat(cols));
+        out.push('\n');
+        for r in 0..m.nrows() {
+            let axis = if r % 2 == 0 { 'u' } else { 'v' };
+            let _ = write!(out, "| {axis}{} |", r / 2);
+            for c in 0..cols {
+                let _ = write!(out, " {:.1} |", m[(r, c)]);
+            }
+            out.push('\n');
+        }
+    }
+    out
 }
 
 /// Logs the trails of every feature (the timeline must already be set).

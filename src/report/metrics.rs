@@ -76,28 +76,31 @@ fn percentile(sorted: &[Real], q: Real) -> Real {
     sorted[rank - 1]
 }
 
+/// The step from which ‖e‖ stays within tolerance to the end (every later error and the
+/// final one); `rows.len()` when only the final error is; `None` when the final error is
+/// not.
+pub(crate) fn settle_step(trace: &RunTrace) -> Option<usize> {
+    let tol = trace.tolerance_px;
+    let converged = trace.final_error_px.is_finite() && trace.final_error_px <= tol;
+    converged.then(|| {
+        trace
+            .rows
+            .iter()
+            .rposition(|r| r.error_norm_px.is_nan() || r.error_norm_px > tol)
+            .map_or(0, |i| i + 1)
+    })
+}
+
 /// Summarises a run.
 pub fn summarize(trace: &RunTrace) -> RunSummary {
     let tol = trace.tolerance_px;
     let converged = trace.final_error_px.is_finite() && trace.final_error_px <= tol;
-    // Settle time: first step after which every later error (and the final one) is in tolerance.
-    let settle_time_secs = if converged {
-        let last_bad = trace
+    let settle_time_secs = settle_step(trace).map(|i| {
+        trace
             .rows
-            .iter()
-            .rposition(|r| r.error_norm_px.is_nan() || r.error_norm_px > tol);
-        Some(match last_bad {
-            None => 0.0,
-            Some(i) => trace
-                .rows
-                .get(i + 1)
-                .map_or(trace.rows.len() as Real * trace.dt_secs, |r| {
-                    r.sim_time_secs
-                }),
-        })
-    } else {
-        None
-    };
+            .get(i)
+            .map_or(trace.rows.len() as Real * trace.dt_secs, |r| r.sim_time_secs)
+    });
     let dof = trace.rows.first().map_or(0, |r| r.tau_nm.len());
     let mut max_abs_torque = vec![0.0; dof];
     for r in &trace.rows {

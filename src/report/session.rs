@@ -3,11 +3,12 @@
 //! channel to its own logger thread, and all loggers write into one recording stream.
 //! `run` is a session of one; `compare` a session of several.
 
+use super::moments::moments;
 use crate::control::Controller;
-use crate::record::{RecordError, Recorder};
+use crate::record::{Layout, RecordError, Recorder, RunPanel};
 use crate::scene::Scene;
 use crate::sim::{self, RunIo, RunSpec};
-use crate::telemetry::{RunTrace, Telemetry};
+use crate::telemetry::{Moment, RunTrace, Telemetry};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
@@ -23,15 +24,19 @@ const PROGRESS_PERIOD: Duration = Duration::from_millis(50);
 pub struct SessionOutcome {
     /// One trace per run, in the order of the specs.
     pub traces: Vec<RunTrace>,
+    /// The moments that matter in each run ([`super::moments()`]), in the order of the specs.
+    pub moments: Vec<Vec<Moment>>,
+    /// The recorder, still open, with every run and its moments logged: the caller adds what
+    /// it knows only now (the results table) and then calls [`Recorder::finish`] (dropping
+    /// it closes the file too, without reporting errors).
+    pub recorder: Option<Recorder>,
     /// The recorder's error, if recording failed part-way (the runs still completed).
     pub record_error: Option<RecordError>,
-    /// Notes from the recorder (e.g. a live viewer that went away while saving a file).
-    pub notes: Vec<String>,
 }
 
 /// Runs every `(spec, controller)` pair in its own thread. With a recorder, telemetry goes
-/// to it (its blueprint lists every run); the recording is flushed and closed before this
-/// returns. Shows a progress bar when `progress` is true.
+/// to it (its blueprint, [`Layout::session`], lists every run), then each run's moments; the
+/// recorder is handed back open in the outcome. Shows a progress bar when `progress` is true.
 pub fn run_session(
     scene: &Scene,
     runs: Vec<(RunSpec, Box<dyn Controller>)>,
@@ -83,9 +88,19 @@ pub fn run_session_of_scenes(
 
     std::thread::scope(|s| {
         let mut recorder = recorder;
+        let panels: Vec<RunPanel> = runs
+            .iter()
+            .map(|(scene, spec, _)| RunPanel {
+                name: spec.controller.name.clone(),
+                image_size_px: (
+                    scene.camera.sensor.width_px,
+                    scene.camera.sensor.height_px,
+                ),
+            })
+            .collect();
         let mut record_error = recorder
             .as_mut()
-            .and_then(|r| r.send_blueprint(&names).err());
+            .and_then(|r| r.send_blueprint(&Layout::session(&panels)).err());
         let steps_done = &steps_done;
         let mut logger_threads = Vec::new();
         let handles: Vec<_> = runs
@@ -141,19 +156,19 @@ pub fn run_session_of_scenes(
                 record_error.get_or_insert(e);
             }
         }
-        let mut notes = Vec::new();
-        if let Some(recorder) = recorder {
-            match recorder.finish() {
-                Ok(n) => notes = n,
-                Err(e) => {
+        let moments: Vec<Vec<Moment>> = traces.iter().map(moments).collect();
+        if let Some(recorder) = recorder.as_mut() {
+            for (trace, m) in traces.iter().zip(&moments) {
+                if let Err(e) = recorder.log_moments(&trace.run_name, m) {
                     record_error.get_or_insert(e);
                 }
             }
         }
         SessionOutcome {
             traces,
+            moments,
+            recorder,
             record_error,
-            notes,
         }
     })
 }

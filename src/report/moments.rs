@@ -1,0 +1,211 @@
+//! "What went wrong, at a glance": the few moments of a finished run that explain it, found
+//! in its trace. The same list goes into the recording (a text log the user clicks through
+//! on the timeline) and into the terminal summary.
+
+use super::metrics::settle_step;
+use crate::math::Real;
+use crate::telemetry::{EndReason, Level, Moment, RunTrace};
+
+/// The estimator is reported as diverging when ‖Ĵ − J‖_F exceeds this multiple of its first
+/// value.
+pub const DIVERGENCE_FACTOR: Real = 10.0;
+
+/// The moments of `trace`, in time order: the first feature loss, the first saturation, the
+/// first joint-limit hit, the estimator diverging (‖Ĵ − J‖_F up [`DIVERGENCE_FACTOR`]-fold
+/// from its first value, or not finite), the first step the solver did not solve, the
+/// settle time (or that the run never settled), and an early stop.
+pub fn moments(trace: &RunTrace) -> Vec<Moment> {
+    let rows = &trace.rows;
+    let at = |i: usize, level: Level, text: String| Moment {
+        step: i as u64,
+        time_secs: rows
+            .get(i)
+            .map_or(rows.len() as Real * trace.dt_secs, |r| r.sim_time_secs),
+        level,
+        text,
+    };
+    let last = rows.len().saturating_sub(1);
+    let mut out = Vec::new();
+
+    if let Some(i) = rows.iter().position(|r| r.features_missing > 0) {
+        out.push(at(
+            i,
+            Level::Warn,
+            format!(
+                "first feature loss: {} feature(s) not visible ({} loss(es) in the run)",
+                rows[i].features_missing, trace.visibility_losses
+            ),
+        ));
+    }
+    if let Some(i) = rows.iter().position(|r| r.saturated_joints > 0) {
+        let total: u32 = rows.iter().map(|r| r.saturated_joints).sum();
+        out.push(at(
+            i,
+            Level::Warn,
+            format!(
+                "first saturation: {} joint(s) clipped ({total} joint-steps in the run)",
+                rows[i].saturated_joints
+            ),
+        ));
+    }
+    if let Some(i) = rows.iter().position(|r| r.joint_limit_hit) {
+        out.push(at(i, Level::Warn, "first joint-limit hit".into()));
+    }
+    let first_fro = rows
+        .iter()
+        .find_map(|r| r.jacobian_error_fro.filter(|f| f.is_finite()));
+    if let Some(first) = first_fro {
+        let diverged = rows.iter().position(|r| {
+            r.jacobian_error_fro
+                .is_some_and(|f| !f.is_finite() || (first > 0.0 && f > DIVERGENCE_FACTOR * first))
+        });
+        if let Some(i) = diverged {
+            let f = rows[i].jacobian_error_fro.unwrap_or(Real::NAN);
+            out.push(at(
+                i,
+                Level::Error,
+                format!(
+                    "estimator diverging: ‖Ĵ − J‖_F = {f:.4}, {:.0}× its first value {first:.4}",
+                    f / first
+                ),
+            ));
+        }
+    }
+    let not_solved = |r: &&crate::telemetry::TraceRow| {
+        r.solver
+            .as_ref()
+            .is_some_and(|s| !s.status.eq_ignore_ascii_case("solved"))
+    };
+    if let Some(i) = rows.iter().position(|r| not_solved(&r)) {
+        let count = rows.iter().filter(not_solved).count();
+        let status = rows[i].solver.as_ref().map_or("", |s| s.status.as_str());
+        out.push(at(
+            i,
+            Level::Warn,
+            format!("first solver step not solved: {status} ({count} such steps in the run)"),
+        ));
+    }
+    match settle_step(trace) {
+        Some(i) => out.push(at(
+            i,
+            Level::Info,
+            format!(
+                "settled: ‖e‖ within {} px from here to the end",
+                trace.tolerance_px
+            ),
+        )),
+        None => out.push(at(
+            last,
+            Level::Error,
+            format!(
+                "never settled: final ‖e‖ = {:.3} px, tolerance {} px",
+                trace.final_error_px, trace.tolerance_px
+            ),
+        )),
+    }
+    match trace.end_reason {
+        EndReason::Completed => {}
+        EndReason::Interrupted => out.push(at(last, Level::Warn, "interrupted".into())),
+        EndReason::NonFinite => out.push(at(
+            last,
+            Level::Error,
+            "stopped: the state or the command became non-finite".into(),
+        )),
+    }
+    out.sort_by_key(|m| m.step);
+    out
+}
+
+/// The moments of every run as terminal lines, under a heading.
+pub fn render_moments(runs: &[(String, Vec<Moment>)]) -> String {
+    let mut out = String::from("what went wrong (click through them in the recording's \"what went wrong\" panel):\n");
+    let width = runs.iter().map(|(n, _)| n.chars().count()).max().unwrap_or(0);
+    for (name, moments) in runs {
+        for m in moments {
+            out.push_str(&format!(
+                "  {name:<width$}  t = {:>6.2} s  {:<5}  {}\n",
+                m.time_secs,
+                m.level.as_str(),
+                m.text
+            ));
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::telemetry::{SolverStats, TraceRow};
+
+    fn row(t: Real, e: Real) -> TraceRow {
+        TraceRow {
+            sim_time_secs: t,
+            error_norm_px: e,
+            tau_nm: vec![0.0],
+            saturated_joints: 0,
+            features_missing: 0,
+            features_out_of_view: 0,
+            joint_limit_hit: false,
+            step_time_us: 1.0,
+            jacobian_error_fro: Some(1.0),
+            solver: None,
+            camera_twist: None,
+        }
+    }
+
+    fn trace(rows: Vec<TraceRow>) -> RunTrace {
+        RunTrace {
+            run_name: "r".into(),
+            controller_kind: "ibvs".into(),
+            dt_secs: 0.1,
+            tolerance_px: 1.0,
+            final_error_px: rows.last().map_or(0.0, |r| r.error_norm_px),
+            rows,
+            visibility_losses: 1,
+            end_reason: EndReason::Completed,
+            wall_time_secs: 1.0,
+        }
+    }
+
+    #[test]
+    fn each_moment_is_found_at_its_step() {
+        let mut rows: Vec<TraceRow> = (0..10)
+            .map(|k| row(k as Real * 0.1, 10.0 - k as Real))
+            .collect();
+        rows[3].features_missing = 2;
+        rows[4].saturated_joints = 1;
+        rows[6].saturated_joints = 2;
+        rows[5].jacobian_error_fro = Some(11.0);
+        rows[7].solver = Some(SolverStats {
+            status: "MaxIterations".into(),
+            iterations: 50,
+            time_us: 1.0,
+            active_constraints: 0,
+        });
+        let m = moments(&trace(rows));
+        let steps: Vec<(u64, Level)> = m.iter().map(|m| (m.step, m.level)).collect();
+        // Error 10 − k: within 1 px from k = 9 on.
+        assert_eq!(
+            steps,
+            vec![
+                (3, Level::Warn),
+                (4, Level::Warn),
+                (5, Level::Error),
+                (7, Level::Warn),
+                (9, Level::Info)
+            ],
+            "{m:#?}"
+        );
+        assert!(m[1].text.contains("3 joint-steps"), "{}", m[1].text);
+    }
+
+    #[test]
+    fn a_run_that_never_settles_says_so_at_its_end() {
+        let rows: Vec<TraceRow> = (0..5).map(|k| row(k as Real * 0.1, 5.0)).collect();
+        let m = moments(&trace(rows));
+        assert_eq!(m.len(), 1);
+        assert_eq!((m[0].step, m[0].level), (4, Level::Error));
+        assert!(m[0].text.starts_with("never settled"));
+    }
+}
