@@ -38,14 +38,15 @@ fn save_to(path: &Path) -> SinkOptions {
     }
 }
 
-/// Records `controllers` on `scene_name` for `duration_secs` with `opts`, returns the outcome.
+/// Records `controllers` on `scene_name` for `duration_secs` with `opts` and closes the
+/// recording; returns the outcome, the notes of opening the sinks and those of closing them.
 fn record(
     scene_name: &str,
     controllers: &[&str],
     duration_secs: f64,
     opts: &SinkOptions,
     stop: &AtomicBool,
-) -> (SessionOutcome, Vec<String>) {
+) -> (SessionOutcome, Vec<String>, Vec<String>) {
     let scene = scene::load(scene_name).unwrap();
     let recorder = Recorder::open("servoscope-test", "test", opts).unwrap();
     let notes = recorder.notes().to_vec();
@@ -56,16 +57,16 @@ fn record(
         stop,
         false,
     );
-    let mut notes = notes;
+    let mut finish_notes = Vec::new();
     if let Some(recorder) = outcome.recorder.take() {
         match recorder.finish() {
-            Ok(n) => notes.extend(n),
+            Ok(n) => finish_notes = n,
             Err(e) => {
                 outcome.record_error.get_or_insert(e);
             }
         }
     }
-    (outcome, notes)
+    (outcome, notes, finish_notes)
 }
 
 /// Every entity a step of run `run` must leave in the file.
@@ -132,7 +133,7 @@ fn a_recorded_run_holds_the_layout_and_a_blueprint() {
     let dir = tempfile::tempdir().unwrap();
     let path = temp_rrd(&dir, "one.rrd");
     let stop = AtomicBool::new(false);
-    let (outcome, notes) = record(
+    let (outcome, notes, _) = record(
         "free_camera_occlusion",
         &["ibvs"],
         2.0,
@@ -177,7 +178,7 @@ fn a_two_run_session_holds_both_runs() {
     let dir = tempfile::tempdir().unwrap();
     let path = temp_rrd(&dir, "two.rrd");
     let stop = AtomicBool::new(false);
-    let (outcome, _) = record(
+    let (outcome, _, _) = record(
         "free_camera_occlusion",
         &["ibvs", "ibvs_desired"],
         1.0,
@@ -200,7 +201,7 @@ fn an_interrupted_session_still_leaves_a_complete_file() {
     let path = temp_rrd(&dir, "interrupted.rrd");
     let stop = AtomicBool::new(false);
     let requested_steps = 60_000; // 600 s at 100 Hz: far longer than the test waits.
-    let (outcome, _) = std::thread::scope(|s| {
+    let (outcome, _, _) = std::thread::scope(|s| {
         s.spawn(|| {
             // Interrupt once steps are in the file: the blueprint and the static entities
             // alone make ~390 kB, so wait for well beyond that (steps go out in chunks).
@@ -248,7 +249,7 @@ fn an_unreachable_viewer_with_save_records_to_the_file_and_says_so() {
         connect: Some("rerun+http://127.0.0.1:1/proxy".to_string()),
     };
     let stop = AtomicBool::new(false);
-    let (outcome, notes) = record("free_camera_occlusion", &["ibvs"], 1.0, &opts, &stop);
+    let (outcome, notes, _) = record("free_camera_occlusion", &["ibvs"], 1.0, &opts, &stop);
     assert!(outcome.record_error.is_none(), "{:?}", outcome.record_error);
     assert_eq!(notes.len(), 1, "{notes:?}");
     assert!(notes[0].contains("127.0.0.1:1"), "{}", notes[0]);
@@ -284,7 +285,7 @@ fn a_live_sink_that_breaks_does_not_spoil_the_file() {
         connect: Some(format!("rerun+http://127.0.0.1:{port}/proxy")),
     };
     let stop = AtomicBool::new(false);
-    let (outcome, notes) = record("free_camera_occlusion", &["ibvs"], 1.0, &opts, &stop);
+    let (outcome, notes, _) = record("free_camera_occlusion", &["ibvs"], 1.0, &opts, &stop);
     assert!(
         notes.is_empty(),
         "the sink should have been set up: {notes:?}"
@@ -395,7 +396,7 @@ fn a_six_second_2dof_run_stays_small() {
     let path = temp_rrd(&dir, "h.rrd");
     let stop = AtomicBool::new(false);
     let started = std::time::Instant::now();
-    let (outcome, _) = record("han2024_2dof", &["ibvs"], 6.0, &save_to(&path), &stop);
+    let (outcome, _, _) = record("han2024_2dof", &["ibvs"], 6.0, &save_to(&path), &stop);
     let wall = started.elapsed();
     assert!(outcome.record_error.is_none(), "{:?}", outcome.record_error);
     let bytes = path.metadata().unwrap().len();
@@ -427,7 +428,7 @@ fn a_truncated_recording_is_not_complete() {
     let dir = tempfile::tempdir().unwrap();
     let path = temp_rrd(&dir, "full.rrd");
     let stop = AtomicBool::new(false);
-    let (outcome, _) = record(
+    let (outcome, _, _) = record(
         "free_camera_occlusion",
         &["ibvs"],
         0.5,
