@@ -159,7 +159,9 @@ fn without_a_sink_the_recording_goes_to_a_default_file() {
     // What went wrong, in the terminal as in the recording; the report in the recording.
     assert!(stdout.contains("what went wrong"), "{stdout}");
     assert!(
-        stdout.lines().any(|l| l.contains("ibvs") && l.contains("settled")),
+        stdout
+            .lines()
+            .any(|l| l.contains("ibvs") && l.contains("settled")),
         "{stdout}"
     );
     let contents = servoscope::record::read_rrd(&dir.path().join(expected)).unwrap();

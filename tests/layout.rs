@@ -33,7 +33,11 @@ fn twelve_runs_come_in_pages_of_four_with_their_own_3d_view() {
         assert_eq!(v.origin, format!("/runs/{name}/image"));
         // Framed on the whole image, the same for every run.
         let [x0, y0, x1, y1] = v.bounds_px.expect("image bounds");
-        assert!(x0 < 0.0 && y0 < 0.0 && x1 > 640.0 && y1 > 480.0, "{:?}", v.bounds_px);
+        assert!(
+            x0 < 0.0 && y0 < 0.0 && x1 > 640.0 && y1 > 480.0,
+            "{:?}",
+            v.bounds_px
+        );
         assert!(x1 - x0 < 1.2 * 640.0);
         assert_eq!(v.bounds_px, images[0].bounds_px);
     }
@@ -67,7 +71,12 @@ fn twelve_runs_come_in_pages_of_four_with_their_own_3d_view() {
     let error = layout.view("‖e‖ (px)").expect("error panel");
     assert!(error.legend.is_some());
     let torques = layout.view("joint torques τ (N·m)").expect("torque panel");
-    assert!(torques.legend.is_none());
+    let keyed = layout
+        .views_of(ViewKind::TimeSeries)
+        .iter()
+        .filter(|v| v.legend.is_some())
+        .count();
+    assert_eq!(keyed, 1, "one key of the run colours");
     for name in &names {
         assert!(error.shows(&format!("/runs/{name}/error/norm_px")));
         assert!(torques.shows(&format!("/runs/{name}/joints/tau")));
@@ -107,7 +116,11 @@ fn one_run_has_one_page_and_legends_for_its_components() {
         .containers()
         .iter()
         .all(|(_, name, _)| !name.is_some_and(|n| n.starts_with("runs "))));
-    assert!(layout.view("joint torques τ (N·m)").unwrap().legend.is_some());
+    assert!(layout
+        .view("joint torques τ (N·m)")
+        .unwrap()
+        .legend
+        .is_some());
     // Every view title is unique (the tests and the user find views by title).
     let mut titles: Vec<&str> = layout.views().iter().map(|v| v.title.as_str()).collect();
     let n = titles.len();
@@ -145,6 +158,14 @@ fn the_jacobian_layout_has_one_image_plane_and_every_estimator_in_one_panel() {
         let numbers = layout.view(&format!("{n}: Ĵ, J, Ĵ − J")).expect("numbers");
         assert!(numbers.shows(&format!("/runs/{n}/jacobian/numbers")));
     }
+    // One key of the estimator colours, in the large panel; none over the small ones.
+    let keyed: Vec<&str> = layout
+        .views_of(ViewKind::TimeSeries)
+        .iter()
+        .filter(|v| v.legend.is_some())
+        .map(|v| v.title.as_str())
+        .collect();
+    assert_eq!(keyed, ["‖Ĵ − J‖_F of every estimator"]);
     // What means nothing here is not shown: the controller's step time, the arm in 3D.
     assert!(layout.view("controller step time (µs)").is_none());
     assert!(layout.views_of(ViewKind::World3D).is_empty());
@@ -164,7 +185,9 @@ fn the_koopman_layout_has_one_panel_per_state() {
         for m in &models {
             assert!(v.shows(&format!("/koopman/{s}/{m}")));
         }
-        assert!(v.legend.is_some());
     }
+    // One key of the model colours; legends elsewhere would sit over the curves.
+    let legends: Vec<bool> = series.iter().map(|v| v.legend.is_some()).collect();
+    assert_eq!(legends, [true, false, false, false]);
     assert!(layout.view("results").unwrap().shows(RESULTS_ENTITY));
 }

@@ -152,7 +152,11 @@ fn a_recorded_run_holds_the_layout_and_a_blueprint() {
     assert_eq!(contents.max_step, Some(199));
     // The layout's own entities: what went wrong, Ĵ as numbers; and the view properties
     // the blueprint adds (legends, image bounds).
-    assert!(contents.has("/runs/ibvs/moments"), "{:#?}", contents.entity_paths);
+    assert!(
+        contents.has("/runs/ibvs/moments"),
+        "{:#?}",
+        contents.entity_paths
+    );
     assert!(contents.has("/runs/ibvs/jacobian/numbers"));
     for property in ["PlotLegend", "VisualBounds2D"] {
         assert!(

@@ -323,10 +323,7 @@ pub fn run(
             .iter()
             .map(|n| RunPanel {
                 name: n.to_string(),
-                image_size_px: (
-                    scene.camera.sensor.width_px,
-                    scene.camera.sensor.height_px,
-                ),
+                image_size_px: (scene.camera.sensor.width_px, scene.camera.sensor.height_px),
             })
             .collect();
         let mut sink_error = recorder.send_blueprint(&Layout::jacobian(&panels)).err();

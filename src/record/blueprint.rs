@@ -33,18 +33,30 @@ fn to_container(node: &Node, properties: &mut Vec<Property>) -> ContainerLike {
             shares,
             children,
         } => {
-            let children: Vec<ContainerLike> =
-                children.iter().map(|c| to_container(c, properties)).collect();
+            let children: Vec<ContainerLike> = children
+                .iter()
+                .map(|c| to_container(c, properties))
+                .collect();
             let name = name.clone().unwrap_or_default();
             let shares = shares.clone();
             match kind {
                 ContainerKind::Horizontal => {
                     let c = Horizontal::new(children).with_name(name);
-                    if shares.is_empty() { c } else { c.with_column_shares(shares) }.into()
+                    if shares.is_empty() {
+                        c
+                    } else {
+                        c.with_column_shares(shares)
+                    }
+                    .into()
                 }
                 ContainerKind::Vertical => {
                     let c = Vertical::new(children).with_name(name);
-                    if shares.is_empty() { c } else { c.with_row_shares(shares) }.into()
+                    if shares.is_empty() {
+                        c
+                    } else {
+                        c.with_row_shares(shares)
+                    }
+                    .into()
                 }
                 ContainerKind::Grid => Grid::new(children).with_name(name).into(),
                 ContainerKind::Tabs => Tabs::new(children).with_name(name).into(),
@@ -86,6 +98,7 @@ fn to_view(v: &ViewSpec, properties: &mut Vec<Property>) -> ContainerLike {
             Some(corner) => archetypes::PlotLegend::new()
                 .with_visible(true)
                 .with_corner(match corner {
+                    LegendCorner::TopLeft => components::Corner2D::LeftTop,
                     LegendCorner::TopRight => components::Corner2D::RightTop,
                     LegendCorner::BottomRight => components::Corner2D::RightBottom,
                 }),
@@ -99,9 +112,9 @@ fn to_view(v: &ViewSpec, properties: &mut Vec<Property>) -> ContainerLike {
         };
         properties.push((
             base.join(&EntityPath::from("VisualBounds2D")),
-            Box::new(archetypes::VisualBounds2D::new(
-                components::VisualBounds2D(range),
-            )),
+            Box::new(archetypes::VisualBounds2D::new(components::VisualBounds2D(
+                range,
+            ))),
         ));
     }
     view
@@ -173,10 +186,9 @@ pub(crate) fn send(layout: &Layout, rec: &RecordingStream) -> Result<(), RecordE
     }
     props.flush_blocking().map_err(stream_error)?;
     messages.extend(
-        props_storage
-            .take()
-            .into_iter()
-            .filter(|m| matches!(m, LogMsg::ArrowMsg(..)) && m.store_id() == &activation.blueprint_id),
+        props_storage.take().into_iter().filter(|m| {
+            matches!(m, LogMsg::ArrowMsg(..)) && m.store_id() == &activation.blueprint_id
+        }),
     );
     rec.send_blueprint(messages, activation);
     Ok(())

@@ -40,7 +40,10 @@ pub enum ViewKind {
 /// Where a time-series legend goes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LegendCorner {
-    /// Top right (the error curves fall away from it).
+    /// Top left (estimation errors start from the prior's, usually below the peaks the
+    /// motion brings later).
+    TopLeft,
+    /// Top right (the image errors fall away from it).
     TopRight,
     /// Bottom right.
     BottomRight,
@@ -57,8 +60,9 @@ pub struct ViewSpec {
     pub origin: String,
     /// Entity queries, each `+ <absolute path>` (may end in `/**`).
     pub contents: Vec<String>,
-    /// Time series: where the legend goes; `None` hides it (the run colours are those of the
-    /// legend of the ‖e‖ panel, and hovering a curve names it).
+    /// Time series: where the legend goes; `None` hides it. Legends sit over the curves, so
+    /// a layout shows one key of the run colours in its main panel and hides the others
+    /// (hovering a curve names it), except where one run's components need telling apart.
     pub legend: Option<LegendCorner>,
     /// Image planes: the region shown, pixels `[x_min, y_min, x_max, y_max]` (the whole image
     /// with a margin, so every run is framed at the same scale).
@@ -231,7 +235,10 @@ impl Layout {
 
     /// The views of one kind.
     pub fn views_of(&self, kind: ViewKind) -> Vec<&ViewSpec> {
-        self.views().into_iter().filter(|v| v.kind == kind).collect()
+        self.views()
+            .into_iter()
+            .filter(|v| v.kind == kind)
+            .collect()
     }
 
     /// The view titled `title`, if any.
@@ -289,7 +296,12 @@ impl Layout {
         let one = runs.len() == 1;
         let components_legend = one.then_some(LegendCorner::TopRight);
         let plots = Node::grid(vec![
-            series("‖e‖ (px)", &roots, &["error/norm_px"], Some(LegendCorner::TopRight)),
+            series(
+                "‖e‖ (px)",
+                &roots,
+                &["error/norm_px"],
+                Some(LegendCorner::TopRight),
+            ),
             series(
                 "joint torques τ (N·m)",
                 &roots,
@@ -339,13 +351,13 @@ impl Layout {
                 "controller internals",
                 &roots,
                 &["controller/**"],
-                Some(LegendCorner::TopRight),
+                components_legend,
             ),
             series(
                 "estimator internals",
                 &roots,
                 &ESTIMATOR_INTERNALS.map(|(leaf, _)| leaf),
-                Some(LegendCorner::TopRight),
+                components_legend,
             ),
             series(
                 "solver (time µs, iterations, active constraints)",
@@ -377,7 +389,8 @@ impl Layout {
             Node::tabs(side_tabs),
         ])
         .shared(&[1.0, 1.4]);
-        let bottom = Node::horizontal(vec![Node::tabs(vec![plots, more]), side]).shared(&[2.6, 1.4]);
+        let bottom =
+            Node::horizontal(vec![Node::tabs(vec![plots, more]), side]).shared(&[2.6, 1.4]);
         Layout {
             purpose: Purpose::Session,
             runs: runs.iter().map(|r| r.name.clone()).collect(),
@@ -401,18 +414,18 @@ impl Layout {
             "‖Ĵ − J‖_F of every estimator",
             &roots,
             &["jacobian/error_fro"],
-            Some(LegendCorner::TopRight),
+            Some(LegendCorner::TopLeft),
         );
         let top = Node::horizontal(image.into_iter().chain([error]).collect()).shared(&[1.0, 2.2]);
         let mut internals: Vec<Node> = ESTIMATOR_INTERNALS
             .iter()
-            .map(|(leaf, title)| series(title, &roots, &[leaf], Some(LegendCorner::TopRight)))
+            .map(|(leaf, title)| series(title, &roots, &[leaf], None))
             .collect();
         internals.push(series(
             "running RMSD of ‖Ĵ − J‖_F",
             &roots,
             &["jacobian/rmsd"],
-            Some(LegendCorner::BottomRight),
+            None,
         ));
         let numbers = Node::tabs(jacobian_numbers(runs, &roots));
         let logs = Node::tabs(vec![
@@ -437,7 +450,8 @@ impl Layout {
     pub fn koopman(states: &[String], models: &[String]) -> Layout {
         let panels: Vec<Node> = states
             .iter()
-            .map(|state| {
+            .enumerate()
+            .map(|(i, state)| {
                 let base = format!("/koopman/{state}");
                 let contents = std::iter::once("truth")
                     .chain(models.iter().map(String::as_str))
@@ -450,7 +464,8 @@ impl Layout {
                         "/koopman",
                     )
                     .with_contents(contents)
-                    .with_legend(Some(LegendCorner::TopRight)),
+                    // The key of the model colours, once.
+                    .with_legend((i == 0).then_some(LegendCorner::TopRight)),
                 )
             })
             .collect();
@@ -502,12 +517,7 @@ fn world(title: &str, roots: &[String]) -> ViewSpec {
 }
 
 /// A time series with the leaves `suffixes` (relative to `/runs/<run>`) of every run.
-fn series(
-    title: &str,
-    roots: &[String],
-    suffixes: &[&str],
-    legend: Option<LegendCorner>,
-) -> Node {
+fn series(title: &str, roots: &[String], suffixes: &[&str], legend: Option<LegendCorner>) -> Node {
     let contents = roots
         .iter()
         .flat_map(|root| suffixes.iter().map(move |s| format!("+ {root}/{s}")))

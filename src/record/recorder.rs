@@ -4,10 +4,10 @@
 //! styling that does not change (names, colours, radii) is logged once as static.
 
 use super::blueprint;
-use super::layout::{Layout, RESULTS_ENTITY};
 use super::columns::{
     Points2DRows, Points3DRows, PoseRows, ScalarRows, Series, Strips3DRows, TensorRows,
 };
+use super::layout::{Layout, RESULTS_ENTITY};
 use super::paths::{self, child, indexed, run_root, TWIST_NAMES};
 use super::sinks::{open_stream, SinkOptions};
 use super::style::{feature_color, run_color, shade, TRUE_FEATURE_GREY};
@@ -401,7 +401,7 @@ impl Recorder {
             put(
                 &self.rec,
                 &path,
-                &text(format!("t = {:.2} s: {}", m.time_secs, m.text), m.level.as_str()),
+                &text(format!("{run_name}: {}", m.text), m.level.as_str()),
             )?;
         }
         Ok(())
@@ -926,7 +926,9 @@ impl RunLogger {
             rec.set_time_sequence("step", step as i64);
             rec.set_duration_secs("sim_time", t);
             for e in &d.events {
-                put(rec, &run.events, &text(e.message.as_str(), e.kind.level()))?;
+                // The run's name leads: the viewer's entity-path column is narrow.
+                let message = format!("{}: {}", run.label, e.message);
+                put(rec, &run.events, &text(message, e.kind.level()))?;
             }
         }
 
@@ -1020,7 +1022,11 @@ fn jacobian_markdown(step: u64, t: Real, used: &DMat, truth: &DMat, error: &DMat
         error.norm()
     );
     for (title, m) in [("Ĵ (used)", used), ("J (true)", truth), ("Ĵ − J", error)] {
-        let _ = write!(out, "\n**{title}**\n\n| row | {} |\n|---|", header.join(" | "));
+        let _ = write!(
+            out,
+            "\n**{title}**\n\n| row | {} |\n|---|",
+            header.join(" | ")
+        );
         out.push_str(&"---:|".repeat(cols));
         out.push('\n');
         for r in 0..m.nrows() {

@@ -1,8 +1,9 @@
 //! Colours: one per run (fixed palette, in the order runs are announced), shades of it for
 //! the components of a vector series, and one colour per image feature.
 
-/// Run colours (Tableau 10), assigned in order.
-const RUN_PALETTE: [[u8; 3]; 10] = [
+/// Run colours, assigned in order: Tableau 10, then ten darker or more saturated ones that
+/// stay apart from them on the viewer's light background (a 12-run comparison repeats none).
+const RUN_PALETTE: [[u8; 3]; 20] = [
     [31, 119, 180],
     [255, 127, 14],
     [44, 160, 44],
@@ -13,6 +14,16 @@ const RUN_PALETTE: [[u8; 3]; 10] = [
     [127, 127, 127],
     [188, 189, 34],
     [23, 190, 207],
+    [128, 0, 0],
+    [0, 0, 128],
+    [0, 128, 128],
+    [0, 0, 0],
+    [128, 128, 0],
+    [190, 0, 190],
+    [230, 171, 2],
+    [27, 158, 119],
+    [251, 128, 114],
+    [75, 0, 130],
 ];
 
 /// Feature colours in the image plane (feature `i` has colour `i mod 8`).

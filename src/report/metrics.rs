@@ -99,7 +99,9 @@ pub fn summarize(trace: &RunTrace) -> RunSummary {
         trace
             .rows
             .get(i)
-            .map_or(trace.rows.len() as Real * trace.dt_secs, |r| r.sim_time_secs)
+            .map_or(trace.rows.len() as Real * trace.dt_secs, |r| {
+                r.sim_time_secs
+            })
     });
     let dof = trace.rows.first().map_or(0, |r| r.tau_nm.len());
     let mut max_abs_torque = vec![0.0; dof];

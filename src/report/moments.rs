@@ -118,8 +118,14 @@ pub fn moments(trace: &RunTrace) -> Vec<Moment> {
 
 /// The moments of every run as terminal lines, under a heading.
 pub fn render_moments(runs: &[(String, Vec<Moment>)]) -> String {
-    let mut out = String::from("what went wrong (click through them in the recording's \"what went wrong\" panel):\n");
-    let width = runs.iter().map(|(n, _)| n.chars().count()).max().unwrap_or(0);
+    let mut out = String::from(
+        "what went wrong (click through them in the recording's \"what went wrong\" panel):\n",
+    );
+    let width = runs
+        .iter()
+        .map(|(n, _)| n.chars().count())
+        .max()
+        .unwrap_or(0);
     for (name, moments) in runs {
         for m in moments {
             out.push_str(&format!(

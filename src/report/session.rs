@@ -92,10 +92,7 @@ pub fn run_session_of_scenes(
             .iter()
             .map(|(scene, spec, _)| RunPanel {
                 name: spec.controller.name.clone(),
-                image_size_px: (
-                    scene.camera.sensor.width_px,
-                    scene.camera.sensor.height_px,
-                ),
+                image_size_px: (scene.camera.sensor.width_px, scene.camera.sensor.height_px),
             })
             .collect();
         let mut record_error = recorder
