@@ -309,9 +309,7 @@ fn connect_without_save_to_an_unused_port_is_an_error_with_install_hint() {
         spawn: false,
         connect: Some("rerun+http://127.0.0.1:1/proxy".to_string()),
     };
-    let err = Recorder::open("servoscope-test", "test", &opts)
-        .err()
-        .expect("must fail");
+    let err = Recorder::open("servoscope-test", "test", &opts).expect_err("must fail");
     assert!(
         matches!(err, RecordError::ViewerUnreachable { .. }),
         "{err:?}"
@@ -331,17 +329,14 @@ fn a_bad_viewer_url_is_rejected() {
         spawn: false,
         connect: Some("ftp://nowhere".to_string()),
     };
-    let err = Recorder::open("servoscope-test", "test", &opts)
-        .err()
-        .expect("must fail");
+    let err = Recorder::open("servoscope-test", "test", &opts).expect_err("must fail");
     assert!(matches!(err, RecordError::BadUrl { .. }), "{err:?}");
 }
 
 #[test]
 fn no_destination_is_an_error() {
-    let err = Recorder::open("servoscope-test", "test", &SinkOptions::default())
-        .err()
-        .expect("must fail");
+    let err =
+        Recorder::open("servoscope-test", "test", &SinkOptions::default()).expect_err("must fail");
     assert!(matches!(err, RecordError::NoSink), "{err:?}");
 }
 
@@ -349,9 +344,7 @@ fn no_destination_is_an_error() {
 fn a_missing_directory_is_an_error() {
     let dir = tempfile::tempdir().unwrap();
     let opts = save_to(&dir.path().join("no/such/dir/x.rrd"));
-    let err = Recorder::open("servoscope-test", "test", &opts)
-        .err()
-        .expect("must fail");
+    let err = Recorder::open("servoscope-test", "test", &opts).expect_err("must fail");
     assert!(matches!(err, RecordError::CreateFile { .. }), "{err:?}");
 }
 
@@ -371,9 +364,7 @@ fn spawn_without_a_viewer_installed_falls_back_to_the_file_or_fails_with_install
         spawn: true,
         connect: None,
     };
-    let err = Recorder::open("servoscope-test", "test", &opts)
-        .err()
-        .expect("must fail");
+    let err = Recorder::open("servoscope-test", "test", &opts).expect_err("must fail");
     assert!(matches!(err, RecordError::ViewerNotFound), "{err:?}");
     assert!(
         err.to_string().contains("pip install rerun-sdk==0.36.3"),

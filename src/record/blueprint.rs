@@ -66,27 +66,21 @@ fn to_container(node: &Node, properties: &mut Vec<Property>) -> ContainerLike {
 }
 
 fn to_view(v: &ViewSpec, properties: &mut Vec<Property>) -> ContainerLike {
+    // The view types share these builder methods but no trait.
+    macro_rules! build {
+        ($view:ident) => {
+            $view::new(&v.title)
+                .with_origin(v.origin.as_str())
+                .with_contents(v.contents.clone())
+                .into()
+        };
+    }
     let view: ContainerLike = match v.kind {
-        ViewKind::ImagePlane => Spatial2DView::new(&v.title)
-            .with_origin(v.origin.as_str())
-            .with_contents(v.contents.clone())
-            .into(),
-        ViewKind::World3D => Spatial3DView::new(&v.title)
-            .with_origin(v.origin.as_str())
-            .with_contents(v.contents.clone())
-            .into(),
-        ViewKind::TimeSeries => TimeSeriesView::new(&v.title)
-            .with_origin(v.origin.as_str())
-            .with_contents(v.contents.clone())
-            .into(),
-        ViewKind::TextLog => TextLogView::new(&v.title)
-            .with_origin(v.origin.as_str())
-            .with_contents(v.contents.clone())
-            .into(),
-        ViewKind::TextDocument => TextDocumentView::new(&v.title)
-            .with_origin(v.origin.as_str())
-            .with_contents(v.contents.clone())
-            .into(),
+        ViewKind::ImagePlane => build!(Spatial2DView),
+        ViewKind::World3D => build!(Spatial3DView),
+        ViewKind::TimeSeries => build!(TimeSeriesView),
+        ViewKind::TextLog => build!(TextLogView),
+        ViewKind::TextDocument => build!(TextDocumentView),
     };
     let ContainerLike::View(inner) = &view else {
         return view;
