@@ -16,6 +16,7 @@ mod noise;
 mod record;
 mod robot;
 mod scene;
+mod shard;
 mod sim;
 mod wang;
 mod wang_scenes;

@@ -61,6 +61,14 @@ impl OutputArgs {
     }
 }
 
+/// The worker threads of a Monte Carlo experiment.
+#[derive(Args, Debug, Clone)]
+pub struct ThreadsArg {
+    /// Worker threads (default: all cores); the results do not depend on it.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(usize))]
+    pub threads: Option<usize>,
+}
+
 /// The seed of an experiment.
 #[derive(Args, Debug, Clone)]
 pub struct SeedArg {

@@ -1,9 +1,10 @@
 //! `servoscope experiment ...`: arguments → each experiment's settings; the experiments
 //! themselves are library modules ([`servoscope::experiment`]).
 
-use super::args::{NoiseArgs, OutputArgs, SeedArg, SinkArgs};
+use super::args::{NoiseArgs, OutputArgs, SeedArg, SinkArgs, ThreadsArg};
 use super::{context, finish, Failure, DEFAULT_SCENE};
 use clap::{Args, Subcommand};
+use servoscope::experiment::shard::{self, Shard};
 use servoscope::experiment::{
     he2022, jacobian_rmsd, koopman_rmsd, noise, table3, table4, wang, ExperimentError,
 };
@@ -42,6 +43,20 @@ pub enum Experiment {
     /// final error, violations, visibility losses, and each controller's breakdown σ (the
     /// largest σ with ≥ 90 % of the runs converged at it and every smaller σ).
     Noise(NoiseExperimentArgs),
+    /// Combine the partial results of every shard of one experiment (written with
+    /// `--shard K/N --json PART.json`) into the results the unsharded experiment gives:
+    /// the same tables and runs (the wall time is the sum of the shards'). Recordings of
+    /// shards merge with `rerun rrd merge`.
+    Merge(MergeArgs),
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct MergeArgs {
+    /// The shards' partial documents, one per shard, in any order.
+    #[arg(required = true, value_name = "PART.json")]
+    parts: Vec<std::path::PathBuf>,
+    #[command(flatten)]
+    output: OutputArgs,
 }
 
 #[derive(Args, Debug, Clone)]
@@ -71,6 +86,11 @@ pub struct NoiseExperimentArgs {
     /// switched off in turn (`<name>-no_<technique>`) and as printed (`<name>-printed`).
     #[arg(long)]
     ablation: bool,
+    /// Run only shard K of N (0 ≤ K < N): the runs whose index j has j mod N = K, seeds
+    /// unchanged. Needs --json, which then gets a partial document; combine every shard's
+    /// with `servoscope experiment merge`. With --save, only shard 0 records.
+    #[arg(long, value_name = "K/N", value_parser = Shard::parse)]
+    shard: Option<Shard>,
     /// Base seed: seed index i uses base + i.
     #[command(flatten)]
     seed: SeedArg,
@@ -98,6 +118,8 @@ pub struct JacobianRmsdArgs {
     #[arg(long, default_value_t = 1e-3, value_name = "METRES")]
     pose_unit: f64,
     /// Run r uses a seed derived from this base seed and r.
+    #[command(flatten)]
+    threads: ThreadsArg,
     #[command(flatten)]
     seed: SeedArg,
     /// The recording: run 0 with every estimator as its own run (Jacobian estimate, truth,
@@ -129,6 +151,8 @@ pub struct KoopmanRmsdArgs {
     #[arg(long, value_delimiter = ',')]
     nlift: Vec<usize>,
     /// Seed of the data and the RBF centres.
+    #[command(flatten)]
+    threads: ThreadsArg,
     #[command(flatten)]
     seed: SeedArg,
     /// The recording: a Fig. 3-style comparison (true vs predicted q, q̇ of one test
@@ -168,6 +192,8 @@ pub struct Table3Args {
     #[arg(long)]
     duration: Option<f64>,
     /// Base seed (run r of N_lift n uses a seed derived from it, n and r).
+    #[command(flatten)]
+    threads: ThreadsArg,
     #[command(flatten)]
     seed: SeedArg,
     #[command(flatten)]
@@ -229,6 +255,7 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
                 seed: a.seed.seed,
                 duration_secs: a.duration,
                 pose_unit_m: a.pose_unit,
+                threads: a.threads.threads,
                 ..Default::default()
             };
             a.output.check()?;
@@ -243,6 +270,7 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
                     trajectories: a.trajectories,
                     snapshots: a.snapshots,
                     seed: a.seed.seed,
+                    threads: a.threads.threads,
                     ..Default::default()
                 },
                 tests: a.tests,
@@ -272,6 +300,7 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
                 runs: a.runs,
                 seed: a.seed.seed,
                 duration_secs: a.duration,
+                threads: a.threads.threads,
                 ..Default::default()
             };
             if !a.nlift.is_empty() {
@@ -308,15 +337,50 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
                 threads: a.threads,
                 ablation: a.ablation,
                 controllers: (!a.controllers.is_empty()).then(|| a.controllers.clone()),
+                shard: a.shard,
                 ..Default::default()
             };
             if !a.scene.is_empty() {
                 settings.scenes = a.scene.clone();
             }
+            if a.shard.is_some() && a.output.json.is_none() {
+                return Err(ExperimentError::Invalid(
+                    "--shard needs --json PATH: the shard's partial results go there, to be merged with `servoscope experiment merge`".into(),
+                )
+                .into());
+            }
             a.output.check()?;
             let sinks = a.sinks.options();
             let ctx = context(a.output.quiet, Some(&sinks), None);
             finish(&mut noise::run(&ctx, &settings)?, &a.output)
+        }
+        Experiment::Merge(a) => {
+            a.output.check()?;
+            let mut parts = Vec::new();
+            for path in &a.parts {
+                parts.push((path.clone(), shard::read_document(path)?));
+            }
+            let (first_path, first) = &parts[0];
+            let experiment = shard::experiment_of(first_path, first)?;
+            for (path, doc) in &parts[1..] {
+                let other = shard::experiment_of(path, doc)?;
+                if other != experiment {
+                    return Err(ExperimentError::Invalid(format!(
+                        "{} is a `{experiment}` shard, {} a `{other}` shard: merge one experiment at a time",
+                        first_path.display(),
+                        path.display()
+                    ))
+                    .into());
+                }
+            }
+            match experiment.as_str() {
+                "noise" => finish(&mut noise::merge(&parts)?, &a.output),
+                other => Err(ExperimentError::Invalid(format!(
+                    "{}: `{other}` shards cannot be merged by this servoscope (it merges: noise)",
+                    first_path.display()
+                ))
+                .into()),
+            }
         }
         Experiment::Wang(a) => {
             let mut settings = wang::WangSettings {

@@ -17,6 +17,7 @@ pub mod jacobian_rmsd;
 pub mod koopman_rmsd;
 pub mod noise;
 pub mod session;
+pub mod shard;
 pub mod table3;
 pub mod table4;
 pub mod tp_vertices;
@@ -219,11 +220,7 @@ pub trait Outcome {
     fn results(&self) -> Results;
     /// What `--json` writes: the results document unless the command says otherwise.
     fn json(&self) -> serde_json::Value {
-        let mut doc = serde_json::to_value(self.results()).unwrap_or_default();
-        if let (Some(noise), Some(map)) = (self.meta().pixel_noise, doc.as_object_mut()) {
-            map.insert("pixel_noise".into(), noise.to_json());
-        }
-        doc
+        results_json(self)
     }
     /// The terminal report: the table, the paper's statements beside ours.
     fn render(&self) -> String;
@@ -231,6 +228,15 @@ pub trait Outcome {
     fn meta(&self) -> &Meta;
     /// The same, to close the recordings ([`close_recordings`]).
     fn meta_mut(&mut self) -> &mut Meta;
+}
+
+/// The results JSON of `outcome`: [`Outcome::results`] and the pixel-noise override.
+pub fn results_json<O: Outcome + ?Sized>(outcome: &O) -> serde_json::Value {
+    let mut doc = serde_json::to_value(outcome.results()).unwrap_or_default();
+    if let (Some(noise), Some(map)) = (outcome.meta().pixel_noise, doc.as_object_mut()) {
+        map.insert("pixel_noise".into(), noise.to_json());
+    }
+    doc
 }
 
 /// Why an experiment could not run or finish. [`ExperimentError::is_bad_input`] tells the

@@ -14,6 +14,7 @@
 //! applies to its robot); runs go in parallel on all cores and do not depend on the number
 //! of threads.
 
+use super::shard::{self, IndexedRun, Partial, Shard};
 use super::{Context, ExperimentError, Meta, Outcome};
 use crate::camera::PixelNoise;
 use crate::control::{self, ControlError};
@@ -21,7 +22,8 @@ use crate::math::Real;
 use crate::report::{self, summarize, Results, RunSummary};
 use crate::scene::Scene;
 use crate::sim::{self, RunIo, RunSpec};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
@@ -43,8 +45,9 @@ pub const DEFAULT_CONTROLLERS: &[&str] = &[
 /// The share of converged runs that defines the breakdown σ.
 pub const BREAKDOWN_CONVERGED: Real = 0.9;
 
-/// Settings of the experiment.
-#[derive(Debug, Clone, PartialEq)]
+/// Settings of the experiment. What identifies the experiment serialises into a shard's
+/// partial document (the threads and the shard do not: they do not change the results).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct NoiseSettings {
     /// Scenes (paths or bundled names). Default han2024_2dof, he2022_task1, he2022_task2.
     pub scenes: Vec<String>,
@@ -59,11 +62,16 @@ pub struct NoiseSettings {
     /// Run length, seconds. Default: each scene's.
     pub duration_secs: Option<Real>,
     /// Worker threads. Default: the available cores.
+    #[serde(skip)]
     pub threads: Option<usize>,
     /// Also run, for every controller with an online estimator, one variant per noise-aware
     /// technique switched off (`<name>-no_<technique>`) and the estimator as printed
     /// (`<name>-printed`). Default false.
     pub ablation: bool,
+    /// Run only this shard's runs and produce a partial document ([`super::shard`]);
+    /// `None`: every run. Default `None`. With a recording, only shard 0 records.
+    #[serde(skip)]
+    pub shard: Option<Shard>,
 }
 
 impl Default for NoiseSettings {
@@ -81,6 +89,7 @@ impl Default for NoiseSettings {
             duration_secs: None,
             threads: None,
             ablation: false,
+            shard: None,
         }
     }
 }
@@ -139,6 +148,54 @@ pub struct NoiseRun {
     pub converged: bool,
 }
 
+/// What one run contributes to the tables (a shard's partial document holds one per run).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NoiseJob {
+    /// True final error, px.
+    pub final_error_px: Real,
+    /// Within the scene's tolerance at the end.
+    pub converged: bool,
+    /// Settle time, s (`None`: did not settle).
+    pub settle_time_secs: Option<Real>,
+    /// At least one constraint violation.
+    pub violated: bool,
+    /// Visibility losses.
+    pub visibility_losses: u32,
+}
+
+impl NoiseJob {
+    fn of(s: &RunSummary) -> Self {
+        Self {
+            final_error_px: s.final_error_px,
+            converged: s.converged,
+            settle_time_secs: s.settle_time_secs,
+            violated: s.constraint_violations > 0,
+            visibility_losses: s.visibility_losses,
+        }
+    }
+}
+
+/// The run list's identity: the settings and the scenes and controllers they resolved to
+/// (run `j` is scene × controller × σ × seed index in this order).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NoisePlan {
+    /// The settings.
+    pub settings: NoiseSettings,
+    /// Scene names with their controllers' names.
+    pub scenes: Vec<(String, Vec<String>)>,
+}
+
+/// A shard's runs, before merging.
+#[derive(Debug, Clone)]
+pub struct ShardRuns {
+    /// Which shard.
+    pub shard: Shard,
+    /// Runs of the whole experiment.
+    pub total_runs: usize,
+    /// This shard's runs with their indices.
+    pub runs: Vec<IndexedRun<NoiseJob>>,
+}
+
 /// The experiment's result.
 #[derive(Debug)]
 pub struct NoiseOutcome {
@@ -150,10 +207,14 @@ pub struct NoiseOutcome {
     pub breakdowns: Vec<Breakdown>,
     /// Every run.
     pub runs: Vec<NoiseRun>,
-    /// Wall time, seconds.
+    /// Wall time, seconds (merged shards: the sum of theirs).
     pub wall_secs: Real,
     /// Notes, interruption.
     pub meta: Meta,
+    /// The run list's identity.
+    pub plan: NoisePlan,
+    /// With `settings.shard`: this shard's runs, and the tables above are empty.
+    pub partial: Option<ShardRuns>,
 }
 
 fn validate(settings: &NoiseSettings) -> Result<(), ExperimentError> {
@@ -358,7 +419,8 @@ fn record(
     Ok(())
 }
 
-/// Runs the experiment.
+/// Runs the experiment (with `settings.shard`, that shard's runs only: the outcome is a
+/// partial document to [`merge`]).
 pub fn run(ctx: &Context, settings: &NoiseSettings) -> Result<NoiseOutcome, ExperimentError> {
     validate(settings)?;
     let started = std::time::Instant::now();
@@ -368,15 +430,16 @@ pub fn run(ctx: &Context, settings: &NoiseSettings) -> Result<NoiseOutcome, Expe
     for name in &settings.scenes {
         let scene = crate::scene::load(name)?;
         let controllers = controllers_of(&scene, settings)?;
-        if controllers.is_empty() {
-            meta.notes.push(format!(
-                "scene `{}` has none of the default controllers; skipped",
-                scene.name
-            ));
-        }
         planned.push((scene, controllers));
     }
-    // The job list: (scene, controller, σ, seed index).
+    let plan = NoisePlan {
+        settings: settings.clone(),
+        scenes: planned
+            .iter()
+            .map(|(s, cs)| (s.name.clone(), cs.iter().map(|c| c.name.clone()).collect()))
+            .collect(),
+    };
+    // The job list: (scene, controller, σ, seed index); a shard runs its own.
     let mut jobs = Vec::new();
     for (s, (_, controllers)) in planned.iter().enumerate() {
         for c in 0..controllers.len() {
@@ -387,18 +450,22 @@ pub fn run(ctx: &Context, settings: &NoiseSettings) -> Result<NoiseOutcome, Expe
             }
         }
     }
-    let bar = ctx.progress_bar(jobs.len() as u64, "runs");
+    let owned: Vec<usize> = (0..jobs.len())
+        .filter(|&j| settings.shard.is_none_or(|s| s.owns(j)))
+        .collect();
+    let bar = ctx.progress_bar(owned.len() as u64, "runs");
     let threads = super::worker_threads(settings.threads);
     let next = AtomicUsize::new(0);
-    type Done = (usize, Result<RunSummary, ControlError>);
-    let results: Mutex<Vec<Done>> = Mutex::new(Vec::with_capacity(jobs.len()));
+    type Done = (usize, Result<NoiseJob, ControlError>);
+    let results: Mutex<Vec<Done>> = Mutex::new(Vec::with_capacity(owned.len()));
     std::thread::scope(|scope| {
-        for _ in 0..threads.min(jobs.len()) {
+        for _ in 0..threads.min(owned.len()) {
             scope.spawn(|| loop {
-                let j = next.fetch_add(1, Ordering::Relaxed);
-                if j >= jobs.len() || ctx.stopped() {
+                let o = next.fetch_add(1, Ordering::Relaxed);
+                if o >= owned.len() || ctx.stopped() {
                     break;
                 }
+                let j = owned[o];
                 let (s, c, g, i) = jobs[j];
                 let (scene, controllers) = &planned[s];
                 let scene = with_sigma(scene, settings.sigmas_px[g]);
@@ -413,7 +480,7 @@ pub fn run(ctx: &Context, settings: &NoiseSettings) -> Result<NoiseOutcome, Expe
                         stop: ctx.stop,
                         steps_done: None,
                     };
-                    summarize(&sim::run(&scene, &spec, controller, io))
+                    NoiseJob::of(&summarize(&sim::run(&scene, &spec, controller, io)))
                 });
                 results
                     .lock()
@@ -428,24 +495,75 @@ pub fn run(ctx: &Context, settings: &NoiseSettings) -> Result<NoiseOutcome, Expe
     if let Some(bar) = &bar {
         bar.finish_and_clear();
     }
-    record(ctx, settings, &planned, &mut meta)?;
+    if settings.shard.is_none_or(|s| s.index == 0) {
+        record(ctx, settings, &planned, &mut meta)?;
+    }
     let mut results = results
         .into_inner()
         .unwrap_or_else(std::sync::PoisonError::into_inner);
     results.sort_by_key(|(j, _)| *j);
-    let mut done: Vec<Option<RunSummary>> = vec![None; jobs.len()];
+    let mut done: Vec<Option<NoiseJob>> = vec![None; jobs.len()];
     for (j, r) in results {
         done[j] = Some(r?);
     }
     meta.interrupted = ctx.stopped();
+    let wall_secs = started.elapsed().as_secs_f64();
+    if let Some(shard) = settings.shard {
+        let runs = done
+            .into_iter()
+            .enumerate()
+            .filter_map(|(index, r)| r.map(|result| IndexedRun { index, result }))
+            .collect();
+        let mut outcome = aggregate(plan, &[], wall_secs, meta);
+        outcome.partial = Some(ShardRuns {
+            shard,
+            total_runs: jobs.len(),
+            runs,
+        });
+        return Ok(outcome);
+    }
+    Ok(aggregate(plan, &done, wall_secs, meta))
+}
 
+/// Merges the partial documents of every shard of one `noise` experiment into the outcome
+/// the unsharded experiment gives (the same tables and runs; the wall time is the sum of
+/// the shards').
+pub fn merge(parts: &[(PathBuf, serde_json::Value)]) -> Result<NoiseOutcome, ExperimentError> {
+    let collected = shard::collect::<NoisePlan, NoiseJob>(parts)?;
+    let meta = Meta {
+        notes: collected.notes,
+        ..Meta::default()
+    };
+    let done: Vec<Option<NoiseJob>> = collected.runs.into_iter().map(Some).collect();
+    Ok(aggregate(
+        collected.settings,
+        &done,
+        collected.wall_secs,
+        meta,
+    ))
+}
+
+/// The tables from the runs of `plan` (`done[j]`: run `j`, `None` when it did not run).
+fn aggregate(
+    plan: NoisePlan,
+    done: &[Option<NoiseJob>],
+    wall_secs: Real,
+    mut meta: Meta,
+) -> NoiseOutcome {
+    let settings = &plan.settings;
+    for (scene, controllers) in &plan.scenes {
+        if controllers.is_empty() {
+            meta.notes.push(format!(
+                "scene `{scene}` has none of the default controllers; skipped"
+            ));
+        }
+    }
     let mut rows = Vec::new();
     let mut breakdowns = Vec::new();
     let mut runs = Vec::new();
-    let per_controller = settings.sigmas_px.len() * settings.seeds;
     let mut j = 0;
-    for (scene, controllers) in &planned {
-        for c in controllers {
+    for (scene, controllers) in &plan.scenes {
+        for controller in controllers {
             let mut breakdown = None;
             let mut holding = true;
             for &sigma_px in &settings.sigmas_px {
@@ -453,19 +571,19 @@ pub fn run(ctx: &Context, settings: &NoiseSettings) -> Result<NoiseOutcome, Expe
                 let mut settles = Vec::new();
                 let (mut converged, mut violations, mut losses) = (0, 0, 0);
                 for i in 0..settings.seeds {
-                    let Some(s) = &done[j] else {
-                        j += 1;
+                    let run = done.get(j).and_then(Option::as_ref);
+                    j += 1;
+                    let Some(s) = run else {
                         continue;
                     };
-                    j += 1;
                     errors.push(s.final_error_px);
                     settles.extend(s.settle_time_secs);
                     converged += usize::from(s.converged);
-                    violations += usize::from(s.constraint_violations > 0);
+                    violations += usize::from(s.violated);
                     losses += s.visibility_losses;
                     runs.push(NoiseRun {
-                        scene: scene.name.clone(),
-                        controller: c.name.clone(),
+                        scene: scene.clone(),
+                        controller: controller.clone(),
                         sigma_px,
                         seed: settings.seed.wrapping_add(i as u64),
                         final_error_px: s.final_error_px,
@@ -483,8 +601,8 @@ pub fn run(ctx: &Context, settings: &NoiseSettings) -> Result<NoiseOutcome, Expe
                     breakdown = Some(sigma_px);
                 }
                 rows.push(NoiseRow {
-                    scene: scene.name.clone(),
-                    controller: c.name.clone(),
+                    scene: scene.clone(),
+                    controller: controller.clone(),
                     sigma_px,
                     runs: errors.len(),
                     converged_fraction: fraction,
@@ -495,25 +613,52 @@ pub fn run(ctx: &Context, settings: &NoiseSettings) -> Result<NoiseOutcome, Expe
                     visibility_losses: losses,
                 });
             }
-            debug_assert!(j % per_controller == 0);
             breakdowns.push(Breakdown {
-                scene: scene.name.clone(),
-                controller: c.name.clone(),
+                scene: scene.clone(),
+                controller: controller.clone(),
                 breakdown_sigma_px: breakdown,
             });
         }
     }
-    Ok(NoiseOutcome {
+    NoiseOutcome {
         settings: settings.clone(),
         rows,
         breakdowns,
         runs,
-        wall_secs: started.elapsed().as_secs_f64(),
+        wall_secs,
         meta,
-    })
+        plan,
+        partial: None,
+    }
+}
+
+impl NoiseOutcome {
+    /// A shard's partial document (`None` for a whole or merged experiment).
+    pub fn partial_document(&self) -> Option<serde_json::Value> {
+        let p = self.partial.as_ref()?;
+        let doc = Partial {
+            partial_version: shard::PARTIAL_VERSION,
+            experiment: "noise".to_string(),
+            servoscope_version: env!("CARGO_PKG_VERSION").to_string(),
+            settings: self.plan.clone(),
+            shard: p.shard,
+            total_runs: p.total_runs,
+            wall_secs: self.wall_secs,
+            runs: p.runs.clone(),
+            notes: self.meta.notes.clone(),
+        };
+        serde_json::to_value(doc).ok()
+    }
 }
 
 impl Outcome for NoiseOutcome {
+    fn json(&self) -> serde_json::Value {
+        match self.partial_document() {
+            Some(doc) => doc,
+            None => super::results_json(self),
+        }
+    }
+
     fn results(&self) -> Results {
         let s = &self.settings;
         Results::experiment(
@@ -534,6 +679,15 @@ impl Outcome for NoiseOutcome {
 
     fn render(&self) -> String {
         let s = &self.settings;
+        if let Some(p) = &self.partial {
+            return format!(
+                "noise shard {}: {} of {} runs in {:.1} s wall; merge every shard's --json with `servoscope experiment merge PART.json ... --json OUT.json`\n",
+                p.shard,
+                p.runs.len(),
+                p.total_runs,
+                self.wall_secs
+            );
+        }
         let table: Vec<Vec<String>> = self
             .rows
             .iter()

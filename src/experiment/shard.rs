@@ -1,0 +1,260 @@
+//! Sharding a Monte Carlo experiment across processes or machines (`--shard K/N`), and
+//! merging the partial results back (`experiment merge`).
+//!
+//! An experiment lists its runs in a fixed order (run index 0, 1, …; the seeds do not depend
+//! on the shard). Shard `K/N` runs the indices `j` with `j mod N = K` — round robin, so the
+//! slow controllers of a list spread over the shards — and writes a [`Partial`] document
+//! instead of the results JSON: what identifies the experiment (its settings), the shard,
+//! and each of its runs' result with its index. [`collect`] checks that a set of partials
+//! belongs to one experiment and covers every index exactly once, and returns the results
+//! in index order; the experiment then computes its tables from them exactly as an
+//! unsharded run does.
+
+use super::ExperimentError;
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// The format version of a partial document.
+pub const PARTIAL_VERSION: u32 = 1;
+
+/// One shard of `count`: the run indices `j` with `j mod count = index`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    /// This shard, `0 ≤ index < count` (a Slurm array task id or a Kubernetes completion
+    /// index, both counted from 0).
+    pub index: usize,
+    /// How many shards in all.
+    pub count: usize,
+}
+
+impl Shard {
+    /// Parses `K/N` (`0 ≤ K < N`).
+    pub fn parse(text: &str) -> Result<Shard, String> {
+        let bad = || format!("`{text}`: expected K/N with 0 ≤ K < N, for example 0/3");
+        let (k, n) = text.split_once('/').ok_or_else(bad)?;
+        let index: usize = k.trim().parse().map_err(|_| bad())?;
+        let count: usize = n.trim().parse().map_err(|_| bad())?;
+        if count == 0 || index >= count {
+            return Err(bad());
+        }
+        Ok(Shard { index, count })
+    }
+
+    /// Whether run `run_index` is this shard's.
+    pub fn owns(&self, run_index: usize) -> bool {
+        run_index % self.count == self.index
+    }
+}
+
+impl std::fmt::Display for Shard {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}/{}", self.index, self.count)
+    }
+}
+
+/// One run's result in a partial document.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct IndexedRun<R> {
+    /// The run's index in the experiment's run list.
+    pub index: usize,
+    /// Its result.
+    pub result: R,
+}
+
+/// The document a shard writes (with `--json`): merge the shards' documents with
+/// `servoscope experiment merge PART.json ... --json OUT.json`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Partial<S, R> {
+    /// [`PARTIAL_VERSION`].
+    pub partial_version: u32,
+    /// The experiment's name (`noise`, …).
+    pub experiment: String,
+    /// The servoscope version that wrote it (shards of different versions do not merge).
+    pub servoscope_version: String,
+    /// The experiment's settings (every shard of one experiment has the same).
+    pub settings: S,
+    /// Which shard.
+    pub shard: Shard,
+    /// Runs in the whole experiment.
+    pub total_runs: usize,
+    /// Wall time of this shard, s.
+    pub wall_secs: f64,
+    /// The shard's runs.
+    pub runs: Vec<IndexedRun<R>>,
+    /// The shard's notes.
+    #[serde(default)]
+    pub notes: Vec<String>,
+}
+
+/// Reads the `experiment` field of a partial document (to pick the experiment that merges
+/// it); a clear error for anything else.
+pub fn experiment_of(path: &Path, doc: &serde_json::Value) -> Result<String, ExperimentError> {
+    let invalid = |why: &str| {
+        ExperimentError::Invalid(format!(
+            "{}: {why} (expected a partial results document written with --shard K/N --json)",
+            path.display()
+        ))
+    };
+    let version = doc
+        .get("partial_version")
+        .and_then(serde_json::Value::as_u64)
+        .ok_or_else(|| invalid("no `partial_version`"))?;
+    if version != u64::from(PARTIAL_VERSION) {
+        return Err(invalid(&format!(
+            "partial_version {version}, this servoscope reads {PARTIAL_VERSION}"
+        )));
+    }
+    doc.get("experiment")
+        .and_then(serde_json::Value::as_str)
+        .map(str::to_string)
+        .ok_or_else(|| invalid("no `experiment`"))
+}
+
+/// Reads and parses the partial document at `path`.
+pub fn read_document(path: &Path) -> Result<serde_json::Value, ExperimentError> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| ExperimentError::Invalid(format!("{}: {e}", path.display())))?;
+    serde_json::from_str(&text).map_err(|e| {
+        ExperimentError::Invalid(format!(
+            "{}:{}:{}: {e}",
+            path.display(),
+            e.line(),
+            e.column()
+        ))
+    })
+}
+
+/// What merging a set of partials gives: the settings, every run's result in index order,
+/// the summed wall time and the shards' notes.
+#[derive(Debug)]
+pub struct Collected<S, R> {
+    /// The settings (the same in every shard).
+    pub settings: S,
+    /// The result of run `j` at position `j`.
+    pub runs: Vec<R>,
+    /// Sum of the shards' wall times, s.
+    pub wall_secs: f64,
+    /// The shards' notes, without repeats.
+    pub notes: Vec<String>,
+}
+
+/// Checks that `parts` (path, document) are every shard of one experiment and returns the
+/// runs in index order.
+pub fn collect<S, R>(
+    parts: &[(std::path::PathBuf, serde_json::Value)],
+) -> Result<Collected<S, R>, ExperimentError>
+where
+    S: DeserializeOwned + PartialEq,
+    R: DeserializeOwned,
+{
+    let mut parsed: Vec<(&Path, Partial<S, R>)> = Vec::with_capacity(parts.len());
+    for (path, doc) in parts {
+        let part = serde_json::from_value(doc.clone()).map_err(|e| {
+            ExperimentError::Invalid(format!("{}: not a partial document: {e}", path.display()))
+        })?;
+        parsed.push((path.as_path(), part));
+    }
+    let Some((first_path, first)) = parsed.first() else {
+        return Err(ExperimentError::Invalid(
+            "nothing to merge: give the partial documents of every shard".into(),
+        ));
+    };
+    for (path, part) in &parsed[1..] {
+        let differs = |what: &str| {
+            ExperimentError::Invalid(format!(
+                "{} and {} are not shards of one experiment: their {what} differ",
+                first_path.display(),
+                path.display()
+            ))
+        };
+        if part.experiment != first.experiment {
+            return Err(differs("experiments"));
+        }
+        if part.servoscope_version != first.servoscope_version {
+            return Err(differs("servoscope versions"));
+        }
+        if part.settings != first.settings {
+            return Err(differs("settings"));
+        }
+        if part.shard.count != first.shard.count || part.total_runs != first.total_runs {
+            return Err(differs("shard counts"));
+        }
+    }
+    let (count, total) = (first.shard.count, first.total_runs);
+    let mut seen = vec![false; count];
+    for (path, part) in &parsed {
+        if std::mem::replace(&mut seen[part.shard.index], true) {
+            return Err(ExperimentError::Invalid(format!(
+                "{}: shard {} is given twice",
+                path.display(),
+                part.shard
+            )));
+        }
+    }
+    let missing: Vec<String> = (0..count)
+        .filter(|&k| !seen[k])
+        .map(|k| format!("{k}/{count}"))
+        .collect();
+    if !missing.is_empty() {
+        return Err(ExperimentError::Invalid(format!(
+            "shards missing: {} (every shard's partial document is needed)",
+            missing.join(", ")
+        )));
+    }
+
+    let mut wall_secs = 0.0;
+    let mut notes: Vec<String> = Vec::new();
+    let mut slots: Vec<Option<R>> = (0..total).map(|_| None).collect();
+    let mut settings = None;
+    for (path, part) in parsed {
+        wall_secs += part.wall_secs;
+        for n in part.notes {
+            if !notes.contains(&n) {
+                notes.push(n);
+            }
+        }
+        for run in part.runs {
+            if run.index >= total || !part.shard.owns(run.index) {
+                return Err(ExperimentError::Invalid(format!(
+                    "{}: run {} does not belong to shard {}",
+                    path.display(),
+                    run.index,
+                    part.shard
+                )));
+            }
+            slots[run.index] = Some(run.result);
+        }
+        settings.get_or_insert(part.settings);
+    }
+    let absent: Vec<usize> = (0..total).filter(|&j| slots[j].is_none()).collect();
+    if let Some(j) = absent.first() {
+        return Err(ExperimentError::Invalid(format!(
+            "{} run(s) missing, the first is run {j} of shard {}/{count} (was that shard interrupted?)",
+            absent.len(),
+            j % count
+        )));
+    }
+    Ok(Collected {
+        settings: settings.expect("at least one part"),
+        runs: slots.into_iter().flatten().collect(),
+        wall_secs,
+        notes,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parse_and_own() {
+        let s = Shard::parse("1/3").unwrap();
+        assert_eq!(s, Shard { index: 1, count: 3 });
+        let owned: Vec<usize> = (0..8).filter(|&j| s.owns(j)).collect();
+        assert_eq!(owned, [1, 4, 7]);
+        for bad in ["3/3", "1", "a/3", "0/0", "-1/2"] {
+            assert!(Shard::parse(bad).is_err(), "{bad}");
+        }
+    }
+}

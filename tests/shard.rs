@@ -1,0 +1,135 @@
+//! Sharded Monte Carlo: `--shard K/N` partial documents merged by `experiment merge` give
+//! exactly the unsharded results (each shard a separate process, as on a cluster).
+
+use crate::cli::{read_json, servoscope};
+use std::path::Path;
+
+/// A small noise experiment: 2 controllers × 2 σ × 2 seeds = 8 runs of 1 s.
+const NOISE: &[&str] = &[
+    "experiment",
+    "noise",
+    "--scene",
+    "han2024_2dof",
+    "--controllers",
+    "ibvs,ibvs_kf",
+    "--sigmas",
+    "0,0.5",
+    "--seeds",
+    "2",
+    "--duration",
+    "1",
+    "--quiet",
+];
+
+fn noise(dir: &Path, extra: &[&str]) -> std::process::Output {
+    let args: Vec<&str> = NOISE.iter().chain(extra).copied().collect();
+    servoscope(&args, dir)
+}
+
+/// The document without its wall times (the only fields that depend on the machine).
+fn without_wall_time(mut doc: serde_json::Value) -> serde_json::Value {
+    if let Some(details) = doc.get_mut("details").and_then(|d| d.as_object_mut()) {
+        details.remove("wall_secs");
+    }
+    doc
+}
+
+#[test]
+fn three_shards_merged_equal_the_unsharded_noise_experiment() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let whole = noise(d, &["--json", "whole.json"]);
+    assert!(
+        whole.status.success(),
+        "{}",
+        String::from_utf8_lossy(&whole.stderr)
+    );
+    for k in 0..3 {
+        let shard = format!("{k}/3");
+        let json = format!("part{k}.json");
+        let o = noise(d, &["--shard", &shard, "--json", &json, "--threads", "1"]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let part = read_json(d, &json);
+        assert_eq!(part["experiment"], "noise");
+        assert_eq!(part["shard"]["index"], k);
+        // Round robin: run j is shard j mod 3's.
+        let indices: Vec<u64> = part["runs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| r["index"].as_u64().unwrap())
+            .collect();
+        let expected: Vec<u64> = (0..8).filter(|j| j % 3 == k).collect();
+        assert_eq!(indices, expected);
+    }
+    // Any order of the parts.
+    let merged = servoscope(
+        &[
+            "experiment",
+            "merge",
+            "part2.json",
+            "part0.json",
+            "part1.json",
+            "--json",
+            "merged.json",
+        ],
+        d,
+    );
+    assert!(
+        merged.status.success(),
+        "{}",
+        String::from_utf8_lossy(&merged.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&merged.stdout);
+    assert!(stdout.contains("breakdown σ"), "{stdout}");
+    let whole = without_wall_time(read_json(d, "whole.json"));
+    let merged = without_wall_time(read_json(d, "merged.json"));
+    assert_eq!(whole["details"]["runs"].as_array().unwrap().len(), 8);
+    assert_eq!(merged, whole);
+}
+
+#[test]
+fn merging_incomplete_or_foreign_shards_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    for k in 0..2 {
+        let o = noise(
+            d,
+            &[
+                "--shard",
+                &format!("{k}/2"),
+                "--json",
+                &format!("p{k}.json"),
+            ],
+        );
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let o = noise(
+        d,
+        &["--shard", "1/2", "--json", "other.json", "--seed", "7"],
+    );
+    assert!(o.status.success());
+    let fails = |args: &[&str], expect: &str| {
+        let mut all = vec!["experiment", "merge"];
+        all.extend_from_slice(args);
+        all.extend(["--json", "out.json"]);
+        let o = servoscope(&all, d);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {stderr}");
+        assert!(stderr.contains(expect), "{args:?}: {stderr}");
+        assert!(!d.join("out.json").exists(), "no output on bad input");
+    };
+    fails(&["p0.json"], "shards missing: 1/2");
+    fails(&["p0.json", "p0.json"], "given twice");
+    fails(&["p0.json", "other.json"], "settings differ");
+    std::fs::write(d.join("bad.json"), "{\"table\": []}").unwrap();
+    fails(&["bad.json"], "partial_version");
+
+    // A shard without --json would compute and lose its runs: refused before any run.
+    let o = noise(d, &["--shard", "0/2"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--shard needs --json"));
+    let o = noise(d, &["--shard", "2/2", "--json", "x.json"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("0 ≤ K < N"));
+}
