@@ -133,3 +133,55 @@ fn merging_incomplete_or_foreign_shards_is_a_clear_error() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("0 ≤ K < N"));
 }
+
+#[test]
+fn two_table3_shards_merged_equal_the_unsharded_table() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let table3 = |extra: &[&str]| {
+        let mut args = vec![
+            "experiment",
+            "table3",
+            "--runs",
+            "3",
+            "--nlift",
+            "66",
+            "--duration",
+            "1",
+            "--quiet",
+        ];
+        args.extend_from_slice(extra);
+        let o = servoscope(&args, d);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    table3(&["--json", "whole.json"]);
+    table3(&["--shard", "0/2", "--json", "t0.json"]);
+    table3(&["--shard", "1/2", "--json", "t1.json"]);
+    let merged = servoscope(
+        &[
+            "experiment",
+            "merge",
+            "t0.json",
+            "t1.json",
+            "--json",
+            "merged.json",
+        ],
+        d,
+    );
+    assert!(
+        merged.status.success(),
+        "{}",
+        String::from_utf8_lossy(&merged.stderr)
+    );
+    // Step times are the machine's, in a whole run as in shards.
+    let strip = |doc: serde_json::Value| {
+        let mut doc = without_wall_time(doc);
+        for row in doc["table"].as_array_mut().unwrap() {
+            row.as_object_mut().unwrap().remove("step_time_us_median");
+        }
+        doc
+    };
+    let whole = strip(read_json(d, "whole.json"));
+    assert_eq!(whole["table"].as_array().unwrap().len(), 1);
+    assert_eq!(strip(read_json(d, "merged.json")), whole);
+}

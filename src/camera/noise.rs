@@ -5,7 +5,10 @@ use rand_distr::StandardNormal;
 
 /// Pixel noise model, seeded through the caller's RNG. Each sample is independent in `u`
 /// and `v`.
-#[derive(Debug, Clone, Copy, PartialEq)]
+///
+/// Serialises as the results JSON writes it: `{"kind": "gaussian", "sigma_px": 0.5}`.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase")]
 pub enum PixelNoise {
     /// Exact pixels; sampling draws nothing from the RNG.
     None,

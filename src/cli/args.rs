@@ -3,6 +3,7 @@
 
 use clap::Args;
 use servoscope::camera::PixelNoise;
+use servoscope::experiment::shard::Shard;
 use servoscope::experiment::{check_writable, ExperimentError};
 use servoscope::record::SinkOptions;
 use servoscope::scene::range::MAX_NOISE_PX;
@@ -58,6 +59,28 @@ impl OutputArgs {
             Some(path) => check_writable(path),
             None => Ok(()),
         }
+    }
+}
+
+/// One shard of a Monte Carlo experiment.
+#[derive(Args, Debug, Clone)]
+pub struct ShardArg {
+    /// Run only shard K of N (0 ≤ K < N): the runs whose index j has j mod N = K, seeds
+    /// unchanged. Needs --json, which then gets a partial document; combine every shard's
+    /// with `servoscope experiment merge`. With --save, only shard 0 records.
+    #[arg(long, value_name = "K/N", value_parser = Shard::parse)]
+    pub shard: Option<Shard>,
+}
+
+impl ShardArg {
+    /// A shard without `--json` would compute and lose its runs: refused before any run.
+    pub fn check(&self, output: &OutputArgs) -> Result<(), ExperimentError> {
+        if self.shard.is_some() && output.json.is_none() {
+            return Err(ExperimentError::Invalid(
+                "--shard needs --json PATH: the shard's partial results go there, to be merged with `servoscope experiment merge`".into(),
+            ));
+        }
+        Ok(())
     }
 }
 

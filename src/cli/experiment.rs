@@ -1,10 +1,10 @@
 //! `servoscope experiment ...`: arguments → each experiment's settings; the experiments
 //! themselves are library modules ([`servoscope::experiment`]).
 
-use super::args::{NoiseArgs, OutputArgs, SeedArg, SinkArgs, ThreadsArg};
+use super::args::{NoiseArgs, OutputArgs, SeedArg, ShardArg, SinkArgs, ThreadsArg};
 use super::{context, finish, Failure, DEFAULT_SCENE};
 use clap::{Args, Subcommand};
-use servoscope::experiment::shard::{self, Shard};
+use servoscope::experiment::shard;
 use servoscope::experiment::{
     he2022, jacobian_rmsd, koopman_rmsd, noise, table3, table4, wang, ExperimentError,
 };
@@ -86,11 +86,8 @@ pub struct NoiseExperimentArgs {
     /// switched off in turn (`<name>-no_<technique>`) and as printed (`<name>-printed`).
     #[arg(long)]
     ablation: bool,
-    /// Run only shard K of N (0 ≤ K < N): the runs whose index j has j mod N = K, seeds
-    /// unchanged. Needs --json, which then gets a partial document; combine every shard's
-    /// with `servoscope experiment merge`. With --save, only shard 0 records.
-    #[arg(long, value_name = "K/N", value_parser = Shard::parse)]
-    shard: Option<Shard>,
+    #[command(flatten)]
+    shard: ShardArg,
     /// Base seed: seed index i uses base + i.
     #[command(flatten)]
     seed: SeedArg,
@@ -192,6 +189,8 @@ pub struct Table3Args {
     #[arg(long)]
     duration: Option<f64>,
     /// Base seed (run r of N_lift n uses a seed derived from it, n and r).
+    #[command(flatten)]
+    shard: ShardArg,
     #[command(flatten)]
     threads: ThreadsArg,
     #[command(flatten)]
@@ -301,11 +300,13 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
                 seed: a.seed.seed,
                 duration_secs: a.duration,
                 threads: a.threads.threads,
+                shard: a.shard.shard,
                 ..Default::default()
             };
             if !a.nlift.is_empty() {
                 settings.n_lifts = a.nlift.clone();
             }
+            a.shard.check(&a.output)?;
             a.output.check()?;
             let ctx = context(a.output.quiet, None, a.noise.noise()?);
             finish(&mut table3::run(&ctx, &scene, &settings)?, &a.output)
@@ -337,18 +338,13 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
                 threads: a.threads,
                 ablation: a.ablation,
                 controllers: (!a.controllers.is_empty()).then(|| a.controllers.clone()),
-                shard: a.shard,
+                shard: a.shard.shard,
                 ..Default::default()
             };
             if !a.scene.is_empty() {
                 settings.scenes = a.scene.clone();
             }
-            if a.shard.is_some() && a.output.json.is_none() {
-                return Err(ExperimentError::Invalid(
-                    "--shard needs --json PATH: the shard's partial results go there, to be merged with `servoscope experiment merge`".into(),
-                )
-                .into());
-            }
+            a.shard.check(&a.output)?;
             a.output.check()?;
             let sinks = a.sinks.options();
             let ctx = context(a.output.quiet, Some(&sinks), None);
@@ -375,8 +371,9 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
             }
             match experiment.as_str() {
                 "noise" => finish(&mut noise::merge(&parts)?, &a.output),
+                "table3" => finish(&mut table3::merge(&parts)?, &a.output),
                 other => Err(ExperimentError::Invalid(format!(
-                    "{}: `{other}` shards cannot be merged by this servoscope (it merges: noise)",
+                    "{}: `{other}` shards cannot be merged by this servoscope (it merges: noise, table3)",
                     first_path.display()
                 ))
                 .into()),

@@ -304,6 +304,43 @@ pub fn check_writable(path: &Path) -> Result<(), ExperimentError> {
     Ok(())
 }
 
+/// Runs `job(j)` for every `j` of `indices` on `threads` worker threads (each takes the next
+/// index), starting no new job once `stop` is set, one tick of `bar` per job; returns
+/// `(j, result)` in index order. The results do not depend on the number of threads.
+pub(crate) fn run_parallel<R: Send>(
+    indices: &[usize],
+    threads: usize,
+    stop: &AtomicBool,
+    bar: Option<&indicatif::ProgressBar>,
+    job: impl Fn(usize) -> R + Sync,
+) -> Vec<(usize, R)> {
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let results = std::sync::Mutex::new(Vec::with_capacity(indices.len()));
+    std::thread::scope(|scope| {
+        for _ in 0..threads.clamp(1, indices.len().max(1)) {
+            scope.spawn(|| loop {
+                let o = next.fetch_add(1, Ordering::Relaxed);
+                if o >= indices.len() || stop.load(Ordering::Relaxed) {
+                    break;
+                }
+                let out = job(indices[o]);
+                results
+                    .lock()
+                    .unwrap_or_else(std::sync::PoisonError::into_inner)
+                    .push((indices[o], out));
+                if let Some(bar) = bar {
+                    bar.inc(1);
+                }
+            });
+        }
+    });
+    let mut results = results
+        .into_inner()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    results.sort_by_key(|(j, _)| *j);
+    results
+}
+
 /// A run count of worker threads: `threads` or the available cores, at least 1.
 pub fn worker_threads(threads: Option<usize>) -> usize {
     threads

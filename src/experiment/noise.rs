@@ -17,15 +17,13 @@
 use super::shard::{self, IndexedRun, Partial, Shard};
 use super::{Context, ExperimentError, Meta, Outcome};
 use crate::camera::PixelNoise;
-use crate::control::{self, ControlError};
+use crate::control;
 use crate::math::Real;
 use crate::report::{self, summarize, Results, RunSummary};
 use crate::scene::Scene;
 use crate::sim::{self, RunIo, RunSpec};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Mutex;
 
 /// The controllers tried on every scene by default (those the scene has).
 pub const DEFAULT_CONTROLLERS: &[&str] = &[
@@ -455,42 +453,23 @@ pub fn run(ctx: &Context, settings: &NoiseSettings) -> Result<NoiseOutcome, Expe
         .collect();
     let bar = ctx.progress_bar(owned.len() as u64, "runs");
     let threads = super::worker_threads(settings.threads);
-    let next = AtomicUsize::new(0);
-    type Done = (usize, Result<NoiseJob, ControlError>);
-    let results: Mutex<Vec<Done>> = Mutex::new(Vec::with_capacity(owned.len()));
-    std::thread::scope(|scope| {
-        for _ in 0..threads.min(owned.len()) {
-            scope.spawn(|| loop {
-                let o = next.fetch_add(1, Ordering::Relaxed);
-                if o >= owned.len() || ctx.stopped() {
-                    break;
-                }
-                let j = owned[o];
-                let (s, c, g, i) = jobs[j];
-                let (scene, controllers) = &planned[s];
-                let scene = with_sigma(scene, settings.sigmas_px[g]);
-                let spec = RunSpec {
-                    controller: controllers[c].clone(),
-                    seed: settings.seed.wrapping_add(i as u64),
-                    duration_secs: settings.duration_secs.unwrap_or(scene.task.duration_secs),
-                };
-                let out = sim::build_controller(&scene, &spec).map(|controller| {
-                    let io = RunIo {
-                        telemetry: None,
-                        stop: ctx.stop,
-                        steps_done: None,
-                    };
-                    NoiseJob::of(&summarize(&sim::run(&scene, &spec, controller, io)))
-                });
-                results
-                    .lock()
-                    .unwrap_or_else(std::sync::PoisonError::into_inner)
-                    .push((j, out));
-                if let Some(bar) = &bar {
-                    bar.inc(1);
-                }
-            });
-        }
+    let results = super::run_parallel(&owned, threads, ctx.stop, bar.as_ref(), |j| {
+        let (s, c, g, i) = jobs[j];
+        let (scene, controllers) = &planned[s];
+        let scene = with_sigma(scene, settings.sigmas_px[g]);
+        let spec = RunSpec {
+            controller: controllers[c].clone(),
+            seed: settings.seed.wrapping_add(i as u64),
+            duration_secs: settings.duration_secs.unwrap_or(scene.task.duration_secs),
+        };
+        sim::build_controller(&scene, &spec).map(|controller| {
+            let io = RunIo {
+                telemetry: None,
+                stop: ctx.stop,
+                steps_done: None,
+            };
+            NoiseJob::of(&summarize(&sim::run(&scene, &spec, controller, io)))
+        })
     });
     if let Some(bar) = &bar {
         bar.finish_and_clear();
@@ -498,10 +477,6 @@ pub fn run(ctx: &Context, settings: &NoiseSettings) -> Result<NoiseOutcome, Expe
     if settings.shard.is_none_or(|s| s.index == 0) {
         record(ctx, settings, &planned, &mut meta)?;
     }
-    let mut results = results
-        .into_inner()
-        .unwrap_or_else(std::sync::PoisonError::into_inner);
-    results.sort_by_key(|(j, _)| *j);
     let mut done: Vec<Option<NoiseJob>> = vec![None; jobs.len()];
     for (j, r) in results {
         done[j] = Some(r?);
@@ -680,12 +655,12 @@ impl Outcome for NoiseOutcome {
     fn render(&self) -> String {
         let s = &self.settings;
         if let Some(p) = &self.partial {
-            return format!(
-                "noise shard {}: {} of {} runs in {:.1} s wall; merge every shard's --json with `servoscope experiment merge PART.json ... --json OUT.json`\n",
+            return shard::render_partial(
+                "noise",
                 p.shard,
                 p.runs.len(),
                 p.total_runs,
-                self.wall_secs
+                self.wall_secs,
             );
         }
         let table: Vec<Vec<String>> = self

@@ -53,6 +53,19 @@ impl std::fmt::Display for Shard {
     }
 }
 
+/// The terminal line of a shard's outcome.
+pub fn render_partial(
+    experiment: &str,
+    shard: Shard,
+    runs: usize,
+    total_runs: usize,
+    wall_secs: f64,
+) -> String {
+    format!(
+        "{experiment} shard {shard}: {runs} of {total_runs} runs in {wall_secs:.1} s wall; merge every shard's --json with `servoscope experiment merge PART.json ... --json OUT.json`\n"
+    )
+}
+
 /// One run's result in a partial document.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct IndexedRun<R> {

@@ -10,6 +10,7 @@
 //! would deploy it. Runs go in parallel on all cores; results do not depend on the number
 //! of threads.
 
+use super::shard::{self, IndexedRun, Partial, Shard};
 use super::{Context, ExperimentError, Meta, Outcome};
 use crate::camera::PixelNoise;
 use crate::control::{self, ControlError};
@@ -20,9 +21,10 @@ use crate::scene::Scene;
 use crate::sim::{self, RunIo, RunSpec};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use serde::Serialize;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::{Arc, Mutex};
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
 
 /// Han 2024 Table 3: (N_lift, average final error over 100 runs, px).
 pub const PAPER_TABLE_3: [(usize, Real); 7] = [
@@ -35,8 +37,9 @@ pub const PAPER_TABLE_3: [(usize, Real); 7] = [
     (102, 3.7712),
 ];
 
-/// Settings of the experiment.
-#[derive(Debug, Clone, PartialEq)]
+/// Settings of the experiment (what identifies it serialises into a shard's partial
+/// document; the threads and the shard do not change the results).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Table3Settings {
     /// Runs per N_lift. Default 100.
     pub runs: usize,
@@ -49,7 +52,12 @@ pub struct Table3Settings {
     /// Half-width of the start perturbation per joint, rad. Default 0.02.
     pub q_jitter_rad: Real,
     /// Worker threads. Default: the available cores.
+    #[serde(skip)]
     pub threads: Option<usize>,
+    /// Run only this shard's runs (run `j` = N_lift index × runs + r) and produce a partial
+    /// document ([`super::shard`]); `None`: every run. Default `None`.
+    #[serde(skip)]
+    pub shard: Option<Shard>,
 }
 
 impl Default for Table3Settings {
@@ -61,6 +69,7 @@ impl Default for Table3Settings {
             duration_secs: None,
             q_jitter_rad: 0.02,
             threads: None,
+            shard: None,
         }
     }
 }
@@ -82,6 +91,41 @@ pub struct Table3Row {
     pub step_time_us_median: Real,
     /// The paper's average final error, px.
     pub paper_final_error_px: Option<Real>,
+}
+
+/// What one run contributes to the table (a shard's partial document holds one per run).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Table3Job {
+    /// True final error, px.
+    pub final_error_px: Real,
+    /// Within the tolerance at the end.
+    pub converged: bool,
+    /// At least one constraint violation.
+    pub violated: bool,
+    /// The run's median controller step time, µs (machine-dependent).
+    pub step_time_us_median: Real,
+}
+
+impl Table3Job {
+    fn of(s: &RunSummary) -> Self {
+        Self {
+            final_error_px: s.final_error_px,
+            converged: s.converged,
+            violated: s.constraint_violations > 0,
+            step_time_us_median: s.step_time_us.median,
+        }
+    }
+}
+
+/// The run list's identity: the settings, the scene and its pixel noise.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Table3Plan {
+    /// The settings.
+    pub settings: Table3Settings,
+    /// Scene name.
+    pub scene: String,
+    /// The pixel noise of every run.
+    pub pixel_noise: PixelNoise,
 }
 
 fn run_seed(seed: u64, n_lift: usize, r: usize) -> u64 {
@@ -144,6 +188,9 @@ pub struct Table3Outcome {
     pub wall_secs: Real,
     /// Notes (a line per model that had to be fitted), interruption.
     pub meta: Meta,
+    /// With `settings.shard`: this shard, the experiment's run count and this shard's runs
+    /// (the rows are then empty).
+    pub partial: Option<(Shard, usize, Vec<IndexedRun<Table3Job>>)>,
 }
 
 fn validate(scene: &Scene, settings: &Table3Settings) -> Result<(), ExperimentError> {
@@ -172,7 +219,8 @@ fn validate(scene: &Scene, settings: &Table3Settings) -> Result<(), ExperimentEr
     Ok(())
 }
 
-/// Runs the experiment: `settings.runs` runs of `arkf_kmpc` per N_lift on all cores.
+/// Runs the experiment: `settings.runs` runs of `arkf_kmpc` per N_lift on all cores (with
+/// `settings.shard`, that shard's runs only: the outcome is a partial document to [`merge`]).
 pub fn run(
     ctx: &Context,
     scene: &Scene,
@@ -182,61 +230,99 @@ pub fn run(
     validate(scene, settings)?;
     let started = std::time::Instant::now();
     let mut meta = Meta::of(ctx);
-    let stop = ctx.stop;
-    let bar = ctx.progress_bar((settings.runs * settings.n_lifts.len()) as u64, "runs");
-    let progress = bar.as_ref();
+    let total = settings.runs * settings.n_lifts.len();
+    let owns = |j: usize| settings.shard.is_none_or(|s| s.owns(j));
+    let bar = ctx.progress_bar((0..total).filter(|&j| owns(j)).count() as u64, "runs");
     let threads = super::worker_threads(settings.threads);
-    let mut rows = Vec::new();
-    for &nl in &settings.n_lifts {
-        if ctx.stopped() {
-            break;
+    let mut done: Vec<Option<Table3Job>> = vec![None; total];
+    for (k, &nl) in settings.n_lifts.iter().enumerate() {
+        let first = k * settings.runs;
+        let owned: Vec<usize> = (first..first + settings.runs)
+            .filter(|&j| owns(j))
+            .collect();
+        if ctx.stopped() || owned.is_empty() {
+            continue;
         }
         let (model, note) = koopman::model_for_scene(scene, nl)
             .map_err(|e| ExperimentError::Invalid(e.to_string()))?;
         meta.notes.extend(note);
-        let next = AtomicUsize::new(0);
-        let results: Mutex<Vec<(usize, Result<RunSummary, ControlError>)>> = Mutex::new(Vec::new());
-        std::thread::scope(|s| {
-            for _ in 0..threads.min(settings.runs) {
-                s.spawn(|| loop {
-                    let r = next.fetch_add(1, Ordering::Relaxed);
-                    if r >= settings.runs || stop.load(Ordering::Relaxed) {
-                        break;
-                    }
-                    let out = one_run(scene, settings, &model, nl, r, stop);
-                    results
-                        .lock()
-                        .unwrap_or_else(std::sync::PoisonError::into_inner)
-                        .push((r, out));
-                    if let Some(bar) = progress {
-                        bar.inc(1);
-                    }
-                });
-            }
+        let results = super::run_parallel(&owned, threads, ctx.stop, bar.as_ref(), |j| {
+            one_run(scene, settings, &model, nl, j - first, ctx.stop)
         });
-        let mut results = results
-            .into_inner()
-            .unwrap_or_else(std::sync::PoisonError::into_inner);
-        results.sort_by_key(|(r, _)| *r);
-        let summaries: Vec<RunSummary> = results
+        for (j, r) in results {
+            done[j] = Some(Table3Job::of(&r?));
+        }
+    }
+    if let Some(bar) = bar {
+        bar.finish_and_clear();
+    }
+    meta.interrupted = ctx.stopped();
+    let plan = Table3Plan {
+        settings: settings.clone(),
+        scene: scene.name.clone(),
+        pixel_noise: scene.camera.noise,
+    };
+    let wall_secs = started.elapsed().as_secs_f64();
+    if let Some(shard) = settings.shard {
+        let runs = done
             .into_iter()
-            .map(|(_, s)| s)
-            .collect::<Result<_, _>>()?;
-        let n = summaries.len().max(1) as Real;
-        let errors: Vec<Real> = summaries.iter().map(|s| s.final_error_px).collect();
+            .enumerate()
+            .filter_map(|(index, r)| r.map(|result| IndexedRun { index, result }))
+            .collect();
+        let mut outcome = aggregate(plan, &[], wall_secs, meta);
+        outcome.partial = Some((shard, total, runs));
+        return Ok(outcome);
+    }
+    Ok(aggregate(plan, &done, wall_secs, meta))
+}
+
+/// Merges the partial documents of every shard of one `table3` experiment into the outcome
+/// the unsharded experiment gives (the step times are the shards' machines'; the wall time
+/// is the sum of the shards').
+pub fn merge(parts: &[(PathBuf, serde_json::Value)]) -> Result<Table3Outcome, ExperimentError> {
+    let collected = shard::collect::<Table3Plan, Table3Job>(parts)?;
+    let meta = Meta {
+        notes: collected.notes,
+        ..Meta::default()
+    };
+    let done: Vec<Option<Table3Job>> = collected.runs.into_iter().map(Some).collect();
+    Ok(aggregate(
+        collected.settings,
+        &done,
+        collected.wall_secs,
+        meta,
+    ))
+}
+
+/// The table from the runs of `plan` (`done[j]`: run `j`, `None` when it did not run).
+fn aggregate(
+    plan: Table3Plan,
+    done: &[Option<Table3Job>],
+    wall_secs: Real,
+    meta: Meta,
+) -> Table3Outcome {
+    let settings = &plan.settings;
+    let mut rows = Vec::new();
+    for (k, &nl) in settings.n_lifts.iter().enumerate() {
+        let first = k * settings.runs;
+        let jobs: Vec<&Table3Job> = (first..first + settings.runs)
+            .filter_map(|j| done.get(j).and_then(Option::as_ref))
+            .collect();
+        if jobs.is_empty() {
+            continue;
+        }
+        let n = jobs.len() as Real;
+        let errors: Vec<Real> = jobs.iter().map(|s| s.final_error_px).collect();
         let mean = errors.iter().sum::<Real>() / n;
         let var = errors.iter().map(|e| (e - mean).powi(2)).sum::<Real>() / (n - 1.0).max(1.0);
-        let mut medians: Vec<Real> = summaries.iter().map(|s| s.step_time_us.median).collect();
+        let mut medians: Vec<Real> = jobs.iter().map(|s| s.step_time_us_median).collect();
         medians.sort_by(|a, b| a.total_cmp(b));
         rows.push(Table3Row {
             n_lift: nl,
             final_error_px_mean: mean,
             final_error_px_std: var.sqrt(),
-            converged_fraction: summaries.iter().filter(|s| s.converged).count() as Real / n,
-            runs_with_violations: summaries
-                .iter()
-                .filter(|s| s.constraint_violations > 0)
-                .count(),
+            converged_fraction: jobs.iter().filter(|s| s.converged).count() as Real / n,
+            runs_with_violations: jobs.iter().filter(|s| s.violated).count(),
             step_time_us_median: medians.get(medians.len() / 2).copied().unwrap_or(0.0),
             paper_final_error_px: PAPER_TABLE_3
                 .iter()
@@ -244,21 +330,48 @@ pub fn run(
                 .map(|(_, e)| *e),
         });
     }
-    if let Some(bar) = bar {
-        bar.finish_and_clear();
-    }
-    meta.interrupted = ctx.stopped();
-    Ok(Table3Outcome {
-        scene: scene.name.clone(),
+    Table3Outcome {
+        scene: plan.scene.clone(),
         settings: settings.clone(),
-        pixel_noise: scene.camera.noise,
+        pixel_noise: plan.pixel_noise,
         rows,
-        wall_secs: started.elapsed().as_secs_f64(),
+        wall_secs,
         meta,
-    })
+        partial: None,
+    }
+}
+
+impl Table3Outcome {
+    /// A shard's partial document (`None` for a whole or merged experiment).
+    pub fn partial_document(&self) -> Option<serde_json::Value> {
+        let (shard, total_runs, runs) = self.partial.as_ref()?;
+        let doc = Partial {
+            partial_version: shard::PARTIAL_VERSION,
+            experiment: "table3".to_string(),
+            servoscope_version: env!("CARGO_PKG_VERSION").to_string(),
+            settings: Table3Plan {
+                settings: self.settings.clone(),
+                scene: self.scene.clone(),
+                pixel_noise: self.pixel_noise,
+            },
+            shard: *shard,
+            total_runs: *total_runs,
+            wall_secs: self.wall_secs,
+            runs: runs.clone(),
+            notes: self.meta.notes.clone(),
+        };
+        serde_json::to_value(doc).ok()
+    }
 }
 
 impl Outcome for Table3Outcome {
+    fn json(&self) -> serde_json::Value {
+        match self.partial_document() {
+            Some(doc) => doc,
+            None => super::results_json(self),
+        }
+    }
+
     fn results(&self) -> Results {
         let s = &self.settings;
         Results::experiment(
@@ -277,6 +390,15 @@ impl Outcome for Table3Outcome {
 
     fn render(&self) -> String {
         let s = &self.settings;
+        if let Some((shard, total, runs)) = &self.partial {
+            return super::shard::render_partial(
+                "table3",
+                *shard,
+                runs.len(),
+                *total,
+                self.wall_secs,
+            );
+        }
         let table: Vec<Vec<String>> = self
             .rows
             .iter()
