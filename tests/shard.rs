@@ -148,6 +148,8 @@ fn two_table3_shards_merged_equal_the_unsharded_table() {
             "66",
             "--duration",
             "1",
+            "--pixel-noise",
+            "0.5",
             "--quiet",
         ];
         args.extend_from_slice(extra);
@@ -183,5 +185,62 @@ fn two_table3_shards_merged_equal_the_unsharded_table() {
     };
     let whole = strip(read_json(d, "whole.json"));
     assert_eq!(whole["table"].as_array().unwrap().len(), 1);
+    assert_eq!(
+        whole["pixel_noise"]["sigma_px"], 0.5,
+        "the override is recorded"
+    );
+    assert_eq!(strip(read_json(d, "merged.json")), whole);
+}
+
+#[test]
+fn two_jacobian_rmsd_shards_merged_equal_the_unsharded_experiment() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let jacobian = |extra: &[&str]| {
+        let mut args = vec![
+            "experiment",
+            "jacobian-rmsd",
+            "--runs",
+            "3",
+            "--duration",
+            "0.5",
+            "--pixel-noise",
+            "0.5",
+            "--quiet",
+        ];
+        args.extend_from_slice(extra);
+        let o = servoscope(&args, d);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    jacobian(&["--json", "whole.json"]);
+    jacobian(&["--shard", "1/2", "--json", "j1.json"]);
+    jacobian(&["--shard", "0/2", "--json", "j0.json"]);
+    let merged = servoscope(
+        &[
+            "experiment",
+            "merge",
+            "j0.json",
+            "j1.json",
+            "--json",
+            "merged.json",
+        ],
+        d,
+    );
+    assert!(
+        merged.status.success(),
+        "{}",
+        String::from_utf8_lossy(&merged.stderr)
+    );
+    // Update times and threads are the machine's.
+    let strip = |doc: serde_json::Value| {
+        let mut doc = without_wall_time(doc);
+        doc["details"].as_object_mut().unwrap().remove("threads");
+        for row in doc["table"].as_array_mut().unwrap() {
+            row.as_object_mut().unwrap().remove("update_us_mean");
+        }
+        doc
+    };
+    let whole = strip(read_json(d, "whole.json"));
+    assert_eq!(whole["details"]["runs"].as_array().unwrap().len(), 3);
     assert_eq!(strip(read_json(d, "merged.json")), whole);
 }

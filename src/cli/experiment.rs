@@ -116,6 +116,8 @@ pub struct JacobianRmsdArgs {
     pose_unit: f64,
     /// Run r uses a seed derived from this base seed and r.
     #[command(flatten)]
+    shard: ShardArg,
+    #[command(flatten)]
     threads: ThreadsArg,
     #[command(flatten)]
     seed: SeedArg,
@@ -255,8 +257,10 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
                 duration_secs: a.duration,
                 pose_unit_m: a.pose_unit,
                 threads: a.threads.threads,
+                shard: a.shard.shard,
                 ..Default::default()
             };
+            a.shard.check(&a.output)?;
             a.output.check()?;
             let sinks = a.sinks.options();
             let ctx = context(a.output.quiet, Some(&sinks), a.noise.noise()?);
@@ -372,8 +376,9 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
             match experiment.as_str() {
                 "noise" => finish(&mut noise::merge(&parts)?, &a.output),
                 "table3" => finish(&mut table3::merge(&parts)?, &a.output),
+                "jacobian-rmsd" => finish(&mut jacobian_rmsd::merge(&parts)?, &a.output),
                 other => Err(ExperimentError::Invalid(format!(
-                    "{}: `{other}` shards cannot be merged by this servoscope (it merges: noise, table3)",
+                    "{}: `{other}` shards cannot be merged by this servoscope (it merges: noise, table3, jacobian-rmsd)",
                     first_path.display()
                 ))
                 .into()),

@@ -15,7 +15,9 @@
 //! keeps the features in view; runs in which a feature leaves the view anyway are reported
 //! with the step and feature, never dropped.
 
+use super::shard::{self, IndexedRun, Partial, Shard};
 use super::{Context, ExperimentError, Meta, Outcome};
+use crate::camera::PixelNoise;
 use crate::control::{
     Command, ControlOutput, Controller, ControllerKind, Kinematics, Observation, ResolvedController,
 };
@@ -34,9 +36,9 @@ use crate::telemetry::{EndReason, Event, EventKind, StepTelemetry, Telemetry};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
-use serde::Serialize;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::Mutex;
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 /// Han 2024 Fig. 5 / §5.1: KF RMSD over 100 runs.
@@ -44,8 +46,9 @@ pub const PAPER_KF_RMSD: Real = 1.3716e3;
 /// Han 2024 Fig. 5 / §5.1: ARKF RMSD over 100 runs.
 pub const PAPER_ARKF_RMSD: Real = 1.1995e3;
 
-/// Settings of the experiment (CLI flags).
-#[derive(Debug, Clone, PartialEq)]
+/// Settings of the experiment (CLI flags). What identifies the experiment serialises into a
+/// shard's partial document (the threads and the shard do not change the results).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct JacobianRmsdSettings {
     /// Monte Carlo runs. Default 100 (the paper).
     pub runs: usize,
@@ -62,7 +65,12 @@ pub struct JacobianRmsdSettings {
     /// [`crate::estimation::KfSettings::pose_unit`]).
     pub pose_unit_m: Real,
     /// Worker threads. Default: the available cores.
+    #[serde(skip)]
     pub threads: Option<usize>,
+    /// Run only this shard's runs and produce a partial document ([`super::shard`]); `None`:
+    /// every run. Default `None`. With a recording, only shard 0 records.
+    #[serde(skip)]
+    pub shard: Option<Shard>,
 }
 
 impl Default for JacobianRmsdSettings {
@@ -75,6 +83,7 @@ impl Default for JacobianRmsdSettings {
             q_start: None,
             pose_unit_m: 1e-3,
             threads: None,
+            shard: None,
         }
     }
 }
@@ -191,7 +200,7 @@ pub fn estimator_names() -> Vec<&'static str> {
 }
 
 /// One Monte Carlo run.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct MonteCarloRun {
     /// Run index.
     pub run: usize,
@@ -257,8 +266,31 @@ pub struct JacobianRmsdOutcome {
     pub runs: Vec<MonteCarloRun>,
     /// Wall time of the Monte Carlo batch, seconds.
     pub wall_secs: Real,
-    /// Threads used.
+    /// Threads used (0: merged from shards).
     pub threads: usize,
+    /// With `settings.shard`: this shard, and its runs with their update timings (the rows
+    /// are then empty).
+    pub partial: Option<(Shard, Vec<IndexedRun<JacobianJob>>)>,
+}
+
+/// One run's result as a shard's partial document holds it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JacobianJob {
+    /// The run.
+    pub run: MonteCarloRun,
+    /// Per estimator: (Σ update µs, updates) — machine-dependent.
+    pub update_us: Vec<(Real, u64)>,
+}
+
+/// The run list's identity: the settings, the scene and the pixel-noise override.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JacobianRmsdPlan {
+    /// The settings.
+    pub settings: JacobianRmsdSettings,
+    /// Scene name.
+    pub scene: String,
+    /// The `--pixel-noise` override, when given.
+    pub pixel_noise_override: Option<PixelNoise>,
 }
 
 /// The seed of run `r` (SplitMix64 of the base seed and the index).
@@ -280,43 +312,32 @@ pub fn run(
     let scene = &ctx.scene(scene);
     validate(scene, settings)?;
     let mut meta = Meta::of(ctx);
-    let recorder = ctx.open_recorder(
-        &format!("{} · jacobian-rmsd run 0", scene.name),
-        None,
-        &mut meta,
-    )?;
-    let stop = ctx.stop;
+    let recorder = if settings.shard.is_none_or(|s| s.index == 0) {
+        ctx.open_recorder(
+            &format!("{} · jacobian-rmsd run 0", scene.name),
+            None,
+            &mut meta,
+        )?
+    } else {
+        None
+    };
     let threads = super::worker_threads(settings.threads).min(settings.runs.max(1));
-    let bar = ctx.progress_bar(settings.runs as u64, "jacobian-rmsd runs");
+    let owned: Vec<usize> = (0..settings.runs)
+        .filter(|&r| settings.shard.is_none_or(|s| s.owns(r)))
+        .collect();
+    let bar = ctx.progress_bar(owned.len() as u64, "jacobian-rmsd runs");
     let started = Instant::now();
-    let next = AtomicUsize::new(0);
-    let results: Mutex<Vec<(MonteCarloRun, Timing)>> = Mutex::new(Vec::new());
-    std::thread::scope(|s| {
-        for _ in 0..threads {
-            s.spawn(|| loop {
-                let r = next.fetch_add(1, Ordering::Relaxed);
-                if r >= settings.runs || stop.load(Ordering::Relaxed) {
-                    break;
-                }
-                let out = monte_carlo_run(scene, settings, r, None);
-                results
-                    .lock()
-                    .unwrap_or_else(std::sync::PoisonError::into_inner)
-                    .push(out);
-                if let Some(bar) = &bar {
-                    bar.inc(1);
-                }
-            });
-        }
-    });
+    let results: Vec<(MonteCarloRun, Timing)> =
+        super::run_parallel(&owned, threads, ctx.stop, bar.as_ref(), |r| {
+            monte_carlo_run(scene, settings, r, None)
+        })
+        .into_iter()
+        .map(|(_, out)| out)
+        .collect();
     let wall_secs = started.elapsed().as_secs_f64();
     if let Some(bar) = &bar {
         bar.finish_and_clear();
     }
-    let mut results = results
-        .into_inner()
-        .unwrap_or_else(std::sync::PoisonError::into_inner);
-    results.sort_by_key(|(r, _)| r.run);
 
     if let Some(mut recorder) = recorder {
         let panels: Vec<RunPanel> = estimator_names()
@@ -339,6 +360,25 @@ pub fn run(
         meta.keep_open(Some(recorder));
     }
     meta.interrupted = ctx.stopped();
+    if let Some(shard) = settings.shard {
+        let runs = results
+            .into_iter()
+            .map(|(run, update_us)| IndexedRun {
+                index: run.run,
+                result: JacobianJob { run, update_us },
+            })
+            .collect();
+        return Ok(JacobianRmsdOutcome {
+            scene: scene.name.clone(),
+            settings: settings.clone(),
+            meta,
+            rows: Vec::new(),
+            runs: Vec::new(),
+            wall_secs,
+            threads,
+            partial: Some((shard, runs)),
+        });
+    }
     let rows = table(&results);
     Ok(JacobianRmsdOutcome {
         scene: scene.name.clone(),
@@ -348,7 +388,61 @@ pub fn run(
         runs: results.into_iter().map(|(r, _)| r).collect(),
         wall_secs,
         threads,
+        partial: None,
     })
+}
+
+/// Merges the partial documents of every shard of one `jacobian-rmsd` experiment into the
+/// outcome the unsharded experiment gives (update times are the shards' machines'; the wall
+/// time is the sum of the shards').
+pub fn merge(
+    parts: &[(PathBuf, serde_json::Value)],
+) -> Result<JacobianRmsdOutcome, ExperimentError> {
+    let collected = shard::collect::<JacobianRmsdPlan, JacobianJob>(parts)?;
+    let plan = collected.settings;
+    let meta = Meta {
+        notes: collected.notes,
+        pixel_noise: plan.pixel_noise_override,
+        ..Meta::default()
+    };
+    let results: Vec<(MonteCarloRun, Timing)> = collected
+        .runs
+        .into_iter()
+        .map(|j| (j.run, j.update_us))
+        .collect();
+    Ok(JacobianRmsdOutcome {
+        scene: plan.scene,
+        settings: plan.settings,
+        meta,
+        rows: table(&results),
+        runs: results.into_iter().map(|(r, _)| r).collect(),
+        wall_secs: collected.wall_secs,
+        threads: 0,
+        partial: None,
+    })
+}
+
+impl JacobianRmsdOutcome {
+    /// A shard's partial document (`None` for a whole or merged experiment).
+    pub fn partial_document(&self) -> Option<serde_json::Value> {
+        let (shard, runs) = self.partial.as_ref()?;
+        let doc = Partial {
+            partial_version: shard::PARTIAL_VERSION,
+            experiment: "jacobian-rmsd".to_string(),
+            servoscope_version: env!("CARGO_PKG_VERSION").to_string(),
+            settings: JacobianRmsdPlan {
+                settings: self.settings.clone(),
+                scene: self.scene.clone(),
+                pixel_noise_override: self.meta.pixel_noise,
+            },
+            shard: *shard,
+            total_runs: self.settings.runs,
+            wall_secs: self.wall_secs,
+            runs: runs.clone(),
+            notes: self.meta.notes.clone(),
+        };
+        serde_json::to_value(doc).ok()
+    }
 }
 
 fn validate(scene: &Scene, settings: &JacobianRmsdSettings) -> Result<(), ExperimentError> {
@@ -709,6 +803,13 @@ fn table(results: &[(MonteCarloRun, Timing)]) -> Vec<RmsdRow> {
 }
 
 impl Outcome for JacobianRmsdOutcome {
+    fn json(&self) -> serde_json::Value {
+        match self.partial_document() {
+            Some(doc) => doc,
+            None => super::results_json(self),
+        }
+    }
+
     fn results(&self) -> Results {
         let s = &self.settings;
         Results::experiment(
@@ -730,16 +831,29 @@ impl Outcome for JacobianRmsdOutcome {
 
     fn render(&self) -> String {
         let s = &self.settings;
+        if let Some((shard, runs)) = &self.partial {
+            return shard::render_partial(
+                "jacobian-rmsd",
+                *shard,
+                runs.len(),
+                s.runs,
+                self.wall_secs,
+            );
+        }
         let done = self.runs.len();
         let mut out = format!(
-            "jacobian-rmsd on {}: {done} runs × {} s, random torques N(0, {:.1}·I) N·m, seed {}, filter pose unit {} m ({:.2} s wall on {} threads)\n",
+            "jacobian-rmsd on {}: {done} runs × {} s, random torques N(0, {:.1}·I) N·m, seed {}, filter pose unit {} m ({:.2} s wall {})\n",
             self.scene,
             s.duration_secs,
             s.torque_std_nm.powi(2),
             s.seed,
             s.pose_unit_m,
             self.wall_secs,
-            self.threads
+            if self.threads == 0 {
+                "summed over the shards".to_string()
+            } else {
+                format!("on {} threads", self.threads)
+            }
         );
         let rows: Vec<Vec<String>> = self
             .rows

@@ -126,6 +126,8 @@ pub struct Table3Plan {
     pub scene: String,
     /// The pixel noise of every run.
     pub pixel_noise: PixelNoise,
+    /// The `--pixel-noise` override, when given (the results JSON records it).
+    pub pixel_noise_override: Option<PixelNoise>,
 }
 
 fn run_seed(seed: u64, n_lift: usize, r: usize) -> u64 {
@@ -261,6 +263,7 @@ pub fn run(
         settings: settings.clone(),
         scene: scene.name.clone(),
         pixel_noise: scene.camera.noise,
+        pixel_noise_override: ctx.pixel_noise,
     };
     let wall_secs = started.elapsed().as_secs_f64();
     if let Some(shard) = settings.shard {
@@ -283,6 +286,7 @@ pub fn merge(parts: &[(PathBuf, serde_json::Value)]) -> Result<Table3Outcome, Ex
     let collected = shard::collect::<Table3Plan, Table3Job>(parts)?;
     let meta = Meta {
         notes: collected.notes,
+        pixel_noise: collected.settings.pixel_noise_override,
         ..Meta::default()
     };
     let done: Vec<Option<Table3Job>> = collected.runs.into_iter().map(Some).collect();
@@ -353,6 +357,7 @@ impl Table3Outcome {
                 settings: self.settings.clone(),
                 scene: self.scene.clone(),
                 pixel_noise: self.pixel_noise,
+                pixel_noise_override: self.meta.pixel_noise,
             },
             shard: *shard,
             total_runs: *total_runs,
