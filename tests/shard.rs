@@ -26,6 +26,25 @@ fn noise(dir: &Path, extra: &[&str]) -> std::process::Output {
     servoscope(&args, dir)
 }
 
+/// Runs servoscope with `base` then `extra` in `dir`; it must succeed.
+fn ok(dir: &Path, base: &[&str], extra: &[&str]) {
+    let args: Vec<&str> = base.iter().chain(extra).copied().collect();
+    let o = servoscope(&args, dir);
+    assert!(
+        o.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+/// `experiment merge PARTS --json merged.json` in `dir`; it must succeed.
+fn merge(dir: &Path, parts: &[&str]) -> serde_json::Value {
+    let mut args = vec!["experiment", "merge"];
+    args.extend_from_slice(parts);
+    ok(dir, &args, &["--json", "merged.json"]);
+    read_json(dir, "merged.json")
+}
+
 /// The document without its wall times (the only fields that depend on the machine).
 fn without_wall_time(mut doc: serde_json::Value) -> serde_json::Value {
     if let Some(details) = doc.get_mut("details").and_then(|d| d.as_object_mut()) {
@@ -138,43 +157,23 @@ fn merging_incomplete_or_foreign_shards_is_a_clear_error() {
 fn two_table3_shards_merged_equal_the_unsharded_table() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let table3 = |extra: &[&str]| {
-        let mut args = vec![
-            "experiment",
-            "table3",
-            "--runs",
-            "3",
-            "--nlift",
-            "66",
-            "--duration",
-            "1",
-            "--pixel-noise",
-            "0.5",
-            "--quiet",
-        ];
-        args.extend_from_slice(extra);
-        let o = servoscope(&args, d);
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    };
-    table3(&["--json", "whole.json"]);
-    table3(&["--shard", "0/2", "--json", "t0.json"]);
-    table3(&["--shard", "1/2", "--json", "t1.json"]);
-    let merged = servoscope(
-        &[
-            "experiment",
-            "merge",
-            "t0.json",
-            "t1.json",
-            "--json",
-            "merged.json",
-        ],
-        d,
-    );
-    assert!(
-        merged.status.success(),
-        "{}",
-        String::from_utf8_lossy(&merged.stderr)
-    );
+    let table3 = [
+        "experiment",
+        "table3",
+        "--runs",
+        "3",
+        "--nlift",
+        "66",
+        "--duration",
+        "1",
+        "--pixel-noise",
+        "0.5",
+        "--quiet",
+    ];
+    ok(d, &table3, &["--json", "whole.json"]);
+    ok(d, &table3, &["--shard", "0/2", "--json", "t0.json"]);
+    ok(d, &table3, &["--shard", "1/2", "--json", "t1.json"]);
+    let merged = merge(d, &["t0.json", "t1.json"]);
     // Step times are the machine's, in a whole run as in shards.
     let strip = |doc: serde_json::Value| {
         let mut doc = without_wall_time(doc);
@@ -189,48 +188,28 @@ fn two_table3_shards_merged_equal_the_unsharded_table() {
         whole["pixel_noise"]["sigma_px"], 0.5,
         "the override is recorded"
     );
-    assert_eq!(strip(read_json(d, "merged.json")), whole);
+    assert_eq!(strip(merged), whole);
 }
 
 #[test]
 fn two_jacobian_rmsd_shards_merged_equal_the_unsharded_experiment() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let jacobian = |extra: &[&str]| {
-        let mut args = vec![
-            "experiment",
-            "jacobian-rmsd",
-            "--runs",
-            "3",
-            "--duration",
-            "0.5",
-            "--pixel-noise",
-            "0.5",
-            "--quiet",
-        ];
-        args.extend_from_slice(extra);
-        let o = servoscope(&args, d);
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    };
-    jacobian(&["--json", "whole.json"]);
-    jacobian(&["--shard", "1/2", "--json", "j1.json"]);
-    jacobian(&["--shard", "0/2", "--json", "j0.json"]);
-    let merged = servoscope(
-        &[
-            "experiment",
-            "merge",
-            "j0.json",
-            "j1.json",
-            "--json",
-            "merged.json",
-        ],
-        d,
-    );
-    assert!(
-        merged.status.success(),
-        "{}",
-        String::from_utf8_lossy(&merged.stderr)
-    );
+    let jacobian = [
+        "experiment",
+        "jacobian-rmsd",
+        "--runs",
+        "3",
+        "--duration",
+        "0.5",
+        "--pixel-noise",
+        "0.5",
+        "--quiet",
+    ];
+    ok(d, &jacobian, &["--json", "whole.json"]);
+    ok(d, &jacobian, &["--shard", "1/2", "--json", "j1.json"]);
+    ok(d, &jacobian, &["--shard", "0/2", "--json", "j0.json"]);
+    let merged = merge(d, &["j0.json", "j1.json"]);
     // Update times and threads are the machine's.
     let strip = |doc: serde_json::Value| {
         let mut doc = without_wall_time(doc);
@@ -242,5 +221,5 @@ fn two_jacobian_rmsd_shards_merged_equal_the_unsharded_experiment() {
     };
     let whole = strip(read_json(d, "whole.json"));
     assert_eq!(whole["details"]["runs"].as_array().unwrap().len(), 3);
-    assert_eq!(strip(read_json(d, "merged.json")), whole);
+    assert_eq!(strip(merged), whole);
 }

@@ -426,22 +426,23 @@ impl JacobianRmsdOutcome {
     /// A shard's partial document (`None` for a whole or merged experiment).
     pub fn partial_document(&self) -> Option<serde_json::Value> {
         let (shard, runs) = self.partial.as_ref()?;
-        let doc = Partial {
-            partial_version: shard::PARTIAL_VERSION,
-            experiment: "jacobian-rmsd".to_string(),
-            servoscope_version: env!("CARGO_PKG_VERSION").to_string(),
-            settings: JacobianRmsdPlan {
-                settings: self.settings.clone(),
-                scene: self.scene.clone(),
-                pixel_noise_override: self.meta.pixel_noise,
-            },
-            shard: *shard,
-            total_runs: self.settings.runs,
-            wall_secs: self.wall_secs,
-            runs: runs.clone(),
-            notes: self.meta.notes.clone(),
+        let plan = JacobianRmsdPlan {
+            settings: self.settings.clone(),
+            scene: self.scene.clone(),
+            pixel_noise_override: self.meta.pixel_noise,
         };
-        serde_json::to_value(doc).ok()
+        Some(
+            Partial::new(
+                "jacobian-rmsd",
+                plan,
+                *shard,
+                self.settings.runs,
+                self.wall_secs,
+                runs.clone(),
+                self.meta.notes.clone(),
+            )
+            .to_json(),
+        )
     }
 }
 

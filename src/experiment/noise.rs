@@ -611,18 +611,18 @@ impl NoiseOutcome {
     /// A shard's partial document (`None` for a whole or merged experiment).
     pub fn partial_document(&self) -> Option<serde_json::Value> {
         let p = self.partial.as_ref()?;
-        let doc = Partial {
-            partial_version: shard::PARTIAL_VERSION,
-            experiment: "noise".to_string(),
-            servoscope_version: env!("CARGO_PKG_VERSION").to_string(),
-            settings: self.plan.clone(),
-            shard: p.shard,
-            total_runs: p.total_runs,
-            wall_secs: self.wall_secs,
-            runs: p.runs.clone(),
-            notes: self.meta.notes.clone(),
-        };
-        serde_json::to_value(doc).ok()
+        Some(
+            Partial::new(
+                "noise",
+                self.plan.clone(),
+                p.shard,
+                p.total_runs,
+                self.wall_secs,
+                p.runs.clone(),
+                self.meta.notes.clone(),
+            )
+            .to_json(),
+        )
     }
 }
 

@@ -100,6 +100,36 @@ pub struct Partial<S, R> {
     pub notes: Vec<String>,
 }
 
+impl<S: Serialize, R: Serialize> Partial<S, R> {
+    /// The document of `shard` of `experiment` (this servoscope's version).
+    pub fn new(
+        experiment: &str,
+        settings: S,
+        shard: Shard,
+        total_runs: usize,
+        wall_secs: f64,
+        runs: Vec<IndexedRun<R>>,
+        notes: Vec<String>,
+    ) -> Self {
+        Self {
+            partial_version: PARTIAL_VERSION,
+            experiment: experiment.to_string(),
+            servoscope_version: env!("CARGO_PKG_VERSION").to_string(),
+            settings,
+            shard,
+            total_runs,
+            wall_secs,
+            runs,
+            notes,
+        }
+    }
+
+    /// As JSON.
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::to_value(self).unwrap_or_default()
+    }
+}
+
 /// Reads the `experiment` field of a partial document (to pick the experiment that merges
 /// it); a clear error for anything else.
 pub fn experiment_of(path: &Path, doc: &serde_json::Value) -> Result<String, ExperimentError> {

@@ -349,23 +349,24 @@ impl Table3Outcome {
     /// A shard's partial document (`None` for a whole or merged experiment).
     pub fn partial_document(&self) -> Option<serde_json::Value> {
         let (shard, total_runs, runs) = self.partial.as_ref()?;
-        let doc = Partial {
-            partial_version: shard::PARTIAL_VERSION,
-            experiment: "table3".to_string(),
-            servoscope_version: env!("CARGO_PKG_VERSION").to_string(),
-            settings: Table3Plan {
-                settings: self.settings.clone(),
-                scene: self.scene.clone(),
-                pixel_noise: self.pixel_noise,
-                pixel_noise_override: self.meta.pixel_noise,
-            },
-            shard: *shard,
-            total_runs: *total_runs,
-            wall_secs: self.wall_secs,
-            runs: runs.clone(),
-            notes: self.meta.notes.clone(),
+        let plan = Table3Plan {
+            settings: self.settings.clone(),
+            scene: self.scene.clone(),
+            pixel_noise: self.pixel_noise,
+            pixel_noise_override: self.meta.pixel_noise,
         };
-        serde_json::to_value(doc).ok()
+        Some(
+            Partial::new(
+                "table3",
+                plan,
+                *shard,
+                *total_runs,
+                self.wall_secs,
+                runs.clone(),
+                self.meta.notes.clone(),
+            )
+            .to_json(),
+        )
     }
 }
 
