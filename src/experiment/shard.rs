@@ -158,14 +158,9 @@ pub fn experiment_of(path: &Path, doc: &serde_json::Value) -> Result<String, Exp
 pub fn read_document(path: &Path) -> Result<serde_json::Value, ExperimentError> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| ExperimentError::Invalid(format!("{}: {e}", path.display())))?;
-    serde_json::from_str(&text).map_err(|e| {
-        ExperimentError::Invalid(format!(
-            "{}:{}:{}: {e}",
-            path.display(),
-            e.line(),
-            e.column()
-        ))
-    })
+    // serde_json's message ends in "at line L column C".
+    serde_json::from_str(&text)
+        .map_err(|e| ExperimentError::Invalid(format!("{}: {e}", path.display())))
 }
 
 /// What merging a set of partials gives: the settings, every run's result in index order,
