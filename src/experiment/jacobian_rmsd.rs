@@ -400,11 +400,8 @@ pub fn merge(
 ) -> Result<JacobianRmsdOutcome, ExperimentError> {
     let collected = shard::collect::<JacobianRmsdPlan, JacobianJob>(parts)?;
     let plan = collected.settings;
-    let meta = Meta {
-        notes: collected.notes,
-        pixel_noise: plan.pixel_noise_override,
-        ..Meta::default()
-    };
+    let mut meta = collected.meta;
+    meta.pixel_noise = plan.pixel_noise_override;
     let results: Vec<(MonteCarloRun, Timing)> = collected
         .runs
         .into_iter()

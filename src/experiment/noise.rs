@@ -504,18 +504,9 @@ pub fn run(ctx: &Context, settings: &NoiseSettings) -> Result<NoiseOutcome, Expe
 /// the unsharded experiment gives (the same tables and runs; the wall time is the sum of
 /// the shards').
 pub fn merge(parts: &[(PathBuf, serde_json::Value)]) -> Result<NoiseOutcome, ExperimentError> {
-    let collected = shard::collect::<NoisePlan, NoiseJob>(parts)?;
-    let meta = Meta {
-        notes: collected.notes,
-        ..Meta::default()
-    };
-    let done: Vec<Option<NoiseJob>> = collected.runs.into_iter().map(Some).collect();
-    Ok(aggregate(
-        collected.settings,
-        &done,
-        collected.wall_secs,
-        meta,
-    ))
+    let c = shard::collect::<NoisePlan, NoiseJob>(parts)?;
+    let done: Vec<Option<NoiseJob>> = c.runs.into_iter().map(Some).collect();
+    Ok(aggregate(c.settings, &done, c.wall_secs, c.meta))
 }
 
 /// The tables from the runs of `plan` (`done[j]`: run `j`, `None` when it did not run).

@@ -10,7 +10,7 @@
 //! in index order; the experiment then computes its tables from them exactly as an
 //! unsharded run does.
 
-use super::ExperimentError;
+use super::{ExperimentError, Meta};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -173,8 +173,8 @@ pub struct Collected<S, R> {
     pub runs: Vec<R>,
     /// Sum of the shards' wall times, s.
     pub wall_secs: f64,
-    /// The shards' notes, without repeats.
-    pub notes: Vec<String>,
+    /// The merged outcome's meta: the shards' notes, without repeats.
+    pub meta: Meta,
 }
 
 /// Checks that `parts` (path, document) are every shard of one experiment and returns the
@@ -277,7 +277,10 @@ where
         settings: settings.expect("at least one part"),
         runs: slots.into_iter().flatten().collect(),
         wall_secs,
-        notes,
+        meta: Meta {
+            notes,
+            ..Meta::default()
+        },
     })
 }
 

@@ -283,19 +283,10 @@ pub fn run(
 /// the unsharded experiment gives (the step times are the shards' machines'; the wall time
 /// is the sum of the shards').
 pub fn merge(parts: &[(PathBuf, serde_json::Value)]) -> Result<Table3Outcome, ExperimentError> {
-    let collected = shard::collect::<Table3Plan, Table3Job>(parts)?;
-    let meta = Meta {
-        notes: collected.notes,
-        pixel_noise: collected.settings.pixel_noise_override,
-        ..Meta::default()
-    };
-    let done: Vec<Option<Table3Job>> = collected.runs.into_iter().map(Some).collect();
-    Ok(aggregate(
-        collected.settings,
-        &done,
-        collected.wall_secs,
-        meta,
-    ))
+    let mut c = shard::collect::<Table3Plan, Table3Job>(parts)?;
+    c.meta.pixel_noise = c.settings.pixel_noise_override;
+    let done: Vec<Option<Table3Job>> = c.runs.into_iter().map(Some).collect();
+    Ok(aggregate(c.settings, &done, c.wall_secs, c.meta))
 }
 
 /// The table from the runs of `plan` (`done[j]`: run `j`, `None` when it did not run).
