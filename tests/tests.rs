@@ -17,6 +17,7 @@ mod record;
 mod robot;
 mod scene;
 mod shard;
+mod unchanged;
 mod sim;
 mod wang;
 mod wang_scenes;
