@@ -1,9 +1,10 @@
 //! MPC speed on `han2024_2dof` (single thread): a whole 6 s closed-loop run per iteration;
-//! the controller's step time (estimator + prediction + QP build + clarabel solve) is taken
-//! from the run's own timing (`step_time_us`, median and p99), printed once per kind.
-//! Goal: `arkf_kmpc` step median ≤ 300 µs. The oracle NMPCs (goal ≤ 50 ms per step) on 2 s
-//! runs. Also `experiment table3` (goal ≤ 60 s), timed once and printed, and one of its runs
-//! measured.
+//! the controller's step time (estimator + prediction + QP build + solve) is taken from the
+//! run's own timing (`step_time_us`, median and p99), printed once per kind.
+//! Goals: `arkf_kmpc` step median ≤ 100 µs, and its 6 s run ≤ 3× the wall time of the
+//! `ibvs` run of the same scene, measured in the same group. The oracle NMPCs (goal ≤ 50 ms
+//! per step) on 2 s runs. Also `experiment table3` (700 runs, goal ≤ 30 s on 2 cores), timed
+//! once and printed, and one of its runs measured.
 
 mod common;
 
@@ -13,7 +14,8 @@ use std::time::Duration;
 
 fn closed_loop(c: &mut Criterion) {
     let scene = servoscope::scene::load("han2024_2dof").unwrap();
-    let kinds = ["arkf_kmpc", "arkf_kmpc_of", "kf_kmpc"];
+    // `ibvs` first: the reference for the 3× goal.
+    let kinds = ["ibvs", "arkf_kmpc", "arkf_kmpc_of", "kf_kmpc"];
     common::closed_loop_runs(c, "mpc_6s", &scene, &kinds, 6.0, (10, 10), false);
 }
 

@@ -1,6 +1,7 @@
 //! Simulation speed on `han2024_2dof` (6 s simulated, 100 Hz control, 1 kHz RK4):
-//! - one run with and without full recording to a file (goal: ≥ 25× real time with recording,
-//!   i.e. ≤ 240 ms per iteration, and a recording < 10 MB, printed once);
+//! - one run with and without full recording to a file, for `ibvs` and `arkf_kmpc` (goals:
+//!   ≥ 25× real time with recording, i.e. ≤ 240 ms per iteration; a recorded run ≤ 1.5× the
+//!   same run unrecorded; a recording < 10 MB, printed once);
 //! - a 4-controller comparison against each of its single runs (goal: the comparison takes
 //!   at most 1.5× the wall time of its slowest single run on a 2-core machine).
 
@@ -53,10 +54,16 @@ fn single_run(c: &mut Criterion) {
     eprintln!("han2024_2dof 6 s recording: {:.2} MB", bytes as f64 / 1e6);
     let mut g = c.benchmark_group("han2024_2dof_6s");
     g.sample_size(10).measurement_time(Duration::from_secs(8));
-    g.bench_function("sim_only", |b| b.iter(|| session(&scene, &["ibvs"], None)));
-    g.bench_function("sim_and_record_to_file", |b| {
-        b.iter(|| session(&scene, &["ibvs"], Some(&path)))
-    });
+    // The recording's cost against a cheap controller and against the KMPC (goal: a
+    // recorded run ≤ 1.5× the same run unrecorded).
+    for name in ["ibvs", "arkf_kmpc"] {
+        g.bench_function(format!("{name}_sim_only"), |b| {
+            b.iter(|| session(&scene, &[name], None))
+        });
+        g.bench_function(format!("{name}_sim_and_record_to_file"), |b| {
+            b.iter(|| session(&scene, &[name], Some(&path)))
+        });
+    }
     g.finish();
 }
 

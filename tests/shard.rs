@@ -223,3 +223,87 @@ fn two_jacobian_rmsd_shards_merged_equal_the_unsharded_experiment() {
     assert_eq!(whole["details"]["runs"].as_array().unwrap().len(), 3);
     assert_eq!(strip(merged), whole);
 }
+
+/// `doc` without the fields that measure the machine (times, threads), at any depth.
+fn without_timings(mut doc: serde_json::Value) -> serde_json::Value {
+    const MACHINE: [&str; 10] = [
+        "wall_secs",
+        "total_secs",
+        "data_secs",
+        "fit_secs",
+        "threads",
+        "step_time_us",
+        "step_time_us_max",
+        "time_us",
+        "realtime_factor",
+        "update_us_mean",
+    ];
+    fn strip(v: &mut serde_json::Value) {
+        match v {
+            serde_json::Value::Object(map) => {
+                map.retain(|k, _| !MACHINE.contains(&k.as_str()));
+                map.values_mut().for_each(strip);
+            }
+            serde_json::Value::Array(items) => items.iter_mut().for_each(strip),
+            _ => {}
+        }
+    }
+    strip(&mut doc);
+    doc
+}
+
+#[test]
+fn two_he2022_shards_merged_equal_the_unsharded_sweep() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // 2 tasks × (4 controllers + 2 window lengths) = 12 runs of 0.5 s.
+    let he = [
+        "experiment",
+        "he2022",
+        "--duration",
+        "0.5",
+        "--sweep",
+        "l=2,6",
+        "--quiet",
+    ];
+    ok(d, &he, &["--json", "whole.json"]);
+    ok(d, &he, &["--shard", "1/2", "--json", "h1.json"]);
+    ok(d, &he, &["--shard", "0/2", "--json", "h0.json"]);
+    let part = read_json(d, "h1.json");
+    assert_eq!(part["total_runs"], 12);
+    assert_eq!(part["runs"].as_array().unwrap().len(), 6);
+    let merged = merge(d, &["h0.json", "h1.json"]);
+    let whole = without_timings(read_json(d, "whole.json"));
+    assert_eq!(whole["table"].as_array().unwrap().len(), 12);
+    assert_eq!(without_timings(merged), whole);
+}
+
+#[test]
+fn three_koopman_rmsd_shards_merged_equal_the_unsharded_table() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let koopman = [
+        "experiment",
+        "koopman-rmsd",
+        "--trajectories",
+        "40",
+        "--snapshots",
+        "30",
+        "--tests",
+        "20",
+        "--nlift",
+        "8,12",
+        "--quiet",
+    ];
+    ok(d, &koopman, &["--json", "whole.json"]);
+    for k in 0..3 {
+        let shard = format!("{k}/3");
+        let json = format!("k{k}.json");
+        ok(d, &koopman, &["--shard", &shard, "--json", &json]);
+    }
+    let merged = merge(d, &["k2.json", "k0.json", "k1.json"]);
+    let whole = without_timings(read_json(d, "whole.json"));
+    // Two Koopman rows and the DMDc row.
+    assert_eq!(whole["table"].as_array().unwrap().len(), 3);
+    assert_eq!(without_timings(merged), whole);
+}

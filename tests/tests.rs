@@ -17,7 +17,7 @@ mod record;
 mod robot;
 mod scene;
 mod shard;
-mod unchanged;
 mod sim;
+mod unchanged;
 mod wang;
 mod wang_scenes;

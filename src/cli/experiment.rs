@@ -149,9 +149,12 @@ pub struct KoopmanRmsdArgs {
     /// Comma-separated N_lift values (default: the paper's).
     #[arg(long, value_delimiter = ',')]
     nlift: Vec<usize>,
-    /// Seed of the data and the RBF centres.
     #[command(flatten)]
     threads: ThreadsArg,
+    /// Shards split the test trajectories; every shard generates the data and fits.
+    #[command(flatten)]
+    shard: ShardArg,
+    /// Seed of the data and the RBF centres.
     #[command(flatten)]
     seed: SeedArg,
     /// The recording: a Fig. 3-style comparison (true vs predicted q, q̇ of one test
@@ -190,11 +193,11 @@ pub struct Table3Args {
     /// Run length, seconds (default: the scene's 6 s).
     #[arg(long)]
     duration: Option<f64>,
-    /// Base seed (run r of N_lift n uses a seed derived from it, n and r).
     #[command(flatten)]
     shard: ShardArg,
     #[command(flatten)]
     threads: ThreadsArg,
+    /// Base seed (run r of N_lift n uses a seed derived from it, n and r).
     #[command(flatten)]
     seed: SeedArg,
     #[command(flatten)]
@@ -215,6 +218,8 @@ pub struct He2022Args {
     /// Seed of the pixel noise.
     #[command(flatten)]
     seed: SeedArg,
+    #[command(flatten)]
+    shard: ShardArg,
     /// The recordings: one per task, every run side by side; `--save X.rrd` writes
     /// `X-task1.rrd` and `X-task2.rrd`.
     #[command(flatten)]
@@ -277,11 +282,13 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
                     ..Default::default()
                 },
                 tests: a.tests,
+                shard: a.shard.shard,
                 ..Default::default()
             };
             if !a.nlift.is_empty() {
                 settings.n_lifts = a.nlift.clone();
             }
+            a.shard.check(&a.output)?;
             a.output.check()?;
             let sinks = a.sinks.options();
             let ctx = context(a.output.quiet, Some(&sinks), None);
@@ -326,8 +333,10 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
                 sweeps,
                 seed: a.seed.seed,
                 duration_secs: a.duration,
+                shard: a.shard.shard,
                 ..Default::default()
             };
+            a.shard.check(&a.output)?;
             a.output.check()?;
             let sinks = a.sinks.options();
             let ctx = context(a.output.quiet, Some(&sinks), a.noise.noise()?);
@@ -377,8 +386,10 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
                 "noise" => finish(&mut noise::merge(&parts)?, &a.output),
                 "table3" => finish(&mut table3::merge(&parts)?, &a.output),
                 "jacobian-rmsd" => finish(&mut jacobian_rmsd::merge(&parts)?, &a.output),
+                "he2022" => finish(&mut he2022::merge(&parts)?, &a.output),
+                "koopman-rmsd" => finish(&mut koopman_rmsd::merge(&parts)?, &a.output),
                 other => Err(ExperimentError::Invalid(format!(
-                    "{}: `{other}` shards cannot be merged by this servoscope (it merges: noise, table3, jacobian-rmsd)",
+                    "{}: `{other}` shards cannot be merged by this servoscope (it merges: noise, table3, jacobian-rmsd, he2022, koopman-rmsd)",
                     first_path.display()
                 ))
                 .into()),

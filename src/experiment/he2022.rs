@@ -3,14 +3,17 @@
 //! time until ‖e‖ < ε (ε = 5 px, the paper's), the final error, the largest commanded camera
 //! speed and the slowest controller step.
 
+use super::shard::{self, IndexedRun, Partial, Shard};
 use super::{render_statements, Context, ExperimentError, Meta, Outcome};
+use crate::camera::PixelNoise;
 use crate::control::{self, ResolvedController};
 use crate::math::Real;
 use crate::report::{self, Results, RunSummary};
 use crate::scene::Scene;
 use crate::sim::{self, RunSpec};
 use crate::telemetry::RunTrace;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
 
 /// The two tasks, in the paper's order.
 pub const TASKS: [&str; 2] = ["he2022_task1", "he2022_task2"];
@@ -22,7 +25,8 @@ pub const CONTROLLERS: [&str; 4] = ["vsc", "vsc_im", "vsc_qn", "vsc_dij"];
 pub const EPS_PX: Real = 5.0;
 
 /// A swept `vsc_im` setting.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Sweep {
     /// Window length l.
     Window(Vec<usize>),
@@ -119,7 +123,7 @@ pub fn runs(
 }
 
 /// One row of the results JSON table.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct He2022Row {
     /// Scene (`he2022_task1` or `he2022_task2`).
     pub task: String,
@@ -266,6 +270,35 @@ pub struct He2022Settings {
     pub duration_secs: Option<Real>,
     /// Only these tasks. Default: both ([`TASKS`]).
     pub tasks: Vec<String>,
+    /// Run only this shard's runs (run `j` counts through the tasks in order, each task's
+    /// runs in [`runs`] order) and produce a partial document ([`super::shard`]); `None`:
+    /// every run. Default `None`. With a recording, only shard 0 records (its own runs).
+    pub shard: Option<Shard>,
+}
+
+/// What identifies the experiment in a shard's partial document (the shard does not change
+/// the results).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct He2022Plan {
+    /// The `vsc_im` sweeps.
+    pub sweeps: Vec<Sweep>,
+    /// Seed of the pixel noise.
+    pub seed: u64,
+    /// Simulated seconds per run (`None`: each task's).
+    pub duration_secs: Option<Real>,
+    /// The tasks.
+    pub tasks: Vec<String>,
+    /// The `--pixel-noise` override, when given.
+    pub pixel_noise_override: Option<PixelNoise>,
+}
+
+/// What one run contributes (a shard's partial document holds one per run).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct He2022Job {
+    /// Its row of the table.
+    pub row: He2022Row,
+    /// Its summary (the results JSON's `runs`).
+    pub summary: RunSummary,
 }
 
 impl Default for He2022Settings {
@@ -275,6 +308,7 @@ impl Default for He2022Settings {
             seed: 1,
             duration_secs: None,
             tasks: TASKS.iter().map(|t| t.to_string()).collect(),
+            shard: None,
         }
     }
 }
@@ -294,6 +328,11 @@ pub struct He2022Outcome {
     pub tasks: Vec<String>,
     /// Notes, interruption, recordings (one per task: `X.rrd` → `X-task1.rrd`, ...).
     pub meta: Meta,
+    /// With `settings.shard`: the plan, this shard, the experiment's run count and this
+    /// shard's runs (the rows are then empty).
+    pub partial: Option<(He2022Plan, Shard, usize, Vec<IndexedRun<He2022Job>>)>,
+    /// Wall time, seconds (merged shards: the sum of theirs).
+    pub wall_secs: Real,
 }
 
 /// Runs every controller of [`CONTROLLERS`] and the sweeps on each task, one session (and
@@ -305,14 +344,23 @@ pub fn run(ctx: &Context, settings: &He2022Settings) -> Result<He2022Outcome, Ex
     if settings.tasks.is_empty() {
         return Err(ExperimentError::Invalid("no task to run".into()));
     }
-    // Every scene and controller is checked before the first run.
+    let started = std::time::Instant::now();
+    // Every scene and controller is checked before the first run. Run j counts through
+    // the tasks in order; a shard builds only its own.
+    let owns = |j: usize| settings.shard.is_none_or(|s| s.owns(j));
     let mut planned = Vec::new();
+    let mut total = 0;
     for name in &settings.tasks {
         let scene = ctx.load_scene(name)?;
-        let specs = runs(&scene, &settings.sweeps)?;
+        let mut specs = Vec::new();
         let mut built = Vec::new();
         let mut notes = Vec::new();
-        for (resolved, _) in &specs {
+        for (resolved, sweep) in runs(&scene, &settings.sweeps)? {
+            let j = total;
+            total += 1;
+            if !owns(j) {
+                continue;
+            }
             let spec = RunSpec {
                 controller: resolved.clone(),
                 seed: settings.seed,
@@ -321,43 +369,103 @@ pub fn run(ctx: &Context, settings: &He2022Settings) -> Result<He2022Outcome, Ex
             let (controller, n) = sim::prepare_controller(&scene, &spec)?;
             notes.extend(n);
             built.push((spec, controller));
+            specs.push((j, resolved, sweep));
         }
         planned.push((scene, specs, built, notes));
     }
+    let records = settings.shard.is_none_or(|s| s.index == 0);
     let mut meta = Meta::of(ctx);
-    let mut rows = Vec::new();
-    let mut summaries = Vec::new();
+    let mut done: Vec<IndexedRun<He2022Job>> = Vec::new();
     for (t, (scene, specs, built, notes)) in planned.into_iter().enumerate() {
         if ctx.stopped() {
             break;
         }
         meta.notes.extend(notes);
-        let part = ctx.part_file(&format!("task{}", t + 1));
-        let recorder = ctx.open_recorder(&format!("{} · He 2022", scene.name), part, &mut meta)?;
-        let mut outcome = report::run_session(&scene, built, recorder, ctx.stop, ctx.progress);
-        for (trace, (resolved, sweep)) in outcome.traces.iter().zip(&specs) {
-            rows.push(row(
-                &scene.name,
-                resolved.kind.as_str(),
-                sweep.clone(),
-                trace,
-            ));
+        if built.is_empty() {
+            continue;
         }
-        summaries.extend(outcome.traces.iter().map(report::summarize));
+        let recorder = if records {
+            let part = ctx.part_file(&format!("task{}", t + 1));
+            ctx.open_recorder(&format!("{} · He 2022", scene.name), part, &mut meta)?
+        } else {
+            None
+        };
+        let mut outcome = report::run_session(&scene, built, recorder, ctx.stop, ctx.progress);
+        for (trace, (j, resolved, sweep)) in outcome.traces.iter().zip(specs) {
+            done.push(IndexedRun {
+                index: j,
+                result: He2022Job {
+                    row: row(&scene.name, resolved.kind.as_str(), sweep, trace),
+                    summary: report::summarize(trace),
+                },
+            });
+        }
         meta.absorb(&mut outcome);
     }
     meta.interrupted = ctx.stopped();
-    Ok(He2022Outcome {
+    let plan = He2022Plan {
+        sweeps: settings.sweeps.clone(),
+        seed: settings.seed,
+        duration_secs: settings.duration_secs,
+        tasks: settings.tasks.clone(),
+        pixel_noise_override: ctx.pixel_noise,
+    };
+    let wall_secs = started.elapsed().as_secs_f64();
+    if let Some(shard) = settings.shard {
+        let mut outcome = aggregate(&plan, Vec::new(), wall_secs, meta);
+        outcome.partial = Some((plan, shard, total, done));
+        return Ok(outcome);
+    }
+    let jobs = done.into_iter().map(|r| r.result).collect();
+    Ok(aggregate(&plan, jobs, wall_secs, meta))
+}
+
+/// Merges the partial documents of every shard of one `he2022` experiment into the outcome
+/// the unsharded experiment gives.
+pub fn merge(parts: &[(PathBuf, serde_json::Value)]) -> Result<He2022Outcome, ExperimentError> {
+    let mut c = shard::collect::<He2022Plan, He2022Job>(parts)?;
+    c.meta.pixel_noise = c.settings.pixel_noise_override;
+    Ok(aggregate(&c.settings, c.runs, c.wall_secs, c.meta))
+}
+
+/// The outcome from the runs of `plan`, in run order.
+fn aggregate(
+    plan: &He2022Plan,
+    jobs: Vec<He2022Job>,
+    wall_secs: Real,
+    meta: Meta,
+) -> He2022Outcome {
+    let (rows, summaries): (Vec<He2022Row>, Vec<RunSummary>) =
+        jobs.into_iter().map(|j| (j.row, j.summary)).unzip();
+    He2022Outcome {
         statements: statements(&rows),
         rows,
         summaries,
-        seed: settings.seed,
-        tasks: settings.tasks.clone(),
+        seed: plan.seed,
+        tasks: plan.tasks.clone(),
         meta,
-    })
+        partial: None,
+        wall_secs,
+    }
 }
 
 impl Outcome for He2022Outcome {
+    fn json(&self) -> serde_json::Value {
+        match &self.partial {
+            Some((plan, shard, total, runs)) => Partial::new(
+                "he2022",
+                plan.clone(),
+                *shard,
+                *total,
+                self.wall_secs,
+                runs.clone(),
+                self.meta.notes.clone(),
+            )
+            .to_json(),
+            None => super::results_json(self),
+        }
+    }
+
     fn results(&self) -> Results {
         Results {
             scene: self.tasks.join("+"),
@@ -380,6 +488,9 @@ impl Outcome for He2022Outcome {
     }
 
     fn render(&self) -> String {
+        if let Some((_, shard, total, runs)) = &self.partial {
+            return shard::render_partial("he2022", *shard, runs.len(), *total, self.wall_secs);
+        }
         let opt = |v: Option<f64>| v.map_or("never".to_string(), |v| format!("{v:.2}"));
         let table: Vec<Vec<String>> = self
             .rows

@@ -9,6 +9,7 @@
 //! the horizon's H steps (x = (q, q̇), rad and rad/s); the table holds its mean over the test
 //! trajectories (their median too).
 
+use super::shard::{self, IndexedRun, Partial, Shard};
 use super::{Context, ExperimentError, Meta, Outcome};
 use crate::koopman::{
     fit, generate_until, test_set_until, Basis, DataSettings, FitReport, FitSettings, KoopmanModel,
@@ -18,7 +19,8 @@ use crate::math::Real;
 use crate::record::{run_color, Layout, RecordError};
 use crate::report::{self, Results};
 use crate::scene::Scene;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
 use std::time::Instant;
 
 /// Han 2024 Table 2: (N_lift, RMSD at 0.15 s, 0.5 s, 2.0 s).
@@ -46,6 +48,72 @@ pub struct KoopmanRmsdSettings {
     pub tests: usize,
     /// The fit.
     pub fit: FitSettings,
+    /// Score only this shard's test trajectories (trajectory `j`, `j mod N = K`; every
+    /// shard generates the data and fits the models) and produce a partial document
+    /// ([`super::shard`]); `None`: all. Default `None`. With a recording, only shard 0
+    /// records (its Fig. 3 comparison is test trajectory 0, shard 0's).
+    pub shard: Option<Shard>,
+}
+
+/// What identifies the experiment in a shard's partial document (the threads and the shard
+/// do not change the results).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct KoopmanRmsdPlan {
+    /// Scene name.
+    pub scene: String,
+    /// Training trajectories.
+    pub trajectories: usize,
+    /// Snapshot pairs per trajectory.
+    pub snapshots: usize,
+    /// Standard deviation of the random torques, N·m.
+    pub input_std_nm: Real,
+    /// Range of the initial states.
+    pub state_range: Real,
+    /// Seed of the data and the RBF centres.
+    pub seed: u64,
+    /// N_lift values.
+    pub n_lifts: Vec<usize>,
+    /// Test trajectories.
+    pub tests: usize,
+    /// The fit's rank tolerance.
+    pub rank_tolerance: Real,
+}
+
+impl KoopmanRmsdPlan {
+    fn of(scene: &str, s: &KoopmanRmsdSettings) -> Self {
+        Self {
+            scene: scene.to_string(),
+            trajectories: s.data.trajectories,
+            snapshots: s.data.snapshots,
+            input_std_nm: s.data.input_std_nm,
+            state_range: s.data.state_range,
+            seed: s.data.seed,
+            n_lifts: s.n_lifts.clone(),
+            tests: s.tests,
+            rank_tolerance: s.fit.rank_tolerance,
+        }
+    }
+}
+
+/// One fitted model: everything of its row but the scores.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct KoopmanFitted {
+    /// N_lift (the state dimension for DMDc).
+    pub n_lift: usize,
+    /// `koopman` or `dmdc`.
+    pub model: String,
+    /// How the fit went.
+    pub fit: FitReport,
+    /// Wall time of the fit, seconds.
+    pub fit_secs: Real,
+}
+
+/// What one test trajectory contributes: its RMSD at the three horizons under each model,
+/// in row order (a shard's partial document holds one per trajectory).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct KoopmanJob {
+    /// RMSD at 0.15 s, 0.5 s and 2.0 s, one triple per model.
+    pub rmsd: Vec<[Real; 3]>,
 }
 
 impl Default for KoopmanRmsdSettings {
@@ -55,6 +123,7 @@ impl Default for KoopmanRmsdSettings {
             n_lifts: PAPER_TABLE_2.iter().map(|(n, _)| *n).collect(),
             tests: 1000,
             fit: FitSettings::default(),
+            shard: None,
         }
     }
 }
@@ -101,22 +170,31 @@ pub struct KoopmanRmsdOutcome {
     pub total_secs: Real,
     /// Threads.
     pub threads: usize,
+    /// With `settings.shard`: this shard, the fits and its trajectories' scores (the rows
+    /// then hold the fits with this shard's scores only).
+    pub partial: Option<(Shard, Vec<KoopmanFitted>, Vec<IndexedRun<KoopmanJob>>)>,
 }
 
-/// Mean and median of the per-trajectory RMSD at each horizon.
-fn score(model: &KoopmanModel, tests: &TestSet, horizons: &[usize; 3]) -> ([Real; 3], [Real; 3]) {
+/// The RMSD at each horizon of the test trajectories `j` with `owns(j)`, in order.
+fn per_trajectory(
+    model: &KoopmanModel,
+    tests: &TestSet,
+    horizons: &[usize; 3],
+    owns: impl Fn(usize) -> bool,
+) -> Vec<[Real; 3]> {
     let n = model.state_dim();
     let m = model.input_dim();
     let h_max = tests.horizon;
     let count = tests.x0.len() / n;
-    let mut per: [Vec<Real>; 3] = Default::default();
-    for t in 0..count {
+    let mut out = Vec::new();
+    for t in (0..count).filter(|&t| owns(t)) {
         let x0 = &tests.x0[t * n..(t + 1) * n];
         let u = &tests.u[t * h_max * m..(t + 1) * h_max * m];
         let truth = &tests.x[t * (h_max + 1) * n..(t + 1) * (h_max + 1) * n];
         let pred = model.predict(x0, u);
         let mut sq = 0.0;
         let mut k_done = 0;
+        let mut rmsd = [0.0; 3];
         for (hi, &h) in horizons.iter().enumerate() {
             for k in k_done + 1..=h {
                 sq += (0..n)
@@ -124,20 +202,48 @@ fn score(model: &KoopmanModel, tests: &TestSet, horizons: &[usize; 3]) -> ([Real
                     .sum::<Real>();
             }
             k_done = h;
-            per[hi].push((sq / h as Real).sqrt());
+            rmsd[hi] = (sq / h as Real).sqrt();
         }
+        out.push(rmsd);
     }
-    let stats = |v: &mut Vec<Real>| {
-        let mean = v.iter().sum::<Real>() / v.len().max(1) as Real;
-        v.sort_by(|a, b| a.total_cmp(b));
-        (mean, v.get(v.len() / 2).copied().unwrap_or(Real::NAN))
-    };
+    out
+}
+
+/// Mean and median over the trajectories (in trajectory order) at each horizon.
+fn stats(per: &[[Real; 3]]) -> ([Real; 3], [Real; 3]) {
     let mut mean = [0.0; 3];
     let mut median = [0.0; 3];
     for i in 0..3 {
-        (mean[i], median[i]) = stats(&mut per[i]);
+        let mut v: Vec<Real> = per.iter().map(|r| r[i]).collect();
+        mean[i] = v.iter().sum::<Real>() / v.len().max(1) as Real;
+        v.sort_by(|a, b| a.total_cmp(b));
+        median[i] = v.get(v.len() / 2).copied().unwrap_or(Real::NAN);
     }
     (mean, median)
+}
+
+/// The table row of a fitted model scored `per` trajectory.
+fn row(fitted: &KoopmanFitted, per: &[[Real; 3]]) -> KoopmanRow {
+    let (mean, median) = stats(per);
+    let nl = fitted.n_lift;
+    KoopmanRow {
+        n_lift: nl,
+        model: fitted.model.clone(),
+        rmsd_0_15: mean[0],
+        rmsd_0_5: mean[1],
+        rmsd_2_0: mean[2],
+        median,
+        paper: (fitted.model == "koopman")
+            .then(|| {
+                PAPER_TABLE_2
+                    .iter()
+                    .find(|(p, _)| *p == nl)
+                    .map(|(_, v)| *v)
+            })
+            .flatten(),
+        fit: fitted.fit.clone(),
+        fit_secs: fitted.fit_secs,
+    }
 }
 
 /// Runs the experiment; with `recorder`, logs a Fig. 3-style comparison: the true q and q̇ of
@@ -168,7 +274,11 @@ pub fn run(
     let dt = scene.task.dt_secs;
     let horizons = HORIZONS_SECS.map(|h| ((h / dt).round() as usize).max(1));
     let mut meta = Meta::default();
-    let recorder = ctx.open_recorder(&format!("{} · koopman-rmsd", scene.name), None, &mut meta)?;
+    let recorder = if settings.shard.is_none_or(|s| s.index == 0) {
+        ctx.open_recorder(&format!("{} · koopman-rmsd", scene.name), None, &mut meta)?
+    } else {
+        None
+    };
     let bar = |len: usize, what: &str| ctx.progress_bar(len as u64, what);
     let b = bar(settings.data.trajectories, "training trajectories");
     let t0 = Instant::now();
@@ -211,11 +321,16 @@ pub fn run(
             data_secs,
             total_secs: started.elapsed().as_secs_f64(),
             threads: super::worker_threads(settings.data.threads),
+            partial: None,
         });
     };
 
+    let owns = |t: usize| settings.shard.is_none_or(|s| s.owns(t));
     let mut models: Vec<(String, KoopmanModel)> = Vec::new();
     let mut rows = Vec::new();
+    let mut fits: Vec<KoopmanFitted> = Vec::new();
+    // scores[model][k]: the k-th owned test trajectory's RMSDs.
+    let mut scores: Vec<Vec<[Real; 3]>> = Vec::new();
     let mut bases: Vec<(usize, &str, Basis)> = settings
         .n_lifts
         .iter()
@@ -254,25 +369,16 @@ pub fn run(
             a: fitted.a,
             b: fitted.b,
         };
-        let (mean, median) = score(&model, &tests, &horizons);
-        rows.push(KoopmanRow {
+        let done = KoopmanFitted {
             n_lift: nl,
             model: kind.to_string(),
-            rmsd_0_15: mean[0],
-            rmsd_0_5: mean[1],
-            rmsd_2_0: mean[2],
-            median,
-            paper: (kind == "koopman")
-                .then(|| {
-                    PAPER_TABLE_2
-                        .iter()
-                        .find(|(p, _)| *p == nl)
-                        .map(|(_, v)| *v)
-                })
-                .flatten(),
             fit: fitted.report,
             fit_secs,
-        });
+        };
+        let per = per_trajectory(&model, &tests, &horizons, owns);
+        rows.push(row(&done, &per));
+        fits.push(done);
+        scores.push(per);
         models.push((
             if kind == "dmdc" {
                 "dmdc".to_string()
@@ -335,6 +441,20 @@ pub fn run(
         .data
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let partial = settings.shard.map(|shard| {
+        let owned: Vec<usize> = (0..settings.tests).filter(|&t| owns(t)).collect();
+        let runs = owned
+            .iter()
+            .enumerate()
+            .map(|(k, &index)| IndexedRun {
+                index,
+                result: KoopmanJob {
+                    rmsd: scores.iter().map(|per| per[k]).collect(),
+                },
+            })
+            .collect();
+        (shard, fits, runs)
+    });
     Ok(KoopmanRmsdOutcome {
         scene: scene.name.clone(),
         settings: settings.clone(),
@@ -344,7 +464,99 @@ pub fn run(
         data_secs,
         total_secs: started.elapsed().as_secs_f64(),
         threads,
+        partial,
     })
+}
+
+/// Merges the partial documents of every shard of one `koopman-rmsd` experiment into the
+/// outcome the unsharded experiment gives (the fits, their times and the data time are
+/// shard 0's; the wall time is the sum of the shards').
+pub fn merge(
+    parts: &[(PathBuf, serde_json::Value)],
+) -> Result<KoopmanRmsdOutcome, ExperimentError> {
+    let c = shard::collect::<KoopmanRmsdPlan, KoopmanJob>(parts)?;
+    let shared: KoopmanShared = serde_json::from_value(c.shared).map_err(|e| {
+        ExperimentError::Invalid(format!("shard 0's document has no valid fits: {e}"))
+    })?;
+    if c.runs.iter().any(|r| r.rmsd.len() != shared.fits.len()) {
+        return Err(ExperimentError::Invalid(format!(
+            "the shards' runs do not have one score per fitted model ({})",
+            shared.fits.len()
+        )));
+    }
+    let rows = shared
+        .fits
+        .iter()
+        .enumerate()
+        .map(|(m, fitted)| {
+            let per: Vec<[Real; 3]> = c.runs.iter().map(|r| r.rmsd[m]).collect();
+            row(fitted, &per)
+        })
+        .collect();
+    let p = c.settings;
+    Ok(KoopmanRmsdOutcome {
+        settings: KoopmanRmsdSettings {
+            data: crate::koopman::DataSettings {
+                trajectories: p.trajectories,
+                snapshots: p.snapshots,
+                input_std_nm: p.input_std_nm,
+                state_range: p.state_range,
+                seed: p.seed,
+                threads: None,
+            },
+            n_lifts: p.n_lifts,
+            tests: p.tests,
+            fit: FitSettings {
+                rank_tolerance: p.rank_tolerance,
+                ..FitSettings::default()
+            },
+            shard: None,
+        },
+        scene: p.scene,
+        meta: c.meta,
+        rows,
+        horizon_steps: shared.horizon_steps,
+        data_secs: shared.data_secs,
+        total_secs: c.wall_secs,
+        threads: 0,
+        partial: None,
+    })
+}
+
+/// What a `koopman-rmsd` shard shares in its partial document ([`Partial::shared`]).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct KoopmanShared {
+    /// The fits, in row order.
+    fits: Vec<KoopmanFitted>,
+    /// Horizons in steps.
+    horizon_steps: [usize; 3],
+    /// Wall time generating the training data, seconds.
+    data_secs: Real,
+}
+
+impl KoopmanRmsdOutcome {
+    /// A shard's partial document (`None` for a whole or merged experiment).
+    pub fn partial_document(&self) -> Option<serde_json::Value> {
+        let (shard, fits, runs) = self.partial.as_ref()?;
+        let shared = KoopmanShared {
+            fits: fits.clone(),
+            horizon_steps: self.horizon_steps,
+            data_secs: self.data_secs,
+        };
+        Some(
+            Partial::new(
+                "koopman-rmsd",
+                KoopmanRmsdPlan::of(&self.scene, &self.settings),
+                *shard,
+                self.settings.tests,
+                self.total_secs,
+                runs.clone(),
+                self.meta.notes.clone(),
+            )
+            .with_shared(serde_json::to_value(shared).unwrap_or_default())
+            .to_json(),
+        )
+    }
 }
 
 /// `q0, q1, …, qd0, qd1, …` for a state (q, q̇) of dimension n.
@@ -357,6 +569,13 @@ fn state_names(n: usize) -> Vec<String> {
 }
 
 impl Outcome for KoopmanRmsdOutcome {
+    fn json(&self) -> serde_json::Value {
+        match self.partial_document() {
+            Some(doc) => doc,
+            None => super::results_json(self),
+        }
+    }
+
     fn results(&self) -> Results {
         let s = &self.settings;
         Results::experiment(
@@ -378,6 +597,15 @@ impl Outcome for KoopmanRmsdOutcome {
 
     fn render(&self) -> String {
         let s = &self.settings;
+        if let Some((shard, _, runs)) = &self.partial {
+            return shard::render_partial(
+                "koopman-rmsd",
+                *shard,
+                runs.len(),
+                s.tests,
+                self.total_secs,
+            );
+        }
         let paper = |r: &KoopmanRow, i: usize| {
             r.paper.map_or("—".to_string(), |p| format!("{:.4}", p[i]))
         };

@@ -98,6 +98,10 @@ pub struct Partial<S, R> {
     /// The shard's notes.
     #[serde(default)]
     pub notes: Vec<String>,
+    /// What every shard computes alike for the whole experiment and the merge needs once
+    /// (`koopman-rmsd`: the model fits); the merge takes shard 0's. Null for the others.
+    #[serde(default)]
+    pub shared: serde_json::Value,
 }
 
 impl<S: Serialize, R: Serialize> Partial<S, R> {
@@ -121,7 +125,14 @@ impl<S: Serialize, R: Serialize> Partial<S, R> {
             wall_secs,
             runs,
             notes,
+            shared: serde_json::Value::Null,
         }
+    }
+
+    /// With the experiment-wide data `shared` (see [`Partial::shared`]).
+    pub fn with_shared(mut self, shared: serde_json::Value) -> Self {
+        self.shared = shared;
+        self
     }
 
     /// As JSON.
@@ -175,6 +186,8 @@ pub struct Collected<S, R> {
     pub wall_secs: f64,
     /// The merged outcome's meta: the shards' notes, without repeats.
     pub meta: Meta,
+    /// Shard 0's [`Partial::shared`].
+    pub shared: serde_json::Value,
 }
 
 /// Checks that `parts` (path, document) are every shard of one experiment and returns the
@@ -245,8 +258,12 @@ where
     let mut notes: Vec<String> = Vec::new();
     let mut slots: Vec<Option<R>> = (0..total).map(|_| None).collect();
     let mut settings = None;
+    let mut shared = serde_json::Value::Null;
     for (path, part) in parsed {
         wall_secs += part.wall_secs;
+        if part.shard.index == 0 {
+            shared = part.shared;
+        }
         for n in part.notes {
             if !notes.contains(&n) {
                 notes.push(n);
@@ -281,6 +298,7 @@ where
             notes,
             ..Meta::default()
         },
+        shared,
     })
 }
 

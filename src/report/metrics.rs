@@ -3,10 +3,10 @@
 
 use crate::math::Real;
 use crate::telemetry::{EndReason, RunTrace};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Median, 99th percentile and maximum of the controller's step time, microseconds.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct StepTimeUs {
     /// Median.
     pub median: Real,
@@ -17,7 +17,7 @@ pub struct StepTimeUs {
 }
 
 /// One row of the results JSON's `runs` (field names are a contract; see docs/ARCHITECTURE.md, "The results JSON").
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunSummary {
     /// Run name (controller or preset).
     pub controller: String,
@@ -55,7 +55,7 @@ pub struct RunSummary {
 }
 
 /// Solver statistics of a run (MPC controllers).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SolverSummary {
     /// Solve time per step (setup and solve, softened retries included), µs.
     pub time_us: StepTimeUs,
