@@ -68,8 +68,10 @@ pub fn solve(
     let mut is_active = vec![false; b.len()];
     let eps = Real::EPSILON;
     let mut iterations = 0u32;
-    // Slack of row i at x: b_i − A_i x (≥ 0 when satisfied).
-    let slack = |x: &DVec, i: usize| b[i] - a.row(i).transpose().dot(x);
+    // Slack of row i at x: b_i − A_i x (≥ 0 when satisfied). Aᵀ once: a row of the
+    // column-major A is strided, a column of Aᵀ is not (and the dot product is the same).
+    let at = a.transpose();
+    let slack = |x: &DVec, i: usize| b[i] - at.column(i).dot(x);
     let limit = |i: usize| tol * (1.0 + b[i].abs());
     loop {
         // The most violated row (relative to its tolerance).
@@ -89,7 +91,7 @@ pub fn solve(
             });
         };
         // In GI's form n_pᵀx ≥ b_p: n_p = −A_pᵀ, and the row's violation is s = n_pᵀx − b_p.
-        let np = -a.row(p).transpose();
+        let np = -at.column(p);
         let mut u_plus: Real = 0.0;
         loop {
             iterations += 1;

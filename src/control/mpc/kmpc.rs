@@ -180,6 +180,8 @@ pub struct Kmpc {
     fallbacks: u64,
     /// clarabel with its setup kept between steps.
     solver: QpSolver,
+    /// The model's part of the condensed prediction, computed once.
+    powers: ModelPowers,
 }
 
 impl Kmpc {
@@ -213,8 +215,10 @@ impl Kmpc {
         arkf.robust = arkf.robust.with_prior_default(0.0);
         let feed = JacobianFeed::kalman(settings.estimator, &kf, &arkf, &prior);
         let tau_max = prior.kinematics.limits().tau_max_nm.clone();
+        let powers = ModelPowers::new(&model, dof, settings.horizon_steps);
         Ok(Self {
             settings,
+            powers,
             model,
             feed,
             tau_prev: DVec::zeros(dof),
@@ -238,45 +242,70 @@ impl Kmpc {
     }
 }
 
-/// Condenses (36)–(37) for the feature rows `m_rows` (M = L̂ Ĵc Δt E, p × N_lift).
-fn condense(
-    model: &KoopmanModel,
-    m_rows: &DMat,
-    s0: &DVec,
-    z0: &DVec,
+/// The parts of the condensed prediction (36)–(37) that depend only on the Koopman model
+/// and the horizon, computed once per controller. With E reading q̇ out of the lifted state
+/// (rows dof..2·dof of z, the state being [q; q̇] first), the feature map of a step is
+/// M = L̂ Ĵc Δt E, so every product M X is (L̂ Ĵc Δt)(E X): only the q̇ rows of Aʳ B are
+/// kept, and block (i, j) of Φ is Σ_{r<i−1−j} L̂ Ĵc Δt (E Aʳ B).
+///
+/// The free response still steps z(l + 1) = A z(l) (N products with A): summing the
+/// precomputed E Aˡ instead would round differently, and the results are kept to the last
+/// bit (a noisy closed loop amplifies a change in the last bit into a different run).
+struct ModelPowers {
+    dof: usize,
     horizon: usize,
-) -> Prediction {
-    let (p, m) = (m_rows.nrows(), model.input_dim());
-    // Γ_r = M A^r B and the free sums Σ_{l<i} A^l z0.
-    let mut a_pow_b = model.b.clone();
-    let mut gamma = Vec::with_capacity(horizon);
-    let mut z = z0.clone();
-    let mut z_sum = DVec::zeros(z0.len());
-    let mut free = DVec::zeros(horizon * p);
-    for i in 1..=horizon {
-        z_sum += &z;
-        let s_i = s0 + m_rows * &z_sum;
-        free.rows_mut((i - 1) * p, p).copy_from(&s_i);
-        z = &model.a * &z;
-        gamma.push(m_rows * &a_pow_b);
-        a_pow_b = &model.a * &a_pow_b;
+    /// E Aʳ B (dof × m), r = 0..N−1.
+    input_rows: Vec<DMat>,
+}
+
+impl ModelPowers {
+    fn new(model: &KoopmanModel, dof: usize, horizon: usize) -> Self {
+        let mut a_pow_b = model.b.clone(); // Aʳ B
+        let mut input_rows = Vec::with_capacity(horizon);
+        for _ in 0..horizon {
+            input_rows.push(a_pow_b.rows(dof, dof).into_owned());
+            a_pow_b = &model.a * &a_pow_b;
+        }
+        Self {
+            dof,
+            horizon,
+            input_rows,
+        }
     }
-    // C_t = Σ_{r<t} Γ_r; block (i, j) of Φ is C_{i−1−j} (row block i = 1..N, j = 0..N−1).
-    let mut cum = vec![DMat::zeros(p, m)];
-    for t in 1..horizon {
-        let next = &cum[t - 1] + &gamma[t - 1];
-        cum.push(next);
-    }
-    let mut phi = DMat::zeros(horizon * p, horizon * m);
-    for i in 1..=horizon {
-        for j in 0..horizon {
-            if i >= j + 2 {
+
+    /// The prediction of the visible feature rows from `s0` and the lifted state `z0`
+    /// under `model`, with `ljc` = L̂ Ĵc Δt of those rows (p × dof).
+    fn condense(&self, model: &KoopmanModel, ljc: &DMat, s0: &DVec, z0: &DVec) -> Prediction {
+        let (p, dof, n) = (ljc.nrows(), self.dof, self.horizon);
+        let m = self.input_rows[0].ncols();
+        // The free sums Σ_{l<i} Aˡ z0, of which M reads the q̇ rows.
+        let mut z = z0.clone();
+        let mut z_sum = DVec::zeros(z0.len());
+        let mut free = DVec::zeros(n * p);
+        for i in 0..n {
+            z_sum += &z;
+            let s_i = s0 + ljc * z_sum.rows(dof, dof);
+            free.rows_mut(i * p, p).copy_from(&s_i);
+            if i + 1 < n {
+                z = &model.a * &z;
+            }
+        }
+        // Γ_r = M Aʳ B; C_t = Σ_{r<t} Γ_r; block (i, j) of Φ is C_{i−1−j} (row block
+        // i = 1..N, column block j = 0..N−1).
+        let mut cum = vec![DMat::zeros(p, m)];
+        for t in 1..n {
+            let next = &cum[t - 1] + ljc * &self.input_rows[t - 1];
+            cum.push(next);
+        }
+        let mut phi = DMat::zeros(n * p, n * m);
+        for i in 1..=n {
+            for j in 0..i.saturating_sub(1) {
                 phi.view_mut(((i - 1) * p, j * m), (p, m))
                     .copy_from(&cum[i - 1 - j]);
             }
         }
+        Prediction { free, phi }
     }
-    Prediction { free, phi }
 }
 
 impl Controller for Kmpc {
@@ -294,19 +323,14 @@ impl Controller for Kmpc {
             out = ControlOutput::command(Command::Torque(tau.clone()));
             self.tau_prev = tau;
         } else {
-            // Feature rows: s0, desired, and M = L̂ Ĵc Δt E.
-            let p = visible.rows.len();
+            // Feature rows: s0, desired, and L̂ Ĵc Δt (M = L̂ Ĵc Δt E).
             let (s0, s_des) = (&visible.measured_px, &visible.desired_px);
             let jc = self.prior.camera_jacobian(obs.q);
             let jc = DMat::from_column_slice(6, dof, jc.as_slice());
             let ljc = visible.rows_of(&l_hat) * &jc * self.prior.dt_secs; // p × dof
-            let nl = self.model.n_lift();
-            let mut m_rows = DMat::zeros(p, nl);
-            m_rows.columns_mut(dof, dof).copy_from(&ljc);
             let x: Vec<Real> = obs.q.iter().chain(obs.qd.iter()).copied().collect();
             let z0 = self.model.lift(&x);
-            let n = s.horizon_steps;
-            let pred = condense(&self.model, &m_rows, s0, &z0, n);
+            let pred = self.powers.condense(&self.model, &ljc, s0, &z0);
             let (qp, vis_rows) = build_qp(
                 &s,
                 &pred,
@@ -497,6 +521,17 @@ mod tests {
         out
     }
 
+    /// The model's powers for the 2-joint test model (`m_rows` reads q̇: columns 2..4).
+    fn powers(model: &KoopmanModel, m_rows: &DMat, horizon: usize) -> ModelPowers {
+        assert!(m_rows.columns(0, 2).iter().all(|v| *v == 0.0));
+        ModelPowers::new(model, 2, horizon)
+    }
+
+    /// L̂ Ĵc Δt of the test's feature map M = L̂ Ĵc Δt E.
+    fn ljc(m_rows: &DMat) -> DMat {
+        m_rows.columns(2, 2).into_owned()
+    }
+
     fn setup() -> (KoopmanModel, DMat, DVec, DVec, DVec) {
         let model = linear_model(1);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
@@ -517,7 +552,7 @@ mod tests {
     fn condensed_prediction_equals_stepping_the_model() {
         let (model, m_rows, s0, z0, _) = setup();
         let n = 15;
-        let pred = condense(&model, &m_rows, &s0, &z0, n);
+        let pred = powers(&model, &m_rows, n).condense(&model, &ljc(&m_rows), &s0, &z0);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let u = DVec::from_fn(2 * n, |_, _| rng.random_range(-5.0..5.0));
         let condensed = &pred.free + &pred.phi * &u;
@@ -580,7 +615,7 @@ mod tests {
             let n = s.horizon_steps;
             let tau_prev = DVec::from_vec(vec![0.3, -0.2]);
             let tau_max = DVec::from_element(2, 1e6);
-            let pred = condense(&model, &m_rows, &s0, &z0, n);
+            let pred = powers(&model, &m_rows, n).condense(&model, &ljc(&m_rows), &s0, &z0);
             let (qp, vis) = build_qp(&s, &pred, &s_des, &tau_prev, &tau_max, (1024, 1024), None);
             assert_eq!(vis, 0);
             let sol = crate::control::mpc::qp::solve(&qp, &QpSettings::default());
@@ -625,7 +660,8 @@ mod tests {
         };
         let tau_prev = DVec::from_vec(vec![9.8, -9.9]);
         let tau_max = DVec::from_element(2, 10.0);
-        let pred = condense(&model, &m_rows, &s0, &z0, s.horizon_steps);
+        let pred =
+            powers(&model, &m_rows, s.horizon_steps).condense(&model, &ljc(&m_rows), &s0, &z0);
         let (qp, _) = build_qp(&s, &pred, &s_des, &tau_prev, &tau_max, (1024, 1024), None);
         let sol = crate::control::mpc::qp::solve(&qp, &QpSettings::default());
         assert!(sol.status.usable());

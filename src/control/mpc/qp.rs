@@ -225,7 +225,10 @@ pub struct QpSolver {
 
 /// Rows violated by `x` beyond the feasibility tolerance.
 fn violated(qp: &DenseQp, x: &DVec, rows: std::ops::Range<usize>, tol: Real) -> Vec<usize> {
-    rows.filter(|&r| qp.a.row(r).transpose().dot(x) > qp.b[r] + tol * (1.0 + qp.b[r].abs()))
+    // Aᵀ once: a row of the column-major A is strided, a column of Aᵀ is not (and the dot
+    // product is the same).
+    let at = qp.a.transpose();
+    rows.filter(|&r| at.column(r).dot(x) > qp.b[r] + tol * (1.0 + qp.b[r].abs()))
         .collect()
 }
 
@@ -241,25 +244,54 @@ fn with_rows(qp: &DenseQp, rows: &[usize]) -> DenseQp {
     }
 }
 
+/// H⁻¹ a_rᵀ for the rows of a QP, each solved once, when first needed: the warm active
+/// set's rounds and shifts reuse them instead of solving with H for every working set. (A
+/// column solved alone is the same to the last bit as in a solve of several columns.)
+struct RowSolves<'a> {
+    qp: &'a DenseQp,
+    chol: &'a nalgebra::Cholesky<Real, nalgebra::Dyn>,
+    solved: Vec<Option<DVec>>,
+}
+
+impl<'a> RowSolves<'a> {
+    fn new(qp: &'a DenseQp, chol: &'a nalgebra::Cholesky<Real, nalgebra::Dyn>) -> Self {
+        Self {
+            qp,
+            chol,
+            solved: vec![None; qp.b.len()],
+        }
+    }
+
+    /// H⁻¹ a_rᵀ.
+    fn get(&mut self, r: usize) -> &DVec {
+        let (qp, chol) = (self.qp, self.chol);
+        self.solved[r].get_or_insert_with(|| chol.solve(&qp.a.row(r).transpose()))
+    }
+}
+
 /// Active-set rounds from a warm start: solve the QP with the rows `w` as equalities; drop
 /// rows with negative multipliers, add the rows the point violates; stop at a point that
 /// satisfies the KKT conditions of the whole QP (every row feasible, every multiplier
 /// ≥ 0: optimal for a convex QP), or give up after `rounds` (or on dependent rows).
 fn warm_active_set_rounds(
     qp: &DenseQp,
-    chol: &nalgebra::Cholesky<Real, nalgebra::Dyn>,
+    rows: &mut RowSolves,
     x_free: &DVec,
     mut w: Vec<usize>,
     tol: Real,
-    rounds: usize,
+    max_rounds: usize,
 ) -> Option<DVec> {
     let n = x_free.len();
-    for _ in 0..rounds {
+    for _ in 0..max_rounds {
         let (x, lambda) = if w.is_empty() {
             (x_free.clone(), DVec::zeros(0))
         } else {
             let a_w = DMat::from_fn(w.len(), n, |r, c| qp.a[(w[r], c)]);
-            let z = chol.solve(&a_w.transpose()); // H⁻¹ A_Wᵀ
+            // H⁻¹ A_Wᵀ, column by column from the cache.
+            let mut z = DMat::zeros(n, w.len());
+            for (k, &r) in w.iter().enumerate() {
+                z.set_column(k, rows.get(r));
+            }
             let schur = &a_w * &z;
             let rhs = &a_w * x_free - DVec::from_iterator(w.len(), w.iter().map(|&r| qp.b[r]));
             let lambda = schur.cholesky()?.solve(&rhs);
@@ -319,6 +351,7 @@ impl QpSolver {
         if self.active_keys.is_empty() || qp.keys.len() != qp.b.len() {
             return None;
         }
+        let mut rows = RowSolves::new(qp, chol);
         // Shifted first: the receding horizon moves each constraint one step earlier.
         for shift in [1, 0] {
             let w: Vec<usize> = (0..qp.keys.len())
@@ -335,7 +368,7 @@ impl QpSolver {
             if w.is_empty() {
                 continue;
             }
-            if let Some(x) = warm_active_set_rounds(qp, chol, x_free, w, tol, 8) {
+            if let Some(x) = warm_active_set_rounds(qp, &mut rows, x_free, w, tol, 8) {
                 return Some(x);
             }
         }

@@ -134,19 +134,13 @@ pub(crate) fn build_qp(
         f[nu] = w;
     }
 
-    let mut rows: Vec<(DVec, Real)> = Vec::new();
-    let mut keys: Vec<RowKey> = Vec::new();
     let key = |family: u8, step: usize, index: usize, upper: bool| RowKey {
         family,
         step: step as u32,
         index: index as u32,
         upper,
     };
-    let unit = |k: usize, sign: Real| {
-        let mut r = DVec::zeros(nv);
-        r[k] = sign;
-        r
-    };
+    let mut rows = Rows::new(nv);
     // (39a) |u| ≤ u_max, for the steps where the rate bounds (39b) let u reach it (the
     // others cannot be active: |u_i − u_prev| ≤ (i+1)·Δu_max).
     let rate = bounds.rate.unwrap_or(Real::INFINITY);
@@ -154,12 +148,10 @@ pub(crate) fn build_qp(
         for j in 0..m {
             let reach = rate * (i + 1) as Real;
             if tau_prev[j] + reach >= tau_max[j] {
-                rows.push((unit(i * m + j, 1.0), tau_max[j]));
-                keys.push(key(0, i, j, true));
+                rows.push(tau_max[j], key(0, i, j, true))[i * m + j] = 1.0;
             }
             if tau_prev[j] - reach <= -tau_max[j] {
-                rows.push((unit(i * m + j, -1.0), tau_max[j]));
-                keys.push(key(0, i, j, false));
+                rows.push(tau_max[j], key(0, i, j, false))[i * m + j] = -1.0;
             }
         }
     }
@@ -170,19 +162,18 @@ pub(crate) fn build_qp(
         }
         for j in 0..m {
             let k = i * m + j;
-            let mut up = unit(k, 1.0);
-            let mut down = unit(k, -1.0);
             let (b_up, b_down) = if i == 0 {
                 (rate + tau_prev[j], rate - tau_prev[j])
             } else {
-                up[k - m] = -1.0;
-                down[k - m] = 1.0;
                 (rate, rate)
             };
-            rows.push((up, b_up));
-            rows.push((down, b_down));
-            keys.push(key(1, i, j, true));
-            keys.push(key(1, i, j, false));
+            for (bound, upper, sign) in [(b_up, true, 1.0), (b_down, false, -1.0)] {
+                let row = rows.push(bound, key(1, i, j, upper));
+                row[k] = sign;
+                if i > 0 {
+                    row[k - m] = -sign;
+                }
+            }
         }
     }
     // (38) margin ≤ s ≤ size − margin, only rows that can become active: every feasible U
@@ -210,35 +201,29 @@ pub(crate) fn build_qp(
             let reach: Real = (0..nu).map(|c| phi[(r, c)].abs() * half[c]).sum();
             let free = pred.free[r] + centre;
             let free_raw = pred.free[r];
-            if free + reach > upper {
-                let mut row = DVec::zeros(nv);
-                row.rows_mut(0, nu).copy_from(&phi.row(r).transpose());
+            for (violable, bound, upper, sign) in [
+                (free + reach > upper, upper - free_raw, true, 1.0),
+                (free - reach < lower, free_raw - lower, false, -1.0),
+            ] {
+                if !violable {
+                    continue;
+                }
+                let row = rows.push(bound, key(2, r / p, r % p, upper));
+                for (c, v) in row[..nu].iter_mut().enumerate() {
+                    *v = sign * phi[(r, c)];
+                }
                 if slack_weight.is_some() {
                     row[nu] = -1.0;
                 }
-                rows.push((row, upper - free_raw));
-                keys.push(key(2, r / p, r % p, true));
-                vis_rows += 1;
-            }
-            if free - reach < lower {
-                let mut row = DVec::zeros(nv);
-                row.rows_mut(0, nu).copy_from(&(-phi.row(r).transpose()));
-                if slack_weight.is_some() {
-                    row[nu] = -1.0;
-                }
-                rows.push((row, free_raw - lower));
-                keys.push(key(2, r / p, r % p, false));
                 vis_rows += 1;
             }
         }
     }
     let lazy_rows = lazy_start..rows.len();
     if slack_weight.is_some() {
-        rows.push((unit(nu, -1.0), 0.0));
-        keys.push(key(3, 0, 0, false));
+        rows.push(0.0, key(3, 0, 0, false))[nu] = -1.0;
     }
-    let a = DMat::from_fn(rows.len(), nv, |r, c| rows[r].0[c]);
-    let b = DVec::from_iterator(rows.len(), rows.iter().map(|(_, b)| *b));
+    let (a, b, keys) = rows.finish();
     (
         DenseQp {
             hessian: h,
@@ -250,4 +235,48 @@ pub(crate) fn build_qp(
         },
         vis_rows,
     )
+}
+
+/// The constraint rows of a QP as they are built: A row after row in one buffer, b and the
+/// rows' keys.
+struct Rows {
+    /// Variables (the row length).
+    nv: usize,
+    /// A, row-major.
+    a: Vec<Real>,
+    b: Vec<Real>,
+    keys: Vec<RowKey>,
+}
+
+impl Rows {
+    fn new(nv: usize) -> Self {
+        Self {
+            nv,
+            a: Vec::new(),
+            b: Vec::new(),
+            keys: Vec::new(),
+        }
+    }
+
+    fn len(&self) -> usize {
+        self.b.len()
+    }
+
+    /// Adds a zero row `aᵀx ≤ bound` and returns its a to fill in.
+    fn push(&mut self, bound: Real, key: RowKey) -> &mut [Real] {
+        let start = self.a.len();
+        self.a.resize(start + self.nv, 0.0);
+        self.b.push(bound);
+        self.keys.push(key);
+        &mut self.a[start..]
+    }
+
+    /// (A, b, keys).
+    fn finish(self) -> (DMat, DVec, Vec<RowKey>) {
+        (
+            DMat::from_row_slice(self.b.len(), self.nv, &self.a),
+            DVec::from_vec(self.b),
+            self.keys,
+        )
+    }
 }
