@@ -195,6 +195,8 @@ pub enum EndReason {
     Interrupted,
     /// The state or the command became non-finite; the run was stopped.
     NonFinite,
+    /// The controller could not go on (an external controller's process exited).
+    ControllerEnded,
 }
 
 /// A message on the telemetry channel.

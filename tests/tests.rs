@@ -4,6 +4,7 @@ mod camera;
 mod cli;
 mod compare;
 mod estimation;
+mod external;
 mod fuzz;
 mod he2022;
 mod interrupt;

@@ -59,6 +59,12 @@ pub struct SessionArgs {
     /// broyden (the run is then named `<controller>_<estimator>`).
     #[arg(long, value_name = "NAME")]
     pub estimator: Option<String>,
+    /// The program of an external controller, started without a shell and driven over its
+    /// stdin/stdout (docs/external-controllers.md): `"python3 my_controller.py"` for the
+    /// run `external`, `"mine=python3 my_controller.py"` for the run `external:mine`
+    /// (repeat once per external run).
+    #[arg(long, value_name = "[NAME=]COMMAND")]
+    pub external_cmd: Vec<String>,
     #[command(flatten)]
     pub noise: NoiseArgs,
     #[command(flatten)]
@@ -91,7 +97,8 @@ fn session_command(
     selection: Selection,
     a: &SessionArgs,
 ) -> Result<ExitCode, Failure> {
-    let scene = scene::load(scene_arg).map_err(Failure::input)?;
+    let mut scene = scene::load(scene_arg).map_err(Failure::input)?;
+    let selection = with_external_runs(&mut scene, selection, &a.external_cmd)?;
     let settings = SessionSettings {
         selection,
         seed: a.seed,
@@ -119,4 +126,82 @@ fn session_command(
         &settings,
     )?;
     finish(&mut outcome, &a.output)
+}
+
+/// Adds a preset for every `--external-cmd` (`external`, or `NAME` from `NAME=COMMAND`) and
+/// maps the run names `external:NAME` to it. An external run without a command, or a command
+/// without its run, is an input error before anything runs.
+fn with_external_runs(
+    scene: &mut scene::Scene,
+    selection: Selection,
+    commands: &[String],
+) -> Result<Selection, Failure> {
+    let bad = |m: String| Failure::input(anyhow::anyhow!(m));
+    let mut given: Vec<String> = Vec::new();
+    for spec in commands {
+        let (name, command) = match spec.split_once('=') {
+            Some((n, c))
+                if !n.is_empty()
+                    && n.chars()
+                        .all(|ch| ch.is_ascii_alphanumeric() || ch == '_' || ch == '-') =>
+            {
+                (n.to_string(), c)
+            }
+            _ => ("external".to_string(), spec.as_str()),
+        };
+        let words = servoscope::control::split_command(command)
+            .map_err(|e| bad(format!("--external-cmd `{spec}`: {e}")))?;
+        if given.contains(&name) {
+            return Err(bad(format!("--external-cmd: `{name}` is given twice")));
+        }
+        let mut table = toml::Table::new();
+        table.insert("kind".into(), toml::Value::String("external".into()));
+        table.insert(
+            "command".into(),
+            toml::Value::Array(words.into_iter().map(toml::Value::String).collect()),
+        );
+        scene.controller_presets.insert(name.clone(), table);
+        given.push(name);
+    }
+    let Selection::Named(names) = selection else {
+        if let Some(name) = given.first() {
+            return Err(bad(format!(
+                "--external-cmd for `{name}`, but no run names it: add `--controller {}` (`--controllers ...,{}` in compare)",
+                run_name_of(name),
+                run_name_of(name)
+            )));
+        }
+        return Ok(selection);
+    };
+    let mut out = Vec::with_capacity(names.len());
+    for n in names {
+        match n.strip_prefix("external:") {
+            Some(name) if given.iter().any(|g| g == name) => out.push(name.to_string()),
+            Some(name) if scene.controller_presets.contains_key(name) => {
+                out.push(name.to_string())
+            }
+            Some(name) => {
+                return Err(bad(format!(
+                    "the external run `{n}` has no command: add --external-cmd \"{name}=python3 my_controller.py\""
+                )))
+            }
+            None => out.push(n),
+        }
+    }
+    if let Some(unused) = given.iter().find(|g| !out.iter().any(|n| n == *g)) {
+        return Err(bad(format!(
+            "--external-cmd for `{unused}`, but no run names it: add `{}` to the controllers",
+            run_name_of(unused)
+        )));
+    }
+    Ok(Selection::Named(out))
+}
+
+/// The name a user writes for the external run `name`.
+fn run_name_of(name: &str) -> String {
+    if name == "external" {
+        "external".into()
+    } else {
+        format!("external:{name}")
+    }
 }

@@ -7,6 +7,7 @@
 //! receives an [`Observation`] (noisy pixels, missing when not visible, and joint
 //! readings). Neither carries a reference to the plant or to any ground truth.
 
+mod external;
 mod feed;
 mod ibvs;
 pub mod mpc;
@@ -22,6 +23,9 @@ use crate::telemetry::SolverStats;
 use std::sync::Arc;
 
 pub use crate::estimation::InteractionChoice;
+pub use external::{
+    observation_message, prior_message, split_command, External, ExternalSettings, PROTOCOL_VERSION,
+};
 pub use feed::{JacobianFeed, VisibleFeatures};
 pub use ibvs::{AdaptiveGain, Ibvs, IbvsSettings};
 pub use none::NoControl;
@@ -203,6 +207,9 @@ pub struct ControlOutput {
     pub solver: Option<SolverStats>,
     /// Messages worth an event in the recording.
     pub events: Vec<String>,
+    /// The controller cannot go on (an external controller's process exited): the run ends
+    /// after this step, with this message as its last event.
+    pub end_run: Option<String>,
 }
 
 impl ControlOutput {
@@ -216,6 +223,7 @@ impl ControlOutput {
             estimator: Vec::new(),
             solver: None,
             events: Vec::new(),
+            end_run: None,
         }
     }
 }

@@ -63,6 +63,8 @@ pub enum ControllerKind {
     QmmMpcNominal,
     /// `none`: see its catalogue entry.
     None,
+    /// `external`: see its catalogue entry.
+    External,
 }
 
 impl ControllerKind {
@@ -84,6 +86,7 @@ impl ControllerKind {
             Self::QmmMpc => "qmm_mpc",
             Self::QmmMpcNominal => "qmm_mpc_nominal",
             Self::None => "none",
+            Self::External => "external",
         }
     }
 
@@ -182,7 +185,7 @@ const TORQUE_INNER_LOOP_DEFAULTS: &[(&str, SettingDefault)] = &[
     ("velocity_weight", SettingDefault::Float(1000.0)),
 ];
 
-static CATALOG: [ControllerInfo; 15] = [
+static CATALOG: [ControllerInfo; 16] = [
     ControllerInfo {
         kind: ControllerKind::Ibvs,
         summary: "IBVS v = -λ L̂⁺ e (Chaumette & Hutchinson 2006); L̂ analytic from believed intrinsics and depth (current/desired/mean) or estimated online (estimator = kf | arkf | broyden); adaptive gain, speed caps",
@@ -348,6 +351,17 @@ static CATALOG: [ControllerInfo; 15] = [
         defaults: &[],
         build: build_none,
     },
+    ControllerInfo {
+        kind: ControllerKind::External,
+        summary: "your controller in another process, any language: JSON lines on its stdin/stdout (docs/external-controllers.md); `command` (or --external-cmd) names the program, started without a shell",
+        applies_to: "any robot (torques, joint velocities or a camera twist, as the arm takes)",
+        applies: any_robot,
+        takes_estimator: false,
+        needs_koopman: false,
+        oracle: false,
+        defaults: &[],
+        build: build_external,
+    },
 ];
 
 /// Every controller kind servoscope knows, in the order `servoscope controllers` lists them.
@@ -367,7 +381,7 @@ pub fn applicable(presets: &BTreeMap<String, toml::Table>, kinematics: &Kinemati
         .map(|(n, _)| n.clone())
         .collect();
     for c in catalog() {
-        if c.kind != ControllerKind::None
+        if !matches!(c.kind, ControllerKind::None | ControllerKind::External)
             && !c.oracle
             && (c.applies)(kinematics)
             && !presets.contains_key(c.kind.as_str())
@@ -534,6 +548,16 @@ pub fn build(
     prior: Prior,
 ) -> Result<Box<dyn Controller>, ControlError> {
     resolved.build(prior)
+}
+
+fn build_external(
+    _: ControllerKind,
+    name: &str,
+    table: &toml::Table,
+    prior: Prior,
+) -> Result<Box<dyn Controller>, ControlError> {
+    let s: super::ExternalSettings = parse_settings(name, table)?;
+    Ok(Box::new(super::External::new(name, s, prior)?))
 }
 
 fn build_ibvs(

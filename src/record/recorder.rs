@@ -953,6 +953,10 @@ impl RunLogger {
             EndReason::Completed => ("completed", rerun::TextLogLevel::INFO),
             EndReason::Interrupted => ("interrupted", rerun::TextLogLevel::WARN),
             EndReason::NonFinite => ("stopped on a non-finite value", rerun::TextLogLevel::ERROR),
+            EndReason::ControllerEnded => (
+                "stopped: the controller could not go on",
+                rerun::TextLogLevel::ERROR,
+            ),
         };
         let rmsd = if run.fro_count > 0 {
             format!(

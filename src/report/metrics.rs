@@ -174,6 +174,7 @@ pub fn summarize(trace: &RunTrace) -> RunSummary {
             EndReason::Completed => "completed",
             EndReason::Interrupted => "interrupted",
             EndReason::NonFinite => "non_finite",
+            EndReason::ControllerEnded => "controller_ended",
         }
         .to_string(),
         jacobian_rmsd,

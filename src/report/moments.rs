@@ -111,6 +111,11 @@ pub fn moments(trace: &RunTrace) -> Vec<Moment> {
             Level::Error,
             "stopped: the state or the command became non-finite".into(),
         )),
+        EndReason::ControllerEnded => out.push(at(
+            last,
+            Level::Error,
+            "stopped: the controller could not go on (see its last event)".into(),
+        )),
     }
     out.sort_by_key(|m| m.step);
     out

@@ -319,6 +319,13 @@ pub fn run_observed(
                     .to_string(),
             });
         }
+        let controller_ended = out.end_run.is_some();
+        if let Some(why) = &out.end_run {
+            events.push(Event {
+                kind: EventKind::Stopped,
+                message: format!("{why}: run stopped (the recording so far is kept)"),
+            });
+        }
 
         let tau_nm: Vec<Real> = actuated
             .as_ref()
@@ -395,6 +402,10 @@ pub fn run_observed(
         }
         if stopped {
             end_reason = EndReason::NonFinite;
+            break;
+        }
+        if controller_ended {
+            end_reason = EndReason::ControllerEnded;
             break;
         }
     }

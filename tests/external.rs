@@ -1,0 +1,281 @@
+//! External controllers over the line protocol, with the Rust client
+//! `examples/external_ibvs.rs` (built by `cargo test` with the other examples): the same
+//! commands as the built-in `ibvs`, and every failure mode handled without losing the run.
+
+use crate::cli::{assert_exit, read_json, servoscope};
+use servoscope::control::{self, Command, Controller, Observation};
+use servoscope::math::{DVec, Vec2};
+use servoscope::scene;
+use std::path::PathBuf;
+
+/// The Rust client, next to this test binary's directory (`target/<profile>/examples`).
+fn client() -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let dir = exe.parent().and_then(|d| d.parent()).unwrap();
+    let path = dir
+        .join("examples")
+        .join(format!("external_ibvs{}", std::env::consts::EXE_SUFFIX));
+    assert!(
+        path.exists(),
+        "{} is missing: `cargo test` builds the examples (or run `cargo build --example external_ibvs` in this profile)",
+        path.display()
+    );
+    path
+}
+
+fn client_cmd(extra: &str) -> String {
+    format!("{} {extra}", client().display()).trim().to_string()
+}
+
+#[test]
+fn the_rust_client_gives_the_builtin_ibvs_commands() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cmd = client_cmd("");
+    let o = servoscope(
+        &[
+            "compare",
+            "free_camera_square",
+            "--controllers",
+            "ibvs,external",
+            "--external-cmd",
+            &cmd,
+            "--json",
+            "c.json",
+            "--save",
+            "c.rrd",
+            "-q",
+        ],
+        d,
+    );
+    assert_exit(&o, 0);
+    let doc = read_json(d, "c.json");
+    let run = |name: &str| {
+        doc["runs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["controller"] == name)
+            .unwrap_or_else(|| panic!("no run {name}"))
+            .clone()
+    };
+    let (builtin, external) = (run("ibvs"), run("external"));
+    let e = |r: &serde_json::Value| r["final_error_px"].as_f64().unwrap();
+    assert!(e(&builtin) < 0.5, "{builtin}");
+    assert!(
+        (e(&builtin) - e(&external)).abs() < 1e-9,
+        "built-in {} px, external {} px",
+        e(&builtin),
+        e(&external)
+    );
+    assert_eq!(builtin["settle_time_secs"], external["settle_time_secs"]);
+    assert_eq!(external["end_reason"], "completed");
+    let rrd = servoscope::record::read_rrd(&d.join("c.rrd")).unwrap();
+    assert!(rrd.complete);
+    // The client's named scalar goes into the recording under the run.
+    assert!(
+        rrd.entity_paths
+            .iter()
+            .any(|p| p.starts_with("/runs/external/") && p.contains("error_norm_px")),
+        "{:?}",
+        rrd.entity_paths
+    );
+}
+
+#[test]
+fn a_named_external_run_sits_beside_the_kmpc_on_a_torque_arm() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cmd = format!("mine={}", client_cmd(""));
+    let o = servoscope(
+        &[
+            "compare",
+            "han2024_2dof",
+            "--controllers",
+            "arkf_kmpc,external:mine",
+            "--external-cmd",
+            &cmd,
+            "--json",
+            "h.json",
+            "-q",
+        ],
+        d,
+    );
+    assert_exit(&o, 0);
+    let doc = read_json(d, "h.json");
+    let names: Vec<&str> = doc["runs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["controller"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["arkf_kmpc", "mine"]);
+    assert_eq!(doc["runs"][1]["controller_kind"], "external");
+    // Joint velocities on a torque arm, tracked by its joint servo: it converges.
+    assert!(doc["runs"][1]["converged"].as_bool().unwrap(), "{doc}");
+}
+
+#[test]
+fn a_child_that_exits_ends_the_run_and_keeps_the_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cmd = client_cmd("--exit-at 5");
+    let o = servoscope(
+        &[
+            "run",
+            "free_camera_square",
+            "-c",
+            "external",
+            "--external-cmd",
+            &cmd,
+            "--json",
+            "x.json",
+            "--save",
+            "x.rrd",
+        ],
+        d,
+    );
+    assert_exit(&o, 0);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        stdout.contains("the controller could not go on"),
+        "{stdout}"
+    );
+    let run = &read_json(d, "x.json")["runs"][0];
+    assert_eq!(run["end_reason"], "controller_ended");
+    assert_eq!(run["steps"], 6, "steps 0..=5, the last one held");
+    let rrd = servoscope::record::read_rrd(&d.join("x.rrd")).unwrap();
+    assert!(rrd.complete);
+    assert_eq!(rrd.max_step, Some(5));
+}
+
+#[test]
+fn commands_that_do_not_start_or_do_not_answer_are_input_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let fails = |args: &[&str], says: &str| {
+        let o = servoscope(args, d);
+        assert_exit(&o, 2);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(stderr.contains(says), "{args:?}: {stderr}");
+        assert!(!d
+            .join("servoscope-free_camera_square-external.rrd")
+            .exists());
+    };
+    let run = ["run", "free_camera_square", "-c"];
+    let with = |c: &str, cmd: &str| -> Vec<String> {
+        run.iter()
+            .map(|s| s.to_string())
+            .chain([c.to_string(), "--external-cmd".into(), cmd.to_string()])
+            .collect()
+    };
+    let v = with("external", "no-such-program-anywhere");
+    fails(
+        &v.iter().map(String::as_str).collect::<Vec<_>>(),
+        "cannot start",
+    );
+    let v = with("external:mine", "true");
+    fails(
+        &v.iter().map(String::as_str).collect::<Vec<_>>(),
+        "has no command",
+    );
+    // Exits at once: whether the prior's write or the wait for `ready` notices first, the
+    // message names the program and its exit status.
+    let v = with("external:mine", "mine=true");
+    fails(&v.iter().map(String::as_str).collect::<Vec<_>>(), "`true`");
+    fails(
+        &v.iter().map(String::as_str).collect::<Vec<_>>(),
+        "exit status: 0",
+    );
+    fails(
+        &["run", "free_camera_square", "-c", "external"],
+        "no program given",
+    );
+    fails(
+        &["run", "free_camera_square", "--external-cmd", "true"],
+        "no run names it",
+    );
+}
+
+/// The prior of `scene` and the start observation, for driving a controller by hand.
+fn start(scene_name: &str) -> (scene::Scene, control::Prior, Vec<Option<Vec2>>) {
+    let scene = scene::load(scene_name).unwrap();
+    let prior = servoscope::sim::prior_from_scene(&scene);
+    // Pixels near the goal: the client answers with a small twist.
+    let px = scene
+        .task
+        .desired_px
+        .iter()
+        .map(|p| Some(p + Vec2::new(5.0, -3.0)))
+        .collect();
+    (scene, prior, px)
+}
+
+fn external(extra: &str, step_timeout_ms: u64, prior: control::Prior) -> Box<dyn Controller> {
+    let settings = control::ExternalSettings {
+        command: control::split_command(&client_cmd(extra)).unwrap(),
+        step_timeout_ms,
+        ..Default::default()
+    };
+    Box::new(control::External::new("external", settings, prior).unwrap())
+}
+
+fn twist_of(c: &Command) -> [f64; 6] {
+    match c {
+        Command::CameraTwist(t) => {
+            let mut a = [0.0; 6];
+            a.copy_from_slice(t.as_slice());
+            a
+        }
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
+fn bad_late_and_wrong_size_replies_hold_the_previous_command_with_an_event() {
+    let (scene, prior, px) = start("free_camera_square");
+    let q = scene.task.q_init.clone();
+    let qd = DVec::zeros(q.len());
+    let obs = |step: u64| Observation {
+        step,
+        time_secs: step as f64 * 0.01,
+        features_px: &px,
+        q: &q,
+        qd: &qd,
+    };
+    let mut c = external(
+        "--garbage-at 1 --wrong-size-at 2 --sleep-at 3:600",
+        400,
+        prior,
+    );
+    let first = c.step(&obs(0));
+    assert!(first.events.is_empty(), "{:?}", first.events);
+    let good = twist_of(&first.command);
+    assert!(good.iter().any(|v| v.abs() > 1e-6));
+    for (step, says) in [
+        (1, "not JSON"),
+        (2, "has 7 entries"),
+        (3, "no reply within 400 ms"),
+    ] {
+        let out = c.step(&obs(step));
+        assert_eq!(
+            twist_of(&out.command),
+            good,
+            "step {step}: the previous command"
+        );
+        assert!(
+            out.events
+                .iter()
+                .any(|e| e.contains(says) && e.contains("holding the previous command")),
+            "step {step}: {:?}",
+            out.events
+        );
+        assert!(out.end_run.is_none());
+    }
+    // Step 3's late reply arrives during step 4 (at 600 ms, step 4's deadline is at 800):
+    // it is recognised by its step and dropped, and step 4's reply is used.
+    let out = c.step(&obs(4));
+    assert!(out.events.is_empty(), "{:?}", out.events);
+    assert_eq!(twist_of(&out.command), good);
+    assert!(out.scalars.iter().any(|(n, _)| n == "error_norm_px"));
+}
