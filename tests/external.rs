@@ -8,19 +8,44 @@ use servoscope::math::{DVec, Vec2};
 use servoscope::scene;
 use std::path::PathBuf;
 
-/// The Rust client, next to this test binary's directory (`target/<profile>/examples`).
-fn client() -> PathBuf {
+/// The example `name`, next to this test binary's directory (`target/<profile>/examples`).
+fn example(name: &str) -> PathBuf {
     let exe = std::env::current_exe().unwrap();
     let dir = exe.parent().and_then(|d| d.parent()).unwrap();
     let path = dir
         .join("examples")
-        .join(format!("external_ibvs{}", std::env::consts::EXE_SUFFIX));
+        .join(format!("{name}{}", std::env::consts::EXE_SUFFIX));
     assert!(
         path.exists(),
-        "{} is missing: `cargo test` builds the examples (or run `cargo build --example external_ibvs` in this profile)",
+        "{} is missing: `cargo test` builds the examples (or run `cargo build --example {name}` in this profile)",
         path.display()
     );
     path
+}
+
+/// The Rust client.
+fn client() -> PathBuf {
+    example("external_ibvs")
+}
+
+#[test]
+fn the_custom_controller_example_runs_beside_ibvs_and_records() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = std::process::Command::new(example("custom_controller"))
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        stdout.contains("jacobian_transpose") && stdout.contains("ibvs"),
+        "{stdout}"
+    );
+    let rrd = servoscope::record::read_rrd(&dir.path().join("custom_controller.rrd")).unwrap();
+    assert!(rrd.complete);
+    assert!(rrd
+        .entity_paths
+        .contains("/runs/jacobian_transpose/error/norm_px"));
 }
 
 fn client_cmd(extra: &str) -> String {
@@ -278,4 +303,73 @@ fn bad_late_and_wrong_size_replies_hold_the_previous_command_with_an_event() {
     assert!(out.events.is_empty(), "{:?}", out.events);
     assert_eq!(twist_of(&out.command), good);
     assert!(out.scalars.iter().any(|(n, _)| n == "error_norm_px"));
+}
+
+/// The keys of `schema_def` (required, and every property) against `message`'s, nested one
+/// level into object-valued properties that declare their own.
+fn assert_matches_schema(schema: &serde_json::Value, def: &str, message: &serde_json::Value) {
+    let d = &schema["$defs"][def];
+    let check = |d: &serde_json::Value, m: &serde_json::Value, at: &str| {
+        let obj = m
+            .as_object()
+            .unwrap_or_else(|| panic!("{at}: not an object"));
+        let props = d["properties"].as_object().unwrap();
+        for r in d["required"].as_array().unwrap() {
+            assert!(obj.contains_key(r.as_str().unwrap()), "{at}: `{r}` missing");
+        }
+        for k in obj.keys() {
+            assert!(props.contains_key(k), "{at}: `{k}` is not in the schema");
+        }
+    };
+    check(d, message, def);
+    for (k, p) in d["properties"].as_object().unwrap() {
+        if p.get("properties").is_some() {
+            check(p, &message[k], &format!("{def}.{k}"));
+        }
+    }
+    if let Some(c) = d["properties"].get("type").and_then(|t| t.get("const")) {
+        assert_eq!(&message["type"], c);
+    }
+}
+
+#[test]
+fn the_messages_match_the_json_schema_in_the_docs() {
+    let text = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("docs/external-controller.schema.json"),
+    )
+    .unwrap();
+    let schema: serde_json::Value = serde_json::from_str(&text).expect("the schema is JSON");
+    for name in ["han2024_2dof", "free_camera_square", "wang_sim"] {
+        let (scene, prior, px) = start(name);
+        let prior_msg = control::prior_message("external", &prior);
+        assert_matches_schema(&schema, "prior", &prior_msg);
+        assert_eq!(prior_msg["protocol"], control::PROTOCOL_VERSION);
+        let q = scene.task.q_init.clone();
+        let qd = DVec::zeros(q.len());
+        let mut px = px;
+        px[0] = None; // a feature not visible is null
+        let obs = Observation {
+            step: 3,
+            time_secs: 0.03,
+            features_px: &px,
+            q: &q,
+            qd: &qd,
+        };
+        let obs_msg = control::observation_message(&prior, &obs);
+        assert_matches_schema(&schema, "observation", &obs_msg);
+        assert!(obs_msg["features_px"][0].is_null());
+        assert_eq!(obs_msg["camera_jacobian"].as_array().unwrap().len(), 6);
+        assert_eq!(
+            obs_msg["camera_jacobian"][0].as_array().unwrap().len(),
+            prior.kinematics.dof()
+        );
+    }
+    // The replies the clients send.
+    for reply in [
+        serde_json::json!({"type": "command", "step": 0, "qd": [0.1, 0.2], "scalars": {"g": 1.0}}),
+        serde_json::json!({"type": "command", "twist": [0, 0, 0, 0, 0, 0], "note": "n"}),
+    ] {
+        assert_matches_schema(&schema, "command", &reply);
+    }
 }

@@ -65,6 +65,8 @@ pub enum ControllerKind {
     None,
     /// `external`: see its catalogue entry.
     External,
+    /// `custom`: a controller your own Rust code builds (see its catalogue entry).
+    Custom,
 }
 
 impl ControllerKind {
@@ -87,6 +89,7 @@ impl ControllerKind {
             Self::QmmMpcNominal => "qmm_mpc_nominal",
             Self::None => "none",
             Self::External => "external",
+            Self::Custom => "custom",
         }
     }
 
@@ -185,7 +188,7 @@ const TORQUE_INNER_LOOP_DEFAULTS: &[(&str, SettingDefault)] = &[
     ("velocity_weight", SettingDefault::Float(1000.0)),
 ];
 
-static CATALOG: [ControllerInfo; 16] = [
+static CATALOG: [ControllerInfo; 17] = [
     ControllerInfo {
         kind: ControllerKind::Ibvs,
         summary: "IBVS v = -λ L̂⁺ e (Chaumette & Hutchinson 2006); L̂ analytic from believed intrinsics and depth (current/desired/mean) or estimated online (estimator = kf | arkf | broyden); adaptive gain, speed caps",
@@ -362,6 +365,17 @@ static CATALOG: [ControllerInfo; 16] = [
         defaults: &[],
         build: build_external,
     },
+    ControllerInfo {
+        kind: ControllerKind::Custom,
+        summary: "a controller written in your own Rust code against servoscope's library (implement `Controller`, name the run with `ResolvedController::custom`; examples/custom_controller.rs); not buildable by name",
+        applies_to: "any robot",
+        applies: any_robot,
+        takes_estimator: false,
+        needs_koopman: false,
+        oracle: false,
+        defaults: &[],
+        build: build_custom,
+    },
 ];
 
 /// Every controller kind servoscope knows, in the order `servoscope controllers` lists them.
@@ -381,8 +395,10 @@ pub fn applicable(presets: &BTreeMap<String, toml::Table>, kinematics: &Kinemati
         .map(|(n, _)| n.clone())
         .collect();
     for c in catalog() {
-        if !matches!(c.kind, ControllerKind::None | ControllerKind::External)
-            && !c.oracle
+        if !matches!(
+            c.kind,
+            ControllerKind::None | ControllerKind::External | ControllerKind::Custom
+        ) && !c.oracle
             && (c.applies)(kinematics)
             && !presets.contains_key(c.kind.as_str())
         {
@@ -413,6 +429,12 @@ pub struct ResolvedController {
 }
 
 impl ResolvedController {
+    /// The name of a run whose controller your own code builds (kind `custom`): pass it in
+    /// the [`crate::sim::RunSpec`] beside the boxed controller.
+    pub fn custom(name: &str) -> Self {
+        Self::new(name, ControllerKind::Custom, toml::Table::new())
+    }
+
     /// A kind with its default settings, run under the kind's name.
     pub fn of_kind(kind: ControllerKind) -> Self {
         Self::new(kind.as_str(), kind, toml::Table::new())
@@ -548,6 +570,18 @@ pub fn build(
     prior: Prior,
 ) -> Result<Box<dyn Controller>, ControlError> {
     resolved.build(prior)
+}
+
+fn build_custom(
+    _: ControllerKind,
+    name: &str,
+    _: &toml::Table,
+    _: Prior,
+) -> Result<Box<dyn Controller>, ControlError> {
+    Err(ControlError::Invalid {
+        name: name.to_string(),
+        message: "a `custom` controller is built by your own code (examples/custom_controller.rs); from the command line, run another process with `--controller external`".into(),
+    })
 }
 
 fn build_external(
