@@ -175,6 +175,38 @@ fn a_child_that_exits_ends_the_run_and_keeps_the_recording() {
 }
 
 #[test]
+fn bad_replies_in_a_recorded_run_keep_it_going_and_the_recording_valid() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cmd = client_cmd("--garbage-at 3 --wrong-size-at 4");
+    let o = servoscope(
+        &[
+            "run",
+            "free_camera_square",
+            "-c",
+            "external",
+            "--external-cmd",
+            &cmd,
+            "--duration",
+            "1",
+            "--json",
+            "g.json",
+            "--save",
+            "g.rrd",
+            "-q",
+        ],
+        d,
+    );
+    assert_exit(&o, 0);
+    let run = &read_json(d, "g.json")["runs"][0];
+    assert_eq!(run["end_reason"], "completed");
+    assert_eq!(run["steps"], 100);
+    let rrd = servoscope::record::read_rrd(&d.join("g.rrd")).unwrap();
+    assert!(rrd.complete);
+    assert_eq!(rrd.max_step, Some(99));
+}
+
+#[test]
 fn commands_that_do_not_start_or_do_not_answer_are_input_errors() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();

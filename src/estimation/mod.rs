@@ -22,6 +22,7 @@ pub mod robust;
 pub use analytic::AnalyticJacobian;
 pub use arkf::{
     adaptive_factor, AlphaShape, AlphaZero, Arkf, ArkfForm, ArkfSettings, InnovationCovariance,
+    ROBUST_ALPHA_FLOOR,
 };
 pub use broyden::{Broyden, BroydenSettings};
 pub use depth::{DepthEstimator, DepthSettings, DEFAULT_DEPTH_PRIOR_RELATIVE_ERROR};
