@@ -405,3 +405,100 @@ fn the_messages_match_the_json_schema_in_the_docs() {
         assert_matches_schema(&schema, "command", &reply);
     }
 }
+
+#[test]
+fn a_scene_defined_external_run_goes_through_the_noise_study_like_the_builtin() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let mut text = scene::bundled_scene_source("free_camera_square")
+        .unwrap()
+        .to_string();
+    text.push_str(&format!(
+        "\n[controllers.mine]\nkind = \"external\"\ncommand = [{:?}]\nstep_timeout_ms = 20000\n",
+        client().display().to_string()
+    ));
+    std::fs::write(d.join("fcs.toml"), text).unwrap();
+    let o = servoscope(
+        &[
+            "experiment",
+            "noise",
+            "--scene",
+            "fcs.toml",
+            "--controllers",
+            "ibvs,mine",
+            "--sigmas",
+            "0,0.5",
+            "--seeds",
+            "2",
+            "--duration",
+            "4",
+            "--json",
+            "n.json",
+            "-q",
+        ],
+        d,
+    );
+    assert_exit(&o, 0);
+    let doc = read_json(d, "n.json");
+    let rows = doc["table"].as_array().unwrap();
+    assert_eq!(rows.len(), 4);
+    // The same law over the protocol: the same runs, under noise too.
+    for sigma in [0.0, 0.5] {
+        let row = |c: &str| {
+            rows.iter()
+                .find(|r| r["controller"] == c && r["sigma_px"] == sigma)
+                .unwrap()
+                .clone()
+        };
+        let (b, m) = (row("ibvs"), row("mine"));
+        for key in [
+            "final_error_px_median",
+            "final_error_px_p90",
+            "converged_fraction",
+        ] {
+            let (x, y) = (b[key].as_f64().unwrap(), m[key].as_f64().unwrap());
+            assert!((x - y).abs() < 1e-9, "σ {sigma} {key}: {x} vs {y}");
+        }
+    }
+}
+
+#[test]
+fn the_python_client_gives_the_builtin_ibvs_result_where_python_is_installed() {
+    let python_ok = std::process::Command::new("python3")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !python_ok {
+        eprintln!("no python3 on this machine: the Python client is not run (the Rust client's tests still are)");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/external_ibvs.py");
+    let cmd = format!("python3 {:?}", script.display().to_string());
+    let o = servoscope(
+        &[
+            "compare",
+            "free_camera_square",
+            "--controllers",
+            "ibvs,external",
+            "--external-cmd",
+            &cmd,
+            "--json",
+            "p.json",
+            "-q",
+        ],
+        d,
+    );
+    assert_exit(&o, 0);
+    let doc = read_json(d, "p.json");
+    let e = |i: usize| doc["runs"][i]["final_error_px"].as_f64().unwrap();
+    // Its own least squares (normal equations), not servoscope's SVD: equal to round-off.
+    assert!(
+        (e(0) - e(1)).abs() < 1e-9,
+        "built-in {} px, Python {} px",
+        e(0),
+        e(1)
+    );
+    assert_eq!(doc["runs"][1]["end_reason"], "completed");
+}
