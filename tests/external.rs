@@ -52,11 +52,9 @@ fn client_cmd(extra: &str) -> String {
     format!("{} {extra}", client().display()).trim().to_string()
 }
 
-#[test]
-fn the_rust_client_gives_the_builtin_ibvs_commands() {
-    let dir = tempfile::tempdir().unwrap();
-    let d = dir.path();
-    let cmd = client_cmd("");
+/// `compare free_camera_square --controllers ibvs,external` with `cmd`, recorded to `c.rrd`
+/// in `dir`: the results JSON.
+fn beside_ibvs(dir: &std::path::Path, cmd: &str) -> serde_json::Value {
     let o = servoscope(
         &[
             "compare",
@@ -64,17 +62,24 @@ fn the_rust_client_gives_the_builtin_ibvs_commands() {
             "--controllers",
             "ibvs,external",
             "--external-cmd",
-            &cmd,
+            cmd,
             "--json",
             "c.json",
             "--save",
             "c.rrd",
             "-q",
         ],
-        d,
+        dir,
     );
     assert_exit(&o, 0);
-    let doc = read_json(d, "c.json");
+    read_json(dir, "c.json")
+}
+
+#[test]
+fn the_rust_client_gives_the_builtin_ibvs_commands() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let doc = beside_ibvs(d, &client_cmd(""));
     let run = |name: &str| {
         doc["runs"]
             .as_array()
@@ -140,36 +145,45 @@ fn a_named_external_run_sits_beside_the_kmpc_on_a_torque_arm() {
     assert!(doc["runs"][1]["converged"].as_bool().unwrap(), "{doc}");
 }
 
+/// `run free_camera_square` with the Rust client misbehaving as `client_flags`, writing
+/// `r.json` and `r.rrd` in `dir`, plus `extra` arguments.
+fn run_misbehaving(
+    dir: &std::path::Path,
+    client_flags: &str,
+    extra: &[&str],
+) -> std::process::Output {
+    let cmd = client_cmd(client_flags);
+    let mut args = vec![
+        "run",
+        "free_camera_square",
+        "-c",
+        "external",
+        "--external-cmd",
+        &cmd,
+        "--json",
+        "r.json",
+        "--save",
+        "r.rrd",
+    ];
+    args.extend_from_slice(extra);
+    servoscope(&args, dir)
+}
+
 #[test]
 fn a_child_that_exits_ends_the_run_and_keeps_the_recording() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let cmd = client_cmd("--exit-at 5");
-    let o = servoscope(
-        &[
-            "run",
-            "free_camera_square",
-            "-c",
-            "external",
-            "--external-cmd",
-            &cmd,
-            "--json",
-            "x.json",
-            "--save",
-            "x.rrd",
-        ],
-        d,
-    );
+    let o = run_misbehaving(d, "--exit-at 5", &[]);
     assert_exit(&o, 0);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(
         stdout.contains("the controller could not go on"),
         "{stdout}"
     );
-    let run = &read_json(d, "x.json")["runs"][0];
+    let run = &read_json(d, "r.json")["runs"][0];
     assert_eq!(run["end_reason"], "controller_ended");
     assert_eq!(run["steps"], 6, "steps 0..=5, the last one held");
-    let rrd = servoscope::record::read_rrd(&d.join("x.rrd")).unwrap();
+    let rrd = servoscope::record::read_rrd(&d.join("r.rrd")).unwrap();
     assert!(rrd.complete);
     assert_eq!(rrd.max_step, Some(5));
 }
@@ -178,30 +192,16 @@ fn a_child_that_exits_ends_the_run_and_keeps_the_recording() {
 fn bad_replies_in_a_recorded_run_keep_it_going_and_the_recording_valid() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let cmd = client_cmd("--garbage-at 3 --wrong-size-at 4");
-    let o = servoscope(
-        &[
-            "run",
-            "free_camera_square",
-            "-c",
-            "external",
-            "--external-cmd",
-            &cmd,
-            "--duration",
-            "1",
-            "--json",
-            "g.json",
-            "--save",
-            "g.rrd",
-            "-q",
-        ],
+    let o = run_misbehaving(
         d,
+        "--garbage-at 3 --wrong-size-at 4",
+        &["--duration", "1", "-q"],
     );
     assert_exit(&o, 0);
-    let run = &read_json(d, "g.json")["runs"][0];
+    let run = &read_json(d, "r.json")["runs"][0];
     assert_eq!(run["end_reason"], "completed");
     assert_eq!(run["steps"], 100);
-    let rrd = servoscope::record::read_rrd(&d.join("g.rrd")).unwrap();
+    let rrd = servoscope::record::read_rrd(&d.join("r.rrd")).unwrap();
     assert!(rrd.complete);
     assert_eq!(rrd.max_step, Some(99));
 }
@@ -475,23 +475,7 @@ fn the_python_client_gives_the_builtin_ibvs_result_where_python_is_installed() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/external_ibvs.py");
-    let cmd = format!("python3 {:?}", script.display().to_string());
-    let o = servoscope(
-        &[
-            "compare",
-            "free_camera_square",
-            "--controllers",
-            "ibvs,external",
-            "--external-cmd",
-            &cmd,
-            "--json",
-            "p.json",
-            "-q",
-        ],
-        d,
-    );
-    assert_exit(&o, 0);
-    let doc = read_json(d, "p.json");
+    let doc = beside_ibvs(d, &format!("python3 {:?}", script.display().to_string()));
     let e = |i: usize| doc["runs"][i]["final_error_px"].as_f64().unwrap();
     // Its own least squares (normal equations), not servoscope's SVD: equal to round-off.
     assert!(
