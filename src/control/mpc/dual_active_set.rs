@@ -41,6 +41,21 @@ pub struct DualSolution {
     pub iterations: u32,
 }
 
+/// Applies the Givens rotation (c, s) to columns `col` and `col + 1` of `j` in place (the
+/// same arithmetic as indexing entry by entry; the columns are contiguous in the
+/// column-major storage, so the loop runs over two slices).
+fn rotate_columns(j: &mut DMat, col: usize, c: Real, s: Real, xny: Real) {
+    let n = j.nrows();
+    let (left, right) = j.as_mut_slice().split_at_mut((col + 1) * n);
+    let first = &mut left[col * n..];
+    let second = &mut right[..n];
+    for (a1, a2) in first.iter_mut().zip(second.iter_mut()) {
+        let (x1, x2) = (*a1, *a2);
+        *a1 = x1 * c + x2 * s;
+        *a2 = xny * (x1 + *a1) - x2;
+    }
+}
+
 /// Solves `min ½ xᵀHx + fᵀx s.t. A x ≤ b + tol·(1 + |b|)`.
 pub fn solve(
     hessian: &DMat,
@@ -158,11 +173,7 @@ pub fn solve(
                         d[col - 1] = h;
                     }
                     let xny = s / (1.0 + c);
-                    for k in 0..n {
-                        let (a1, a2) = (j[(k, col - 1)], j[(k, col)]);
-                        j[(k, col - 1)] = a1 * c + a2 * s;
-                        j[(k, col)] = xny * (a1 + j[(k, col - 1)]) - a2;
-                    }
+                    rotate_columns(&mut j, col - 1, c, s, xny);
                 }
                 let r_norm = (0..q).map(|i| r[(i, i)].abs()).fold(1.0, Real::max);
                 if d[q].abs() <= eps * r_norm * (n as Real) {
@@ -212,11 +223,7 @@ pub fn solve(
                     r[(col, m)] = a1 * c + a2 * s;
                     r[(col + 1, m)] = xny * (a1 + r[(col, m)]) - a2;
                 }
-                for m in 0..n {
-                    let (a1, a2) = (j[(m, col)], j[(m, col + 1)]);
-                    j[(m, col)] = a1 * c + a2 * s;
-                    j[(m, col + 1)] = xny * (j[(m, col)] + a1) - a2;
-                }
+                rotate_columns(&mut j, col, c, s, xny);
             }
         }
     }
