@@ -144,6 +144,26 @@ pub fn split_command(line: &str) -> Result<Vec<String>, String> {
     Ok(words)
 }
 
+/// `words` as one would type them ([`split_command`] gives them back): words with spaces,
+/// quotes or backslashes in single quotes.
+fn shell_words(words: &[String]) -> String {
+    words
+        .iter()
+        .map(|w| {
+            if !w.is_empty()
+                && !w
+                    .chars()
+                    .any(|c| c.is_whitespace() || "'\"\\$`".contains(c))
+            {
+                w.clone()
+            } else {
+                format!("'{}'", w.replace('\'', "'\\''"))
+            }
+        })
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
 /// What the arm takes, as the protocol names it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Actuation {
@@ -424,7 +444,7 @@ impl External {
             .map_err(|e| {
                 invalid(format!(
                     "cannot start `{}`: {e}",
-                    settings.command.join(" ")
+                    shell_words(&settings.command)
                 ))
             })?;
         let stdout = child.stdout.take().expect("piped");
@@ -463,7 +483,7 @@ impl External {
             let why = me.exit_status();
             return Err(invalid(format!(
                 "`{}` did not take the prior: {e}{why}",
-                me.settings.command.join(" ")
+                shell_words(&me.settings.command)
             )));
         }
         let timeout = Duration::from_millis(me.settings.start_timeout_ms);
@@ -473,7 +493,7 @@ impl External {
                 if v.get("type").and_then(Value::as_str) != Some("ready") {
                     return Err(invalid(format!(
                         "`{}` answered the prior with `{}`, expected {{\"type\": \"ready\"}}",
-                        me.settings.command.join(" "),
+                        shell_words(&me.settings.command),
                         quote(&line)
                     )));
                 }
@@ -481,7 +501,7 @@ impl External {
             Err(RecvTimeoutError::Timeout) => {
                 return Err(invalid(format!(
                     "`{}` did not answer the prior with `ready` within {} ms (start_timeout_ms)",
-                    me.settings.command.join(" "),
+                    shell_words(&me.settings.command),
                     me.settings.start_timeout_ms
                 )))
             }
@@ -489,7 +509,7 @@ impl External {
                 let why = me.exit_status();
                 return Err(invalid(format!(
                     "`{}` closed its output before `ready`{why}",
-                    me.settings.command.join(" ")
+                    shell_words(&me.settings.command)
                 )));
             }
         }
@@ -561,7 +581,7 @@ impl Controller for External {
             out.end_run = Some(why.clone());
             return out;
         }
-        let program = self.settings.command.join(" ");
+        let program = shell_words(&self.settings.command);
         let message = observation_message(&self.prior, obs);
         if let Err(e) = self.send(&message) {
             return self.end(format!(
@@ -668,6 +688,11 @@ mod tests {
         for bad in ["", "   ", "'open", "\"open", "end\\"] {
             assert!(split_command(bad).is_err(), "{bad:?}");
         }
+        // Quoted back for messages, so that they split into the same words again.
+        let words = split_command(r#"sh -c 'head -1 > f' "it's" plain"#).unwrap();
+        let shown = shell_words(&words);
+        assert_eq!(shown, r#"sh -c 'head -1 > f' 'it'\''s' plain"#);
+        assert_eq!(split_command(&shown).unwrap(), words);
     }
 
     #[test]
