@@ -301,8 +301,8 @@ fn bad_late_and_wrong_size_replies_hold_the_previous_command_with_an_event() {
         qd: &qd,
     };
     let mut c = external(
-        "--garbage-at 1 --wrong-size-at 2 --sleep-at 3:600",
-        400,
+        "--garbage-at 1 --wrong-size-at 2 --sleep-at 3:1500",
+        1000,
         prior,
     );
     let first = c.step(&obs(0));
@@ -312,7 +312,7 @@ fn bad_late_and_wrong_size_replies_hold_the_previous_command_with_an_event() {
     for (step, says) in [
         (1, "not JSON"),
         (2, "has 7 entries"),
-        (3, "no reply within 400 ms"),
+        (3, "no reply within 1000 ms"),
     ] {
         let out = c.step(&obs(step));
         assert_eq!(
@@ -329,7 +329,7 @@ fn bad_late_and_wrong_size_replies_hold_the_previous_command_with_an_event() {
         );
         assert!(out.end_run.is_none());
     }
-    // Step 3's late reply arrives during step 4 (at 600 ms, step 4's deadline is at 800):
+    // Step 3's late reply arrives during step 4 (at 1.5 s, step 4's deadline at 2 s):
     // it is recognised by its step and dropped, and step 4's reply is used.
     let out = c.step(&obs(4));
     assert!(out.events.is_empty(), "{:?}", out.events);
