@@ -328,9 +328,8 @@ pub struct He2022Outcome {
     pub tasks: Vec<String>,
     /// Notes, interruption, recordings (one per task: `X.rrd` → `X-task1.rrd`, ...).
     pub meta: Meta,
-    /// With `settings.shard`: the plan, this shard, the experiment's run count and this
-    /// shard's runs (the rows are then empty).
-    pub partial: Option<(He2022Plan, Shard, usize, Vec<IndexedRun<He2022Job>>)>,
+    /// With `settings.shard`: this shard's partial document (the rows are then empty).
+    pub partial: Option<Partial<He2022Plan, He2022Job>>,
     /// Wall time, seconds (merged shards: the sum of theirs).
     pub wall_secs: Real,
 }
@@ -413,7 +412,15 @@ pub fn run(ctx: &Context, settings: &He2022Settings) -> Result<He2022Outcome, Ex
     let wall_secs = started.elapsed().as_secs_f64();
     if let Some(shard) = settings.shard {
         let mut outcome = aggregate(&plan, Vec::new(), wall_secs, meta);
-        outcome.partial = Some((plan, shard, total, done));
+        outcome.partial = Some(Partial::new(
+            "he2022",
+            plan,
+            shard,
+            total,
+            wall_secs,
+            done,
+            Vec::new(),
+        ));
         return Ok(outcome);
     }
     let jobs = done.into_iter().map(|r| r.result).collect();
@@ -452,16 +459,7 @@ fn aggregate(
 impl Outcome for He2022Outcome {
     fn json(&self) -> serde_json::Value {
         match &self.partial {
-            Some((plan, shard, total, runs)) => Partial::new(
-                "he2022",
-                plan.clone(),
-                *shard,
-                *total,
-                self.wall_secs,
-                runs.clone(),
-                self.meta.notes.clone(),
-            )
-            .to_json(),
+            Some(p) => p.document(&self.meta.notes),
             None => super::results_json(self),
         }
     }
@@ -488,8 +486,8 @@ impl Outcome for He2022Outcome {
     }
 
     fn render(&self) -> String {
-        if let Some((_, shard, total, runs)) = &self.partial {
-            return shard::render_partial("he2022", *shard, runs.len(), *total, self.wall_secs);
+        if let Some(p) = &self.partial {
+            return p.render();
         }
         let opt = |v: Option<f64>| v.map_or("never".to_string(), |v| format!("{v:.2}"));
         let table: Vec<Vec<String>> = self

@@ -268,9 +268,9 @@ pub struct JacobianRmsdOutcome {
     pub wall_secs: Real,
     /// Threads used (0: merged from shards).
     pub threads: usize,
-    /// With `settings.shard`: this shard, and its runs with their update timings (the rows
-    /// are then empty).
-    pub partial: Option<(Shard, Vec<IndexedRun<JacobianJob>>)>,
+    /// With `settings.shard`: this shard's partial document, its runs with their update
+    /// timings (the rows are then empty).
+    pub partial: Option<Partial<JacobianRmsdPlan, JacobianJob>>,
 }
 
 /// One run's result as a shard's partial document holds it.
@@ -368,6 +368,20 @@ pub fn run(
                 result: JacobianJob { run, update_us },
             })
             .collect();
+        let plan = JacobianRmsdPlan {
+            settings: settings.clone(),
+            scene: scene.name.clone(),
+            pixel_noise_override: ctx.pixel_noise,
+        };
+        let partial = Partial::new(
+            "jacobian-rmsd",
+            plan,
+            shard,
+            settings.runs,
+            wall_secs,
+            runs,
+            Vec::new(),
+        );
         return Ok(JacobianRmsdOutcome {
             scene: scene.name.clone(),
             settings: settings.clone(),
@@ -376,7 +390,7 @@ pub fn run(
             runs: Vec::new(),
             wall_secs,
             threads,
-            partial: Some((shard, runs)),
+            partial: Some(partial),
         });
     }
     let rows = table(&results);
@@ -417,30 +431,6 @@ pub fn merge(
         threads: 0,
         partial: None,
     })
-}
-
-impl JacobianRmsdOutcome {
-    /// A shard's partial document (`None` for a whole or merged experiment).
-    pub fn partial_document(&self) -> Option<serde_json::Value> {
-        let (shard, runs) = self.partial.as_ref()?;
-        let plan = JacobianRmsdPlan {
-            settings: self.settings.clone(),
-            scene: self.scene.clone(),
-            pixel_noise_override: self.meta.pixel_noise,
-        };
-        Some(
-            Partial::new(
-                "jacobian-rmsd",
-                plan,
-                *shard,
-                self.settings.runs,
-                self.wall_secs,
-                runs.clone(),
-                self.meta.notes.clone(),
-            )
-            .to_json(),
-        )
-    }
 }
 
 fn validate(scene: &Scene, settings: &JacobianRmsdSettings) -> Result<(), ExperimentError> {
@@ -802,8 +792,8 @@ fn table(results: &[(MonteCarloRun, Timing)]) -> Vec<RmsdRow> {
 
 impl Outcome for JacobianRmsdOutcome {
     fn json(&self) -> serde_json::Value {
-        match self.partial_document() {
-            Some(doc) => doc,
+        match &self.partial {
+            Some(p) => p.document(&self.meta.notes),
             None => super::results_json(self),
         }
     }
@@ -829,14 +819,8 @@ impl Outcome for JacobianRmsdOutcome {
 
     fn render(&self) -> String {
         let s = &self.settings;
-        if let Some((shard, runs)) = &self.partial {
-            return shard::render_partial(
-                "jacobian-rmsd",
-                *shard,
-                runs.len(),
-                s.runs,
-                self.wall_secs,
-            );
+        if let Some(p) = &self.partial {
+            return p.render();
         }
         let done = self.runs.len();
         let mut out = format!(

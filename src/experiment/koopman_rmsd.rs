@@ -170,9 +170,9 @@ pub struct KoopmanRmsdOutcome {
     pub total_secs: Real,
     /// Threads.
     pub threads: usize,
-    /// With `settings.shard`: this shard, the fits and its trajectories' scores (the rows
-    /// then hold the fits with this shard's scores only).
-    pub partial: Option<(Shard, Vec<KoopmanFitted>, Vec<IndexedRun<KoopmanJob>>)>,
+    /// With `settings.shard`: this shard's partial document, with the fits as its shared
+    /// part (the rows then hold the fits with this shard's scores only).
+    pub partial: Option<Partial<KoopmanRmsdPlan, KoopmanJob>>,
 }
 
 /// The RMSD at each horizon of the test trajectories `j` with `owns(j)`, in order.
@@ -453,7 +453,22 @@ pub fn run(
                 },
             })
             .collect();
-        (shard, fits, runs)
+        let shared = KoopmanShared {
+            fits,
+            horizon_steps: horizons,
+            data_secs,
+        };
+        let wall_secs = started.elapsed().as_secs_f64();
+        Partial::new(
+            "koopman-rmsd",
+            KoopmanRmsdPlan::of(&scene.name, settings),
+            shard,
+            settings.tests,
+            wall_secs,
+            runs,
+            Vec::new(),
+        )
+        .with_shared(serde_json::to_value(shared).unwrap_or_default())
     });
     Ok(KoopmanRmsdOutcome {
         scene: scene.name.clone(),
@@ -534,31 +549,6 @@ struct KoopmanShared {
     data_secs: Real,
 }
 
-impl KoopmanRmsdOutcome {
-    /// A shard's partial document (`None` for a whole or merged experiment).
-    pub fn partial_document(&self) -> Option<serde_json::Value> {
-        let (shard, fits, runs) = self.partial.as_ref()?;
-        let shared = KoopmanShared {
-            fits: fits.clone(),
-            horizon_steps: self.horizon_steps,
-            data_secs: self.data_secs,
-        };
-        Some(
-            Partial::new(
-                "koopman-rmsd",
-                KoopmanRmsdPlan::of(&self.scene, &self.settings),
-                *shard,
-                self.settings.tests,
-                self.total_secs,
-                runs.clone(),
-                self.meta.notes.clone(),
-            )
-            .with_shared(serde_json::to_value(shared).unwrap_or_default())
-            .to_json(),
-        )
-    }
-}
-
 /// `q0, q1, …, qd0, qd1, …` for a state (q, q̇) of dimension n.
 fn state_names(n: usize) -> Vec<String> {
     let dof = n / 2;
@@ -570,8 +560,8 @@ fn state_names(n: usize) -> Vec<String> {
 
 impl Outcome for KoopmanRmsdOutcome {
     fn json(&self) -> serde_json::Value {
-        match self.partial_document() {
-            Some(doc) => doc,
+        match &self.partial {
+            Some(p) => p.document(&self.meta.notes),
             None => super::results_json(self),
         }
     }
@@ -597,14 +587,8 @@ impl Outcome for KoopmanRmsdOutcome {
 
     fn render(&self) -> String {
         let s = &self.settings;
-        if let Some((shard, _, runs)) = &self.partial {
-            return shard::render_partial(
-                "koopman-rmsd",
-                *shard,
-                runs.len(),
-                s.tests,
-                self.total_secs,
-            );
+        if let Some(p) = &self.partial {
+            return p.render();
         }
         let paper = |r: &KoopmanRow, i: usize| {
             r.paper.map_or("—".to_string(), |p| format!("{:.4}", p[i]))

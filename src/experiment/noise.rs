@@ -14,7 +14,7 @@
 //! applies to its robot); runs go in parallel on all cores and do not depend on the number
 //! of threads.
 
-use super::shard::{self, IndexedRun, Partial, Shard};
+use super::shard::{self, Partial, Shard};
 use super::{Context, ExperimentError, Meta, Outcome};
 use crate::camera::PixelNoise;
 use crate::control;
@@ -183,17 +183,6 @@ pub struct NoisePlan {
     pub scenes: Vec<(String, Vec<String>)>,
 }
 
-/// A shard's runs, before merging.
-#[derive(Debug, Clone)]
-pub struct ShardRuns {
-    /// Which shard.
-    pub shard: Shard,
-    /// Runs of the whole experiment.
-    pub total_runs: usize,
-    /// This shard's runs with their indices.
-    pub runs: Vec<IndexedRun<NoiseJob>>,
-}
-
 /// The experiment's result.
 #[derive(Debug)]
 pub struct NoiseOutcome {
@@ -212,7 +201,7 @@ pub struct NoiseOutcome {
     /// The run list's identity.
     pub plan: NoisePlan,
     /// With `settings.shard`: this shard's runs, and the tables above are empty.
-    pub partial: Option<ShardRuns>,
+    pub partial: Option<Partial<NoisePlan, NoiseJob>>,
 }
 
 fn validate(settings: &NoiseSettings) -> Result<(), ExperimentError> {
@@ -484,17 +473,17 @@ pub fn run(ctx: &Context, settings: &NoiseSettings) -> Result<NoiseOutcome, Expe
     meta.interrupted = ctx.stopped();
     let wall_secs = started.elapsed().as_secs_f64();
     if let Some(shard) = settings.shard {
-        let runs = done
-            .into_iter()
-            .enumerate()
-            .filter_map(|(index, r)| r.map(|result| IndexedRun { index, result }))
-            .collect();
-        let mut outcome = aggregate(plan, &[], wall_secs, meta);
-        outcome.partial = Some(ShardRuns {
+        let partial = Partial::new(
+            "noise",
+            plan.clone(),
             shard,
-            total_runs: jobs.len(),
-            runs,
-        });
+            jobs.len(),
+            wall_secs,
+            shard::indexed(done),
+            Vec::new(),
+        );
+        let mut outcome = aggregate(plan, &[], wall_secs, meta);
+        outcome.partial = Some(partial);
         return Ok(outcome);
     }
     Ok(aggregate(plan, &done, wall_secs, meta))
@@ -598,29 +587,10 @@ fn aggregate(
     }
 }
 
-impl NoiseOutcome {
-    /// A shard's partial document (`None` for a whole or merged experiment).
-    pub fn partial_document(&self) -> Option<serde_json::Value> {
-        let p = self.partial.as_ref()?;
-        Some(
-            Partial::new(
-                "noise",
-                self.plan.clone(),
-                p.shard,
-                p.total_runs,
-                self.wall_secs,
-                p.runs.clone(),
-                self.meta.notes.clone(),
-            )
-            .to_json(),
-        )
-    }
-}
-
 impl Outcome for NoiseOutcome {
     fn json(&self) -> serde_json::Value {
-        match self.partial_document() {
-            Some(doc) => doc,
+        match &self.partial {
+            Some(p) => p.document(&self.meta.notes),
             None => super::results_json(self),
         }
     }
@@ -646,13 +616,7 @@ impl Outcome for NoiseOutcome {
     fn render(&self) -> String {
         let s = &self.settings;
         if let Some(p) = &self.partial {
-            return shard::render_partial(
-                "noise",
-                p.shard,
-                p.runs.len(),
-                p.total_runs,
-                self.wall_secs,
-            );
+            return p.render();
         }
         let table: Vec<Vec<String>> = self
             .rows

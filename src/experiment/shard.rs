@@ -54,7 +54,7 @@ impl std::fmt::Display for Shard {
 }
 
 /// The terminal line of a shard's outcome.
-pub fn render_partial(
+fn render_partial(
     experiment: &str,
     shard: Shard,
     runs: usize,
@@ -139,6 +139,35 @@ impl<S: Serialize, R: Serialize> Partial<S, R> {
     pub fn to_json(&self) -> serde_json::Value {
         serde_json::to_value(self).unwrap_or_default()
     }
+}
+
+impl<S: Serialize, R: Serialize> Partial<S, R> {
+    /// What `--json` writes, with the outcome's notes as they stand when it is written
+    /// (a recording's notes come last).
+    pub fn document(&self, notes: &[String]) -> serde_json::Value {
+        let mut doc = self.to_json();
+        doc["notes"] = serde_json::json!(notes);
+        doc
+    }
+
+    /// The terminal line.
+    pub fn render(&self) -> String {
+        render_partial(
+            &self.experiment,
+            self.shard,
+            self.runs.len(),
+            self.total_runs,
+            self.wall_secs,
+        )
+    }
+}
+
+/// The runs that ran, with their indices (`done[j]`: run `j`, `None` when not run here).
+pub fn indexed<R>(done: Vec<Option<R>>) -> Vec<IndexedRun<R>> {
+    done.into_iter()
+        .enumerate()
+        .filter_map(|(index, r)| r.map(|result| IndexedRun { index, result }))
+        .collect()
 }
 
 /// Reads the `experiment` field of a partial document (to pick the experiment that merges

@@ -10,7 +10,7 @@
 //! would deploy it. Runs go in parallel on all cores; results do not depend on the number
 //! of threads.
 
-use super::shard::{self, IndexedRun, Partial, Shard};
+use super::shard::{self, Partial, Shard};
 use super::{Context, ExperimentError, Meta, Outcome};
 use crate::camera::PixelNoise;
 use crate::control::{self, ControlError};
@@ -190,9 +190,8 @@ pub struct Table3Outcome {
     pub wall_secs: Real,
     /// Notes (a line per model that had to be fitted), interruption.
     pub meta: Meta,
-    /// With `settings.shard`: this shard, the experiment's run count and this shard's runs
-    /// (the rows are then empty).
-    pub partial: Option<(Shard, usize, Vec<IndexedRun<Table3Job>>)>,
+    /// With `settings.shard`: this shard's partial document (the rows are then empty).
+    pub partial: Option<Partial<Table3Plan, Table3Job>>,
 }
 
 fn validate(scene: &Scene, settings: &Table3Settings) -> Result<(), ExperimentError> {
@@ -267,13 +266,17 @@ pub fn run(
     };
     let wall_secs = started.elapsed().as_secs_f64();
     if let Some(shard) = settings.shard {
-        let runs = done
-            .into_iter()
-            .enumerate()
-            .filter_map(|(index, r)| r.map(|result| IndexedRun { index, result }))
-            .collect();
+        let partial = Partial::new(
+            "table3",
+            plan.clone(),
+            shard,
+            total,
+            wall_secs,
+            shard::indexed(done),
+            Vec::new(),
+        );
         let mut outcome = aggregate(plan, &[], wall_secs, meta);
-        outcome.partial = Some((shard, total, runs));
+        outcome.partial = Some(partial);
         return Ok(outcome);
     }
     Ok(aggregate(plan, &done, wall_secs, meta))
@@ -336,35 +339,10 @@ fn aggregate(
     }
 }
 
-impl Table3Outcome {
-    /// A shard's partial document (`None` for a whole or merged experiment).
-    pub fn partial_document(&self) -> Option<serde_json::Value> {
-        let (shard, total_runs, runs) = self.partial.as_ref()?;
-        let plan = Table3Plan {
-            settings: self.settings.clone(),
-            scene: self.scene.clone(),
-            pixel_noise: self.pixel_noise,
-            pixel_noise_override: self.meta.pixel_noise,
-        };
-        Some(
-            Partial::new(
-                "table3",
-                plan,
-                *shard,
-                *total_runs,
-                self.wall_secs,
-                runs.clone(),
-                self.meta.notes.clone(),
-            )
-            .to_json(),
-        )
-    }
-}
-
 impl Outcome for Table3Outcome {
     fn json(&self) -> serde_json::Value {
-        match self.partial_document() {
-            Some(doc) => doc,
+        match &self.partial {
+            Some(p) => p.document(&self.meta.notes),
             None => super::results_json(self),
         }
     }
@@ -387,14 +365,8 @@ impl Outcome for Table3Outcome {
 
     fn render(&self) -> String {
         let s = &self.settings;
-        if let Some((shard, total, runs)) = &self.partial {
-            return super::shard::render_partial(
-                "table3",
-                *shard,
-                runs.len(),
-                *total,
-                self.wall_secs,
-            );
+        if let Some(p) = &self.partial {
+            return p.render();
         }
         let table: Vec<Vec<String>> = self
             .rows

@@ -252,8 +252,6 @@ impl Kmpc {
 /// precomputed E Aˡ instead would round differently, and the results are kept to the last
 /// bit (a noisy closed loop amplifies a change in the last bit into a different run).
 struct ModelPowers {
-    dof: usize,
-    horizon: usize,
     /// E Aʳ B (dof × m), r = 0..N−1.
     input_rows: Vec<DMat>,
 }
@@ -266,18 +264,14 @@ impl ModelPowers {
             input_rows.push(a_pow_b.rows(dof, dof).into_owned());
             a_pow_b = &model.a * &a_pow_b;
         }
-        Self {
-            dof,
-            horizon,
-            input_rows,
-        }
+        Self { input_rows }
     }
 
     /// The prediction of the visible feature rows from `s0` and the lifted state `z0`
     /// under `model`, with `ljc` = L̂ Ĵc Δt of those rows (p × dof).
     fn condense(&self, model: &KoopmanModel, ljc: &DMat, s0: &DVec, z0: &DVec) -> Prediction {
-        let (p, dof, n) = (ljc.nrows(), self.dof, self.horizon);
-        let m = self.input_rows[0].ncols();
+        let (p, n) = (ljc.nrows(), self.input_rows.len());
+        let (dof, m) = self.input_rows[0].shape();
         // The free sums Σ_{l<i} Aˡ z0, of which M reads the q̇ rows.
         let mut z = z0.clone();
         let mut z_sum = DVec::zeros(z0.len());
