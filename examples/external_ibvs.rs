@@ -12,7 +12,10 @@
 //!
 //! Options (for the tests of servoscope's failure handling): `--gain G` (default 1),
 //! `--exit-at STEP` (exit without a reply), `--garbage-at STEP` (a line that is not JSON),
-//! `--sleep-at STEP:MS` (reply late), `--wrong-size-at STEP`.
+//! `--sleep-at STEP:MS` (reply late), `--wrong-size-at STEP`, `--stuck-at STEP` (from that
+//! observation on, never read or write again, keeping the pipes open, like a client stuck
+//! in a long computation), `--long-line-at STEP:BYTES` (first a line of BYTES bytes, written
+//! in pieces, then the reply).
 
 use serde_json::{json, Value};
 use servoscope::camera::Intrinsics;
@@ -128,10 +131,15 @@ fn main() {
     let at = |flag: &str| option(&args, flag).map(|s| s.parse::<u64>().expect(flag));
     let (exit_at, garbage_at, wrong_size_at) =
         (at("--exit-at"), at("--garbage-at"), at("--wrong-size-at"));
-    let sleep_at: Option<(u64, u64)> = option(&args, "--sleep-at").map(|s| {
-        let (a, b) = s.split_once(':').expect("--sleep-at STEP:MS");
-        (a.parse().expect("step"), b.parse().expect("ms"))
-    });
+    let pair = |flag: &str| -> Option<(u64, u64)> {
+        option(&args, flag).map(|s| {
+            let (a, b) = s.split_once(':').expect("STEP:N");
+            (a.parse().expect("step"), b.parse().expect("number"))
+        })
+    };
+    let sleep_at = pair("--sleep-at");
+    let long_line_at = pair("--long-line-at");
+    let stuck_at = at("--stuck-at");
 
     let stdin = std::io::stdin();
     let mut out = std::io::stdout().lock();
@@ -150,6 +158,25 @@ fn main() {
                 let step = msg["step"].as_u64().expect("step");
                 if exit_at == Some(step) {
                     std::process::exit(3);
+                }
+                if stuck_at == Some(step) {
+                    loop {
+                        std::thread::sleep(std::time::Duration::from_secs(3600));
+                    }
+                }
+                if let Some((s, bytes)) = long_line_at {
+                    if s == step {
+                        let piece = vec![b'x'; 1 << 20];
+                        let mut left = bytes;
+                        while left > 0 {
+                            let n = left.min(piece.len() as u64) as usize;
+                            if out.write_all(&piece[..n]).is_err() {
+                                return;
+                            }
+                            left -= n as u64;
+                        }
+                        writeln!(out).unwrap();
+                    }
                 }
                 if garbage_at == Some(step) {
                     writeln!(out, "this is not JSON").unwrap();

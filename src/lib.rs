@@ -12,6 +12,7 @@ pub mod camera;
 pub mod control;
 pub mod estimation;
 pub mod experiment;
+pub mod interrupt;
 pub mod koopman;
 pub mod math;
 pub mod record;

@@ -29,6 +29,12 @@ fn main() -> ExitCode {
         .try_init();
     match cli::run(&args) {
         Ok(code) => code,
+        // A failure caused by Ctrl-C (an external controller interrupted before `ready`) is
+        // an interruption, not the user's mistake.
+        Err(f) if servoscope::interrupt::requested() => {
+            eprintln!("interrupted: {:#}", f.error);
+            ExitCode::from(130)
+        }
         Err(f) => {
             eprintln!("error: {:#}", f.error);
             ExitCode::from(f.code)

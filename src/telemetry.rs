@@ -197,6 +197,22 @@ pub enum EndReason {
     NonFinite,
     /// The controller could not go on (an external controller's process exited).
     ControllerEnded,
+    /// The controller stopped answering (an external controller that wrote nothing for
+    /// `unresponsive_secs`; it was killed).
+    ControllerUnresponsive,
+}
+
+impl EndReason {
+    /// The name in the results JSON (`end_reason`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            EndReason::Completed => "completed",
+            EndReason::Interrupted => "interrupted",
+            EndReason::NonFinite => "non_finite",
+            EndReason::ControllerEnded => "controller_ended",
+            EndReason::ControllerUnresponsive => "controller_unresponsive",
+        }
+    }
 }
 
 /// A message on the telemetry channel.
@@ -267,6 +283,8 @@ pub struct RunTrace {
     pub visibility_losses: u32,
     /// Why the run ended.
     pub end_reason: EndReason,
+    /// What the controller said when it ended the run ([`crate::control::RunEnd`]).
+    pub end_detail: Option<String>,
     /// Wall time of the simulation loop, seconds (excluding recording back-pressure waits
     /// is not attempted: it is the loop's elapsed time).
     pub wall_time_secs: Real,

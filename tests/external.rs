@@ -9,7 +9,7 @@ use servoscope::scene;
 use std::path::PathBuf;
 
 /// The example `name`, next to this test binary's directory (`target/<profile>/examples`).
-fn example(name: &str) -> PathBuf {
+pub(crate) fn example(name: &str) -> PathBuf {
     let exe = std::env::current_exe().unwrap();
     let dir = exe.parent().and_then(|d| d.parent()).unwrap();
     let path = dir
@@ -24,7 +24,7 @@ fn example(name: &str) -> PathBuf {
 }
 
 /// The Rust client.
-fn client() -> PathBuf {
+pub(crate) fn client() -> PathBuf {
     example("external_ibvs")
 }
 
@@ -48,7 +48,7 @@ fn the_custom_controller_example_runs_beside_ibvs_and_records() {
         .contains("/runs/jacobian_transpose/error/norm_px"));
 }
 
-fn client_cmd(extra: &str) -> String {
+pub(crate) fn client_cmd(extra: &str) -> String {
     format!("{} {extra}", client().display()).trim().to_string()
 }
 
@@ -255,7 +255,7 @@ fn commands_that_do_not_start_or_do_not_answer_are_input_errors() {
 }
 
 /// The prior of `scene` and the start observation, for driving a controller by hand.
-fn start(scene_name: &str) -> (scene::Scene, control::Prior, Vec<Option<Vec2>>) {
+pub(crate) fn start(scene_name: &str) -> (scene::Scene, control::Prior, Vec<Option<Vec2>>) {
     let scene = scene::load(scene_name).unwrap();
     let prior = servoscope::sim::prior_from_scene(&scene);
     // Pixels near the goal: the client answers with a small twist.
@@ -277,7 +277,7 @@ fn external(extra: &str, step_timeout_ms: u64, prior: control::Prior) -> Box<dyn
     Box::new(control::External::new("external", settings, prior).unwrap())
 }
 
-fn twist_of(c: &Command) -> [f64; 6] {
+pub(crate) fn twist_of(c: &Command) -> [f64; 6] {
     match c {
         Command::CameraTwist(t) => {
             let mut a = [0.0; 6];

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 /// Starts servoscope with `args` in `dir`, waits until `ready` holds (or `wait` passed),
 /// sends SIGINT and returns the output.
-fn interrupt(
+pub(crate) fn interrupt(
     args: &[&str],
     dir: &Path,
     ready: impl Fn() -> bool,
@@ -56,7 +56,7 @@ fn interrupt(
 }
 
 /// The recording at `path` is complete (footer written) and decodes.
-fn assert_valid_rrd(path: &Path) -> servoscope::record::RrdContents {
+pub(crate) fn assert_valid_rrd(path: &Path) -> servoscope::record::RrdContents {
     let contents =
         servoscope::record::read_rrd(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     assert!(contents.complete, "{} is not complete", path.display());
@@ -252,4 +252,41 @@ fn koopman_fit_and_dataset_stop_and_write_nothing() {
         std::fs::read_dir(dir.path()).unwrap().next().is_none(),
         "no partial output"
     );
+}
+
+#[test]
+fn noise_with_a_recording_keeps_the_recordings_made_so_far() {
+    let dir = tempfile::tempdir().unwrap();
+    let args = [
+        "experiment",
+        "noise",
+        "--scene",
+        "han2024_2dof",
+        "--controllers",
+        "ibvs,ibvs_kf",
+        "--seeds",
+        "100000",
+        "--sigmas",
+        "0,0.5",
+        "--save",
+        "n.rrd",
+        "--json",
+        "n.json",
+    ];
+    // The recorded runs come first: once the second file is open, the first is whole.
+    let second = dir.path().join("n-han2024_2dof-ibvs_kf.rrd");
+    let out = interrupt(&args, dir.path(), grows(second), SOON);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("2 recordings are valid and hold everything up to it"),
+        "{stderr}"
+    );
+    for name in ["n-han2024_2dof-ibvs.rrd", "n-han2024_2dof-ibvs_kf.rrd"] {
+        assert!(stderr.contains(name), "{stderr}");
+        assert_valid_rrd(&dir.path().join(name));
+    }
+    let first = assert_valid_rrd(&dir.path().join("n-han2024_2dof-ibvs.rrd"));
+    assert!(first.has("/runs/ibvs_σ0.5/error/norm_px"), "{:?}", first.entity_paths);
+    let json = crate::cli::read_json(dir.path(), "n.json");
+    assert!(json["table"].as_array().is_some());
 }

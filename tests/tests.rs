@@ -12,6 +12,7 @@ mod koopman;
 mod layout;
 mod linalg;
 mod lmi;
+mod misbehaving;
 mod mpc;
 mod noise;
 mod record;

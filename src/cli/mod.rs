@@ -17,10 +17,10 @@ use servoscope::record::SinkOptions;
 use servoscope::report;
 use std::io::IsTerminal;
 use std::process::ExitCode;
-use std::sync::atomic::AtomicBool;
 
-/// Set by the process's one Ctrl-C handler (installed in `main`).
-pub static STOP: AtomicBool = AtomicBool::new(false);
+/// Set by the process's one Ctrl-C handler (installed in `main`); the library's own flag,
+/// so that waits inside the library (an external controller's reply) see it too.
+pub use servoscope::interrupt::STOP;
 
 /// Scene run when `servoscope` is started without a subcommand.
 pub const DEFAULT_SCENE: &str = "han2024_2dof";
@@ -150,10 +150,36 @@ pub fn finish(outcome: &mut dyn Outcome, output: &args::OutputArgs) -> Result<Ex
         return Err(Failure::runtime(anyhow::anyhow!("recording failed: {e}")));
     }
     if meta.interrupted {
-        eprintln!(
-            "interrupted: the results and the recording hold everything up to the interruption"
-        );
+        eprintln!("{}", interrupted_message(&meta.recordings, output.json.as_deref()));
         return Ok(ExitCode::from(130));
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// What an interrupted command kept, exactly: the results written (JSON or none) and each
+/// recording file (valid, up to the interruption), or that no recording was written.
+fn interrupted_message(recordings: &[std::path::PathBuf], json: Option<&std::path::Path>) -> String {
+    let results = match json {
+        Some(path) => format!(
+            "the results in {} hold the runs that finished before it",
+            path.display()
+        ),
+        None => "the results above hold the runs that finished before it".to_string(),
+    };
+    let kept = match recordings {
+        [] => "no recording was written".to_string(),
+        [one] => format!(
+            "the recording {} is valid and holds everything up to it",
+            one.display()
+        ),
+        many => format!(
+            "{} recordings are valid and hold everything up to it: {}",
+            many.len(),
+            many.iter()
+                .map(|p| p.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    };
+    format!("interrupted: {results}; {kept}")
 }

@@ -24,7 +24,8 @@ use std::sync::Arc;
 
 pub use crate::estimation::InteractionChoice;
 pub use external::{
-    observation_message, prior_message, split_command, External, ExternalSettings, PROTOCOL_VERSION,
+    observation_message, prior_message, split_command, External, ExternalSettings, INBOX_CAPACITY,
+    MAX_LINE_BYTES_LIMIT, PROTOCOL_VERSION,
 };
 pub use feed::{JacobianFeed, VisibleFeatures};
 pub use ibvs::{AdaptiveGain, Ibvs, IbvsSettings};
@@ -207,9 +208,19 @@ pub struct ControlOutput {
     pub solver: Option<SolverStats>,
     /// Messages worth an event in the recording.
     pub events: Vec<String>,
-    /// The controller cannot go on (an external controller's process exited): the run ends
-    /// after this step, with this message as its last event.
-    pub end_run: Option<String>,
+    /// The controller cannot go on (an external controller's process exited or stopped
+    /// answering): the run ends after this step, with this reason and message.
+    pub end_run: Option<RunEnd>,
+}
+
+/// Why a controller ends its run ([`ControlOutput::end_run`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunEnd {
+    /// [`EndReason::ControllerEnded`] or [`EndReason::ControllerUnresponsive`].
+    pub reason: crate::telemetry::EndReason,
+    /// For the user, as the run's last event and its `end_detail`: what happened, with the
+    /// child's exit status where there is one.
+    pub message: String,
 }
 
 impl ControlOutput {

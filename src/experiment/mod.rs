@@ -255,12 +255,19 @@ pub enum ExperimentError {
     /// An output path cannot be written.
     #[error("{0}")]
     Output(String),
-    /// The recording could not be opened or written.
+    /// The recording could not be opened or written (its message is the whole story: no
+    /// `source`, so that a chain of causes does not print it twice).
     #[error("recording failed: {0}")]
-    Record(#[from] RecordError),
+    Record(RecordError),
     /// A computation failed at run time.
     #[error("{0}")]
     Runtime(String),
+}
+
+impl From<RecordError> for ExperimentError {
+    fn from(e: RecordError) -> Self {
+        Self::Record(e)
+    }
 }
 
 impl ExperimentError {

@@ -5,8 +5,8 @@
 //! constraint violations and the visibility losses, and each controller's breakdown σ: the
 //! largest σ up to which (every σ at or below it) at least 90 % of the runs converge.
 //!
-//! With a recording (`--save X.rrd`), the base seed of every σ is run again afterwards, side
-//! by side, one recording per scene and controller (`X-<scene>-<controller>.rrd`, runs named
+//! With a recording (`--save X.rrd`), the base seed of every σ is run first, recorded side
+//! by side (so that an interrupted study keeps the recordings made so far, each valid), one recording per scene and controller (`X-<scene>-<controller>.rrd`, runs named
 //! `<controller>_σ<σ>`): the same trajectory at each noise level, to see where it breaks.
 //!
 //! The controllers default to the estimator-driven ones of the three papers plus the
@@ -440,6 +440,11 @@ pub fn run(ctx: &Context, settings: &NoiseSettings) -> Result<NoiseOutcome, Expe
     let owned: Vec<usize> = (0..jobs.len())
         .filter(|&j| settings.shard.is_none_or(|s| s.owns(j)))
         .collect();
+    // The recorded runs come first, so that an interruption of the (long) Monte Carlo keeps
+    // them complete, and one during them keeps each file valid up to it.
+    if settings.shard.is_none_or(|s| s.index == 0) {
+        record(ctx, settings, &planned, &mut meta)?;
+    }
     let bar = ctx.progress_bar(owned.len() as u64, "runs");
     let threads = super::worker_threads(settings.threads);
     let results = super::run_parallel(&owned, threads, ctx.stop, bar.as_ref(), |j| {
@@ -462,9 +467,6 @@ pub fn run(ctx: &Context, settings: &NoiseSettings) -> Result<NoiseOutcome, Expe
     });
     if let Some(bar) = &bar {
         bar.finish_and_clear();
-    }
-    if settings.shard.is_none_or(|s| s.index == 0) {
-        record(ctx, settings, &planned, &mut meta)?;
     }
     let mut done: Vec<Option<NoiseJob>> = vec![None; jobs.len()];
     for (j, r) in results {

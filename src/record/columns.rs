@@ -46,9 +46,9 @@ impl<R: Rows> Series<R> {
         if self.steps.is_empty() {
             return Ok(());
         }
-        let fail = |source: RecordingStreamError| RecordError::Log {
+        let fail = |reason: RecordingStreamError| RecordError::Log {
             entity: self.path.to_string(),
-            source,
+            reason,
         };
         let columns = self
             .rows

@@ -49,15 +49,14 @@ pub enum RecordError {
     },
     /// The recording stream could not be created.
     #[error("cannot start the recording: {0}")]
-    Stream(#[source] rerun::RecordingStreamError),
+    Stream(rerun::RecordingStreamError),
     /// Logging one entity failed (serialisation or a closed stream).
-    #[error("cannot log `{entity}`: {source}")]
+    #[error("cannot log `{entity}`: {reason}")]
     Log {
         /// Entity path of the failed log call.
         entity: String,
         /// The Rerun error.
-        #[source]
-        source: rerun::RecordingStreamError,
+        reason: rerun::RecordingStreamError,
     },
     /// The blueprint could not be sent.
     #[error("cannot send the viewer blueprint: {0}")]

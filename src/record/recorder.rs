@@ -315,9 +315,9 @@ fn put<A: AsComponents + ?Sized>(
     what: &A,
 ) -> Result<(), RecordError> {
     rec.log(path.clone(), what)
-        .map_err(|source| RecordError::Log {
+        .map_err(|reason| RecordError::Log {
             entity: path.to_string(),
-            source,
+            reason,
         })
 }
 
@@ -327,9 +327,9 @@ fn put_static<A: AsComponents + ?Sized>(
     what: &A,
 ) -> Result<(), RecordError> {
     rec.log_static(path.clone(), what)
-        .map_err(|source| RecordError::Log {
+        .map_err(|reason| RecordError::Log {
             entity: path.to_string(),
-            source,
+            reason,
         })
 }
 
@@ -955,6 +955,10 @@ impl RunLogger {
             EndReason::NonFinite => ("stopped on a non-finite value", rerun::TextLogLevel::ERROR),
             EndReason::ControllerEnded => (
                 "stopped: the controller could not go on",
+                rerun::TextLogLevel::ERROR,
+            ),
+            EndReason::ControllerUnresponsive => (
+                "stopped: the controller stopped answering",
                 rerun::TextLogLevel::ERROR,
             ),
         };

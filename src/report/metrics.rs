@@ -2,7 +2,7 @@
 //! torque peaks, saturations, constraint violations, visibility losses and step timing.
 
 use crate::math::Real;
-use crate::telemetry::{EndReason, RunTrace};
+use crate::telemetry::RunTrace;
 use serde::{Deserialize, Serialize};
 
 /// Median, 99th percentile and maximum of the controller's step time, microseconds.
@@ -44,8 +44,13 @@ pub struct RunSummary {
     pub steps: usize,
     /// Simulated time divided by wall time of the loop.
     pub realtime_factor: Real,
-    /// `completed`, `interrupted` or `non_finite`.
+    /// `completed`, `interrupted`, `non_finite`, `controller_ended` or
+    /// `controller_unresponsive`.
     pub end_reason: String,
+    /// What ended the run early, for the user (an external controller's exit status, or how
+    /// long it stayed silent); absent when the run completed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub end_detail: Option<String>,
     /// RMS over the run of ‖L̂ − L‖_F, the controller's image Jacobian against the truth
     /// (px per m and px per rad, for twists in the believed camera frame); null when the
     /// controller has no Jacobian.
@@ -170,13 +175,8 @@ pub fn summarize(trace: &RunTrace) -> RunSummary {
         } else {
             Real::INFINITY
         },
-        end_reason: match trace.end_reason {
-            EndReason::Completed => "completed",
-            EndReason::Interrupted => "interrupted",
-            EndReason::NonFinite => "non_finite",
-            EndReason::ControllerEnded => "controller_ended",
-        }
-        .to_string(),
+        end_reason: trace.end_reason.as_str().to_string(),
+        end_detail: trace.end_detail.clone(),
         jacobian_rmsd,
         solver,
     }

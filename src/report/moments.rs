@@ -111,11 +111,17 @@ pub fn moments(trace: &RunTrace) -> Vec<Moment> {
             Level::Error,
             "stopped: the state or the command became non-finite".into(),
         )),
-        EndReason::ControllerEnded => out.push(at(
-            last,
-            Level::Error,
-            "stopped: the controller could not go on (see its last event)".into(),
-        )),
+        EndReason::ControllerEnded | EndReason::ControllerUnresponsive => {
+            let what = match trace.end_reason {
+                EndReason::ControllerEnded => "the controller could not go on",
+                _ => "the controller stopped answering",
+            };
+            let detail = trace
+                .end_detail
+                .as_deref()
+                .map_or(String::new(), |d| format!(": {d}"));
+            out.push(at(last, Level::Error, format!("stopped: {what}{detail}")))
+        }
     }
     out.sort_by_key(|m| m.step);
     out
@@ -175,6 +181,7 @@ mod tests {
             rows,
             visibility_losses: 1,
             end_reason: EndReason::Completed,
+            end_detail: None,
             wall_time_secs: 1.0,
         }
     }

@@ -212,6 +212,7 @@ pub fn run_observed(
     let mut visibility_losses = 0;
     let mut converged_logged = false;
     let mut end_reason = EndReason::Completed;
+    let mut end_detail = None;
 
     for step in 0..steps {
         if stop.load(Ordering::Relaxed) {
@@ -249,7 +250,7 @@ pub fn run_observed(
             qd: &qd_obs,
         };
         let started = Instant::now();
-        let out = controller.step(&obs);
+        let mut out = controller.step(&obs);
         let step_time_us = started.elapsed().as_secs_f64() * 1e6;
         for message in &out.events {
             events.push(Event {
@@ -319,11 +320,11 @@ pub fn run_observed(
                     .to_string(),
             });
         }
-        let controller_ended = out.end_run.is_some();
-        if let Some(why) = &out.end_run {
+        let controller_end = out.end_run.take();
+        if let Some(end) = &controller_end {
             events.push(Event {
                 kind: EventKind::Stopped,
-                message: format!("{why}: run stopped (the recording so far is kept)"),
+                message: format!("{}: run stopped (the recording so far is kept)", end.message),
             });
         }
 
@@ -404,8 +405,9 @@ pub fn run_observed(
             end_reason = EndReason::NonFinite;
             break;
         }
-        if controller_ended {
-            end_reason = EndReason::ControllerEnded;
+        if let Some(end) = controller_end {
+            end_reason = end.reason;
+            end_detail = Some(end.message);
             break;
         }
     }
@@ -429,6 +431,7 @@ pub fn run_observed(
         final_error_px,
         visibility_losses,
         end_reason,
+        end_detail,
         wall_time_secs: wall.elapsed().as_secs_f64(),
     }
 }

@@ -10,25 +10,42 @@
 //! `command` (`tau`, `qd` or `twist`, with optional named scalars, a note and an image
 //! Jacobian estimate for the recording). Nothing of the truth crosses the pipe.
 //!
-//! Failures never break the run or the recording:
-//! - a reply that is late (more than `step_timeout_ms`), malformed, of the wrong kind or
-//!   size, or not finite: the previous command is held (within the joint limits) and an event
-//!   says why; a late reply that arrives afterwards is recognised by its `step` and dropped;
-//! - a child that exits or closes its output: the run ends after this step with a clear
-//!   message (the recording so far is complete).
+//! Failures never break the run or the recording, and nothing the child does can block
+//! servoscope (the pipes are in [`pipe`]: a writer thread that never makes a step wait, a
+//! reader that cuts lines at `max_line_bytes` and queues a bounded number):
+//! - a reply that is late (more than `step_timeout_ms`), malformed, too long, of the wrong
+//!   kind or size, or not finite: the previous command is held (within the joint limits) and
+//!   an event says why; a late reply that arrives afterwards is recognised by its `step` and
+//!   dropped; a child that has not taken the observation in time (it stopped reading) is a
+//!   late step too;
+//! - nothing at all from the child for `unresponsive_secs`: the run ends
+//!   ([`EndReason::ControllerUnresponsive`]) and the child is killed;
+//! - a child that exits or closes its output: the run ends after this step
+//!   ([`EndReason::ControllerEnded`]) with its exit status;
+//! - Ctrl-C ([`crate::interrupt`]) cuts every wait short.
+//!
+//! In every case the recording so far is complete.
 
-use super::{Command, ControlError, ControlOutput, Controller, Observation, Prior};
+mod pipe;
+
+use super::{Command, ControlError, ControlOutput, Controller, Observation, Prior, RunEnd};
 use crate::math::{DMat, DVec, Real, Twist};
 use crate::scene::range;
-use crossbeam_channel::{Receiver, RecvTimeoutError};
+use crate::telemetry::EndReason;
+use pipe::{Inbox, Incoming, NoLine, Outbox, Posted};
 use serde::Deserialize;
 use serde_json::{json, Value};
-use std::io::{BufRead, BufReader, Write};
-use std::process::{Child, ChildStdin, Stdio};
+use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
+
+pub use pipe::INBOX_CAPACITY;
 
 /// The version of the line protocol (the `protocol` field of the `prior` message).
 pub const PROTOCOL_VERSION: u32 = 1;
+
+/// The largest `max_line_bytes` accepted (4 MiB): the reply queue then holds at most
+/// [`INBOX_CAPACITY`] × 4 MiB = 256 MiB (64 MiB at the default).
+pub const MAX_LINE_BYTES_LIMIT: usize = 4 << 20;
 
 /// Settings of `external` (scene table `[controllers.<name>]` with `kind = "external"`, or
 /// `--external-cmd` on the command line).
@@ -43,6 +60,12 @@ pub struct ExternalSettings {
     /// How long the start waits for `ready` after the prior (interpreters, imports), ms.
     /// Default 30000.
     pub start_timeout_ms: u64,
+    /// Nothing read from the child for this long, seconds, ends the run
+    /// (`controller_unresponsive`) and kills the child. Default 10.
+    pub unresponsive_secs: f64,
+    /// The longest reply line kept, bytes; a longer one is read past and dropped as
+    /// malformed. Default 1048576 (1 MiB).
+    pub max_line_bytes: usize,
 }
 
 range::deserialize_naming_keys!(ExternalSettings);
@@ -53,6 +76,8 @@ impl Default for ExternalSettings {
             command: Vec::new(),
             step_timeout_ms: 5000,
             start_timeout_ms: 30_000,
+            unresponsive_secs: 10.0,
+            max_line_bytes: 1 << 20,
         }
     }
 }
@@ -73,6 +98,18 @@ impl ExternalSettings {
             if v == 0 || v > 3_600_000 {
                 return Err(format!("`{key}`: must be in 1..=3600000 ms, got {v}"));
             }
+        }
+        let u = self.unresponsive_secs;
+        if !(u.is_finite() && u > 0.0 && u <= 86_400.0) {
+            return Err(format!(
+                "`unresponsive_secs`: must be in (0, 86400] s, got {u}"
+            ));
+        }
+        if !(1024..=MAX_LINE_BYTES_LIMIT).contains(&self.max_line_bytes) {
+            return Err(format!(
+                "`max_line_bytes`: must be in 1024..={MAX_LINE_BYTES_LIMIT}, got {}",
+                self.max_line_bytes
+            ));
         }
         Ok(())
     }
@@ -404,7 +441,7 @@ const QUOTE_CHARS: usize = 120;
 
 fn quote(line: &str) -> String {
     let mut q: String = line.chars().take(QUOTE_CHARS).collect();
-    if line.chars().count() > QUOTE_CHARS {
+    if line.chars().nth(QUOTE_CHARS).is_some() {
         q.push('…');
     }
     q
@@ -413,16 +450,33 @@ fn quote(line: &str) -> String {
 /// A controller in a child process (see the module docs).
 pub struct External {
     name: String,
+    /// The command as one would type it, for messages.
+    program: String,
     settings: ExternalSettings,
     prior: Prior,
     actuation: Actuation,
     child: Child,
-    stdin: Option<ChildStdin>,
-    lines: Receiver<String>,
+    input: Outbox,
+    replies: Inbox,
+    /// When the child last wrote a line (or, before that, when it was started).
+    last_heard: Instant,
     /// The command applied at the previous step.
     previous: Command,
-    /// Set once the child is gone: every later step holds and ends the run.
-    gone: Option<String>,
+    /// Set once the run must end: every later step holds and ends it again.
+    gone: Option<RunEnd>,
+}
+
+/// How a wait for the child ended.
+enum Waited {
+    Got(Incoming),
+    /// The step's time is up.
+    Late,
+    /// Nothing from the child for `unresponsive_secs`.
+    Unresponsive,
+    /// The child closed its output.
+    Closed,
+    /// Ctrl-C.
+    Interrupted,
 }
 
 impl External {
@@ -434,32 +488,36 @@ impl External {
             message,
         };
         settings.validate().map_err(&invalid)?;
-        let program = &settings.command[0];
-        let mut child = std::process::Command::new(program)
+        let program = shell_words(&settings.command);
+        let mut child = std::process::Command::new(&settings.command[0])
             .args(&settings.command[1..])
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
             .spawn()
-            .map_err(|e| {
-                invalid(format!(
-                    "cannot start `{}`: {e}",
-                    shell_words(&settings.command)
-                ))
-            })?;
-        let stdout = child.stdout.take().expect("piped");
-        let (tx, lines) = crossbeam_channel::unbounded();
-        std::thread::Builder::new()
-            .name(format!("external-{name}"))
-            .spawn(move || {
-                for line in BufReader::new(stdout).lines() {
-                    let Ok(line) = line else { break };
-                    if tx.send(line).is_err() {
-                        break;
-                    }
-                }
-            })
-            .map_err(|e| invalid(format!("cannot start the reader thread: {e}")))?;
+            .map_err(|e| invalid(format!("cannot start `{program}`: {e}")))?;
+        let pipes = child
+            .stdin
+            .take()
+            .zip(child.stdout.take())
+            .ok_or_else(|| invalid("no pipes to the child".into()))
+            .and_then(|(stdin, stdout)| {
+                let threads = || -> std::io::Result<(Outbox, Inbox)> {
+                    Ok((
+                        Outbox::spawn(name, stdin)?,
+                        Inbox::spawn(name, stdout, settings.max_line_bytes)?,
+                    ))
+                };
+                threads().map_err(|e| invalid(format!("cannot start the pipe threads: {e}")))
+            });
+        let (input, replies) = match pipes {
+            Ok(p) => p,
+            Err(e) => {
+                let _ = child.kill();
+                let _ = child.wait();
+                return Err(e);
+            }
+        };
         let actuation = Actuation::of(&prior);
         let dof = prior.kinematics.dof();
         let previous = match actuation {
@@ -469,9 +527,11 @@ impl External {
         };
         let mut me = Self {
             name: name.to_string(),
-            stdin: child.stdin.take(),
+            program,
             child,
-            lines,
+            input,
+            replies,
+            last_heard: Instant::now(),
             actuation,
             previous,
             gone: None,
@@ -483,52 +543,94 @@ impl External {
             let why = me.exit_status();
             return Err(invalid(format!(
                 "`{}` did not take the prior: {e}{why}",
-                shell_words(&me.settings.command)
+                me.program
             )));
         }
-        let timeout = Duration::from_millis(me.settings.start_timeout_ms);
-        match me.lines.recv_timeout(timeout) {
-            Ok(line) => {
+        let deadline = Instant::now() + Duration::from_millis(me.settings.start_timeout_ms);
+        match me.wait(deadline, false) {
+            Waited::Got(Incoming::Line(line)) => {
                 let v: Value = serde_json::from_str(&line).unwrap_or(Value::Null);
                 if v.get("type").and_then(Value::as_str) != Some("ready") {
                     return Err(invalid(format!(
                         "`{}` answered the prior with `{}`, expected {{\"type\": \"ready\"}}",
-                        shell_words(&me.settings.command),
+                        me.program,
                         quote(&line)
                     )));
                 }
             }
-            Err(RecvTimeoutError::Timeout) => {
+            Waited::Got(Incoming::TooLong { bytes }) => {
                 return Err(invalid(format!(
-                    "`{}` did not answer the prior with `ready` within {} ms (start_timeout_ms)",
-                    shell_words(&me.settings.command),
-                    me.settings.start_timeout_ms
+                    "`{}` answered the prior with a line of {bytes} bytes (max_line_bytes {}), expected {{\"type\": \"ready\"}}",
+                    me.program, me.settings.max_line_bytes
                 )))
             }
-            Err(RecvTimeoutError::Disconnected) => {
+            Waited::Late | Waited::Unresponsive => {
+                let taken = if me.input.delivered() {
+                    ""
+                } else {
+                    " (it did not even read the prior)"
+                };
+                return Err(invalid(format!(
+                    "`{}` did not answer the prior with `ready` within {} ms (start_timeout_ms){taken}",
+                    me.program, me.settings.start_timeout_ms
+                )));
+            }
+            Waited::Closed => {
                 let why = me.exit_status();
                 return Err(invalid(format!(
                     "`{}` closed its output before `ready`{why}",
-                    shell_words(&me.settings.command)
+                    me.program
                 )));
             }
+            Waited::Interrupted => {
+                return Err(invalid(format!(
+                    "interrupted while waiting for `{}` to answer the prior",
+                    me.program
+                )))
+            }
         }
+        me.last_heard = Instant::now();
         Ok(me)
     }
 
-    /// Writes one message line.
-    fn send(&mut self, message: &Value) -> std::io::Result<()> {
-        let stdin = self
-            .stdin
-            .as_mut()
-            .ok_or_else(|| std::io::Error::other("input closed"))?;
-        let mut line = serde_json::to_string(message).map_err(std::io::Error::other)?;
-        line.push('\n');
-        stdin.write_all(line.as_bytes())?;
-        stdin.flush()
+    /// Hands one message line to the writer thread (never waits).
+    fn send(&mut self, message: &Value) -> Result<Posted, String> {
+        let mut line = serde_json::to_vec(message).map_err(|e| e.to_string())?;
+        line.push(b'\n');
+        self.input.post(line)
     }
 
-    /// ", exit status N" once the child has exited (waiting up to 200 ms), else "".
+    /// Waits for the next item from the child until `deadline` (the step's, or the start's)
+    /// and, with `watch`, until nothing has been heard for `unresponsive_secs`; looks at
+    /// Ctrl-C every [`crate::interrupt::POLL`].
+    fn wait(&mut self, deadline: Instant, watch: bool) -> Waited {
+        let unresponsive_at = watch
+            .then(|| self.last_heard + Duration::from_secs_f64(self.settings.unresponsive_secs));
+        loop {
+            if crate::interrupt::requested() {
+                return Waited::Interrupted;
+            }
+            let now = Instant::now();
+            if unresponsive_at.is_some_and(|u| now >= u) {
+                return Waited::Unresponsive;
+            }
+            let until = unresponsive_at.map_or(deadline, |u| deadline.min(u));
+            if now >= deadline {
+                return Waited::Late;
+            }
+            let slice = (until - now).min(crate::interrupt::POLL);
+            match self.replies.recv_timeout(slice) {
+                Ok(item) => {
+                    self.last_heard = Instant::now();
+                    return Waited::Got(item);
+                }
+                Err(NoLine::Timeout) => {}
+                Err(NoLine::Closed) => return Waited::Closed,
+            }
+        }
+    }
+
+    /// " (exit status N)" once the child has exited (waiting up to 200 ms), else "".
     fn exit_status(&mut self) -> String {
         let until = Instant::now() + Duration::from_millis(200);
         loop {
@@ -542,102 +644,198 @@ impl External {
 
     /// The previous command within the joint limits.
     fn held(&self) -> Command {
-        let limits = self.prior.kinematics.limits();
-        let clamp = |v: &DVec, max: &DVec| {
-            DVec::from_iterator(
-                v.len(),
-                v.iter().zip(max.iter()).map(|(x, m)| x.clamp(-m, *m)),
-            )
-        };
-        match &self.previous {
-            Command::Torque(t) => Command::Torque(clamp(t, &limits.tau_max_nm)),
-            Command::JointVelocity(qd) => Command::JointVelocity(clamp(qd, &limits.qd_max_rad_s)),
-            Command::CameraTwist(t) => Command::CameraTwist(*t),
-        }
+        hold_within_limits(&self.previous, &self.prior)
     }
 
     /// The output that holds the previous command, with the reason as an event.
     fn hold(&self, why: String) -> ControlOutput {
+        hold_with_event(&self.previous, &self.prior, why)
+    }
+
+    /// The run must end (`reason`, with `why`): hold, and end it.
+    fn end(&mut self, reason: EndReason, why: String) -> ControlOutput {
+        let end = RunEnd {
+            reason,
+            message: why,
+        };
+        self.gone = Some(end.clone());
         let mut out = ControlOutput::command(self.held());
-        out.events
-            .push(format!("{why}: holding the previous command"));
+        out.end_run = Some(end);
         out
     }
 
-    /// The child is gone: hold, and end the run with `why`.
-    fn end(&mut self, why: String) -> ControlOutput {
-        let why = format!("{why}{}", self.exit_status());
-        self.gone = Some(why.clone());
-        let mut out = ControlOutput::command(self.held());
-        out.end_run = Some(why);
-        out
+    /// The child is unresponsive: kill it and end the run.
+    fn give_up(&mut self, step: u64) -> ControlOutput {
+        let _ = self.child.kill();
+        let status = self.exit_status();
+        let reading = if self.input.delivered() {
+            ""
+        } else {
+            "; it had stopped reading its input"
+        };
+        let why = format!(
+            "external controller `{}` wrote nothing for {} s (unresponsive_secs) at step {step}{reading}: killed{status}",
+            self.program, self.settings.unresponsive_secs
+        );
+        self.end(EndReason::ControllerUnresponsive, why)
     }
+
+    /// Turns one reply line of `step` into the output; `None` for a stale reply.
+    fn take_reply(&mut self, line: &str, step: u64) -> Option<ControlOutput> {
+        let who = format!("external controller `{}`", self.program);
+        take_reply(
+            line,
+            step,
+            self.actuation,
+            &self.prior,
+            &mut self.previous,
+            &who,
+        )
+    }
+}
+
+/// The output for one reply line of `step` (`None` for a stale reply, an earlier step's): a
+/// good reply becomes the command and the new `previous`; a bad one holds `previous` within
+/// the limits, with an event that starts with `who` and quotes the line.
+fn take_reply(
+    line: &str,
+    step: u64,
+    actuation: Actuation,
+    prior: &Prior,
+    previous: &mut Command,
+    who: &str,
+) -> Option<ControlOutput> {
+    let dof = prior.kinematics.dof();
+    let features = prior.desired_px.len();
+    match parse_reply(line, step, actuation, dof, features) {
+        Ok(None) => None,
+        Ok(Some(reply)) => {
+            let (out, command) = output_of(reply);
+            *previous = command;
+            Some(out)
+        }
+        Err(why) => Some(hold_with_event(
+            previous,
+            prior,
+            format!(
+                "{who}: bad reply at step {step}: {why} (line: {})",
+                quote(line)
+            ),
+        )),
+    }
+}
+
+/// The output that holds `previous` within the limits, with `why` as an event.
+fn hold_with_event(previous: &Command, prior: &Prior, why: String) -> ControlOutput {
+    let mut out = ControlOutput::command(hold_within_limits(previous, prior));
+    out.events
+        .push(format!("{why}: holding the previous command"));
+    out
+}
+
+/// `previous` within the prior's joint limits.
+fn hold_within_limits(previous: &Command, prior: &Prior) -> Command {
+    let limits = prior.kinematics.limits();
+    let clamp = |v: &DVec, max: &DVec| {
+        DVec::from_iterator(
+            v.len(),
+            v.iter().zip(max.iter()).map(|(x, m)| x.clamp(-m, *m)),
+        )
+    };
+    match previous {
+        Command::Torque(t) => Command::Torque(clamp(t, &limits.tau_max_nm)),
+        Command::JointVelocity(qd) => Command::JointVelocity(clamp(qd, &limits.qd_max_rad_s)),
+        Command::CameraTwist(t) => Command::CameraTwist(*t),
+    }
+}
+
+/// The output of a good reply, and its command (held if a later reply is bad).
+fn output_of(reply: Reply) -> (ControlOutput, Command) {
+    let command = match reply.key {
+        "tau" => Command::Torque(DVec::from_vec(reply.command)),
+        "qd" => Command::JointVelocity(DVec::from_vec(reply.command)),
+        _ => Command::CameraTwist(Twist::from_column_slice(&reply.command)),
+    };
+    let mut out = ControlOutput::command(command.clone());
+    if let Command::CameraTwist(t) = command {
+        out.camera_twist = Some(t);
+    }
+    out.scalars = reply.scalars;
+    out.events.extend(reply.note);
+    out.jacobian_used = reply.jacobian;
+    (out, command)
 }
 
 impl Controller for External {
     fn step(&mut self, obs: &Observation) -> ControlOutput {
-        if let Some(why) = &self.gone {
+        if let Some(end) = &self.gone {
             let mut out = ControlOutput::command(self.held());
-            out.end_run = Some(why.clone());
+            out.end_run = Some(end.clone());
             return out;
         }
-        let program = shell_words(&self.settings.command);
         let message = observation_message(&self.prior, obs);
         if let Err(e) = self.send(&message) {
-            return self.end(format!(
-                "external controller `{program}` stopped taking input at step {} ({e})",
-                obs.step
+            let status = self.exit_status();
+            let why = format!(
+                "external controller `{}` stopped taking input at step {} ({e}){status}",
+                self.program, obs.step
+            );
+            return self.end(EndReason::ControllerEnded, why);
+        }
+        let dropped = self.replies.take_dropped();
+        let mut out = self.reply_to(obs.step);
+        if dropped > 0 {
+            out.events.push(format!(
+                "external controller `{}`: {dropped} reply line(s) dropped before step {}: it writes faster than one line a step (at most {INBOX_CAPACITY} wait)",
+                self.program, obs.step
             ));
         }
+        out
+    }
+}
+
+impl External {
+    /// Waits for this step's reply and turns it into the output.
+    fn reply_to(&mut self, step: u64) -> ControlOutput {
         let deadline = Instant::now() + Duration::from_millis(self.settings.step_timeout_ms);
-        let dof = self.prior.kinematics.dof();
-        let features = self.prior.desired_px.len();
         loop {
-            let left = deadline.saturating_duration_since(Instant::now());
-            let line = match self.lines.recv_timeout(left) {
-                Ok(line) => line,
-                Err(RecvTimeoutError::Timeout) => {
+            match self.wait(deadline, true) {
+                Waited::Got(Incoming::Line(line)) => {
+                    if let Some(out) = self.take_reply(&line, step) {
+                        return out;
+                    }
+                }
+                Waited::Got(Incoming::TooLong { bytes }) => {
                     return self.hold(format!(
-                        "external controller `{program}`: no reply within {} ms at step {} (step_timeout_ms)",
-                        self.settings.step_timeout_ms, obs.step
+                        "external controller `{}`: bad reply at step {step}: a line of {bytes} bytes, longer than max_line_bytes ({}), dropped",
+                        self.program, self.settings.max_line_bytes
                     ));
                 }
-                Err(RecvTimeoutError::Disconnected) => {
-                    return self.end(format!(
-                        "external controller `{program}` exited at step {}",
-                        obs.step
-                    ));
-                }
-            };
-            match parse_reply(&line, obs.step, self.actuation, dof, features) {
-                Ok(None) => continue, // a late reply to an earlier step
-                Ok(Some(reply)) => {
-                    let command = match reply.key {
-                        "tau" => Command::Torque(DVec::from_vec(reply.command)),
-                        "qd" => Command::JointVelocity(DVec::from_vec(reply.command)),
-                        _ => Command::CameraTwist(Twist::from_column_slice(&reply.command)),
+                Waited::Late => {
+                    let why = if self.input.delivered() {
+                        format!(
+                            "no reply within {} ms at step {step} (step_timeout_ms)",
+                            self.settings.step_timeout_ms
+                        )
+                    } else {
+                        format!(
+                            "the observation of step {step} not taken within {} ms (step_timeout_ms): the controller does not read its input",
+                            self.settings.step_timeout_ms
+                        )
                     };
-                    let mut out = ControlOutput::command(command.clone());
-                    if let Command::CameraTwist(t) = command {
-                        out.camera_twist = Some(t);
-                    }
-                    self.previous = command;
-                    out.scalars = reply.scalars;
-                    if let Some(note) = reply.note {
-                        out.events.push(note);
-                    }
-                    if let Some(l) = reply.jacobian {
-                        out.jacobian_used = Some(l);
-                    }
-                    return out;
+                    return self.hold(format!("external controller `{}`: {why}", self.program));
                 }
-                Err(why) => {
-                    return self.hold(format!(
-                        "external controller `{program}`: bad reply at step {}: {why} (line: {})",
-                        obs.step,
-                        quote(&line)
-                    ));
+                Waited::Unresponsive => return self.give_up(step),
+                Waited::Closed => {
+                    let status = self.exit_status();
+                    let why = format!(
+                        "external controller `{}` exited at step {step}{status}",
+                        self.program
+                    );
+                    return self.end(EndReason::ControllerEnded, why);
                 }
+                // The run loop sees the same request before the next step and ends the run.
+                Waited::Interrupted => return ControlOutput::command(self.held()),
             }
         }
     }
@@ -645,17 +843,21 @@ impl Controller for External {
 
 impl Drop for External {
     fn drop(&mut self) {
-        if self.gone.is_none() {
-            let _ = self.send(&json!({"type": "end"}));
-        }
-        // Closing the input tells a well-behaved client to exit; give it a moment.
-        self.stdin = None;
-        let until = Instant::now() + Duration::from_millis(500);
-        while Instant::now() < until {
-            if let Ok(Some(_)) = self.child.try_wait() {
-                return;
+        // A child that still reads its input is told to end and given a moment to exit; one
+        // that stopped reading (or is gone) is killed at once.
+        let reading = self.gone.is_none()
+            && self.input.delivered()
+            && self.send(&json!({"type": "end"})).is_ok()
+            && self.input.wait_delivered(Duration::from_millis(100));
+        self.input.close();
+        if reading {
+            let until = Instant::now() + Duration::from_millis(500);
+            while Instant::now() < until {
+                if let Ok(Some(_)) = self.child.try_wait() {
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(5));
             }
-            std::thread::sleep(Duration::from_millis(5));
         }
         let _ = self.child.kill();
         let _ = self.child.wait();
@@ -729,4 +931,115 @@ mod tests {
             assert!(e.contains(says), "{bad}: {e}");
         }
     }
+
+    /// Reply lines: random bytes, random text, and command objects with random fields,
+    /// sizes and values (numbers, huge, non-finite spellings, nulls, strings).
+    fn reply_line() -> impl proptest::strategy::Strategy<Value = String> {
+        use proptest::prelude::*;
+        let number = prop_oneof![
+            any::<f64>().prop_map(|x| format!("{x:e}")),
+            (-10.0..10.0f64).prop_map(|x| x.to_string()),
+            Just("1e308".to_string()),
+            Just("-1e999".to_string()),
+            Just("null".to_string()),
+            Just("\"1\"".to_string()),
+        ];
+        let list = prop::collection::vec(number.clone(), 0..9)
+            .prop_map(|v| format!("[{}]", v.join(",")));
+        let value = prop_oneof![
+            list.clone(),
+            number,
+            prop::collection::vec(list, 0..10).prop_map(|v| format!("[{}]", v.join(","))),
+            Just("{\"a\":1,\"b\":\"x\"}".to_string()),
+        ];
+        let key = prop_oneof![
+            Just("tau"),
+            Just("qd"),
+            Just("twist"),
+            Just("jacobian"),
+            Just("scalars"),
+            Just("note"),
+            Just("step"),
+            Just("type"),
+        ];
+        let command = (
+            prop::collection::vec((key, value), 0..5),
+            prop::option::of(0u64..12),
+            any::<bool>(),
+        )
+            .prop_map(|(fields, step, typed)| {
+                let mut parts: Vec<String> = Vec::new();
+                if typed {
+                    parts.push("\"type\":\"command\"".into());
+                }
+                if let Some(s) = step {
+                    parts.push(format!("\"step\":{s}"));
+                }
+                parts.extend(fields.iter().map(|(k, v)| format!("\"{k}\":{v}")));
+                format!("{{{}}}", parts.join(","))
+            });
+        prop_oneof![
+            prop::collection::vec(any::<u8>(), 0..200)
+                .prop_map(|b| String::from_utf8_lossy(&b).into_owned()),
+            any::<String>(),
+            command,
+        ]
+    }
+
+    fn within(v: &DVec, max: &DVec) -> bool {
+        v.iter().zip(max.iter()).all(|(x, m)| x.abs() <= *m)
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(400))]
+
+        /// Whatever the client writes, the parser and the hold logic never panic, and the
+        /// command is finite and the arm's size; a held one is within the limits.
+        #[test]
+        fn any_reply_gives_a_finite_command(
+            lines in proptest::collection::vec(reply_line(), 1..12),
+            arm in 0usize..2,
+        ) {
+            let scene = crate::scene::load(["han2024_2dof", "free_camera_square"][arm]).unwrap();
+            let prior = crate::sim::prior_from_scene(&scene);
+            let actuation = Actuation::of(&prior);
+            let dof = prior.kinematics.dof();
+            let limits = prior.kinematics.limits();
+            let mut previous = match actuation {
+                Actuation::CameraTwist => Command::CameraTwist(Twist::zeros()),
+                Actuation::Torque => Command::Torque(DVec::from_element(dof, 1e9)),
+                Actuation::JointVelocity => Command::JointVelocity(DVec::zeros(dof)),
+            };
+            for (step, line) in lines.iter().enumerate() {
+                let Some(out) = take_reply(line, step as u64, actuation, &prior, &mut previous, "c")
+                else {
+                    continue;
+                };
+                let held = out.events.iter().any(|e| e.contains("holding the previous command"));
+                match &out.command {
+                    Command::Torque(t) => {
+                        proptest::prop_assert_eq!(t.len(), dof);
+                        proptest::prop_assert!(t.iter().all(|x| x.is_finite()));
+                        if held {
+                            proptest::prop_assert!(within(t, &limits.tau_max_nm));
+                        }
+                    }
+                    Command::JointVelocity(qd) => {
+                        proptest::prop_assert_eq!(qd.len(), dof);
+                        proptest::prop_assert!(qd.iter().all(|x| x.is_finite()));
+                        if held {
+                            proptest::prop_assert!(within(qd, &limits.qd_max_rad_s));
+                        }
+                    }
+                    Command::CameraTwist(t) => {
+                        proptest::prop_assert!(t.iter().all(|x| x.is_finite()));
+                    }
+                }
+                if let Some(l) = &out.jacobian_used {
+                    proptest::prop_assert!(l.iter().all(|x| x.is_finite()));
+                }
+            }
+        }
+    }
+
 }
