@@ -1,7 +1,13 @@
 //! The [`Recorder`]: turns [`Telemetry`] into Rerun entities on the `step` and `sim_time`
 //! timelines, following the recording layout of docs/ARCHITECTURE.md. Per-step data is buffered per entity and
-//! sent in column chunks every [`FLUSH_EVERY_STEPS`] steps of a run (and when it ends);
-//! styling that does not change (names, colours, radii) is logged once as static.
+//! sent in column chunks every [`FLUSH_EVERY_STEPS`] steps of a run at first, up to
+//! [`MAX_ROWS_PER_CHUNK`] in a long run (and when it ends); styling that does not change
+//! (names, colours, radii) is logged once as static.
+//!
+//! Memory stays bounded in the length of a run: past [`BACKPRESSURE_AFTER_STEPS`] steps,
+//! every send waits until the sinks have written what they hold, chunks grow so that the
+//! file's index (an entry per chunk, kept until the file is closed) stays small, and the
+//! image-plane trail is re-logged less often as its points thin out.
 
 use super::blueprint;
 use super::columns::{
@@ -23,12 +29,21 @@ use std::sync::{Arc, Mutex, PoisonError};
 /// The far plane of the drawn frustum is pulled in to this distance, metres (the simulated
 /// far plane, often several metres, would dwarf the scene).
 pub const FRUSTUM_DRAW_FAR_M: Real = 0.6;
-/// The image-plane trail is re-logged every this many steps (and at the end of a run).
+/// The image-plane trail is re-logged every this many steps (and at the end of a run), or
+/// every quarter of its points' spacing once that is longer (long runs).
 pub const TRAIL_EVERY_STEPS: u64 = 5;
 /// At most this many points per feature in a logged trail.
 pub const TRAIL_MAX_POINTS: usize = 200;
-/// Buffered per-step rows of a run are sent every this many steps (and at its end).
+/// Buffered per-step rows of a run are sent every this many steps (and at its end)...
 pub const FLUSH_EVERY_STEPS: usize = 100;
+/// ...or every tenth of the steps so far, up to this many rows per chunk (long runs).
+pub const MAX_ROWS_PER_CHUNK: usize = 2000;
+/// From this many steps of a run on, each send of its rows waits (up to
+/// [`BACKPRESSURE_WAIT`]) until the sinks have written everything: the simulation cannot
+/// outrun the file writer and queue the recording in memory.
+pub const BACKPRESSURE_AFTER_STEPS: u64 = 10_000;
+/// The longest a send waits for the sinks (a stalled live viewer must not stop the run).
+pub const BACKPRESSURE_WAIT: std::time::Duration = std::time::Duration::from_secs(5);
 /// Ĵ, J and Ĵ − J are logged as numbers (a markdown table) every this many steps.
 pub const JACOBIAN_NUMBERS_EVERY_STEPS: u64 = 10;
 /// Half size of the squares marking the desired pattern, as a fraction of the image's
@@ -790,7 +805,7 @@ impl RunLogger {
                 trail.push(v2(px));
             }
         }
-        if step.is_multiple_of(TRAIL_EVERY_STEPS) {
+        if step.is_multiple_of(trail_period(&run.trails)) {
             rec.set_time_sequence("step", step as i64);
             rec.set_duration_secs("sim_time", t);
             log_trail(rec, run)?;
@@ -933,8 +948,12 @@ impl RunLogger {
         }
 
         run.pending_rows += 1;
-        if run.pending_rows >= FLUSH_EVERY_STEPS {
+        if run.pending_rows >= rows_per_chunk(step) {
             run.flush(rec)?;
+            if step >= BACKPRESSURE_AFTER_STEPS {
+                // Errors and timeouts surface when the recording is finished.
+                let _ = rec.flush_with_timeout(BACKPRESSURE_WAIT);
+            }
         }
         Ok(())
     }
@@ -1050,6 +1069,21 @@ fn jacobian_markdown(step: u64, t: Real, used: &DMat, truth: &DMat, error: &DMat
 }
 
 /// Logs the trails of every feature (the timeline must already be set).
+/// Rows per chunk at `step` of a run: [`FLUSH_EVERY_STEPS`], growing with the run to
+/// [`MAX_ROWS_PER_CHUNK`].
+fn rows_per_chunk(step: u64) -> usize {
+    usize::try_from(step / 10)
+        .unwrap_or(usize::MAX)
+        .clamp(FLUSH_EVERY_STEPS, MAX_ROWS_PER_CHUNK)
+}
+
+/// How often the trail is re-logged: [`TRAIL_EVERY_STEPS`], or a quarter of the spacing of
+/// its kept points once that is longer (the kept points change only that often).
+fn trail_period(trails: &[Trail]) -> u64 {
+    let stride = trails.iter().map(|t| t.stride).max().unwrap_or(1);
+    (stride / 4).max(TRAIL_EVERY_STEPS)
+}
+
 fn log_trail(rec: &RecordingStream, run: &RunState) -> Result<(), RecordError> {
     put(
         rec,
