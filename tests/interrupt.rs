@@ -286,7 +286,11 @@ fn noise_with_a_recording_keeps_the_recordings_made_so_far() {
         assert_valid_rrd(&dir.path().join(name));
     }
     let first = assert_valid_rrd(&dir.path().join("n-han2024_2dof-ibvs.rrd"));
-    assert!(first.has("/runs/ibvs_σ0.5/error/norm_px"), "{:?}", first.entity_paths);
+    assert!(
+        first.has("/runs/ibvs_σ0.5/error/norm_px"),
+        "{:?}",
+        first.entity_paths
+    );
     let json = crate::cli::read_json(dir.path(), "n.json");
     assert!(json["table"].as_array().is_some());
 }

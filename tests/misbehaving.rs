@@ -7,8 +7,8 @@ use crate::cli::{assert_exit, read_json};
 use crate::external::{client_cmd, start, twist_of};
 use crate::interrupt::assert_valid_rrd;
 use servoscope::control::{self, Controller, Observation};
-use servoscope::telemetry::EndReason;
 use servoscope::math::DVec;
+use servoscope::telemetry::EndReason;
 use std::path::Path;
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
@@ -215,6 +215,7 @@ fn a_step_never_blocks_on_a_client_that_stopped_reading() {
     let good = twist_of(&c.step(&obs(0)).command);
     let mut slowest = Duration::ZERO;
     let mut not_taken = 0;
+    let mut seen: Vec<String> = Vec::new();
     // About 1 kB an observation: a 64 kB pipe is full after some 60 steps.
     for step in 1..400 {
         let t = Instant::now();
@@ -228,13 +229,25 @@ fn a_step_never_blocks_on_a_client_that_stopped_reading() {
             .any(|e| e.contains("not taken within 2 ms") && e.contains("does not read its input"))
         {
             not_taken += 1;
+        } else if seen.len() < 5 {
+            seen.extend(out.events.iter().map(|e| format!("step {step}: {e}")));
         }
     }
-    assert!(slowest < Duration::from_millis(500), "a step took {slowest:?}");
-    assert!(not_taken > 100, "{not_taken} steps saw the full pipe");
+    assert!(
+        slowest < Duration::from_millis(500),
+        "a step took {slowest:?}"
+    );
+    assert!(
+        not_taken > 100,
+        "{not_taken} steps saw the full pipe; the first others: {seen:#?}"
+    );
     let t = Instant::now();
     drop(c);
-    assert!(t.elapsed() < Duration::from_millis(500), "drop took {:?}", t.elapsed());
+    assert!(
+        t.elapsed() < Duration::from_millis(500),
+        "drop took {:?}",
+        t.elapsed()
+    );
 }
 
 #[test]
@@ -280,7 +293,11 @@ fn silence_ends_the_run_and_a_too_long_line_is_dropped_with_its_length() {
     }
     let (step, end) = ended.expect("the silent client ends the run");
     assert_eq!(end.reason, EndReason::ControllerUnresponsive);
-    assert!(end.message.contains("wrote nothing for 0.5 s"), "{}", end.message);
+    assert!(
+        end.message.contains("wrote nothing for 0.5 s"),
+        "{}",
+        end.message
+    );
     assert!(end.message.contains("killed"), "{}", end.message);
     assert!(
         started.elapsed() < Duration::from_secs(2),

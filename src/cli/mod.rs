@@ -150,7 +150,10 @@ pub fn finish(outcome: &mut dyn Outcome, output: &args::OutputArgs) -> Result<Ex
         return Err(Failure::runtime(anyhow::anyhow!("recording failed: {e}")));
     }
     if meta.interrupted {
-        eprintln!("{}", interrupted_message(&meta.recordings, output.json.as_deref()));
+        eprintln!(
+            "{}",
+            interrupted_message(&meta.recordings, output.json.as_deref())
+        );
         return Ok(ExitCode::from(130));
     }
     Ok(ExitCode::SUCCESS)
@@ -158,7 +161,10 @@ pub fn finish(outcome: &mut dyn Outcome, output: &args::OutputArgs) -> Result<Ex
 
 /// What an interrupted command kept, exactly: the results written (JSON or none) and each
 /// recording file (valid, up to the interruption), or that no recording was written.
-fn interrupted_message(recordings: &[std::path::PathBuf], json: Option<&std::path::Path>) -> String {
+fn interrupted_message(
+    recordings: &[std::path::PathBuf],
+    json: Option<&std::path::Path>,
+) -> String {
     let results = match json {
         Some(path) => format!(
             "the results in {} hold the runs that finished before it",

@@ -324,7 +324,10 @@ pub fn run_observed(
         if let Some(end) = &controller_end {
             events.push(Event {
                 kind: EventKind::Stopped,
-                message: format!("{}: run stopped (the recording so far is kept)", end.message),
+                message: format!(
+                    "{}: run stopped (the recording so far is kept)",
+                    end.message
+                ),
             });
         }
 

@@ -944,8 +944,8 @@ mod tests {
             Just("null".to_string()),
             Just("\"1\"".to_string()),
         ];
-        let list = prop::collection::vec(number.clone(), 0..9)
-            .prop_map(|v| format!("[{}]", v.join(",")));
+        let list =
+            prop::collection::vec(number.clone(), 0..9).prop_map(|v| format!("[{}]", v.join(",")));
         let value = prop_oneof![
             list.clone(),
             number,
@@ -1041,5 +1041,4 @@ mod tests {
             }
         }
     }
-
 }

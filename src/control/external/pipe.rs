@@ -259,7 +259,9 @@ pub fn read_line_bounded(
     if buf.last() == Some(&b'\r') {
         buf.pop();
     }
-    Ok(Some(Incoming::Line(String::from_utf8_lossy(buf).into_owned())))
+    Ok(Some(Incoming::Line(
+        String::from_utf8_lossy(buf).into_owned(),
+    )))
 }
 
 #[cfg(test)]
