@@ -47,7 +47,8 @@ pub struct OutputArgs {
     /// Write the results JSON here (written atomically: never a partial file).
     #[arg(long, value_name = "PATH")]
     pub json: Option<PathBuf>,
-    /// Print nothing but errors.
+    /// No report and no progress on the terminal; errors, warnings and notes still go to
+    /// stderr.
     #[arg(long, short)]
     pub quiet: bool,
 }
