@@ -385,6 +385,59 @@ fn npz_files_hold_the_arrays() {
     assert!(!dir.path().join("b.npz").exists());
 }
 
+/// `--out` in a folder that does not exist yet (say `assets/koopman/…` outside the
+/// repository): the folders are created; a file in the way of one is bad input.
+#[test]
+fn cli_fit_and_dataset_create_the_folders_of_out() {
+    let dir = tempfile::tempdir().unwrap();
+    let small = ["--trajectories", "5", "--snapshots", "5"];
+    let args = |cmd: &str, out: &str| -> Vec<String> {
+        let mut a = vec!["koopman".to_string(), cmd.to_string()];
+        a.extend(small.iter().map(|s| s.to_string()));
+        if cmd == "fit" {
+            a.extend(["--nlift".to_string(), "8".to_string()]);
+        } else {
+            a.extend(["--tests", "2", "--horizon", "3"].map(String::from));
+        }
+        a.extend(["--out".to_string(), out.to_string()]);
+        a
+    };
+    let run = |a: &[String]| {
+        let a: Vec<&str> = a.iter().map(String::as_str).collect();
+        servoscope(&a, dir.path())
+    };
+    let o = run(&args("fit", "assets/koopman/m.json"));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let m = KoopmanModel::load(&dir.path().join("assets/koopman/m.json"), None).unwrap();
+    assert_eq!(m.n_lift(), 8);
+    let o = run(&args("dataset", "data/sets/d.npz"));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(dir.path().join("data/sets/d.npz").is_file());
+
+    std::fs::write(dir.path().join("file"), "x").unwrap();
+    let o = run(&args("fit", "file/sub/m.json"));
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(String::from_utf8_lossy(&o.stderr).contains("cannot create the folder"));
+    // An unusable scene still fails before any folder is made.
+    let o = servoscope(
+        &[
+            "koopman",
+            "fit",
+            "free_camera_square",
+            "--out",
+            "new/f.json",
+        ],
+        dir.path(),
+    );
+    assert_eq!(o.status.code(), Some(2));
+    assert!(!dir.path().join("new").exists());
+}
+
 #[test]
 fn cli_fit_dataset_and_experiment() {
     let dir = tempfile::tempdir().unwrap();

@@ -5,7 +5,7 @@ use super::{show_progress, Failure, DEFAULT_SCENE, STOP};
 use clap::{Args, Subcommand};
 use servoscope::experiment::{check_writable, Context};
 use servoscope::{koopman, scene};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::atomic::Ordering;
 
@@ -32,7 +32,7 @@ pub struct KoopmanDataArgs {
     /// Seed of the data (initial states, torques) and of the RBF centres.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Print nothing but errors.
+    /// No report and no progress on the terminal; errors and warnings still go to stderr.
     #[arg(long, short)]
     quiet: bool,
 }
@@ -44,7 +44,7 @@ pub struct KoopmanFitArgs {
     /// N_lift: observables in all, the 2n state components included.
     #[arg(long, default_value_t = 66)]
     nlift: usize,
-    /// Write the model (JSON) here.
+    /// Write the model (JSON) here; missing parent folders are created.
     #[arg(long, value_name = "PATH")]
     out: PathBuf,
 }
@@ -59,7 +59,7 @@ pub struct KoopmanDatasetArgs {
     /// Steps of each test trajectory.
     #[arg(long, default_value_t = 200)]
     horizon: usize,
-    /// Write the .npz here.
+    /// Write the .npz here; missing parent folders are created.
     #[arg(long, value_name = "PATH")]
     out: PathBuf,
 }
@@ -84,6 +84,30 @@ fn data_settings(a: &KoopmanDataArgs) -> Result<koopman::DataSettings, Failure> 
     Ok(s)
 }
 
+/// Checks `--out` before the work: writable where its folder exists, and no existing
+/// folder in its place (a missing folder is created by `create_parent` once there is
+/// something to write).
+fn check_out(path: &Path) -> Result<(), Failure> {
+    match path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        Some(dir) if !dir.exists() => Ok(()),
+        _ => Ok(check_writable(path)?),
+    }
+}
+
+/// Creates the missing parent folders of `--out`.
+fn create_parent(path: &Path) -> Result<(), Failure> {
+    match path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        Some(dir) if !dir.is_dir() => std::fs::create_dir_all(dir).map_err(|e| {
+            Failure::input(anyhow::anyhow!(
+                "cannot write {}: cannot create the folder {}: {e}",
+                path.display(),
+                dir.display()
+            ))
+        }),
+        _ => Ok(()),
+    }
+}
+
 /// Exit 130 without writing anything: the output files are never partial.
 fn interrupted() -> Result<ExitCode, Failure> {
     eprintln!("interrupted: nothing written");
@@ -93,7 +117,7 @@ fn interrupted() -> Result<ExitCode, Failure> {
 fn fit(a: &KoopmanFitArgs) -> Result<ExitCode, Failure> {
     let scene = scene::load(&a.data.scene).map_err(Failure::input)?;
     let settings = data_settings(&a.data)?;
-    check_writable(&a.out)?;
+    check_out(&a.out)?;
     let ctx = Context {
         stop: &STOP,
         progress: show_progress(a.data.quiet),
@@ -120,6 +144,7 @@ fn fit(a: &KoopmanFitArgs) -> Result<ExitCode, Failure> {
     if STOP.load(Ordering::SeqCst) {
         return interrupted();
     }
+    create_parent(&a.out)?;
     model.save(&a.out).map_err(Failure::runtime)?;
     let f = &model.provenance.fit;
     if !a.data.quiet {
@@ -161,7 +186,7 @@ fn dataset(a: &KoopmanDatasetArgs) -> Result<ExitCode, Failure> {
             "--tests and --horizon must be ≥ 1"
         )));
     }
-    check_writable(&a.out)?;
+    check_out(&a.out)?;
     let stepper = koopman::Stepper::new(
         scene.robot.as_ref(),
         scene.task.dt_secs,
@@ -205,6 +230,7 @@ fn dataset(a: &KoopmanDatasetArgs) -> Result<ExitCode, Failure> {
         arr("test_x", vec![a.tests, a.horizon + 1, n], tests.x),
         arr("dt_secs", vec![1], vec![scene.task.dt_secs]),
     ];
+    create_parent(&a.out)?;
     koopman::write_npz(&a.out, &arrays)
         .map_err(|e| Failure::runtime(anyhow::anyhow!("cannot write {}: {e}", a.out.display())))?;
     if !a.data.quiet {
