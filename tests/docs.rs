@@ -12,12 +12,12 @@
 //! ```
 //! ````
 //!
-//! Options follow the command after ` | `: `tables` quotes only the output's tables,
-//! `keep A; B` only the lines holding one of the substrings (with the header of their
-//! table; with `tables` too, only table rows), `mask C; D` hides more columns than
-//! the timing columns, which are always hidden (their header names a time unit, `wall` or
-//! `speed`; in prose, a number before `ms`, `µs` or ` s wall`). Tables are compared cell by
-//! cell, so the alignment, which follows the widest cell, does not matter.
+//! Options follow the command after ` | `: `tables` quotes only the output's tables, `keep
+//! A; B` only the lines holding one of the substrings (with the header of their table; with
+//! `tables` too, only table rows), `mask C; D` hides more columns than the timing columns,
+//! which are always hidden (their header names a time unit, `wall` or `speed`, `p99` or
+//! `fit s`; in prose, a number before `ms`, `µs`, ` s wall` or `× real time`). Tables are
+//! compared cell by cell, so the alignment, which follows the widest cell, does not matter.
 //!
 //! After a change that is *meant* to change results, rewrite the quoted blocks from the
 //! binary (only the blocks that differ beyond their timings) and say why in the commit:
@@ -218,7 +218,7 @@ fn fits(line: &str, spans: &[(usize, usize)]) -> bool {
 /// Whether a column holds a timing (never compared).
 fn timing_header(h: &str, extra: &[String]) -> bool {
     let h = h.trim();
-    ["µs", "ms", "wall", "speed", "p99", "secs"]
+    ["µs", "ms", "wall", "speed", "p99", "secs", "fit s"]
         .iter()
         .any(|u| h.contains(u))
         || extra.iter().any(|m| m == h)
