@@ -137,8 +137,9 @@ pub struct Event {
 }
 
 /// Everything that happened in one control step (state at the start of the step, the
-/// command computed from it, and the controller's internals).
-#[derive(Debug, Clone)]
+/// command computed from it, and the controller's internals). Built in one place,
+/// `sim::step_telemetry`; a new per-step signal is a field here with its default.
+#[derive(Debug, Clone, Default)]
 pub struct StepTelemetry {
     /// Step index, from 0.
     pub step: u64,

@@ -32,7 +32,7 @@ use crate::record::{Layout, RunPanel};
 use crate::report::{self, Results};
 use crate::scene::Scene;
 use crate::sim::{run_header_for, run_observed, RunIo, RunSpec, StepObserver, StepView};
-use crate::telemetry::{EndReason, Event, EventKind, StepTelemetry, Telemetry};
+use crate::telemetry::{EndReason, Event, EventKind, Telemetry};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -574,56 +574,24 @@ impl StepObserver for Scorer<'_, '_> {
         let Some(sink) = self.sink.as_mut() else {
             return;
         };
-        let (tau_nm, saturated_joints) = view.actuated.map_or_else(
-            || (vec![0.0; dof], 0),
-            |a| (a.tau_nm.iter().copied().collect(), a.saturated_joints),
-        );
-        let error_per_point_px: Vec<Real> = sensed
-            .true_px
-            .iter()
-            .zip(&scene.task.desired_px)
-            .map(|(p, d)| p.map_or(Real::NAN, |p| (p - d).norm()))
-            .collect();
-        let error_norm_px = error_per_point_px
-            .iter()
-            .map(|e| e * e)
-            .sum::<Real>()
-            .sqrt();
+        // What the plant did, once; each estimator's run adds what it estimated.
+        let plant = crate::sim::step_telemetry(scene, view, truth);
         for ((c, e), report) in self.list.iter().zip(&self.estimators).zip(reports) {
-            let data = StepTelemetry {
-                step: view.step,
-                sim_time_secs: view.time_secs,
-                q: obs.q.iter().copied().collect(),
-                qd: obs.qd.iter().copied().collect(),
-                tau_nm: tau_nm.clone(),
-                jacobian_true: truth.clone(),
-                frames_world: sensed.frames_world.clone(),
-                world_from_camera: sensed.world_from_camera,
-                features_true_px: sensed.true_px.clone(),
-                features_measured_px: sensed.measured_px.clone(),
-                visibility: sensed.visibility.clone(),
-                error_per_point_px: error_per_point_px.clone(),
-                error_norm_px,
-                jacobian_used: Some(e.estimate().clone()),
-                camera_twist_cmd: None,
-                controller_scalars: Vec::new(),
-                estimator_scalars: report
-                    .scalars
-                    .into_iter()
-                    .map(|(n, v)| (n.to_string(), v))
-                    .collect(),
-                solver: None,
-                saturated_joints,
-                step_time_us: 0.0,
-                events: report
-                    .events
-                    .into_iter()
-                    .map(|message| Event {
-                        kind: EventKind::Controller,
-                        message,
-                    })
-                    .collect(),
-            };
+            let mut data = plant.clone();
+            data.jacobian_used = Some(e.estimate().clone());
+            data.estimator_scalars = report
+                .scalars
+                .into_iter()
+                .map(|(n, v)| (n.to_string(), v))
+                .collect();
+            data.events = report
+                .events
+                .into_iter()
+                .map(|message| Event {
+                    kind: EventKind::Controller,
+                    message,
+                })
+                .collect();
             sink(Telemetry::Step {
                 run_name: c.name.to_string(),
                 data: Box::new(data),

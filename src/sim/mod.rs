@@ -3,15 +3,16 @@
 //! for a given seed: the only randomness is the plant's seeded noise stream.
 
 mod plant;
+mod step;
 
 pub use plant::{Actuated, Plant, Sensed};
+pub use step::{pixel_errors, step_telemetry};
+use step::{run_step, LoopState, Stop, TelemetryOut};
 
 use crate::control::{self, Controller, Kinematics, Observation, Prior, ResolvedController};
 use crate::math::Real;
 use crate::scene::Scene;
-use crate::telemetry::{
-    EndReason, Event, EventKind, RunHeader, RunTrace, StepTelemetry, Telemetry, TraceRow,
-};
+use crate::telemetry::{EndReason, RunHeader, RunTrace, Telemetry};
 use crossbeam_channel::Sender;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Instant;
@@ -199,227 +200,46 @@ pub fn run_observed(
 ) -> RunTrace {
     let wall = Instant::now();
     let name = spec.controller.name.clone();
-    let stop = io.stop;
-    let mut out_channel = TelemetryOut(io.telemetry.cloned());
+    let mut out_channel = TelemetryOut {
+        tx: io.telemetry.cloned(),
+        run_name: name.clone(),
+    };
     out_channel.send(Telemetry::Begin(Box::new(run_header(scene, spec))));
 
     let dt = scene.task.dt_secs;
     let steps = step_count(spec.duration_secs, dt);
-    let m = scene.target_points_world.len();
     let mut plant = Plant::new(scene, spec.seed);
-    let mut rows = Vec::with_capacity(steps as usize);
-    let mut was_visible = vec![true; m];
-    let mut visibility_losses = 0;
-    let mut converged_logged = false;
-    let mut end_reason = EndReason::Completed;
-    let mut end_detail = None;
-
+    let mut state = LoopState::new(scene.target_points_world.len(), steps);
+    let mut end: Stop = (EndReason::Completed, None);
     for step in 0..steps {
-        if stop.load(Ordering::Relaxed) {
-            end_reason = EndReason::Interrupted;
+        if io.stop.load(Ordering::Relaxed) {
+            end.0 = EndReason::Interrupted;
             break;
         }
-        let t = step as Real * dt;
-        let sensed = plant.sense();
-        let mut events = Vec::new();
-        for (i, vis) in sensed.visibility.iter().enumerate() {
-            let now = vis.is_visible();
-            if was_visible[i] && !now {
-                visibility_losses += 1;
-                events.push(Event {
-                    kind: EventKind::FeatureLost,
-                    message: format!("feature {i} lost: {vis:?}"),
-                });
-            } else if !was_visible[i] && now {
-                events.push(Event {
-                    kind: EventKind::FeatureRegained,
-                    message: format!("feature {i} visible again"),
-                });
-            }
-            was_visible[i] = now;
-        }
-        let (error_per_point_px, error_norm_px) = errors(&sensed, &scene.task.desired_px);
-
-        let q_obs = plant.q.clone();
-        let qd_obs = plant.qd.clone();
-        let obs = Observation {
+        let stopped = run_step(
+            scene,
+            &mut plant,
+            controller.as_mut(),
+            &mut state,
             step,
-            time_secs: t,
-            features_px: &sensed.measured_px,
-            q: &q_obs,
-            qd: &qd_obs,
-        };
-        let started = Instant::now();
-        let mut out = controller.step(&obs);
-        let step_time_us = started.elapsed().as_secs_f64() * 1e6;
-        for message in &out.events {
-            events.push(Event {
-                kind: EventKind::Controller,
-                message: message.clone(),
-            });
-        }
-
-        let command_finite = match &out.command {
-            control::Command::Torque(v) | control::Command::JointVelocity(v) => {
-                v.iter().all(|x| x.is_finite())
-            }
-            control::Command::CameraTwist(v) => v.iter().all(|x| x.is_finite()),
-        };
-        let actuated = if command_finite {
-            Some(plant.actuate(&out.command, dt, scene.task.substeps))
-        } else {
-            None
-        };
-        if let Some(observer) = observer.as_mut() {
-            observer.observe(&StepView {
-                step,
-                time_secs: t,
-                observation: &obs,
-                sensed: &sensed,
-                actuated: actuated.as_ref(),
-            });
-        }
-        if let Some(a) = &actuated {
-            if a.saturated_joints > 0 {
-                events.push(Event {
-                    kind: EventKind::Saturation,
-                    message: format!(
-                        "{} joint command(s) clipped at the limits",
-                        a.saturated_joints
-                    ),
-                });
-            }
-            for &j in &a.joint_limit_hits {
-                events.push(Event {
-                    kind: EventKind::JointLimit,
-                    message: format!("joint {j} stopped at its position limit"),
-                });
-            }
-            if let Some(msg) = &a.mismatch {
-                events.push(Event {
-                    kind: EventKind::Controller,
-                    message: msg.clone(),
-                });
-            }
-        }
-        if !converged_logged && error_norm_px <= scene.task.tolerance_px {
-            converged_logged = true;
-            events.push(Event {
-                kind: EventKind::Converged,
-                message: format!(
-                    "‖e‖ = {error_norm_px:.3} px ≤ tolerance {} px",
-                    scene.task.tolerance_px
-                ),
-            });
-        }
-        let stopped = actuated.is_none() || !plant.is_finite();
-        if stopped {
-            events.push(Event {
-                kind: EventKind::Stopped,
-                message: "non-finite command or state: run stopped (the recording so far is kept)"
-                    .to_string(),
-            });
-        }
-        let controller_end = out.end_run.take();
-        if let Some(end) = &controller_end {
-            events.push(Event {
-                kind: EventKind::Stopped,
-                message: format!(
-                    "{}: run stopped (the recording so far is kept)",
-                    end.message
-                ),
-            });
-        }
-
-        let tau_nm: Vec<Real> = actuated
-            .as_ref()
-            .map(|a| a.tau_nm.iter().copied().collect())
-            .unwrap_or_else(|| vec![0.0; scene.robot.dof()]);
-        let out_of_view = sensed
-            .visibility
-            .iter()
-            .filter(|v| matches!(v, crate::camera::Visibility::OutOfView))
-            .count() as u32;
-        let jacobian_true = (out.jacobian_used.is_some() || out_channel.is_live())
-            .then(|| sensed.true_interaction_matrix(scene))
-            .flatten();
-        let jacobian_error_fro = match (&out.jacobian_used, &jacobian_true) {
-            (Some(used), Some(truth)) if used.shape() == truth.shape() => {
-                Some((used - truth).norm())
-            }
-            _ => None,
-        };
-        rows.push(TraceRow {
-            sim_time_secs: t,
-            error_norm_px,
-            tau_nm: tau_nm.clone(),
-            saturated_joints: actuated.as_ref().map_or(0, |a| a.saturated_joints),
-            features_missing: sensed.measured_px.iter().filter(|p| p.is_none()).count() as u32,
-            features_out_of_view: out_of_view,
-            joint_limit_hit: actuated
-                .as_ref()
-                .is_some_and(|a| !a.joint_limit_hits.is_empty()),
-            step_time_us,
-            jacobian_error_fro,
-            solver: out.solver.clone(),
-            camera_twist: out.camera_twist.map(|t| {
-                let mut a = [0.0; 6];
-                a.copy_from_slice(t.as_slice());
-                a
-            }),
-        });
-        if out_channel.is_live() {
-            let data = StepTelemetry {
-                step,
-                sim_time_secs: t,
-                q: q_obs.iter().copied().collect(),
-                qd: qd_obs.iter().copied().collect(),
-                tau_nm,
-                jacobian_true,
-                frames_world: sensed.frames_world,
-                world_from_camera: sensed.world_from_camera,
-                features_true_px: sensed.true_px,
-                features_measured_px: sensed.measured_px,
-                visibility: sensed.visibility,
-                error_per_point_px,
-                error_norm_px,
-                jacobian_used: out.jacobian_used,
-                camera_twist_cmd: out.camera_twist,
-                controller_scalars: out.scalars,
-                estimator_scalars: out
-                    .estimator
-                    .into_iter()
-                    .map(|(n, v)| (n.to_string(), v))
-                    .collect(),
-                solver: out.solver,
-                saturated_joints: actuated.as_ref().map_or(0, |a| a.saturated_joints),
-                step_time_us,
-                events,
-            };
-            out_channel.send(Telemetry::Step {
-                run_name: name.clone(),
-                data: Box::new(data),
-            });
-        }
+            &mut out_channel,
+            observer.as_deref_mut(),
+        );
         if let Some(counter) = io.steps_done {
             counter.fetch_add(1, Ordering::Relaxed);
         }
-        if stopped {
-            end_reason = EndReason::NonFinite;
-            break;
-        }
-        if let Some(end) = controller_end {
-            end_reason = end.reason;
-            end_detail = Some(end.message);
+        if let Some(stopped) = stopped {
+            end = stopped;
             break;
         }
     }
+    let (end_reason, end_detail) = end;
 
     // Error after the last step.
     let final_error_px = if end_reason == EndReason::NonFinite {
         Real::NAN
     } else {
-        errors(&plant.sense(), &scene.task.desired_px).1
+        pixel_errors(&plant.sense(), &scene.task.desired_px).1
     };
     out_channel.send(Telemetry::End {
         run_name: name.clone(),
@@ -430,45 +250,16 @@ pub fn run_observed(
         controller_kind: spec.controller.kind.to_string(),
         dt_secs: dt,
         tolerance_px: scene.task.tolerance_px,
-        rows,
+        rows: state.rows,
         final_error_px,
-        visibility_losses,
+        visibility_losses: state.visibility_losses,
         end_reason,
         end_detail,
         wall_time_secs: wall.elapsed().as_secs_f64(),
     }
 }
 
-/// Per-point and total pixel error of the noise-free projection (NaN behind the camera).
-fn errors(sensed: &Sensed, desired: &[crate::math::Vec2]) -> (Vec<Real>, Real) {
-    let per: Vec<Real> = sensed
-        .true_px
-        .iter()
-        .zip(desired)
-        .map(|(p, d)| p.map_or(Real::NAN, |p| (p - d).norm()))
-        .collect();
-    let norm = per.iter().map(|e| e * e).sum::<Real>().sqrt();
-    (per, norm)
-}
-
 /// Number of control steps in `duration_secs`.
 pub fn step_count(duration_secs: Real, dt_secs: Real) -> u64 {
     (duration_secs / dt_secs).round().max(1.0) as u64
-}
-
-/// The telemetry sender of a run; forgets the channel once the receiver is gone.
-struct TelemetryOut(Option<Sender<Telemetry>>);
-
-impl TelemetryOut {
-    fn is_live(&self) -> bool {
-        self.0.is_some()
-    }
-
-    fn send(&mut self, msg: Telemetry) {
-        if let Some(tx) = &self.0 {
-            if tx.send(msg).is_err() {
-                self.0 = None;
-            }
-        }
-    }
 }

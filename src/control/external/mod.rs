@@ -604,12 +604,14 @@ impl External {
     /// and, with `watch`, until nothing has been heard for `unresponsive_secs`; looks at
     /// Ctrl-C every [`crate::interrupt::POLL`].
     fn wait(&mut self, deadline: Instant, watch: bool) -> Waited {
-        let unresponsive_at = watch
-            .then(|| self.last_heard + Duration::from_secs_f64(self.settings.unresponsive_secs));
+        let silence = Duration::from_secs_f64(self.settings.unresponsive_secs);
         loop {
             if crate::interrupt::requested() {
                 return Waited::Interrupted;
             }
+            // Bytes of a line not yet ended count as hearing from the child.
+            let heard = self.last_heard.max(self.replies.last_activity());
+            let unresponsive_at = watch.then(|| heard + silence);
             let now = Instant::now();
             if unresponsive_at.is_some_and(|u| now >= u) {
                 return Waited::Unresponsive;

@@ -160,6 +160,29 @@ pub enum Incoming {
 pub struct Inbox {
     rx: Receiver<Incoming>,
     dropped: Arc<AtomicU64>,
+    /// When the reader started.
+    origin: Instant,
+    /// Nanoseconds after `origin` of the last read that got bytes (a child writing a long
+    /// line is alive before the line ends).
+    last_read_ns: Arc<AtomicU64>,
+}
+
+/// A reader that notes the time of every read that gets bytes.
+struct Stamped<R> {
+    inner: R,
+    origin: Instant,
+    last_read_ns: Arc<AtomicU64>,
+}
+
+impl<R: Read> Read for Stamped<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        if n > 0 {
+            let ns = u64::try_from(self.origin.elapsed().as_nanos()).unwrap_or(u64::MAX);
+            self.last_read_ns.store(ns, Ordering::Relaxed);
+        }
+        Ok(n)
+    }
 }
 
 /// Why [`Inbox::recv_timeout`] returned without a line.
@@ -181,10 +204,17 @@ impl Inbox {
         let (tx, rx) = crossbeam_channel::bounded(INBOX_CAPACITY);
         let dropped = Arc::new(AtomicU64::new(0));
         let counter = Arc::clone(&dropped);
+        let origin = Instant::now();
+        let last_read_ns = Arc::new(AtomicU64::new(0));
+        let stamped = Stamped {
+            inner: output,
+            origin,
+            last_read_ns: Arc::clone(&last_read_ns),
+        };
         std::thread::Builder::new()
             .name(format!("external-{name}-out"))
             .spawn(move || {
-                let mut reader = BufReader::with_capacity(64 << 10, output);
+                let mut reader = BufReader::with_capacity(64 << 10, stamped);
                 let mut buf = Vec::new();
                 while let Ok(Some(item)) = read_line_bounded(&mut reader, max_line_bytes, &mut buf)
                 {
@@ -197,7 +227,17 @@ impl Inbox {
                     }
                 }
             })?;
-        Ok(Self { rx, dropped })
+        Ok(Self {
+            rx,
+            dropped,
+            origin,
+            last_read_ns,
+        })
+    }
+
+    /// When the child last wrote anything (part of a line counts).
+    pub fn last_activity(&self) -> Instant {
+        self.origin + Duration::from_nanos(self.last_read_ns.load(Ordering::Relaxed))
     }
 
     /// The next item, waiting up to `timeout`.
