@@ -261,12 +261,15 @@ fn mask_prose(line: &str) -> String {
     out
 }
 
+/// The table being read: each column's byte span, and whether it is hidden.
+type TableColumns = (Vec<(usize, usize)>, Vec<bool>);
+
 /// The lines of a quoted block as they are compared: table rows as their cells (timing
 /// columns hidden), prose with its timings hidden, blank lines dropped.
 fn normalise(text: &str, mask: &[String]) -> Vec<String> {
     let lines: Vec<&str> = text.lines().collect();
     let mut out = Vec::new();
-    let mut table: Option<(Vec<(usize, usize)>, Vec<bool>)> = None;
+    let mut table: Option<TableColumns> = None;
     for (k, line) in lines.iter().enumerate() {
         if line.trim().is_empty() {
             table = None;

@@ -11,7 +11,7 @@
 //! - [`Layout::koopman`] (`experiment koopman-rmsd --save`): one panel per state, the truth
 //!   against each model's prediction, and the results table.
 
-use super::paths::run_root;
+use super::paths::{leaf, run_root, SOLVER_STATS};
 
 /// Image planes on one page of a session layout; more runs get more pages (tabs).
 pub const IMAGE_PLANES_PER_PAGE: usize = 4;
@@ -268,129 +268,17 @@ impl Layout {
     /// each 3D view showing only the arms and cameras of its page.
     pub fn session(runs: &[RunPanel]) -> Layout {
         let roots = run_roots(runs);
-        let pages: Vec<Node> = runs
-            .chunks(IMAGE_PLANES_PER_PAGE)
-            .zip(roots.chunks(IMAGE_PLANES_PER_PAGE))
-            .enumerate()
-            .map(|(p, (page, page_roots))| {
-                let first = p * IMAGE_PLANES_PER_PAGE + 1;
-                let title = if runs.len() <= IMAGE_PLANES_PER_PAGE {
-                    "runs".to_string()
-                } else {
-                    format!("runs {first}–{}", first + page.len() - 1)
-                };
-                let images: Vec<Node> = page
-                    .iter()
-                    .zip(page_roots)
-                    .map(|(run, root)| Node::View(image_plane(run, root, &run.name)))
-                    .collect();
-                let image_share = if page.len() == 1 { 1.0 } else { 2.0 };
-                Node::horizontal(vec![
-                    Node::grid(images).named("image planes"),
-                    Node::View(world(&format!("world: {title}"), page_roots)),
-                ])
-                .named(&title)
-                .shared(&[image_share, 1.0])
-            })
-            .collect();
-        let one = runs.len() == 1;
-        let components_legend = one.then_some(LegendCorner::TopRight);
-        let plots = Node::grid(vec![
-            series(
-                "‖e‖ (px)",
-                &roots,
-                &["error/norm_px"],
-                Some(LegendCorner::TopRight),
-            ),
-            series(
-                "joint torques τ (N·m)",
-                &roots,
-                &["joints/tau/**"],
-                components_legend,
-            ),
-            series(
-                "joint angles q (rad)",
-                &roots,
-                &["joints/q/**"],
-                components_legend,
-            ),
-            series(
-                "Jacobian error ‖Ĵ − J‖_F (and running RMSD)",
-                &roots,
-                &["jacobian/error_fro", "jacobian/rmsd"],
-                components_legend,
-            ),
+        let pages = session_pages(runs, &roots);
+        // With one run, the small panels keep their legends so that its components can be
+        // told apart.
+        let components_legend = (runs.len() == 1).then_some(LegendCorner::TopRight);
+        let plots = session_plots(&roots, components_legend);
+        let more = session_more_plots(&roots, components_legend);
+        let bottom = Node::horizontal(vec![
+            Node::tabs(vec![plots, more]),
+            session_side(runs, &roots),
         ])
-        .named("plots");
-        let more = Node::grid(vec![
-            series(
-                "joint velocities q̇ (rad/s)",
-                &roots,
-                &["joints/qd/**"],
-                components_legend,
-            ),
-            series(
-                "per-point error (px)",
-                &roots,
-                &["error/per_point/**"],
-                components_legend,
-            ),
-            series(
-                "visibility (1 = seen)",
-                &roots,
-                &["visibility/**"],
-                components_legend,
-            ),
-            series(
-                "camera twist command",
-                &roots,
-                &["camera_twist/**"],
-                components_legend,
-            ),
-            series(
-                "controller internals",
-                &roots,
-                &["controller/**"],
-                components_legend,
-            ),
-            series(
-                "estimator internals",
-                &roots,
-                &ESTIMATOR_INTERNALS.map(|(leaf, _)| leaf),
-                components_legend,
-            ),
-            series(
-                "solver (time µs, iterations, active constraints)",
-                &roots,
-                &[
-                    "solver/time_us",
-                    "solver/iterations",
-                    "solver/active_constraints",
-                ],
-                components_legend,
-            ),
-            series(
-                "controller step time (µs)",
-                &roots,
-                &["timing/step_time_us"],
-                components_legend,
-            ),
-            Node::View(text_log("solver status", &roots, "solver/status")),
-        ])
-        .named("more plots");
-
-        let mut side_tabs = vec![
-            Node::View(text_log("events", &roots, "events")),
-            Node::View(results()),
-        ];
-        side_tabs.extend(jacobian_numbers(runs, &roots));
-        let side = Node::vertical(vec![
-            Node::View(text_log("what went wrong", &roots, "moments")),
-            Node::tabs(side_tabs),
-        ])
-        .shared(&[1.0, 1.4]);
-        let bottom =
-            Node::horizontal(vec![Node::tabs(vec![plots, more]), side]).shared(&[2.6, 1.4]);
+        .shared(&[2.6, 1.4]);
         Layout {
             purpose: Purpose::Session,
             runs: runs.iter().map(|r| r.name.clone()).collect(),
@@ -413,23 +301,26 @@ impl Layout {
         let error = series(
             "‖Ĵ − J‖_F of every estimator",
             &roots,
-            &["jacobian/error_fro"],
+            &[one(leaf::JACOBIAN_ERROR_FRO)],
             Some(LegendCorner::TopLeft),
         );
         let top = Node::horizontal(image.into_iter().chain([error]).collect()).shared(&[1.0, 2.2]);
         let mut internals: Vec<Node> = ESTIMATOR_INTERNALS
             .iter()
-            .map(|(leaf, title)| series(title, &roots, &[leaf], None))
+            .map(|(name, title)| {
+                let internal = format!("{}/{name}", leaf::JACOBIAN);
+                series(title, &roots, &[internal], None)
+            })
             .collect();
         internals.push(series(
             "running RMSD of ‖Ĵ − J‖_F",
             &roots,
-            &["jacobian/rmsd"],
+            &[one(leaf::JACOBIAN_RMSD)],
             None,
         ));
         let numbers = Node::tabs(jacobian_numbers(runs, &roots));
         let logs = Node::tabs(vec![
-            Node::View(text_log("events", &roots, "events")),
+            Node::View(text_log("events", &roots, leaf::EVENTS)),
             Node::View(results()),
         ]);
         let bottom = Node::horizontal(vec![
@@ -481,14 +372,156 @@ impl Layout {
     }
 }
 
-/// The estimator internals plotted (leaf under `/runs/<run>/`, title).
+/// The session's pages: per page of at most [`IMAGE_PLANES_PER_PAGE`] runs, their image
+/// planes and a 3D view of their arms and cameras.
+fn session_pages(runs: &[RunPanel], roots: &[String]) -> Vec<Node> {
+    runs.chunks(IMAGE_PLANES_PER_PAGE)
+        .zip(roots.chunks(IMAGE_PLANES_PER_PAGE))
+        .enumerate()
+        .map(|(p, (page, page_roots))| {
+            let first = p * IMAGE_PLANES_PER_PAGE + 1;
+            let title = if runs.len() <= IMAGE_PLANES_PER_PAGE {
+                "runs".to_string()
+            } else {
+                format!("runs {first}–{}", first + page.len() - 1)
+            };
+            let images: Vec<Node> = page
+                .iter()
+                .zip(page_roots)
+                .map(|(run, root)| Node::View(image_plane(run, root, &run.name)))
+                .collect();
+            let image_share = if page.len() == 1 { 1.0 } else { 2.0 };
+            Node::horizontal(vec![
+                Node::grid(images).named("image planes"),
+                Node::View(world(&format!("world: {title}"), page_roots)),
+            ])
+            .named(&title)
+            .shared(&[image_share, 1.0])
+        })
+        .collect()
+}
+
+/// The session's main plots: ‖e‖, τ, q and the Jacobian error.
+fn session_plots(roots: &[String], components_legend: Option<LegendCorner>) -> Node {
+    Node::grid(vec![
+        series(
+            "‖e‖ (px)",
+            roots,
+            &[one(leaf::ERROR_NORM)],
+            Some(LegendCorner::TopRight),
+        ),
+        series(
+            "joint torques τ (N·m)",
+            roots,
+            &[all(leaf::JOINTS_TAU)],
+            components_legend,
+        ),
+        series(
+            "joint angles q (rad)",
+            roots,
+            &[all(leaf::JOINTS_Q)],
+            components_legend,
+        ),
+        series(
+            "Jacobian error ‖Ĵ − J‖_F (and running RMSD)",
+            roots,
+            &[one(leaf::JACOBIAN_ERROR_FRO), one(leaf::JACOBIAN_RMSD)],
+            components_legend,
+        ),
+    ])
+    .named("plots")
+}
+
+/// The session's second tab of plots: q̇, per-point error, visibility, twist, internals,
+/// solver and step time.
+fn session_more_plots(roots: &[String], components_legend: Option<LegendCorner>) -> Node {
+    Node::grid(vec![
+        series(
+            "joint velocities q̇ (rad/s)",
+            roots,
+            &[all(leaf::JOINTS_QD)],
+            components_legend,
+        ),
+        series(
+            "per-point error (px)",
+            roots,
+            &[all(leaf::ERROR_PER_POINT)],
+            components_legend,
+        ),
+        series(
+            "visibility (1 = seen)",
+            roots,
+            &[all(leaf::VISIBILITY)],
+            components_legend,
+        ),
+        series(
+            "camera twist command",
+            roots,
+            &[all(leaf::CAMERA_TWIST)],
+            components_legend,
+        ),
+        series(
+            "controller internals",
+            roots,
+            &[all(leaf::CONTROLLER)],
+            components_legend,
+        ),
+        series(
+            "estimator internals",
+            roots,
+            &ESTIMATOR_INTERNALS.map(|(name, _)| format!("{}/{name}", leaf::JACOBIAN)),
+            components_legend,
+        ),
+        series(
+            "solver (time µs, iterations, active constraints)",
+            roots,
+            &SOLVER_STATS.map(|(stat, _)| format!("{}/{stat}", leaf::SOLVER)),
+            components_legend,
+        ),
+        series(
+            "controller step time (µs)",
+            roots,
+            &[one(leaf::STEP_TIME)],
+            components_legend,
+        ),
+        Node::View(text_log("solver status", roots, leaf::SOLVER_STATUS)),
+    ])
+    .named("more plots")
+}
+
+/// The session's side panel: "what went wrong", then the events, the results and each run's
+/// Jacobian numbers as tabs.
+fn session_side(runs: &[RunPanel], roots: &[String]) -> Node {
+    let mut side_tabs = vec![
+        Node::View(text_log("events", roots, leaf::EVENTS)),
+        Node::View(results()),
+    ];
+    side_tabs.extend(jacobian_numbers(runs, roots));
+    Node::vertical(vec![
+        Node::View(text_log("what went wrong", roots, leaf::MOMENTS)),
+        Node::tabs(side_tabs),
+    ])
+    .shared(&[1.0, 1.4])
+}
+
+/// The estimator internals plotted (name under `/runs/<run>/jacobian/`, title).
 const ESTIMATOR_INTERNALS: [(&str, &str); 5] = [
-    ("jacobian/alpha", "adaptive factor α(k)"),
-    ("jacobian/innovation_norm_px", "innovation ‖ε‖ (px)"),
-    ("jacobian/covariance_trace", "covariance trace tr P"),
-    ("jacobian/gated", "gated updates (1 = skipped)"),
-    ("jacobian/noise_r_px2", "estimated pixel noise R̂ (px²)"),
+    ("alpha", "adaptive factor α(k)"),
+    ("innovation_norm_px", "innovation ‖ε‖ (px)"),
+    ("covariance_trace", "covariance trace tr P"),
+    ("gated", "gated updates (1 = skipped)"),
+    ("noise_r_px2", "estimated pixel noise R̂ (px²)"),
 ];
+
+/// The entity `leaf` of each run.
+fn one(leaf: &str) -> String {
+    leaf.to_string()
+}
+
+/// Everything below `leaf` in each run.
+fn all(leaf: &str) -> String {
+    format!("{leaf}/**")
+}
 
 fn run_roots(runs: &[RunPanel]) -> Vec<String> {
     runs.iter().map(|r| run_root(&r.name).to_string()).collect()
@@ -500,8 +533,9 @@ fn image_plane(run: &RunPanel, root: &str, title: &str) -> ViewSpec {
         f64::from(run.image_size_px.1),
     );
     let m = IMAGE_MARGIN * w.max(h);
-    let mut v = ViewSpec::new(ViewKind::ImagePlane, title, format!("{root}/image"))
-        .with_contents(vec![format!("+ {root}/image/**")]);
+    let image = format!("{root}/{}", leaf::IMAGE);
+    let mut v = ViewSpec::new(ViewKind::ImagePlane, title, image.clone())
+        .with_contents(vec![format!("+ {image}/**")]);
     v.bounds_px = Some([-m, -m, w + m, h + m]);
     v
 }
@@ -509,15 +543,20 @@ fn image_plane(run: &RunPanel, root: &str, title: &str) -> ViewSpec {
 fn world(title: &str, roots: &[String]) -> ViewSpec {
     let mut contents = vec!["+ /world/**".to_string()];
     for root in roots {
-        contents.push(format!("+ {root}/arm/**"));
-        contents.push(format!("+ {root}/camera"));
-        contents.push(format!("+ {root}/frustum"));
+        contents.push(format!("+ {root}/{}/**", leaf::ARM));
+        contents.push(format!("+ {root}/{}", leaf::CAMERA));
+        contents.push(format!("+ {root}/{}", leaf::FRUSTUM));
     }
     ViewSpec::new(ViewKind::World3D, title, "/").with_contents(contents)
 }
 
 /// A time series with the leaves `suffixes` (relative to `/runs/<run>`) of every run.
-fn series(title: &str, roots: &[String], suffixes: &[&str], legend: Option<LegendCorner>) -> Node {
+fn series(
+    title: &str,
+    roots: &[String],
+    suffixes: &[String],
+    legend: Option<LegendCorner>,
+) -> Node {
     let contents = roots
         .iter()
         .flat_map(|root| suffixes.iter().map(move |s| format!("+ {root}/{s}")))
@@ -544,7 +583,7 @@ fn jacobian_numbers(runs: &[RunPanel], roots: &[String]) -> Vec<Node> {
     runs.iter()
         .zip(roots)
         .map(|(run, root)| {
-            let path = format!("{root}/jacobian/numbers");
+            let path = format!("{root}/{}", leaf::JACOBIAN_NUMBERS);
             Node::View(
                 ViewSpec::new(
                     ViewKind::TextDocument,

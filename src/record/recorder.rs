@@ -14,7 +14,7 @@ use super::columns::{
     Points2DRows, Points3DRows, PoseRows, ScalarRows, Series, Strips3DRows, TensorRows,
 };
 use super::layout::{Layout, RESULTS_ENTITY};
-use super::paths::{self, child, indexed, run_root, TWIST_NAMES};
+use super::paths::{self, child, indexed, leaf, run_root, SOLVER_STATS, TWIST_NAMES};
 use super::sinks::{open_stream, SinkOptions};
 use super::style::{feature_color, run_color, shade, TRUE_FEATURE_GREY};
 use super::RecordError;
@@ -171,8 +171,6 @@ impl RunState {
                 *c *= FRUSTUM_DRAW_FAR_M / c.z;
             }
         }
-        let image = &root / "image";
-        let jacobian = &root / "jacobian";
         Self {
             color,
             label: h.run_name.clone(),
@@ -184,34 +182,253 @@ impl RunState {
             pending_rows: 0,
             fro_sq_sum: 0.0,
             fro_count: 0,
-            events: &root / "events",
-            trail: &image / "trail",
-            solver_status: &root / "solver/status",
-            arm_links: Series::new(&root / "arm/links"),
-            arm_joints: Series::new(&root / "arm/joints"),
-            camera: Series::new(&root / "camera"),
-            frustum: Series::new(&root / "frustum"),
-            features: Series::new(&image / "features"),
-            features_true: Series::new(&image / "features_true"),
-            q: scalars(indexed(&(&root / "joints/q"), h.dof)),
-            qd: scalars(indexed(&(&root / "joints/qd"), h.dof)),
-            tau: scalars(indexed(&(&root / "joints/tau"), h.dof)),
-            error_norm: Series::new(&root / "error/norm_px"),
-            error_per_point: scalars(indexed(&(&root / "error/per_point"), m)),
-            visibility: scalars(indexed(&(&root / "visibility"), m)),
-            jacobian_estimated: Series::new(&jacobian / "estimated"),
-            jacobian_true: Series::new(&jacobian / "true"),
-            jacobian_error: Series::new(&jacobian / "error"),
-            jacobian_error_fro: Series::new(&jacobian / "error_fro"),
-            jacobian_rmsd: Series::new(&jacobian / "rmsd"),
-            jacobian_numbers: &jacobian / "numbers",
-            step_time: Series::new(&root / "timing/step_time_us"),
+            events: &root / leaf::EVENTS,
+            trail: &root / leaf::IMAGE_TRAIL,
+            solver_status: &root / leaf::SOLVER_STATUS,
+            arm_links: Series::new(&root / leaf::ARM_LINKS),
+            arm_joints: Series::new(&root / leaf::ARM_JOINTS),
+            camera: Series::new(&root / leaf::CAMERA),
+            frustum: Series::new(&root / leaf::FRUSTUM),
+            features: Series::new(&root / leaf::IMAGE_FEATURES),
+            features_true: Series::new(&root / leaf::IMAGE_FEATURES_TRUE),
+            q: scalars(indexed(&(&root / leaf::JOINTS_Q), h.dof)),
+            qd: scalars(indexed(&(&root / leaf::JOINTS_QD), h.dof)),
+            tau: scalars(indexed(&(&root / leaf::JOINTS_TAU), h.dof)),
+            error_norm: Series::new(&root / leaf::ERROR_NORM),
+            error_per_point: scalars(indexed(&(&root / leaf::ERROR_PER_POINT), m)),
+            visibility: scalars(indexed(&(&root / leaf::VISIBILITY), m)),
+            jacobian_estimated: Series::new(&(&root / leaf::JACOBIAN) / "estimated"),
+            jacobian_true: Series::new(&(&root / leaf::JACOBIAN) / "true"),
+            jacobian_error: Series::new(&(&root / leaf::JACOBIAN) / "error"),
+            jacobian_error_fro: Series::new(&root / leaf::JACOBIAN_ERROR_FRO),
+            jacobian_rmsd: Series::new(&root / leaf::JACOBIAN_RMSD),
+            jacobian_numbers: &root / leaf::JACOBIAN_NUMBERS,
+            step_time: Series::new(&root / leaf::STEP_TIME),
             controller: Vec::new(),
             estimator: Vec::new(),
             camera_twist: Vec::new(),
             solver: Vec::new(),
             root,
         }
+    }
+
+    /// The arm, the camera and its frustum in 3D.
+    fn push_3d(&mut self, d: &StepTelemetry) {
+        let (step, t) = (d.step, d.sim_time_secs);
+        let frames: Vec<[f32; 3]> = d
+            .frames_world
+            .iter()
+            .map(|f| v3(&f.translation.vector))
+            .collect();
+        self.arm_joints.row(step, t).push(&frames);
+        self.arm_links.row(step, t).push([frames]);
+        let cam = &d.world_from_camera;
+        self.camera
+            .row(step, t)
+            .push(v3(&cam.translation.vector), quat_xyzw(cam));
+        let c: Vec<[f32; 3]> = self
+            .frustum_camera
+            .iter()
+            .map(|p| v3(&cam.transform_point(&(*p).into()).coords))
+            .collect();
+        self.frustum.row(step, t).push(
+            [
+                vec![c[0], c[1], c[2], c[3], c[0]],
+                vec![c[4], c[5], c[6], c[7], c[4]],
+            ]
+            .into_iter()
+            .chain((0..4).map(|i| vec![c[i], c[i + 4]])),
+        );
+    }
+
+    /// The image plane: measured and true features, and the trail.
+    fn push_image(&mut self, rec: &RecordingStream, d: &StepTelemetry) -> Result<(), RecordError> {
+        let (step, t) = (d.step, d.sim_time_secs);
+        self.features.row(step, t).push(
+            d.features_measured_px
+                .iter()
+                .enumerate()
+                .filter_map(|(i, px)| px.map(|px| (v2(&px), Some(feature_color(i))))),
+        );
+        self.features_true
+            .row(step, t)
+            .push(d.features_true_px.iter().flatten().map(|px| (v2(px), None)));
+        for (trail, px) in self.trails.iter_mut().zip(&d.features_true_px) {
+            if let Some(px) = px {
+                trail.push(v2(px));
+            }
+        }
+        if step.is_multiple_of(trail_period(&self.trails)) {
+            rec.set_time_sequence("step", step as i64);
+            rec.set_duration_secs("sim_time", t);
+            log_trail(rec, self)?;
+        }
+
+        Ok(())
+    }
+
+    /// Joint states, pixel errors and visibility.
+    fn push_joints_and_errors(&mut self, d: &StepTelemetry) {
+        let (step, t) = (d.step, d.sim_time_secs);
+        for (s, v) in self.q.iter_mut().zip(&d.q) {
+            s.push(step, t, *v);
+        }
+        for (s, v) in self.qd.iter_mut().zip(&d.qd) {
+            s.push(step, t, *v);
+        }
+        for (s, v) in self.tau.iter_mut().zip(&d.tau_nm) {
+            s.push(step, t, *v);
+        }
+        self.error_norm.push(step, t, d.error_norm_px);
+        for (s, v) in self.error_per_point.iter_mut().zip(&d.error_per_point_px) {
+            s.push(step, t, *v);
+        }
+        for (s, v) in self.visibility.iter_mut().zip(&d.visibility) {
+            s.push(
+                step,
+                t,
+                if matches!(v, Visibility::Visible) {
+                    1.0
+                } else {
+                    0.0
+                },
+            );
+        }
+    }
+
+    /// Ĵ, J, Ĵ − J, its norm and running RMSD, and now and then the numbers.
+    fn push_jacobians(
+        &mut self,
+        rec: &RecordingStream,
+        d: &StepTelemetry,
+    ) -> Result<(), RecordError> {
+        let (step, t) = (d.step, d.sim_time_secs);
+        if let Some(j) = &d.jacobian_used {
+            self.jacobian_estimated.row(step, t).push(tensor(j));
+        }
+        if let Some(j) = &d.jacobian_true {
+            self.jacobian_true.row(step, t).push(tensor(j));
+        }
+        if let (Some(used), Some(truth)) = (&d.jacobian_used, &d.jacobian_true) {
+            if used.shape() == truth.shape() {
+                let error = used - truth;
+                let fro = error.norm();
+                self.jacobian_error.row(step, t).push(tensor(&error));
+                if step.is_multiple_of(JACOBIAN_NUMBERS_EVERY_STEPS) {
+                    rec.set_time_sequence("step", step as i64);
+                    rec.set_duration_secs("sim_time", t);
+                    put(
+                        rec,
+                        &self.jacobian_numbers,
+                        &rerun::TextDocument::from_markdown(jacobian_markdown(
+                            step, t, used, truth, &error,
+                        )),
+                    )?;
+                }
+                self.jacobian_error_fro.push(step, t, fro);
+                if fro.is_finite() {
+                    self.fro_sq_sum += fro * fro;
+                    self.fro_count += 1;
+                    let rmsd = (self.fro_sq_sum / self.fro_count as Real).sqrt();
+                    self.jacobian_rmsd.push(step, t, rmsd);
+                }
+            }
+        }
+
+        Ok(())
+    }
+
+    /// Controller and estimator internals, the camera twist, the solver.
+    fn push_internals(
+        &mut self,
+        rec: &RecordingStream,
+        d: &StepTelemetry,
+    ) -> Result<(), RecordError> {
+        let (step, t) = (d.step, d.sim_time_secs);
+        let base = &self.root / leaf::CONTROLLER;
+        log_named(
+            rec,
+            &mut self.controller,
+            &base,
+            &self.label,
+            self.color,
+            &d.controller_scalars,
+            step,
+            t,
+        )?;
+        let base = &self.root / leaf::JACOBIAN;
+        log_named(
+            rec,
+            &mut self.estimator,
+            &base,
+            &self.label,
+            self.color,
+            &d.estimator_scalars,
+            step,
+            t,
+        )?;
+        if let Some(twist) = &d.camera_twist_cmd {
+            if self.camera_twist.is_empty() {
+                let base = &self.root / leaf::CAMERA_TWIST;
+                for (i, n) in TWIST_NAMES.iter().enumerate() {
+                    let series = Series::new(child(&base, n));
+                    let label = format!("{} {n}", self.label);
+                    style(rec, series.path(), label, shade(self.color, i, 6))?;
+                    self.camera_twist.push(series);
+                }
+            }
+            for (s, v) in self.camera_twist.iter_mut().zip(twist.iter()) {
+                s.push(step, t, *v);
+            }
+        }
+        if let Some(stats) = &d.solver {
+            if self.solver.is_empty() {
+                for (i, (stat, what)) in SOLVER_STATS.into_iter().enumerate() {
+                    let series = Series::new(&(&self.root / leaf::SOLVER) / stat);
+                    let label = format!("{} {what}", self.label);
+                    style(rec, series.path(), label, shade(self.color, i, 3))?;
+                    self.solver.push(series);
+                }
+            }
+            self.solver[0].push(step, t, stats.time_us);
+            self.solver[1].push(step, t, Real::from(stats.iterations));
+            self.solver[2].push(step, t, Real::from(stats.active_constraints));
+            let level = if stats.status.eq_ignore_ascii_case("solved") {
+                rerun::TextLogLevel::INFO
+            } else {
+                rerun::TextLogLevel::WARN
+            };
+            rec.set_time_sequence("step", step as i64);
+            rec.set_duration_secs("sim_time", t);
+            put(
+                rec,
+                &self.solver_status,
+                &text(stats.status.as_str(), level),
+            )?;
+        }
+        Ok(())
+    }
+
+    /// The step time and the step's events.
+    fn push_step_time_and_events(
+        &mut self,
+        rec: &RecordingStream,
+        d: &StepTelemetry,
+    ) -> Result<(), RecordError> {
+        let (step, t) = (d.step, d.sim_time_secs);
+        self.step_time.push(step, t, d.step_time_us);
+
+        if !d.events.is_empty() {
+            rec.set_time_sequence("step", step as i64);
+            rec.set_duration_secs("sim_time", t);
+            for e in &d.events {
+                // The run's name leads: the viewer's entity-path column is narrow.
+                let message = format!("{}: {}", self.label, e.message);
+                put(rec, &self.events, &text(message, e.kind.level()))?;
+            }
+        }
+
+        Ok(())
     }
 
     /// Sends every buffered row.
@@ -409,7 +626,7 @@ impl Recorder {
     /// estimator diverging, solver failures, the settle time, ...) as leveled text at
     /// `/runs/<run>/moments`, each at its own step, so a click on one goes there.
     pub fn log_moments(&mut self, run_name: &str, moments: &[Moment]) -> Result<(), RecordError> {
-        let path = &run_root(run_name) / "moments";
+        let path = &run_root(run_name) / leaf::MOMENTS;
         for m in moments {
             self.rec.set_time_sequence("step", m.step as i64);
             self.rec.set_duration_secs("sim_time", m.time_secs);
@@ -602,153 +819,10 @@ impl RunLogger {
         }
         let run = RunState::new(h, color);
         let rec = &self.rec;
-        let name = &h.run_name;
-        let image = &run.root / "image";
-        let m = h.target_points_world.len();
-
-        // Image plane: desired pattern (open squares), border, and the look of the per-step
-        // entities. Radii in UI points keep the markers the same size on screen whatever the
-        // panel's zoom; the squares are in pixels, a fixed fraction of the image.
-        let ui = rerun::components::Radius::new_ui_points;
-        let half_px = DESIRED_HALF_SIZE * h.width_px.max(h.height_px) as f32;
-        put_static(
-            rec,
-            &(&image / "desired"),
-            &rerun::Boxes2D::from_centers_and_half_sizes(
-                h.desired_px.iter().map(v2),
-                h.desired_px.iter().map(|_| [half_px, half_px]),
-            )
-            .with_radii([ui(1.2)])
-            .with_colors((0..h.desired_px.len()).map(feature_color))
-            .with_labels((0..h.desired_px.len()).map(|i| format!("{i}*")))
-            .with_draw_order(10.0),
-        )?;
-        put_static(
-            rec,
-            &(&image / "border"),
-            &rerun::Boxes2D::from_mins_and_sizes(
-                [[0.0f32, 0.0]],
-                [[h.width_px as f32, h.height_px as f32]],
-            )
-            .with_radii([ui(1.0)])
-            .with_colors([color]),
-        )?;
-        put_static(
-            rec,
-            run.features.path(),
-            &rerun::Points2D::update_fields()
-                .with_radii([ui(5.0)])
-                .with_draw_order(30.0),
-        )?;
-        put_static(
-            rec,
-            run.features_true.path(),
-            &rerun::Points2D::update_fields()
-                .with_radii([ui(2.0)])
-                .with_colors([TRUE_FEATURE_GREY])
-                .with_draw_order(31.0),
-        )?;
-        put_static(
-            rec,
-            &run.trail,
-            &rerun::LineStrips2D::update_fields()
-                .with_radii([ui(1.2)])
-                .with_colors((0..m).map(feature_color))
-                .with_draw_order(20.0),
-        )?;
-
-        // 3D: camera with the true intrinsics, arm, frustum.
-        let k = &h.true_intrinsics;
-        put_static(
-            rec,
-            run.camera.path(),
-            &rerun::Pinhole::new(
-                rerun::components::PinholeProjection::from_focal_length_and_principal_point(
-                    [k.fx_px as f32, k.fy_px as f32],
-                    [k.cx_px as f32, k.cy_px as f32],
-                ),
-            )
-            .with_resolution([h.width_px as f32, h.height_px as f32])
-            .with_image_plane_distance(IMAGE_PLANE_DISTANCE_M),
-        )?;
-        put_static(
-            rec,
-            run.arm_links.path(),
-            &rerun::LineStrips3D::update_fields()
-                .with_radii([0.006f32])
-                .with_colors([color]),
-        )?;
-        put_static(
-            rec,
-            run.arm_joints.path(),
-            &rerun::Points3D::update_fields()
-                .with_radii([0.012f32])
-                .with_colors([color]),
-        )?;
-        put_static(
-            rec,
-            run.frustum.path(),
-            &rerun::LineStrips3D::update_fields()
-                .with_radii([0.002f32])
-                .with_colors([color]),
-        )?;
-
-        // Series styling: one colour per run, shades for the components of a vector.
-        for (series, sym) in [(&run.q, "q"), (&run.qd, "q̇"), (&run.tau, "τ")] {
-            for (i, s) in series.iter().enumerate() {
-                style(
-                    rec,
-                    s.path(),
-                    format!("{name} {sym}{i}"),
-                    shade(color, i, h.dof),
-                )?;
-            }
-        }
-        for (i, s) in run.error_per_point.iter().enumerate() {
-            style(rec, s.path(), format!("{name} ‖e{i}‖"), shade(color, i, m))?;
-        }
-        for (i, s) in run.visibility.iter().enumerate() {
-            style(
-                rec,
-                s.path(),
-                format!("{name} seen {i}"),
-                shade(color, i, m),
-            )?;
-        }
-        style(rec, run.error_norm.path(), format!("{name} ‖e‖"), color)?;
-        style(
-            rec,
-            run.jacobian_error_fro.path(),
-            format!("{name} ‖Ĵ−J‖_F"),
-            color,
-        )?;
-        style(
-            rec,
-            run.jacobian_rmsd.path(),
-            format!("{name} RMSD ‖Ĵ−J‖_F"),
-            shade(color, 1, 2),
-        )?;
-        style(rec, run.step_time.path(), format!("{name} step µs"), color)?;
-
-        rec.set_time_sequence("step", 0);
-        rec.set_duration_secs("sim_time", 0.0);
-        put(
-            rec,
-            &run.events,
-            &text(
-                format!(
-                    "run `{name}` started: controller {}, scene {}, robot {} ({} dof), seed {}, dt {} s, {} s",
-                    h.controller_kind,
-                    h.scene_name,
-                    h.robot_kind,
-                    h.dof,
-                    h.seed,
-                    h.dt_secs,
-                    h.duration_secs
-                ),
-                rerun::TextLogLevel::INFO,
-            ),
-        )?;
+        log_image_plane_styles(rec, &run, h)?;
+        log_3d_styles(rec, &run, h)?;
+        style_run_series(rec, &run, h)?;
+        log_run_started(rec, &run, h)?;
         self.run = Some(run);
         Ok(())
     }
@@ -764,193 +838,16 @@ impl RunLogger {
         run.last_time_secs = t;
         run.steps += 1;
 
-        // Arm and camera in 3D.
-        let frames: Vec<[f32; 3]> = d
-            .frames_world
-            .iter()
-            .map(|f| v3(&f.translation.vector))
-            .collect();
-        run.arm_joints.row(step, t).push(&frames);
-        run.arm_links.row(step, t).push([frames]);
-        let cam = &d.world_from_camera;
-        run.camera
-            .row(step, t)
-            .push(v3(&cam.translation.vector), quat_xyzw(cam));
-        let c: Vec<[f32; 3]> = run
-            .frustum_camera
-            .iter()
-            .map(|p| v3(&cam.transform_point(&(*p).into()).coords))
-            .collect();
-        run.frustum.row(step, t).push(
-            [
-                vec![c[0], c[1], c[2], c[3], c[0]],
-                vec![c[4], c[5], c[6], c[7], c[4]],
-            ]
-            .into_iter()
-            .chain((0..4).map(|i| vec![c[i], c[i + 4]])),
-        );
-
-        // Image plane.
-        run.features.row(step, t).push(
-            d.features_measured_px
-                .iter()
-                .enumerate()
-                .filter_map(|(i, px)| px.map(|px| (v2(&px), Some(feature_color(i))))),
-        );
-        run.features_true
-            .row(step, t)
-            .push(d.features_true_px.iter().flatten().map(|px| (v2(px), None)));
-        for (trail, px) in run.trails.iter_mut().zip(&d.features_true_px) {
-            if let Some(px) = px {
-                trail.push(v2(px));
-            }
-        }
-        if step.is_multiple_of(trail_period(&run.trails)) {
-            rec.set_time_sequence("step", step as i64);
-            rec.set_duration_secs("sim_time", t);
-            log_trail(rec, run)?;
-        }
-
-        // Joints, errors, visibility.
-        for (s, v) in run.q.iter_mut().zip(&d.q) {
-            s.push(step, t, *v);
-        }
-        for (s, v) in run.qd.iter_mut().zip(&d.qd) {
-            s.push(step, t, *v);
-        }
-        for (s, v) in run.tau.iter_mut().zip(&d.tau_nm) {
-            s.push(step, t, *v);
-        }
-        run.error_norm.push(step, t, d.error_norm_px);
-        for (s, v) in run.error_per_point.iter_mut().zip(&d.error_per_point_px) {
-            s.push(step, t, *v);
-        }
-        for (s, v) in run.visibility.iter_mut().zip(&d.visibility) {
-            s.push(
-                step,
-                t,
-                if matches!(v, Visibility::Visible) {
-                    1.0
-                } else {
-                    0.0
-                },
-            );
-        }
-
-        // Jacobians.
-        if let Some(j) = &d.jacobian_used {
-            run.jacobian_estimated.row(step, t).push(tensor(j));
-        }
-        if let Some(j) = &d.jacobian_true {
-            run.jacobian_true.row(step, t).push(tensor(j));
-        }
-        if let (Some(used), Some(truth)) = (&d.jacobian_used, &d.jacobian_true) {
-            if used.shape() == truth.shape() {
-                let error = used - truth;
-                let fro = error.norm();
-                run.jacobian_error.row(step, t).push(tensor(&error));
-                if step.is_multiple_of(JACOBIAN_NUMBERS_EVERY_STEPS) {
-                    rec.set_time_sequence("step", step as i64);
-                    rec.set_duration_secs("sim_time", t);
-                    put(
-                        rec,
-                        &run.jacobian_numbers,
-                        &rerun::TextDocument::from_markdown(jacobian_markdown(
-                            step, t, used, truth, &error,
-                        )),
-                    )?;
-                }
-                run.jacobian_error_fro.push(step, t, fro);
-                if fro.is_finite() {
-                    run.fro_sq_sum += fro * fro;
-                    run.fro_count += 1;
-                    let rmsd = (run.fro_sq_sum / run.fro_count as Real).sqrt();
-                    run.jacobian_rmsd.push(step, t, rmsd);
-                }
-            }
-        }
-
-        // Controller and estimator internals, camera twist, solver.
-        let base = &run.root / "controller";
-        log_named(
-            rec,
-            &mut run.controller,
-            &base,
-            &run.label,
-            run.color,
-            &d.controller_scalars,
-            step,
-            t,
-        )?;
-        let base = &run.root / "jacobian";
-        log_named(
-            rec,
-            &mut run.estimator,
-            &base,
-            &run.label,
-            run.color,
-            &d.estimator_scalars,
-            step,
-            t,
-        )?;
-        if let Some(twist) = &d.camera_twist_cmd {
-            if run.camera_twist.is_empty() {
-                let base = &run.root / "camera_twist";
-                for (i, n) in TWIST_NAMES.iter().enumerate() {
-                    let series = Series::new(child(&base, n));
-                    let label = format!("{} {n}", run.label);
-                    style(rec, series.path(), label, shade(run.color, i, 6))?;
-                    run.camera_twist.push(series);
-                }
-            }
-            for (s, v) in run.camera_twist.iter_mut().zip(twist.iter()) {
-                s.push(step, t, *v);
-            }
-        }
-        if let Some(stats) = &d.solver {
-            if run.solver.is_empty() {
-                for (i, (leaf, what)) in [
-                    ("time_us", "solve µs"),
-                    ("iterations", "iterations"),
-                    ("active_constraints", "active constraints"),
-                ]
-                .into_iter()
-                .enumerate()
-                {
-                    let series = Series::new(&(&run.root / "solver") / leaf);
-                    let label = format!("{} {what}", run.label);
-                    style(rec, series.path(), label, shade(run.color, i, 3))?;
-                    run.solver.push(series);
-                }
-            }
-            run.solver[0].push(step, t, stats.time_us);
-            run.solver[1].push(step, t, Real::from(stats.iterations));
-            run.solver[2].push(step, t, Real::from(stats.active_constraints));
-            let level = if stats.status.eq_ignore_ascii_case("solved") {
-                rerun::TextLogLevel::INFO
-            } else {
-                rerun::TextLogLevel::WARN
-            };
-            rec.set_time_sequence("step", step as i64);
-            rec.set_duration_secs("sim_time", t);
-            put(rec, &run.solver_status, &text(stats.status.as_str(), level))?;
-        }
-        run.step_time.push(step, t, d.step_time_us);
-
-        if !d.events.is_empty() {
-            rec.set_time_sequence("step", step as i64);
-            rec.set_duration_secs("sim_time", t);
-            for e in &d.events {
-                // The run's name leads: the viewer's entity-path column is narrow.
-                let message = format!("{}: {}", run.label, e.message);
-                put(rec, &run.events, &text(message, e.kind.level()))?;
-            }
-        }
-
+        run.push_3d(d);
+        run.push_image(rec, d)?;
+        run.push_joints_and_errors(d);
+        run.push_jacobians(rec, d)?;
+        run.push_internals(rec, d)?;
+        run.push_step_time_and_events(rec, d)?;
         run.pending_rows += 1;
-        if run.pending_rows >= rows_per_chunk(step) {
+        if run.pending_rows >= rows_per_chunk(d.step) {
             run.flush(rec)?;
-            if step >= BACKPRESSURE_AFTER_STEPS {
+            if d.step >= BACKPRESSURE_AFTER_STEPS {
                 // Errors and timeouts surface when the recording is finished.
                 let _ = rec.flush_with_timeout(BACKPRESSURE_WAIT);
             }
@@ -1069,6 +966,185 @@ fn jacobian_markdown(step: u64, t: Real, used: &DMat, truth: &DMat, error: &DMat
 }
 
 /// Logs the trails of every feature (the timeline must already be set).
+/// The image plane of a run: desired pattern, border, and the look of its per-step entities.
+fn log_image_plane_styles(
+    rec: &RecordingStream,
+    run: &RunState,
+    h: &RunHeader,
+) -> Result<(), RecordError> {
+    let color = run.color;
+    let m = h.target_points_world.len();
+    // Image plane: desired pattern (open squares), border, and the look of the per-step
+    // entities. Radii in UI points keep the markers the same size on screen whatever the
+    // panel's zoom; the squares are in pixels, a fixed fraction of the image.
+    let ui = rerun::components::Radius::new_ui_points;
+    let half_px = DESIRED_HALF_SIZE * h.width_px.max(h.height_px) as f32;
+    put_static(
+        rec,
+        &(&run.root / leaf::IMAGE_DESIRED),
+        &rerun::Boxes2D::from_centers_and_half_sizes(
+            h.desired_px.iter().map(v2),
+            h.desired_px.iter().map(|_| [half_px, half_px]),
+        )
+        .with_radii([ui(1.2)])
+        .with_colors((0..h.desired_px.len()).map(feature_color))
+        .with_labels((0..h.desired_px.len()).map(|i| format!("{i}*")))
+        .with_draw_order(10.0),
+    )?;
+    put_static(
+        rec,
+        &(&run.root / leaf::IMAGE_BORDER),
+        &rerun::Boxes2D::from_mins_and_sizes(
+            [[0.0f32, 0.0]],
+            [[h.width_px as f32, h.height_px as f32]],
+        )
+        .with_radii([ui(1.0)])
+        .with_colors([color]),
+    )?;
+    put_static(
+        rec,
+        run.features.path(),
+        &rerun::Points2D::update_fields()
+            .with_radii([ui(5.0)])
+            .with_draw_order(30.0),
+    )?;
+    put_static(
+        rec,
+        run.features_true.path(),
+        &rerun::Points2D::update_fields()
+            .with_radii([ui(2.0)])
+            .with_colors([TRUE_FEATURE_GREY])
+            .with_draw_order(31.0),
+    )?;
+    put_static(
+        rec,
+        &run.trail,
+        &rerun::LineStrips2D::update_fields()
+            .with_radii([ui(1.2)])
+            .with_colors((0..m).map(feature_color))
+            .with_draw_order(20.0),
+    )?;
+    Ok(())
+}
+
+/// The 3D entities of a run: the camera with the true intrinsics, the arm, the frustum.
+fn log_3d_styles(rec: &RecordingStream, run: &RunState, h: &RunHeader) -> Result<(), RecordError> {
+    let color = run.color;
+    // 3D: camera with the true intrinsics, arm, frustum.
+    let k = &h.true_intrinsics;
+    put_static(
+        rec,
+        run.camera.path(),
+        &rerun::Pinhole::new(
+            rerun::components::PinholeProjection::from_focal_length_and_principal_point(
+                [k.fx_px as f32, k.fy_px as f32],
+                [k.cx_px as f32, k.cy_px as f32],
+            ),
+        )
+        .with_resolution([h.width_px as f32, h.height_px as f32])
+        .with_image_plane_distance(IMAGE_PLANE_DISTANCE_M),
+    )?;
+    put_static(
+        rec,
+        run.arm_links.path(),
+        &rerun::LineStrips3D::update_fields()
+            .with_radii([0.006f32])
+            .with_colors([color]),
+    )?;
+    put_static(
+        rec,
+        run.arm_joints.path(),
+        &rerun::Points3D::update_fields()
+            .with_radii([0.012f32])
+            .with_colors([color]),
+    )?;
+    put_static(
+        rec,
+        run.frustum.path(),
+        &rerun::LineStrips3D::update_fields()
+            .with_radii([0.002f32])
+            .with_colors([color]),
+    )?;
+    Ok(())
+}
+
+/// The series of a run: one colour per run, shades for the components of a vector.
+fn style_run_series(
+    rec: &RecordingStream,
+    run: &RunState,
+    h: &RunHeader,
+) -> Result<(), RecordError> {
+    let color = run.color;
+    let name = &h.run_name;
+    let m = h.target_points_world.len();
+    // Series styling: one colour per run, shades for the components of a vector.
+    for (series, sym) in [(&run.q, "q"), (&run.qd, "q̇"), (&run.tau, "τ")] {
+        for (i, s) in series.iter().enumerate() {
+            style(
+                rec,
+                s.path(),
+                format!("{name} {sym}{i}"),
+                shade(color, i, h.dof),
+            )?;
+        }
+    }
+    for (i, s) in run.error_per_point.iter().enumerate() {
+        style(rec, s.path(), format!("{name} ‖e{i}‖"), shade(color, i, m))?;
+    }
+    for (i, s) in run.visibility.iter().enumerate() {
+        style(
+            rec,
+            s.path(),
+            format!("{name} seen {i}"),
+            shade(color, i, m),
+        )?;
+    }
+    style(rec, run.error_norm.path(), format!("{name} ‖e‖"), color)?;
+    style(
+        rec,
+        run.jacobian_error_fro.path(),
+        format!("{name} ‖Ĵ−J‖_F"),
+        color,
+    )?;
+    style(
+        rec,
+        run.jacobian_rmsd.path(),
+        format!("{name} RMSD ‖Ĵ−J‖_F"),
+        shade(color, 1, 2),
+    )?;
+    style(rec, run.step_time.path(), format!("{name} step µs"), color)?;
+    Ok(())
+}
+
+/// The run's first event: what runs where.
+fn log_run_started(
+    rec: &RecordingStream,
+    run: &RunState,
+    h: &RunHeader,
+) -> Result<(), RecordError> {
+    let name = &h.run_name;
+    rec.set_time_sequence("step", 0);
+    rec.set_duration_secs("sim_time", 0.0);
+    put(
+        rec,
+        &run.events,
+        &text(
+            format!(
+                "run `{name}` started: controller {}, scene {}, robot {} ({} dof), seed {}, dt {} s, {} s",
+                h.controller_kind,
+                h.scene_name,
+                h.robot_kind,
+                h.dof,
+                h.seed,
+                h.dt_secs,
+                h.duration_secs
+            ),
+            rerun::TextLogLevel::INFO,
+        ),
+    )?;
+    Ok(())
+}
+
 /// Rows per chunk at `step` of a run: [`FLUSH_EVERY_STEPS`], growing with the run to
 /// [`MAX_ROWS_PER_CHUNK`].
 fn rows_per_chunk(step: u64) -> usize {
