@@ -2,7 +2,9 @@
 //! and geometry, and projects the desired configuration when pixels are not given.
 
 use super::range;
-use super::raw::{RawLimits, RawNoise, RawObstacle, RawPose, RawScene};
+use super::raw::{
+    RawBelief, RawCamera, RawLimits, RawNoise, RawObstacle, RawPose, RawRobot, RawScene, RawTask,
+};
 use super::{Belief, CameraSetup, Scene, SceneError, Task};
 use crate::camera::{Frustum, Intrinsics, Obstacle, ObstacleShape, PixelNoise, Sensor};
 use crate::math::{iso_from_xyz_rpy, DVec, Iso3, Real, Vec2, Vec3};
@@ -113,9 +115,78 @@ impl Ctx<'_> {
 
 pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<Scene, SceneError> {
     let cx = Ctx { path };
-
-    // Timing first: the servo gain's stability depends on the integration step.
+    let c = &raw.camera;
     let t = &raw.task;
+    // Timing first: the servo gain's stability depends on the integration step.
+    let timing = timing(&cx, t)?;
+    let (robot, dof) = robot(&cx, &raw.robot)?;
+    let robot_keys = robot_keys(raw.robot.kind);
+    let velocity_servo_gain_per_s = velocity_servo_gain(&cx, &raw.robot, robot.as_ref(), &timing)?;
+    let camera = camera(&cx, c)?;
+    let belief = belief(&cx, &raw.belief, c, camera.ee_from_camera)?;
+    let target_points_world = target_points(&cx, &raw.target.points_m)?;
+    let obstacles = obstacles(&cx, &raw.obstacles)?;
+
+    // Task.
+    let (w, h) = (Real::from(c.width_px), Real::from(c.height_px));
+    let tolerance_px = cx.positive(
+        "task.tolerance_px",
+        t.tolerance_px.unwrap_or(1.0),
+        (w * w + h * h).sqrt(),
+    )?;
+    let arm = Arm {
+        robot: robot.as_ref(),
+        dof,
+        keys: robot_keys,
+        ee_from_camera: camera.ee_from_camera,
+    };
+    let (q_init_key, q_init) = initial_config(&cx, t, &arm)?;
+    in_front_at_start(&cx, &target_points_world, &q_init_key, &q_init, &arm)?;
+    let desired_px = desired_px(&cx, t, c, &target_points_world, &arm)?;
+
+    // The frustum is built here once so a degenerate camera fails before a run.
+    Frustum::try_new(&camera.intrinsics, &camera.sensor)
+        .map_err(|e| cx.err("camera", e.to_string()))?;
+
+    let name = raw.name.clone().unwrap_or_else(|| default_name.to_string());
+    let default_controller = raw
+        .default_controller
+        .clone()
+        .unwrap_or_else(|| "ibvs".to_string());
+    controller_kinds(&cx, &raw.controllers)?;
+    Ok(Scene {
+        name,
+        description: raw.description.clone(),
+        source: path.to_string(),
+        robot,
+        velocity_servo_gain_per_s,
+        camera,
+        belief,
+        target_points_world,
+        obstacles,
+        task: Task {
+            q_init,
+            desired_px,
+            duration_secs: timing.duration_secs,
+            dt_secs: timing.dt_secs,
+            substeps: timing.substeps,
+            tolerance_px,
+            seed: t.seed.unwrap_or(1),
+        },
+        default_controller,
+        controller_presets: raw.controllers,
+    })
+}
+
+/// The task's timing: control period, integration substeps and duration.
+struct Timing {
+    dt_secs: Real,
+    substeps: u32,
+    duration_secs: Real,
+}
+
+/// Checks `task.dt_secs`, `task.substeps` and `task.duration_secs` (at least one period).
+fn timing(cx: &Ctx, t: &RawTask) -> Result<Timing, SceneError> {
     let dt_secs = cx.within(
         "task.dt_secs",
         t.dt_secs.unwrap_or(0.01),
@@ -147,78 +218,104 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
             ),
         ));
     }
+    Ok(Timing {
+        dt_secs,
+        substeps,
+        duration_secs,
+    })
+}
 
-    // Robot.
-    let r = &raw.robot;
+/// Builds the robot from `[robot]` (base pose, link radius, then its kind's own table) and
+/// returns it with its number of joints.
+fn robot(cx: &Ctx, r: &RawRobot) -> Result<(Arc<dyn Robot>, usize), SceneError> {
     let world_from_base = cx.pose("robot.base", &r.base)?;
     if let Some(radius) = r.link_radius_m {
         cx.within("robot.link_radius_m", radius, 0.0, range::MAX_LINK_RADIUS_M)?;
     }
-    let (robot, dof): (Arc<dyn Robot>, usize) = match r.kind {
-        RobotKind::Planar2r => {
-            let mut params = r.planar2r.clone().unwrap_or_default();
-            if let Some(radius) = r.link_radius_m {
-                params.link_radius_m = radius;
-            }
-            planar2r_params(&cx, &params)?;
-            params.validate().map_err(|m| cx.err("robot.planar2r", m))?;
-            let limits = limits(&cx, &r.limits, 2, range::MAX_JOINT_RAD)?;
-            (Arc::new(Planar2R::new(params, limits, world_from_base)), 2)
-        }
-        RobotKind::Dh => {
-            let n = r.links.len();
-            if n == 0 {
-                return Err(cx.err(
-                    "robot.links",
-                    "a `dh` robot needs at least one [[robot.links]]",
-                ));
-            }
-            cx.range(
-                "robot.links",
-                range::count("robot.links (number of links)", n, 1, range::MAX_LINKS),
-            )?;
-            for (i, link) in r.links.iter().enumerate() {
-                dh_link(&cx, i, link)?;
-            }
-            let limits = limits(&cx, &r.limits, n, range::MAX_JOINT_RAD)?;
-            let gravity = r.gravity_m_s2.unwrap_or([0.0, 0.0, -9.81]);
-            cx.all_within(
-                "robot.gravity_m_s2",
-                &gravity,
-                -range::MAX_GRAVITY_M_S2,
-                range::MAX_GRAVITY_M_S2,
-            )?;
-            let dh = DhRobot::new(
-                r.convention.unwrap_or(DhConvention::Standard),
-                r.links.clone(),
-                world_from_base,
-                cx.pose("robot.flange_from_ee", &r.flange_from_ee)?,
-                Vec3::from(gravity),
-                r.dynamic.unwrap_or(false),
-                r.link_radius_m.unwrap_or(0.03),
-                limits,
-            )
-            .map_err(|m| cx.err("robot.links", m))?;
-            (Arc::new(dh), n)
-        }
+    Ok(match r.kind {
+        RobotKind::Planar2r => (planar2r(cx, r, world_from_base)?, 2),
+        RobotKind::Dh => (dh_robot(cx, r, world_from_base)?, r.links.len()),
         RobotKind::FreeCamera => (
             Arc::new(FreeCamera::new(limits(
-                &cx,
+                cx,
                 &r.limits,
                 6,
                 range::MAX_POSITION_M,
             )?)),
             6,
         ),
-    };
-    // The keys that shape the arm's kinematics, for errors about the geometry as a whole.
-    let robot_keys = match r.kind {
+    })
+}
+
+/// The planar 2R arm: `robot.planar2r` (with `robot.link_radius_m` over it) and its limits.
+fn planar2r(cx: &Ctx, r: &RawRobot, world_from_base: Iso3) -> Result<Arc<dyn Robot>, SceneError> {
+    let mut params = r.planar2r.clone().unwrap_or_default();
+    if let Some(radius) = r.link_radius_m {
+        params.link_radius_m = radius;
+    }
+    planar2r_params(cx, &params)?;
+    params.validate().map_err(|m| cx.err("robot.planar2r", m))?;
+    let limits = limits(cx, &r.limits, 2, range::MAX_JOINT_RAD)?;
+    Ok(Arc::new(Planar2R::new(params, limits, world_from_base)))
+}
+
+/// The Denavit–Hartenberg arm: `[[robot.links]]`, limits, gravity and flange-to-EE pose.
+fn dh_robot(cx: &Ctx, r: &RawRobot, world_from_base: Iso3) -> Result<Arc<dyn Robot>, SceneError> {
+    let n = r.links.len();
+    if n == 0 {
+        return Err(cx.err(
+            "robot.links",
+            "a `dh` robot needs at least one [[robot.links]]",
+        ));
+    }
+    cx.range(
+        "robot.links",
+        range::count("robot.links (number of links)", n, 1, range::MAX_LINKS),
+    )?;
+    for (i, link) in r.links.iter().enumerate() {
+        dh_link(cx, i, link)?;
+    }
+    let limits = limits(cx, &r.limits, n, range::MAX_JOINT_RAD)?;
+    let gravity = r.gravity_m_s2.unwrap_or([0.0, 0.0, -9.81]);
+    cx.all_within(
+        "robot.gravity_m_s2",
+        &gravity,
+        -range::MAX_GRAVITY_M_S2,
+        range::MAX_GRAVITY_M_S2,
+    )?;
+    let dh = DhRobot::new(
+        r.convention.unwrap_or(DhConvention::Standard),
+        r.links.clone(),
+        world_from_base,
+        cx.pose("robot.flange_from_ee", &r.flange_from_ee)?,
+        Vec3::from(gravity),
+        r.dynamic.unwrap_or(false),
+        r.link_radius_m.unwrap_or(0.03),
+        limits,
+    )
+    .map_err(|m| cx.err("robot.links", m))?;
+    Ok(Arc::new(dh))
+}
+
+/// The keys that shape the arm's kinematics, for errors about the geometry as a whole.
+fn robot_keys(kind: RobotKind) -> &'static str {
+    match kind {
         RobotKind::Planar2r => "the arm (robot.base, robot.planar2r)",
         RobotKind::Dh => {
             "the arm (robot.base, robot.convention, robot.links, robot.flange_from_ee)"
         }
         RobotKind::FreeCamera => "the camera pose",
-    };
+    }
+}
+
+/// Checks `robot.velocity_servo_gain_per_s`, 1/s: in range and, on a torque-controlled arm,
+/// stable at the integration step.
+fn velocity_servo_gain(
+    cx: &Ctx,
+    r: &RawRobot,
+    robot: &dyn Robot,
+    timing: &Timing,
+) -> Result<Real, SceneError> {
     let gain_key = "robot.velocity_servo_gain_per_s";
     let velocity_servo_gain_per_s = cx.positive(
         gain_key,
@@ -229,7 +326,7 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
     if robot.dynamics().is_some() {
         // The servo is q̈ = k (q̇_cmd − q̇) (computed torque): RK4 on it is stable for
         // k·h < 2.78 with h = dt / substeps.
-        let h = dt_secs / Real::from(substeps);
+        let h = timing.dt_secs / Real::from(timing.substeps);
         if velocity_servo_gain_per_s * h > MAX_SERVO_GAIN_STEP {
             return Err(cx.err(
                 gain_key,
@@ -241,9 +338,11 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
             ));
         }
     }
+    Ok(velocity_servo_gain_per_s)
+}
 
-    // Camera.
-    let c = &raw.camera;
+/// The true camera from `[camera]`: image size, intrinsics, depth range, mount and noise.
+fn camera(cx: &Ctx, c: &RawCamera) -> Result<CameraSetup, SceneError> {
     for (key, size) in [
         ("camera.width_px", c.width_px),
         ("camera.height_px", c.height_px),
@@ -274,16 +373,23 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
         far_m,
     };
     let ee_from_camera = cx.pose("camera.mount", &c.mount)?;
-    let noise = noise(&cx, &c.noise)?;
-    let camera = CameraSetup {
+    let noise = noise(cx, &c.noise)?;
+    Ok(CameraSetup {
         intrinsics: c.intrinsics,
         sensor,
         ee_from_camera,
         noise,
-    };
+    })
+}
 
-    // Belief (defaults: the true camera, i.e. a calibrated setup, and 1 m depth).
-    let b = &raw.belief;
+/// The controller's belief from `[belief]` (defaults: the true camera, i.e. a calibrated
+/// setup, and 1 m depth).
+fn belief(
+    cx: &Ctx,
+    b: &RawBelief,
+    c: &RawCamera,
+    ee_from_camera: Iso3,
+) -> Result<Belief, SceneError> {
     let belief_intrinsics = b.intrinsics.unwrap_or(c.intrinsics);
     if b.intrinsics.is_some() {
         cx.intrinsics(
@@ -293,7 +399,7 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
             c.height_px,
         )?;
     }
-    let belief = Belief {
+    Ok(Belief {
         intrinsics: belief_intrinsics,
         ee_from_camera: match &b.mount {
             Some(p) => cx.pose("belief.mount", p)?,
@@ -304,23 +410,25 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
             b.depth_m.unwrap_or(1.0),
             range::MAX_DEPTH_M,
         )?,
-    };
+    })
+}
 
-    // Target and obstacles.
-    if raw.target.points_m.is_empty() {
+/// The target points in the world frame, m: at least one, in range and distinct.
+fn target_points(cx: &Ctx, points_m: &[[Real; 3]]) -> Result<Vec<Vec3>, SceneError> {
+    if points_m.is_empty() {
         return Err(cx.err("target.points_m", "needs at least one point"));
     }
     cx.range(
         "target.points_m",
         range::count(
             "target.points_m (number of points)",
-            raw.target.points_m.len(),
+            points_m.len(),
             1,
             range::MAX_POINTS,
         ),
     )?;
     let mut target_points_world = Vec::new();
-    for (i, p) in raw.target.points_m.iter().enumerate() {
+    for (i, p) in points_m.iter().enumerate() {
         cx.all_within(
             &format!("target.points_m[{i}]"),
             p,
@@ -341,37 +449,52 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
         }
         target_points_world.push(p);
     }
+    Ok(target_points_world)
+}
+
+/// The `[[obstacles]]`: not too many, each one checked by [`obstacle`].
+fn obstacles(cx: &Ctx, raw: &[RawObstacle]) -> Result<Vec<Obstacle>, SceneError> {
     cx.range(
         "obstacles",
         range::count(
             "obstacles (number of obstacles)",
-            raw.obstacles.len(),
+            raw.len(),
             0,
             range::MAX_OBSTACLES,
         ),
     )?;
-    let obstacles = raw
-        .obstacles
-        .iter()
+    raw.iter()
         .enumerate()
-        .map(|(i, o)| obstacle(&cx, i, o))
-        .collect::<Result<Vec<_>, _>>()?;
+        .map(|(i, o)| obstacle(cx, i, o))
+        .collect()
+}
 
-    // Task.
-    let (w, h) = (Real::from(c.width_px), Real::from(c.height_px));
-    let tolerance_px = cx.positive(
-        "task.tolerance_px",
-        t.tolerance_px.unwrap_or(1.0),
-        (w * w + h * h).sqrt(),
-    )?;
-    let is_free = robot.kind() == RobotKind::FreeCamera;
-    let limits = robot.limits();
+/// What the task's configurations are checked against: the validated robot, its number of
+/// joints, the keys that shape it (for messages) and the true camera mount.
+struct Arm<'a> {
+    robot: &'a dyn Robot,
+    dof: usize,
+    keys: &'static str,
+    ee_from_camera: Iso3,
+}
+
+impl Arm<'_> {
+    /// Whether the robot is the free camera (configurations may be camera poses).
+    fn is_free(&self) -> bool {
+        self.robot.kind() == RobotKind::FreeCamera
+    }
+}
+
+/// The initial configuration (`task.q_init` or `task.camera_init`, required) with the key it
+/// was given under, inside the joint limits on an arm.
+fn initial_config(cx: &Ctx, t: &RawTask, arm: &Arm) -> Result<(String, DVec), SceneError> {
+    let is_free = arm.is_free();
     let (q_init_key, q_init) = config(
-        &cx,
+        cx,
         ("task.q_init", "task.camera_init"),
         t.q_init.as_ref(),
         t.camera_init.as_ref(),
-        dof,
+        arm.dof,
         is_free,
     )?
     .ok_or_else(|| {
@@ -390,11 +513,21 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
     })?;
     if !is_free {
         // (The free camera's limits are not enforced by the plant.)
-        within_limits(&cx, &q_init_key, &q_init, limits)?;
+        within_limits(cx, &q_init_key, &q_init, arm.robot.limits())?;
     }
+    Ok((q_init_key, q_init))
+}
 
-    // Every target point must be in front of the camera at the start.
-    let world_from_camera_init = robot.fk(&q_init) * ee_from_camera;
+/// Every target point must be in front of the camera at the start.
+fn in_front_at_start(
+    cx: &Ctx,
+    target_points_world: &[Vec3],
+    q_init_key: &str,
+    q_init: &DVec,
+    arm: &Arm,
+) -> Result<(), SceneError> {
+    let robot_keys = arm.keys;
+    let world_from_camera_init = arm.robot.fk(q_init) * arm.ee_from_camera;
     for (i, p) in target_points_world.iter().enumerate() {
         let p_cam = world_from_camera_init.inverse_transform_point(&(*p).into());
         if p_cam.z <= 0.0 {
@@ -407,89 +540,119 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
             ));
         }
     }
+    Ok(())
+}
 
+/// The desired pixels, px: `task.desired_px` as given, or the target projected at the desired
+/// configuration (`task.q_desired` / `task.camera_desired`); exactly one of the two.
+fn desired_px(
+    cx: &Ctx,
+    t: &RawTask,
+    c: &RawCamera,
+    target_points_world: &[Vec3],
+    arm: &Arm,
+) -> Result<Vec<Vec2>, SceneError> {
     let desired = config(
-        &cx,
+        cx,
         ("task.q_desired", "task.camera_desired"),
         t.q_desired.as_ref(),
         t.camera_desired.as_ref(),
-        dof,
-        is_free,
+        arm.dof,
+        arm.is_free(),
     )?;
-    let inside = |p: &Vec2| (0.0..=w).contains(&p.x) && (0.0..=h).contains(&p.y);
-    let desired_px = match (&t.desired_px, desired) {
-        (Some(_), Some((key, _))) => {
-            return Err(cx.err(
-                "task.desired_px",
-                format!("give desired pixels or a desired configuration ({key}), not both"),
-            ))
-        }
-        (Some(px), None) => {
-            if px.len() != target_points_world.len() {
-                return Err(cx.err(
-                    "task.desired_px",
-                    format!(
-                        "has {} pixels but target.points_m has {} points",
-                        px.len(),
-                        target_points_world.len()
-                    ),
-                ));
-            }
-            // Desired pixels inside the image: a goal the camera cannot see is no goal.
-            for (i, p) in px.iter().enumerate() {
-                cx.within(&format!("task.desired_px[{i}][0]"), p[0], 0.0, w)?;
-                cx.within(&format!("task.desired_px[{i}][1]"), p[1], 0.0, h)?;
-            }
-            px.iter().map(|p| Vec2::new(p[0], p[1])).collect()
-        }
+    match (&t.desired_px, desired) {
+        (Some(_), Some((key, _))) => Err(cx.err(
+            "task.desired_px",
+            format!("give desired pixels or a desired configuration ({key}), not both"),
+        )),
+        (Some(px), None) => given_desired_px(cx, px, c, target_points_world.len()),
         (None, Some((key, q_desired))) => {
-            if !is_free {
-                within_limits(&cx, &key, &q_desired, limits)?;
-            }
-            let world_from_camera = robot.fk(&q_desired) * ee_from_camera;
-            let mut px = Vec::new();
-            for (i, p) in target_points_world.iter().enumerate() {
-                let p_cam = world_from_camera.inverse_transform_point(&(*p).into()).coords;
-                let pixel = c.intrinsics.project(&p_cam).ok_or_else(|| {
-                    cx.err(
-                        &key,
-                        format!("target point {i} is behind the camera at the desired configuration; check {key}, {robot_keys}, camera.mount and target.points_m"),
-                    )
-                })?;
-                if !inside(&pixel) {
-                    return Err(cx.err(
-                        &key,
-                        format!(
-                            "target point {i} projects to ({}, {}) px at the desired configuration, outside the {}×{} image; check {key}, {robot_keys}, camera.mount, camera.intrinsics and target.points_m",
-                            range::num(pixel.x),
-                            range::num(pixel.y),
-                            c.width_px,
-                            c.height_px
-                        ),
-                    ));
-                }
-                px.push(pixel);
-            }
-            px
+            projected_desired_px(cx, &key, &q_desired, c, target_points_world, arm)
         }
-        (None, None) => {
+        (None, None) => Err(cx.err(
+            "task.desired_px",
+            "give task.desired_px or a desired configuration (task.q_desired / task.camera_desired)",
+        )),
+    }
+}
+
+/// `task.desired_px` as given: one pixel per target point, each inside the image.
+fn given_desired_px(
+    cx: &Ctx,
+    px: &[[Real; 2]],
+    c: &RawCamera,
+    n_points: usize,
+) -> Result<Vec<Vec2>, SceneError> {
+    let (w, h) = (Real::from(c.width_px), Real::from(c.height_px));
+    if px.len() != n_points {
+        return Err(cx.err(
+            "task.desired_px",
+            format!(
+                "has {} pixels but target.points_m has {} points",
+                px.len(),
+                n_points
+            ),
+        ));
+    }
+    // Desired pixels inside the image: a goal the camera cannot see is no goal.
+    for (i, p) in px.iter().enumerate() {
+        cx.within(&format!("task.desired_px[{i}][0]"), p[0], 0.0, w)?;
+        cx.within(&format!("task.desired_px[{i}][1]"), p[1], 0.0, h)?;
+    }
+    Ok(px.iter().map(|p| Vec2::new(p[0], p[1])).collect())
+}
+
+/// The target projected by the true camera at the desired configuration `q_desired` (given
+/// under `key`), px: inside the joint limits on an arm, every point in front and in the image.
+fn projected_desired_px(
+    cx: &Ctx,
+    key: &str,
+    q_desired: &DVec,
+    c: &RawCamera,
+    target_points_world: &[Vec3],
+    arm: &Arm,
+) -> Result<Vec<Vec2>, SceneError> {
+    let robot_keys = arm.keys;
+    let (w, h) = (Real::from(c.width_px), Real::from(c.height_px));
+    let inside = |p: &Vec2| (0.0..=w).contains(&p.x) && (0.0..=h).contains(&p.y);
+    if !arm.is_free() {
+        within_limits(cx, key, q_desired, arm.robot.limits())?;
+    }
+    let world_from_camera = arm.robot.fk(q_desired) * arm.ee_from_camera;
+    let mut px = Vec::new();
+    for (i, p) in target_points_world.iter().enumerate() {
+        let p_cam = world_from_camera
+            .inverse_transform_point(&(*p).into())
+            .coords;
+        let pixel = c.intrinsics.project(&p_cam).ok_or_else(|| {
+            cx.err(
+                key,
+                format!("target point {i} is behind the camera at the desired configuration; check {key}, {robot_keys}, camera.mount and target.points_m"),
+            )
+        })?;
+        if !inside(&pixel) {
             return Err(cx.err(
-                "task.desired_px",
-                "give task.desired_px or a desired configuration (task.q_desired / task.camera_desired)",
-            ))
+                key,
+                format!(
+                    "target point {i} projects to ({}, {}) px at the desired configuration, outside the {}×{} image; check {key}, {robot_keys}, camera.mount, camera.intrinsics and target.points_m",
+                    range::num(pixel.x),
+                    range::num(pixel.y),
+                    c.width_px,
+                    c.height_px
+                ),
+            ));
         }
-    };
+        px.push(pixel);
+    }
+    Ok(px)
+}
 
-    // The frustum is built here once so a degenerate camera fails before a run.
-    Frustum::try_new(&camera.intrinsics, &camera.sensor)
-        .map_err(|e| cx.err("camera", e.to_string()))?;
-
-    let name = raw.name.clone().unwrap_or_else(|| default_name.to_string());
-    let default_controller = raw
-        .default_controller
-        .clone()
-        .unwrap_or_else(|| "ibvs".to_string());
-    for (preset, table) in &raw.controllers {
+/// Every `[controllers.<preset>]` table names its controller: `kind = "<controller>"`.
+fn controller_kinds(
+    cx: &Ctx,
+    controllers: &std::collections::BTreeMap<String, toml::Table>,
+) -> Result<(), SceneError> {
+    for (preset, table) in controllers {
         match table.get("kind") {
             Some(toml::Value::String(_)) => {}
             _ => {
@@ -500,28 +663,7 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
             }
         }
     }
-    Ok(Scene {
-        name,
-        description: raw.description.clone(),
-        source: path.to_string(),
-        robot,
-        velocity_servo_gain_per_s,
-        camera,
-        belief,
-        target_points_world,
-        obstacles,
-        task: Task {
-            q_init,
-            desired_px,
-            duration_secs,
-            dt_secs,
-            substeps,
-            tolerance_px,
-            seed: t.seed.unwrap_or(1),
-        },
-        default_controller,
-        controller_presets: raw.controllers,
-    })
+    Ok(())
 }
 
 /// Target points closer than this are the same point, m.
