@@ -5,11 +5,11 @@
 mod json;
 mod metrics;
 mod moments;
-mod session;
+mod runner;
 mod table;
 
 pub use json::{write_json, JsonError, Results};
 pub use metrics::{summarize, RunSummary, SolverSummary, StepTimeUs};
 pub use moments::{moments, render_moments, DIVERGENCE_FACTOR};
-pub use session::{run_session, run_session_of_scenes, SessionOutcome};
+pub use runner::{run_session, run_session_of_scenes, SessionOutcome};
 pub use table::{render, summary_table};

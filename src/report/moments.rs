@@ -15,98 +15,147 @@ pub const DIVERGENCE_FACTOR: Real = 10.0;
 /// from its first value, or not finite), the first step the solver did not solve, the
 /// settle time (or that the run never settled), and an early stop.
 pub fn moments(trace: &RunTrace) -> Vec<Moment> {
+    let mut out = Vec::new();
+    out.extend(first_feature_loss(trace));
+    out.extend(first_saturation(trace));
+    out.extend(first_joint_limit_hit(trace));
+    out.extend(estimator_diverging(trace));
+    out.extend(first_not_solved(trace));
+    out.push(settling(trace));
+    out.extend(early_stop(trace));
+    out.sort_by_key(|m| m.step);
+    out
+}
+
+/// A moment at step `i` of `trace` (past the end: the time just after its last row).
+fn at(trace: &RunTrace, i: usize, level: Level, text: String) -> Moment {
     let rows = &trace.rows;
-    let at = |i: usize, level: Level, text: String| Moment {
+    Moment {
         step: i as u64,
         time_secs: rows
             .get(i)
             .map_or(rows.len() as Real * trace.dt_secs, |r| r.sim_time_secs),
         level,
         text,
-    };
-    let last = rows.len().saturating_sub(1);
-    let mut out = Vec::new();
+    }
+}
 
-    if let Some(i) = rows.iter().position(|r| r.features_missing > 0) {
-        out.push(at(
-            i,
-            Level::Warn,
-            format!(
-                "first feature loss: {} feature(s) not visible ({} loss(es) in the run)",
-                rows[i].features_missing, trace.visibility_losses
-            ),
-        ));
-    }
-    if let Some(i) = rows.iter().position(|r| r.saturated_joints > 0) {
-        let total: u32 = rows.iter().map(|r| r.saturated_joints).sum();
-        out.push(at(
-            i,
-            Level::Warn,
-            format!(
-                "first saturation: {} joint(s) clipped ({total} joint-steps in the run)",
-                rows[i].saturated_joints
-            ),
-        ));
-    }
-    if let Some(i) = rows.iter().position(|r| r.joint_limit_hit) {
-        out.push(at(i, Level::Warn, "first joint-limit hit".into()));
-    }
-    let first_fro = rows
+/// The index of the last row (0 for an empty trace).
+fn last(trace: &RunTrace) -> usize {
+    trace.rows.len().saturating_sub(1)
+}
+
+/// The first step with a feature not visible.
+fn first_feature_loss(trace: &RunTrace) -> Option<Moment> {
+    let rows = &trace.rows;
+    let i = rows.iter().position(|r| r.features_missing > 0)?;
+    Some(at(
+        trace,
+        i,
+        Level::Warn,
+        format!(
+            "first feature loss: {} feature(s) not visible ({} loss(es) in the run)",
+            rows[i].features_missing, trace.visibility_losses
+        ),
+    ))
+}
+
+/// The first step with a joint command clipped.
+fn first_saturation(trace: &RunTrace) -> Option<Moment> {
+    let rows = &trace.rows;
+    let i = rows.iter().position(|r| r.saturated_joints > 0)?;
+    let total: u32 = rows.iter().map(|r| r.saturated_joints).sum();
+    Some(at(
+        trace,
+        i,
+        Level::Warn,
+        format!(
+            "first saturation: {} joint(s) clipped ({total} joint-steps in the run)",
+            rows[i].saturated_joints
+        ),
+    ))
+}
+
+/// The first step at a joint limit.
+fn first_joint_limit_hit(trace: &RunTrace) -> Option<Moment> {
+    let i = trace.rows.iter().position(|r| r.joint_limit_hit)?;
+    Some(at(trace, i, Level::Warn, "first joint-limit hit".into()))
+}
+
+/// The first step where ‖Ĵ − J‖_F is not finite or [`DIVERGENCE_FACTOR`] times its first
+/// finite value.
+fn estimator_diverging(trace: &RunTrace) -> Option<Moment> {
+    let rows = &trace.rows;
+    let first = rows
         .iter()
-        .find_map(|r| r.jacobian_error_fro.filter(|f| f.is_finite()));
-    if let Some(first) = first_fro {
-        let diverged = rows.iter().position(|r| {
-            r.jacobian_error_fro
-                .is_some_and(|f| !f.is_finite() || (first > 0.0 && f > DIVERGENCE_FACTOR * first))
-        });
-        if let Some(i) = diverged {
-            let f = rows[i].jacobian_error_fro.unwrap_or(Real::NAN);
-            out.push(at(
-                i,
-                Level::Error,
-                format!(
-                    "estimator diverging: ‖Ĵ − J‖_F = {f:.4}, {:.0}× its first value {first:.4}",
-                    f / first
-                ),
-            ));
-        }
-    }
+        .find_map(|r| r.jacobian_error_fro.filter(|f| f.is_finite()))?;
+    let i = rows.iter().position(|r| {
+        r.jacobian_error_fro
+            .is_some_and(|f| !f.is_finite() || (first > 0.0 && f > DIVERGENCE_FACTOR * first))
+    })?;
+    let f = rows[i].jacobian_error_fro.unwrap_or(Real::NAN);
+    Some(at(
+        trace,
+        i,
+        Level::Error,
+        format!(
+            "estimator diverging: ‖Ĵ − J‖_F = {f:.4}, {:.0}× its first value {first:.4}",
+            f / first
+        ),
+    ))
+}
+
+/// The first step whose solver status is not "solved".
+fn first_not_solved(trace: &RunTrace) -> Option<Moment> {
+    let rows = &trace.rows;
     let not_solved = |r: &&crate::telemetry::TraceRow| {
         r.solver
             .as_ref()
             .is_some_and(|s| !s.status.eq_ignore_ascii_case("solved"))
     };
-    if let Some(i) = rows.iter().position(|r| not_solved(&r)) {
-        let count = rows.iter().filter(not_solved).count();
-        let status = rows[i].solver.as_ref().map_or("", |s| s.status.as_str());
-        out.push(at(
-            i,
-            Level::Warn,
-            format!("first solver step not solved: {status} ({count} such steps in the run)"),
-        ));
-    }
+    let i = rows.iter().position(|r| not_solved(&r))?;
+    let count = rows.iter().filter(not_solved).count();
+    let status = rows[i].solver.as_ref().map_or("", |s| s.status.as_str());
+    Some(at(
+        trace,
+        i,
+        Level::Warn,
+        format!("first solver step not solved: {status} ({count} such steps in the run)"),
+    ))
+}
+
+/// When ‖e‖ settled within the tolerance for good, or that it never did.
+fn settling(trace: &RunTrace) -> Moment {
     match settle_step(trace) {
-        Some(i) => out.push(at(
+        Some(i) => at(
+            trace,
             i,
             Level::Info,
             format!(
                 "settled: ‖e‖ within {} px from here to the end",
                 trace.tolerance_px
             ),
-        )),
-        None => out.push(at(
-            last,
+        ),
+        None => at(
+            trace,
+            last(trace),
             Level::Error,
             format!(
                 "never settled: final ‖e‖ = {:.3} px, tolerance {} px",
                 trace.final_error_px, trace.tolerance_px
             ),
-        )),
+        ),
     }
+}
+
+/// Why the run ended before its duration, if it did.
+fn early_stop(trace: &RunTrace) -> Option<Moment> {
+    let last = last(trace);
     match trace.end_reason {
-        EndReason::Completed => {}
-        EndReason::Interrupted => out.push(at(last, Level::Warn, "interrupted".into())),
-        EndReason::NonFinite => out.push(at(
+        EndReason::Completed => None,
+        EndReason::Interrupted => Some(at(trace, last, Level::Warn, "interrupted".into())),
+        EndReason::NonFinite => Some(at(
+            trace,
             last,
             Level::Error,
             "stopped: the state or the command became non-finite".into(),
@@ -120,11 +169,14 @@ pub fn moments(trace: &RunTrace) -> Vec<Moment> {
                 .end_detail
                 .as_deref()
                 .map_or(String::new(), |d| format!(": {d}"));
-            out.push(at(last, Level::Error, format!("stopped: {what}{detail}")))
+            Some(at(
+                trace,
+                last,
+                Level::Error,
+                format!("stopped: {what}{detail}"),
+            ))
         }
     }
-    out.sort_by_key(|m| m.step);
-    out
 }
 
 /// The moments of every run as terminal lines, under a heading.

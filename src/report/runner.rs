@@ -1,4 +1,4 @@
-//! A session: one simulation thread per controller on the same scene and seed (common
+//! The session runner: one simulation thread per controller on the same scene and seed (common
 //! random numbers); with a recording, each simulation sends its telemetry over a bounded
 //! channel to its own logger thread, and all loggers write into one recording stream.
 //! `run` is a session of one; `compare` a session of several.
@@ -9,8 +9,10 @@ use crate::record::{Layout, RecordError, Recorder, RunPanel};
 use crate::scene::Scene;
 use crate::sim::{self, RunIo, RunSpec};
 use crate::telemetry::{Moment, RunTrace, Telemetry};
+use crossbeam_channel::Sender;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::thread::{Scope, ScopedJoinHandle};
 use std::time::Duration;
 
 /// Capacity of each run's telemetry channel, in steps. Full ⇒ the simulation waits (back-pressure).
@@ -59,33 +61,8 @@ pub fn run_session_of_scenes(
     stop: &AtomicBool,
     progress: bool,
 ) -> SessionOutcome {
-    let total_steps: u64 = runs
-        .iter()
-        .map(|(scene, spec, _)| sim::step_count(spec.duration_secs, scene.task.dt_secs))
-        .sum();
     let steps_done = AtomicU64::new(0);
-    let names: Vec<String> = runs
-        .iter()
-        .map(|(_, s, _)| s.controller.name.clone())
-        .collect();
-    let bar = progress.then(|| {
-        let bar = ProgressBar::new(total_steps);
-        bar.set_style(
-            ProgressStyle::with_template(
-                "{spinner} {msg} [{bar:40}] {pos}/{len} steps ({elapsed}, eta {eta})",
-            )
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
-        );
-        let mut scenes: Vec<&str> = runs
-            .iter()
-            .map(|(scene, _, _)| scene.name.as_str())
-            .collect();
-        scenes.dedup();
-        bar.set_message(format!("{} on {}", names.join(", "), scenes.join(", ")));
-        bar
-    });
-
+    let bar = progress.then(|| progress_bar(&runs));
     std::thread::scope(|s| {
         let mut recorder = recorder;
         let panels: Vec<RunPanel> = runs
@@ -103,22 +80,9 @@ pub fn run_session_of_scenes(
         let handles: Vec<_> = runs
             .into_iter()
             .map(|(scene, spec, controller)| {
-                // One logger thread per run, fed by its own bounded channel: runs record in
-                // parallel into the shared stream.
                 let tx = recorder.as_ref().map(|r| {
-                    let (tx, rx) =
-                        crossbeam_channel::bounded::<Telemetry>(TELEMETRY_CHANNEL_CAPACITY);
-                    let mut logger = r.run_logger();
-                    logger_threads.push(s.spawn(move || -> Result<(), RecordError> {
-                        let mut first_error = None;
-                        for msg in rx.iter() {
-                            if first_error.is_none() {
-                                first_error = logger.log(&msg).err();
-                            }
-                        }
-                        let flushed = logger.finish();
-                        first_error.map_or(flushed, Err)
-                    }));
+                    let (tx, logger) = spawn_logger(s, r);
+                    logger_threads.push(logger);
                     tx
                 });
                 s.spawn(move || {
@@ -131,23 +95,7 @@ pub fn run_session_of_scenes(
                 })
             })
             .collect();
-        // Only the progress bar needs polling; without it, join straight away (a polling
-        // sleep would add up to one period of latency to every session).
-        if let Some(bar) = &bar {
-            while !handles.iter().all(|h| h.is_finished()) {
-                bar.set_position(steps_done.load(Ordering::Relaxed));
-                std::thread::sleep(PROGRESS_PERIOD);
-            }
-        }
-        // A logger stops when its simulation drops the sender.
-        let traces: Vec<RunTrace> = handles
-            .into_iter()
-            .map(|h| h.join().expect("simulation thread panicked"))
-            .collect();
-        if let Some(bar) = &bar {
-            bar.set_position(steps_done.load(Ordering::Relaxed));
-            bar.finish_and_clear();
-        }
+        let traces = join_runs(handles, bar.as_ref(), steps_done);
         for h in logger_threads {
             if let Err(e) = h.join().expect("recorder thread panicked") {
                 record_error.get_or_insert(e);
@@ -168,4 +116,84 @@ pub fn run_session_of_scenes(
             record_error,
         }
     })
+}
+
+/// The session's progress bar over the steps of every run, named for its controllers and
+/// scenes.
+fn progress_bar(runs: &[(Scene, RunSpec, Box<dyn Controller>)]) -> ProgressBar {
+    let total_steps: u64 = runs
+        .iter()
+        .map(|(scene, spec, _)| sim::step_count(spec.duration_secs, scene.task.dt_secs))
+        .sum();
+    let names: Vec<String> = runs
+        .iter()
+        .map(|(_, s, _)| s.controller.name.clone())
+        .collect();
+    let bar = ProgressBar::new(total_steps);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{spinner} {msg} [{bar:40}] {pos}/{len} steps ({elapsed}, eta {eta})",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    let mut scenes: Vec<&str> = runs
+        .iter()
+        .map(|(scene, _, _)| scene.name.as_str())
+        .collect();
+    scenes.dedup();
+    bar.set_message(format!("{} on {}", names.join(", "), scenes.join(", ")));
+    bar
+}
+
+/// One logger thread per run, fed by its own bounded channel: runs record in parallel into
+/// the shared stream. The logger stops when its simulation drops the sender, and returns
+/// its first error.
+fn spawn_logger<'scope>(
+    s: &'scope Scope<'scope, '_>,
+    recorder: &Recorder,
+) -> (
+    Sender<Telemetry>,
+    ScopedJoinHandle<'scope, Result<(), RecordError>>,
+) {
+    let (tx, rx) = crossbeam_channel::bounded::<Telemetry>(TELEMETRY_CHANNEL_CAPACITY);
+    let mut logger = recorder.run_logger();
+    let handle = s.spawn(move || -> Result<(), RecordError> {
+        let mut first_error = None;
+        for msg in rx.iter() {
+            if first_error.is_none() {
+                first_error = logger.log(&msg).err();
+            }
+        }
+        let flushed = logger.finish();
+        first_error.map_or(flushed, Err)
+    });
+    (tx, handle)
+}
+
+/// Waits for every simulation thread (updating `bar`, if any, from `steps_done`) and returns
+/// their traces in order.
+fn join_runs(
+    handles: Vec<ScopedJoinHandle<'_, RunTrace>>,
+    bar: Option<&ProgressBar>,
+    steps_done: &AtomicU64,
+) -> Vec<RunTrace> {
+    // Only the progress bar needs polling; without it, join straight away (a polling
+    // sleep would add up to one period of latency to every session).
+    if let Some(bar) = bar {
+        while !handles.iter().all(|h| h.is_finished()) {
+            bar.set_position(steps_done.load(Ordering::Relaxed));
+            std::thread::sleep(PROGRESS_PERIOD);
+        }
+    }
+    // A logger stops when its simulation drops the sender.
+    let traces: Vec<RunTrace> = handles
+        .into_iter()
+        .map(|h| h.join().expect("simulation thread panicked"))
+        .collect();
+    if let Some(bar) = bar {
+        bar.set_position(steps_done.load(Ordering::Relaxed));
+        bar.finish_and_clear();
+    }
+    traces
 }
