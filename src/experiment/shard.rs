@@ -228,61 +228,10 @@ where
     S: DeserializeOwned + PartialEq,
     R: DeserializeOwned,
 {
-    let mut parsed: Vec<(&Path, Partial<S, R>)> = Vec::with_capacity(parts.len());
-    for (path, doc) in parts {
-        let part = serde_json::from_value(doc.clone()).map_err(|e| {
-            ExperimentError::Invalid(format!("{}: not a partial document: {e}", path.display()))
-        })?;
-        parsed.push((path.as_path(), part));
-    }
-    let Some((first_path, first)) = parsed.first() else {
-        return Err(ExperimentError::Invalid(
-            "nothing to merge: give the partial documents of every shard".into(),
-        ));
-    };
-    for (path, part) in &parsed[1..] {
-        let differs = |what: &str| {
-            ExperimentError::Invalid(format!(
-                "{} and {} are not shards of one experiment: their {what} differ",
-                first_path.display(),
-                path.display()
-            ))
-        };
-        if part.experiment != first.experiment {
-            return Err(differs("experiments"));
-        }
-        if part.servoscope_version != first.servoscope_version {
-            return Err(differs("servoscope versions"));
-        }
-        if part.settings != first.settings {
-            return Err(differs("settings"));
-        }
-        if part.shard.count != first.shard.count || part.total_runs != first.total_runs {
-            return Err(differs("shard counts"));
-        }
-    }
-    let (count, total) = (first.shard.count, first.total_runs);
-    let mut seen = vec![false; count];
-    for (path, part) in &parsed {
-        if std::mem::replace(&mut seen[part.shard.index], true) {
-            return Err(ExperimentError::Invalid(format!(
-                "{}: shard {} is given twice",
-                path.display(),
-                part.shard
-            )));
-        }
-    }
-    let missing: Vec<String> = (0..count)
-        .filter(|&k| !seen[k])
-        .map(|k| format!("{k}/{count}"))
-        .collect();
-    if !missing.is_empty() {
-        return Err(ExperimentError::Invalid(format!(
-            "shards missing: {} (every shard's partial document is needed)",
-            missing.join(", ")
-        )));
-    }
-
+    let parsed = parse_parts(parts)?;
+    check_one_experiment(&parsed)?;
+    check_every_shard_once(&parsed)?;
+    let (count, total) = (parsed[0].1.shard.count, parsed[0].1.total_runs);
     let mut wall_secs = 0.0;
     let mut notes: Vec<String> = Vec::new();
     let mut slots: Vec<Option<R>> = (0..total).map(|_| None).collect();
@@ -329,6 +278,87 @@ where
         },
         shared,
     })
+}
+
+/// The shards' partial documents, each with its path.
+type Parts<'p, S, R> = Vec<(&'p Path, Partial<S, R>)>;
+
+/// Every document as a partial document, with its path; at least one.
+fn parse_parts<S, R>(
+    parts: &[(std::path::PathBuf, serde_json::Value)],
+) -> Result<Parts<'_, S, R>, ExperimentError>
+where
+    S: DeserializeOwned,
+    R: DeserializeOwned,
+{
+    let mut parsed: Parts<S, R> = Vec::with_capacity(parts.len());
+    for (path, doc) in parts {
+        let part = serde_json::from_value(doc.clone()).map_err(|e| {
+            ExperimentError::Invalid(format!("{}: not a partial document: {e}", path.display()))
+        })?;
+        parsed.push((path.as_path(), part));
+    }
+    if parsed.is_empty() {
+        return Err(ExperimentError::Invalid(
+            "nothing to merge: give the partial documents of every shard".into(),
+        ));
+    }
+    Ok(parsed)
+}
+
+/// Every part has the first one's experiment, servoscope version, settings and shard counts.
+fn check_one_experiment<S: PartialEq, R>(
+    parsed: &[(&Path, Partial<S, R>)],
+) -> Result<(), ExperimentError> {
+    let (first_path, first) = &parsed[0];
+    for (path, part) in &parsed[1..] {
+        let differs = |what: &str| {
+            ExperimentError::Invalid(format!(
+                "{} and {} are not shards of one experiment: their {what} differ",
+                first_path.display(),
+                path.display()
+            ))
+        };
+        if part.experiment != first.experiment {
+            return Err(differs("experiments"));
+        }
+        if part.servoscope_version != first.servoscope_version {
+            return Err(differs("servoscope versions"));
+        }
+        if part.settings != first.settings {
+            return Err(differs("settings"));
+        }
+        if part.shard.count != first.shard.count || part.total_runs != first.total_runs {
+            return Err(differs("shard counts"));
+        }
+    }
+    Ok(())
+}
+
+/// Every shard of the count is given, none twice.
+fn check_every_shard_once<S, R>(parsed: &[(&Path, Partial<S, R>)]) -> Result<(), ExperimentError> {
+    let count = parsed[0].1.shard.count;
+    let mut seen = vec![false; count];
+    for (path, part) in parsed {
+        if std::mem::replace(&mut seen[part.shard.index], true) {
+            return Err(ExperimentError::Invalid(format!(
+                "{}: shard {} is given twice",
+                path.display(),
+                part.shard
+            )));
+        }
+    }
+    let missing: Vec<String> = (0..count)
+        .filter(|&k| !seen[k])
+        .map(|k| format!("{k}/{count}"))
+        .collect();
+    if !missing.is_empty() {
+        return Err(ExperimentError::Invalid(format!(
+            "shards missing: {} (every shard's partial document is needed)",
+            missing.join(", ")
+        )));
+    }
+    Ok(())
 }
 
 #[cfg(test)]

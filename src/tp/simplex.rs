@@ -118,8 +118,26 @@ pub fn enclosing_simplex(points: &DMat) -> Result<Simplex, String> {
     // coordinates) stay far from overflow.
     let scale = power_of_two_scale(points.amax());
     let points = &points.scale(scale);
-    // 1. Greedy spanning simplex from the point farthest from the centroid. (Edges with
-    //    singular values ≤ 1e-12 in the points' units count as degenerate.)
+    let chosen = spanning_points(points, scale)?;
+    let spanning_volume = volume(points, &chosen);
+    if !(spanning_volume > 0.0 && spanning_volume.is_finite()) {
+        return Err(format!(
+            "simplex: the points do not span {d} dimensions (spanning volume {spanning_volume:e})"
+        ));
+    }
+    let spanning = Simplex {
+        vertices: DMat::from_fn(d + 1, d, |r, c| points[(chosen[r], c)]),
+        weights: DMat::zeros(0, d + 1),
+    };
+    enclosing_of(points, &spanning, scale)
+}
+
+/// Step 1: the rows of a greedy spanning simplex of `points` (rescaled by `scale`), enlarged
+/// by swap passes.
+fn spanning_points(points: &DMat, scale: Real) -> Result<Vec<usize>, String> {
+    let (m, d) = points.shape();
+    // Greedy from the point farthest from the centroid. (Edges with singular values ≤ 1e-12
+    // in the points' units count as degenerate.)
     let centroid = points.row_mean();
     let first = (0..m)
         .max_by(|&a, &b| {
@@ -137,18 +155,25 @@ pub fn enclosing_simplex(points: &DMat) -> Result<Simplex, String> {
             .expect("m > d");
         chosen.push(next);
     }
-    // Swap passes: replace a vertex by any point that enlarges the volume.
+    swap_passes(points, &mut chosen);
+    Ok(chosen)
+}
+
+/// Swap passes: replace a vertex by any point that enlarges the volume (at most
+/// [`MAX_SWAP_PASSES`] passes).
+fn swap_passes(points: &DMat, chosen: &mut [usize]) {
+    let (m, d) = points.shape();
     for _ in 0..MAX_SWAP_PASSES {
         let mut improved = false;
         for slot in 0..=d {
-            let mut best = volume(points, &chosen);
+            let mut best = volume(points, chosen);
             for p in 0..m {
                 if chosen.contains(&p) {
                     continue;
                 }
                 let old = chosen[slot];
                 chosen[slot] = p;
-                let v = volume(points, &chosen);
+                let v = volume(points, chosen);
                 if v > best * (1.0 + 1e-12) {
                     best = v;
                     improved = true;
@@ -161,18 +186,14 @@ pub fn enclosing_simplex(points: &DMat) -> Result<Simplex, String> {
             break;
         }
     }
-    let spanning_volume = volume(points, &chosen);
-    if !(spanning_volume > 0.0 && spanning_volume.is_finite()) {
-        return Err(format!(
-            "simplex: the points do not span {d} dimensions (spanning volume {spanning_volume:e})"
-        ));
-    }
-    let spanning = Simplex {
-        vertices: DMat::from_fn(d + 1, d, |r, c| points[(chosen[r], c)]),
-        weights: DMat::zeros(0, d + 1),
-    };
-    // 2. Barycentric coordinates in the spanning simplex; move each facet out to the
-    //    farthest point beyond it.
+}
+
+/// Step 2: the simplex that encloses `points` (rescaled by `scale`), from the `spanning`
+/// simplex with each facet moved out to the farthest point beyond it; vertices in the
+/// points' own units.
+fn enclosing_of(points: &DMat, spanning: &Simplex, scale: Real) -> Result<Simplex, String> {
+    let (m, d) = points.shape();
+    // Barycentric coordinates in the spanning simplex.
     let mut lambda = DMat::zeros(m, d + 1);
     for p in 0..m {
         let w = spanning.weights_of(&points.row(p).transpose());
