@@ -12,16 +12,19 @@
 use super::shard::{self, IndexedRun, Partial, Shard};
 use super::{Context, ExperimentError, Meta, Outcome};
 use crate::koopman::{
-    fit, generate_until, test_set_until, Basis, DataSettings, FitReport, FitSettings, KoopmanModel,
-    Provenance, Stepper, TestSet,
+    fit, generate_until, test_set_until, Basis, DataSettings, Dataset, FitReport, FitSettings,
+    Fitted, KoopmanModel, Provenance, Stepper, TestSet,
 };
 use crate::math::Real;
-use crate::record::{run_color, Layout, RecordError};
+use crate::record::{run_color, Layout, RecordError, Recorder};
 use crate::report::{self, Results};
 use crate::scene::Scene;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 use std::time::Instant;
+
+/// The experiment's name: its subcommand, and `experiment` in its results and partial documents.
+pub const NAME: &str = "koopman-rmsd";
 
 /// Han 2024 Table 2: (N_lift, RMSD at 0.15 s, 0.5 s, 2.0 s).
 pub const PAPER_TABLE_2: [(usize, [Real; 3]); 7] = [
@@ -253,55 +256,18 @@ pub fn run(
     scene: &Scene,
     settings: &KoopmanRmsdSettings,
 ) -> Result<KoopmanRmsdOutcome, ExperimentError> {
-    let invalid = ExperimentError::Invalid;
-    settings.data.validate().map_err(invalid)?;
-    if settings.tests == 0 || settings.n_lifts.is_empty() {
-        return Err(invalid("need ≥ 1 test trajectory and ≥ 1 N_lift".into()));
-    }
     let started = Instant::now();
-    let stepper = Stepper::new(
-        scene.robot.as_ref(),
-        scene.task.dt_secs,
-        scene.task.substeps,
-    )
-    .map_err(|e| invalid(format!("scene `{}`: {e}", scene.name)))?;
+    let stepper = checked_stepper(scene, settings)?;
     let n = stepper.state_dim();
-    if let Some(bad) = settings.n_lifts.iter().find(|&&nl| nl < n) {
-        return Err(invalid(format!(
-            "N_lift {bad} is below the state dimension {n}"
-        )));
-    }
     let dt = scene.task.dt_secs;
     let horizons = HORIZONS_SECS.map(|h| ((h / dt).round() as usize).max(1));
     let mut meta = Meta::default();
     let recorder = if settings.shard.is_none_or(|s| s.index == 0) {
-        ctx.open_recorder(&format!("{} · koopman-rmsd", scene.name), None, &mut meta)?
+        ctx.open_recorder(&format!("{} · {NAME}", scene.name), None, &mut meta)?
     } else {
         None
     };
-    let bar = |len: usize, what: &str| ctx.progress_bar(len as u64, what);
-    let b = bar(settings.data.trajectories, "training trajectories");
-    let t0 = Instant::now();
-    let data = generate_until(&stepper, &settings.data, b.as_ref(), Some(ctx.stop));
-    let data_secs = t0.elapsed().as_secs_f64();
-    if let Some(b) = b {
-        b.finish_and_clear();
-    }
-    let b = bar(settings.tests, "test trajectories");
-    let tests = match &data {
-        Some(_) => test_set_until(
-            &stepper,
-            &settings.data,
-            settings.tests,
-            horizons[2],
-            b.as_ref(),
-            Some(ctx.stop),
-        ),
-        None => None,
-    };
-    if let Some(b) = b {
-        b.finish_and_clear();
-    }
+    let (data, tests, data_secs) = generate(ctx, &stepper, settings, horizons[2]);
     let (Some(data), Some(tests)) = (data, tests) else {
         // Interrupted before any model: nothing to score; the recording (if any) is closed
         // empty and valid.
@@ -324,62 +290,167 @@ pub fn run(
             partial: None,
         });
     };
+    let fitted = fit_and_score(ctx, scene, settings, &data, &tests, &horizons, n)?;
+    if let Some(mut rec) = recorder {
+        let h = horizons[2];
+        let x = &tests.x[..(h + 1) * n];
+        let u = &tests.u[..h * stepper.input_dim()];
+        meta.record_failed(record_comparison(&mut rec, &fitted.models, x, u, h, dt).err());
+        meta.keep_open(Some(rec));
+    }
+    if let Some(r) = fitted.rows.iter().find(|r| r.fit.spectral_radius > 1.0) {
+        meta.notes.push(format!(
+            "some models are unstable (e.g. N_lift = {}: spectral radius {:.5} > 1); long-horizon predictions grow",
+            r.n_lift, r.fit.spectral_radius
+        ));
+    }
+    meta.interrupted = ctx.stopped();
 
+    let threads = settings
+        .data
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let partial = settings.shard.map(|shard| {
+        let shared = KoopmanShared {
+            fits: fitted.fits,
+            horizon_steps: horizons,
+            data_secs,
+        };
+        partial_of(scene, settings, shard, &fitted.scores, shared, started)
+    });
+    Ok(KoopmanRmsdOutcome {
+        scene: scene.name.clone(),
+        settings: settings.clone(),
+        meta,
+        rows: fitted.rows,
+        horizon_steps: horizons,
+        data_secs,
+        total_secs: started.elapsed().as_secs_f64(),
+        threads,
+        partial,
+    })
+}
+
+/// Checks the settings against the scene (the data settings, ≥ 1 test and N_lift, every
+/// N_lift at least the state dimension) and builds the scene's plant stepper.
+fn checked_stepper<'s>(
+    scene: &'s Scene,
+    settings: &KoopmanRmsdSettings,
+) -> Result<Stepper<'s>, ExperimentError> {
+    let invalid = ExperimentError::Invalid;
+    settings.data.validate().map_err(invalid)?;
+    if settings.tests == 0 || settings.n_lifts.is_empty() {
+        return Err(invalid("need ≥ 1 test trajectory and ≥ 1 N_lift".into()));
+    }
+    let stepper = Stepper::new(
+        scene.robot.as_ref(),
+        scene.task.dt_secs,
+        scene.task.substeps,
+    )
+    .map_err(|e| invalid(format!("scene `{}`: {e}", scene.name)))?;
+    let n = stepper.state_dim();
+    if let Some(bad) = settings.n_lifts.iter().find(|&&nl| nl < n) {
+        return Err(invalid(format!(
+            "N_lift {bad} is below the state dimension {n}"
+        )));
+    }
+    Ok(stepper)
+}
+
+/// The training data and the test set of `horizon_steps` steps (`None` where interrupted),
+/// and the wall time of the training data, seconds.
+fn generate(
+    ctx: &Context,
+    stepper: &Stepper,
+    settings: &KoopmanRmsdSettings,
+    horizon_steps: usize,
+) -> (Option<Dataset>, Option<TestSet>, Real) {
+    let bar = |len: usize, what: &str| ctx.progress_bar(len as u64, what);
+    let b = bar(settings.data.trajectories, "training trajectories");
+    let t0 = Instant::now();
+    let data = generate_until(stepper, &settings.data, b.as_ref(), Some(ctx.stop));
+    let data_secs = t0.elapsed().as_secs_f64();
+    if let Some(b) = b {
+        b.finish_and_clear();
+    }
+    let b = bar(settings.tests, "test trajectories");
+    let tests = match &data {
+        Some(_) => test_set_until(
+            stepper,
+            &settings.data,
+            settings.tests,
+            horizon_steps,
+            b.as_ref(),
+            Some(ctx.stop),
+        ),
+        None => None,
+    };
+    if let Some(b) = b {
+        b.finish_and_clear();
+    }
+    (data, tests, data_secs)
+}
+
+/// Every model fitted and scored, in row order (the Koopman models by N_lift, then DMDc).
+struct FittedModels {
+    /// (recording label, model).
+    models: Vec<(String, KoopmanModel)>,
+    /// The table rows.
+    rows: Vec<KoopmanRow>,
+    /// The fits without their scores.
+    fits: Vec<KoopmanFitted>,
+    /// scores[model][k]: the k-th owned test trajectory's RMSDs.
+    scores: Vec<Vec<[Real; 3]>>,
+}
+
+/// Fits a model per N_lift and the DMDc model on `data` (until stopped) and scores each on
+/// the test trajectories `t` with `owns(t)`.
+fn fit_and_score(
+    ctx: &Context,
+    scene: &Scene,
+    settings: &KoopmanRmsdSettings,
+    data: &Dataset,
+    tests: &TestSet,
+    horizons: &[usize; 3],
+    n: usize,
+) -> Result<FittedModels, ExperimentError> {
     let owns = |t: usize| settings.shard.is_none_or(|s| s.owns(t));
-    let mut models: Vec<(String, KoopmanModel)> = Vec::new();
-    let mut rows = Vec::new();
-    let mut fits: Vec<KoopmanFitted> = Vec::new();
-    // scores[model][k]: the k-th owned test trajectory's RMSDs.
-    let mut scores: Vec<Vec<[Real; 3]>> = Vec::new();
+    let mut out = FittedModels {
+        models: Vec::new(),
+        rows: Vec::new(),
+        fits: Vec::new(),
+        scores: Vec::new(),
+    };
     let mut bases: Vec<(usize, &str, Basis)> = settings
         .n_lifts
         .iter()
         .map(|&nl| {
             Basis::thin_plate_seeded(n, nl, 1.0, settings.data.seed)
                 .map(|b| (nl, "koopman", b))
-                .map_err(invalid)
+                .map_err(ExperimentError::Invalid)
         })
         .collect::<Result<_, _>>()?;
     bases.push((n, "dmdc", Basis::StateOnly { state_dim: n }));
-    let b = bar(bases.len(), "fits");
+    let b = ctx.progress_bar(bases.len() as u64, "fits");
     for (nl, kind, basis) in bases {
         if ctx.stopped() {
             break;
         }
         let t = Instant::now();
-        let fitted = fit(&data, &basis, &settings.fit);
+        let fitted = fit(data, &basis, &settings.fit);
         let fit_secs = t.elapsed().as_secs_f64();
-        let model = KoopmanModel {
-            provenance: Provenance {
-                scene: scene.name.clone(),
-                robot_kind: scene.robot.kind().to_string(),
-                dof: scene.robot.dof(),
-                dt_secs: dt,
-                substeps: scene.task.substeps,
-                seed: settings.data.seed,
-                basis_seed: settings.data.seed,
-                trajectories: settings.data.trajectories,
-                snapshots: settings.data.snapshots,
-                input_std_nm: settings.data.input_std_nm,
-                state_range: settings.data.state_range,
-                fit: fitted.report.clone(),
-                servoscope_version: env!("CARGO_PKG_VERSION").to_string(),
-            },
-            basis,
-            a: fitted.a,
-            b: fitted.b,
-        };
         let done = KoopmanFitted {
             n_lift: nl,
             model: kind.to_string(),
-            fit: fitted.report,
+            fit: fitted.report.clone(),
             fit_secs,
         };
-        let per = per_trajectory(&model, &tests, &horizons, owns);
-        rows.push(row(&done, &per));
-        fits.push(done);
-        scores.push(per);
-        models.push((
+        let model = model_of(scene, settings, fitted, basis);
+        let per = per_trajectory(&model, tests, horizons, owns);
+        out.rows.push(row(&done, &per));
+        out.fits.push(done);
+        out.scores.push(per);
+        out.models.push((
             if kind == "dmdc" {
                 "dmdc".to_string()
             } else {
@@ -394,93 +465,108 @@ pub fn run(
     if let Some(b) = b {
         b.finish_and_clear();
     }
+    Ok(out)
+}
 
-    if let Some(mut rec) = recorder {
-        let h = horizons[2];
-        let x = &tests.x[..(h + 1) * n];
-        let u = &tests.u[..h * stepper.input_dim()];
-        let names = state_names(n);
-        let labels: Vec<String> = models.iter().map(|(l, _)| l.clone()).collect();
-        let result = (|| -> Result<(), RecordError> {
-            rec.send_blueprint(&Layout::koopman(&names, &labels))?;
-            for (i, name) in names.iter().enumerate() {
-                let truth: Vec<Real> = (0..=h).map(|k| x[k * n + i]).collect();
-                rec.log_series(
-                    &format!("/koopman/{name}/truth"),
-                    &format!("{name} true"),
-                    [230, 230, 230],
-                    dt,
-                    &truth,
-                )?;
-                for (j, (label, model)) in models.iter().enumerate() {
-                    let pred = model.predict(&x[..n], u);
-                    let series: Vec<Real> = (0..=h).map(|k| pred[k * n + i]).collect();
-                    rec.log_series(
-                        &format!("/koopman/{name}/{label}"),
-                        &format!("{name} {label}"),
-                        run_color(j),
-                        dt,
-                        &series,
-                    )?;
-                }
-            }
-            Ok(())
-        })();
-        meta.record_failed(result.err());
-        meta.keep_open(Some(rec));
+/// The model of a fit on `basis`, with the provenance of the scene and the data settings.
+fn model_of(
+    scene: &Scene,
+    settings: &KoopmanRmsdSettings,
+    fitted: Fitted,
+    basis: Basis,
+) -> KoopmanModel {
+    KoopmanModel {
+        provenance: Provenance {
+            scene: scene.name.clone(),
+            robot_kind: scene.robot.kind().to_string(),
+            dof: scene.robot.dof(),
+            dt_secs: scene.task.dt_secs,
+            substeps: scene.task.substeps,
+            seed: settings.data.seed,
+            basis_seed: settings.data.seed,
+            trajectories: settings.data.trajectories,
+            snapshots: settings.data.snapshots,
+            input_std_nm: settings.data.input_std_nm,
+            state_range: settings.data.state_range,
+            fit: fitted.report,
+            servoscope_version: env!("CARGO_PKG_VERSION").to_string(),
+        },
+        basis,
+        a: fitted.a,
+        b: fitted.b,
     }
-    if let Some(r) = rows.iter().find(|r| r.fit.spectral_radius > 1.0) {
-        meta.notes.push(format!(
-            "some models are unstable (e.g. N_lift = {}: spectral radius {:.5} > 1); long-horizon predictions grow",
-            r.n_lift, r.fit.spectral_radius
-        ));
-    }
-    meta.interrupted = ctx.stopped();
+}
 
-    let threads = settings
-        .data
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    let partial = settings.shard.map(|shard| {
-        let owned: Vec<usize> = (0..settings.tests).filter(|&t| owns(t)).collect();
-        let runs = owned
-            .iter()
-            .enumerate()
-            .map(|(k, &index)| IndexedRun {
-                index,
-                result: KoopmanJob {
-                    rmsd: scores.iter().map(|per| per[k]).collect(),
-                },
-            })
-            .collect();
-        let shared = KoopmanShared {
-            fits,
-            horizon_steps: horizons,
-            data_secs,
-        };
-        let wall_secs = started.elapsed().as_secs_f64();
-        Partial::new(
-            "koopman-rmsd",
-            KoopmanRmsdPlan::of(&scene.name, settings),
-            shard,
-            settings.tests,
-            wall_secs,
-            runs,
-            Vec::new(),
-        )
-        .with_shared(serde_json::to_value(shared).unwrap_or_default())
-    });
-    Ok(KoopmanRmsdOutcome {
-        scene: scene.name.clone(),
-        settings: settings.clone(),
-        meta,
-        rows,
-        horizon_steps: horizons,
-        data_secs,
-        total_secs: started.elapsed().as_secs_f64(),
-        threads,
-        partial,
-    })
+/// Logs the Fig. 3-style comparison: the true state `x` (rad, rad/s) of one test trajectory
+/// over `h` steps of `dt_secs` under inputs `u`, against each model's open-loop prediction.
+fn record_comparison(
+    rec: &mut Recorder,
+    models: &[(String, KoopmanModel)],
+    x: &[Real],
+    u: &[Real],
+    h: usize,
+    dt_secs: Real,
+) -> Result<(), RecordError> {
+    let n = x.len() / (h + 1);
+    let names = state_names(n);
+    let labels: Vec<String> = models.iter().map(|(l, _)| l.clone()).collect();
+    rec.send_blueprint(&Layout::koopman(&names, &labels))?;
+    for (i, name) in names.iter().enumerate() {
+        let truth: Vec<Real> = (0..=h).map(|k| x[k * n + i]).collect();
+        rec.log_series(
+            &format!("/koopman/{name}/truth"),
+            &format!("{name} true"),
+            [230, 230, 230],
+            dt_secs,
+            &truth,
+        )?;
+        for (j, (label, model)) in models.iter().enumerate() {
+            let pred = model.predict(&x[..n], u);
+            let series: Vec<Real> = (0..=h).map(|k| pred[k * n + i]).collect();
+            rec.log_series(
+                &format!("/koopman/{name}/{label}"),
+                &format!("{name} {label}"),
+                run_color(j),
+                dt_secs,
+                &series,
+            )?;
+        }
+    }
+    Ok(())
+}
+
+/// This shard's partial document: its test trajectories' `scores` (per model) with the fits
+/// as the shared part.
+fn partial_of(
+    scene: &Scene,
+    settings: &KoopmanRmsdSettings,
+    shard: Shard,
+    scores: &[Vec<[Real; 3]>],
+    shared: KoopmanShared,
+    started: Instant,
+) -> Partial<KoopmanRmsdPlan, KoopmanJob> {
+    let owned: Vec<usize> = (0..settings.tests).filter(|&t| shard.owns(t)).collect();
+    let runs = owned
+        .iter()
+        .enumerate()
+        .map(|(k, &index)| IndexedRun {
+            index,
+            result: KoopmanJob {
+                rmsd: scores.iter().map(|per| per[k]).collect(),
+            },
+        })
+        .collect();
+    let wall_secs = started.elapsed().as_secs_f64();
+    Partial::new(
+        NAME,
+        KoopmanRmsdPlan::of(&scene.name, settings),
+        shard,
+        settings.tests,
+        wall_secs,
+        runs,
+        Vec::new(),
+    )
+    .with_shared(serde_json::to_value(shared).unwrap_or_default())
 }
 
 /// Merges the partial documents of every shard of one `koopman-rmsd` experiment into the
@@ -573,7 +659,7 @@ impl Outcome for KoopmanRmsdOutcome {
             s.data.seed,
             &self.rows,
             serde_json::json!({
-                "experiment": "koopman-rmsd",
+                "experiment": NAME,
                 "horizon_steps": self.horizon_steps,
                 "trajectories": s.data.trajectories,
                 "snapshots": s.data.snapshots,
