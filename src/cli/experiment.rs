@@ -6,7 +6,8 @@ use super::{context, finish, Failure, DEFAULT_SCENE};
 use clap::{Args, Subcommand};
 use servoscope::experiment::shard;
 use servoscope::experiment::{
-    he2022, jacobian_rmsd, koopman_rmsd, noise, table3, table4, wang, ExperimentError,
+    he2022, jacobian_rmsd, koopman_rmsd, noise, table3, table4, wang, Context, ExperimentError,
+    Outcome,
 };
 use servoscope::{koopman, scene};
 use std::process::ExitCode;
@@ -17,31 +18,38 @@ pub enum Experiment {
     /// arkf_continuous, broyden) against the truth over Monte Carlo runs of the arm driven by
     /// random N(0, 2I) torques; paper: KF 1.3716e3, ARKF 1.1995e3. Every estimator sees the
     /// same motion and pixels in a run.
+    #[command(name = JACOBIAN_RMSD)]
     JacobianRmsd(JacobianRmsdArgs),
     /// Han 2024 Table 2: open-loop prediction RMSD of Koopman models for N_lift in
     /// {65, 66, 69, 77, 80, 86, 102} (and a state-only DMDc model) at 0.15 s, 0.5 s and 2 s,
     /// over 1000 held-out random initial conditions; printed beside the paper's values.
+    #[command(name = koopman_rmsd::NAME)]
     KoopmanRmsd(KoopmanRmsdArgs),
     /// Han 2024 Table 4: kin_mpc, kin_mpc_pid, kin_mpc_nmpc, arkf_kmpc, nmpc_true_model (and
     /// our arkf_kmpc_of, kf_kmpc) on han2024_2dof side by side, beside the paper's final
     /// errors and times per step.
+    #[command(name = table4::NAME)]
     Table4(Table4Args),
     /// Han 2024 Table 3: arkf_kmpc's final error over Monte Carlo runs (start perturbed by
     /// ±0.02 rad per joint; optional pixel noise) for each N_lift, beside the paper's.
+    #[command(name = table3::NAME)]
     Table3(Table3Args),
     /// He 2022 Figs. 8, 10–12: vsc, vsc_im, vsc_qn, vsc_dij on he2022_task1 and he2022_task2 (time
     /// until ‖e‖ < 5 px, final error, largest camera speed, slowest step), and sweeps of
     /// vsc_im's window length l and learning rate η; the paper's statements beside ours.
+    #[command(name = he2022::NAME)]
     He2022(He2022Args),
     /// Wang et al. §4: qmm_mpc (TP polytope over the uncertainty, LMIs on clarabel's PSD cone)
     /// against qmm_mpc_nominal (the paper's [14]) on wang_sim and wang_irb120_task1..3 (final
     /// error, violations, step time, oscillation = RMS error over the last second), and the
     /// TP vertex counts (paper: 5 with the uniform design vs 162 classic).
+    #[command(name = wang::NAME)]
     Wang(WangArgs),
     /// Convergence against pixel noise: for every scene × controller × Gaussian σ, Monte
     /// Carlo over seeds (common random numbers); convergence rate, median and p90 of the true
     /// final error, violations, visibility losses, and each controller's breakdown σ (the
     /// largest σ with ≥ 90 % of the runs converged at it and every smaller σ).
+    #[command(name = noise::NAME)]
     Noise(NoiseExperimentArgs),
     /// Combine the partial results of every shard of one experiment (written with
     /// `--shard K/N --json PART.json`) into the results the unsharded experiment gives:
@@ -265,11 +273,11 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
                 shard: a.shard.shard,
                 ..Default::default()
             };
-            a.shard.check(&a.output)?;
-            a.output.check()?;
-            let sinks = a.sinks.options();
-            let ctx = context(a.output.quiet, Some(&sinks), a.noise.noise()?);
-            finish(&mut jacobian_rmsd::run(&ctx, &scene, &settings)?, &a.output)
+            let flags = Common::new(&a.output)
+                .shard(&a.shard)
+                .sinks(&a.sinks)
+                .noise(&a.noise);
+            flags.launch(|ctx| jacobian_rmsd::run(ctx, &scene, &settings))
         }
         Experiment::KoopmanRmsd(a) => {
             let scene = scene::load(&a.scene).map_err(Failure::input)?;
@@ -288,21 +296,16 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
             if !a.nlift.is_empty() {
                 settings.n_lifts = a.nlift.clone();
             }
-            a.shard.check(&a.output)?;
-            a.output.check()?;
-            let sinks = a.sinks.options();
-            let ctx = context(a.output.quiet, Some(&sinks), None);
-            finish(&mut koopman_rmsd::run(&ctx, &scene, &settings)?, &a.output)
+            let flags = Common::new(&a.output).shard(&a.shard).sinks(&a.sinks);
+            flags.launch(|ctx| koopman_rmsd::run(ctx, &scene, &settings))
         }
         Experiment::Table4(a) => {
             let settings = table4::Table4Settings {
                 seed: a.seed.seed,
                 duration_secs: a.duration,
             };
-            a.output.check()?;
-            let sinks = a.sinks.options();
-            let ctx = context(a.output.quiet, Some(&sinks), a.noise.noise()?);
-            finish(&mut table4::run(&ctx, &settings)?, &a.output)
+            let flags = Common::new(&a.output).sinks(&a.sinks).noise(&a.noise);
+            flags.launch(|ctx| table4::run(ctx, &settings))
         }
         Experiment::Table3(a) => {
             let scene = scene::load("han2024_2dof").map_err(Failure::input)?;
@@ -317,10 +320,8 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
             if !a.nlift.is_empty() {
                 settings.n_lifts = a.nlift.clone();
             }
-            a.shard.check(&a.output)?;
-            a.output.check()?;
-            let ctx = context(a.output.quiet, None, a.noise.noise()?);
-            finish(&mut table3::run(&ctx, &scene, &settings)?, &a.output)
+            let flags = Common::new(&a.output).shard(&a.shard).noise(&a.noise);
+            flags.launch(|ctx| table3::run(ctx, &scene, &settings))
         }
         Experiment::He2022(a) => {
             let sweeps = a
@@ -336,11 +337,11 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
                 shard: a.shard.shard,
                 ..Default::default()
             };
-            a.shard.check(&a.output)?;
-            a.output.check()?;
-            let sinks = a.sinks.options();
-            let ctx = context(a.output.quiet, Some(&sinks), a.noise.noise()?);
-            finish(&mut he2022::run(&ctx, &settings)?, &a.output)
+            let flags = Common::new(&a.output)
+                .shard(&a.shard)
+                .sinks(&a.sinks)
+                .noise(&a.noise);
+            flags.launch(|ctx| he2022::run(ctx, &settings))
         }
         Experiment::Noise(a) => {
             let mut settings = noise::NoiseSettings {
@@ -357,44 +358,10 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
             if !a.scene.is_empty() {
                 settings.scenes = a.scene.clone();
             }
-            a.shard.check(&a.output)?;
-            a.output.check()?;
-            let sinks = a.sinks.options();
-            let ctx = context(a.output.quiet, Some(&sinks), None);
-            finish(&mut noise::run(&ctx, &settings)?, &a.output)
+            let flags = Common::new(&a.output).shard(&a.shard).sinks(&a.sinks);
+            flags.launch(|ctx| noise::run(ctx, &settings))
         }
-        Experiment::Merge(a) => {
-            a.output.check()?;
-            let mut parts = Vec::new();
-            for path in &a.parts {
-                parts.push((path.clone(), shard::read_document(path)?));
-            }
-            let (first_path, first) = &parts[0];
-            let experiment = shard::experiment_of(first_path, first)?;
-            for (path, doc) in &parts[1..] {
-                let other = shard::experiment_of(path, doc)?;
-                if other != experiment {
-                    return Err(ExperimentError::Invalid(format!(
-                        "{} is a `{experiment}` shard, {} a `{other}` shard: merge one experiment at a time",
-                        first_path.display(),
-                        path.display()
-                    ))
-                    .into());
-                }
-            }
-            match experiment.as_str() {
-                "noise" => finish(&mut noise::merge(&parts)?, &a.output),
-                "table3" => finish(&mut table3::merge(&parts)?, &a.output),
-                "jacobian-rmsd" => finish(&mut jacobian_rmsd::merge(&parts)?, &a.output),
-                "he2022" => finish(&mut he2022::merge(&parts)?, &a.output),
-                "koopman-rmsd" => finish(&mut koopman_rmsd::merge(&parts)?, &a.output),
-                other => Err(ExperimentError::Invalid(format!(
-                    "{}: `{other}` shards cannot be merged by this servoscope (it merges: noise, table3, jacobian-rmsd, he2022, koopman-rmsd)",
-                    first_path.display()
-                ))
-                .into()),
-            }
-        }
+        Experiment::Merge(a) => merge(a),
         Experiment::Wang(a) => {
             let mut settings = wang::WangSettings {
                 duration_secs: a.duration,
@@ -404,10 +371,114 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
             if !a.scene.is_empty() {
                 settings.scenes = a.scene.clone();
             }
-            a.output.check()?;
-            let sinks = a.sinks.options();
-            let ctx = context(a.output.quiet, Some(&sinks), a.noise.noise()?);
-            finish(&mut wang::run(&ctx, &settings)?, &a.output)
+            let flags = Common::new(&a.output).sinks(&a.sinks).noise(&a.noise);
+            flags.launch(|ctx| wang::run(ctx, &settings))
         }
     }
 }
+
+/// The flags an experiment shares with others (each but `--json`/`--quiet` optional), checked
+/// and turned into the experiment's [`Context`] in one place.
+struct Common<'a> {
+    output: &'a OutputArgs,
+    shard: Option<&'a ShardArg>,
+    sinks: Option<&'a SinkArgs>,
+    noise: Option<&'a NoiseArgs>,
+}
+
+impl<'a> Common<'a> {
+    /// Only `--json` and `--quiet`.
+    fn new(output: &'a OutputArgs) -> Self {
+        Self {
+            output,
+            shard: None,
+            sinks: None,
+            noise: None,
+        }
+    }
+
+    /// With `--shard K/N`.
+    fn shard(self, shard: &'a ShardArg) -> Self {
+        Self {
+            shard: Some(shard),
+            ..self
+        }
+    }
+
+    /// With the recording sinks (`--save`, `--spawn`, `--connect`).
+    fn sinks(self, sinks: &'a SinkArgs) -> Self {
+        Self {
+            sinks: Some(sinks),
+            ..self
+        }
+    }
+
+    /// With the pixel-noise override (`--pixel-noise`, `--pixel-noise-uniform`).
+    fn noise(self, noise: &'a NoiseArgs) -> Self {
+        Self {
+            noise: Some(noise),
+            ..self
+        }
+    }
+
+    /// Checks the flags before any work (a shard needs `--json`, the JSON path is writable,
+    /// the pixel noise is in range), runs the experiment in their context and finishes it.
+    fn launch<O: Outcome>(
+        self,
+        run: impl FnOnce(&Context) -> Result<O, ExperimentError>,
+    ) -> Result<ExitCode, Failure> {
+        if let Some(shard) = self.shard {
+            shard.check(self.output)?;
+        }
+        self.output.check()?;
+        let sinks = self.sinks.map(SinkArgs::options);
+        let pixel_noise = match self.noise {
+            Some(noise) => noise.noise()?,
+            None => None,
+        };
+        let ctx = context(self.output.quiet, sinks.as_ref(), pixel_noise);
+        finish(&mut run(&ctx)?, self.output)
+    }
+}
+
+/// `experiment merge`: reads every shard's partial document, checks they are shards of one
+/// experiment and merges them with that experiment's `merge`.
+fn merge(a: &MergeArgs) -> Result<ExitCode, Failure> {
+    a.output.check()?;
+    let mut parts = Vec::new();
+    for path in &a.parts {
+        parts.push((path.clone(), shard::read_document(path)?));
+    }
+    let (first_path, first) = &parts[0];
+    let experiment = shard::experiment_of(first_path, first)?;
+    for (path, doc) in &parts[1..] {
+        let other = shard::experiment_of(path, doc)?;
+        if other != experiment {
+            return Err(ExperimentError::Invalid(format!(
+                "{} is a `{experiment}` shard, {} a `{other}` shard: merge one experiment at a time",
+                first_path.display(),
+                path.display()
+            ))
+            .into());
+        }
+    }
+    match experiment.as_str() {
+        noise::NAME => finish(&mut noise::merge(&parts)?, &a.output),
+        table3::NAME => finish(&mut table3::merge(&parts)?, &a.output),
+        JACOBIAN_RMSD => finish(&mut jacobian_rmsd::merge(&parts)?, &a.output),
+        he2022::NAME => finish(&mut he2022::merge(&parts)?, &a.output),
+        koopman_rmsd::NAME => finish(&mut koopman_rmsd::merge(&parts)?, &a.output),
+        other => Err(ExperimentError::Invalid(format!(
+            "{}: `{other}` shards cannot be merged by this servoscope (it merges: {}, {}, {JACOBIAN_RMSD}, {}, {})",
+            first_path.display(),
+            noise::NAME,
+            table3::NAME,
+            he2022::NAME,
+            koopman_rmsd::NAME
+        ))
+        .into()),
+    }
+}
+
+/// The Jacobian experiment's name (its module, rewritten elsewhere, defines none yet).
+const JACOBIAN_RMSD: &str = "jacobian-rmsd";

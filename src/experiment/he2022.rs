@@ -15,6 +15,9 @@ use crate::telemetry::RunTrace;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
+/// The experiment's name: its subcommand, and `experiment` in its results and partial documents.
+pub const NAME: &str = "he2022";
+
 /// The two tasks, in the paper's order.
 pub const TASKS: [&str; 2] = ["he2022_task1", "he2022_task2"];
 
@@ -413,7 +416,7 @@ pub fn run(ctx: &Context, settings: &He2022Settings) -> Result<He2022Outcome, Ex
     if let Some(shard) = settings.shard {
         let mut outcome = aggregate(&plan, Vec::new(), wall_secs, meta);
         outcome.partial = Some(Partial::new(
-            "he2022",
+            NAME,
             plan,
             shard,
             total,
@@ -475,7 +478,7 @@ impl Outcome for He2022Outcome {
                 .map(|r| serde_json::to_value(r).unwrap_or_default())
                 .collect(),
             details: Some(serde_json::json!({
-                "experiment": "he2022",
+                "experiment": NAME,
                 "eps_px": EPS_PX,
                 "statements": self.statements
                     .iter()

@@ -25,6 +25,9 @@ use crate::sim::{self, RunIo, RunSpec};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
+/// The experiment's name: its subcommand, and `experiment` in its results and partial documents.
+pub const NAME: &str = "noise";
+
 /// The controllers tried on every scene by default (those the scene has).
 pub const DEFAULT_CONTROLLERS: &[&str] = &[
     "ibvs",
@@ -476,7 +479,7 @@ pub fn run(ctx: &Context, settings: &NoiseSettings) -> Result<NoiseOutcome, Expe
     let wall_secs = started.elapsed().as_secs_f64();
     if let Some(shard) = settings.shard {
         let partial = Partial::new(
-            "noise",
+            NAME,
             plan.clone(),
             shard,
             jobs.len(),
@@ -604,7 +607,7 @@ impl Outcome for NoiseOutcome {
             s.seed,
             &self.rows,
             serde_json::json!({
-                "experiment": "noise",
+                "experiment": NAME,
                 "sigmas_px": s.sigmas_px,
                 "seeds": s.seeds,
                 "breakdown_converged_fraction": BREAKDOWN_CONVERGED,

@@ -26,6 +26,9 @@ use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
+/// The experiment's name: its subcommand, and `experiment` in its results and partial documents.
+pub const NAME: &str = "table3";
+
 /// Han 2024 Table 3: (N_lift, average final error over 100 runs, px).
 pub const PAPER_TABLE_3: [(usize, Real); 7] = [
     (65, 3.7723),
@@ -267,7 +270,7 @@ pub fn run(
     let wall_secs = started.elapsed().as_secs_f64();
     if let Some(shard) = settings.shard {
         let partial = Partial::new(
-            "table3",
+            NAME,
             plan.clone(),
             shard,
             total,
@@ -354,7 +357,7 @@ impl Outcome for Table3Outcome {
             s.seed,
             &self.rows,
             serde_json::json!({
-                "experiment": "table3",
+                "experiment": NAME,
                 "runs_per_n_lift": s.runs,
                 "q_jitter_rad": s.q_jitter_rad,
                 "pixel_noise": self.pixel_noise.to_json(),

@@ -9,6 +9,9 @@ use crate::report::{self, Results, RunSummary};
 use crate::sim::{self, RunSpec};
 use serde::Serialize;
 
+/// The experiment's name: its subcommand, and `experiment` in its results.
+pub const NAME: &str = "table4";
+
 /// The paper's (final error px, ms per step) for a row, when it reports one.
 pub type PaperValues = Option<(f64, f64)>;
 
@@ -153,7 +156,7 @@ impl Outcome for Table4Outcome {
                 .iter()
                 .map(|r| serde_json::to_value(r).unwrap_or_default())
                 .collect(),
-            details: Some(serde_json::json!({ "experiment": "table4" })),
+            details: Some(serde_json::json!({ "experiment": NAME })),
         }
     }
 

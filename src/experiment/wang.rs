@@ -14,6 +14,9 @@ use crate::tp::model::{classic_tp, efficient_tp, TpSettings};
 use crate::tp::TransformationSpace;
 use serde::Serialize;
 
+/// The experiment's name: its subcommand, and `experiment` in its results.
+pub const NAME: &str = "wang";
+
 /// The scenes, in the paper's order.
 pub const SCENES: [&str; 4] = [
     "wang_sim",
@@ -298,7 +301,7 @@ impl Outcome for WangOutcome {
                 .map(|r| serde_json::to_value(r).unwrap_or_default())
                 .collect(),
             details: Some(serde_json::json!({
-                "experiment": "wang",
+                "experiment": NAME,
                 "tp_vertices": {"uniform_design": self.tp_vertices, "classic": self.classic_vertices,
                                 "paper_uniform_design": 5, "paper_classic": 162},
                 "oscillation_window_secs": OSCILLATION_WINDOW_SECS,
