@@ -262,118 +262,163 @@ pub struct WangArgs {
 /// Runs an experiment subcommand.
 pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
     match e {
-        Experiment::JacobianRmsd(a) => {
-            let scene = scene::load(&a.scene).map_err(Failure::input)?;
-            let settings = jacobian_rmsd::JacobianRmsdSettings {
-                runs: a.runs,
-                seed: a.seed.seed,
-                duration_secs: a.duration,
-                pose_unit_m: a.pose_unit,
-                threads: a.threads.threads,
-                shard: a.shard.shard,
-                ..Default::default()
-            };
-            let flags = Common::new(&a.output)
-                .shard(&a.shard)
-                .sinks(&a.sinks)
-                .noise(&a.noise);
-            flags.launch(|ctx| jacobian_rmsd::run(ctx, &scene, &settings))
-        }
-        Experiment::KoopmanRmsd(a) => {
-            let scene = scene::load(&a.scene).map_err(Failure::input)?;
-            let mut settings = koopman_rmsd::KoopmanRmsdSettings {
-                data: koopman::DataSettings {
-                    trajectories: a.trajectories,
-                    snapshots: a.snapshots,
-                    seed: a.seed.seed,
-                    threads: a.threads.threads,
-                    ..Default::default()
-                },
-                tests: a.tests,
-                shard: a.shard.shard,
-                ..Default::default()
-            };
-            if !a.nlift.is_empty() {
-                settings.n_lifts = a.nlift.clone();
-            }
-            let flags = Common::new(&a.output).shard(&a.shard).sinks(&a.sinks);
-            flags.launch(|ctx| koopman_rmsd::run(ctx, &scene, &settings))
-        }
-        Experiment::Table4(a) => {
-            let settings = table4::Table4Settings {
-                seed: a.seed.seed,
-                duration_secs: a.duration,
-            };
-            let flags = Common::new(&a.output).sinks(&a.sinks).noise(&a.noise);
-            flags.launch(|ctx| table4::run(ctx, &settings))
-        }
-        Experiment::Table3(a) => {
-            let scene = scene::load("han2024_2dof").map_err(Failure::input)?;
-            let mut settings = table3::Table3Settings {
-                runs: a.runs,
-                seed: a.seed.seed,
-                duration_secs: a.duration,
-                threads: a.threads.threads,
-                shard: a.shard.shard,
-                ..Default::default()
-            };
-            if !a.nlift.is_empty() {
-                settings.n_lifts = a.nlift.clone();
-            }
-            let flags = Common::new(&a.output).shard(&a.shard).noise(&a.noise);
-            flags.launch(|ctx| table3::run(ctx, &scene, &settings))
-        }
-        Experiment::He2022(a) => {
-            let sweeps = a
-                .sweep
-                .iter()
-                .map(|s| he2022::Sweep::parse(s))
-                .collect::<Result<_, _>>()
-                .map_err(|m| ExperimentError::Invalid(format!("--sweep {m}")))?;
-            let settings = he2022::He2022Settings {
-                sweeps,
-                seed: a.seed.seed,
-                duration_secs: a.duration,
-                shard: a.shard.shard,
-                ..Default::default()
-            };
-            let flags = Common::new(&a.output)
-                .shard(&a.shard)
-                .sinks(&a.sinks)
-                .noise(&a.noise);
-            flags.launch(|ctx| he2022::run(ctx, &settings))
-        }
-        Experiment::Noise(a) => {
-            let mut settings = noise::NoiseSettings {
-                sigmas_px: a.sigmas.clone(),
-                seeds: a.seeds,
-                seed: a.seed.seed,
-                duration_secs: a.duration,
-                threads: a.threads,
-                ablation: a.ablation,
-                controllers: (!a.controllers.is_empty()).then(|| a.controllers.clone()),
-                shard: a.shard.shard,
-                ..Default::default()
-            };
-            if !a.scene.is_empty() {
-                settings.scenes = a.scene.clone();
-            }
-            let flags = Common::new(&a.output).shard(&a.shard).sinks(&a.sinks);
-            flags.launch(|ctx| noise::run(ctx, &settings))
-        }
+        Experiment::JacobianRmsd(a) => a.run(),
+        Experiment::KoopmanRmsd(a) => a.run(),
+        Experiment::Table4(a) => a.run(),
+        Experiment::Table3(a) => a.run(),
+        Experiment::He2022(a) => a.run(),
+        Experiment::Noise(a) => a.run(),
         Experiment::Merge(a) => merge(a),
-        Experiment::Wang(a) => {
-            let mut settings = wang::WangSettings {
-                duration_secs: a.duration,
-                seed: a.seed.seed,
+        Experiment::Wang(a) => a.run(),
+    }
+}
+
+impl JacobianRmsdArgs {
+    /// `experiment jacobian-rmsd`: the settings from the arguments, then the run.
+    fn run(&self) -> Result<ExitCode, Failure> {
+        let scene = scene::load(&self.scene).map_err(Failure::input)?;
+        let settings = jacobian_rmsd::JacobianRmsdSettings {
+            runs: self.runs,
+            seed: self.seed.seed,
+            duration_secs: self.duration,
+            pose_unit_m: self.pose_unit,
+            threads: self.threads.threads,
+            shard: self.shard.shard,
+            ..Default::default()
+        };
+        let flags = Common::new(&self.output)
+            .shard(&self.shard)
+            .sinks(&self.sinks)
+            .noise(&self.noise);
+        flags.launch(|ctx| jacobian_rmsd::run(ctx, &scene, &settings))
+    }
+}
+
+impl KoopmanRmsdArgs {
+    /// `experiment koopman-rmsd`: the settings from the arguments, then the run.
+    fn run(&self) -> Result<ExitCode, Failure> {
+        let scene = scene::load(&self.scene).map_err(Failure::input)?;
+        let mut settings = koopman_rmsd::KoopmanRmsdSettings {
+            data: koopman::DataSettings {
+                trajectories: self.trajectories,
+                snapshots: self.snapshots,
+                seed: self.seed.seed,
+                threads: self.threads.threads,
                 ..Default::default()
-            };
-            if !a.scene.is_empty() {
-                settings.scenes = a.scene.clone();
-            }
-            let flags = Common::new(&a.output).sinks(&a.sinks).noise(&a.noise);
-            flags.launch(|ctx| wang::run(ctx, &settings))
+            },
+            tests: self.tests,
+            shard: self.shard.shard,
+            ..Default::default()
+        };
+        if !self.nlift.is_empty() {
+            settings.n_lifts = self.nlift.clone();
         }
+        let flags = Common::new(&self.output)
+            .shard(&self.shard)
+            .sinks(&self.sinks);
+        flags.launch(|ctx| koopman_rmsd::run(ctx, &scene, &settings))
+    }
+}
+
+impl Table4Args {
+    /// `experiment table4`: the settings from the arguments, then the run.
+    fn run(&self) -> Result<ExitCode, Failure> {
+        let settings = table4::Table4Settings {
+            seed: self.seed.seed,
+            duration_secs: self.duration,
+        };
+        let flags = Common::new(&self.output)
+            .sinks(&self.sinks)
+            .noise(&self.noise);
+        flags.launch(|ctx| table4::run(ctx, &settings))
+    }
+}
+
+impl Table3Args {
+    /// `experiment table3` (on han2024_2dof): the settings from the arguments, then the run.
+    fn run(&self) -> Result<ExitCode, Failure> {
+        let scene = scene::load("han2024_2dof").map_err(Failure::input)?;
+        let mut settings = table3::Table3Settings {
+            runs: self.runs,
+            seed: self.seed.seed,
+            duration_secs: self.duration,
+            threads: self.threads.threads,
+            shard: self.shard.shard,
+            ..Default::default()
+        };
+        if !self.nlift.is_empty() {
+            settings.n_lifts = self.nlift.clone();
+        }
+        let flags = Common::new(&self.output)
+            .shard(&self.shard)
+            .noise(&self.noise);
+        flags.launch(|ctx| table3::run(ctx, &scene, &settings))
+    }
+}
+
+impl He2022Args {
+    /// `experiment he2022`: the sweeps and settings from the arguments, then the run.
+    fn run(&self) -> Result<ExitCode, Failure> {
+        let sweeps = self
+            .sweep
+            .iter()
+            .map(|s| he2022::Sweep::parse(s))
+            .collect::<Result<_, _>>()
+            .map_err(|m| ExperimentError::Invalid(format!("--sweep {m}")))?;
+        let settings = he2022::He2022Settings {
+            sweeps,
+            seed: self.seed.seed,
+            duration_secs: self.duration,
+            shard: self.shard.shard,
+            ..Default::default()
+        };
+        let flags = Common::new(&self.output)
+            .shard(&self.shard)
+            .sinks(&self.sinks)
+            .noise(&self.noise);
+        flags.launch(|ctx| he2022::run(ctx, &settings))
+    }
+}
+
+impl NoiseExperimentArgs {
+    /// `experiment noise`: the settings from the arguments, then the run.
+    fn run(&self) -> Result<ExitCode, Failure> {
+        let mut settings = noise::NoiseSettings {
+            sigmas_px: self.sigmas.clone(),
+            seeds: self.seeds,
+            seed: self.seed.seed,
+            duration_secs: self.duration,
+            threads: self.threads,
+            ablation: self.ablation,
+            controllers: (!self.controllers.is_empty()).then(|| self.controllers.clone()),
+            shard: self.shard.shard,
+            ..Default::default()
+        };
+        if !self.scene.is_empty() {
+            settings.scenes = self.scene.clone();
+        }
+        let flags = Common::new(&self.output)
+            .shard(&self.shard)
+            .sinks(&self.sinks);
+        flags.launch(|ctx| noise::run(ctx, &settings))
+    }
+}
+
+impl WangArgs {
+    /// `experiment wang`: the settings from the arguments, then the run.
+    fn run(&self) -> Result<ExitCode, Failure> {
+        let mut settings = wang::WangSettings {
+            duration_secs: self.duration,
+            seed: self.seed.seed,
+            ..Default::default()
+        };
+        if !self.scene.is_empty() {
+            settings.scenes = self.scene.clone();
+        }
+        let flags = Common::new(&self.output)
+            .sinks(&self.sinks)
+            .noise(&self.noise);
+        flags.launch(|ctx| wang::run(ctx, &settings))
     }
 }
 
