@@ -460,32 +460,18 @@ fn aggregate(
 }
 
 impl Outcome for He2022Outcome {
-    fn json(&self) -> serde_json::Value {
-        match &self.partial {
-            Some(p) => p.document(&self.meta.notes),
-            None => super::results_json(self),
-        }
-    }
-
     fn results(&self) -> Results {
-        Results {
-            scene: self.tasks.join("+"),
-            seed: self.seed,
-            runs: self.summaries.clone(),
-            table: self
-                .rows
-                .iter()
-                .map(|r| serde_json::to_value(r).unwrap_or_default())
-                .collect(),
-            details: Some(serde_json::json!({
+        Results::experiment_with_runs(
+            &self.tasks.join("+"),
+            self.seed,
+            self.summaries.clone(),
+            &self.rows,
+            serde_json::json!({
                 "experiment": NAME,
                 "eps_px": EPS_PX,
-                "statements": self.statements
-                    .iter()
-                    .map(|(p, o)| serde_json::json!({"paper": p, "ours": o}))
-                    .collect::<Vec<_>>(),
-            })),
-        }
+                "statements": super::statements_json(&self.statements),
+            }),
+        )
     }
 
     fn render(&self) -> String {
@@ -526,13 +512,7 @@ impl Outcome for He2022Outcome {
         )
     }
 
-    fn meta(&self) -> &Meta {
-        &self.meta
-    }
-
-    fn meta_mut(&mut self) -> &mut Meta {
-        &mut self.meta
-    }
+    outcome_fields!(meta, partial);
 }
 
 #[cfg(test)]

@@ -791,13 +791,6 @@ fn table(results: &[(MonteCarloRun, Timing)]) -> Vec<RmsdRow> {
 }
 
 impl Outcome for JacobianRmsdOutcome {
-    fn json(&self) -> serde_json::Value {
-        match &self.partial {
-            Some(p) => p.document(&self.meta.notes),
-            None => super::results_json(self),
-        }
-    }
-
     fn results(&self) -> Results {
         let s = &self.settings;
         Results::experiment(
@@ -905,11 +898,5 @@ impl Outcome for JacobianRmsdOutcome {
         out
     }
 
-    fn meta(&self) -> &Meta {
-        &self.meta
-    }
-
-    fn meta_mut(&mut self) -> &mut Meta {
-        &mut self.meta
-    }
+    outcome_fields!(meta, partial);
 }

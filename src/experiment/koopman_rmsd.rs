@@ -645,13 +645,6 @@ fn state_names(n: usize) -> Vec<String> {
 }
 
 impl Outcome for KoopmanRmsdOutcome {
-    fn json(&self) -> serde_json::Value {
-        match &self.partial {
-            Some(p) => p.document(&self.meta.notes),
-            None => super::results_json(self),
-        }
-    }
-
     fn results(&self) -> Results {
         let s = &self.settings;
         Results::experiment(
@@ -718,11 +711,5 @@ impl Outcome for KoopmanRmsdOutcome {
         )
     }
 
-    fn meta(&self) -> &Meta {
-        &self.meta
-    }
-
-    fn meta_mut(&mut self) -> &mut Meta {
-        &mut self.meta
-    }
+    outcome_fields!(meta, partial);
 }

@@ -12,6 +12,31 @@
 //! - [`noise`]: convergence against pixel noise, per scene, controller and σ,
 //! - [`tp_vertices`]: the TP model of Wang et al. (vertex counts, reconstruction).
 
+/// Implements the [`Outcome`] methods that read a field, inside an `impl Outcome for …`
+/// block: `meta` gives [`Outcome::meta`] and [`Outcome::meta_mut`] from a field `meta`
+/// ([`Meta`]); `partial` adds [`Outcome::partial`] from a field `partial`
+/// (`Option<`[`shard::Partial`]`<…>>`).
+macro_rules! outcome_fields {
+    (meta) => {
+        fn meta(&self) -> &$crate::experiment::Meta {
+            &self.meta
+        }
+
+        fn meta_mut(&mut self) -> &mut $crate::experiment::Meta {
+            &mut self.meta
+        }
+    };
+    (meta, partial) => {
+        outcome_fields!(meta);
+
+        fn partial(&self) -> Option<&dyn $crate::experiment::shard::PartialDocument> {
+            self.partial
+                .as_ref()
+                .map(|p| p as &dyn $crate::experiment::shard::PartialDocument)
+        }
+    };
+}
+
 pub mod he2022;
 pub mod jacobian_rmsd;
 pub mod koopman_rmsd;
@@ -218,9 +243,17 @@ impl Meta {
 pub trait Outcome {
     /// The results JSON document.
     fn results(&self) -> Results;
-    /// What `--json` writes: the results document unless the command says otherwise.
+    /// With a shard, its partial document (default: none).
+    fn partial(&self) -> Option<&dyn shard::PartialDocument> {
+        None
+    }
+    /// What `--json` writes: the shard's partial document ([`Outcome::partial`]) or else the
+    /// results document, unless the command says otherwise.
     fn json(&self) -> serde_json::Value {
-        results_json(self)
+        match self.partial() {
+            Some(p) => p.document(&self.meta().notes),
+            None => results_json(self),
+        }
     }
     /// The terminal report: the table, the paper's statements beside ours.
     fn render(&self) -> String;
@@ -364,6 +397,15 @@ pub fn check_duration(what: &str, secs: f64) -> Result<(), ExperimentError> {
             "{what} must be a number of seconds > 0, got {secs}"
         )))
     }
+}
+
+/// The paper's statements beside ours, as the results JSON holds them
+/// (`{"paper": …, "ours": …}` each).
+pub(crate) fn statements_json(statements: &[(String, String)]) -> Vec<serde_json::Value> {
+    statements
+        .iter()
+        .map(|(p, o)| serde_json::json!({"paper": p, "ours": o}))
+        .collect()
 }
 
 /// The paper's statements beside ours, as text lines.

@@ -593,13 +593,6 @@ fn aggregate(
 }
 
 impl Outcome for NoiseOutcome {
-    fn json(&self) -> serde_json::Value {
-        match &self.partial {
-            Some(p) => p.document(&self.meta.notes),
-            None => super::results_json(self),
-        }
-    }
-
     fn results(&self) -> Results {
         let s = &self.settings;
         Results::experiment(
@@ -677,11 +670,5 @@ impl Outcome for NoiseOutcome {
         )
     }
 
-    fn meta(&self) -> &Meta {
-        &self.meta
-    }
-
-    fn meta_mut(&mut self) -> &mut Meta {
-        &mut self.meta
-    }
+    outcome_fields!(meta, partial);
 }

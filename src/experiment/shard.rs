@@ -141,6 +141,25 @@ impl<S: Serialize, R: Serialize> Partial<S, R> {
     }
 }
 
+/// A partial document of any experiment, as its outcome writes and prints it
+/// ([`super::Outcome::partial`]).
+pub trait PartialDocument {
+    /// What `--json` writes, with the outcome's notes as they stand when it is written.
+    fn document(&self, notes: &[String]) -> serde_json::Value;
+    /// The terminal line.
+    fn render(&self) -> String;
+}
+
+impl<S: Serialize, R: Serialize> PartialDocument for Partial<S, R> {
+    fn document(&self, notes: &[String]) -> serde_json::Value {
+        Partial::document(self, notes)
+    }
+
+    fn render(&self) -> String {
+        Partial::render(self)
+    }
+}
+
 impl<S: Serialize, R: Serialize> Partial<S, R> {
     /// What `--json` writes, with the outcome's notes as they stand when it is written
     /// (a recording's notes come last).

@@ -343,13 +343,6 @@ fn aggregate(
 }
 
 impl Outcome for Table3Outcome {
-    fn json(&self) -> serde_json::Value {
-        match &self.partial {
-            Some(p) => p.document(&self.meta.notes),
-            None => super::results_json(self),
-        }
-    }
-
     fn results(&self) -> Results {
         let s = &self.settings;
         Results::experiment(
@@ -410,11 +403,5 @@ impl Outcome for Table3Outcome {
         )
     }
 
-    fn meta(&self) -> &Meta {
-        &self.meta
-    }
-
-    fn meta_mut(&mut self) -> &mut Meta {
-        &mut self.meta
-    }
+    outcome_fields!(meta, partial);
 }

@@ -147,17 +147,13 @@ pub fn run(ctx: &Context, settings: &Table4Settings) -> Result<Table4Outcome, Ex
 
 impl Outcome for Table4Outcome {
     fn results(&self) -> Results {
-        Results {
-            scene: self.scene.clone(),
-            seed: self.seed,
-            runs: self.summaries.clone(),
-            table: self
-                .rows
-                .iter()
-                .map(|r| serde_json::to_value(r).unwrap_or_default())
-                .collect(),
-            details: Some(serde_json::json!({ "experiment": NAME })),
-        }
+        Results::experiment_with_runs(
+            &self.scene.clone(),
+            self.seed,
+            self.summaries.clone(),
+            &self.rows,
+            serde_json::json!({ "experiment": NAME }),
+        )
     }
 
     fn render(&self) -> String {
@@ -210,11 +206,5 @@ impl Outcome for Table4Outcome {
         )
     }
 
-    fn meta(&self) -> &Meta {
-        &self.meta
-    }
-
-    fn meta_mut(&mut self) -> &mut Meta {
-        &mut self.meta
-    }
+    outcome_fields!(meta);
 }

@@ -215,11 +215,5 @@ impl Outcome for TpVerticesOutcome {
         out
     }
 
-    fn meta(&self) -> &Meta {
-        &self.meta
-    }
-
-    fn meta_mut(&mut self) -> &mut Meta {
-        &mut self.meta
-    }
+    outcome_fields!(meta);
 }

@@ -291,26 +291,19 @@ pub fn run(ctx: &Context, settings: &WangSettings) -> Result<WangOutcome, Experi
 
 impl Outcome for WangOutcome {
     fn results(&self) -> Results {
-        Results {
-            scene: self.scenes.join("+"),
-            seed: self.seed,
-            runs: self.summaries.clone(),
-            table: self
-                .rows
-                .iter()
-                .map(|r| serde_json::to_value(r).unwrap_or_default())
-                .collect(),
-            details: Some(serde_json::json!({
+        Results::experiment_with_runs(
+            &self.scenes.join("+"),
+            self.seed,
+            self.summaries.clone(),
+            &self.rows,
+            serde_json::json!({
                 "experiment": NAME,
                 "tp_vertices": {"uniform_design": self.tp_vertices, "classic": self.classic_vertices,
                                 "paper_uniform_design": 5, "paper_classic": 162},
                 "oscillation_window_secs": OSCILLATION_WINDOW_SECS,
-                "statements": self.statements
-                    .iter()
-                    .map(|(p, o)| serde_json::json!({"paper": p, "ours": o}))
-                    .collect::<Vec<_>>(),
-            })),
-        }
+                "statements": super::statements_json(&self.statements),
+            }),
+        )
     }
 
     fn render(&self) -> String {
@@ -349,11 +342,5 @@ impl Outcome for WangOutcome {
         )
     }
 
-    fn meta(&self) -> &Meta {
-        &self.meta
-    }
-
-    fn meta_mut(&mut self) -> &mut Meta {
-        &mut self.meta
-    }
+    outcome_fields!(meta);
 }

@@ -40,10 +40,22 @@ impl Results {
         rows: &[R],
         details: serde_json::Value,
     ) -> Self {
+        Self::experiment_with_runs(scene, seed, Vec::new(), rows, details)
+    }
+
+    /// The document of an experiment with the summaries of its simulation `runs`, one table
+    /// row per serialisable row, and the experiment's details.
+    pub fn experiment_with_runs<R: Serialize>(
+        scene: &str,
+        seed: u64,
+        runs: Vec<RunSummary>,
+        rows: &[R],
+        details: serde_json::Value,
+    ) -> Self {
         Self {
             scene: scene.to_string(),
             seed,
-            runs: Vec::new(),
+            runs,
             table: rows
                 .iter()
                 .map(|r| serde_json::to_value(r).unwrap_or_default())
