@@ -15,6 +15,9 @@ use crate::telemetry::RunTrace;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
+/// The experiment's name: its subcommand, and `experiment` in its results and partial documents.
+pub const NAME: &str = "he2022";
+
 /// The two tasks, in the paper's order.
 pub const TASKS: [&str; 2] = ["he2022_task1", "he2022_task2"];
 
@@ -413,7 +416,7 @@ pub fn run(ctx: &Context, settings: &He2022Settings) -> Result<He2022Outcome, Ex
     if let Some(shard) = settings.shard {
         let mut outcome = aggregate(&plan, Vec::new(), wall_secs, meta);
         outcome.partial = Some(Partial::new(
-            "he2022",
+            NAME,
             plan,
             shard,
             total,
@@ -457,32 +460,18 @@ fn aggregate(
 }
 
 impl Outcome for He2022Outcome {
-    fn json(&self) -> serde_json::Value {
-        match &self.partial {
-            Some(p) => p.document(&self.meta.notes),
-            None => super::results_json(self),
-        }
-    }
-
     fn results(&self) -> Results {
-        Results {
-            scene: self.tasks.join("+"),
-            seed: self.seed,
-            runs: self.summaries.clone(),
-            table: self
-                .rows
-                .iter()
-                .map(|r| serde_json::to_value(r).unwrap_or_default())
-                .collect(),
-            details: Some(serde_json::json!({
-                "experiment": "he2022",
+        Results::experiment_with_runs(
+            &self.tasks.join("+"),
+            self.seed,
+            self.summaries.clone(),
+            &self.rows,
+            serde_json::json!({
+                "experiment": NAME,
                 "eps_px": EPS_PX,
-                "statements": self.statements
-                    .iter()
-                    .map(|(p, o)| serde_json::json!({"paper": p, "ours": o}))
-                    .collect::<Vec<_>>(),
-            })),
-        }
+                "statements": super::statements_json(&self.statements),
+            }),
+        )
     }
 
     fn render(&self) -> String {
@@ -523,13 +512,7 @@ impl Outcome for He2022Outcome {
         )
     }
 
-    fn meta(&self) -> &Meta {
-        &self.meta
-    }
-
-    fn meta_mut(&mut self) -> &mut Meta {
-        &mut self.meta
-    }
+    outcome_fields!(meta, partial);
 }
 
 #[cfg(test)]
