@@ -27,7 +27,7 @@
 //! keep each LMI small (the largest is 12×12). The problem is scaled to normalised image
 //! coordinates: e and J are divided by the believed focal length f̂ = (k̂x + k̂y)/2.
 
-use super::mpc::lmi::{LmiBlock, LmiProblem, LmiSettings, MatrixVar, SymmetricVar};
+use super::mpc::lmi::{LmiBlock, LmiProblem, LmiSettings, LmiSolution, MatrixVar, SymmetricVar};
 use super::{
     joint_velocity_for_twist, Command, ControlError, ControlOutput, Controller, Observation, Prior,
     VisibleFeatures,
@@ -497,13 +497,40 @@ impl Controller for QmmMpc {
             .iter()
             .map(|&i| self.current_jacobian(&obs.features_px[i].expect("visible")))
             .collect();
+        let mut events = Vec::new();
+        let (solution, stats, degraded) = self.solve_lmis(&errors, &jacobians, &mut events);
+        if !solution.status.usable() || solution.x[..6].iter().any(|v| !v.is_finite()) {
+            events.push(format!("LMI {}: holding still", solution.status.name()));
+            let mut out = self.hold(events);
+            out.solver = Some(stats);
+            return out;
+        }
+        let mut out = self.output(obs, &visible, &jacobians, &solution, stats, degraded);
+        if obs.step == 0 {
+            events.push(self.model_event());
+        }
+        out.events = events;
+        out
+    }
+}
+
+impl QmmMpc {
+    /// Solves the LMIs, degrading when they fail (an event says so each time): without the
+    /// output bound (20)–(21), then on the current Jacobians as the only vertices. Returns
+    /// the last solution, the statistics over all solves, and how far it degraded (0 the
+    /// full LMIs, 1 without the output bound, 2 on the current Jacobians only).
+    fn solve_lmis(
+        &self,
+        errors: &[DVec],
+        jacobians: &[DMat],
+        events: &mut Vec<String>,
+    ) -> (LmiSolution, SolverStats, Real) {
         let lmi = LmiSettings {
             max_iterations: self.settings.lmi_max_iterations,
             tolerance: self.settings.lmi_tolerance,
         };
-        let mut events = Vec::new();
         let mut solution = self
-            .problem(&errors, &jacobians, &self.vertices, true)
+            .problem(errors, jacobians, &self.vertices, true)
             .solve(&lmi);
         let mut time_us = solution.solve_time_secs * 1e6;
         let mut iterations = solution.iterations;
@@ -514,7 +541,7 @@ impl Controller for QmmMpc {
                 solution.status.name()
             ));
             solution = self
-                .problem(&errors, &jacobians, &self.vertices, false)
+                .problem(errors, jacobians, &self.vertices, false)
                 .solve(&lmi);
             time_us += solution.solve_time_secs * 1e6;
             iterations += solution.iterations;
@@ -529,7 +556,7 @@ impl Controller for QmmMpc {
                 solution.status.name()
             ));
             solution = self
-                .problem(&errors, &jacobians, &jacobians, false)
+                .problem(errors, jacobians, jacobians, false)
                 .solve(&lmi);
             time_us += solution.solve_time_secs * 1e6;
             iterations += solution.iterations;
@@ -541,12 +568,20 @@ impl Controller for QmmMpc {
             time_us,
             active_constraints: 0,
         };
-        if !solution.status.usable() || solution.x[..6].iter().any(|v| !v.is_finite()) {
-            events.push(format!("LMI {}: holding still", solution.status.name()));
-            let mut out = self.hold(events);
-            out.solver = Some(stats);
-            return out;
-        }
+        (solution, stats, degraded)
+    }
+
+    /// The command of a usable solution (its twist within the input bounds, realised by
+    /// the joints on arms) with the Jacobians used, the LMI's scalars and `stats`.
+    fn output(
+        &self,
+        obs: &Observation,
+        visible: &VisibleFeatures,
+        jacobians: &[DMat],
+        solution: &LmiSolution,
+        stats: SolverStats,
+        degraded: Real,
+    ) -> ControlOutput {
         let bounds = self.settings.input_bounds();
         let mut twist = Twist::from_fn(|l, _| solution.x[l].clamp(-bounds[l], bounds[l]));
         let active = (0..6)
@@ -593,18 +628,19 @@ impl Controller for QmmMpc {
             active_constraints: active,
             ..stats
         });
-        if obs.step == 0 {
-            let r = self.model.reconstruction;
-            events.push(format!(
-                "TP model: {} vertices over Ω = {:?} (ū, v̄, 1/z, kx, ky), worst reconstruction error {:.2} % of the largest entry on the {} design samples",
-                self.vertices.len(),
-                self.model.omega.ranges,
-                100.0 * r.max_relative_error,
-                self.settings.design_runs
-            ));
-        }
-        out.events = events;
         out
+    }
+
+    /// The first step's event describing the TP model.
+    fn model_event(&self) -> String {
+        let r = self.model.reconstruction;
+        format!(
+            "TP model: {} vertices over Ω = {:?} (ū, v̄, 1/z, kx, ky), worst reconstruction error {:.2} % of the largest entry on the {} design samples",
+            self.vertices.len(),
+            self.model.omega.ranges,
+            100.0 * r.max_relative_error,
+            self.settings.design_runs
+        )
     }
 }
 

@@ -190,6 +190,57 @@ impl Vsc {
     }
 }
 
+/// The matrix whose columns are `pick` of the window's entries, newest first.
+fn window_columns(window: &VecDeque<(DVec, DVec)>, pick: fn(&(DVec, DVec)) -> &DVec) -> DMat {
+    DMat::from_columns(&window.iter().map(|w| pick(w).clone()).collect::<Vec<_>>())
+}
+
+impl Vsc {
+    /// Algorithm 1 on the step's error `e` and base law `f`: updates the window (only steps
+    /// with every feature), and when it is full and excited replaces `v` by (23); pushes
+    /// λ(k) and the window's excitation and size to `scalars` (Fig. 9).
+    fn input_mapping(
+        &mut self,
+        e: &DVec,
+        f: &DMat,
+        all_visible: bool,
+        v: &mut DVec,
+        scalars: &mut Vec<(String, Real)>,
+    ) {
+        let s = &self.settings;
+        // The window holds only steps with every feature (fixed 2N rows).
+        match (&self.previous, all_visible) {
+            (Some((e_prev, v_prev)), true) => {
+                self.window.push_front((e - e_prev, v_prev.clone()));
+                self.window.truncate(s.window);
+            }
+            _ => self.window.clear(),
+        }
+        let mut lambda_used = DVec::zeros(s.window);
+        let mut rho = 0.0;
+        if self.window.len() == s.window {
+            let de = window_columns(&self.window, |(d, _)| d);
+            let vs = window_columns(&self.window, |(_, v)| v);
+            let (lambda, r) =
+                input_mapping_lambda(&de, e, s.q_weight, s.learning_rate, s.min_excitation);
+            rho = r;
+            if let Some(lambda) = lambda {
+                *v = -(f * (e + &de * &lambda)) + &vs * &lambda;
+                lambda_used = lambda;
+            }
+        }
+        // Fig. 9: λ(k); the window's excitation and size.
+        for (i, l) in lambda_used.iter().enumerate() {
+            scalars.push((format!("im_lambda_{i}"), *l));
+        }
+        scalars.push(("im_rho_max".into(), rho));
+        scalars.push(("im_window".into(), self.window.len() as Real));
+        for (i, (d, _)) in self.window.iter().enumerate() {
+            scalars.push((format!("im_delta_e_norm_{i}"), d.norm()));
+        }
+    }
+}
+
 impl Controller for Vsc {
     fn step(&mut self, obs: &Observation) -> ControlOutput {
         let n = self.prior.kinematics.dof();
@@ -219,65 +270,18 @@ impl Controller for Vsc {
             self.window.clear();
         } else {
             let e = &visible.measured_px - &visible.desired_px;
-            let s = &self.settings;
-            let f = pinv(&visible.rows_of(&l_hat)) * s.gain; // F = λ L⁺ (6×2N)
+            let f = pinv(&visible.rows_of(&l_hat)) * self.settings.gain; // F = λ L⁺ (6×2N)
             let mut v = -(&f * &e);
             let mut scalars: Vec<(String, Real)> = Vec::new();
             if self.variant == VscVariant::InputMapping {
-                // The window holds only steps with every feature (fixed 2N rows).
-                match (&self.previous, all_visible) {
-                    (Some((e_prev, v_prev)), true) => {
-                        self.window.push_front((&e - e_prev, v_prev.clone()));
-                        self.window.truncate(s.window);
-                    }
-                    _ => self.window.clear(),
-                }
-                let mut lambda_used = DVec::zeros(s.window);
-                let mut rho = 0.0;
-                if self.window.len() == s.window {
-                    let de = DMat::from_columns(
-                        &self
-                            .window
-                            .iter()
-                            .map(|(d, _)| d.clone())
-                            .collect::<Vec<_>>(),
-                    );
-                    let vs = DMat::from_columns(
-                        &self
-                            .window
-                            .iter()
-                            .map(|(_, v)| v.clone())
-                            .collect::<Vec<_>>(),
-                    );
-                    let (lambda, r) = input_mapping_lambda(
-                        &de,
-                        &e,
-                        s.q_weight,
-                        s.learning_rate,
-                        s.min_excitation,
-                    );
-                    rho = r;
-                    if let Some(lambda) = lambda {
-                        v = -(&f * (&e + &de * &lambda)) + &vs * &lambda;
-                        lambda_used = lambda;
-                    }
-                }
-                // Fig. 9: λ(k); the window's excitation and size.
-                for (i, l) in lambda_used.iter().enumerate() {
-                    scalars.push((format!("im_lambda_{i}"), *l));
-                }
-                scalars.push(("im_rho_max".into(), rho));
-                scalars.push(("im_window".into(), self.window.len() as Real));
-                for (i, (d, _)) in self.window.iter().enumerate() {
-                    scalars.push((format!("im_delta_e_norm_{i}"), d.norm()));
-                }
+                self.input_mapping(&e, &f, all_visible, &mut v, &mut scalars);
             }
             let mut twist = Twist::from_column_slice(v.as_slice());
             let command = if free {
                 Command::CameraTwist(twist)
             } else {
-                let (qd, realised) =
-                    joint_velocity_for_twist(&self.prior, obs.q, &twist, s.max_joint_speed_rad_s);
+                let cap = self.settings.max_joint_speed_rad_s;
+                let (qd, realised) = joint_velocity_for_twist(&self.prior, obs.q, &twist, cap);
                 twist = realised;
                 Command::JointVelocity(qd)
             };

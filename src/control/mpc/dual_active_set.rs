@@ -56,6 +56,128 @@ fn rotate_columns(j: &mut DMat, col: usize, c: Real, s: Real, xny: Real) {
     }
 }
 
+/// Slack of row `i` at `x`: b_i − A_i x (≥ 0 when satisfied), read from column `i` of
+/// `at` = Aᵀ (a row of the column-major A is strided, a column of Aᵀ is not, and the dot
+/// product is the same).
+#[inline]
+fn slack(at: &DMat, b: &DVec, x: &DVec, i: usize) -> Real {
+    b[i] - at.column(i).dot(x)
+}
+
+/// The inactive row most violated at `x` (relative to its tolerance `tol`·(1 + |b_i|)).
+#[inline]
+fn most_violated(at: &DMat, b: &DVec, x: &DVec, is_active: &[bool], tol: Real) -> Option<usize> {
+    let mut worst: Option<(usize, Real)> = None;
+    for (i, _) in is_active.iter().enumerate().filter(|(_, &on)| !on) {
+        let s = slack(at, b, x, i);
+        if s < -(tol * (1.0 + b[i].abs())) && worst.is_none_or(|(_, w)| s < w) {
+            worst = Some((i, s));
+        }
+    }
+    worst.map(|(p, _)| p)
+}
+
+/// The dual direction r = R⁻¹ d₁ (back substitution on the first `q` rows of R).
+#[inline]
+fn dual_direction(r: &DMat, d: &DVec, q: usize) -> DVec {
+    let mut rr = DVec::zeros(q);
+    for i in (0..q).rev() {
+        let mut sum = d[i];
+        for k in i + 1..q {
+            sum -= r[(i, k)] * rr[k];
+        }
+        rr[i] = sum / r[(i, i)];
+    }
+    rr
+}
+
+/// The partial step: the first active multiplier to reach zero along `rr` (its step
+/// length, infinite when none does, and its index).
+#[inline]
+fn partial_step(u: &[Real], rr: &DVec) -> (Real, Option<usize>) {
+    let mut t1 = Real::INFINITY;
+    let mut drop: Option<usize> = None;
+    for k in 0..rr.len() {
+        if rr[k] > 0.0 && u[k] / rr[k] < t1 {
+            t1 = u[k] / rr[k];
+            drop = Some(k);
+        }
+    }
+    (t1, drop)
+}
+
+/// Adds a row to the `q` active ones: rotates `d` = Jᵀ n_p so that only its first q + 1
+/// entries are non-zero (rotating J's columns alike) and makes it column q of R; fails when
+/// the row depends linearly on the active ones.
+fn add_active(j: &mut DMat, r: &mut DMat, mut d: DVec, q: usize) -> Result<(), DualFailure> {
+    let n = d.len();
+    let eps = Real::EPSILON;
+    for col in (q + 1..n).rev() {
+        let (cc, ss) = (d[col - 1], d[col]);
+        let h = cc.hypot(ss);
+        if h == 0.0 {
+            continue;
+        }
+        d[col] = 0.0;
+        let (mut c, mut s) = (cc / h, ss / h);
+        if c < 0.0 {
+            c = -c;
+            s = -s;
+            d[col - 1] = -h;
+        } else {
+            d[col - 1] = h;
+        }
+        let xny = s / (1.0 + c);
+        rotate_columns(j, col - 1, c, s, xny);
+    }
+    let r_norm = (0..q).map(|i| r[(i, i)].abs()).fold(1.0, Real::max);
+    if d[q].abs() <= eps * r_norm * (n as Real) {
+        return Err(DualFailure::Dependent);
+    }
+    for i in 0..=q {
+        r[(i, q)] = d[i];
+    }
+    Ok(())
+}
+
+/// Removes column `k` of the `q` active columns of R: shifts the later ones left and
+/// restores R to upper-triangular form by Givens rotations (rotating J's columns alike).
+fn drop_active(j: &mut DMat, r: &mut DMat, k: usize, q: usize) {
+    let n = r.nrows();
+    let q_new = q - 1;
+    for col in k..q_new {
+        for i in 0..n {
+            r[(i, col)] = r[(i, col + 1)];
+        }
+    }
+    for i in 0..n {
+        r[(i, q_new)] = 0.0;
+    }
+    for col in k..q_new {
+        let (cc, ss) = (r[(col, col)], r[(col + 1, col)]);
+        let h = cc.hypot(ss);
+        if h == 0.0 {
+            continue;
+        }
+        let (mut c, mut s) = (cc / h, ss / h);
+        r[(col + 1, col)] = 0.0;
+        if c < 0.0 {
+            r[(col, col)] = -h;
+            c = -c;
+            s = -s;
+        } else {
+            r[(col, col)] = h;
+        }
+        let xny = s / (1.0 + c);
+        for m in col + 1..q_new {
+            let (a1, a2) = (r[(col, m)], r[(col + 1, m)]);
+            r[(col, m)] = a1 * c + a2 * s;
+            r[(col + 1, m)] = xny * (a1 + r[(col, m)]) - a2;
+        }
+        rotate_columns(j, col, c, s, xny);
+    }
+}
+
 /// Solves `min ½ xᵀHx + fᵀx s.t. A x ≤ b + tol·(1 + |b|)`.
 pub fn solve(
     hessian: &DMat,
@@ -83,21 +205,9 @@ pub fn solve(
     let mut is_active = vec![false; b.len()];
     let eps = Real::EPSILON;
     let mut iterations = 0u32;
-    // Slack of row i at x: b_i − A_i x (≥ 0 when satisfied). Aᵀ once: a row of the
-    // column-major A is strided, a column of Aᵀ is not (and the dot product is the same).
     let at = a.transpose();
-    let slack = |x: &DVec, i: usize| b[i] - at.column(i).dot(x);
-    let limit = |i: usize| tol * (1.0 + b[i].abs());
     loop {
-        // The most violated row (relative to its tolerance).
-        let mut worst: Option<(usize, Real)> = None;
-        for (i, _) in is_active.iter().enumerate().filter(|(_, &on)| !on) {
-            let s = slack(&x, i);
-            if s < -limit(i) && worst.is_none_or(|(_, w)| s < w) {
-                worst = Some((i, s));
-            }
-        }
-        let Some((p, _)) = worst else {
+        let Some(p) = most_violated(&at, b, &x, &is_active, tol) else {
             return Ok(DualSolution {
                 x,
                 active,
@@ -117,26 +227,11 @@ pub fn solve(
             let d = j.transpose() * &np;
             // Primal direction z = J₂ d₂, dual direction r = R⁻¹ d₁.
             let z = j.columns(q, n - q) * d.rows(q, n - q);
-            let mut rr = DVec::zeros(q);
-            for i in (0..q).rev() {
-                let mut sum = d[i];
-                for k in i + 1..q {
-                    sum -= r[(i, k)] * rr[k];
-                }
-                rr[i] = sum / r[(i, i)];
-            }
-            // Partial step: the first active multiplier to reach zero.
-            let mut t1 = Real::INFINITY;
-            let mut drop: Option<usize> = None;
-            for k in 0..q {
-                if rr[k] > 0.0 && u[k] / rr[k] < t1 {
-                    t1 = u[k] / rr[k];
-                    drop = Some(k);
-                }
-            }
+            let rr = dual_direction(&r, &d, q);
+            let (t1, drop) = partial_step(&u, &rr);
             // Full step: the row becomes satisfied.
             // GI's constraint value n_pᵀx + b_p = b_p − A_p x (< 0 while violated).
-            let s_p = slack(&x, p);
+            let s_p = slack(&at, b, &x, p);
             let zn = z.dot(&np);
             let t2 = if z.norm() > eps * (1.0 + d.norm()) && zn > 0.0 {
                 -s_p / zn
@@ -155,33 +250,7 @@ pub fn solve(
                 x += &z * t;
             }
             if t == t2 {
-                // Add p: rotate d so that only its first q + 1 entries are non-zero.
-                let mut d = d;
-                for col in (q + 1..n).rev() {
-                    let (cc, ss) = (d[col - 1], d[col]);
-                    let h = cc.hypot(ss);
-                    if h == 0.0 {
-                        continue;
-                    }
-                    d[col] = 0.0;
-                    let (mut c, mut s) = (cc / h, ss / h);
-                    if c < 0.0 {
-                        c = -c;
-                        s = -s;
-                        d[col - 1] = -h;
-                    } else {
-                        d[col - 1] = h;
-                    }
-                    let xny = s / (1.0 + c);
-                    rotate_columns(&mut j, col - 1, c, s, xny);
-                }
-                let r_norm = (0..q).map(|i| r[(i, i)].abs()).fold(1.0, Real::max);
-                if d[q].abs() <= eps * r_norm * (n as Real) {
-                    return Err(DualFailure::Dependent);
-                }
-                for i in 0..=q {
-                    r[(i, q)] = d[i];
-                }
+                add_active(&mut j, &mut r, d, q)?;
                 active.push(p);
                 u.push(u_plus);
                 is_active[p] = true;
@@ -192,39 +261,7 @@ pub fn solve(
             is_active[active[k]] = false;
             active.remove(k);
             u.remove(k);
-            // Shift R's columns left and restore it to upper-triangular form.
-            let q_new = q - 1;
-            for col in k..q_new {
-                for i in 0..n {
-                    r[(i, col)] = r[(i, col + 1)];
-                }
-            }
-            for i in 0..n {
-                r[(i, q_new)] = 0.0;
-            }
-            for col in k..q_new {
-                let (cc, ss) = (r[(col, col)], r[(col + 1, col)]);
-                let h = cc.hypot(ss);
-                if h == 0.0 {
-                    continue;
-                }
-                let (mut c, mut s) = (cc / h, ss / h);
-                r[(col + 1, col)] = 0.0;
-                if c < 0.0 {
-                    r[(col, col)] = -h;
-                    c = -c;
-                    s = -s;
-                } else {
-                    r[(col, col)] = h;
-                }
-                let xny = s / (1.0 + c);
-                for m in col + 1..q_new {
-                    let (a1, a2) = (r[(col, m)], r[(col + 1, m)]);
-                    r[(col, m)] = a1 * c + a2 * s;
-                    r[(col + 1, m)] = xny * (a1 + r[(col, m)]) - a2;
-                }
-                rotate_columns(&mut j, col, c, s, xny);
-            }
+            drop_active(&mut j, &mut r, k, q);
         }
     }
 }

@@ -389,6 +389,106 @@ impl KinMpc {
     }
 }
 
+/// The outer loop's result of a step: the first planned joint velocity, the whole plan
+/// (for the NMPC inner loop), the QP's statistics and its visibility rows.
+struct OuterPlan {
+    qd_ref: DVec,
+    plan: DVec,
+    solver: Option<SolverStats>,
+    vis_rows: usize,
+}
+
+/// The kinematic prediction s(i) = s0 + Σ_{l<i} G q̇(l) over `h` steps: block (i, j) of Φ
+/// is G for j < i.
+fn kinematic_prediction(g: &DMat, s0: &DVec, h: usize) -> Prediction {
+    let (p, n) = g.shape();
+    let mut free = DVec::zeros(h * p);
+    let mut phi = DMat::zeros(h * p, h * n);
+    for i in 1..=h {
+        free.rows_mut((i - 1) * p, p).copy_from(s0);
+        for j in 0..i {
+            phi.view_mut(((i - 1) * p, j * n), (p, n)).copy_from(g);
+        }
+    }
+    Prediction { free, phi }
+}
+
+impl KinMpc {
+    /// The outer MPC on joint velocities for the visible features (softening visibility
+    /// when the QP is infeasible; a zero reference when it fails, with an event).
+    fn plan(
+        &mut self,
+        s: &KinMpcSettings,
+        obs: &Observation,
+        l_hat: &DMat,
+        visible: &VisibleFeatures,
+        events: &mut Vec<String>,
+    ) -> OuterPlan {
+        let n = self.prior.kinematics.dof();
+        let s_des = &visible.desired_px;
+        let jc = self.prior.camera_jacobian(obs.q);
+        let jc = DMat::from_column_slice(6, n, jc.as_slice());
+        let g = visible.rows_of(l_hat) * &jc * self.prior.dt_secs;
+        let h = s.horizon_steps;
+        let pred = kinematic_prediction(&g, &visible.measured_px, h);
+        let cost = TrackingCost {
+            horizon: h,
+            feature_weight: s.feature_weight,
+            terminal_weight: s.terminal_weight,
+            input_weight: s.velocity_weight,
+            input_cost: InputCost::Absolute,
+        };
+        let bounds = InputBounds {
+            max: self.qd_max.clone(),
+            rate: None,
+            prev: self.qd_prev.clone(),
+        };
+        let vis = VisibilityBounds {
+            enabled: s.visibility,
+            margin_px: s.visibility_margin_px,
+            image_size_px: self.prior.image_size_px,
+        };
+        let (qp, rows_kept) = tracking::build_qp(&cost, &pred, s_des, &bounds, &vis, None);
+        let settings = QpSettings::default();
+        let mut sol = self.solver.solve(&qp, &settings);
+        let mut time_us = sol.time_us;
+        let mut iterations = sol.iterations;
+        if !sol.status.usable() && rows_kept > 0 {
+            let (soft, _) =
+                tracking::build_qp(&cost, &pred, s_des, &bounds, &vis, Some(s.slack_weight));
+            sol = self.solver.solve(&soft, &settings);
+            time_us += sol.time_us;
+            iterations += sol.iterations;
+            events.push("QP infeasible: visibility softened with a penalised slack".into());
+        }
+        let solver = Some(SolverStats {
+            status: sol.status.name(),
+            iterations,
+            time_us,
+            active_constraints: sol.active,
+        });
+        let (qd_ref, plan) = if sol.status.usable() && sol.x.iter().all(|v| v.is_finite()) {
+            let plan = DVec::from_iterator(
+                h * n,
+                (0..h * n).map(|k| sol.x[k].clamp(-self.qd_max[k % n], self.qd_max[k % n])),
+            );
+            (plan.rows(0, n).into_owned(), plan)
+        } else {
+            events.push(format!(
+                "QP {}: zero joint-velocity reference",
+                sol.status.name()
+            ));
+            (DVec::zeros(n), DVec::zeros(n))
+        };
+        OuterPlan {
+            qd_ref,
+            plan,
+            solver,
+            vis_rows: rows_kept,
+        }
+    }
+}
+
 impl Controller for KinMpc {
     fn step(&mut self, obs: &Observation) -> ControlOutput {
         let s = self.settings.clone();
@@ -397,83 +497,25 @@ impl Controller for KinMpc {
         let l_hat = self.feed.estimate().clone();
         let visible = VisibleFeatures::of(&self.prior, obs);
         let mut events = report.events;
-        let mut solver_stats = None;
-        let mut vis_rows = 0;
-        // The first planned joint velocity, and the whole plan (for the NMPC inner loop).
-        let (qd_ref, plan) = if visible.is_empty() {
+        let OuterPlan {
+            qd_ref,
+            plan,
+            solver,
+            vis_rows,
+        } = if visible.is_empty() {
             events.push("no feature visible: zero joint-velocity reference".into());
-            (DVec::zeros(n), DVec::zeros(n))
+            OuterPlan {
+                qd_ref: DVec::zeros(n),
+                plan: DVec::zeros(n),
+                solver: None,
+                vis_rows: 0,
+            }
         } else {
-            let p = visible.rows.len();
-            let (s0, s_des) = (&visible.measured_px, &visible.desired_px);
-            let jc = self.prior.camera_jacobian(obs.q);
-            let jc = DMat::from_column_slice(6, n, jc.as_slice());
-            let g = visible.rows_of(&l_hat) * &jc * self.prior.dt_secs;
-            // s(i) = s0 + Σ_{l<i} G q̇(l): block (i, j) of Φ is G for j < i.
-            let h = s.horizon_steps;
-            let mut free = DVec::zeros(h * p);
-            let mut phi = DMat::zeros(h * p, h * n);
-            for i in 1..=h {
-                free.rows_mut((i - 1) * p, p).copy_from(s0);
-                for j in 0..i {
-                    phi.view_mut(((i - 1) * p, j * n), (p, n)).copy_from(&g);
-                }
-            }
-            let pred = Prediction { free, phi };
-            let cost = TrackingCost {
-                horizon: h,
-                feature_weight: s.feature_weight,
-                terminal_weight: s.terminal_weight,
-                input_weight: s.velocity_weight,
-                input_cost: InputCost::Absolute,
-            };
-            let bounds = InputBounds {
-                max: self.qd_max.clone(),
-                rate: None,
-                prev: self.qd_prev.clone(),
-            };
-            let vis = VisibilityBounds {
-                enabled: s.visibility,
-                margin_px: s.visibility_margin_px,
-                image_size_px: self.prior.image_size_px,
-            };
-            let (qp, rows_kept) = tracking::build_qp(&cost, &pred, s_des, &bounds, &vis, None);
-            vis_rows = rows_kept;
-            let settings = QpSettings::default();
-            let mut sol = self.solver.solve(&qp, &settings);
-            let mut time_us = sol.time_us;
-            let mut iterations = sol.iterations;
-            if !sol.status.usable() && rows_kept > 0 {
-                let (soft, _) =
-                    tracking::build_qp(&cost, &pred, s_des, &bounds, &vis, Some(s.slack_weight));
-                sol = self.solver.solve(&soft, &settings);
-                time_us += sol.time_us;
-                iterations += sol.iterations;
-                events.push("QP infeasible: visibility softened with a penalised slack".into());
-            }
-            solver_stats = Some(SolverStats {
-                status: sol.status.name(),
-                iterations,
-                time_us,
-                active_constraints: sol.active,
-            });
-            if sol.status.usable() && sol.x.iter().all(|v| v.is_finite()) {
-                let plan = DVec::from_iterator(
-                    h * n,
-                    (0..h * n).map(|k| sol.x[k].clamp(-self.qd_max[k % n], self.qd_max[k % n])),
-                );
-                (plan.rows(0, n).into_owned(), plan)
-            } else {
-                events.push(format!(
-                    "QP {}: zero joint-velocity reference",
-                    sol.status.name()
-                ));
-                (DVec::zeros(n), DVec::zeros(n))
-            }
+            self.plan(&s, obs, &l_hat, &visible, &mut events)
         };
         self.qd_prev = qd_ref.clone();
         let mut out = ControlOutput::command(Command::JointVelocity(qd_ref.clone()));
-        out.solver = solver_stats;
+        out.solver = solver;
         out.command = match self.inner {
             InnerLoop::Servo => Command::JointVelocity(qd_ref.clone()),
             InnerLoop::Pid => Command::Torque(self.pid(&qd_ref, obs.qd)),

@@ -21,7 +21,7 @@
 //! (within the limits) and an event says so. The applied torque is always finite and inside
 //! |τ| ≤ τ_max, |Δτ| ≤ Δτ_max.
 
-use super::qp::{DenseQp, QpMethod, QpSettings, QpSolver, QpStatus};
+use super::qp::{DenseQp, QpMethod, QpSettings, QpSolution, QpSolver, QpStatus};
 use super::tracking::{self, InputBounds, Prediction, TrackingCost, VisibilityBounds};
 use crate::control::{
     Command, ControlError, ControlOutput, Controller, JacobianFeed, Observation, Prior,
@@ -305,123 +305,170 @@ impl ModelPowers {
 impl Controller for Kmpc {
     fn step(&mut self, obs: &Observation) -> ControlOutput {
         let s = self.settings.clone();
-        let dof = self.prior.kinematics.dof();
         let report = self.feed.update(&self.prior, obs);
         let l_hat = self.feed.estimate().clone();
         let visible = VisibleFeatures::of(&self.prior, obs);
-        let mut out;
         let mut events = report.events;
-        if visible.is_empty() {
+        let mut out = if visible.is_empty() {
             let tau = self.safe_torque();
             events.push("no feature visible: holding the previous torque".into());
-            out = ControlOutput::command(Command::Torque(tau.clone()));
-            self.tau_prev = tau;
+            self.tau_prev = tau.clone();
+            ControlOutput::command(Command::Torque(tau))
         } else {
-            // Feature rows: s0, desired, and L̂ Ĵc Δt (M = L̂ Ĵc Δt E).
-            let (s0, s_des) = (&visible.measured_px, &visible.desired_px);
-            let jc = self.prior.camera_jacobian(obs.q);
-            let jc = DMat::from_column_slice(6, dof, jc.as_slice());
-            let ljc = visible.rows_of(&l_hat) * &jc * self.prior.dt_secs; // p × dof
-            let x: Vec<Real> = obs.q.iter().chain(obs.qd.iter()).copied().collect();
-            let z0 = self.model.lift(&x);
-            let pred = self.powers.condense(&self.model, &ljc, s0, &z0);
-            let (qp, vis_rows) = build_qp(
-                &s,
-                &pred,
-                s_des,
-                &self.tau_prev,
-                &self.tau_max,
-                self.prior.image_size_px,
-                None,
-            );
-            let settings = QpSettings {
-                tolerance: s.qp_tolerance,
-                constraint_generation: s.qp_constraint_generation,
-                warm_active_set: s.qp_warm_active_set,
-                dual_active_set: s.qp_dual_active_set,
-                ..QpSettings::default()
-            };
-            let mut sol = self.solver.solve(&qp, &settings);
-            let mut time_us = sol.time_us;
-            let mut iterations = sol.iterations;
-            let mut solves = sol.solves;
-            let mut softened = false;
-            if sol.status == QpStatus::Infeasible && vis_rows > 0 {
-                let (soft, _) = build_qp(
-                    &s,
-                    &pred,
-                    s_des,
-                    &self.tau_prev,
-                    &self.tau_max,
-                    self.prior.image_size_px,
-                    Some(s.slack_weight),
-                );
-                sol = self.solver.solve(&soft, &settings);
-                time_us += sol.time_us;
-                iterations += sol.iterations;
-                solves += sol.solves;
-                softened = true;
-                self.softened += 1;
-                events.push(format!(
-                    "QP infeasible with {vis_rows} visibility rows: visibility softened with a penalised slack ({} so far)",
-                    self.softened
-                ));
-            }
-            let m = dof;
-            let tau = if sol.status.usable() && sol.x.iter().all(|v| v.is_finite()) {
-                // Exact in the QP; clip only against round-off at the 1e-7 level.
-                let raw = sol.x.rows(0, m).into_owned();
-                DVec::from_iterator(
-                    m,
-                    (0..m).map(|j| {
-                        let rate = s.tau_rate_max_nm;
-                        raw[j]
-                            .clamp(self.tau_prev[j] - rate, self.tau_prev[j] + rate)
-                            .clamp(-self.tau_max[j], self.tau_max[j])
-                    }),
-                )
-            } else {
-                self.fallbacks += 1;
-                events.push(format!(
-                    "QP {}: holding the previous torque ({} fallbacks so far)",
-                    sol.status.name(),
-                    self.fallbacks
-                ));
-                self.safe_torque()
-            };
-            out = ControlOutput::command(Command::Torque(tau.clone()));
-            out.solver = Some(SolverStats {
-                status: if softened {
-                    format!("{} (softened)", sol.status.name())
-                } else {
-                    sol.status.name()
-                },
-                iterations,
-                time_us,
-                active_constraints: sol.active,
-            });
-            out.scalars
-                .push(("visibility_rows".into(), vis_rows as Real));
-            out.scalars.push(("qp_solves".into(), solves as Real));
-            out.scalars.push((
-                "qp_method".into(),
-                match sol.method {
-                    QpMethod::Unconstrained => 0.0,
-                    QpMethod::WarmActiveSet => 1.0,
-                    QpMethod::Clarabel => 2.0,
-                    QpMethod::DualActiveSet => 3.0,
-                },
-            ));
-            if softened {
-                if let Some(eps) = sol.x.as_slice().last() {
-                    out.scalars.push(("visibility_slack_px".into(), *eps));
-                }
-            }
-            self.tau_prev = tau;
-        }
+            let pred = self.predict(obs, &l_hat, &visible);
+            let solved = self.solve_qp(&s, &pred, &visible.desired_px, &mut events);
+            let tau = self.torque_of(&s, &solved.sol, &mut events);
+            self.tau_prev = tau.clone();
+            solved.output(tau)
+        };
         out.jacobian_used = Some(l_hat);
         out.estimator = report.scalars;
         out.events = events;
+        out
+    }
+}
+
+impl Kmpc {
+    /// The condensed prediction of the visible features from their measured pixels s0 and
+    /// L̂ Ĵc Δt of their rows (M = L̂ Ĵc Δt E), and the lifted state.
+    fn predict(&self, obs: &Observation, l_hat: &DMat, visible: &VisibleFeatures) -> Prediction {
+        let dof = self.prior.kinematics.dof();
+        let jc = self.prior.camera_jacobian(obs.q);
+        let jc = DMat::from_column_slice(6, dof, jc.as_slice());
+        let ljc = visible.rows_of(l_hat) * &jc * self.prior.dt_secs; // p × dof
+        let x: Vec<Real> = obs.q.iter().chain(obs.qd.iter()).copied().collect();
+        let z0 = self.model.lift(&x);
+        self.powers
+            .condense(&self.model, &ljc, &visible.measured_px, &z0)
+    }
+
+    /// Solves the step's QP; when it is infeasible with visibility rows, solves it again
+    /// with visibility softened by a penalised slack (an event says so).
+    fn solve_qp(
+        &mut self,
+        s: &KmpcSettings,
+        pred: &Prediction,
+        s_des: &DVec,
+        events: &mut Vec<String>,
+    ) -> StepSolve {
+        let (tau_prev, tau_max) = (&self.tau_prev, &self.tau_max);
+        let image_size_px = self.prior.image_size_px;
+        let qp_of = |slack_weight| {
+            build_qp(
+                s,
+                pred,
+                s_des,
+                tau_prev,
+                tau_max,
+                image_size_px,
+                slack_weight,
+            )
+        };
+        let (qp, vis_rows) = qp_of(None);
+        let settings = QpSettings {
+            tolerance: s.qp_tolerance,
+            constraint_generation: s.qp_constraint_generation,
+            warm_active_set: s.qp_warm_active_set,
+            dual_active_set: s.qp_dual_active_set,
+            ..QpSettings::default()
+        };
+        let sol = self.solver.solve(&qp, &settings);
+        let mut solved = StepSolve {
+            time_us: sol.time_us,
+            iterations: sol.iterations,
+            solves: sol.solves,
+            sol,
+            vis_rows,
+            softened: false,
+        };
+        if solved.sol.status == QpStatus::Infeasible && vis_rows > 0 {
+            let (soft, _) = qp_of(Some(s.slack_weight));
+            let sol = self.solver.solve(&soft, &settings);
+            solved.time_us += sol.time_us;
+            solved.iterations += sol.iterations;
+            solved.solves += sol.solves;
+            solved.sol = sol;
+            solved.softened = true;
+            self.softened += 1;
+            events.push(format!(
+                "QP infeasible with {vis_rows} visibility rows: visibility softened with a penalised slack ({} so far)",
+                self.softened
+            ));
+        }
+        solved
+    }
+
+    /// The torque of the solution (exact in the QP; clipped only against round-off at the
+    /// 1e-7 level), or the held torque when the solve failed (an event says so).
+    fn torque_of(&mut self, s: &KmpcSettings, sol: &QpSolution, events: &mut Vec<String>) -> DVec {
+        let m = self.prior.kinematics.dof();
+        if sol.status.usable() && sol.x.iter().all(|v| v.is_finite()) {
+            let raw = sol.x.rows(0, m).into_owned();
+            DVec::from_iterator(
+                m,
+                (0..m).map(|j| {
+                    let rate = s.tau_rate_max_nm;
+                    raw[j]
+                        .clamp(self.tau_prev[j] - rate, self.tau_prev[j] + rate)
+                        .clamp(-self.tau_max[j], self.tau_max[j])
+                }),
+            )
+        } else {
+            self.fallbacks += 1;
+            events.push(format!(
+                "QP {}: holding the previous torque ({} fallbacks so far)",
+                sol.status.name(),
+                self.fallbacks
+            ));
+            self.safe_torque()
+        }
+    }
+}
+
+/// A step's QP solve: the solution and what it took (over both solves when softened).
+struct StepSolve {
+    sol: QpSolution,
+    /// Visibility rows of the QP.
+    vis_rows: usize,
+    time_us: Real,
+    iterations: u32,
+    solves: u32,
+    /// Whether visibility was softened.
+    softened: bool,
+}
+
+impl StepSolve {
+    /// The output applying `tau`, with the solver's statistics and scalars.
+    fn output(&self, tau: DVec) -> ControlOutput {
+        let sol = &self.sol;
+        let mut out = ControlOutput::command(Command::Torque(tau));
+        out.solver = Some(SolverStats {
+            status: if self.softened {
+                format!("{} (softened)", sol.status.name())
+            } else {
+                sol.status.name()
+            },
+            iterations: self.iterations,
+            time_us: self.time_us,
+            active_constraints: sol.active,
+        });
+        out.scalars
+            .push(("visibility_rows".into(), self.vis_rows as Real));
+        out.scalars.push(("qp_solves".into(), self.solves as Real));
+        out.scalars.push((
+            "qp_method".into(),
+            match sol.method {
+                QpMethod::Unconstrained => 0.0,
+                QpMethod::WarmActiveSet => 1.0,
+                QpMethod::Clarabel => 2.0,
+                QpMethod::DualActiveSet => 3.0,
+            },
+        ));
+        if self.softened {
+            if let Some(eps) = sol.x.as_slice().last() {
+                out.scalars.push(("visibility_slack_px".into(), *eps));
+            }
+        }
         out
     }
 }

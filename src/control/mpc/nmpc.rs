@@ -25,7 +25,7 @@
 //! descent left), or after `max_iterations`. The next control step starts from the shifted
 //! solution.
 
-use super::qp::{DenseQp, QpSettings, QpSolver};
+use super::qp::{DenseQp, QpSettings, QpSolution, QpSolver};
 use super::tracking::{self, InputBounds, InputCost, Prediction, TrackingCost, VisibilityBounds};
 use crate::math::{DMat, DVec, Real};
 use crate::robot::{rk4_step, Dynamics};
@@ -348,6 +348,73 @@ fn with_damping(mut qp: DenseQp, centre: &DVec, mu: Real) -> DenseQp {
     qp
 }
 
+/// The first iterate of a control step: the last step's solution `warm` shifted by one
+/// step (its last input repeated), else the held torque `prev` over the horizon (`nu`
+/// inputs).
+fn warm_start(warm: Option<DVec>, prev: &DVec, nu: usize) -> DVec {
+    let m = prev.len();
+    match warm {
+        Some(w) if w.len() == nu => {
+            let mut s = DVec::zeros(nu);
+            s.rows_mut(0, nu - m).copy_from(&w.rows(m, nu - m));
+            s.rows_mut(nu - m, m).copy_from(&w.rows(nu - m, m));
+            s
+        }
+        _ => DVec::from_iterator(nu, (0..nu).map(|k| prev[k % m])),
+    }
+}
+
+/// Solves the damped QP of the linearisation `lin` around the iterate `u`, again with
+/// visibility softened when it is infeasible; adds its iterations, time and softening to
+/// `out`.
+fn subproblem(
+    solver: &mut QpSolver,
+    problem: &NmpcProblem,
+    lin: &Prediction,
+    u: &DVec,
+    mu: Real,
+    qp_settings: &QpSettings,
+    out: &mut SqpOutcome,
+) -> QpSolution {
+    let build = |slack: Option<Real>| {
+        let (qp, _) = tracking::build_qp(
+            &problem.cost,
+            lin,
+            problem.target,
+            &problem.bounds,
+            &problem.visibility,
+            slack,
+        );
+        with_damping(qp, u, mu)
+    };
+    let mut sol = solver.solve(&build(None), qp_settings);
+    out.qp_iterations += sol.iterations;
+    out.qp_time_us += sol.time_us;
+    if !sol.status.usable() && problem.visibility.enabled {
+        sol = solver.solve(&build(Some(problem.slack_weight)), qp_settings);
+        out.qp_iterations += sol.iterations;
+        out.qp_time_us += sol.time_us;
+        out.softened += 1;
+    }
+    sol
+}
+
+/// The Levenberg–Marquardt damping after a step with the given ratio of actual to
+/// predicted decrease: relaxed after a good accepted step, raised after a poor or rejected
+/// one, never below 1e-9.
+fn updated_damping(mu: Real, ratio: Real, accepted: bool) -> Real {
+    let mu = if !accepted {
+        mu * 4.0
+    } else if ratio > 0.75 {
+        mu / 3.0
+    } else if ratio < 0.25 {
+        mu * 2.0
+    } else {
+        mu
+    };
+    mu.max(1e-9)
+}
+
 impl Sqp {
     /// Solves one control step's NMPC from state `x0`.
     pub fn solve(
@@ -361,16 +428,7 @@ impl Sqp {
         let n = problem.cost.horizon;
         let m = problem.bounds.prev.len();
         let nu = n * m;
-        // Warm start: last step's solution shifted by one, else the held torque.
-        let start = match self.warm.take() {
-            Some(w) if w.len() == nu => {
-                let mut s = DVec::zeros(nu);
-                s.rows_mut(0, nu - m).copy_from(&w.rows(m, nu - m));
-                s.rows_mut(nu - m, m).copy_from(&w.rows(nu - m, m));
-                s
-            }
-            _ => DVec::from_iterator(nu, (0..nu).map(|k| problem.bounds.prev[k % m])),
-        };
+        let start = warm_start(self.warm.take(), &problem.bounds.prev, nu);
         let mut u = project_feasible(&start, &problem.bounds);
         let merit = |y: &DVec, u: &DVec| {
             cost_of(problem, y, u) + problem.slack_weight * violation_of(problem, y)
@@ -406,28 +464,15 @@ impl Sqp {
                     phi: jac,
                 }
             });
-            let build = |slack: Option<Real>| {
-                let (qp, _) = tracking::build_qp(
-                    &problem.cost,
-                    lin,
-                    problem.target,
-                    &problem.bounds,
-                    &problem.visibility,
-                    slack,
-                );
-                with_damping(qp, &u, mu)
-            };
-            let mut sol = self.solver.solve(&build(None), &qp_settings);
-            out.qp_iterations += sol.iterations;
-            out.qp_time_us += sol.time_us;
-            if !sol.status.usable() && problem.visibility.enabled {
-                sol = self
-                    .solver
-                    .solve(&build(Some(problem.slack_weight)), &qp_settings);
-                out.qp_iterations += sol.iterations;
-                out.qp_time_us += sol.time_us;
-                out.softened += 1;
-            }
+            let sol = subproblem(
+                &mut self.solver,
+                problem,
+                lin,
+                &u,
+                mu,
+                &qp_settings,
+                &mut out,
+            );
             if !sol.status.usable() || sol.x.iter().any(|v| !v.is_finite()) {
                 out.status = format!("qp_failed: {}", sol.status.name());
                 break;
@@ -443,21 +488,15 @@ impl Sqp {
             let trial = rollout(arm, model, x0, &candidate, m, n);
             let phi_trial = merit(&trial.0, &candidate);
             let ratio = (phi_k - phi_trial) / predicted;
-            if ratio > 0.1 && phi_trial.is_finite() {
+            let accepted = ratio > 0.1 && phi_trial.is_finite();
+            if accepted {
                 u = candidate;
                 nominal = trial;
                 phi_k = phi_trial;
                 out.active = sol.active;
                 pred = None;
-                if ratio > 0.75 {
-                    mu /= 3.0;
-                } else if ratio < 0.25 {
-                    mu *= 2.0;
-                }
-            } else {
-                mu *= 4.0;
             }
-            mu = mu.max(1e-9);
+            mu = updated_damping(mu, ratio, accepted);
             if mu > 1e12 {
                 out.status = "no_descent".into();
                 break;

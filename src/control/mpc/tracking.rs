@@ -65,7 +65,6 @@ pub(crate) struct Prediction {
 /// The condensed QP for the target `s_des`: one vector of p outputs for every step, or
 /// N·p entries (a target per step). With `slack_weight`, visibility rows get one shared slack ε ≥ 0 (the
 /// last variable) penalised by w·(ε + ε²). Returns the QP and the number of visibility rows.
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn build_qp(
     cost: &TrackingCost,
     pred: &Prediction,
@@ -75,8 +74,7 @@ pub(crate) fn build_qp(
     slack_weight: Option<Real>,
 ) -> (DenseQp, usize) {
     let n = cost.horizon;
-    let (tau_prev, tau_max) = (&bounds.prev, &bounds.max);
-    let m = tau_prev.len();
+    let m = bounds.prev.len();
     let p = pred.free.len() / n;
     assert!(
         s_des.len() == p || s_des.len() == n * p,
@@ -85,7 +83,59 @@ pub(crate) fn build_qp(
     );
     let nu = n * m;
     let nv = nu + usize::from(slack_weight.is_some());
-    // Cost: Σ_i q_i ‖s_i − s_d‖² + torque term.
+    let (h, f) = cost_terms(cost, pred, s_des, &bounds.prev, slack_weight, nv);
+    let mut rows = Rows::new(nv);
+    input_rows(&mut rows, bounds, n);
+    let lazy_start = rows.len();
+    let vis_rows = if vis.enabled {
+        visibility_rows(&mut rows, vis, pred, bounds, n, slack_weight.is_some())
+    } else {
+        0
+    };
+    let lazy_rows = lazy_start..rows.len();
+    if slack_weight.is_some() {
+        rows.push(0.0, key(3, 0, 0, false))[nu] = -1.0;
+    }
+    let (a, b, keys) = rows.finish();
+    (
+        DenseQp {
+            hessian: h,
+            gradient: f,
+            a,
+            b,
+            lazy_rows,
+            keys,
+        },
+        vis_rows,
+    )
+}
+
+/// The key of a row: its family (0 input box, 1 input rate, 2 visibility, 3 slack), step
+/// and index, and which side it bounds.
+#[inline]
+fn key(family: u8, step: usize, index: usize, upper: bool) -> RowKey {
+    RowKey {
+        family,
+        step: step as u32,
+        index: index as u32,
+        upper,
+    }
+}
+
+/// The Hessian and gradient (H, f) over the `nv` variables of the cost
+/// Σ_i q_i ‖s_i − s_d‖² + input term (+ the slack's penalty with `slack_weight`).
+fn cost_terms(
+    cost: &TrackingCost,
+    pred: &Prediction,
+    s_des: &DVec,
+    tau_prev: &DVec,
+    slack_weight: Option<Real>,
+    nv: usize,
+) -> (DMat, DVec) {
+    let n = cost.horizon;
+    let m = tau_prev.len();
+    let p = pred.free.len() / n;
+    let nu = n * m;
     let mut q_diag = DVec::from_element(n * p, cost.feature_weight);
     q_diag.rows_mut((n - 1) * p, p).fill(cost.terminal_weight);
     let phi = &pred.phi;
@@ -105,6 +155,18 @@ pub(crate) fn build_qp(
     h.view_mut((0, 0), (nu, nu)).copy_from(&hu);
     let fu = qphi.transpose() * &target * 2.0;
     f.rows_mut(0, nu).copy_from(&fu);
+    add_input_cost(&mut h, &mut f, cost, tau_prev);
+    if let Some(w) = slack_weight {
+        h[(nu, nu)] = 2.0 * w;
+        f[nu] = w;
+    }
+    (h, f)
+}
+
+/// Adds the input term of the cost to H and f.
+fn add_input_cost(h: &mut DMat, f: &mut DVec, cost: &TrackingCost, tau_prev: &DVec) {
+    let (n, m) = (cost.horizon, tau_prev.len());
+    let nu = n * m;
     let g = cost.input_weight;
     match cost.input_cost {
         InputCost::Absolute => {
@@ -129,18 +191,12 @@ pub(crate) fn build_qp(
             }
         }
     }
-    if let Some(w) = slack_weight {
-        h[(nu, nu)] = 2.0 * w;
-        f[nu] = w;
-    }
+}
 
-    let key = |family: u8, step: usize, index: usize, upper: bool| RowKey {
-        family,
-        step: step as u32,
-        index: index as u32,
-        upper,
-    };
-    let mut rows = Rows::new(nv);
+/// The input rows over the `n` steps: (39a) |u| ≤ u_max and (39b) |u_i − u_{i−1}| ≤ Δu_max.
+fn input_rows(rows: &mut Rows, bounds: &InputBounds, n: usize) {
+    let (tau_prev, tau_max) = (&bounds.prev, &bounds.max);
+    let m = tau_prev.len();
     // (39a) |u| ≤ u_max, for the steps where the rate bounds (39b) let u reach it (the
     // others cannot be active: |u_i − u_prev| ≤ (i+1)·Δu_max).
     let rate = bounds.rate.unwrap_or(Real::INFINITY);
@@ -176,65 +232,63 @@ pub(crate) fn build_qp(
             }
         }
     }
-    // (38) margin ≤ s ≤ size − margin, only rows that can become active: every feasible U
-    // lies in the box τ_i ∈ [τ_prev − (i+1)Δτ_max, τ_prev + (i+1)Δτ_max] ∩ [−τ_max, τ_max],
-    // which bounds each predicted coordinate; rows that stay inside for the whole box are
-    // dropped (exactly: they cannot be active).
+}
+
+/// (38) margin ≤ s ≤ size − margin, only rows that can become active: every feasible U
+/// lies in the box τ_i ∈ [τ_prev − (i+1)Δτ_max, τ_prev + (i+1)Δτ_max] ∩ [−τ_max, τ_max],
+/// which bounds each predicted coordinate; rows that stay inside for the whole box are
+/// dropped (exactly: they cannot be active). With `slacked`, each row subtracts the slack
+/// (the last variable). Returns the number of rows added.
+fn visibility_rows(
+    rows: &mut Rows,
+    vis: &VisibilityBounds,
+    pred: &Prediction,
+    bounds: &InputBounds,
+    n: usize,
+    slacked: bool,
+) -> usize {
+    let (tau_prev, tau_max) = (&bounds.prev, &bounds.max);
+    let m = tau_prev.len();
+    let (p, nu) = (pred.free.len() / n, n * m);
+    let phi = &pred.phi;
+    let rate = bounds.rate.unwrap_or(Real::INFINITY);
     let mut vis_rows = 0;
-    let lazy_start = rows.len();
-    if vis.enabled {
-        let (w, hgt) = (vis.image_size_px.0 as Real, vis.image_size_px.1 as Real);
-        let margin = vis.margin_px;
-        let (mid, half): (Vec<Real>, Vec<Real>) = (0..nu)
-            .map(|c| {
-                let (i, j) = (c / m, c % m);
-                let reach = rate * (i + 1) as Real;
-                let lo = (tau_prev[j] - reach).max(-tau_max[j]);
-                let hi = (tau_prev[j] + reach).min(tau_max[j]);
-                (0.5 * (lo + hi), 0.5 * (hi - lo).max(0.0))
-            })
-            .unzip();
-        for r in 0..n * p {
-            let upper = if r % 2 == 0 { w } else { hgt } - margin;
-            let lower = margin;
-            let centre: Real = (0..nu).map(|c| phi[(r, c)] * mid[c]).sum();
-            let reach: Real = (0..nu).map(|c| phi[(r, c)].abs() * half[c]).sum();
-            let free = pred.free[r] + centre;
-            let free_raw = pred.free[r];
-            for (violable, bound, upper, sign) in [
-                (free + reach > upper, upper - free_raw, true, 1.0),
-                (free - reach < lower, free_raw - lower, false, -1.0),
-            ] {
-                if !violable {
-                    continue;
-                }
-                let row = rows.push(bound, key(2, r / p, r % p, upper));
-                for (c, v) in row[..nu].iter_mut().enumerate() {
-                    *v = sign * phi[(r, c)];
-                }
-                if slack_weight.is_some() {
-                    row[nu] = -1.0;
-                }
-                vis_rows += 1;
+    let (w, hgt) = (vis.image_size_px.0 as Real, vis.image_size_px.1 as Real);
+    let margin = vis.margin_px;
+    let (mid, half): (Vec<Real>, Vec<Real>) = (0..nu)
+        .map(|c| {
+            let (i, j) = (c / m, c % m);
+            let reach = rate * (i + 1) as Real;
+            let lo = (tau_prev[j] - reach).max(-tau_max[j]);
+            let hi = (tau_prev[j] + reach).min(tau_max[j]);
+            (0.5 * (lo + hi), 0.5 * (hi - lo).max(0.0))
+        })
+        .unzip();
+    for r in 0..n * p {
+        let upper = if r % 2 == 0 { w } else { hgt } - margin;
+        let lower = margin;
+        let centre: Real = (0..nu).map(|c| phi[(r, c)] * mid[c]).sum();
+        let reach: Real = (0..nu).map(|c| phi[(r, c)].abs() * half[c]).sum();
+        let free = pred.free[r] + centre;
+        let free_raw = pred.free[r];
+        for (violable, bound, upper, sign) in [
+            (free + reach > upper, upper - free_raw, true, 1.0),
+            (free - reach < lower, free_raw - lower, false, -1.0),
+        ] {
+            if !violable {
+                continue;
             }
+            let row = rows.push(bound, key(2, r / p, r % p, upper));
+            for (c, v) in row[..nu].iter_mut().enumerate() {
+                *v = sign * phi[(r, c)];
+            }
+            if slacked {
+                row[nu] = -1.0;
+            }
+            vis_rows += 1;
         }
     }
-    let lazy_rows = lazy_start..rows.len();
-    if slack_weight.is_some() {
-        rows.push(0.0, key(3, 0, 0, false))[nu] = -1.0;
-    }
-    let (a, b, keys) = rows.finish();
-    (
-        DenseQp {
-            hessian: h,
-            gradient: f,
-            a,
-            b,
-            lazy_rows,
-            keys,
-        },
-        vis_rows,
-    )
+    vis_rows
 }
 
 /// The constraint rows of a QP as they are built: A row after row in one buffer, b and the
