@@ -15,6 +15,7 @@
 //! L̂ comes from the ARKF by default (`estimator = "kf"` for the KF), as in ARKF-KMPC, so the
 //! comparison isolates the control structure.
 
+use super::cost;
 use super::nmpc::{ArmDynamics, ArmState, JointVelocityOutput, NmpcProblem, Sqp, SqpSettings};
 use super::qp::{QpSettings, QpSolver};
 use super::tracking::{self, InputBounds, InputCost, Prediction, TrackingCost, VisibilityBounds};
@@ -125,19 +126,19 @@ impl Default for KinMpcSettings {
     fn default() -> Self {
         Self {
             horizon_steps: 15,
-            feature_weight: 1.0,
-            terminal_weight: 100.0,
+            feature_weight: cost::FEATURE_WEIGHT,
+            terminal_weight: cost::TERMINAL_WEIGHT,
             velocity_weight: 100.0,
             max_joint_speed_rad_s: None,
-            visibility: true,
-            visibility_margin_px: 0.0,
-            slack_weight: 1e4,
+            visibility: cost::VISIBILITY,
+            visibility_margin_px: cost::VISIBILITY_MARGIN_PX,
+            slack_weight: cost::SLACK_WEIGHT,
             estimator: EstimatorKind::Arkf,
             kf: KfSettings::default(),
             arkf: ArkfSettings::default(),
             pid: PidGains::default(),
             nmpc: InnerNmpcSettings::default(),
-            tau_rate_max_nm: 0.5,
+            tau_rate_max_nm: cost::TAU_RATE_MAX_NM,
         }
     }
 }
@@ -145,36 +146,17 @@ impl Default for KinMpcSettings {
 impl KinMpcSettings {
     /// Checks the settings.
     pub fn validate(&self) -> Result<(), String> {
-        range::count(
-            "horizon_steps",
-            self.horizon_steps,
-            1,
-            range::MAX_HORIZON_STEPS,
-        )?;
-        for (name, v) in [
-            ("feature_weight", self.feature_weight),
-            ("terminal_weight", self.terminal_weight),
-            ("slack_weight", self.slack_weight),
-        ] {
-            range::non_negative(name, v, range::MAX_WEIGHT)?;
-        }
+        let weights = [self.feature_weight, self.terminal_weight, self.slack_weight];
+        cost::check_horizon_and_weights(self.horizon_steps, 1, weights)?;
         range::positive("velocity_weight", self.velocity_weight, range::MAX_WEIGHT)?;
         if let Some(c) = self.max_joint_speed_rad_s {
             range::positive("max_joint_speed_rad_s", c, range::MAX_SPEED)?;
         }
-        range::non_negative(
-            "visibility_margin_px",
-            self.visibility_margin_px,
-            Real::from(range::MAX_IMAGE_PX),
-        )?;
+        cost::check_visibility_margin(self.visibility_margin_px)?;
         if !matches!(self.estimator, EstimatorKind::Kf | EstimatorKind::Arkf) {
             return Err("`estimator`: must be `kf` or `arkf`".into());
         }
-        range::positive(
-            "tau_rate_max_nm",
-            self.tau_rate_max_nm,
-            range::MAX_TORQUE_NM,
-        )?;
+        cost::check_tau_rate(self.tau_rate_max_nm)?;
         for (name, v) in [
             ("kp", self.pid.kp),
             ("ki", self.pid.ki),

@@ -21,6 +21,7 @@
 //! (within the limits) and an event says so. The applied torque is always finite and inside
 //! |τ| ≤ τ_max, |Δτ| ≤ Δτ_max.
 
+use super::cost;
 use super::qp::{DenseQp, QpMethod, QpSettings, QpSolution, QpSolver, QpStatus};
 use super::tracking::{self, InputBounds, Prediction, TrackingCost, VisibilityBounds};
 use crate::control::{
@@ -87,24 +88,19 @@ pub struct KmpcSettings {
 range::deserialize_naming_keys!(KmpcSettings);
 
 impl Default for KmpcSettings {
+    /// The defaults of `arkf_kmpc` (the catalogue's `arkf_kmpc_of` and `kf_kmpc` set
+    /// `torque_cost` and `estimator` on top of them).
     fn default() -> Self {
-        Self::for_kind("arkf_kmpc")
-    }
-}
-
-impl KmpcSettings {
-    /// The defaults of `kind` (`arkf_kmpc`, `arkf_kmpc_of`, `kf_kmpc`).
-    pub fn for_kind(kind: &str) -> Self {
-        let mut s = Self {
+        Self {
             horizon_steps: 15,
-            feature_weight: 1.0,
-            terminal_weight: 100.0,
-            torque_weight: 0.1,
+            feature_weight: cost::FEATURE_WEIGHT,
+            terminal_weight: cost::TERMINAL_WEIGHT,
+            torque_weight: cost::TORQUE_WEIGHT,
             torque_cost: TorqueCost::Absolute,
-            tau_rate_max_nm: 0.5,
-            visibility: true,
-            visibility_margin_px: 0.0,
-            slack_weight: 1e4,
+            tau_rate_max_nm: cost::TAU_RATE_MAX_NM,
+            visibility: cost::VISIBILITY,
+            visibility_margin_px: cost::VISIBILITY_MARGIN_PX,
+            slack_weight: cost::SLACK_WEIGHT,
             n_lift: crate::koopman::DEFAULT_N_LIFT,
             estimator: EstimatorKind::Arkf,
             kf: KfSettings::default(),
@@ -113,49 +109,21 @@ impl KmpcSettings {
             qp_constraint_generation: true,
             qp_warm_active_set: true,
             qp_dual_active_set: true,
-        };
-        match kind {
-            "arkf_kmpc_of" => s.torque_cost = TorqueCost::Increment,
-            "kf_kmpc" => s.estimator = EstimatorKind::Kf,
-            _ => {}
         }
-        s
     }
+}
 
+impl KmpcSettings {
     /// Checks weights, horizon and limits.
     pub fn validate(&self) -> Result<(), String> {
-        range::count(
-            "horizon_steps",
-            self.horizon_steps,
-            2,
-            range::MAX_HORIZON_STEPS,
-        )?;
-        for (name, v) in [
-            ("feature_weight", self.feature_weight),
-            ("terminal_weight", self.terminal_weight),
-            ("slack_weight", self.slack_weight),
-        ] {
-            range::non_negative(name, v, range::MAX_WEIGHT)?;
-        }
-        range::positive("torque_weight", self.torque_weight, range::MAX_WEIGHT)
+        let weights = [self.feature_weight, self.terminal_weight, self.slack_weight];
+        cost::check_horizon_and_weights(self.horizon_steps, 2, weights)?;
+        cost::check_torque_weight(self.torque_weight)
             .map_err(|e| format!("{e} (the QP needs a positive definite Hessian)"))?;
-        range::positive(
-            "tau_rate_max_nm",
-            self.tau_rate_max_nm,
-            range::MAX_TORQUE_NM,
-        )?;
-        range::non_negative(
-            "visibility_margin_px",
-            self.visibility_margin_px,
-            Real::from(range::MAX_IMAGE_PX),
-        )?;
+        cost::check_tau_rate(self.tau_rate_max_nm)?;
+        cost::check_visibility_margin(self.visibility_margin_px)?;
         range::count("n_lift", self.n_lift, 1, MAX_N_LIFT)?;
-        range::within(
-            "qp_tolerance",
-            self.qp_tolerance,
-            range::MIN_TOLERANCE,
-            range::MAX_TOLERANCE,
-        )?;
+        QpSettings::check_tolerance(self.qp_tolerance)?;
         if !matches!(self.estimator, EstimatorKind::Kf | EstimatorKind::Arkf) {
             return Err("`estimator`: must be `kf` or `arkf`".into());
         }
@@ -723,29 +691,24 @@ mod tests {
             visibility_margin_px: 450.0,
             ..KmpcSettings::default()
         };
-        let (qp, vis) = build_qp(
-            &tight,
-            &pred,
-            &s_des,
-            &tau_prev,
-            &tau_max,
-            (1024, 1024),
-            None,
-        );
+        let tight_qp = |slack| {
+            build_qp(
+                &tight,
+                &pred,
+                &s_des,
+                &tau_prev,
+                &tau_max,
+                (1024, 1024),
+                slack,
+            )
+        };
+        let (qp, vis) = tight_qp(None);
         assert!(vis > 0);
         assert_eq!(
             crate::control::mpc::qp::solve(&qp, &QpSettings::default()).status,
             QpStatus::Infeasible
         );
-        let (soft, _) = build_qp(
-            &tight,
-            &pred,
-            &s_des,
-            &tau_prev,
-            &tau_max,
-            (1024, 1024),
-            Some(1e4),
-        );
+        let (soft, _) = tight_qp(Some(1e4));
         let sol = crate::control::mpc::qp::solve(&soft, &QpSettings::default());
         assert!(sol.status.usable(), "{:?}", sol.status);
         assert!(

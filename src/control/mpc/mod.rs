@@ -4,6 +4,7 @@
 //! Gauss–Newton SQP of the nonlinear MPCs (`nmpc`) and the oracle NMPC on the true models
 //! (`nmpc_true_model`).
 
+mod cost;
 pub mod dual_active_set;
 mod kin_mpc;
 mod kmpc;

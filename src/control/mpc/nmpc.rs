@@ -80,13 +80,7 @@ impl SqpSettings {
         range::positive("damping", self.damping, range::MAX_WEIGHT)?;
         range::positive("tolerance", self.tolerance, 1.0)?;
         range::within("difference_step_nm", self.difference_step_nm, 1e-12, 1.0)?;
-        range::within(
-            "qp_tolerance",
-            self.qp_tolerance,
-            range::MIN_TOLERANCE,
-            range::MAX_TOLERANCE,
-        )?;
-        Ok(())
+        QpSettings::check_tolerance(self.qp_tolerance)
     }
 }
 
@@ -572,15 +566,20 @@ mod tests {
         }
     }
 
+    /// The 2-joint state (q, q̇).
+    fn state(q: [Real; 2], qd: [Real; 2]) -> ArmState {
+        ArmState {
+            q: DVec::from_row_slice(&q),
+            qd: DVec::from_row_slice(&qd),
+        }
+    }
+
     #[test]
     fn finite_difference_jacobian_matches_central_differences() {
         let robot = arm_2r();
         let arm = dynamics_of(&robot);
         let model = JointVelocityOutput { dof: 2 };
-        let x0 = ArmState {
-            q: DVec::from_vec(vec![0.3, -0.2]),
-            qd: DVec::from_vec(vec![0.1, 0.2]),
-        };
+        let x0 = state([0.3, -0.2], [0.1, 0.2]);
         let (n, m) = (5, 2);
         let u = DVec::from_fn(n * m, |k, _| 0.3 * (k as Real).sin());
         let nominal = rollout(&arm, &model, &x0, &u, m, n);
@@ -609,10 +608,7 @@ mod tests {
         let robot = arm_2r();
         let arm = dynamics_of(&robot);
         let model = JointVelocityOutput { dof: 2 };
-        let x0 = ArmState {
-            q: DVec::from_vec(vec![0.3, -0.2]),
-            qd: DVec::zeros(2),
-        };
+        let x0 = state([0.3, -0.2], [0.0, 0.0]);
         let target = DVec::from_vec(vec![0.2, -0.1]);
         let prev = DVec::zeros(2);
         let problem = problem_for(&target, 10, prev.clone());

@@ -9,6 +9,7 @@
 //! over N_p steps, |τ| ≤ τ_max (39a), |Δτ| ≤ Δτ_max (39b), visibility (38). Solved by the
 //! Gauss–Newton SQP of [`super::nmpc`] every step.
 
+use super::cost;
 use super::nmpc::{ArmDynamics, ArmState, NmpcProblem, OutputModel, Sqp, SqpSettings};
 use super::tracking::{InputBounds, TrackingCost, VisibilityBounds};
 use super::TorqueCost;
@@ -58,14 +59,14 @@ impl Default for NmpcSettings {
     fn default() -> Self {
         Self {
             horizon_steps: 30,
-            feature_weight: 1.0,
-            terminal_weight: 100.0,
-            torque_weight: 0.1,
+            feature_weight: cost::FEATURE_WEIGHT,
+            terminal_weight: cost::TERMINAL_WEIGHT,
+            torque_weight: cost::TORQUE_WEIGHT,
             torque_cost: TorqueCost::Absolute,
-            tau_rate_max_nm: 0.5,
-            visibility: true,
-            visibility_margin_px: 0.0,
-            slack_weight: 1e4,
+            tau_rate_max_nm: cost::TAU_RATE_MAX_NM,
+            visibility: cost::VISIBILITY,
+            visibility_margin_px: cost::VISIBILITY_MARGIN_PX,
+            slack_weight: cost::SLACK_WEIGHT,
             sqp: SqpSettings::default(),
         }
     }
@@ -74,30 +75,11 @@ impl Default for NmpcSettings {
 impl NmpcSettings {
     /// Checks the settings.
     pub fn validate(&self) -> Result<(), String> {
-        range::count(
-            "horizon_steps",
-            self.horizon_steps,
-            1,
-            range::MAX_HORIZON_STEPS,
-        )?;
-        for (name, v) in [
-            ("feature_weight", self.feature_weight),
-            ("terminal_weight", self.terminal_weight),
-            ("slack_weight", self.slack_weight),
-        ] {
-            range::non_negative(name, v, range::MAX_WEIGHT)?;
-        }
-        range::positive("torque_weight", self.torque_weight, range::MAX_WEIGHT)?;
-        range::positive(
-            "tau_rate_max_nm",
-            self.tau_rate_max_nm,
-            range::MAX_TORQUE_NM,
-        )?;
-        range::non_negative(
-            "visibility_margin_px",
-            self.visibility_margin_px,
-            Real::from(range::MAX_IMAGE_PX),
-        )?;
+        let weights = [self.feature_weight, self.terminal_weight, self.slack_weight];
+        cost::check_horizon_and_weights(self.horizon_steps, 1, weights)?;
+        cost::check_torque_weight(self.torque_weight)?;
+        cost::check_tau_rate(self.tau_rate_max_nm)?;
+        cost::check_visibility_margin(self.visibility_margin_px)?;
         self.sqp.validate().map_err(|e| range::nested("sqp", e))
     }
 }

@@ -28,6 +28,7 @@
 //! turns this off.
 
 use crate::math::{DMat, DVec, Real};
+use crate::scene::range;
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus,
@@ -156,6 +157,19 @@ impl Default for QpSettings {
             warm_active_set: true,
             dual_active_set: true,
         }
+    }
+}
+
+impl QpSettings {
+    /// Checks a scene's `qp_tolerance` key: the range every QP tolerance lies in.
+    pub(crate) fn check_tolerance(tolerance: Real) -> Result<(), String> {
+        range::within(
+            "qp_tolerance",
+            tolerance,
+            range::MIN_TOLERANCE,
+            range::MAX_TOLERANCE,
+        )?;
+        Ok(())
     }
 }
 
