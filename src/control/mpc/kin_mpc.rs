@@ -15,6 +15,7 @@
 //! L̂ comes from the ARKF by default (`estimator = "kf"` for the KF), as in ARKF-KMPC, so the
 //! comparison isolates the control structure.
 
+use super::cost;
 use super::nmpc::{ArmDynamics, ArmState, JointVelocityOutput, NmpcProblem, Sqp, SqpSettings};
 use super::qp::{QpSettings, QpSolver};
 use super::tracking::{self, InputBounds, InputCost, Prediction, TrackingCost, VisibilityBounds};
@@ -125,19 +126,19 @@ impl Default for KinMpcSettings {
     fn default() -> Self {
         Self {
             horizon_steps: 15,
-            feature_weight: 1.0,
-            terminal_weight: 100.0,
+            feature_weight: cost::FEATURE_WEIGHT,
+            terminal_weight: cost::TERMINAL_WEIGHT,
             velocity_weight: 100.0,
             max_joint_speed_rad_s: None,
-            visibility: true,
-            visibility_margin_px: 0.0,
-            slack_weight: 1e4,
+            visibility: cost::VISIBILITY,
+            visibility_margin_px: cost::VISIBILITY_MARGIN_PX,
+            slack_weight: cost::SLACK_WEIGHT,
             estimator: EstimatorKind::Arkf,
             kf: KfSettings::default(),
             arkf: ArkfSettings::default(),
             pid: PidGains::default(),
             nmpc: InnerNmpcSettings::default(),
-            tau_rate_max_nm: 0.5,
+            tau_rate_max_nm: cost::TAU_RATE_MAX_NM,
         }
     }
 }
@@ -145,36 +146,17 @@ impl Default for KinMpcSettings {
 impl KinMpcSettings {
     /// Checks the settings.
     pub fn validate(&self) -> Result<(), String> {
-        range::count(
-            "horizon_steps",
-            self.horizon_steps,
-            1,
-            range::MAX_HORIZON_STEPS,
-        )?;
-        for (name, v) in [
-            ("feature_weight", self.feature_weight),
-            ("terminal_weight", self.terminal_weight),
-            ("slack_weight", self.slack_weight),
-        ] {
-            range::non_negative(name, v, range::MAX_WEIGHT)?;
-        }
+        let weights = [self.feature_weight, self.terminal_weight, self.slack_weight];
+        cost::check_horizon_and_weights(self.horizon_steps, 1, weights)?;
         range::positive("velocity_weight", self.velocity_weight, range::MAX_WEIGHT)?;
         if let Some(c) = self.max_joint_speed_rad_s {
             range::positive("max_joint_speed_rad_s", c, range::MAX_SPEED)?;
         }
-        range::non_negative(
-            "visibility_margin_px",
-            self.visibility_margin_px,
-            Real::from(range::MAX_IMAGE_PX),
-        )?;
+        cost::check_visibility_margin(self.visibility_margin_px)?;
         if !matches!(self.estimator, EstimatorKind::Kf | EstimatorKind::Arkf) {
             return Err("`estimator`: must be `kf` or `arkf`".into());
         }
-        range::positive(
-            "tau_rate_max_nm",
-            self.tau_rate_max_nm,
-            range::MAX_TORQUE_NM,
-        )?;
+        cost::check_tau_rate(self.tau_rate_max_nm)?;
         for (name, v) in [
             ("kp", self.pid.kp),
             ("ki", self.pid.ki),
@@ -389,6 +371,106 @@ impl KinMpc {
     }
 }
 
+/// The outer loop's result of a step: the first planned joint velocity, the whole plan
+/// (for the NMPC inner loop), the QP's statistics and its visibility rows.
+struct OuterPlan {
+    qd_ref: DVec,
+    plan: DVec,
+    solver: Option<SolverStats>,
+    vis_rows: usize,
+}
+
+/// The kinematic prediction s(i) = s0 + Σ_{l<i} G q̇(l) over `h` steps: block (i, j) of Φ
+/// is G for j < i.
+fn kinematic_prediction(g: &DMat, s0: &DVec, h: usize) -> Prediction {
+    let (p, n) = g.shape();
+    let mut free = DVec::zeros(h * p);
+    let mut phi = DMat::zeros(h * p, h * n);
+    for i in 1..=h {
+        free.rows_mut((i - 1) * p, p).copy_from(s0);
+        for j in 0..i {
+            phi.view_mut(((i - 1) * p, j * n), (p, n)).copy_from(g);
+        }
+    }
+    Prediction { free, phi }
+}
+
+impl KinMpc {
+    /// The outer MPC on joint velocities for the visible features (softening visibility
+    /// when the QP is infeasible; a zero reference when it fails, with an event).
+    fn plan(
+        &mut self,
+        s: &KinMpcSettings,
+        obs: &Observation,
+        l_hat: &DMat,
+        visible: &VisibleFeatures,
+        events: &mut Vec<String>,
+    ) -> OuterPlan {
+        let n = self.prior.kinematics.dof();
+        let s_des = &visible.desired_px;
+        let jc = self.prior.camera_jacobian(obs.q);
+        let jc = DMat::from_column_slice(6, n, jc.as_slice());
+        let g = visible.rows_of(l_hat) * &jc * self.prior.dt_secs;
+        let h = s.horizon_steps;
+        let pred = kinematic_prediction(&g, &visible.measured_px, h);
+        let cost = TrackingCost {
+            horizon: h,
+            feature_weight: s.feature_weight,
+            terminal_weight: s.terminal_weight,
+            input_weight: s.velocity_weight,
+            input_cost: InputCost::Absolute,
+        };
+        let bounds = InputBounds {
+            max: self.qd_max.clone(),
+            rate: None,
+            prev: self.qd_prev.clone(),
+        };
+        let vis = VisibilityBounds {
+            enabled: s.visibility,
+            margin_px: s.visibility_margin_px,
+            image_size_px: self.prior.image_size_px,
+        };
+        let (qp, rows_kept) = tracking::build_qp(&cost, &pred, s_des, &bounds, &vis, None);
+        let settings = QpSettings::default();
+        let mut sol = self.solver.solve(&qp, &settings);
+        let mut time_us = sol.time_us;
+        let mut iterations = sol.iterations;
+        if !sol.status.usable() && rows_kept > 0 {
+            let (soft, _) =
+                tracking::build_qp(&cost, &pred, s_des, &bounds, &vis, Some(s.slack_weight));
+            sol = self.solver.solve(&soft, &settings);
+            time_us += sol.time_us;
+            iterations += sol.iterations;
+            events.push("QP infeasible: visibility softened with a penalised slack".into());
+        }
+        let solver = Some(SolverStats {
+            status: sol.status.name(),
+            iterations,
+            time_us,
+            active_constraints: sol.active,
+        });
+        let (qd_ref, plan) = if sol.status.usable() && sol.x.iter().all(|v| v.is_finite()) {
+            let plan = DVec::from_iterator(
+                h * n,
+                (0..h * n).map(|k| sol.x[k].clamp(-self.qd_max[k % n], self.qd_max[k % n])),
+            );
+            (plan.rows(0, n).into_owned(), plan)
+        } else {
+            events.push(format!(
+                "QP {}: zero joint-velocity reference",
+                sol.status.name()
+            ));
+            (DVec::zeros(n), DVec::zeros(n))
+        };
+        OuterPlan {
+            qd_ref,
+            plan,
+            solver,
+            vis_rows: rows_kept,
+        }
+    }
+}
+
 impl Controller for KinMpc {
     fn step(&mut self, obs: &Observation) -> ControlOutput {
         let s = self.settings.clone();
@@ -397,83 +479,25 @@ impl Controller for KinMpc {
         let l_hat = self.feed.estimate().clone();
         let visible = VisibleFeatures::of(&self.prior, obs);
         let mut events = report.events;
-        let mut solver_stats = None;
-        let mut vis_rows = 0;
-        // The first planned joint velocity, and the whole plan (for the NMPC inner loop).
-        let (qd_ref, plan) = if visible.is_empty() {
+        let OuterPlan {
+            qd_ref,
+            plan,
+            solver,
+            vis_rows,
+        } = if visible.is_empty() {
             events.push("no feature visible: zero joint-velocity reference".into());
-            (DVec::zeros(n), DVec::zeros(n))
+            OuterPlan {
+                qd_ref: DVec::zeros(n),
+                plan: DVec::zeros(n),
+                solver: None,
+                vis_rows: 0,
+            }
         } else {
-            let p = visible.rows.len();
-            let (s0, s_des) = (&visible.measured_px, &visible.desired_px);
-            let jc = self.prior.camera_jacobian(obs.q);
-            let jc = DMat::from_column_slice(6, n, jc.as_slice());
-            let g = visible.rows_of(&l_hat) * &jc * self.prior.dt_secs;
-            // s(i) = s0 + Σ_{l<i} G q̇(l): block (i, j) of Φ is G for j < i.
-            let h = s.horizon_steps;
-            let mut free = DVec::zeros(h * p);
-            let mut phi = DMat::zeros(h * p, h * n);
-            for i in 1..=h {
-                free.rows_mut((i - 1) * p, p).copy_from(s0);
-                for j in 0..i {
-                    phi.view_mut(((i - 1) * p, j * n), (p, n)).copy_from(&g);
-                }
-            }
-            let pred = Prediction { free, phi };
-            let cost = TrackingCost {
-                horizon: h,
-                feature_weight: s.feature_weight,
-                terminal_weight: s.terminal_weight,
-                input_weight: s.velocity_weight,
-                input_cost: InputCost::Absolute,
-            };
-            let bounds = InputBounds {
-                max: self.qd_max.clone(),
-                rate: None,
-                prev: self.qd_prev.clone(),
-            };
-            let vis = VisibilityBounds {
-                enabled: s.visibility,
-                margin_px: s.visibility_margin_px,
-                image_size_px: self.prior.image_size_px,
-            };
-            let (qp, rows_kept) = tracking::build_qp(&cost, &pred, s_des, &bounds, &vis, None);
-            vis_rows = rows_kept;
-            let settings = QpSettings::default();
-            let mut sol = self.solver.solve(&qp, &settings);
-            let mut time_us = sol.time_us;
-            let mut iterations = sol.iterations;
-            if !sol.status.usable() && rows_kept > 0 {
-                let (soft, _) =
-                    tracking::build_qp(&cost, &pred, s_des, &bounds, &vis, Some(s.slack_weight));
-                sol = self.solver.solve(&soft, &settings);
-                time_us += sol.time_us;
-                iterations += sol.iterations;
-                events.push("QP infeasible: visibility softened with a penalised slack".into());
-            }
-            solver_stats = Some(SolverStats {
-                status: sol.status.name(),
-                iterations,
-                time_us,
-                active_constraints: sol.active,
-            });
-            if sol.status.usable() && sol.x.iter().all(|v| v.is_finite()) {
-                let plan = DVec::from_iterator(
-                    h * n,
-                    (0..h * n).map(|k| sol.x[k].clamp(-self.qd_max[k % n], self.qd_max[k % n])),
-                );
-                (plan.rows(0, n).into_owned(), plan)
-            } else {
-                events.push(format!(
-                    "QP {}: zero joint-velocity reference",
-                    sol.status.name()
-                ));
-                (DVec::zeros(n), DVec::zeros(n))
-            }
+            self.plan(&s, obs, &l_hat, &visible, &mut events)
         };
         self.qd_prev = qd_ref.clone();
         let mut out = ControlOutput::command(Command::JointVelocity(qd_ref.clone()));
-        out.solver = solver_stats;
+        out.solver = solver;
         out.command = match self.inner {
             InnerLoop::Servo => Command::JointVelocity(qd_ref.clone()),
             InnerLoop::Pid => Command::Torque(self.pid(&qd_ref, obs.qd)),
