@@ -19,6 +19,12 @@ pub struct JacobianFeed<E: JacobianEstimator + ?Sized = dyn JacobianEstimator> {
 }
 
 impl JacobianFeed {
+    /// A feed with the estimator `kind` of the catalogue ([`crate::estimation::catalog`])
+    /// with these settings, starting from the prior's rough model.
+    pub fn of_kind(kind: EstimatorKind, settings: &EstimatorSettings, prior: &Prior) -> Self {
+        Self::new(estimation::build(kind, settings, &prior.rough_model()))
+    }
+
     /// A feed with the Kalman-type estimator `kind` (`kf` or `arkf`) of these settings,
     /// starting from the prior's rough model.
     pub fn kalman(
@@ -32,7 +38,7 @@ impl JacobianFeed {
             arkf: arkf.clone(),
             ..EstimatorSettings::default()
         };
-        Self::new(estimation::build(kind, &settings, &prior.rough_model()))
+        Self::of_kind(kind, &settings, prior)
     }
 }
 

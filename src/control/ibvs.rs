@@ -10,8 +10,7 @@ use super::{
     VisibleFeatures,
 };
 use crate::estimation::{
-    self, ArkfSettings, BroydenSettings, EstimatorKind, EstimatorSettings, InteractionChoice,
-    KfSettings,
+    ArkfSettings, BroydenSettings, EstimatorKind, EstimatorSettings, InteractionChoice, KfSettings,
 };
 use crate::math::{damped_pinv, DMat, DVec, Real, Twist};
 use crate::scene::range;
@@ -174,13 +173,12 @@ impl Ibvs {
             None => "gain",
         };
         check_discrete_gain(key, settings.peak_gain(), prior.dt_secs).map_err(invalid)?;
-        let model = prior.rough_model();
-        let estimator =
-            estimation::build(settings.estimator, &settings.estimator_settings(), &model);
+        let feed =
+            JacobianFeed::of_kind(settings.estimator, &settings.estimator_settings(), &prior);
         Ok(Self {
             settings,
             prior,
-            feed: JacobianFeed::new(estimator),
+            feed,
         })
     }
 
