@@ -6,12 +6,9 @@
 //! Adding a controller: a settings struct and a `Controller` next to it (one file), a
 //! variant of [`ControllerKind`], and one catalogue entry here.
 
-use super::mpc::{
-    InnerLoop, KinMpc, KinMpcSettings, Kmpc, KmpcSettings, NmpcSettings, NmpcTrueModel,
-};
+use super::mpc::{InnerLoop, KinMpc, Kmpc, KmpcSettings, NmpcTrueModel};
 use super::{
-    ControlError, Controller, Ibvs, IbvsSettings, Kinematics, NoControl, Prior, QmmMpc,
-    QmmSettings, Vsc, VscSettings, VscVariant,
+    ControlError, Controller, External, Ibvs, Kinematics, NoControl, Prior, QmmMpc, Vsc, VscVariant,
 };
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -188,6 +185,9 @@ const TORQUE_INNER_LOOP_DEFAULTS: &[(&str, SettingDefault)] = &[
     ("velocity_weight", SettingDefault::Float(1000.0)),
 ];
 
+/// The catalogue. Each `build` is a [`BuildFn`] `|kind, name, table, prior|` (written
+/// `|k, n, t, p|`): [`build_from`] parses the table into the settings struct its
+/// constructor takes, then calls it.
 static CATALOG: [ControllerInfo; 17] = [
     ControllerInfo {
         kind: ControllerKind::Ibvs,
@@ -198,7 +198,7 @@ static CATALOG: [ControllerInfo; 17] = [
         needs_koopman: false,
         oracle: false,
         defaults: &[],
-        build: build_ibvs,
+        build: |_, n, t, p| build_from(n, t, |s| Ibvs::new(n, s, p)),
     },
     ControllerInfo {
         kind: ControllerKind::ArkfKmpc,
@@ -209,7 +209,7 @@ static CATALOG: [ControllerInfo; 17] = [
         needs_koopman: true,
         oracle: false,
         defaults: &[],
-        build: build_kmpc,
+        build: |_, n, t, p| build_from(n, t, |s| Kmpc::new(n, s, p)),
     },
     ControllerInfo {
         kind: ControllerKind::ArkfKmpcOf,
@@ -220,7 +220,7 @@ static CATALOG: [ControllerInfo; 17] = [
         needs_koopman: true,
         oracle: false,
         defaults: &[("torque_cost", SettingDefault::Str("increment"))],
-        build: build_kmpc,
+        build: |_, n, t, p| build_from(n, t, |s| Kmpc::new(n, s, p)),
     },
     ControllerInfo {
         kind: ControllerKind::KfKmpc,
@@ -231,7 +231,7 @@ static CATALOG: [ControllerInfo; 17] = [
         needs_koopman: true,
         oracle: false,
         defaults: &[("estimator", SettingDefault::Str("kf"))],
-        build: build_kmpc,
+        build: |_, n, t, p| build_from(n, t, |s| Kmpc::new(n, s, p)),
     },
     ControllerInfo {
         kind: ControllerKind::KinMpc,
@@ -242,7 +242,7 @@ static CATALOG: [ControllerInfo; 17] = [
         needs_koopman: false,
         oracle: false,
         defaults: &[],
-        build: build_kin_mpc,
+        build: |k, n, t, p| build_from(n, t, |s| KinMpc::new(n, s, inner_loop(k), p)),
     },
     ControllerInfo {
         kind: ControllerKind::KinMpcPid,
@@ -253,7 +253,7 @@ static CATALOG: [ControllerInfo; 17] = [
         needs_koopman: false,
         oracle: false,
         defaults: TORQUE_INNER_LOOP_DEFAULTS,
-        build: build_kin_mpc,
+        build: |k, n, t, p| build_from(n, t, |s| KinMpc::new(n, s, inner_loop(k), p)),
     },
     ControllerInfo {
         kind: ControllerKind::KinMpcNmpc,
@@ -264,7 +264,7 @@ static CATALOG: [ControllerInfo; 17] = [
         needs_koopman: false,
         oracle: true,
         defaults: TORQUE_INNER_LOOP_DEFAULTS,
-        build: build_kin_mpc,
+        build: |k, n, t, p| build_from(n, t, |s| KinMpc::new(n, s, inner_loop(k), p)),
     },
     ControllerInfo {
         kind: ControllerKind::NmpcTrueModel,
@@ -275,7 +275,7 @@ static CATALOG: [ControllerInfo; 17] = [
         needs_koopman: false,
         oracle: true,
         defaults: &[],
-        build: build_nmpc_true_model,
+        build: |_, n, t, p| build_from(n, t, |s| NmpcTrueModel::new(n, s, p)),
     },
     ControllerInfo {
         kind: ControllerKind::Vsc,
@@ -286,7 +286,7 @@ static CATALOG: [ControllerInfo; 17] = [
         needs_koopman: false,
         oracle: false,
         defaults: &[],
-        build: build_vsc,
+        build: |k, n, t, p| build_from(n, t, |s| Vsc::new(n, vsc_variant(k), s, p)),
     },
     ControllerInfo {
         kind: ControllerKind::VscIm,
@@ -297,7 +297,7 @@ static CATALOG: [ControllerInfo; 17] = [
         needs_koopman: false,
         oracle: false,
         defaults: &[],
-        build: build_vsc,
+        build: |k, n, t, p| build_from(n, t, |s| Vsc::new(n, vsc_variant(k), s, p)),
     },
     ControllerInfo {
         kind: ControllerKind::VscQn,
@@ -308,7 +308,7 @@ static CATALOG: [ControllerInfo; 17] = [
         needs_koopman: false,
         oracle: false,
         defaults: &[],
-        build: build_vsc,
+        build: |k, n, t, p| build_from(n, t, |s| Vsc::new(n, vsc_variant(k), s, p)),
     },
     ControllerInfo {
         kind: ControllerKind::VscDij,
@@ -319,7 +319,7 @@ static CATALOG: [ControllerInfo; 17] = [
         needs_koopman: false,
         oracle: false,
         defaults: &[],
-        build: build_vsc,
+        build: |k, n, t, p| build_from(n, t, |s| Vsc::new(n, vsc_variant(k), s, p)),
     },
     ControllerInfo {
         kind: ControllerKind::QmmMpc,
@@ -330,7 +330,7 @@ static CATALOG: [ControllerInfo; 17] = [
         needs_koopman: false,
         oracle: false,
         defaults: &[],
-        build: build_qmm,
+        build: |k, n, t, p| build_from(n, t, |s| QmmMpc::new(n, s, nominal(k), p)),
     },
     ControllerInfo {
         kind: ControllerKind::QmmMpcNominal,
@@ -341,7 +341,7 @@ static CATALOG: [ControllerInfo; 17] = [
         needs_koopman: false,
         oracle: false,
         defaults: &[],
-        build: build_qmm,
+        build: |k, n, t, p| build_from(n, t, |s| QmmMpc::new(n, s, nominal(k), p)),
     },
     ControllerInfo {
         kind: ControllerKind::None,
@@ -352,7 +352,7 @@ static CATALOG: [ControllerInfo; 17] = [
         needs_koopman: false,
         oracle: false,
         defaults: &[],
-        build: build_none,
+        build: |_, n, t, p| build_from(n, t, |_: EmptySettings| Ok(NoControl::new(p))),
     },
     ControllerInfo {
         kind: ControllerKind::External,
@@ -363,7 +363,7 @@ static CATALOG: [ControllerInfo; 17] = [
         needs_koopman: false,
         oracle: false,
         defaults: &[],
-        build: build_external,
+        build: |_, n, t, p| build_from(n, t, |s| External::new(n, s, p)),
     },
     ControllerInfo {
         kind: ControllerKind::Custom,
@@ -472,9 +472,9 @@ impl ResolvedController {
         if crate::estimation::EstimatorKind::parse(estimator).is_none() {
             return Err(ControlError::Unknown {
                 name: format!("{estimator}` (estimator"),
-                valid: crate::estimation::EstimatorKind::ALL
+                valid: crate::estimation::catalog()
                     .iter()
-                    .map(|(_, n)| *n)
+                    .map(|e| e.name)
                     .collect::<Vec<_>>()
                     .join(", "),
             });
@@ -572,6 +572,21 @@ pub fn build(
     resolved.build(prior)
 }
 
+/// The constructor of every buildable kind: parses the settings table into the settings
+/// struct `S` the constructor `new` takes (a bad key or value is a
+/// [`ControlError::Settings`]), then builds.
+fn build_from<S, C>(
+    name: &str,
+    table: &toml::Table,
+    new: impl FnOnce(S) -> Result<C, ControlError>,
+) -> Result<Box<dyn Controller>, ControlError>
+where
+    S: serde::de::DeserializeOwned,
+    C: Controller + 'static,
+{
+    Ok(Box::new(new(parse_settings(name, table)?)?))
+}
+
 fn build_custom(
     _: ControllerKind,
     name: &str,
@@ -584,96 +599,28 @@ fn build_custom(
     })
 }
 
-fn build_external(
-    _: ControllerKind,
-    name: &str,
-    table: &toml::Table,
-    prior: Prior,
-) -> Result<Box<dyn Controller>, ControlError> {
-    let s: super::ExternalSettings = parse_settings(name, table)?;
-    Ok(Box::new(super::External::new(name, s, prior)?))
-}
-
-fn build_ibvs(
-    _: ControllerKind,
-    name: &str,
-    table: &toml::Table,
-    prior: Prior,
-) -> Result<Box<dyn Controller>, ControlError> {
-    let s: IbvsSettings = parse_settings(name, table)?;
-    Ok(Box::new(Ibvs::new(name, s, prior)?))
-}
-
-fn build_kmpc(
-    _: ControllerKind,
-    name: &str,
-    table: &toml::Table,
-    prior: Prior,
-) -> Result<Box<dyn Controller>, ControlError> {
-    let s: KmpcSettings = parse_settings(name, table)?;
-    Ok(Box::new(Kmpc::new(name, s, prior)?))
-}
-
-fn build_kin_mpc(
-    kind: ControllerKind,
-    name: &str,
-    table: &toml::Table,
-    prior: Prior,
-) -> Result<Box<dyn Controller>, ControlError> {
-    let s: KinMpcSettings = parse_settings(name, table)?;
-    let inner = match kind {
+/// The inner loop of a `kin_mpc*` kind.
+fn inner_loop(kind: ControllerKind) -> InnerLoop {
+    match kind {
         ControllerKind::KinMpcPid => InnerLoop::Pid,
         ControllerKind::KinMpcNmpc => InnerLoop::Nmpc,
         _ => InnerLoop::Servo,
-    };
-    Ok(Box::new(KinMpc::new(name, s, inner, prior)?))
+    }
 }
 
-fn build_nmpc_true_model(
-    _: ControllerKind,
-    name: &str,
-    table: &toml::Table,
-    prior: Prior,
-) -> Result<Box<dyn Controller>, ControlError> {
-    let s: NmpcSettings = parse_settings(name, table)?;
-    Ok(Box::new(NmpcTrueModel::new(name, s, prior)?))
+/// Whether a `qmm_mpc*` kind is the nominal one (no uncertainty).
+fn nominal(kind: ControllerKind) -> bool {
+    kind == ControllerKind::QmmMpcNominal
 }
 
-fn build_vsc(
-    kind: ControllerKind,
-    name: &str,
-    table: &toml::Table,
-    prior: Prior,
-) -> Result<Box<dyn Controller>, ControlError> {
-    let s: VscSettings = parse_settings(name, table)?;
-    let variant = match kind {
+/// The variant of a `vsc*` kind.
+fn vsc_variant(kind: ControllerKind) -> VscVariant {
+    match kind {
         ControllerKind::VscIm => VscVariant::InputMapping,
         ControllerKind::VscQn => VscVariant::QuasiNewton,
         ControllerKind::VscDij => VscVariant::DepthAdaptive,
         _ => VscVariant::Base,
-    };
-    Ok(Box::new(Vsc::new(name, variant, s, prior)?))
-}
-
-fn build_qmm(
-    kind: ControllerKind,
-    name: &str,
-    table: &toml::Table,
-    prior: Prior,
-) -> Result<Box<dyn Controller>, ControlError> {
-    let s: QmmSettings = parse_settings(name, table)?;
-    let nominal = kind == ControllerKind::QmmMpcNominal;
-    Ok(Box::new(QmmMpc::new(name, s, nominal, prior)?))
-}
-
-fn build_none(
-    _: ControllerKind,
-    name: &str,
-    table: &toml::Table,
-    prior: Prior,
-) -> Result<Box<dyn Controller>, ControlError> {
-    let _: EmptySettings = parse_settings(name, table)?;
-    Ok(Box::new(NoControl::new(prior)))
+    }
 }
 
 /// Controllers without settings reject any key.
