@@ -56,7 +56,8 @@ pub struct ControlOutput {
 /// Why a controller ends its run ([`ControlOutput::end_run`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunEnd {
-    /// [`EndReason::ControllerEnded`] or [`EndReason::ControllerUnresponsive`].
+    /// [`crate::telemetry::EndReason::ControllerEnded`] or
+    /// [`crate::telemetry::EndReason::ControllerUnresponsive`].
     pub reason: EndReason,
     /// For the user, as the run's last event and its `end_detail`: what happened, with the
     /// child's exit status where there is one.
