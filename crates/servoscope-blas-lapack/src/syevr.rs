@@ -77,27 +77,10 @@ unsafe fn syevr<T: RealField + Copy>(
     let Ok(eig) = servoscope_dense::symmetric_eigen(&full).map(|e| e.sorted_ascending()) else {
         return set_info(info, 1); // LAPACK: "an internal error has occurred"
     };
-    let order: Vec<usize> = (0..n).collect();
-    let selected: Vec<usize> = match range {
-        b'A' => order,
-        b'V' => order
-            .into_iter()
-            .filter(|&i| eig.eigenvalues[i] > *vl && eig.eigenvalues[i] <= *vu)
-            .collect(),
-        _ => {
-            let (lo, hi) = (dim(il), dim(iu));
-            if n > 0 && (lo < 1 || lo > n as i64) {
-                return set_info(info, -9);
-            }
-            if n > 0 && (hi < lo.min(n as i64) || hi > n as i64) {
-                return set_info(info, -10);
-            }
-            order
-                .into_iter()
-                .skip((lo.max(1) - 1) as usize)
-                .take((hi - lo + 1).max(0) as usize)
-                .collect()
-        }
+    let value = |i: usize| eig.eigenvalues[i];
+    let selected = match selected_indices(range, n, value, (*vl, *vu), (dim(il), dim(iu))) {
+        Ok(s) => s,
+        Err(code) => return set_info(info, code),
     };
     *m = selected.len() as c_int;
     let w = std::slice::from_raw_parts_mut(w, n.max(selected.len()));
@@ -129,6 +112,35 @@ unsafe fn syevr<T: RealField + Copy>(
         }
     }
     set_info(info, 0);
+}
+
+/// The indices of the eigenvalues (ascending, `value(i)` the i-th) that `range` selects: all
+/// (`A`), those in (vl, vu] (`V`), or il..=iu, 1-based (`I`); LAPACK's argument error (-9,
+/// -10) for indices out of range.
+fn selected_indices<T: RealField + Copy>(
+    range: u8,
+    n: usize,
+    value: impl Fn(usize) -> T,
+    (vl, vu): (T, T),
+    (lo, hi): (i64, i64),
+) -> Result<Vec<usize>, c_int> {
+    let order = 0..n;
+    Ok(match range {
+        b'A' => order.collect(),
+        b'V' => order.filter(|&i| value(i) > vl && value(i) <= vu).collect(),
+        _ => {
+            if n > 0 && (lo < 1 || lo > n as i64) {
+                return Err(-9);
+            }
+            if n > 0 && (hi < lo.min(n as i64) || hi > n as i64) {
+                return Err(-10);
+            }
+            order
+                .skip((lo.max(1) - 1) as usize)
+                .take((hi - lo + 1).max(0) as usize)
+                .collect()
+        }
+    })
 }
 
 macro_rules! export {
