@@ -327,20 +327,54 @@ fn parse_reply(
 ) -> Result<Option<Reply>, String> {
     let v: Value = serde_json::from_str(line).map_err(|e| format!("not JSON ({e})"))?;
     let obj = v.as_object().ok_or("not a JSON object")?;
+    check_type(obj)?;
+    if is_stale(obj, step)? {
+        return Ok(None);
+    }
+    let key = command_key(obj, actuation)?;
+    let size = if key == "twist" { 6 } else { dof };
+    let command = numbers(key, &obj[key])?;
+    if command.len() != size {
+        return Err(format!(
+            "`{key}` has {} entries, the arm takes {size}",
+            command.len()
+        ));
+    }
+    Ok(Some(Reply {
+        key,
+        command,
+        scalars: reply_scalars(obj)?,
+        note: reply_note(obj)?,
+        jacobian: reply_jacobian(obj, features)?,
+    }))
+}
+
+/// A reply's fields, by name.
+type Fields = serde_json::Map<String, Value>;
+
+/// The reply is a `command`.
+fn check_type(obj: &Fields) -> Result<(), String> {
     match obj.get("type").and_then(Value::as_str) {
-        Some("command") => {}
-        Some(other) => return Err(format!("`type` is `{other}`, expected `command`")),
-        None => return Err("no `type` (expected `command`)".into()),
+        Some("command") => Ok(()),
+        Some(other) => Err(format!("`type` is `{other}`, expected `command`")),
+        None => Err("no `type` (expected `command`)".into()),
     }
-    if let Some(s) = obj.get("step") {
-        let s = s.as_u64().ok_or("`step` is not a step number")?;
-        if s < step {
-            return Ok(None);
-        }
-        if s > step {
-            return Err(format!("`step` {s} is ahead of the current step {step}"));
-        }
+}
+
+/// True when the reply's `step` is an earlier step's; a step ahead of `step` is an error.
+fn is_stale(obj: &Fields, step: u64) -> Result<bool, String> {
+    let Some(s) = obj.get("step") else {
+        return Ok(false);
+    };
+    let s = s.as_u64().ok_or("`step` is not a step number")?;
+    if s > step {
+        return Err(format!("`step` {s} is ahead of the current step {step}"));
     }
+    Ok(s < step)
+}
+
+/// The one command key given (`tau`, `qd` or `twist`), if the arm takes it.
+fn command_key(obj: &Fields, actuation: Actuation) -> Result<&'static str, String> {
     let allowed = actuation.keys();
     let given: Vec<&'static str> = ["tau", "qd", "twist"]
         .into_iter()
@@ -351,38 +385,34 @@ fn parse_reply(
         .map(|k| format!("`{k}`"))
         .collect::<Vec<_>>()
         .join(" or ");
-    let key = match given.as_slice() {
-        [k] if allowed.contains(k) => *k,
-        [k] => {
-            return Err(format!(
-                "`{k}` given, but this arm ({}) takes {takes}",
-                actuation.name()
-            ))
-        }
-        [] => return Err(format!("no command: this arm takes {takes}")),
-        _ => return Err(format!("several commands given ({})", given.join(", "))),
-    };
-    let size = if key == "twist" { 6 } else { dof };
-    let numbers = |name: &str, value: &Value| -> Result<Vec<Real>, String> {
-        let items = value
-            .as_array()
-            .ok_or_else(|| format!("`{name}` is not an array of numbers"))?;
-        items
-            .iter()
-            .map(|x| {
-                x.as_f64()
-                    .filter(|x| x.is_finite())
-                    .ok_or_else(|| format!("`{name}` holds {x}, not a finite number"))
-            })
-            .collect()
-    };
-    let command = numbers(key, &obj[key])?;
-    if command.len() != size {
-        return Err(format!(
-            "`{key}` has {} entries, the arm takes {size}",
-            command.len()
-        ));
+    match given.as_slice() {
+        [k] if allowed.contains(k) => Ok(*k),
+        [k] => Err(format!(
+            "`{k}` given, but this arm ({}) takes {takes}",
+            actuation.name()
+        )),
+        [] => Err(format!("no command: this arm takes {takes}")),
+        _ => Err(format!("several commands given ({})", given.join(", "))),
     }
+}
+
+/// An array of finite numbers named `name`.
+fn numbers(name: &str, value: &Value) -> Result<Vec<Real>, String> {
+    let items = value
+        .as_array()
+        .ok_or_else(|| format!("`{name}` is not an array of numbers"))?;
+    items
+        .iter()
+        .map(|x| {
+            x.as_f64()
+                .filter(|x| x.is_finite())
+                .ok_or_else(|| format!("`{name}` holds {x}, not a finite number"))
+        })
+        .collect()
+}
+
+/// The optional named `scalars`.
+fn reply_scalars(obj: &Fields) -> Result<Vec<(String, Real)>, String> {
     let mut scalars = Vec::new();
     if let Some(s) = obj.get("scalars") {
         let map = s.as_object().ok_or("`scalars` is not an object")?;
@@ -393,47 +423,47 @@ fn parse_reply(
             }
         }
     }
-    let note = match obj.get("note") {
-        None | Some(Value::Null) => None,
-        Some(Value::String(s)) => Some(s.clone()),
-        Some(_) => return Err("`note` is not a string".into()),
+    Ok(scalars)
+}
+
+/// The optional `note`.
+fn reply_note(obj: &Fields) -> Result<Option<String>, String> {
+    match obj.get("note") {
+        None | Some(Value::Null) => Ok(None),
+        Some(Value::String(s)) => Ok(Some(s.clone())),
+        Some(_) => Err("`note` is not a string".into()),
+    }
+}
+
+/// The optional `jacobian` (2 rows per feature, 6 columns).
+fn reply_jacobian(obj: &Fields, features: usize) -> Result<Option<DMat>, String> {
+    let rows = match obj.get("jacobian") {
+        None | Some(Value::Null) => return Ok(None),
+        Some(rows) => rows
+            .as_array()
+            .ok_or("`jacobian` is not an array of rows")?,
     };
-    let jacobian = match obj.get("jacobian") {
-        None | Some(Value::Null) => None,
-        Some(rows) => {
-            let rows = rows
-                .as_array()
-                .ok_or("`jacobian` is not an array of rows")?;
-            if rows.len() != 2 * features {
-                return Err(format!(
-                    "`jacobian` has {} rows, expected {} (2 per feature)",
-                    rows.len(),
-                    2 * features
-                ));
-            }
-            let mut l = DMat::zeros(2 * features, 6);
-            for (r, row) in rows.iter().enumerate() {
-                let row = numbers("jacobian", row)?;
-                if row.len() != 6 {
-                    return Err(format!(
-                        "`jacobian` row {r} has {} entries, not 6",
-                        row.len()
-                    ));
-                }
-                for (c, x) in row.into_iter().enumerate() {
-                    l[(r, c)] = x;
-                }
-            }
-            Some(l)
+    if rows.len() != 2 * features {
+        return Err(format!(
+            "`jacobian` has {} rows, expected {} (2 per feature)",
+            rows.len(),
+            2 * features
+        ));
+    }
+    let mut l = DMat::zeros(2 * features, 6);
+    for (r, row) in rows.iter().enumerate() {
+        let row = numbers("jacobian", row)?;
+        if row.len() != 6 {
+            return Err(format!(
+                "`jacobian` row {r} has {} entries, not 6",
+                row.len()
+            ));
         }
-    };
-    Ok(Some(Reply {
-        key,
-        command,
-        scalars,
-        note,
-        jacobian,
-    }))
+        for (c, x) in row.into_iter().enumerate() {
+            l[(r, c)] = x;
+        }
+    }
+    Ok(Some(l))
 }
 
 /// The longest part of a bad line quoted in an event.
@@ -445,6 +475,44 @@ fn quote(line: &str) -> String {
         q.push('…');
     }
     q
+}
+
+/// Starts the command (no shell) with its stdin and stdout piped, and the pipe threads of
+/// [`pipe`]; the child is killed again when the threads cannot start.
+fn spawn(
+    name: &str,
+    settings: &ExternalSettings,
+    program: &str,
+) -> Result<(Child, Outbox, Inbox), String> {
+    let mut child = std::process::Command::new(&settings.command[0])
+        .args(&settings.command[1..])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .map_err(|e| format!("cannot start `{program}`: {e}"))?;
+    let pipes = child
+        .stdin
+        .take()
+        .zip(child.stdout.take())
+        .ok_or_else(|| "no pipes to the child".to_string())
+        .and_then(|(stdin, stdout)| {
+            let threads = || -> std::io::Result<(Outbox, Inbox)> {
+                Ok((
+                    Outbox::spawn(name, stdin)?,
+                    Inbox::spawn(name, stdout, settings.max_line_bytes)?,
+                ))
+            };
+            threads().map_err(|e| format!("cannot start the pipe threads: {e}"))
+        });
+    match pipes {
+        Ok((input, replies)) => Ok((child, input, replies)),
+        Err(e) => {
+            let _ = child.kill();
+            let _ = child.wait();
+            Err(e)
+        }
+    }
 }
 
 /// A controller in a child process (see the module docs).
@@ -489,35 +557,7 @@ impl External {
         };
         settings.validate().map_err(&invalid)?;
         let program = shell_words(&settings.command);
-        let mut child = std::process::Command::new(&settings.command[0])
-            .args(&settings.command[1..])
-            .stdin(Stdio::piped())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .map_err(|e| invalid(format!("cannot start `{program}`: {e}")))?;
-        let pipes = child
-            .stdin
-            .take()
-            .zip(child.stdout.take())
-            .ok_or_else(|| invalid("no pipes to the child".into()))
-            .and_then(|(stdin, stdout)| {
-                let threads = || -> std::io::Result<(Outbox, Inbox)> {
-                    Ok((
-                        Outbox::spawn(name, stdin)?,
-                        Inbox::spawn(name, stdout, settings.max_line_bytes)?,
-                    ))
-                };
-                threads().map_err(|e| invalid(format!("cannot start the pipe threads: {e}")))
-            });
-        let (input, replies) = match pipes {
-            Ok(p) => p,
-            Err(e) => {
-                let _ = child.kill();
-                let _ = child.wait();
-                return Err(e);
-            }
-        };
+        let (child, input, replies) = spawn(name, &settings, &program).map_err(&invalid)?;
         let actuation = Actuation::of(&prior);
         let dof = prior.kinematics.dof();
         let previous = match actuation {
@@ -538,59 +578,61 @@ impl External {
             settings,
             prior,
         };
-        let hello = prior_message(name, &me.prior);
-        if let Err(e) = me.send(&hello) {
-            let why = me.exit_status();
-            return Err(invalid(format!(
+        me.handshake().map_err(invalid)?;
+        me.last_heard = Instant::now();
+        Ok(me)
+    }
+
+    /// Sends the prior and waits for `ready` (at most `start_timeout_ms`).
+    fn handshake(&mut self) -> Result<(), String> {
+        let hello = prior_message(&self.name, &self.prior);
+        if let Err(e) = self.send(&hello) {
+            let why = self.exit_status();
+            return Err(format!(
                 "`{}` did not take the prior: {e}{why}",
-                me.program
-            )));
+                self.program
+            ));
         }
-        let deadline = Instant::now() + Duration::from_millis(me.settings.start_timeout_ms);
-        match me.wait(deadline, false) {
+        let deadline = Instant::now() + Duration::from_millis(self.settings.start_timeout_ms);
+        match self.wait(deadline, false) {
             Waited::Got(Incoming::Line(line)) => {
                 let v: Value = serde_json::from_str(&line).unwrap_or(Value::Null);
                 if v.get("type").and_then(Value::as_str) != Some("ready") {
-                    return Err(invalid(format!(
+                    return Err(format!(
                         "`{}` answered the prior with `{}`, expected {{\"type\": \"ready\"}}",
-                        me.program,
+                        self.program,
                         quote(&line)
-                    )));
+                    ));
                 }
+                Ok(())
             }
-            Waited::Got(Incoming::TooLong { bytes }) => {
-                return Err(invalid(format!(
-                    "`{}` answered the prior with a line of {bytes} bytes (max_line_bytes {}), expected {{\"type\": \"ready\"}}",
-                    me.program, me.settings.max_line_bytes
-                )))
-            }
+            Waited::Got(Incoming::TooLong { bytes }) => Err(format!(
+                "`{}` answered the prior with a line of {bytes} bytes (max_line_bytes {}), expected {{\"type\": \"ready\"}}",
+                self.program, self.settings.max_line_bytes
+            )),
             Waited::Late | Waited::Unresponsive => {
-                let taken = if me.input.delivered() {
+                let taken = if self.input.delivered() {
                     ""
                 } else {
                     " (it did not even read the prior)"
                 };
-                return Err(invalid(format!(
+                Err(format!(
                     "`{}` did not answer the prior with `ready` within {} ms (start_timeout_ms){taken}",
-                    me.program, me.settings.start_timeout_ms
-                )));
+                    self.program, self.settings.start_timeout_ms
+                ))
             }
             Waited::Closed => {
-                let why = me.exit_status();
-                return Err(invalid(format!(
+                let why = self.exit_status();
+                Err(format!(
                     "`{}` closed its output before `ready`{why}",
-                    me.program
-                )));
+                    self.program
+                ))
             }
-            Waited::Interrupted => {
-                return Err(invalid(format!(
-                    "interrupted while waiting for `{}` to answer the prior",
-                    me.program
-                )))
-            }
+            Waited::Interrupted => Err(format!(
+                "interrupted while waiting for `{}` to answer the prior",
+                self.program
+            )),
         }
-        me.last_heard = Instant::now();
-        Ok(me)
     }
 
     /// Hands one message line to the writer thread (never waits).
