@@ -3,7 +3,7 @@
 //! of the run, [`RunEnd`]).
 
 use crate::math::{DMat, DVec, Real, Twist, Vec2};
-use crate::telemetry::{EndReason, SolverStats};
+use crate::telemetry::SolverStats;
 
 /// What a controller sees in one step.
 #[derive(Debug, Clone, Copy)]
@@ -58,7 +58,7 @@ pub struct ControlOutput {
 pub struct RunEnd {
     /// [`crate::telemetry::EndReason::ControllerEnded`] or
     /// [`crate::telemetry::EndReason::ControllerUnresponsive`].
-    pub reason: EndReason,
+    pub reason: crate::telemetry::EndReason,
     /// For the user, as the run's last event and its `end_detail`: what happened, with the
     /// child's exit status where there is one.
     pub message: String,
