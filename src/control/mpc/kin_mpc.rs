@@ -153,9 +153,7 @@ impl KinMpcSettings {
             range::positive("max_joint_speed_rad_s", c, range::MAX_SPEED)?;
         }
         cost::check_visibility_margin(self.visibility_margin_px)?;
-        if !matches!(self.estimator, EstimatorKind::Kf | EstimatorKind::Arkf) {
-            return Err("`estimator`: must be `kf` or `arkf`".into());
-        }
+        self.estimator.check_mpc()?;
         cost::check_tau_rate(self.tau_rate_max_nm)?;
         for (name, v) in [
             ("kp", self.pid.kp),

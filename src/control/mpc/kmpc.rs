@@ -124,9 +124,7 @@ impl KmpcSettings {
         cost::check_visibility_margin(self.visibility_margin_px)?;
         range::count("n_lift", self.n_lift, 1, MAX_N_LIFT)?;
         QpSettings::check_tolerance(self.qp_tolerance)?;
-        if !matches!(self.estimator, EstimatorKind::Kf | EstimatorKind::Arkf) {
-            return Err("`estimator`: must be `kf` or `arkf`".into());
-        }
+        self.estimator.check_mpc()?;
         self.kf.validate().map_err(|e| range::nested("kf", e))?;
         self.arkf.validate().map_err(|e| range::nested("arkf", e))
     }
