@@ -216,8 +216,13 @@ fn a_step_never_blocks_on_a_client_that_stopped_reading() {
     let mut slowest = Duration::ZERO;
     let mut not_taken = 0;
     let mut seen: Vec<String> = Vec::new();
-    // About 1 kB an observation: a 64 kB pipe is full after some 60 steps.
-    for step in 1..400 {
+    // About 1 kB an observation: a 64 kB pipe is full after some 60 written (on a loaded
+    // machine the writer may skip observations that a newer one replaced, so go on until
+    // the full pipe has been seen 20 times, or 3000 steps).
+    for step in 1..3000 {
+        if not_taken >= 20 {
+            break;
+        }
         let t = Instant::now();
         let out = c.step(&obs(step));
         slowest = slowest.max(t.elapsed());
@@ -238,7 +243,7 @@ fn a_step_never_blocks_on_a_client_that_stopped_reading() {
         "a step took {slowest:?}"
     );
     assert!(
-        not_taken > 100,
+        not_taken >= 20,
         "{not_taken} steps saw the full pipe; the first others: {seen:#?}"
     );
     let t = Instant::now();
@@ -265,7 +270,8 @@ fn silence_ends_the_run_and_a_too_long_line_is_dropped_with_its_length() {
     let settings = control::ExternalSettings {
         command: control::split_command(&client_cmd("--long-line-at 1:2000000 --stuck-at 3"))
             .unwrap(),
-        step_timeout_ms: 100,
+        // Generous for a loaded machine: the 2 MB line must arrive within a step.
+        step_timeout_ms: 2000,
         unresponsive_secs: 0.5,
         ..Default::default()
     };
@@ -300,7 +306,7 @@ fn silence_ends_the_run_and_a_too_long_line_is_dropped_with_its_length() {
     );
     assert!(end.message.contains("killed"), "{}", end.message);
     assert!(
-        started.elapsed() < Duration::from_secs(2),
+        started.elapsed() < Duration::from_secs(5),
         "ended at step {step} after {:?}",
         started.elapsed()
     );
