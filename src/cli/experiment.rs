@@ -18,7 +18,7 @@ pub enum Experiment {
     /// arkf_continuous, broyden) against the truth over Monte Carlo runs of the arm driven by
     /// random N(0, 2I) torques; paper: KF 1.3716e3, ARKF 1.1995e3. Every estimator sees the
     /// same motion and pixels in a run.
-    #[command(name = JACOBIAN_RMSD)]
+    #[command(name = jacobian_rmsd::NAME)]
     JacobianRmsd(JacobianRmsdArgs),
     /// Han 2024 Table 2: open-loop prediction RMSD of Koopman models for N_lift in
     /// {65, 66, 69, 77, 80, 86, 102} (and a state-only DMDc model) at 0.15 s, 0.5 s and 2 s,
@@ -510,20 +510,18 @@ fn merge(a: &MergeArgs) -> Result<ExitCode, Failure> {
     match experiment.as_str() {
         noise::NAME => finish(&mut noise::merge(&parts)?, &a.output),
         table3::NAME => finish(&mut table3::merge(&parts)?, &a.output),
-        JACOBIAN_RMSD => finish(&mut jacobian_rmsd::merge(&parts)?, &a.output),
+        jacobian_rmsd::NAME => finish(&mut jacobian_rmsd::merge(&parts)?, &a.output),
         he2022::NAME => finish(&mut he2022::merge(&parts)?, &a.output),
         koopman_rmsd::NAME => finish(&mut koopman_rmsd::merge(&parts)?, &a.output),
         other => Err(ExperimentError::Invalid(format!(
-            "{}: `{other}` shards cannot be merged by this servoscope (it merges: {}, {}, {JACOBIAN_RMSD}, {}, {})",
+            "{}: `{other}` shards cannot be merged by this servoscope (it merges: {}, {}, {}, {}, {})",
             first_path.display(),
             noise::NAME,
             table3::NAME,
+            jacobian_rmsd::NAME,
             he2022::NAME,
             koopman_rmsd::NAME
         ))
         .into()),
     }
 }
-
-/// The Jacobian experiment's name (its module, rewritten elsewhere, defines none yet).
-const JACOBIAN_RMSD: &str = "jacobian-rmsd";

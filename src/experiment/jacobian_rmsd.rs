@@ -41,6 +41,9 @@ use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
+/// The experiment's name (subcommand, results and partial documents).
+pub const NAME: &str = "jacobian-rmsd";
+
 /// Han 2024 Fig. 5 / §5.1: KF RMSD over 100 runs.
 pub const PAPER_KF_RMSD: Real = 1.3716e3;
 /// Han 2024 Fig. 5 / §5.1: ARKF RMSD over 100 runs.
@@ -374,7 +377,7 @@ pub fn run(
             pixel_noise_override: ctx.pixel_noise,
         };
         let partial = Partial::new(
-            "jacobian-rmsd",
+            NAME,
             plan,
             shard,
             settings.runs,
@@ -766,7 +769,7 @@ impl Outcome for JacobianRmsdOutcome {
             s.seed,
             &self.rows,
             serde_json::json!({
-                "experiment": "jacobian-rmsd",
+                "experiment": NAME,
                 "runs": self.runs,
                 "duration_secs": s.duration_secs,
                 "torque_std_nm": s.torque_std_nm,
