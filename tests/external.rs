@@ -277,6 +277,31 @@ fn external(extra: &str, step_timeout_ms: u64, prior: control::Prior) -> Box<dyn
     Box::new(control::External::new("external", settings, prior).unwrap())
 }
 
+/// Joint readings at the scene's start and fixed pixels, observed at any step (10 ms apart).
+pub(crate) struct Readings {
+    q: DVec,
+    qd: DVec,
+    px: Vec<Option<Vec2>>,
+}
+
+impl Readings {
+    pub(crate) fn at_start(scene: &scene::Scene, px: Vec<Option<Vec2>>) -> Self {
+        let q = scene.task.q_init.clone();
+        let qd = DVec::zeros(q.len());
+        Self { q, qd, px }
+    }
+
+    pub(crate) fn obs(&self, step: u64) -> Observation<'_> {
+        Observation {
+            step,
+            time_secs: step as f64 * 0.01,
+            features_px: &self.px,
+            q: &self.q,
+            qd: &self.qd,
+        }
+    }
+}
+
 pub(crate) fn twist_of(c: &Command) -> [f64; 6] {
     match c {
         Command::CameraTwist(t) => {
@@ -291,15 +316,8 @@ pub(crate) fn twist_of(c: &Command) -> [f64; 6] {
 #[test]
 fn bad_late_and_wrong_size_replies_hold_the_previous_command_with_an_event() {
     let (scene, prior, px) = start("free_camera_square");
-    let q = scene.task.q_init.clone();
-    let qd = DVec::zeros(q.len());
-    let obs = |step: u64| Observation {
-        step,
-        time_secs: step as f64 * 0.01,
-        features_px: &px,
-        q: &q,
-        qd: &qd,
-    };
+    let held = Readings::at_start(&scene, px);
+    let obs = |step: u64| held.obs(step);
     let mut c = external(
         "--garbage-at 1 --wrong-size-at 2 --sleep-at 3:1500",
         1000,

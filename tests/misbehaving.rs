@@ -4,10 +4,9 @@
 //! The clients are `examples/external_ibvs.rs` with its misbehaviour flags.
 
 use crate::cli::{assert_exit, read_json};
-use crate::external::{client_cmd, start, twist_of};
+use crate::external::{client_cmd, start, twist_of, Readings};
 use crate::interrupt::assert_valid_rrd;
-use servoscope::control::{self, Controller, Observation};
-use servoscope::math::DVec;
+use servoscope::control::{self, Controller};
 use servoscope::telemetry::EndReason;
 use std::path::Path;
 use std::process::{Child, Command, Output, Stdio};
@@ -196,15 +195,8 @@ fn external_with(settings: control::ExternalSettings, prior: control::Prior) -> 
 #[test]
 fn a_step_never_blocks_on_a_client_that_stopped_reading() {
     let (scene, prior, px) = start("free_camera_square");
-    let q = scene.task.q_init.clone();
-    let qd = DVec::zeros(q.len());
-    let obs = |step: u64| Observation {
-        step,
-        time_secs: step as f64 * 0.01,
-        features_px: &px,
-        q: &q,
-        qd: &qd,
-    };
+    let held = Readings::at_start(&scene, px);
+    let obs = |step: u64| held.obs(step);
     let settings = control::ExternalSettings {
         command: control::split_command(&client_cmd("--stuck-at 1")).unwrap(),
         step_timeout_ms: 2,
@@ -258,15 +250,8 @@ fn a_step_never_blocks_on_a_client_that_stopped_reading() {
 #[test]
 fn silence_ends_the_run_and_a_too_long_line_is_dropped_with_its_length() {
     let (scene, prior, px) = start("free_camera_square");
-    let q = scene.task.q_init.clone();
-    let qd = DVec::zeros(q.len());
-    let obs = |step: u64| Observation {
-        step,
-        time_secs: step as f64 * 0.01,
-        features_px: &px,
-        q: &q,
-        qd: &qd,
-    };
+    let held = Readings::at_start(&scene, px);
+    let obs = |step: u64| held.obs(step);
     let settings = control::ExternalSettings {
         command: control::split_command(&client_cmd("--long-line-at 1:2000000 --stuck-at 3"))
             .unwrap(),

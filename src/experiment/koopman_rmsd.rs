@@ -13,7 +13,7 @@ use super::shard::{self, IndexedRun, Partial, Shard};
 use super::{Context, ExperimentError, Meta, Outcome};
 use crate::koopman::{
     fit, generate_until, test_set_until, Basis, DataSettings, Dataset, FitReport, FitSettings,
-    Fitted, KoopmanModel, Provenance, Stepper, TestSet,
+    Fitted, KoopmanModel, Stepper, TestSet,
 };
 use crate::math::Real;
 use crate::record::{run_color, Layout, RecordError, Recorder};
@@ -475,26 +475,7 @@ fn model_of(
     fitted: Fitted,
     basis: Basis,
 ) -> KoopmanModel {
-    KoopmanModel {
-        provenance: Provenance {
-            scene: scene.name.clone(),
-            robot_kind: scene.robot.kind().to_string(),
-            dof: scene.robot.dof(),
-            dt_secs: scene.task.dt_secs,
-            substeps: scene.task.substeps,
-            seed: settings.data.seed,
-            basis_seed: settings.data.seed,
-            trajectories: settings.data.trajectories,
-            snapshots: settings.data.snapshots,
-            input_std_nm: settings.data.input_std_nm,
-            state_range: settings.data.state_range,
-            fit: fitted.report,
-            servoscope_version: env!("CARGO_PKG_VERSION").to_string(),
-        },
-        basis,
-        a: fitted.a,
-        b: fitted.b,
-    }
+    crate::koopman::model_from_fit(scene, &settings.data, fitted, basis)
 }
 
 /// Logs the Fig. 3-style comparison: the true state `x` (rad, rad/s) of one test trajectory

@@ -75,7 +75,17 @@ pub fn identify_until(
         return Ok(None);
     };
     let fitted = fit(&data, &basis, fit_settings);
-    Ok(Some(KoopmanModel {
+    Ok(Some(model_from_fit(scene, settings, fitted, basis)))
+}
+
+/// The model of `fitted` on `basis`, with the provenance of `scene` and the data `settings`.
+pub fn model_from_fit(
+    scene: &Scene,
+    settings: &DataSettings,
+    fitted: Fitted,
+    basis: Basis,
+) -> KoopmanModel {
+    KoopmanModel {
         provenance: Provenance {
             scene: scene.name.clone(),
             robot_kind: scene.robot.kind().to_string(),
@@ -94,7 +104,7 @@ pub fn identify_until(
         basis,
         a: fitted.a,
         b: fitted.b,
-    }))
+    }
 }
 
 /// The models shipped with servoscope (embedded in the binary): file name under
