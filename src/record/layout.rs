@@ -11,7 +11,8 @@
 //! - [`Layout::koopman`] (`experiment koopman-rmsd --save`): one panel per state, the truth
 //!   against each model's prediction, and the results table.
 
-use super::paths::{leaf, run_root, SOLVER_STATS};
+use super::paths::{leaf, run_root};
+use super::signals::{PanelLegend, PlotTab, Shows, ESTIMATOR_INTERNALS, PANELS};
 
 /// Image planes on one page of a session layout; more runs get more pages (tabs).
 pub const IMAGE_PLANES_PER_PAGE: usize = 4;
@@ -401,92 +402,48 @@ fn session_pages(runs: &[RunPanel], roots: &[String]) -> Vec<Node> {
         .collect()
 }
 
-/// The session's main plots: ‖e‖, τ, q and the Jacobian error.
+/// The session's main plots: ‖e‖, τ, q and the Jacobian error ([`PANELS`]).
 fn session_plots(roots: &[String], components_legend: Option<LegendCorner>) -> Node {
-    Node::grid(vec![
-        series(
-            "‖e‖ (px)",
-            roots,
-            &[one(leaf::ERROR_NORM)],
-            Some(LegendCorner::TopRight),
-        ),
-        series(
-            "joint torques τ (N·m)",
-            roots,
-            &[all(leaf::JOINTS_TAU)],
-            components_legend,
-        ),
-        series(
-            "joint angles q (rad)",
-            roots,
-            &[all(leaf::JOINTS_Q)],
-            components_legend,
-        ),
-        series(
-            "Jacobian error ‖Ĵ − J‖_F (and running RMSD)",
-            roots,
-            &[one(leaf::JACOBIAN_ERROR_FRO), one(leaf::JACOBIAN_RMSD)],
-            components_legend,
-        ),
-    ])
-    .named("plots")
+    Node::grid(panels(PlotTab::Main, roots, components_legend)).named("plots")
 }
 
-/// The session's second tab of plots: q̇, per-point error, visibility, twist, internals,
-/// solver and step time.
+/// The session's second tab of plots ([`PANELS`]: q̇, per-point error, visibility, twist,
+/// internals, solver and step time) and the solver's status.
 fn session_more_plots(roots: &[String], components_legend: Option<LegendCorner>) -> Node {
-    Node::grid(vec![
-        series(
-            "joint velocities q̇ (rad/s)",
-            roots,
-            &[all(leaf::JOINTS_QD)],
-            components_legend,
-        ),
-        series(
-            "per-point error (px)",
-            roots,
-            &[all(leaf::ERROR_PER_POINT)],
-            components_legend,
-        ),
-        series(
-            "visibility (1 = seen)",
-            roots,
-            &[all(leaf::VISIBILITY)],
-            components_legend,
-        ),
-        series(
-            "camera twist command",
-            roots,
-            &[all(leaf::CAMERA_TWIST)],
-            components_legend,
-        ),
-        series(
-            "controller internals",
-            roots,
-            &[all(leaf::CONTROLLER)],
-            components_legend,
-        ),
-        series(
-            "estimator internals",
-            roots,
-            &ESTIMATOR_INTERNALS.map(|(name, _)| format!("{}/{name}", leaf::JACOBIAN)),
-            components_legend,
-        ),
-        series(
-            "solver (time µs, iterations, active constraints)",
-            roots,
-            &SOLVER_STATS.map(|(stat, _)| format!("{}/{stat}", leaf::SOLVER)),
-            components_legend,
-        ),
-        series(
-            "controller step time (µs)",
-            roots,
-            &[one(leaf::STEP_TIME)],
-            components_legend,
-        ),
-        Node::View(text_log("solver status", roots, leaf::SOLVER_STATUS)),
-    ])
-    .named("more plots")
+    let mut views = panels(PlotTab::More, roots, components_legend);
+    views.push(Node::View(text_log(
+        "solver status",
+        roots,
+        leaf::SOLVER_STATUS,
+    )));
+    Node::grid(views).named("more plots")
+}
+
+/// The time-series panels of one tab, in [`PANELS`] order.
+fn panels(tab: PlotTab, roots: &[String], components_legend: Option<LegendCorner>) -> Vec<Node> {
+    PANELS
+        .iter()
+        .filter(|p| p.tab == tab)
+        .map(|p| {
+            let legend = match p.legend {
+                PanelLegend::RunColours => Some(LegendCorner::TopRight),
+                PanelLegend::Components => components_legend,
+            };
+            let shows: Vec<String> = p
+                .shows
+                .iter()
+                .flat_map(|q| match *q {
+                    Shows::Leaf(leaf) => vec![one(leaf)],
+                    Shows::Below(leaf) => vec![all(leaf)],
+                    Shows::Children(leaf, names) => names
+                        .iter()
+                        .map(|(name, _)| format!("{leaf}/{name}"))
+                        .collect(),
+                })
+                .collect();
+            series(p.title, roots, &shows, legend)
+        })
+        .collect()
 }
 
 /// The session's side panel: "what went wrong", then the events, the results and each run's
@@ -503,15 +460,6 @@ fn session_side(runs: &[RunPanel], roots: &[String]) -> Node {
     ])
     .shared(&[1.0, 1.4])
 }
-
-/// The estimator internals plotted (name under `/runs/<run>/jacobian/`, title).
-const ESTIMATOR_INTERNALS: [(&str, &str); 5] = [
-    ("alpha", "adaptive factor α(k)"),
-    ("innovation_norm_px", "innovation ‖ε‖ (px)"),
-    ("covariance_trace", "covariance trace tr P"),
-    ("gated", "gated updates (1 = skipped)"),
-    ("noise_r_px2", "estimated pixel noise R̂ (px²)"),
-];
 
 /// The entity `leaf` of each run.
 fn one(leaf: &str) -> String {

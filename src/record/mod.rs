@@ -11,6 +11,7 @@ mod layout;
 mod paths;
 mod read;
 mod recorder;
+mod signals;
 mod sinks;
 mod style;
 

@@ -4,7 +4,8 @@
 use rerun::{EntityPath, EntityPathPart};
 
 /// The entities of a run, as leaves under `/runs/<run>/`: written by the recorder, shown by
-/// the layouts, defined here only (a new per-step signal adds its leaf here).
+/// the layouts, defined here only. The per-step scalar signals (joints, errors, visibility,
+/// twist, solver statistics, step time) have their leaves in `super::signals`.
 pub(crate) mod leaf {
     /// The image plane (its view's origin).
     pub const IMAGE: &str = "image";
@@ -28,20 +29,6 @@ pub(crate) mod leaf {
     pub const CAMERA: &str = "camera";
     /// Camera frustum (3D strips).
     pub const FRUSTUM: &str = "frustum";
-    /// Joint positions, one scalar per joint below it.
-    pub const JOINTS_Q: &str = "joints/q";
-    /// Joint velocities, one per joint below it.
-    pub const JOINTS_QD: &str = "joints/qd";
-    /// Joint torques, one per joint below it.
-    pub const JOINTS_TAU: &str = "joints/tau";
-    /// ‖e‖, px.
-    pub const ERROR_NORM: &str = "error/norm_px";
-    /// Per-point error, one per feature below it.
-    pub const ERROR_PER_POINT: &str = "error/per_point";
-    /// Visibility, one per feature below it.
-    pub const VISIBILITY: &str = "visibility";
-    /// The commanded camera twist, one per component below it.
-    pub const CAMERA_TWIST: &str = "camera_twist";
     /// Controller internals, one per name below it.
     pub const CONTROLLER: &str = "controller";
     /// The Jacobians (estimated, true, error) and the estimator's internals below it.
@@ -52,27 +39,15 @@ pub(crate) mod leaf {
     pub const JACOBIAN_RMSD: &str = "jacobian/rmsd";
     /// Ĵ, J and Ĵ − J as a markdown table.
     pub const JACOBIAN_NUMBERS: &str = "jacobian/numbers";
-    /// Solver statistics, one per statistic below it ([`super::SOLVER_STATS`]).
+    /// Solver statistics, one per statistic below it (`signals::SOLVER`).
     pub const SOLVER: &str = "solver";
     /// Solver status (text log).
     pub const SOLVER_STATUS: &str = "solver/status";
-    /// The controller's step time, µs.
-    pub const STEP_TIME: &str = "timing/step_time_us";
     /// Events (text log).
     pub const EVENTS: &str = "events";
     /// "What went wrong" (text log).
     pub const MOMENTS: &str = "moments";
 }
-
-/// The solver statistics under [`leaf::SOLVER`]: (leaf, what it is).
-pub(crate) const SOLVER_STATS: [(&str, &str); 3] = [
-    ("time_us", "solve µs"),
-    ("iterations", "iterations"),
-    ("active_constraints", "active constraints"),
-];
-
-/// Names of the camera twist components, in `[v; ω]` order.
-pub(crate) const TWIST_NAMES: [&str; 6] = ["vx", "vy", "vz", "wx", "wy", "wz"];
 
 /// `/world/target`.
 pub(crate) fn world_target() -> EntityPath {

@@ -14,11 +14,12 @@ use super::columns::{
     Points2DRows, Points3DRows, PoseRows, ScalarRows, Series, Strips3DRows, TensorRows,
 };
 use super::layout::{Layout, RESULTS_ENTITY};
-use super::paths::{self, child, indexed, leaf, run_root, SOLVER_STATS, TWIST_NAMES};
+use super::paths::{self, child, indexed, leaf, run_root};
+use super::signals::{Components, Signal, SIGNALS, TWIST_NAMES};
 use super::sinks::{open_stream, SinkOptions};
 use super::style::{feature_color, run_color, shade, TRUE_FEATURE_GREY};
 use super::RecordError;
-use crate::camera::{ObstacleShape, Visibility};
+use crate::camera::ObstacleShape;
 use crate::math::{DMat, Iso3, Real, Vec2, Vec3};
 use crate::telemetry::{EndReason, Moment, RunHeader, StepTelemetry, Telemetry};
 use rerun::{AsComponents, EntityPath, RecordingStream};
@@ -135,30 +136,23 @@ struct RunState {
     frustum: Series<Strips3DRows>,
     features: Series<Points2DRows>,
     features_true: Series<Points2DRows>,
-    q: Vec<Scalar>,
-    qd: Vec<Scalar>,
-    tau: Vec<Scalar>,
-    error_norm: Scalar,
-    error_per_point: Vec<Scalar>,
-    visibility: Vec<Scalar>,
+    /// The series of each of [`SIGNALS`], created (and styled) when it first has values.
+    signals: [Vec<Scalar>; SIGNALS.len()],
+    /// The step's values of one signal (reused).
+    values: Vec<Real>,
+    /// Joints and target points (the series counts of per-joint and per-feature signals).
+    dof: usize,
+    points: usize,
     jacobian_estimated: Series<TensorRows>,
     jacobian_true: Series<TensorRows>,
     jacobian_error: Series<TensorRows>,
     jacobian_error_fro: Scalar,
     jacobian_rmsd: Scalar,
     jacobian_numbers: EntityPath,
-    step_time: Scalar,
     /// Created (and styled) when first seen.
     controller: Vec<(String, Scalar)>,
     /// Estimator internals under `jacobian/`, created when first seen.
     estimator: Vec<(String, Scalar)>,
-    camera_twist: Vec<Scalar>,
-    /// Solve time, iterations, active constraints.
-    solver: Vec<Scalar>,
-}
-
-fn scalars(paths: Vec<EntityPath>) -> Vec<Scalar> {
-    paths.into_iter().map(Series::new).collect()
 }
 
 impl RunState {
@@ -191,23 +185,18 @@ impl RunState {
             frustum: Series::new(&root / leaf::FRUSTUM),
             features: Series::new(&root / leaf::IMAGE_FEATURES),
             features_true: Series::new(&root / leaf::IMAGE_FEATURES_TRUE),
-            q: scalars(indexed(&(&root / leaf::JOINTS_Q), h.dof)),
-            qd: scalars(indexed(&(&root / leaf::JOINTS_QD), h.dof)),
-            tau: scalars(indexed(&(&root / leaf::JOINTS_TAU), h.dof)),
-            error_norm: Series::new(&root / leaf::ERROR_NORM),
-            error_per_point: scalars(indexed(&(&root / leaf::ERROR_PER_POINT), m)),
-            visibility: scalars(indexed(&(&root / leaf::VISIBILITY), m)),
+            signals: std::array::from_fn(|_| Vec::new()),
+            values: Vec::new(),
+            dof: h.dof,
+            points: m,
             jacobian_estimated: Series::new(&(&root / leaf::JACOBIAN) / "estimated"),
             jacobian_true: Series::new(&(&root / leaf::JACOBIAN) / "true"),
             jacobian_error: Series::new(&(&root / leaf::JACOBIAN) / "error"),
             jacobian_error_fro: Series::new(&root / leaf::JACOBIAN_ERROR_FRO),
             jacobian_rmsd: Series::new(&root / leaf::JACOBIAN_RMSD),
             jacobian_numbers: &root / leaf::JACOBIAN_NUMBERS,
-            step_time: Series::new(&root / leaf::STEP_TIME),
             controller: Vec::new(),
             estimator: Vec::new(),
-            camera_twist: Vec::new(),
-            solver: Vec::new(),
             root,
         }
     }
@@ -267,33 +256,36 @@ impl RunState {
         Ok(())
     }
 
-    /// Joint states, pixel errors and visibility.
-    fn push_joints_and_errors(&mut self, d: &StepTelemetry) {
+    /// Every per-step scalar signal of [`SIGNALS`]; a signal's series are created and
+    /// styled the first time it has values.
+    fn push_signals(
+        &mut self,
+        rec: &RecordingStream,
+        d: &StepTelemetry,
+    ) -> Result<(), RecordError> {
         let (step, t) = (d.step, d.sim_time_secs);
-        for (s, v) in self.q.iter_mut().zip(&d.q) {
-            s.push(step, t, *v);
+        for (signal, series) in SIGNALS.iter().zip(&mut self.signals) {
+            self.values.clear();
+            (signal.values)(d, &mut self.values);
+            if self.values.is_empty() {
+                continue;
+            }
+            if series.is_empty() {
+                *series = signal_series(
+                    rec,
+                    signal,
+                    &self.root,
+                    &self.label,
+                    self.color,
+                    self.dof,
+                    self.points,
+                )?;
+            }
+            for (s, v) in series.iter_mut().zip(&self.values) {
+                s.push(step, t, *v);
+            }
         }
-        for (s, v) in self.qd.iter_mut().zip(&d.qd) {
-            s.push(step, t, *v);
-        }
-        for (s, v) in self.tau.iter_mut().zip(&d.tau_nm) {
-            s.push(step, t, *v);
-        }
-        self.error_norm.push(step, t, d.error_norm_px);
-        for (s, v) in self.error_per_point.iter_mut().zip(&d.error_per_point_px) {
-            s.push(step, t, *v);
-        }
-        for (s, v) in self.visibility.iter_mut().zip(&d.visibility) {
-            s.push(
-                step,
-                t,
-                if matches!(v, Visibility::Visible) {
-                    1.0
-                } else {
-                    0.0
-                },
-            );
-        }
+        Ok(())
     }
 
     /// Ĵ, J, Ĵ − J, its norm and running RMSD, and now and then the numbers.
@@ -338,7 +330,7 @@ impl RunState {
         Ok(())
     }
 
-    /// Controller and estimator internals, the camera twist, the solver.
+    /// Controller and estimator internals (named scalars) and the solver's status.
     fn push_internals(
         &mut self,
         rec: &RecordingStream,
@@ -367,32 +359,7 @@ impl RunState {
             step,
             t,
         )?;
-        if let Some(twist) = &d.camera_twist_cmd {
-            if self.camera_twist.is_empty() {
-                let base = &self.root / leaf::CAMERA_TWIST;
-                for (i, n) in TWIST_NAMES.iter().enumerate() {
-                    let series = Series::new(child(&base, n));
-                    let label = format!("{} {n}", self.label);
-                    style(rec, series.path(), label, shade(self.color, i, 6))?;
-                    self.camera_twist.push(series);
-                }
-            }
-            for (s, v) in self.camera_twist.iter_mut().zip(twist.iter()) {
-                s.push(step, t, *v);
-            }
-        }
         if let Some(stats) = &d.solver {
-            if self.solver.is_empty() {
-                for (i, (stat, what)) in SOLVER_STATS.into_iter().enumerate() {
-                    let series = Series::new(&(&self.root / leaf::SOLVER) / stat);
-                    let label = format!("{} {what}", self.label);
-                    style(rec, series.path(), label, shade(self.color, i, 3))?;
-                    self.solver.push(series);
-                }
-            }
-            self.solver[0].push(step, t, stats.time_us);
-            self.solver[1].push(step, t, Real::from(stats.iterations));
-            self.solver[2].push(step, t, Real::from(stats.active_constraints));
             let level = if stats.status.eq_ignore_ascii_case("solved") {
                 rerun::TextLogLevel::INFO
             } else {
@@ -409,15 +376,9 @@ impl RunState {
         Ok(())
     }
 
-    /// The step time and the step's events.
-    fn push_step_time_and_events(
-        &mut self,
-        rec: &RecordingStream,
-        d: &StepTelemetry,
-    ) -> Result<(), RecordError> {
+    /// The step's events.
+    fn push_events(&mut self, rec: &RecordingStream, d: &StepTelemetry) -> Result<(), RecordError> {
         let (step, t) = (d.step, d.sim_time_secs);
-        self.step_time.push(step, t, d.step_time_us);
-
         if !d.events.is_empty() {
             rec.set_time_sequence("step", step as i64);
             rec.set_duration_secs("sim_time", t);
@@ -444,22 +405,12 @@ impl RunState {
         self.jacobian_true.flush(rec)?;
         self.jacobian_error.flush(rec)?;
         let scalars = self
-            .q
+            .signals
             .iter_mut()
-            .chain(&mut self.qd)
-            .chain(&mut self.tau)
-            .chain(&mut self.error_per_point)
-            .chain(&mut self.visibility)
-            .chain(&mut self.camera_twist)
-            .chain(&mut self.solver)
+            .flatten()
             .chain(self.controller.iter_mut().map(|(_, s)| s))
             .chain(self.estimator.iter_mut().map(|(_, s)| s))
-            .chain([
-                &mut self.error_norm,
-                &mut self.jacobian_error_fro,
-                &mut self.jacobian_rmsd,
-                &mut self.step_time,
-            ]);
+            .chain([&mut self.jacobian_error_fro, &mut self.jacobian_rmsd]);
         for s in scalars {
             s.flush(rec)?;
         }
@@ -840,10 +791,10 @@ impl RunLogger {
 
         run.push_3d(d);
         run.push_image(rec, d)?;
-        run.push_joints_and_errors(d);
+        run.push_signals(rec, d)?;
         run.push_jacobians(rec, d)?;
         run.push_internals(rec, d)?;
-        run.push_step_time_and_events(rec, d)?;
+        run.push_events(rec, d)?;
         run.pending_rows += 1;
         if run.pending_rows >= rows_per_chunk(d.step) {
             run.flush(rec)?;
@@ -937,7 +888,7 @@ fn jacobian_markdown(step: u64, t: Real, used: &DMat, truth: &DMat, error: &DMat
     use std::fmt::Write as _;
     let cols = used.ncols();
     let header: Vec<String> = if cols == TWIST_NAMES.len() {
-        TWIST_NAMES.iter().map(|n| n.to_string()).collect()
+        TWIST_NAMES.iter().map(|(n, _)| n.to_string()).collect()
     } else {
         (0..cols).map(|c| format!("c{c}")).collect()
     };
@@ -1074,32 +1025,7 @@ fn style_run_series(
     run: &RunState,
     h: &RunHeader,
 ) -> Result<(), RecordError> {
-    let color = run.color;
-    let name = &h.run_name;
-    let m = h.target_points_world.len();
-    // Series styling: one colour per run, shades for the components of a vector.
-    for (series, sym) in [(&run.q, "q"), (&run.qd, "q̇"), (&run.tau, "τ")] {
-        for (i, s) in series.iter().enumerate() {
-            style(
-                rec,
-                s.path(),
-                format!("{name} {sym}{i}"),
-                shade(color, i, h.dof),
-            )?;
-        }
-    }
-    for (i, s) in run.error_per_point.iter().enumerate() {
-        style(rec, s.path(), format!("{name} ‖e{i}‖"), shade(color, i, m))?;
-    }
-    for (i, s) in run.visibility.iter().enumerate() {
-        style(
-            rec,
-            s.path(),
-            format!("{name} seen {i}"),
-            shade(color, i, m),
-        )?;
-    }
-    style(rec, run.error_norm.path(), format!("{name} ‖e‖"), color)?;
+    let (color, name) = (run.color, &h.run_name);
     style(
         rec,
         run.jacobian_error_fro.path(),
@@ -1112,8 +1038,61 @@ fn style_run_series(
         format!("{name} RMSD ‖Ĵ−J‖_F"),
         shade(color, 1, 2),
     )?;
-    style(rec, run.step_time.path(), format!("{name} step µs"), color)?;
     Ok(())
+}
+
+/// The series of one signal of a run, styled: one colour per run, shades of it for the
+/// components of a vector.
+fn signal_series(
+    rec: &RecordingStream,
+    signal: &Signal,
+    root: &EntityPath,
+    run_name: &str,
+    color: [u8; 3],
+    dof: usize,
+    points: usize,
+) -> Result<Vec<Scalar>, RecordError> {
+    let base = root / signal.leaf;
+    let named: Vec<(EntityPath, String, [u8; 3])> = match signal.components {
+        Components::One(label) => vec![(base, label.to_string(), color)],
+        Components::PerJoint(label) | Components::PerFeature(label) => {
+            let n = if matches!(signal.components, Components::PerJoint(_)) {
+                dof
+            } else {
+                points
+            };
+            indexed(&base, n)
+                .into_iter()
+                .enumerate()
+                .map(|(i, path)| {
+                    (
+                        path,
+                        label.replace("{i}", &i.to_string()),
+                        shade(color, i, n),
+                    )
+                })
+                .collect()
+        }
+        Components::Named(names) => names
+            .iter()
+            .enumerate()
+            .map(|(i, (name, label))| {
+                (
+                    child(&base, name),
+                    label.to_string(),
+                    shade(color, i, names.len()),
+                )
+            })
+            .collect(),
+    };
+    named
+        .into_iter()
+        .map(|(path, label, color)| {
+            let series = Series::new(path);
+            style(rec, series.path(), format!("{run_name} {label}"), color)?;
+            Ok(series)
+        })
+        .collect()
 }
 
 /// The run's first event: what runs where.
