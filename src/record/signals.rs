@@ -41,46 +41,56 @@ pub(crate) struct Signal {
     pub values: fn(&StepTelemetry, &mut Vec<Real>),
 }
 
+impl Signal {
+    const fn new(
+        leaf: &'static str,
+        components: Components,
+        values: fn(&StepTelemetry, &mut Vec<Real>),
+    ) -> Self {
+        Self {
+            leaf,
+            components,
+            values,
+        }
+    }
+}
+
 /// Joint positions, rad (free camera: position and rotation vector).
-pub(crate) const JOINTS_Q: Signal = Signal {
-    leaf: "joints/q",
-    components: Components::PerJoint("q{i}"),
-    values: |d, out| out.extend_from_slice(&d.q),
-};
+pub(crate) const JOINTS_Q: Signal =
+    Signal::new("joints/q", Components::PerJoint("q{i}"), |d, out| {
+        out.extend_from_slice(&d.q)
+    });
 
 /// Joint velocities, rad/s.
-pub(crate) const JOINTS_QD: Signal = Signal {
-    leaf: "joints/qd",
-    components: Components::PerJoint("q̇{i}"),
-    values: |d, out| out.extend_from_slice(&d.qd),
-};
+pub(crate) const JOINTS_QD: Signal =
+    Signal::new("joints/qd", Components::PerJoint("q̇{i}"), |d, out| {
+        out.extend_from_slice(&d.qd)
+    });
 
 /// Joint torques after saturation, N·m.
-pub(crate) const JOINTS_TAU: Signal = Signal {
-    leaf: "joints/tau",
-    components: Components::PerJoint("τ{i}"),
-    values: |d, out| out.extend_from_slice(&d.tau_nm),
-};
+pub(crate) const JOINTS_TAU: Signal =
+    Signal::new("joints/tau", Components::PerJoint("τ{i}"), |d, out| {
+        out.extend_from_slice(&d.tau_nm)
+    });
 
 /// ‖e‖, px.
-pub(crate) const ERROR_NORM: Signal = Signal {
-    leaf: "error/norm_px",
-    components: Components::One("‖e‖"),
-    values: |d, out| out.push(d.error_norm_px),
-};
+pub(crate) const ERROR_NORM: Signal =
+    Signal::new("error/norm_px", Components::One("‖e‖"), |d, out| {
+        out.push(d.error_norm_px)
+    });
 
 /// Per-point error, px.
-pub(crate) const ERROR_PER_POINT: Signal = Signal {
-    leaf: "error/per_point",
-    components: Components::PerFeature("‖e{i}‖"),
-    values: |d, out| out.extend_from_slice(&d.error_per_point_px),
-};
+pub(crate) const ERROR_PER_POINT: Signal = Signal::new(
+    "error/per_point",
+    Components::PerFeature("‖e{i}‖"),
+    |d, out| out.extend_from_slice(&d.error_per_point_px),
+);
 
 /// Visibility of each feature (1 = seen, 0 = not).
-pub(crate) const VISIBILITY: Signal = Signal {
-    leaf: "visibility",
-    components: Components::PerFeature("seen {i}"),
-    values: |d, out| {
+pub(crate) const VISIBILITY: Signal = Signal::new(
+    "visibility",
+    Components::PerFeature("seen {i}"),
+    |d, out| {
         out.extend(d.visibility.iter().map(|v| {
             if matches!(v, Visibility::Visible) {
                 1.0
@@ -89,7 +99,7 @@ pub(crate) const VISIBILITY: Signal = Signal {
             }
         }));
     },
-};
+);
 
 /// Names of the camera twist components, in `[v; ω]` order.
 pub(crate) const TWIST_NAMES: [(&str, &str); 6] = [
@@ -102,15 +112,12 @@ pub(crate) const TWIST_NAMES: [(&str, &str); 6] = [
 ];
 
 /// The commanded camera twist (controllers that command one).
-pub(crate) const CAMERA_TWIST: Signal = Signal {
-    leaf: "camera_twist",
-    components: Components::Named(&TWIST_NAMES),
-    values: |d, out| {
+pub(crate) const CAMERA_TWIST: Signal =
+    Signal::new("camera_twist", Components::Named(&TWIST_NAMES), |d, out| {
         if let Some(twist) = &d.camera_twist_cmd {
             out.extend(twist.iter());
         }
-    },
-};
+    });
 
 /// The solver statistics (controllers with a solver): (leaf, what it is).
 pub(crate) const SOLVER_STATS: [(&str, &str); 3] = [
@@ -120,10 +127,8 @@ pub(crate) const SOLVER_STATS: [(&str, &str); 3] = [
 ];
 
 /// Solve time, iterations and active constraints.
-pub(crate) const SOLVER: Signal = Signal {
-    leaf: leaf::SOLVER,
-    components: Components::Named(&SOLVER_STATS),
-    values: |d, out| {
+pub(crate) const SOLVER: Signal =
+    Signal::new(leaf::SOLVER, Components::Named(&SOLVER_STATS), |d, out| {
         if let Some(stats) = &d.solver {
             out.extend([
                 stats.time_us,
@@ -131,15 +136,14 @@ pub(crate) const SOLVER: Signal = Signal {
                 Real::from(stats.active_constraints),
             ]);
         }
-    },
-};
+    });
 
 /// The controller's step time, µs.
-pub(crate) const STEP_TIME: Signal = Signal {
-    leaf: "timing/step_time_us",
-    components: Components::One("step µs"),
-    values: |d, out| out.push(d.step_time_us),
-};
+pub(crate) const STEP_TIME: Signal = Signal::new(
+    "timing/step_time_us",
+    Components::One("step µs"),
+    |d, out| out.push(d.step_time_us),
+);
 
 /// Every per-step scalar signal the recorder writes.
 pub(crate) const SIGNALS: [Signal; 9] = [
@@ -206,84 +210,57 @@ pub(crate) struct Panel {
     pub shows: &'static [Shows],
 }
 
+impl Panel {
+    /// A panel of the "plots" tab.
+    const fn main(title: &'static str, legend: PanelLegend, shows: &'static [Shows]) -> Self {
+        Self {
+            title,
+            tab: PlotTab::Main,
+            legend,
+            shows,
+        }
+    }
+
+    /// A panel of the "more plots" tab (its legend: the components').
+    const fn more(title: &'static str, shows: &'static [Shows]) -> Self {
+        Self {
+            title,
+            tab: PlotTab::More,
+            legend: PanelLegend::Components,
+            shows,
+        }
+    }
+}
+
 /// The session layout's time-series panels, in order within each tab.
-pub(crate) const PANELS: [Panel; 12] = [
-    Panel {
-        title: "‖e‖ (px)",
-        tab: PlotTab::Main,
-        legend: PanelLegend::RunColours,
-        shows: &[Shows::Leaf(ERROR_NORM.leaf)],
-    },
-    Panel {
-        title: "joint torques τ (N·m)",
-        tab: PlotTab::Main,
-        legend: PanelLegend::Components,
-        shows: &[Shows::Below(JOINTS_TAU.leaf)],
-    },
-    Panel {
-        title: "joint angles q (rad)",
-        tab: PlotTab::Main,
-        legend: PanelLegend::Components,
-        shows: &[Shows::Below(JOINTS_Q.leaf)],
-    },
-    Panel {
-        title: "Jacobian error ‖Ĵ − J‖_F (and running RMSD)",
-        tab: PlotTab::Main,
-        legend: PanelLegend::Components,
-        shows: &[
-            Shows::Leaf(leaf::JACOBIAN_ERROR_FRO),
-            Shows::Leaf(leaf::JACOBIAN_RMSD),
-        ],
-    },
-    Panel {
-        title: "joint velocities q̇ (rad/s)",
-        tab: PlotTab::More,
-        legend: PanelLegend::Components,
-        shows: &[Shows::Below(JOINTS_QD.leaf)],
-    },
-    Panel {
-        title: "per-point error (px)",
-        tab: PlotTab::More,
-        legend: PanelLegend::Components,
-        shows: &[Shows::Below(ERROR_PER_POINT.leaf)],
-    },
-    Panel {
-        title: "visibility (1 = seen)",
-        tab: PlotTab::More,
-        legend: PanelLegend::Components,
-        shows: &[Shows::Below(VISIBILITY.leaf)],
-    },
-    Panel {
-        title: "camera twist command",
-        tab: PlotTab::More,
-        legend: PanelLegend::Components,
-        shows: &[Shows::Below(CAMERA_TWIST.leaf)],
-    },
-    Panel {
-        title: "controller internals",
-        tab: PlotTab::More,
-        legend: PanelLegend::Components,
-        shows: &[Shows::Below(leaf::CONTROLLER)],
-    },
-    Panel {
-        title: "estimator internals",
-        tab: PlotTab::More,
-        legend: PanelLegend::Components,
-        shows: &[Shows::Children(leaf::JACOBIAN, &ESTIMATOR_INTERNALS)],
-    },
-    Panel {
-        title: "solver (time µs, iterations, active constraints)",
-        tab: PlotTab::More,
-        legend: PanelLegend::Components,
-        shows: &[Shows::Children(SOLVER.leaf, &SOLVER_STATS)],
-    },
-    Panel {
-        title: "controller step time (µs)",
-        tab: PlotTab::More,
-        legend: PanelLegend::Components,
-        shows: &[Shows::Leaf(STEP_TIME.leaf)],
-    },
-];
+pub(crate) const PANELS: [Panel; 12] = {
+    use PanelLegend::{Components as Parts, RunColours};
+    use Shows::{Below, Children, Leaf};
+    [
+        Panel::main("‖e‖ (px)", RunColours, &[Leaf(ERROR_NORM.leaf)]),
+        Panel::main("joint torques τ (N·m)", Parts, &[Below(JOINTS_TAU.leaf)]),
+        Panel::main("joint angles q (rad)", Parts, &[Below(JOINTS_Q.leaf)]),
+        Panel::main(
+            "Jacobian error ‖Ĵ − J‖_F (and running RMSD)",
+            Parts,
+            &[Leaf(leaf::JACOBIAN_ERROR_FRO), Leaf(leaf::JACOBIAN_RMSD)],
+        ),
+        Panel::more("joint velocities q̇ (rad/s)", &[Below(JOINTS_QD.leaf)]),
+        Panel::more("per-point error (px)", &[Below(ERROR_PER_POINT.leaf)]),
+        Panel::more("visibility (1 = seen)", &[Below(VISIBILITY.leaf)]),
+        Panel::more("camera twist command", &[Below(CAMERA_TWIST.leaf)]),
+        Panel::more("controller internals", &[Below(leaf::CONTROLLER)]),
+        Panel::more(
+            "estimator internals",
+            &[Children(leaf::JACOBIAN, &ESTIMATOR_INTERNALS)],
+        ),
+        Panel::more(
+            "solver (time µs, iterations, active constraints)",
+            &[Children(SOLVER.leaf, &SOLVER_STATS)],
+        ),
+        Panel::more("controller step time (µs)", &[Leaf(STEP_TIME.leaf)]),
+    ]
+};
 
 #[cfg(test)]
 mod tests {
