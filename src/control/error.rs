@@ -28,3 +28,19 @@ pub enum ControlError {
         message: String,
     },
 }
+
+impl ControlError {
+    /// Controller `name` has invalid settings or does not apply (`message` says why).
+    pub fn invalid(name: &str, message: impl Into<String>) -> Self {
+        Self::Invalid {
+            name: name.to_string(),
+            message: message.into(),
+        }
+    }
+
+    /// [`ControlError::invalid`] for one controller, to map its settings' and checks'
+    /// messages: `settings.validate().map_err(ControlError::invalid_for(name))`.
+    pub fn invalid_for(name: &str) -> impl Fn(String) -> Self + Copy + '_ {
+        move |message| Self::invalid(name, message)
+    }
+}

@@ -13,7 +13,7 @@ use crate::estimation::{
     ArkfSettings, BroydenSettings, EstimatorKind, EstimatorSettings, InteractionChoice, KfSettings,
 };
 use crate::math::{damped_pinv, DMat, DVec, Real, Twist};
-use crate::scene::range;
+use crate::settings::{keys, range};
 use serde::Deserialize;
 
 /// Adaptive gain as ViSP's `vpAdaptiveGain`: `λ(x) = a·exp(−b·x) + c` with `x = ‖e‖` in
@@ -71,7 +71,7 @@ pub struct IbvsSettings {
     pub damping: Real,
 }
 
-range::deserialize_naming_keys!(IbvsSettings);
+keys::deserialize_naming_keys!(IbvsSettings);
 
 impl Default for IbvsSettings {
     fn default() -> Self {
@@ -162,10 +162,7 @@ impl Ibvs {
     /// Builds the controller; fails when the settings are invalid. On torque-controlled arms
     /// its joint velocities are tracked by the plant's joint servo.
     pub fn new(name: &str, settings: IbvsSettings, prior: Prior) -> Result<Self, ControlError> {
-        let invalid = |message: String| ControlError::Invalid {
-            name: name.to_string(),
-            message,
-        };
+        let invalid = ControlError::invalid_for(name);
         settings.validate().map_err(invalid)?;
         let key = match &settings.adaptive_gain {
             Some(a) if a.gain_at_zero >= a.gain_at_infinity => "adaptive_gain.gain_at_zero",

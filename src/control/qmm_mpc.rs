@@ -33,7 +33,7 @@ use super::{
     VisibleFeatures,
 };
 use crate::math::{DMat, DVec, Real, Twist};
-use crate::scene::range;
+use crate::settings::{keys, range};
 use crate::telemetry::SolverStats;
 use crate::tp::model::{efficient_tp, TpModel, TpSettings};
 use crate::tp::{interaction_13, TransformationSpace};
@@ -90,7 +90,7 @@ pub struct QmmSettings {
     pub max_joint_speed_rad_s: Option<Real>,
 }
 
-range::deserialize_naming_keys!(QmmSettings);
+keys::deserialize_naming_keys!(QmmSettings);
 
 impl Default for QmmSettings {
     fn default() -> Self {
@@ -327,10 +327,7 @@ impl QmmMpc {
         nominal: bool,
         prior: Prior,
     ) -> Result<Self, ControlError> {
-        let invalid = |message: String| ControlError::Invalid {
-            name: name.to_string(),
-            message,
-        };
+        let invalid = ControlError::invalid_for(name);
         settings.validate().map_err(invalid)?;
         settings
             .validate_for_image(prior.image_size_px)

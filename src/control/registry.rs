@@ -464,10 +464,10 @@ impl ResolvedController {
     /// that estimator). Fails when the kind takes no estimator or the name is unknown.
     pub fn with_estimator(mut self, estimator: &str) -> Result<Self, ControlError> {
         if !self.info().takes_estimator {
-            return Err(ControlError::Invalid {
-                name: self.name,
-                message: format!("kind `{}` takes no estimator", self.kind),
-            });
+            return Err(ControlError::invalid(
+                &self.name,
+                format!("kind `{}` takes no estimator", self.kind),
+            ));
         }
         if crate::estimation::EstimatorKind::parse(estimator).is_none() {
             return Err(ControlError::Unknown {
@@ -497,10 +497,8 @@ impl ResolvedController {
         let s: KmpcSettings = settings(self)?;
         // Validated here, before the (possibly long) model fit, so that a bad `n_lift` (or any
         // other key) is reported by name instead of failing inside the identification.
-        s.validate().map_err(|message| ControlError::Invalid {
-            name: self.name.clone(),
-            message,
-        })?;
+        s.validate()
+            .map_err(ControlError::invalid_for(&self.name))?;
         Ok(Some(s.n_lift))
     }
 
@@ -519,12 +517,7 @@ pub fn resolve(
         let mut settings = table.clone();
         let kind = match settings.remove("kind") {
             Some(toml::Value::String(k)) => k,
-            _ => {
-                return Err(ControlError::Invalid {
-                    name: name.to_string(),
-                    message: "preset has no `kind`".to_string(),
-                })
-            }
+            _ => return Err(ControlError::invalid(name, "preset has no `kind`")),
         };
         let Some(kind) = ControllerKind::parse(&kind) else {
             return Err(ControlError::Unknown {
@@ -593,10 +586,10 @@ fn build_custom(
     _: &toml::Table,
     _: Prior,
 ) -> Result<Box<dyn Controller>, ControlError> {
-    Err(ControlError::Invalid {
-        name: name.to_string(),
-        message: "a `custom` controller is built by your own code (examples/custom_controller.rs); from the command line, run another process with `--controller external`".into(),
-    })
+    Err(ControlError::invalid(
+        name,
+        "a `custom` controller is built by your own code (examples/custom_controller.rs); from the command line, run another process with `--controller external`",
+    ))
 }
 
 /// The inner loop of a `kin_mpc*` kind.

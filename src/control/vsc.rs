@@ -32,7 +32,7 @@ use crate::estimation::{
     InteractionChoice,
 };
 use crate::math::{pinv, DMat, DVec, Real, Twist};
-use crate::scene::range;
+use crate::settings::{keys, range};
 use serde::Deserialize;
 use std::collections::VecDeque;
 
@@ -59,7 +59,7 @@ pub struct VscSettings {
     pub max_joint_speed_rad_s: Option<Real>,
 }
 
-range::deserialize_naming_keys!(VscSettings);
+keys::deserialize_naming_keys!(VscSettings);
 
 impl Default for VscSettings {
     fn default() -> Self {
@@ -85,7 +85,7 @@ impl VscSettings {
         range::non_negative("min_excitation", self.min_excitation, range::MAX_WEIGHT)?;
         self.depth
             .validate()
-            .map_err(|e| range::nested("depth", e))?;
+            .map_err(|e| keys::nested("depth", e))?;
         range::positive("q_weight", self.q_weight, range::MAX_WEIGHT)?;
         if let Some(c) = self.max_joint_speed_rad_s {
             range::positive("max_joint_speed_rad_s", c, range::MAX_SPEED)?;
@@ -154,10 +154,7 @@ impl Vsc {
         settings: VscSettings,
         prior: Prior,
     ) -> Result<Self, ControlError> {
-        let invalid = |message: String| ControlError::Invalid {
-            name: name.to_string(),
-            message,
-        };
+        let invalid = ControlError::invalid_for(name);
         settings.validate().map_err(invalid)?;
         super::ibvs::check_discrete_gain("gain", settings.gain, prior.dt_secs).map_err(invalid)?;
         let model = prior.rough_model();

@@ -39,7 +39,7 @@ use super::{
     JacobianEstimator, PixelHistory, RestTracker, RoughModel,
 };
 use crate::math::{DMat, DVec, Real, Twist};
-use crate::scene::range;
+use crate::settings::range;
 use nalgebra as na;
 use serde::Deserialize;
 use std::collections::VecDeque;

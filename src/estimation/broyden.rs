@@ -10,7 +10,7 @@ use super::{
     PixelHistory, RestTracker, RoughModel,
 };
 use crate::math::{DMat, Real};
-use crate::scene::range;
+use crate::settings::range;
 use nalgebra as na;
 use serde::Deserialize;
 

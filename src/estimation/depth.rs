@@ -26,7 +26,7 @@
 use super::robust::{self, RobustSettings, RobustState};
 use super::{EstimatorInput, EstimatorReport, JacobianEstimator, PixelHistory, RoughModel};
 use crate::math::{DMat, Real, Vec2};
-use crate::scene::range;
+use crate::settings::range;
 use serde::Deserialize;
 
 /// `prior_relative_error` of the inverse depths when the settings do not give it.

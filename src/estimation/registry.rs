@@ -13,7 +13,7 @@ use super::{
     AnalyticJacobian, Arkf, ArkfSettings, Broyden, BroydenSettings, InteractionChoice,
     JacobianEstimator, Kf, KfSettings, RoughModel,
 };
-use crate::scene::range;
+use crate::settings::keys;
 use serde::Deserialize;
 
 /// Which estimator a controller uses (scene key `estimator`, CLI `--estimator`).
@@ -200,7 +200,7 @@ impl EstimatorSettings {
     pub fn validate(&self) -> Result<(), String> {
         for e in catalog() {
             (e.validate)(self).map_err(|message| match e.settings_key {
-                Some(key) => range::nested(key, message),
+                Some(key) => keys::nested(key, message),
                 None => message,
             })?;
         }

@@ -71,7 +71,7 @@
 //! `damping` settings.
 
 use crate::math::{DMat, Real, Vec2};
-use crate::scene::range;
+use crate::settings::{keys, range};
 use nalgebra as na;
 use serde::{Deserialize, Deserializer};
 
@@ -172,7 +172,7 @@ impl RobustSettings {
 
     /// Checks the window, the gate, the bound and the floor.
     pub fn validate(&self) -> Result<(), String> {
-        let n = |e: String| range::nested("robust", e);
+        let n = |e: String| keys::nested("robust", e);
         if let Some(rho) = self.prior_relative_error {
             range::non_negative("prior_relative_error", rho, 100.0).map_err(n)?;
         }

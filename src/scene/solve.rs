@@ -216,10 +216,10 @@ pub fn solve(task: &PixelTask) -> Result<SolvedTask, String> {
         ("initial_px", task.initial_px),
     ] {
         for (i, p) in pixels.iter().enumerate() {
-            super::range::all_within(&format!("{key}[{i}]"), p.as_slice(), -1e6, 1e6)?;
+            crate::settings::range::all_within(&format!("{key}[{i}]"), p.as_slice(), -1e6, 1e6)?;
         }
     }
-    super::range::positive("depth_m", task.depth_m, super::range::MAX_DEPTH_M)?;
+    crate::settings::range::positive("depth_m", task.depth_m, crate::settings::range::MAX_DEPTH_M)?;
     task.intrinsics
         .validate()
         .map_err(|e| format!("`intrinsics`: {e}"))?;

@@ -1,7 +1,6 @@
 //! Raw scene → validated [`Scene`]: builds the robot and camera, checks dimensions, physics
 //! and geometry, and projects the desired configuration when pixels are not given.
 
-use super::range;
 use super::raw::{
     RawBelief, RawCamera, RawLimits, RawNoise, RawObstacle, RawPose, RawRobot, RawScene, RawTask,
 };
@@ -12,6 +11,7 @@ use crate::robot::{
     DhConvention, DhLink, DhRobot, FreeCamera, JointLimits, Planar2R, Planar2RParams, Robot,
     RobotKind,
 };
+use crate::settings::range;
 use std::sync::Arc;
 
 /// Default joint-velocity servo gain on torque-controlled arms, 1/s.

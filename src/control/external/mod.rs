@@ -30,7 +30,7 @@ mod pipe;
 
 use super::{Command, ControlError, ControlOutput, Controller, Observation, Prior, RunEnd};
 use crate::math::{DMat, DVec, Real, Twist};
-use crate::scene::range;
+use crate::settings::keys;
 use crate::telemetry::EndReason;
 use pipe::{Inbox, Incoming, NoLine, Outbox, Posted};
 use serde::Deserialize;
@@ -68,7 +68,7 @@ pub struct ExternalSettings {
     pub max_line_bytes: usize,
 }
 
-range::deserialize_naming_keys!(ExternalSettings);
+keys::deserialize_naming_keys!(ExternalSettings);
 
 impl Default for ExternalSettings {
     fn default() -> Self {
@@ -551,13 +551,10 @@ impl External {
     /// Starts the command, sends the prior and waits for `ready`; a command that does not
     /// start, exits or does not answer in time is an error before the run starts.
     pub fn new(name: &str, settings: ExternalSettings, prior: Prior) -> Result<Self, ControlError> {
-        let invalid = |message: String| ControlError::Invalid {
-            name: name.to_string(),
-            message,
-        };
-        settings.validate().map_err(&invalid)?;
+        let invalid = ControlError::invalid_for(name);
+        settings.validate().map_err(invalid)?;
         let program = shell_words(&settings.command);
-        let (child, input, replies) = spawn(name, &settings, &program).map_err(&invalid)?;
+        let (child, input, replies) = spawn(name, &settings, &program).map_err(invalid)?;
         let actuation = Actuation::of(&prior);
         let dof = prior.kinematics.dof();
         let previous = match actuation {

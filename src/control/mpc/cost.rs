@@ -7,7 +7,7 @@
 //! and only after every other key was read, which changes the scene-key error messages.
 
 use crate::math::Real;
-use crate::scene::range;
+use crate::settings::range;
 
 /// Default stage feature weight F* (per px²).
 pub(super) const FEATURE_WEIGHT: Real = 1.0;

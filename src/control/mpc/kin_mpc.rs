@@ -26,7 +26,7 @@ use crate::control::{
 use crate::estimation::{ArkfSettings, EstimatorKind, KfSettings};
 use crate::math::{DMat, DVec, Real};
 use crate::robot::Robot;
-use crate::scene::range;
+use crate::settings::{keys, range};
 use crate::telemetry::SolverStats;
 use serde::Deserialize;
 use std::sync::Arc;
@@ -120,7 +120,7 @@ pub struct KinMpcSettings {
     pub tau_rate_max_nm: Real,
 }
 
-range::deserialize_naming_keys!(KinMpcSettings);
+keys::deserialize_naming_keys!(KinMpcSettings);
 
 impl Default for KinMpcSettings {
     fn default() -> Self {
@@ -182,9 +182,9 @@ impl KinMpcSettings {
         inner
             .sqp
             .validate()
-            .map_err(|e| range::nested("nmpc.sqp", e))?;
-        self.kf.validate().map_err(|e| range::nested("kf", e))?;
-        self.arkf.validate().map_err(|e| range::nested("arkf", e))
+            .map_err(|e| keys::nested("nmpc.sqp", e))?;
+        self.kf.validate().map_err(|e| keys::nested("kf", e))?;
+        self.arkf.validate().map_err(|e| keys::nested("arkf", e))
     }
 }
 
@@ -224,10 +224,7 @@ impl KinMpc {
         inner: InnerLoop,
         prior: Prior,
     ) -> Result<Self, ControlError> {
-        let invalid = |message: String| ControlError::Invalid {
-            name: name.to_string(),
-            message,
-        };
+        let invalid = ControlError::invalid_for(name);
         settings.validate().map_err(invalid)?;
         if inner != InnerLoop::Servo && !prior.kinematics.is_torque_controlled() {
             return Err(invalid(

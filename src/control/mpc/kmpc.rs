@@ -31,7 +31,7 @@ use crate::control::{
 use crate::estimation::{ArkfSettings, EstimatorKind, KfSettings};
 use crate::koopman::KoopmanModel;
 use crate::math::{DMat, DVec, Real};
-use crate::scene::range;
+use crate::settings::{keys, range};
 use crate::telemetry::SolverStats;
 use serde::Deserialize;
 use std::sync::Arc;
@@ -85,7 +85,7 @@ pub struct KmpcSettings {
     pub qp_dual_active_set: bool,
 }
 
-range::deserialize_naming_keys!(KmpcSettings);
+keys::deserialize_naming_keys!(KmpcSettings);
 
 impl Default for KmpcSettings {
     /// The defaults of `arkf_kmpc` (the catalogue's `arkf_kmpc_of` and `kf_kmpc` set
@@ -125,8 +125,8 @@ impl KmpcSettings {
         range::count("n_lift", self.n_lift, 1, MAX_N_LIFT)?;
         QpSettings::check_tolerance(self.qp_tolerance)?;
         self.estimator.check_mpc()?;
-        self.kf.validate().map_err(|e| range::nested("kf", e))?;
-        self.arkf.validate().map_err(|e| range::nested("arkf", e))
+        self.kf.validate().map_err(|e| keys::nested("kf", e))?;
+        self.arkf.validate().map_err(|e| keys::nested("arkf", e))
     }
 }
 
@@ -154,10 +154,7 @@ impl Kmpc {
     /// Builds it; fails without a torque-controlled arm, without a Koopman model that fits
     /// the arm, or with invalid settings.
     pub fn new(name: &str, settings: KmpcSettings, prior: Prior) -> Result<Self, ControlError> {
-        let invalid = |message: String| ControlError::Invalid {
-            name: name.to_string(),
-            message,
-        };
+        let invalid = ControlError::invalid_for(name);
         settings.validate().map_err(invalid)?;
         if !prior.kinematics.is_torque_controlled() {
             return Err(invalid("needs a torque-controlled arm".into()));

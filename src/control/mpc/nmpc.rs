@@ -29,7 +29,7 @@ use super::qp::{DenseQp, QpSettings, QpSolution, QpSolver};
 use super::tracking::{self, InputBounds, InputCost, Prediction, TrackingCost, VisibilityBounds};
 use crate::math::{DMat, DVec, Real};
 use crate::robot::{rk4_step, Dynamics};
-use crate::scene::range;
+use crate::settings::range;
 use serde::Deserialize;
 
 /// Settings of the SQP iterations (both NMPCs).

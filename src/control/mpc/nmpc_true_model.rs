@@ -19,7 +19,7 @@ use crate::control::{
 };
 use crate::math::{DVec, Iso3, Real, Vec3};
 use crate::robot::Robot;
-use crate::scene::range;
+use crate::settings::keys;
 use crate::telemetry::SolverStats;
 use serde::Deserialize;
 use std::time::Instant;
@@ -53,7 +53,7 @@ pub struct NmpcSettings {
     pub sqp: SqpSettings,
 }
 
-range::deserialize_naming_keys!(NmpcSettings);
+keys::deserialize_naming_keys!(NmpcSettings);
 
 impl Default for NmpcSettings {
     fn default() -> Self {
@@ -80,7 +80,7 @@ impl NmpcSettings {
         cost::check_torque_weight(self.torque_weight)?;
         cost::check_tau_rate(self.tau_rate_max_nm)?;
         cost::check_visibility_margin(self.visibility_margin_px)?;
-        self.sqp.validate().map_err(|e| range::nested("sqp", e))
+        self.sqp.validate().map_err(|e| keys::nested("sqp", e))
     }
 }
 
@@ -132,10 +132,7 @@ pub struct NmpcTrueModel {
 impl NmpcTrueModel {
     /// Builds it; needs the oracle's truth and a torque-controlled arm.
     pub fn new(name: &str, settings: NmpcSettings, prior: Prior) -> Result<Self, ControlError> {
-        let invalid = |message: String| ControlError::Invalid {
-            name: name.to_string(),
-            message,
-        };
+        let invalid = ControlError::invalid_for(name);
         settings.validate().map_err(invalid)?;
         let oracle = prior
             .oracle

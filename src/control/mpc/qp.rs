@@ -28,7 +28,7 @@
 //! turns this off.
 
 use crate::math::{DMat, DVec, Real};
-use crate::scene::range;
+use crate::settings::range;
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus,
