@@ -187,7 +187,8 @@ const TORQUE_INNER_LOOP_DEFAULTS: &[(&str, SettingDefault)] = &[
 
 /// The catalogue. Each `build` is a [`BuildFn`] `|kind, name, table, prior|` (written
 /// `|k, n, t, p|`): [`build_from`] parses the table into the settings struct its
-/// constructor takes, then calls it.
+/// constructor takes, then calls it. The kinds of one family (one constructor) say only what
+/// differs from the family's first kind (`..VSC`: the rest as for `vsc`).
 static CATALOG: [ControllerInfo; 17] = [
     ControllerInfo {
         kind: ControllerKind::Ibvs,
@@ -200,71 +201,36 @@ static CATALOG: [ControllerInfo; 17] = [
         defaults: &[],
         build: |_, n, t, p| build_from(n, t, |s| Ibvs::new(n, s, p)),
     },
-    ControllerInfo {
-        kind: ControllerKind::ArkfKmpc,
-        summary: "Han 2024 ARKF-KMPC: torque MPC on the Koopman model with the ARKF's L̂, QP (clarabel) under visibility, |τ| and |Δτ| constraints; the paper's cost (40)",
-        applies_to: "torque-controlled arms",
-        applies: torque_arm,
-        takes_estimator: true,
-        needs_koopman: true,
-        oracle: false,
-        defaults: &[],
-        build: |_, n, t, p| build_from(n, t, |s| Kmpc::new(n, s, p)),
-    },
+    ARKF_KMPC,
     ControllerInfo {
         kind: ControllerKind::ArkfKmpcOf,
         summary: "ARKF-KMPC, offset-free: the torque term penalises Δτ instead of τ (no steady-state error under gravity)",
-        applies_to: "torque-controlled arms",
-        applies: torque_arm,
-        takes_estimator: true,
-        needs_koopman: true,
-        oracle: false,
         defaults: &[("torque_cost", SettingDefault::Str("increment"))],
-        build: |_, n, t, p| build_from(n, t, |s| Kmpc::new(n, s, p)),
+        ..ARKF_KMPC
     },
     ControllerInfo {
         kind: ControllerKind::KfKmpc,
         summary: "KMPC with the plain KF's L̂ (isolates the estimator's effect)",
-        applies_to: "torque-controlled arms",
-        applies: torque_arm,
-        takes_estimator: true,
-        needs_koopman: true,
-        oracle: false,
         defaults: &[("estimator", SettingDefault::Str("kf"))],
-        build: |_, n, t, p| build_from(n, t, |s| Kmpc::new(n, s, p)),
+        ..ARKF_KMPC
     },
-    ControllerInfo {
-        kind: ControllerKind::KinMpc,
-        summary: "Han 2024 Table 4 (a): MPC on joint velocities from the kinematic model (ARKF L̂), visibility constrained; the arm's joint-velocity interface tracks it",
-        applies_to: "arms",
-        applies: arm,
-        takes_estimator: true,
-        needs_koopman: false,
-        oracle: false,
-        defaults: &[],
-        build: |k, n, t, p| build_from(n, t, |s| KinMpc::new(n, s, inner_loop(k), p)),
-    },
+    KIN_MPC,
     ControllerInfo {
         kind: ControllerKind::KinMpcPid,
         summary: "Han 2024 Table 4 (b): kin_mpc outer loop, controller-side PID joint-velocity tracking to torques (|τ|, |Δτ| bounded)",
         applies_to: "torque-controlled arms",
         applies: torque_arm,
-        takes_estimator: true,
-        needs_koopman: false,
-        oracle: false,
         defaults: TORQUE_INNER_LOOP_DEFAULTS,
-        build: |k, n, t, p| build_from(n, t, |s| KinMpc::new(n, s, inner_loop(k), p)),
+        ..KIN_MPC
     },
     ControllerInfo {
         kind: ControllerKind::KinMpcNmpc,
         summary: "Han 2024 Table 4 (c): kin_mpc outer loop, nonlinear MPC (Gauss–Newton SQP, clarabel) tracking the joint-velocity reference with the TRUE dynamics (oracle inner loop)",
         applies_to: "torque-controlled arms",
         applies: torque_arm,
-        takes_estimator: true,
-        needs_koopman: false,
         oracle: true,
         defaults: TORQUE_INNER_LOOP_DEFAULTS,
-        build: |k, n, t, p| build_from(n, t, |s| KinMpc::new(n, s, inner_loop(k), p)),
+        ..KIN_MPC
     },
     ControllerInfo {
         kind: ControllerKind::NmpcTrueModel,
@@ -277,71 +243,27 @@ static CATALOG: [ControllerInfo; 17] = [
         defaults: &[],
         build: |_, n, t, p| build_from(n, t, |s| NmpcTrueModel::new(n, s, p)),
     },
-    ControllerInfo {
-        kind: ControllerKind::Vsc,
-        summary: "He 2022 base law V_c = −λ L_e*⁺ e (desired features, assumed depth, believed intrinsics); q̇ = J_r⁺ V_c on arms",
-        applies_to: "6-DOF arms and the free camera",
-        applies: six_dof,
-        takes_estimator: false,
-        needs_koopman: false,
-        oracle: false,
-        defaults: &[],
-        build: |k, n, t, p| build_from(n, t, |s| Vsc::new(n, vsc_variant(k), s, p)),
-    },
+    VSC,
     ControllerInfo {
         kind: ControllerKind::VscIm,
         summary: "He 2022 VSC with input mapping (Algorithm 1): the base law corrected by a least-squares combination of the last l error increments and velocities (window l = 2, η = 0.01, ε = 5, Q = 0.1 I)",
-        applies_to: "6-DOF arms and the free camera",
-        applies: six_dof,
-        takes_estimator: false,
-        needs_koopman: false,
-        oracle: false,
-        defaults: &[],
-        build: |k, n, t, p| build_from(n, t, |s| Vsc::new(n, vsc_variant(k), s, p)),
+        ..VSC
     },
     ControllerInfo {
         kind: ControllerKind::VscQn,
         summary: "He 2022 baseline VSC-QN: V_c = −λ L̂⁺ e with L̂ from Broyden's quasi-Newton update (Piepmeier 2004), starting from L_e*",
-        applies_to: "6-DOF arms and the free camera",
-        applies: six_dof,
-        takes_estimator: false,
-        needs_koopman: false,
-        oracle: false,
-        defaults: &[],
-        build: |k, n, t, p| build_from(n, t, |s| Vsc::new(n, vsc_variant(k), s, p)),
+        ..VSC
     },
     ControllerInfo {
         kind: ControllerKind::VscDij,
         summary: "He 2022 baseline VSC-DIJ, reduced: V_c = −λ L(y, ρ̂)⁺ e with each point's inverse depth ρ̂ adapted online in the depth-independent parametrisation (Cheah et al.); keeps the rough intrinsics",
-        applies_to: "6-DOF arms and the free camera",
-        applies: six_dof,
-        takes_estimator: false,
-        needs_koopman: false,
-        oracle: false,
-        defaults: &[],
-        build: |k, n, t, p| build_from(n, t, |s| Vsc::new(n, vsc_variant(k), s, p)),
+        ..VSC
     },
-    ControllerInfo {
-        kind: ControllerKind::QmmMpc,
-        summary: "Wang et al. robust IBVS: quasi-min-max MPC, LMIs (15)-(21) on clarabel's PSD cone each step, one LMI (17) per vertex of the efficient TP model (uniform design + HOSVD + convex hull) of (13) over the uncertainty box Ω",
-        applies_to: "6-DOF arms and the free camera",
-        applies: six_dof,
-        takes_estimator: false,
-        needs_koopman: false,
-        oracle: false,
-        defaults: &[],
-        build: |k, n, t, p| build_from(n, t, |s| QmmMpc::new(n, s, nominal(k), p)),
-    },
+    QMM_MPC,
     ControllerInfo {
         kind: ControllerKind::QmmMpcNominal,
         summary: "the same quasi-min-max MPC without the uncertainty (the paper's [14]): TP vertices of (13) over the image only, 1/z, kx, ky at the believed values",
-        applies_to: "6-DOF arms and the free camera",
-        applies: six_dof,
-        takes_estimator: false,
-        needs_koopman: false,
-        oracle: false,
-        defaults: &[],
-        build: |k, n, t, p| build_from(n, t, |s| QmmMpc::new(n, s, nominal(k), p)),
+        ..QMM_MPC
     },
     ControllerInfo {
         kind: ControllerKind::None,
@@ -377,6 +299,60 @@ static CATALOG: [ControllerInfo; 17] = [
         build: build_custom,
     },
 ];
+
+/// `arkf_kmpc`, and what `arkf_kmpc_of` and `kf_kmpc` share with it (the same constructor).
+const ARKF_KMPC: ControllerInfo = ControllerInfo {
+    kind: ControllerKind::ArkfKmpc,
+    summary: "Han 2024 ARKF-KMPC: torque MPC on the Koopman model with the ARKF's L̂, QP (clarabel) under visibility, |τ| and |Δτ| constraints; the paper's cost (40)",
+    applies_to: "torque-controlled arms",
+    applies: torque_arm,
+    takes_estimator: true,
+    needs_koopman: true,
+    oracle: false,
+    defaults: &[],
+    build: |_, n, t, p| build_from(n, t, |s| Kmpc::new(n, s, p)),
+};
+
+/// `kin_mpc`, and what `kin_mpc_pid` and `kin_mpc_nmpc` share with it (the same constructor,
+/// with their inner loop).
+const KIN_MPC: ControllerInfo = ControllerInfo {
+    kind: ControllerKind::KinMpc,
+    summary: "Han 2024 Table 4 (a): MPC on joint velocities from the kinematic model (ARKF L̂), visibility constrained; the arm's joint-velocity interface tracks it",
+    applies_to: "arms",
+    applies: arm,
+    takes_estimator: true,
+    needs_koopman: false,
+    oracle: false,
+    defaults: &[],
+    build: |k, n, t, p| build_from(n, t, |s| KinMpc::new(n, s, inner_loop(k), p)),
+};
+
+/// `vsc`, and what `vsc_im`, `vsc_qn` and `vsc_dij` share with it (the same constructor,
+/// with their variant).
+const VSC: ControllerInfo = ControllerInfo {
+    kind: ControllerKind::Vsc,
+    summary: "He 2022 base law V_c = −λ L_e*⁺ e (desired features, assumed depth, believed intrinsics); q̇ = J_r⁺ V_c on arms",
+    applies_to: "6-DOF arms and the free camera",
+    applies: six_dof,
+    takes_estimator: false,
+    needs_koopman: false,
+    oracle: false,
+    defaults: &[],
+    build: |k, n, t, p| build_from(n, t, |s| Vsc::new(n, vsc_variant(k), s, p)),
+};
+
+/// `qmm_mpc`, and what `qmm_mpc_nominal` shares with it (the same constructor).
+const QMM_MPC: ControllerInfo = ControllerInfo {
+    kind: ControllerKind::QmmMpc,
+    summary: "Wang et al. robust IBVS: quasi-min-max MPC, LMIs (15)-(21) on clarabel's PSD cone each step, one LMI (17) per vertex of the efficient TP model (uniform design + HOSVD + convex hull) of (13) over the uncertainty box Ω",
+    applies_to: "6-DOF arms and the free camera",
+    applies: six_dof,
+    takes_estimator: false,
+    needs_koopman: false,
+    oracle: false,
+    defaults: &[],
+    build: |k, n, t, p| build_from(n, t, |s| QmmMpc::new(n, s, nominal(k), p)),
+};
 
 /// Every controller kind servoscope knows, in the order `servoscope controllers` lists them.
 pub fn catalog() -> &'static [ControllerInfo] {
