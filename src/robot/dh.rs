@@ -87,11 +87,7 @@ impl DhLink {
             ("joint_sign", self.joint_sign),
             ("mass_kg", self.mass_kg),
         ];
-        for (name, value) in scalars {
-            if !value.is_finite() {
-                return Err(format!("{name} must be finite, got {value}"));
-            }
-        }
+        super::check_finite("", &scalars)?;
         if self
             .com_m
             .iter()

@@ -19,6 +19,17 @@ pub use dh::{DhConvention, DhLink, DhRobot};
 pub use free_camera::FreeCamera;
 pub use planar2r::{Planar2R, Planar2RParams};
 
+/// Every named value finite; otherwise "{context}{name} must be finite, got {value}" for
+/// the first that is not (`context` is "" or a prefix such as "planar2r: ").
+fn check_finite(context: &str, named: &[(&str, Real)]) -> Result<(), String> {
+    for &(name, value) in named {
+        if !value.is_finite() {
+            return Err(format!("{context}{name} must be finite, got {value}"));
+        }
+    }
+    Ok(())
+}
+
 /// What kind of robot carries the camera (the scene's `robot.kind`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]

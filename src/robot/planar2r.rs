@@ -77,11 +77,7 @@ impl Planar2RParams {
             ("gravity_m_s2", self.gravity_m_s2),
             ("link_radius_m", self.link_radius_m),
         ];
-        for (name, value) in all {
-            if !value.is_finite() {
-                return Err(format!("planar2r: {name} must be finite, got {value}"));
-            }
-        }
+        super::check_finite("planar2r: ", &all)?;
         for (name, value) in &all[..8] {
             if *value <= 0.0 {
                 return Err(format!("planar2r: {name} must be positive, got {value}"));

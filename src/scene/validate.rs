@@ -895,24 +895,10 @@ fn noise(cx: &Ctx, raw: &RawNoise) -> Result<PixelNoise, SceneError> {
     let n = match raw.kind.as_deref().unwrap_or("none") {
         "none" => PixelNoise::None,
         "gaussian" => PixelNoise::Gaussian {
-            sigma_px: cx.within(
-                "camera.noise.sigma_px",
-                raw.sigma_px.ok_or_else(|| {
-                    cx.err("camera.noise.sigma_px", "gaussian noise needs sigma_px")
-                })?,
-                0.0,
-                range::MAX_NOISE_PX,
-            )?,
+            sigma_px: noise_level(cx, "gaussian", "sigma_px", raw.sigma_px)?,
         },
         "uniform" => PixelNoise::Uniform {
-            bound_px: cx.within(
-                "camera.noise.bound_px",
-                raw.bound_px.ok_or_else(|| {
-                    cx.err("camera.noise.bound_px", "uniform noise needs bound_px")
-                })?,
-                0.0,
-                range::MAX_NOISE_PX,
-            )?,
+            bound_px: noise_level(cx, "uniform", "bound_px", raw.bound_px)?,
         },
         other => {
             return Err(cx.err(
@@ -923,6 +909,13 @@ fn noise(cx: &Ctx, raw: &RawNoise) -> Result<PixelNoise, SceneError> {
     };
     n.validate().map_err(|m| cx.err("camera.noise", m))?;
     Ok(n)
+}
+
+/// The level `camera.noise.<field>` of a `kind` noise: given, and in [0, MAX_NOISE_PX].
+fn noise_level(cx: &Ctx, kind: &str, field: &str, value: Option<Real>) -> Result<Real, SceneError> {
+    let key = format!("camera.noise.{field}");
+    let value = value.ok_or_else(|| cx.err(&key, format!("{kind} noise needs {field}")))?;
+    cx.within(&key, value, 0.0, range::MAX_NOISE_PX)
 }
 
 fn obstacle(cx: &Ctx, i: usize, o: &RawObstacle) -> Result<Obstacle, SceneError> {

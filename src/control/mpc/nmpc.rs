@@ -549,21 +549,25 @@ mod tests {
     }
 
     /// Han 2024's arm (default parameters), unlimited.
-    fn arm_2r() -> Planar2R {
-        Planar2R::new(
-            Planar2RParams::default(),
-            JointLimits::unlimited(2),
-            Iso3::identity(),
-        )
+    fn arm_2r() -> &'static Planar2R {
+        static ARM: std::sync::OnceLock<Planar2R> = std::sync::OnceLock::new();
+        ARM.get_or_init(|| {
+            Planar2R::new(
+                Planar2RParams::default(),
+                JointLimits::unlimited(2),
+                Iso3::identity(),
+            )
+        })
     }
 
-    /// Its dynamics at 100 Hz with 2 RK4 substeps.
-    fn dynamics_of(robot: &Planar2R) -> ArmDynamics<'_> {
-        ArmDynamics {
-            dynamics: robot.dynamics().expect("torque arm"),
+    /// Its dynamics at 100 Hz with 2 RK4 substeps, and its joint velocities as the output.
+    fn arm_and_velocity_output() -> (ArmDynamics<'static>, JointVelocityOutput) {
+        let arm = ArmDynamics {
+            dynamics: arm_2r().dynamics().expect("torque arm"),
             dt_secs: 0.01,
             substeps: 2,
-        }
+        };
+        (arm, JointVelocityOutput { dof: 2 })
     }
 
     /// The 2-joint state (q, q̇).
@@ -576,9 +580,7 @@ mod tests {
 
     #[test]
     fn finite_difference_jacobian_matches_central_differences() {
-        let robot = arm_2r();
-        let arm = dynamics_of(&robot);
-        let model = JointVelocityOutput { dof: 2 };
+        let (arm, model) = arm_and_velocity_output();
         let x0 = state([0.3, -0.2], [0.1, 0.2]);
         let (n, m) = (5, 2);
         let u = DVec::from_fn(n * m, |k, _| 0.3 * (k as Real).sin());
@@ -605,9 +607,7 @@ mod tests {
 
     #[test]
     fn sqp_reduces_the_merit_and_keeps_the_bounds() {
-        let robot = arm_2r();
-        let arm = dynamics_of(&robot);
-        let model = JointVelocityOutput { dof: 2 };
+        let (arm, model) = arm_and_velocity_output();
         let x0 = state([0.3, -0.2], [0.0, 0.0]);
         let target = DVec::from_vec(vec![0.2, -0.1]);
         let prev = DVec::zeros(2);
