@@ -1,7 +1,6 @@
 //! Raw scene → validated [`Scene`]: builds the robot and camera, checks dimensions, physics
 //! and geometry, and projects the desired configuration when pixels are not given.
 
-use super::range;
 use super::raw::{
     RawBelief, RawCamera, RawLimits, RawNoise, RawObstacle, RawPose, RawRobot, RawScene, RawTask,
 };
@@ -12,6 +11,7 @@ use crate::robot::{
     DhConvention, DhLink, DhRobot, FreeCamera, JointLimits, Planar2R, Planar2RParams, Robot,
     RobotKind,
 };
+use crate::settings::range;
 use std::sync::Arc;
 
 /// Default joint-velocity servo gain on torque-controlled arms, 1/s.
@@ -895,24 +895,10 @@ fn noise(cx: &Ctx, raw: &RawNoise) -> Result<PixelNoise, SceneError> {
     let n = match raw.kind.as_deref().unwrap_or("none") {
         "none" => PixelNoise::None,
         "gaussian" => PixelNoise::Gaussian {
-            sigma_px: cx.within(
-                "camera.noise.sigma_px",
-                raw.sigma_px.ok_or_else(|| {
-                    cx.err("camera.noise.sigma_px", "gaussian noise needs sigma_px")
-                })?,
-                0.0,
-                range::MAX_NOISE_PX,
-            )?,
+            sigma_px: noise_level(cx, "gaussian", "sigma_px", raw.sigma_px)?,
         },
         "uniform" => PixelNoise::Uniform {
-            bound_px: cx.within(
-                "camera.noise.bound_px",
-                raw.bound_px.ok_or_else(|| {
-                    cx.err("camera.noise.bound_px", "uniform noise needs bound_px")
-                })?,
-                0.0,
-                range::MAX_NOISE_PX,
-            )?,
+            bound_px: noise_level(cx, "uniform", "bound_px", raw.bound_px)?,
         },
         other => {
             return Err(cx.err(
@@ -923,6 +909,13 @@ fn noise(cx: &Ctx, raw: &RawNoise) -> Result<PixelNoise, SceneError> {
     };
     n.validate().map_err(|m| cx.err("camera.noise", m))?;
     Ok(n)
+}
+
+/// The level `camera.noise.<field>` of a `kind` noise: given, and in [0, MAX_NOISE_PX].
+fn noise_level(cx: &Ctx, kind: &str, field: &str, value: Option<Real>) -> Result<Real, SceneError> {
+    let key = format!("camera.noise.{field}");
+    let value = value.ok_or_else(|| cx.err(&key, format!("{kind} noise needs {field}")))?;
+    cx.within(&key, value, 0.0, range::MAX_NOISE_PX)
 }
 
 fn obstacle(cx: &Ctx, i: usize, o: &RawObstacle) -> Result<Obstacle, SceneError> {
