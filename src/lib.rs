@@ -23,3 +23,4 @@ pub mod settings;
 pub mod sim;
 pub mod telemetry;
 pub mod tp;
+pub mod vision;
