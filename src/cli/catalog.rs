@@ -30,20 +30,12 @@ pub fn scenes() -> Result<ExitCode, Failure> {
 
 /// `controllers`: the catalogue, and a scene's presets.
 pub fn controllers(a: &ControllersArgs) -> Result<ExitCode, Failure> {
-    let rows: Vec<Vec<String>> = control::catalog()
-        .iter()
-        .map(|c| {
-            vec![
-                c.kind.to_string(),
-                c.applies_to.to_string(),
-                c.summary.to_string(),
-            ]
-        })
-        .collect();
-    print!(
-        "{}",
-        report::render(&["controller", "applies to", "what it does"], &rows)
-    );
+    let columns: &[report::Column<control::ControllerInfo>] = &[
+        ("controller", &|c| c.kind.to_string()),
+        ("applies to", &|c| c.applies_to.to_string()),
+        ("what it does", &|c| c.summary.to_string()),
+    ];
+    print!("{}", report::render_columns(columns, control::catalog()));
     if let Some(name) = &a.scene {
         let scene = scene::load(name).map_err(Failure::input)?;
         println!("\npresets of scene `{}`:", scene.name);

@@ -8,7 +8,7 @@ use super::{render_statements, Context, ExperimentError, Meta, Outcome};
 use crate::camera::PixelNoise;
 use crate::control::{self, ResolvedController};
 use crate::math::Real;
-use crate::report::{self, Results, RunSummary};
+use crate::report::{self, Column, Results, RunSummary};
 use crate::scene::Scene;
 use crate::sim::{self, RunSpec};
 use crate::telemetry::RunTrace;
@@ -479,35 +479,18 @@ impl Outcome for He2022Outcome {
             return p.render();
         }
         let opt = |v: Option<f64>| v.map_or("never".to_string(), |v| format!("{v:.2}"));
-        let table: Vec<Vec<String>> = self
-            .rows
-            .iter()
-            .map(|r| {
-                vec![
-                    r.task.clone(),
-                    r.controller.clone(),
-                    r.sweep.clone().unwrap_or_default(),
-                    opt(r.time_to_eps_secs),
-                    format!("{:.3}", r.final_error_px),
-                    format!("{:.3}", r.max_camera_speed),
-                    format!("{:.0}", r.step_time_us_max),
-                ]
-            })
-            .collect();
+        let table: &[Column<He2022Row>] = &[
+            ("task", &|r| r.task.clone()),
+            ("controller", &|r| r.controller.clone()),
+            ("sweep", &|r| r.sweep.clone().unwrap_or_default()),
+            ("t(‖e‖<5px) s", &|r| opt(r.time_to_eps_secs)),
+            ("final px", &|r| format!("{:.3}", r.final_error_px)),
+            ("max ‖v‖ m/s", &|r| format!("{:.3}", r.max_camera_speed)),
+            ("step µs max", &|r| format!("{:.0}", r.step_time_us_max)),
+        ];
         format!(
             "{}\n{}",
-            report::render(
-                &[
-                    "task",
-                    "controller",
-                    "sweep",
-                    "t(‖e‖<5px) s",
-                    "final px",
-                    "max ‖v‖ m/s",
-                    "step µs max"
-                ],
-                &table
-            ),
+            report::render_columns(table, &self.rows),
             render_statements(&self.statements)
         )
     }

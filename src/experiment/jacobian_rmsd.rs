@@ -29,7 +29,7 @@ use crate::estimation::{
 };
 use crate::math::{DMat, DVec, Real};
 use crate::record::{Layout, RunPanel};
-use crate::report::{self, Results};
+use crate::report::{self, Column, Results};
 use crate::scene::Scene;
 use crate::sim::{run_header_for, run_observed, RunIo, RunSpec, StepObserver, StepView};
 use crate::telemetry::{EndReason, Event, EventKind, Telemetry};
@@ -801,49 +801,34 @@ impl Outcome for JacobianRmsdOutcome {
                 format!("on {} threads", self.threads)
             }
         );
-        let rows: Vec<Vec<String>> = self
-            .rows
-            .iter()
-            .map(|r| {
-                vec![
-                    r.estimator.clone(),
-                    format!("{:.4e}", r.rmsd_mean),
-                    format!("{:.3e}", r.rmsd_std),
-                    format!("{:.4e}", r.rmsd_min),
-                    format!("{:.4e}", r.rmsd_max),
-                    format!("{:+.1}%", -100.0 * r.reduction_vs_kf),
-                    r.paper_rmsd.map_or("—".into(), |p| format!("{p:.4e}")),
-                    format!("{:.1}", r.rmsd_joint_mean),
-                    format!("{:+.1}%", -100.0 * r.joint_reduction_vs_kf),
-                    if r.estimator.starts_with("arkf") {
-                        format!(
-                            "{:.1}% / {:.1}%",
-                            100.0 * r.alpha_below_one_share,
-                            100.0 * r.rejected_share
-                        )
-                    } else {
-                        "—".into()
-                    },
-                    format!("{:.2}", r.update_us_mean),
-                ]
-            })
-            .collect();
-        out += &report::render(
-            &[
-                "estimator",
-                "RMSD mean",
-                "std",
-                "min",
-                "max",
-                "vs kf",
-                "paper",
-                "joint RMSD",
-                "vs kf",
-                "α<1 / α=0",
-                "update µs",
-            ],
-            &rows,
-        );
+        let table: &[Column<RmsdRow>] = &[
+            ("estimator", &|r| r.estimator.clone()),
+            ("RMSD mean", &|r| format!("{:.4e}", r.rmsd_mean)),
+            ("std", &|r| format!("{:.3e}", r.rmsd_std)),
+            ("min", &|r| format!("{:.4e}", r.rmsd_min)),
+            ("max", &|r| format!("{:.4e}", r.rmsd_max)),
+            ("vs kf", &|r| format!("{:+.1}%", -100.0 * r.reduction_vs_kf)),
+            ("paper", &|r| {
+                r.paper_rmsd.map_or("—".into(), |p| format!("{p:.4e}"))
+            }),
+            ("joint RMSD", &|r| format!("{:.1}", r.rmsd_joint_mean)),
+            ("vs kf", &|r| {
+                format!("{:+.1}%", -100.0 * r.joint_reduction_vs_kf)
+            }),
+            ("α<1 / α=0", &|r| {
+                if r.estimator.starts_with("arkf") {
+                    format!(
+                        "{:.1}% / {:.1}%",
+                        100.0 * r.alpha_below_one_share,
+                        100.0 * r.rejected_share
+                    )
+                } else {
+                    "—".into()
+                }
+            }),
+            ("update µs", &|r| format!("{:.2}", r.update_us_mean)),
+        ];
+        out += &report::render_columns(table, &self.rows);
         let mut lost: Vec<(u64, usize, usize)> = self
             .runs
             .iter()

@@ -17,7 +17,7 @@ use crate::koopman::{
 };
 use crate::math::Real;
 use crate::record::{run_color, Layout, RecordError, Recorder};
-use crate::report::{self, Results};
+use crate::report::{self, Column, Results};
 use crate::scene::Scene;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
@@ -653,25 +653,21 @@ impl Outcome for KoopmanRmsdOutcome {
         let paper = |r: &KoopmanRow, i: usize| {
             r.paper.map_or("—".to_string(), |p| format!("{:.4}", p[i]))
         };
-        let rows: Vec<Vec<String>> = self
-            .rows
-            .iter()
-            .map(|r| {
-                vec![
-                    r.model.clone(),
-                    r.n_lift.to_string(),
-                    format!("{:.4}", r.rmsd_0_15),
-                    paper(r, 0),
-                    format!("{:.4}", r.rmsd_0_5),
-                    paper(r, 1),
-                    format!("{:.4}", r.rmsd_2_0),
-                    paper(r, 2),
-                    format!("{} / {}", r.fit.rank, r.fit.regressors),
-                    format!("{:.5}", r.fit.spectral_radius),
-                    format!("{:.2}", r.fit_secs),
-                ]
-            })
-            .collect();
+        let table: &[Column<KoopmanRow>] = &[
+            ("model", &|r| r.model.clone()),
+            ("N_lift", &|r| r.n_lift.to_string()),
+            ("0.15 s", &|r| format!("{:.4}", r.rmsd_0_15)),
+            ("paper", &|r| paper(r, 0)),
+            ("0.5 s", &|r| format!("{:.4}", r.rmsd_0_5)),
+            ("paper", &|r| paper(r, 1)),
+            ("2.0 s", &|r| format!("{:.4}", r.rmsd_2_0)),
+            ("paper", &|r| paper(r, 2)),
+            ("rank", &|r| {
+                format!("{} / {}", r.fit.rank, r.fit.regressors)
+            }),
+            ("ρ(A)", &|r| format!("{:.5}", r.fit.spectral_radius)),
+            ("fit s", &|r| format!("{:.2}", r.fit_secs)),
+        ];
         format!(
             "koopman-rmsd on {}: {} × {} training pairs, {} test trajectories, horizons {:?} steps, seed {} ({:.1} s wall, data {:.2} s)\n{}RMSD per test trajectory = sqrt(mean over the horizon of ‖x − x̂‖²), x = (q, q̇) in rad and rad/s; mean over the test trajectories (medians in the JSON)\n",
             self.scene,
@@ -682,13 +678,7 @@ impl Outcome for KoopmanRmsdOutcome {
             s.data.seed,
             self.total_secs,
             self.data_secs,
-            report::render(
-                &[
-                    "model", "N_lift", "0.15 s", "paper", "0.5 s", "paper", "2.0 s", "paper",
-                    "rank", "ρ(A)", "fit s"
-                ],
-                &rows
-            )
+            report::render_columns(table, &self.rows)
         )
     }
 

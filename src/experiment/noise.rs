@@ -19,7 +19,7 @@ use super::{Context, ExperimentError, Meta, Outcome};
 use crate::camera::PixelNoise;
 use crate::control;
 use crate::math::Real;
-use crate::report::{self, summarize, Results, RunSummary};
+use crate::report::{self, summarize, Column, Results, RunSummary};
 use crate::scene::Scene;
 use crate::sim::{self, RunIo, RunSpec};
 use serde::{Deserialize, Serialize};
@@ -616,57 +616,40 @@ impl Outcome for NoiseOutcome {
         if let Some(p) = &self.partial {
             return p.render();
         }
-        let table: Vec<Vec<String>> = self
-            .rows
-            .iter()
-            .map(|r| {
-                vec![
-                    r.scene.clone(),
-                    r.controller.clone(),
-                    format!("{}", r.sigma_px),
-                    format!("{:.0}%", 100.0 * r.converged_fraction),
-                    format!("{:.3}", r.final_error_px_median),
-                    format!("{:.3}", r.final_error_px_p90),
-                    r.settle_time_secs_median
-                        .map_or("-".into(), |t| format!("{t:.2}")),
-                    r.runs_with_violations.to_string(),
-                    r.visibility_losses.to_string(),
-                ]
-            })
-            .collect();
-        let breakdown: Vec<Vec<String>> = self
-            .breakdowns
-            .iter()
-            .map(|b| {
-                vec![
-                    b.scene.clone(),
-                    b.controller.clone(),
-                    b.breakdown_sigma_px
-                        .map_or("< smallest σ".into(), |v| format!("{v}")),
-                ]
-            })
-            .collect();
+        let table: &[Column<NoiseRow>] = &[
+            ("scene", &|r| r.scene.clone()),
+            ("controller", &|r| r.controller.clone()),
+            ("σ px", &|r| format!("{}", r.sigma_px)),
+            ("converged", &|r| {
+                format!("{:.0}%", 100.0 * r.converged_fraction)
+            }),
+            ("median px", &|r| format!("{:.3}", r.final_error_px_median)),
+            ("p90 px", &|r| format!("{:.3}", r.final_error_px_p90)),
+            ("settle s", &|r| {
+                r.settle_time_secs_median
+                    .map_or("-".into(), |t| format!("{t:.2}"))
+            }),
+            ("runs w/ violations", &|r| {
+                r.runs_with_violations.to_string()
+            }),
+            ("vis. losses", &|r| r.visibility_losses.to_string()),
+        ];
+        let breakdown: &[Column<Breakdown>] = &[
+            ("scene", &|b| b.scene.clone()),
+            ("controller", &|b| b.controller.clone()),
+            ("breakdown σ px", &|b| {
+                b.breakdown_sigma_px
+                    .map_or("< smallest σ".into(), |v| format!("{v}"))
+            }),
+        ];
         format!(
             "noise: Gaussian σ per axis, {} seeds each (common random numbers), base seed {} ({:.1} s wall)\n{}\nbreakdown σ (largest σ with ≥ {:.0} % converged at it and every smaller σ)\n{}",
             s.seeds,
             s.seed,
             self.wall_secs,
-            report::render(
-                &[
-                    "scene",
-                    "controller",
-                    "σ px",
-                    "converged",
-                    "median px",
-                    "p90 px",
-                    "settle s",
-                    "runs w/ violations",
-                    "vis. losses"
-                ],
-                &table
-            ),
+            report::render_columns(table, &self.rows),
             100.0 * BREAKDOWN_CONVERGED,
-            report::render(&["scene", "controller", "breakdown σ px"], &breakdown)
+            report::render_columns(breakdown, &self.breakdowns)
         )
     }
 

@@ -16,7 +16,7 @@ use crate::camera::PixelNoise;
 use crate::control::{self, ControlError};
 use crate::koopman::{self, KoopmanModel};
 use crate::math::Real;
-use crate::report::{self, summarize, Results, RunSummary};
+use crate::report::{self, summarize, Column, Results, RunSummary};
 use crate::scene::Scene;
 use crate::sim::{self, RunIo, RunSpec};
 use rand::{Rng, SeedableRng};
@@ -364,22 +364,24 @@ impl Outcome for Table3Outcome {
         if let Some(p) = &self.partial {
             return p.render();
         }
-        let table: Vec<Vec<String>> = self
-            .rows
-            .iter()
-            .map(|r| {
-                vec![
-                    r.n_lift.to_string(),
-                    format!("{:.4}", r.final_error_px_mean),
-                    format!("{:.4}", r.final_error_px_std),
-                    r.paper_final_error_px
-                        .map_or("—".into(), |p| format!("{p:.4}")),
-                    format!("{:.0}%", 100.0 * r.converged_fraction),
-                    r.runs_with_violations.to_string(),
-                    format!("{:.0}", r.step_time_us_median),
-                ]
-            })
-            .collect();
+        let table: &[Column<Table3Row>] = &[
+            ("N_lift", &|r| r.n_lift.to_string()),
+            ("final px mean", &|r| {
+                format!("{:.4}", r.final_error_px_mean)
+            }),
+            ("std", &|r| format!("{:.4}", r.final_error_px_std)),
+            ("paper", &|r| {
+                r.paper_final_error_px
+                    .map_or("—".into(), |p| format!("{p:.4}"))
+            }),
+            ("converged", &|r| {
+                format!("{:.0}%", 100.0 * r.converged_fraction)
+            }),
+            ("runs w/ violations", &|r| {
+                r.runs_with_violations.to_string()
+            }),
+            ("step µs", &|r| format!("{:.0}", r.step_time_us_median)),
+        ];
         format!(
             "Table 3 on {}: arkf_kmpc, {} runs per N_lift (start ± {} rad, pixel noise {}), seed {} ({:.1} s wall)\n{}",
             self.scene,
@@ -388,18 +390,7 @@ impl Outcome for Table3Outcome {
             self.pixel_noise.label(),
             s.seed,
             self.wall_secs,
-            report::render(
-                &[
-                    "N_lift",
-                    "final px mean",
-                    "std",
-                    "paper",
-                    "converged",
-                    "runs w/ violations",
-                    "step µs"
-                ],
-                &table
-            )
+            report::render_columns(table, &self.rows)
         )
     }
 

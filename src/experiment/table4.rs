@@ -5,7 +5,7 @@
 
 use super::{Context, ExperimentError, Meta, Outcome};
 use crate::control;
-use crate::report::{self, Results, RunSummary};
+use crate::report::{self, Column, Results, RunSummary};
 use crate::sim::{self, RunSpec};
 use serde::Serialize;
 
@@ -160,49 +160,37 @@ impl Outcome for Table4Outcome {
         let opt = |v: Option<f64>, digits: usize| {
             v.map_or("—".to_string(), |v| format!("{v:.digits$}"))
         };
-        let table: Vec<Vec<String>> = self
-            .rows
-            .iter()
-            .map(|r| {
-                vec![
-                    r.controller.clone(),
-                    r.method.clone(),
-                    opt(r.final_error_px, 3),
-                    opt(r.paper_final_error_px, 2),
-                    opt(r.step_time_us_median, 0),
-                    opt(r.step_time_us_p99, 0),
-                    opt(r.paper_step_ms.map(|ms| ms * 1e3), 0),
-                    r.constraint_violations
-                        .map_or("—".into(), |v| v.to_string()),
-                    r.converged.map_or("not run".into(), |c| {
+        let table: &[Column<Table4Row>] = &[
+            ("controller", &|r| r.controller.clone()),
+            ("method", &|r| r.method.clone()),
+            ("final px", &|r| opt(r.final_error_px, 3)),
+            ("paper px", &|r| opt(r.paper_final_error_px, 2)),
+            ("step µs med", &|r| opt(r.step_time_us_median, 0)),
+            ("p99", &|r| opt(r.step_time_us_p99, 0)),
+            ("paper µs", &|r| opt(r.paper_step_ms.map(|ms| ms * 1e3), 0)),
+            ("violations", &|r| {
+                r.constraint_violations
+                    .map_or("—".into(), |v| v.to_string())
+            }),
+            ("converged", &|r| {
+                r.converged.map_or(
+                    "not run".into(),
+                    |c| {
                         if c {
                             "yes".into()
                         } else {
                             "no".into()
                         }
-                    }),
-                ]
-            })
-            .collect();
+                    },
+                )
+            }),
+        ];
         format!(
             "Table 4 on {} (seed {}, tolerance {} px)\n{}",
             self.scene,
             self.seed,
             self.tolerance_px,
-            report::render(
-                &[
-                    "controller",
-                    "method",
-                    "final px",
-                    "paper px",
-                    "step µs med",
-                    "p99",
-                    "paper µs",
-                    "violations",
-                    "converged"
-                ],
-                &table
-            )
+            report::render_columns(table, &self.rows)
         )
     }
 

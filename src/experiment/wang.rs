@@ -6,7 +6,7 @@
 use super::{render_statements, Context, ExperimentError, Meta, Outcome};
 use crate::control::{self, QmmMpc, QmmSettings};
 use crate::math::Real;
-use crate::report::{self, Results, RunSummary};
+use crate::report::{self, Column, Results, RunSummary};
 use crate::scene::Scene;
 use crate::sim::RunSpec;
 use crate::telemetry::RunTrace;
@@ -307,37 +307,21 @@ impl Outcome for WangOutcome {
     }
 
     fn render(&self) -> String {
-        let table: Vec<Vec<String>> = self
-            .rows
-            .iter()
-            .map(|r| {
-                vec![
-                    r.scene.clone(),
-                    r.controller.clone(),
-                    r.vertices.to_string(),
-                    format!("{:.2}", r.final_error_px),
-                    if r.converged { "yes" } else { "no" }.to_string(),
-                    r.constraint_violations.to_string(),
-                    format!("{:.0}", r.step_time_us_median),
-                    format!("{:.2}", r.oscillation_px),
-                ]
-            })
-            .collect();
+        let table: &[Column<WangRow>] = &[
+            ("scene", &|r| r.scene.clone()),
+            ("controller", &|r| r.controller.clone()),
+            ("vertices", &|r| r.vertices.to_string()),
+            ("final px", &|r| format!("{:.2}", r.final_error_px)),
+            ("converged", &|r| {
+                if r.converged { "yes" } else { "no" }.to_string()
+            }),
+            ("violations", &|r| r.constraint_violations.to_string()),
+            ("step µs med", &|r| format!("{:.0}", r.step_time_us_median)),
+            ("oscillation px", &|r| format!("{:.2}", r.oscillation_px)),
+        ];
         format!(
             "{}\n{}",
-            report::render(
-                &[
-                    "scene",
-                    "controller",
-                    "vertices",
-                    "final px",
-                    "converged",
-                    "violations",
-                    "step µs med",
-                    "oscillation px"
-                ],
-                &table
-            ),
+            report::render_columns(table, &self.rows),
             render_statements(&self.statements)
         )
     }

@@ -12,4 +12,4 @@ pub use json::{write_json, JsonError, Results};
 pub use metrics::{summarize, RunSummary, SolverSummary, StepTimeUs};
 pub use moments::{moments, render_moments, DIVERGENCE_FACTOR};
 pub use runner::{run_session, run_session_of_scenes, SessionOutcome};
-pub use table::{render, summary_table};
+pub use table::{render, render_columns, summary_table, Column};

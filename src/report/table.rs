@@ -1,7 +1,22 @@
-//! Plain-text tables for the terminal: the run summary printed after `run` and `compare`.
+//! Plain-text tables for the terminal, from rows or from a column list (header and cell
+//! together); the run summary printed after `run` and `compare`.
 
 use super::metrics::RunSummary;
 use crate::math::Real;
+
+/// One column of a table: its header and how it reads a row's cell, side by side so that the
+/// two cannot drift apart.
+pub type Column<'a, R> = (&'a str, &'a dyn Fn(&R) -> String);
+
+/// Formats rows as an aligned text table ([`render`]), one column per entry of `columns`.
+pub fn render_columns<R>(columns: &[Column<R>], rows: &[R]) -> String {
+    let header: Vec<&str> = columns.iter().map(|(header, _)| *header).collect();
+    let cells: Vec<Vec<String>> = rows
+        .iter()
+        .map(|r| columns.iter().map(|(_, cell)| cell(r)).collect())
+        .collect();
+    render(&header, &cells)
+}
 
 /// Formats rows as an aligned text table with a header.
 pub fn render(header: &[&str], rows: &[Vec<String>]) -> String {
@@ -68,38 +83,26 @@ fn num(x: Real, digits: usize) -> String {
 pub fn summary_table(runs: &[RunSummary]) -> String {
     let mut sorted: Vec<&RunSummary> = runs.iter().collect();
     sorted.sort_by(|a, b| a.final_error_px.total_cmp(&b.final_error_px));
-    let rows: Vec<Vec<String>> = sorted
-        .iter()
-        .map(|r| {
-            vec![
-                r.controller.clone(),
-                if r.converged { "yes" } else { "no" }.to_string(),
-                num(r.final_error_px, 3),
-                r.settle_time_secs.map_or("-".to_string(), |t| num(t, 2)),
-                num(r.max_abs_torque.iter().copied().fold(0.0, Real::max), 2),
-                r.saturation_count.to_string(),
-                r.constraint_violations.to_string(),
-                r.visibility_losses.to_string(),
-                num(r.step_time_us.median, 1),
-                num(r.step_time_us.p99, 1),
-                format!("{}x", num(r.realtime_factor, 0)),
-            ]
-        })
-        .collect();
-    render(
+    render_columns(
         &[
-            "controller",
-            "converged",
-            "final px",
-            "settle s",
-            "max|τ| N·m",
-            "saturations",
-            "violations",
-            "vis. losses",
-            "step µs med",
-            "step µs p99",
-            "speed",
+            ("controller", &|r: &&RunSummary| r.controller.clone()),
+            ("converged", &|r| {
+                if r.converged { "yes" } else { "no" }.to_string()
+            }),
+            ("final px", &|r| num(r.final_error_px, 3)),
+            ("settle s", &|r| {
+                r.settle_time_secs.map_or("-".to_string(), |t| num(t, 2))
+            }),
+            ("max|τ| N·m", &|r| {
+                num(r.max_abs_torque.iter().copied().fold(0.0, Real::max), 2)
+            }),
+            ("saturations", &|r| r.saturation_count.to_string()),
+            ("violations", &|r| r.constraint_violations.to_string()),
+            ("vis. losses", &|r| r.visibility_losses.to_string()),
+            ("step µs med", &|r| num(r.step_time_us.median, 1)),
+            ("step µs p99", &|r| num(r.step_time_us.p99, 1)),
+            ("speed", &|r| format!("{}x", num(r.realtime_factor, 0))),
         ],
-        &rows,
+        &sorted,
     )
 }
