@@ -1,12 +1,14 @@
 //! Argument groups shared by several subcommands, declared once and flattened
 //! (`#[command(flatten)]`) into each.
 
+use super::{Failure, DEFAULT_SCENE};
 use clap::Args;
 use servoscope::camera::PixelNoise;
 use servoscope::experiment::shard::Shard;
 use servoscope::experiment::{check_writable, ExperimentError};
 use servoscope::record::SinkOptions;
 use servoscope::scene::range::MAX_NOISE_PX;
+use servoscope::scene::{self, Scene};
 use std::path::PathBuf;
 
 /// Where the recording goes.
@@ -132,5 +134,66 @@ impl NoiseArgs {
             (None, Some(bound_px)) => Some(PixelNoise::Uniform { bound_px }),
             (None, None) => None,
         })
+    }
+}
+
+/// The flags of a Monte Carlo experiment, in this order: `--shard`, `--threads`, `--seed`.
+#[derive(Args, Debug, Clone)]
+pub struct MonteCarloArgs {
+    #[command(flatten)]
+    pub shard: ShardArg,
+    #[command(flatten)]
+    pub threads: ThreadsArg,
+    #[command(flatten)]
+    pub seed: SeedArg,
+}
+
+/// The flags that close an experiment which records and takes the pixel-noise override, in
+/// this order: the recording sinks, `--pixel-noise`/`--pixel-noise-uniform`, `--json` and
+/// `--quiet`.
+#[derive(Args, Debug, Clone)]
+pub struct SinksNoiseOutputArgs {
+    #[command(flatten)]
+    pub sinks: SinkArgs,
+    #[command(flatten)]
+    pub noise: NoiseArgs,
+    #[command(flatten)]
+    pub output: OutputArgs,
+}
+
+/// The scene of an experiment on a torque-controlled arm.
+#[derive(Args, Debug, Clone)]
+pub struct ArmSceneArg {
+    /// Scene with a torque-controlled arm (path or bundled name).
+    #[arg(long, default_value = DEFAULT_SCENE)]
+    pub scene: String,
+}
+
+impl ArmSceneArg {
+    /// The scene, loaded; one that does not load is the user's mistake (exit code 2).
+    pub fn load(&self) -> Result<Scene, Failure> {
+        scene::load(&self.scene).map_err(Failure::input)
+    }
+}
+
+/// The lifted dimensions of an experiment over Koopman models.
+#[derive(Args, Debug, Clone)]
+pub struct NliftArg {
+    /// Comma-separated N_lift values (default: the paper's).
+    #[arg(long, value_delimiter = ',')]
+    pub nlift: Vec<usize>,
+}
+
+impl NliftArg {
+    /// Replaces the settings' N_lift values with the given ones, if any.
+    pub fn apply(&self, n_lifts: &mut Vec<usize>) {
+        replace_if_given(n_lifts, &self.nlift);
+    }
+}
+
+/// Replaces a setting's default list with a repeatable flag's values when it was given.
+pub fn replace_if_given<T: Clone>(setting: &mut Vec<T>, given: &[T]) {
+    if !given.is_empty() {
+        *setting = given.to_vec();
     }
 }

@@ -1,8 +1,11 @@
 //! `servoscope experiment ...`: arguments → each experiment's settings; the experiments
 //! themselves are library modules ([`servoscope::experiment`]).
 
-use super::args::{NoiseArgs, OutputArgs, SeedArg, ShardArg, SinkArgs, ThreadsArg};
-use super::{context, finish, Failure, DEFAULT_SCENE};
+use super::args::{
+    replace_if_given, ArmSceneArg, MonteCarloArgs, NliftArg, NoiseArgs, OutputArgs, SeedArg,
+    ShardArg, SinkArgs, SinksNoiseOutputArgs, ThreadsArg,
+};
+use super::{context, finish, Failure};
 use clap::{Args, Subcommand};
 use servoscope::experiment::shard;
 use servoscope::experiment::{
@@ -109,9 +112,8 @@ pub struct NoiseExperimentArgs {
 
 #[derive(Args, Debug, Clone)]
 pub struct JacobianRmsdArgs {
-    /// Scene with a torque-controlled arm (path or bundled name).
-    #[arg(long, default_value = DEFAULT_SCENE)]
-    scene: String,
+    #[command(flatten)]
+    scene: ArmSceneArg,
     /// Monte Carlo runs.
     #[arg(long, default_value_t = 100)]
     runs: usize,
@@ -122,29 +124,20 @@ pub struct JacobianRmsdArgs {
     /// in (px per unit)². 0.001 = mm and mrad; 1 = SI.
     #[arg(long, default_value_t = 1e-3, value_name = "METRES")]
     pose_unit: f64,
-    /// Run r uses a seed derived from this base seed and r.
+    /// Run r uses a seed derived from the base seed and r.
     #[command(flatten)]
-    shard: ShardArg,
-    #[command(flatten)]
-    threads: ThreadsArg,
-    #[command(flatten)]
-    seed: SeedArg,
+    monte_carlo: MonteCarloArgs,
     /// The recording: run 0 with every estimator as its own run (Jacobian estimate, truth,
-    /// error, estimator internals).
+    /// error, estimator internals); the results JSON: rows per estimator, every run in
+    /// `details`.
     #[command(flatten)]
-    sinks: SinkArgs,
-    /// The results JSON: rows per estimator, every run in `details`.
-    #[command(flatten)]
-    noise: NoiseArgs,
-    #[command(flatten)]
-    output: OutputArgs,
+    closing: SinksNoiseOutputArgs,
 }
 
 #[derive(Args, Debug, Clone)]
 pub struct KoopmanRmsdArgs {
-    /// Scene with a torque-controlled arm (path or bundled name).
-    #[arg(long, default_value = DEFAULT_SCENE)]
-    scene: String,
+    #[command(flatten)]
+    scene: ArmSceneArg,
     /// Training trajectories.
     #[arg(long, default_value_t = 1000)]
     trajectories: usize,
@@ -154,9 +147,8 @@ pub struct KoopmanRmsdArgs {
     /// Held-out test trajectories.
     #[arg(long, default_value_t = 1000)]
     tests: usize,
-    /// Comma-separated N_lift values (default: the paper's).
-    #[arg(long, value_delimiter = ',')]
-    nlift: Vec<usize>,
+    #[command(flatten)]
+    nlift: NliftArg,
     #[command(flatten)]
     threads: ThreadsArg,
     /// Shards split the test trajectories; every shard generates the data and fits.
@@ -183,11 +175,7 @@ pub struct Table4Args {
     duration: Option<f64>,
     /// The recording: every controller side by side.
     #[command(flatten)]
-    sinks: SinkArgs,
-    #[command(flatten)]
-    noise: NoiseArgs,
-    #[command(flatten)]
-    output: OutputArgs,
+    closing: SinksNoiseOutputArgs,
 }
 
 #[derive(Args, Debug, Clone)]
@@ -195,19 +183,14 @@ pub struct Table3Args {
     /// Runs per N_lift.
     #[arg(long, default_value_t = 100)]
     runs: usize,
-    /// Comma-separated N_lift values (default: the paper's).
-    #[arg(long, value_delimiter = ',')]
-    nlift: Vec<usize>,
+    #[command(flatten)]
+    nlift: NliftArg,
     /// Run length, seconds (default: the scene's 6 s).
     #[arg(long)]
     duration: Option<f64>,
+    /// Run r of N_lift n uses a seed derived from the base seed, n and r.
     #[command(flatten)]
-    shard: ShardArg,
-    #[command(flatten)]
-    threads: ThreadsArg,
-    /// Base seed (run r of N_lift n uses a seed derived from it, n and r).
-    #[command(flatten)]
-    seed: SeedArg,
+    monte_carlo: MonteCarloArgs,
     #[command(flatten)]
     noise: NoiseArgs,
     #[command(flatten)]
@@ -231,11 +214,7 @@ pub struct He2022Args {
     /// The recordings: one per task, every run side by side; `--save X.rrd` writes
     /// `X-task1.rrd` and `X-task2.rrd`.
     #[command(flatten)]
-    sinks: SinkArgs,
-    #[command(flatten)]
-    noise: NoiseArgs,
-    #[command(flatten)]
-    output: OutputArgs,
+    closing: SinksNoiseOutputArgs,
 }
 
 #[derive(Args, Debug, Clone)]
@@ -252,11 +231,7 @@ pub struct WangArgs {
     /// The recordings: one per scene, both runs side by side; `--save X.rrd` writes
     /// `X-<scene>.rrd`.
     #[command(flatten)]
-    sinks: SinkArgs,
-    #[command(flatten)]
-    noise: NoiseArgs,
-    #[command(flatten)]
-    output: OutputArgs,
+    closing: SinksNoiseOutputArgs,
 }
 
 /// Runs an experiment subcommand.
@@ -276,28 +251,27 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
 impl JacobianRmsdArgs {
     /// `experiment jacobian-rmsd`: the settings from the arguments, then the run.
     fn run(&self) -> Result<ExitCode, Failure> {
-        let scene = scene::load(&self.scene).map_err(Failure::input)?;
+        let scene = self.scene.load()?;
+        let mc = &self.monte_carlo;
         let settings = jacobian_rmsd::JacobianRmsdSettings {
             runs: self.runs,
-            seed: self.seed.seed,
+            seed: mc.seed.seed,
             duration_secs: self.duration,
             pose_unit_m: self.pose_unit,
-            threads: self.threads.threads,
-            shard: self.shard.shard,
+            threads: mc.threads.threads,
+            shard: mc.shard.shard,
             ..Default::default()
         };
-        let flags = Common::new(&self.output)
-            .shard(&self.shard)
-            .sinks(&self.sinks)
-            .noise(&self.noise);
-        flags.launch(|ctx| jacobian_rmsd::run(ctx, &scene, &settings))
+        Common::closing(&self.closing)
+            .shard(&mc.shard)
+            .launch(|ctx| jacobian_rmsd::run(ctx, &scene, &settings))
     }
 }
 
 impl KoopmanRmsdArgs {
     /// `experiment koopman-rmsd`: the settings from the arguments, then the run.
     fn run(&self) -> Result<ExitCode, Failure> {
-        let scene = scene::load(&self.scene).map_err(Failure::input)?;
+        let scene = self.scene.load()?;
         let mut settings = koopman_rmsd::KoopmanRmsdSettings {
             data: koopman::DataSettings {
                 trajectories: self.trajectories,
@@ -310,13 +284,11 @@ impl KoopmanRmsdArgs {
             shard: self.shard.shard,
             ..Default::default()
         };
-        if !self.nlift.is_empty() {
-            settings.n_lifts = self.nlift.clone();
-        }
-        let flags = Common::new(&self.output)
+        self.nlift.apply(&mut settings.n_lifts);
+        Common::new(&self.output)
             .shard(&self.shard)
-            .sinks(&self.sinks);
-        flags.launch(|ctx| koopman_rmsd::run(ctx, &scene, &settings))
+            .sinks(&self.sinks)
+            .launch(|ctx| koopman_rmsd::run(ctx, &scene, &settings))
     }
 }
 
@@ -327,10 +299,7 @@ impl Table4Args {
             seed: self.seed.seed,
             duration_secs: self.duration,
         };
-        let flags = Common::new(&self.output)
-            .sinks(&self.sinks)
-            .noise(&self.noise);
-        flags.launch(|ctx| table4::run(ctx, &settings))
+        Common::closing(&self.closing).launch(|ctx| table4::run(ctx, &settings))
     }
 }
 
@@ -338,21 +307,20 @@ impl Table3Args {
     /// `experiment table3` (on han2024_2dof): the settings from the arguments, then the run.
     fn run(&self) -> Result<ExitCode, Failure> {
         let scene = scene::load("han2024_2dof").map_err(Failure::input)?;
+        let mc = &self.monte_carlo;
         let mut settings = table3::Table3Settings {
             runs: self.runs,
-            seed: self.seed.seed,
+            seed: mc.seed.seed,
             duration_secs: self.duration,
-            threads: self.threads.threads,
-            shard: self.shard.shard,
+            threads: mc.threads.threads,
+            shard: mc.shard.shard,
             ..Default::default()
         };
-        if !self.nlift.is_empty() {
-            settings.n_lifts = self.nlift.clone();
-        }
-        let flags = Common::new(&self.output)
-            .shard(&self.shard)
-            .noise(&self.noise);
-        flags.launch(|ctx| table3::run(ctx, &scene, &settings))
+        self.nlift.apply(&mut settings.n_lifts);
+        Common::new(&self.output)
+            .shard(&mc.shard)
+            .noise(&self.noise)
+            .launch(|ctx| table3::run(ctx, &scene, &settings))
     }
 }
 
@@ -372,11 +340,9 @@ impl He2022Args {
             shard: self.shard.shard,
             ..Default::default()
         };
-        let flags = Common::new(&self.output)
+        Common::closing(&self.closing)
             .shard(&self.shard)
-            .sinks(&self.sinks)
-            .noise(&self.noise);
-        flags.launch(|ctx| he2022::run(ctx, &settings))
+            .launch(|ctx| he2022::run(ctx, &settings))
     }
 }
 
@@ -394,13 +360,11 @@ impl NoiseExperimentArgs {
             shard: self.shard.shard,
             ..Default::default()
         };
-        if !self.scene.is_empty() {
-            settings.scenes = self.scene.clone();
-        }
-        let flags = Common::new(&self.output)
+        replace_if_given(&mut settings.scenes, &self.scene);
+        Common::new(&self.output)
             .shard(&self.shard)
-            .sinks(&self.sinks);
-        flags.launch(|ctx| noise::run(ctx, &settings))
+            .sinks(&self.sinks)
+            .launch(|ctx| noise::run(ctx, &settings))
     }
 }
 
@@ -412,13 +376,8 @@ impl WangArgs {
             seed: self.seed.seed,
             ..Default::default()
         };
-        if !self.scene.is_empty() {
-            settings.scenes = self.scene.clone();
-        }
-        let flags = Common::new(&self.output)
-            .sinks(&self.sinks)
-            .noise(&self.noise);
-        flags.launch(|ctx| wang::run(ctx, &settings))
+        replace_if_given(&mut settings.scenes, &self.scene);
+        Common::closing(&self.closing).launch(|ctx| wang::run(ctx, &settings))
     }
 }
 
@@ -432,6 +391,13 @@ struct Common<'a> {
 }
 
 impl<'a> Common<'a> {
+    /// The recording sinks, the pixel-noise override, `--json` and `--quiet`.
+    fn closing(closing: &'a SinksNoiseOutputArgs) -> Self {
+        Self::new(&closing.output)
+            .sinks(&closing.sinks)
+            .noise(&closing.noise)
+    }
+
     /// Only `--json` and `--quiet`.
     fn new(output: &'a OutputArgs) -> Self {
         Self {
