@@ -8,7 +8,7 @@ mod args;
 mod catalog;
 mod experiment;
 mod koopman;
-mod session;
+mod run_compare;
 mod tp;
 
 use clap::{Parser, Subcommand};
@@ -40,9 +40,9 @@ pub struct Args {
 #[derive(Subcommand, Debug)]
 enum Command {
     /// Run one controller on a scene and record it.
-    Run(session::RunArgs),
+    Run(run_compare::RunArgs),
     /// Run several controllers on the same scene, seed and noise, side by side in one recording.
-    Compare(session::CompareArgs),
+    Compare(run_compare::CompareArgs),
     /// Reproduce a paper's table or figure (see `servoscope experiment --help`).
     #[command(subcommand)]
     Experiment(experiment::Experiment),
@@ -96,9 +96,9 @@ impl From<ExperimentError> for Failure {
 /// Runs the parsed command.
 pub fn run(args: &Args) -> Result<ExitCode, Failure> {
     match &args.command {
-        None => session::run(&session::RunArgs::default_scene()),
-        Some(Command::Run(a)) => session::run(a),
-        Some(Command::Compare(a)) => session::compare(a),
+        None => run_compare::run(&run_compare::RunArgs::default_scene()),
+        Some(Command::Run(a)) => run_compare::run(a),
+        Some(Command::Compare(a)) => run_compare::compare(a),
         Some(Command::Experiment(e)) => experiment::run(e),
         Some(Command::Koopman(k)) => koopman::run(k),
         Some(Command::Tp(t)) => tp::run(t),

@@ -3,7 +3,7 @@
 use super::args::{NoiseArgs, OutputArgs, SinkArgs};
 use super::{context, finish, Failure, DEFAULT_SCENE};
 use clap::Args;
-use servoscope::experiment::session::{self, Selection, SessionSettings};
+use servoscope::experiment::compare::{self, Selection, SessionSettings};
 use servoscope::scene;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -109,7 +109,7 @@ fn session_command(
     // No sink given: a file in the current directory named after the scene and the runs.
     let mut sinks = a.sinks.options();
     if a.sinks.is_empty() {
-        let names = session::run_names(&scene, &settings)?;
+        let names = compare::run_names(&scene, &settings)?;
         let label = if names.len() == 1 {
             names[0].as_str()
         } else {
@@ -120,7 +120,7 @@ fn session_command(
             scene.name
         )));
     }
-    let mut outcome = session::run(
+    let mut outcome = compare::run(
         &context(a.output.quiet, Some(&sinks), a.noise.noise()?),
         &scene,
         &settings,

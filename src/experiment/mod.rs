@@ -6,7 +6,7 @@
 //! renders its terminal table ([`Outcome::render`]). The command line only maps arguments
 //! to settings; tests call the same functions at small sizes.
 //!
-//! - [`session`]: `run` and `compare` (one or several controllers on a scene, side by side),
+//! - [`compare`]: `run` and `compare` (one or several controllers on a scene, side by side),
 //! - [`jacobian_rmsd`]: Han 2024 Fig. 5, [`koopman_rmsd`]: Table 2, [`table3`], [`table4`],
 //! - [`he2022`]: He 2022 Figs. 8, 10–12, [`wang`]: Wang et al. §4,
 //! - [`noise`]: convergence against pixel noise, per scene, controller and σ,
@@ -37,11 +37,11 @@ macro_rules! outcome_fields {
     };
 }
 
+pub mod compare;
 pub mod he2022;
 pub mod jacobian_rmsd;
 pub mod koopman_rmsd;
 pub mod noise;
-pub mod session;
 pub mod shard;
 pub mod table3;
 pub mod table4;
