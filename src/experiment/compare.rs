@@ -164,7 +164,7 @@ impl Outcome for SessionReport {
         }
     }
 
-    fn render(&self) -> String {
+    fn render_results(&self) -> String {
         let mut out = format!(
             "scene {} (seed {}, tolerance {} px)\n",
             self.scene, self.seed, self.tolerance_px

@@ -474,10 +474,7 @@ impl Outcome for He2022Outcome {
         )
     }
 
-    fn render(&self) -> String {
-        if let Some(p) = &self.partial {
-            return p.render();
-        }
+    fn render_results(&self) -> String {
         let opt = |v: Option<f64>| v.map_or("never".to_string(), |v| format!("{v:.2}"));
         let table: &[Column<He2022Row>] = &[
             ("task", &|r| r.task.clone()),

@@ -781,11 +781,8 @@ impl Outcome for JacobianRmsdOutcome {
         )
     }
 
-    fn render(&self) -> String {
+    fn render_results(&self) -> String {
         let s = &self.settings;
-        if let Some(p) = &self.partial {
-            return p.render();
-        }
         let done = self.runs.len();
         let mut out = format!(
             "jacobian-rmsd on {}: {done} runs × {} s, random torques N(0, {:.1}·I) N·m, seed {}, filter pose unit {} m ({:.2} s wall {})\n",

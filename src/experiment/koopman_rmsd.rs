@@ -645,11 +645,8 @@ impl Outcome for KoopmanRmsdOutcome {
         )
     }
 
-    fn render(&self) -> String {
+    fn render_results(&self) -> String {
         let s = &self.settings;
-        if let Some(p) = &self.partial {
-            return p.render();
-        }
         let paper = |r: &KoopmanRow, i: usize| {
             r.paper.map_or("—".to_string(), |p| format!("{:.4}", p[i]))
         };

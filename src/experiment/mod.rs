@@ -255,8 +255,16 @@ pub trait Outcome {
             None => results_json(self),
         }
     }
-    /// The terminal report: the table, the paper's statements beside ours.
-    fn render(&self) -> String;
+    /// The terminal report: the shard's line ([`Outcome::partial`]) or else the report of
+    /// the results ([`Outcome::render_results`]).
+    fn render(&self) -> String {
+        match self.partial() {
+            Some(p) => p.render(),
+            None => self.render_results(),
+        }
+    }
+    /// The report of the results: the table, the paper's statements beside ours.
+    fn render_results(&self) -> String;
     /// Notes, interruption, recordings.
     fn meta(&self) -> &Meta;
     /// The same, to close the recordings ([`close_recordings`]).

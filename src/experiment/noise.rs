@@ -477,21 +477,11 @@ pub fn run(ctx: &Context, settings: &NoiseSettings) -> Result<NoiseOutcome, Expe
     }
     meta.interrupted = ctx.stopped();
     let wall_secs = started.elapsed().as_secs_f64();
-    if let Some(shard) = settings.shard {
-        let partial = Partial::new(
-            NAME,
-            plan.clone(),
-            shard,
-            jobs.len(),
-            wall_secs,
-            shard::indexed(done),
-            Vec::new(),
-        );
-        let mut outcome = aggregate(plan, &[], wall_secs, meta);
-        outcome.partial = Some(partial);
-        return Ok(outcome);
-    }
-    Ok(aggregate(plan, &done, wall_secs, meta))
+    let (done, partial) =
+        shard::take_runs(NAME, &plan, settings.shard, jobs.len(), wall_secs, done);
+    let mut outcome = aggregate(plan, &done, wall_secs, meta);
+    outcome.partial = partial;
+    Ok(outcome)
 }
 
 /// Merges the partial documents of every shard of one `noise` experiment into the outcome
@@ -611,11 +601,8 @@ impl Outcome for NoiseOutcome {
         )
     }
 
-    fn render(&self) -> String {
+    fn render_results(&self) -> String {
         let s = &self.settings;
-        if let Some(p) = &self.partial {
-            return p.render();
-        }
         let table: &[Column<NoiseRow>] = &[
             ("scene", &|r| r.scene.clone()),
             ("controller", &|r| r.controller.clone()),

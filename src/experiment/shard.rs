@@ -181,6 +181,34 @@ impl<S: Serialize, R: Serialize> Partial<S, R> {
     }
 }
 
+/// The end of a Monte Carlo experiment whose outcome aggregates its runs (`noise`,
+/// `table3`): with a shard, its runs go into its partial document (the merge aggregates
+/// them) and none is left to aggregate; without, every run is. `done[j]`: run `j`, `None`
+/// when not run here. Returns the runs to aggregate and the partial document.
+pub fn take_runs<S: Serialize + Clone, R: Serialize>(
+    experiment: &str,
+    plan: &S,
+    shard: Option<Shard>,
+    total_runs: usize,
+    wall_secs: f64,
+    done: Vec<Option<R>>,
+) -> (Vec<Option<R>>, Option<Partial<S, R>>) {
+    let Some(shard) = shard else {
+        return (done, None);
+    };
+    let runs = indexed(done);
+    let partial = Partial::new(
+        experiment,
+        plan.clone(),
+        shard,
+        total_runs,
+        wall_secs,
+        runs,
+        Vec::new(),
+    );
+    (Vec::new(), Some(partial))
+}
+
 /// The runs that ran, with their indices (`done[j]`: run `j`, `None` when not run here).
 pub fn indexed<R>(done: Vec<Option<R>>) -> Vec<IndexedRun<R>> {
     done.into_iter()

@@ -268,21 +268,10 @@ pub fn run(
         pixel_noise_override: ctx.pixel_noise,
     };
     let wall_secs = started.elapsed().as_secs_f64();
-    if let Some(shard) = settings.shard {
-        let partial = Partial::new(
-            NAME,
-            plan.clone(),
-            shard,
-            total,
-            wall_secs,
-            shard::indexed(done),
-            Vec::new(),
-        );
-        let mut outcome = aggregate(plan, &[], wall_secs, meta);
-        outcome.partial = Some(partial);
-        return Ok(outcome);
-    }
-    Ok(aggregate(plan, &done, wall_secs, meta))
+    let (done, partial) = shard::take_runs(NAME, &plan, settings.shard, total, wall_secs, done);
+    let mut outcome = aggregate(plan, &done, wall_secs, meta);
+    outcome.partial = partial;
+    Ok(outcome)
 }
 
 /// Merges the partial documents of every shard of one `table3` experiment into the outcome
@@ -359,11 +348,8 @@ impl Outcome for Table3Outcome {
         )
     }
 
-    fn render(&self) -> String {
+    fn render_results(&self) -> String {
         let s = &self.settings;
-        if let Some(p) = &self.partial {
-            return p.render();
-        }
         let table: &[Column<Table3Row>] = &[
             ("N_lift", &|r| r.n_lift.to_string()),
             ("final px mean", &|r| {

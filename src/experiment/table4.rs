@@ -156,7 +156,7 @@ impl Outcome for Table4Outcome {
         )
     }
 
-    fn render(&self) -> String {
+    fn render_results(&self) -> String {
         let opt = |v: Option<f64>, digits: usize| {
             v.map_or("—".to_string(), |v| format!("{v:.digits$}"))
         };

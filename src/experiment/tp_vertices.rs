@@ -150,7 +150,7 @@ impl Outcome for TpVerticesOutcome {
         self.figures()
     }
 
-    fn render(&self) -> String {
+    fn render_results(&self) -> String {
         let (model, classic, s) = (&self.model, &self.classic, &self.settings);
         let paper = s.scene.is_none();
         let relative = |v: &[f64]| {

@@ -306,7 +306,7 @@ impl Outcome for WangOutcome {
         )
     }
 
-    fn render(&self) -> String {
+    fn render_results(&self) -> String {
         let table: &[Column<WangRow>] = &[
             ("scene", &|r| r.scene.clone()),
             ("controller", &|r| r.controller.clone()),
