@@ -262,8 +262,9 @@ pub fn statements(rows: &[He2022Row]) -> Vec<(String, String)> {
     out
 }
 
-/// Settings of the experiment.
-#[derive(Debug, Clone, PartialEq)]
+/// Settings of the experiment (what identifies it serialises into a shard's partial
+/// document; the shard does not change the results).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct He2022Settings {
     /// The `vsc_im` sweeps. Default: none (the Fig. 8 comparison only).
     pub sweeps: Vec<Sweep>,
@@ -276,6 +277,7 @@ pub struct He2022Settings {
     /// Run only this shard's runs (run `j` counts through the tasks in order, each task's
     /// runs in [`runs`] order) and produce a partial document ([`super::shard`]); `None`:
     /// every run. Default `None`. With a recording, only shard 0 records (its own runs).
+    #[serde(skip)]
     pub shard: Option<Shard>,
 }
 
@@ -283,14 +285,9 @@ pub struct He2022Settings {
 /// the results).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct He2022Plan {
-    /// The `vsc_im` sweeps.
-    pub sweeps: Vec<Sweep>,
-    /// Seed of the pixel noise.
-    pub seed: u64,
-    /// Simulated seconds per run (`None`: each task's).
-    pub duration_secs: Option<Real>,
-    /// The tasks.
-    pub tasks: Vec<String>,
+    /// The settings (their fields at the top level of the document).
+    #[serde(flatten)]
+    pub settings: He2022Settings,
     /// The `--pixel-noise` override, when given.
     pub pixel_noise_override: Option<PixelNoise>,
 }
@@ -406,10 +403,7 @@ pub fn run(ctx: &Context, settings: &He2022Settings) -> Result<He2022Outcome, Ex
     }
     meta.interrupted = ctx.stopped();
     let plan = He2022Plan {
-        sweeps: settings.sweeps.clone(),
-        seed: settings.seed,
-        duration_secs: settings.duration_secs,
-        tasks: settings.tasks.clone(),
+        settings: settings.clone(),
         pixel_noise_override: ctx.pixel_noise,
     };
     let wall_secs = started.elapsed().as_secs_f64();
@@ -451,8 +445,8 @@ fn aggregate(
         statements: statements(&rows),
         rows,
         summaries,
-        seed: plan.seed,
-        tasks: plan.tasks.clone(),
+        seed: plan.settings.seed,
+        tasks: plan.settings.tasks.clone(),
         meta,
         partial: None,
         wall_secs,

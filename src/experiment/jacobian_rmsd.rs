@@ -298,10 +298,7 @@ pub struct JacobianRmsdPlan {
 
 /// The seed of run `r` (SplitMix64 of the base seed and the index).
 pub fn run_seed(seed: u64, r: usize) -> u64 {
-    let mut z = seed.wrapping_add((r as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
+    super::seed::derive(seed, 0, r)
 }
 
 /// Runs the experiment: `settings.runs` runs on all worker threads, then (with a recording

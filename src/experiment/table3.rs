@@ -133,15 +133,6 @@ pub struct Table3Plan {
     pub pixel_noise_override: Option<PixelNoise>,
 }
 
-fn run_seed(seed: u64, n_lift: usize, r: usize) -> u64 {
-    let mut z = seed
-        .wrapping_add((n_lift as u64).wrapping_mul(0xD1B5_4A32_D192_ED03))
-        .wrapping_add((r as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
 /// One run of `arkf_kmpc` with `model` on a perturbed copy of `scene`.
 fn one_run(
     scene: &Scene,
@@ -151,7 +142,7 @@ fn one_run(
     r: usize,
     stop: &AtomicBool,
 ) -> Result<RunSummary, ControlError> {
-    let seed = run_seed(settings.seed, n_lift, r);
+    let seed = super::seed::derive(settings.seed, n_lift as u64, r);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut scene = scene.clone();
     let j = settings.q_jitter_rad;
