@@ -28,7 +28,7 @@ use crate::estimation::{
     RoughModel,
 };
 use crate::math::{DMat, DVec, Real};
-use crate::record::{Layout, RunPanel};
+use crate::record::{Layout, Recorder, RunPanel};
 use crate::report::{self, Column, Results};
 use crate::scene::Scene;
 use crate::sim::{run_header_for, run_observed, RunIo, RunSpec, StepObserver, StepView};
@@ -301,6 +301,34 @@ pub fn run_seed(seed: u64, r: usize) -> u64 {
     super::seed::derive(seed, 0, r)
 }
 
+/// Runs run 0 again with every estimator recorded as its own run into `recorder`, kept open
+/// in `meta` for the report (its error, if any, in `meta` too).
+fn record_run_0(
+    scene: &Scene,
+    settings: &JacobianRmsdSettings,
+    mut recorder: Recorder,
+    meta: &mut Meta,
+) {
+    let panels: Vec<RunPanel> = estimator_names()
+        .iter()
+        .map(|n| RunPanel {
+            name: n.to_string(),
+            image_size_px: (scene.camera.sensor.width_px, scene.camera.sensor.height_px),
+        })
+        .collect();
+    let mut sink_error = recorder.send_blueprint(&Layout::jacobian(&panels)).err();
+    {
+        let mut sink = |msg: Telemetry| {
+            if sink_error.is_none() {
+                sink_error = recorder.log(&msg).err();
+            }
+        };
+        monte_carlo_run(scene, settings, 0, Some(&mut sink));
+    }
+    meta.record_failed(sink_error);
+    meta.keep_open(Some(recorder));
+}
+
 /// Runs the experiment: `settings.runs` runs on all worker threads, then (with a recording
 /// sink in `ctx`) run 0 again with every estimator recorded as its own run. A stop request
 /// ends it early (the runs done so far are reported).
@@ -339,25 +367,8 @@ pub fn run(
         bar.finish_and_clear();
     }
 
-    if let Some(mut recorder) = recorder {
-        let panels: Vec<RunPanel> = estimator_names()
-            .iter()
-            .map(|n| RunPanel {
-                name: n.to_string(),
-                image_size_px: (scene.camera.sensor.width_px, scene.camera.sensor.height_px),
-            })
-            .collect();
-        let mut sink_error = recorder.send_blueprint(&Layout::jacobian(&panels)).err();
-        {
-            let mut sink = |msg: Telemetry| {
-                if sink_error.is_none() {
-                    sink_error = recorder.log(&msg).err();
-                }
-            };
-            monte_carlo_run(scene, settings, 0, Some(&mut sink));
-        }
-        meta.record_failed(sink_error);
-        meta.keep_open(Some(recorder));
+    if let Some(recorder) = recorder {
+        record_run_0(scene, settings, recorder, &mut meta);
     }
     meta.interrupted = ctx.stopped();
     if let Some(shard) = settings.shard {
