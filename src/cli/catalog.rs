@@ -15,16 +15,15 @@ pub struct ControllersArgs {
 
 /// `scenes`: every bundled scene with its description.
 pub fn scenes() -> Result<ExitCode, Failure> {
-    let rows: Vec<Vec<String>> = scene::BUNDLED_SCENES
-        .iter()
-        .map(|(name, _)| {
-            let description = scene::load(name)
+    let columns: &[report::Column<(&str, &str)>] = &[
+        ("scene", &|(name, _)| name.to_string()),
+        ("description", &|(name, _)| {
+            scene::load(name)
                 .map(|s| s.description)
-                .unwrap_or_else(|e| format!("(invalid: {e})"));
-            vec![name.to_string(), description]
-        })
-        .collect();
-    print!("{}", report::render(&["scene", "description"], &rows));
+                .unwrap_or_else(|e| format!("(invalid: {e})"))
+        }),
+    ];
+    print!("{}", report::render_columns(columns, scene::BUNDLED_SCENES));
     Ok(ExitCode::SUCCESS)
 }
 
