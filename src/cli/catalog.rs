@@ -15,35 +15,26 @@ pub struct ControllersArgs {
 
 /// `scenes`: every bundled scene with its description.
 pub fn scenes() -> Result<ExitCode, Failure> {
-    let rows: Vec<Vec<String>> = scene::BUNDLED_SCENES
-        .iter()
-        .map(|(name, _)| {
-            let description = scene::load(name)
+    let columns: &[report::Column<(&str, &str)>] = &[
+        ("scene", &|(name, _)| name.to_string()),
+        ("description", &|(name, _)| {
+            scene::load(name)
                 .map(|s| s.description)
-                .unwrap_or_else(|e| format!("(invalid: {e})"));
-            vec![name.to_string(), description]
-        })
-        .collect();
-    print!("{}", report::render(&["scene", "description"], &rows));
+                .unwrap_or_else(|e| format!("(invalid: {e})"))
+        }),
+    ];
+    print!("{}", report::render_columns(columns, scene::BUNDLED_SCENES));
     Ok(ExitCode::SUCCESS)
 }
 
 /// `controllers`: the catalogue, and a scene's presets.
 pub fn controllers(a: &ControllersArgs) -> Result<ExitCode, Failure> {
-    let rows: Vec<Vec<String>> = control::catalog()
-        .iter()
-        .map(|c| {
-            vec![
-                c.kind.to_string(),
-                c.applies_to.to_string(),
-                c.summary.to_string(),
-            ]
-        })
-        .collect();
-    print!(
-        "{}",
-        report::render(&["controller", "applies to", "what it does"], &rows)
-    );
+    let columns: &[report::Column<control::ControllerInfo>] = &[
+        ("controller", &|c| c.kind.to_string()),
+        ("applies to", &|c| c.applies_to.to_string()),
+        ("what it does", &|c| c.summary.to_string()),
+    ];
+    print!("{}", report::render_columns(columns, control::catalog()));
     if let Some(name) = &a.scene {
         let scene = scene::load(name).map_err(Failure::input)?;
         println!("\npresets of scene `{}`:", scene.name);

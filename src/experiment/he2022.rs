@@ -8,7 +8,7 @@ use super::{render_statements, Context, ExperimentError, Meta, Outcome};
 use crate::camera::PixelNoise;
 use crate::control::{self, ResolvedController};
 use crate::math::Real;
-use crate::report::{self, Results, RunSummary};
+use crate::report::{self, Column, Results, RunSummary};
 use crate::scene::Scene;
 use crate::sim::{self, RunSpec};
 use crate::telemetry::RunTrace;
@@ -262,8 +262,9 @@ pub fn statements(rows: &[He2022Row]) -> Vec<(String, String)> {
     out
 }
 
-/// Settings of the experiment.
-#[derive(Debug, Clone, PartialEq)]
+/// Settings of the experiment (what identifies it serialises into a shard's partial
+/// document; the shard does not change the results).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct He2022Settings {
     /// The `vsc_im` sweeps. Default: none (the Fig. 8 comparison only).
     pub sweeps: Vec<Sweep>,
@@ -276,6 +277,7 @@ pub struct He2022Settings {
     /// Run only this shard's runs (run `j` counts through the tasks in order, each task's
     /// runs in [`runs`] order) and produce a partial document ([`super::shard`]); `None`:
     /// every run. Default `None`. With a recording, only shard 0 records (its own runs).
+    #[serde(skip)]
     pub shard: Option<Shard>,
 }
 
@@ -283,14 +285,9 @@ pub struct He2022Settings {
 /// the results).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct He2022Plan {
-    /// The `vsc_im` sweeps.
-    pub sweeps: Vec<Sweep>,
-    /// Seed of the pixel noise.
-    pub seed: u64,
-    /// Simulated seconds per run (`None`: each task's).
-    pub duration_secs: Option<Real>,
-    /// The tasks.
-    pub tasks: Vec<String>,
+    /// The settings (their fields at the top level of the document).
+    #[serde(flatten)]
+    pub settings: He2022Settings,
     /// The `--pixel-noise` override, when given.
     pub pixel_noise_override: Option<PixelNoise>,
 }
@@ -406,10 +403,7 @@ pub fn run(ctx: &Context, settings: &He2022Settings) -> Result<He2022Outcome, Ex
     }
     meta.interrupted = ctx.stopped();
     let plan = He2022Plan {
-        sweeps: settings.sweeps.clone(),
-        seed: settings.seed,
-        duration_secs: settings.duration_secs,
-        tasks: settings.tasks.clone(),
+        settings: settings.clone(),
         pixel_noise_override: ctx.pixel_noise,
     };
     let wall_secs = started.elapsed().as_secs_f64();
@@ -451,8 +445,8 @@ fn aggregate(
         statements: statements(&rows),
         rows,
         summaries,
-        seed: plan.seed,
-        tasks: plan.tasks.clone(),
+        seed: plan.settings.seed,
+        tasks: plan.settings.tasks.clone(),
         meta,
         partial: None,
         wall_secs,
@@ -474,40 +468,20 @@ impl Outcome for He2022Outcome {
         )
     }
 
-    fn render(&self) -> String {
-        if let Some(p) = &self.partial {
-            return p.render();
-        }
+    fn render_results(&self) -> String {
         let opt = |v: Option<f64>| v.map_or("never".to_string(), |v| format!("{v:.2}"));
-        let table: Vec<Vec<String>> = self
-            .rows
-            .iter()
-            .map(|r| {
-                vec![
-                    r.task.clone(),
-                    r.controller.clone(),
-                    r.sweep.clone().unwrap_or_default(),
-                    opt(r.time_to_eps_secs),
-                    format!("{:.3}", r.final_error_px),
-                    format!("{:.3}", r.max_camera_speed),
-                    format!("{:.0}", r.step_time_us_max),
-                ]
-            })
-            .collect();
+        let table: &[Column<He2022Row>] = &[
+            ("task", &|r| r.task.clone()),
+            ("controller", &|r| r.controller.clone()),
+            ("sweep", &|r| r.sweep.clone().unwrap_or_default()),
+            ("t(‖e‖<5px) s", &|r| opt(r.time_to_eps_secs)),
+            ("final px", &|r| format!("{:.3}", r.final_error_px)),
+            ("max ‖v‖ m/s", &|r| format!("{:.3}", r.max_camera_speed)),
+            ("step µs max", &|r| format!("{:.0}", r.step_time_us_max)),
+        ];
         format!(
             "{}\n{}",
-            report::render(
-                &[
-                    "task",
-                    "controller",
-                    "sweep",
-                    "t(‖e‖<5px) s",
-                    "final px",
-                    "max ‖v‖ m/s",
-                    "step µs max"
-                ],
-                &table
-            ),
+            report::render_columns(table, &self.rows),
             render_statements(&self.statements)
         )
     }

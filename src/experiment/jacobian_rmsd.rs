@@ -28,8 +28,8 @@ use crate::estimation::{
     RoughModel,
 };
 use crate::math::{DMat, DVec, Real};
-use crate::record::{Layout, RunPanel};
-use crate::report::{self, Results};
+use crate::record::{Layout, Recorder, RunPanel};
+use crate::report::{self, Column, Results};
 use crate::scene::Scene;
 use crate::sim::{run_header_for, run_observed, RunIo, RunSpec, StepObserver, StepView};
 use crate::telemetry::{EndReason, Event, EventKind, Telemetry};
@@ -298,10 +298,35 @@ pub struct JacobianRmsdPlan {
 
 /// The seed of run `r` (SplitMix64 of the base seed and the index).
 pub fn run_seed(seed: u64, r: usize) -> u64 {
-    let mut z = seed.wrapping_add((r as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
+    super::seed::derive(seed, 0, r)
+}
+
+/// Runs run 0 again with every estimator recorded as its own run into `recorder`, kept open
+/// in `meta` for the report (its error, if any, in `meta` too).
+fn record_run_0(
+    scene: &Scene,
+    settings: &JacobianRmsdSettings,
+    mut recorder: Recorder,
+    meta: &mut Meta,
+) {
+    let panels: Vec<RunPanel> = estimator_names()
+        .iter()
+        .map(|n| RunPanel {
+            name: n.to_string(),
+            image_size_px: (scene.camera.sensor.width_px, scene.camera.sensor.height_px),
+        })
+        .collect();
+    let mut sink_error = recorder.send_blueprint(&Layout::jacobian(&panels)).err();
+    {
+        let mut sink = |msg: Telemetry| {
+            if sink_error.is_none() {
+                sink_error = recorder.log(&msg).err();
+            }
+        };
+        monte_carlo_run(scene, settings, 0, Some(&mut sink));
+    }
+    meta.record_failed(sink_error);
+    meta.keep_open(Some(recorder));
 }
 
 /// Runs the experiment: `settings.runs` runs on all worker threads, then (with a recording
@@ -342,25 +367,8 @@ pub fn run(
         bar.finish_and_clear();
     }
 
-    if let Some(mut recorder) = recorder {
-        let panels: Vec<RunPanel> = estimator_names()
-            .iter()
-            .map(|n| RunPanel {
-                name: n.to_string(),
-                image_size_px: (scene.camera.sensor.width_px, scene.camera.sensor.height_px),
-            })
-            .collect();
-        let mut sink_error = recorder.send_blueprint(&Layout::jacobian(&panels)).err();
-        {
-            let mut sink = |msg: Telemetry| {
-                if sink_error.is_none() {
-                    sink_error = recorder.log(&msg).err();
-                }
-            };
-            monte_carlo_run(scene, settings, 0, Some(&mut sink));
-        }
-        meta.record_failed(sink_error);
-        meta.keep_open(Some(recorder));
+    if let Some(recorder) = recorder {
+        record_run_0(scene, settings, recorder, &mut meta);
     }
     meta.interrupted = ctx.stopped();
     if let Some(shard) = settings.shard {
@@ -781,11 +789,8 @@ impl Outcome for JacobianRmsdOutcome {
         )
     }
 
-    fn render(&self) -> String {
+    fn render_results(&self) -> String {
         let s = &self.settings;
-        if let Some(p) = &self.partial {
-            return p.render();
-        }
         let done = self.runs.len();
         let mut out = format!(
             "jacobian-rmsd on {}: {done} runs × {} s, random torques N(0, {:.1}·I) N·m, seed {}, filter pose unit {} m ({:.2} s wall {})\n",
@@ -801,49 +806,34 @@ impl Outcome for JacobianRmsdOutcome {
                 format!("on {} threads", self.threads)
             }
         );
-        let rows: Vec<Vec<String>> = self
-            .rows
-            .iter()
-            .map(|r| {
-                vec![
-                    r.estimator.clone(),
-                    format!("{:.4e}", r.rmsd_mean),
-                    format!("{:.3e}", r.rmsd_std),
-                    format!("{:.4e}", r.rmsd_min),
-                    format!("{:.4e}", r.rmsd_max),
-                    format!("{:+.1}%", -100.0 * r.reduction_vs_kf),
-                    r.paper_rmsd.map_or("—".into(), |p| format!("{p:.4e}")),
-                    format!("{:.1}", r.rmsd_joint_mean),
-                    format!("{:+.1}%", -100.0 * r.joint_reduction_vs_kf),
-                    if r.estimator.starts_with("arkf") {
-                        format!(
-                            "{:.1}% / {:.1}%",
-                            100.0 * r.alpha_below_one_share,
-                            100.0 * r.rejected_share
-                        )
-                    } else {
-                        "—".into()
-                    },
-                    format!("{:.2}", r.update_us_mean),
-                ]
-            })
-            .collect();
-        out += &report::render(
-            &[
-                "estimator",
-                "RMSD mean",
-                "std",
-                "min",
-                "max",
-                "vs kf",
-                "paper",
-                "joint RMSD",
-                "vs kf",
-                "α<1 / α=0",
-                "update µs",
-            ],
-            &rows,
-        );
+        let table: &[Column<RmsdRow>] = &[
+            ("estimator", &|r| r.estimator.clone()),
+            ("RMSD mean", &|r| format!("{:.4e}", r.rmsd_mean)),
+            ("std", &|r| format!("{:.3e}", r.rmsd_std)),
+            ("min", &|r| format!("{:.4e}", r.rmsd_min)),
+            ("max", &|r| format!("{:.4e}", r.rmsd_max)),
+            ("vs kf", &|r| format!("{:+.1}%", -100.0 * r.reduction_vs_kf)),
+            ("paper", &|r| {
+                r.paper_rmsd.map_or("—".into(), |p| format!("{p:.4e}"))
+            }),
+            ("joint RMSD", &|r| format!("{:.1}", r.rmsd_joint_mean)),
+            ("vs kf", &|r| {
+                format!("{:+.1}%", -100.0 * r.joint_reduction_vs_kf)
+            }),
+            ("α<1 / α=0", &|r| {
+                if r.estimator.starts_with("arkf") {
+                    format!(
+                        "{:.1}% / {:.1}%",
+                        100.0 * r.alpha_below_one_share,
+                        100.0 * r.rejected_share
+                    )
+                } else {
+                    "—".into()
+                }
+            }),
+            ("update µs", &|r| format!("{:.2}", r.update_us_mean)),
+        ];
+        out += &report::render_columns(table, &self.rows);
         let mut lost: Vec<(u64, usize, usize)> = self
             .runs
             .iter()

@@ -16,7 +16,7 @@ use crate::camera::PixelNoise;
 use crate::control::{self, ControlError};
 use crate::koopman::{self, KoopmanModel};
 use crate::math::Real;
-use crate::report::{self, summarize, Results, RunSummary};
+use crate::report::{self, summarize, Column, Results, RunSummary};
 use crate::scene::Scene;
 use crate::sim::{self, RunIo, RunSpec};
 use rand::{Rng, SeedableRng};
@@ -133,15 +133,6 @@ pub struct Table3Plan {
     pub pixel_noise_override: Option<PixelNoise>,
 }
 
-fn run_seed(seed: u64, n_lift: usize, r: usize) -> u64 {
-    let mut z = seed
-        .wrapping_add((n_lift as u64).wrapping_mul(0xD1B5_4A32_D192_ED03))
-        .wrapping_add((r as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
 /// One run of `arkf_kmpc` with `model` on a perturbed copy of `scene`.
 fn one_run(
     scene: &Scene,
@@ -151,7 +142,7 @@ fn one_run(
     r: usize,
     stop: &AtomicBool,
 ) -> Result<RunSummary, ControlError> {
-    let seed = run_seed(settings.seed, n_lift, r);
+    let seed = super::seed::derive(settings.seed, n_lift as u64, r);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut scene = scene.clone();
     let j = settings.q_jitter_rad;
@@ -268,21 +259,10 @@ pub fn run(
         pixel_noise_override: ctx.pixel_noise,
     };
     let wall_secs = started.elapsed().as_secs_f64();
-    if let Some(shard) = settings.shard {
-        let partial = Partial::new(
-            NAME,
-            plan.clone(),
-            shard,
-            total,
-            wall_secs,
-            shard::indexed(done),
-            Vec::new(),
-        );
-        let mut outcome = aggregate(plan, &[], wall_secs, meta);
-        outcome.partial = Some(partial);
-        return Ok(outcome);
-    }
-    Ok(aggregate(plan, &done, wall_secs, meta))
+    let (done, partial) = shard::take_runs(NAME, &plan, settings.shard, total, wall_secs, done);
+    let mut outcome = aggregate(plan, &done, wall_secs, meta);
+    outcome.partial = partial;
+    Ok(outcome)
 }
 
 /// Merges the partial documents of every shard of one `table3` experiment into the outcome
@@ -359,27 +339,26 @@ impl Outcome for Table3Outcome {
         )
     }
 
-    fn render(&self) -> String {
+    fn render_results(&self) -> String {
         let s = &self.settings;
-        if let Some(p) = &self.partial {
-            return p.render();
-        }
-        let table: Vec<Vec<String>> = self
-            .rows
-            .iter()
-            .map(|r| {
-                vec![
-                    r.n_lift.to_string(),
-                    format!("{:.4}", r.final_error_px_mean),
-                    format!("{:.4}", r.final_error_px_std),
-                    r.paper_final_error_px
-                        .map_or("—".into(), |p| format!("{p:.4}")),
-                    format!("{:.0}%", 100.0 * r.converged_fraction),
-                    r.runs_with_violations.to_string(),
-                    format!("{:.0}", r.step_time_us_median),
-                ]
-            })
-            .collect();
+        let table: &[Column<Table3Row>] = &[
+            ("N_lift", &|r| r.n_lift.to_string()),
+            ("final px mean", &|r| {
+                format!("{:.4}", r.final_error_px_mean)
+            }),
+            ("std", &|r| format!("{:.4}", r.final_error_px_std)),
+            ("paper", &|r| {
+                r.paper_final_error_px
+                    .map_or("—".into(), |p| format!("{p:.4}"))
+            }),
+            ("converged", &|r| {
+                format!("{:.0}%", 100.0 * r.converged_fraction)
+            }),
+            ("runs w/ violations", &|r| {
+                r.runs_with_violations.to_string()
+            }),
+            ("step µs", &|r| format!("{:.0}", r.step_time_us_median)),
+        ];
         format!(
             "Table 3 on {}: arkf_kmpc, {} runs per N_lift (start ± {} rad, pixel noise {}), seed {} ({:.1} s wall)\n{}",
             self.scene,
@@ -388,18 +367,7 @@ impl Outcome for Table3Outcome {
             self.pixel_noise.label(),
             s.seed,
             self.wall_secs,
-            report::render(
-                &[
-                    "N_lift",
-                    "final px mean",
-                    "std",
-                    "paper",
-                    "converged",
-                    "runs w/ violations",
-                    "step µs"
-                ],
-                &table
-            )
+            report::render_columns(table, &self.rows)
         )
     }
 
