@@ -19,6 +19,7 @@ pub mod record;
 pub mod report;
 pub mod robot;
 pub mod scene;
+pub mod seed;
 pub mod settings;
 pub mod sim;
 pub mod telemetry;

@@ -391,7 +391,7 @@ fn run_case(scene_name: &str, text: &str) -> Outcome {
     // The scene's own duration passed validation: its step count is bounded.
     let steps = sim::step_count(scene.task.duration_secs, scene.task.dt_secs);
     assert!(
-        steps <= scene::range::MAX_STEPS,
+        steps <= servoscope::settings::range::MAX_STEPS,
         "the scene's duration passed validation with {steps} steps"
     );
     let mut names: BTreeSet<String> = scene.controller_presets.keys().cloned().collect();

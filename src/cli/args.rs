@@ -7,8 +7,8 @@ use servoscope::camera::PixelNoise;
 use servoscope::experiment::shard::Shard;
 use servoscope::experiment::{check_writable, ExperimentError};
 use servoscope::record::SinkOptions;
-use servoscope::scene::range::MAX_NOISE_PX;
 use servoscope::scene::{self, Scene};
+use servoscope::settings::range::MAX_NOISE_PX;
 use std::path::PathBuf;
 
 /// Where the recording goes.

@@ -298,7 +298,7 @@ pub struct JacobianRmsdPlan {
 
 /// The seed of run `r` (SplitMix64 of the base seed and the index).
 pub fn run_seed(seed: u64, r: usize) -> u64 {
-    super::seed::derive(seed, 0, r)
+    crate::seed::derive(seed, 0, r)
 }
 
 /// Runs run 0 again with every estimator recorded as its own run into `recorder`, kept open

@@ -42,7 +42,6 @@ pub mod he2022;
 pub mod jacobian_rmsd;
 pub mod koopman_rmsd;
 pub mod noise;
-pub mod seed;
 pub mod shard;
 pub mod table3;
 pub mod table4;

@@ -216,10 +216,10 @@ fn validate(settings: &NoiseSettings) -> Result<(), ExperimentError> {
         return bad("--sigmas needs at least one value".into());
     }
     for &s in &settings.sigmas_px {
-        if !(s.is_finite() && (0.0..=crate::scene::range::MAX_NOISE_PX).contains(&s)) {
+        if !(s.is_finite() && (0.0..=crate::settings::range::MAX_NOISE_PX).contains(&s)) {
             return bad(format!(
                 "--sigmas {s}: every σ must be a number of pixels in [0, {}]",
-                crate::scene::range::MAX_NOISE_PX
+                crate::settings::range::MAX_NOISE_PX
             ));
         }
     }

@@ -142,7 +142,7 @@ fn one_run(
     r: usize,
     stop: &AtomicBool,
 ) -> Result<RunSummary, ControlError> {
-    let seed = super::seed::derive(settings.seed, n_lift as u64, r);
+    let seed = crate::seed::derive(settings.seed, n_lift as u64, r);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut scene = scene.clone();
     let j = settings.q_jitter_rad;

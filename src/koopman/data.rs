@@ -155,16 +155,6 @@ pub struct TestSet {
     pub x: Vec<Real>,
 }
 
-/// Per-trajectory seed from the base seed, a stream tag and the index (SplitMix64).
-fn trajectory_seed(seed: u64, stream: u64, index: usize) -> u64 {
-    let mut z = seed
-        .wrapping_add(stream.wrapping_mul(0xD1B5_4A32_D192_ED03))
-        .wrapping_add((index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
 /// One trajectory: (states x(0..=len), inputs u(0..len)), flattened.
 fn trajectory(
     stepper: &Stepper,
@@ -174,7 +164,7 @@ fn trajectory(
     len: usize,
 ) -> (Vec<Real>, Vec<Real>) {
     let (n, m) = (stepper.state_dim(), stepper.input_dim());
-    let mut rng = ChaCha8Rng::seed_from_u64(trajectory_seed(settings.seed, stream, index));
+    let mut rng = ChaCha8Rng::seed_from_u64(crate::seed::derive(settings.seed, stream, index));
     let normal =
         Normal::new(0.0, settings.input_std_nm.max(1e-300)).expect("validated standard deviation");
     let r = settings.state_range;

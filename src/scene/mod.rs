@@ -15,9 +15,6 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::Arc;
 
-/// The range checks, now in [`crate::settings::range`]; kept under this name for the callers
-/// outside `scene` that still use it.
-pub use crate::settings::range;
 pub use bundled::{bundled_scene_names, bundled_scene_source, BUNDLED_SCENES};
 
 /// The true camera of the plant (ground truth: never given to a controller).

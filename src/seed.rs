@@ -1,5 +1,6 @@
-//! The seeds of Monte Carlo runs: each run's own, derived from the experiment's base seed so
-//! that a run's random numbers do not depend on which thread or shard runs it.
+//! Derived seeds: each Monte Carlo run's, each Koopman training trajectory's and each
+//! rendered frame's, from a base seed, so that their random numbers do not depend on which
+//! thread or shard draws them.
 
 /// The seed of run `index` of stream `stream` (SplitMix64 of the base seed, the stream and
 /// the index). Stream 0 is an experiment's only stream when it has one.
