@@ -5,6 +5,9 @@
 
 use crate::camera::{Intrinsics, Obstacle, Visibility};
 use crate::math::{DMat, Iso3, Real, Twist, Vec2, Vec3};
+use crate::vision::detect::DetectionStatus;
+use crate::vision::GreyImage;
+use std::sync::Arc;
 
 /// What the recorder and the report need to know about a run before its first step.
 #[derive(Debug, Clone)]
@@ -161,6 +164,14 @@ pub struct StepTelemetry {
     pub features_measured_px: Vec<Option<Vec2>>,
     /// Visibility of every target point.
     pub visibility: Vec<Visibility>,
+    /// Rendered camera: the whole frame, on the steps a recorded run keeps it.
+    pub camera_image: Option<Arc<GreyImage>>,
+    /// Rendered camera: the detector's status for every target point (empty with the points
+    /// camera).
+    pub detection_status: Vec<DetectionStatus>,
+    /// Rendered camera: ‖detection − true projection‖ for every target point, pixels (NaN
+    /// when not detected; empty with the points camera).
+    pub detection_error_px: Vec<Real>,
     /// Per-point error ‖s_i − s_i*‖ of the noise-free projection, pixels (NaN if behind).
     pub error_per_point_px: Vec<Real>,
     /// ‖s − s*‖₂ over all points, noise-free, pixels.
@@ -263,6 +274,15 @@ pub struct TraceRow {
     /// The camera twist the controller intended (camera frame, [v m/s; ω rad/s]), if it
     /// reasons at that level.
     pub camera_twist: Option<[Real; 6]>,
+    /// Rendered camera: the detector's status per target point (empty with the points
+    /// camera).
+    pub detection_status: Vec<DetectionStatus>,
+    /// Rendered camera: ‖detection − true projection‖ per target point, pixels (NaN when
+    /// not detected).
+    pub detection_error_px: Vec<Real>,
+    /// Rendered camera: `(i, j)` when feature i's detection lies nearer feature j's true
+    /// projection than its own (a swap of the two).
+    pub detection_swaps: Vec<(usize, usize)>,
 }
 
 /// What a finished run hands to `report`.

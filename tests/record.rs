@@ -2,7 +2,6 @@
 //! with a live sink that is unreachable or breaks), and the error paths of the sinks.
 
 use servoscope::control;
-use servoscope::math::Iso3;
 use servoscope::record::{read_rrd, RecordError, Recorder, RrdContents, SinkOptions};
 use servoscope::report::{run_session, SessionOutcome};
 use servoscope::scene::{self, Scene};
@@ -448,26 +447,7 @@ fn a_step_before_its_begin_is_an_error() {
     let mut recorder = Recorder::open("servoscope-test", "test", &save_to(&path)).unwrap();
     let data = StepTelemetry {
         estimator_scalars: vec![("alpha".to_string(), 0.5)],
-        step: 0,
-        sim_time_secs: 0.0,
-        q: vec![],
-        qd: vec![],
-        tau_nm: vec![],
-        frames_world: vec![],
-        world_from_camera: Iso3::identity(),
-        features_true_px: vec![],
-        features_measured_px: vec![],
-        visibility: vec![],
-        error_per_point_px: vec![],
-        error_norm_px: 0.0,
-        jacobian_true: None,
-        jacobian_used: None,
-        camera_twist_cmd: None,
-        controller_scalars: vec![],
-        solver: None,
-        saturated_joints: 0,
-        step_time_us: 0.0,
-        events: vec![],
+        ..StepTelemetry::default()
     };
     let err = recorder
         .log(&Telemetry::Step {

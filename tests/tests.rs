@@ -17,6 +17,7 @@ mod misbehaving;
 mod mpc;
 mod noise;
 mod record;
+mod rendered;
 mod robot;
 mod scene;
 mod shard;

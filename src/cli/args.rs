@@ -9,6 +9,7 @@ use servoscope::experiment::{check_writable, ExperimentError};
 use servoscope::record::SinkOptions;
 use servoscope::scene::{self, Scene};
 use servoscope::settings::range::MAX_NOISE_PX;
+use servoscope::vision::CameraModel;
 use std::path::PathBuf;
 
 /// Where the recording goes.
@@ -103,7 +104,8 @@ pub struct SeedArg {
     pub seed: u64,
 }
 
-/// Pixel noise for every run, replacing the scene's `camera.noise` without editing the file.
+/// What the camera measures in every run, replacing the scene's `camera.noise` and
+/// `camera.model` without editing the file.
 #[derive(Args, Debug, Clone, Default)]
 pub struct NoiseArgs {
     /// Gaussian pixel noise: standard deviation σ per axis, px, in every run (replacing the
@@ -113,9 +115,19 @@ pub struct NoiseArgs {
     /// Uniform pixel noise in [−B, B) px per axis in every run (replacing the scene's).
     #[arg(long, value_name = "B_PX")]
     pub pixel_noise_uniform: Option<f64>,
+    /// The camera in every run (replacing the scene's `camera.model`): `points` (true
+    /// projections plus the pixel noise) or `rendered` (an image drawn from the true camera,
+    /// `[camera.render]`, and a dot detector on it, `[camera.detector]`; docs/camera.md)
+    #[arg(long, value_name = "MODEL", value_parser = ["points", "rendered"])]
+    pub camera: Option<String>,
 }
 
 impl NoiseArgs {
+    /// The camera-model override; `None` when not given.
+    pub fn camera_model(&self) -> Option<CameraModel> {
+        self.camera.as_deref().and_then(|m| m.parse().ok())
+    }
+
     /// The override, checked (finite, 0 ≤ value ≤ the scene limit); `None` when not given.
     pub fn noise(&self) -> Result<Option<PixelNoise>, ExperimentError> {
         let check = |flag: &str, v: f64| {

@@ -447,7 +447,8 @@ impl<'a> Common<'a> {
             Some(noise) => noise.noise()?,
             None => None,
         };
-        let ctx = context(self.output.quiet, sinks.as_ref(), pixel_noise);
+        let mut ctx = context(self.output.quiet, sinks.as_ref(), pixel_noise);
+        ctx.camera_model = self.noise.and_then(NoiseArgs::camera_model);
         finish(&mut run(&ctx)?, self.output)
     }
 }

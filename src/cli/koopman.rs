@@ -123,6 +123,7 @@ fn fit(a: &KoopmanFitArgs) -> Result<ExitCode, Failure> {
         progress: show_progress(a.data.quiet),
         recording: None,
         pixel_noise: None,
+        camera_model: None,
     };
     let bar = ctx.progress_bar(settings.trajectories as u64, "trajectories");
     let started = std::time::Instant::now();
@@ -198,6 +199,7 @@ fn dataset(a: &KoopmanDatasetArgs) -> Result<ExitCode, Failure> {
         progress: show_progress(a.data.quiet),
         recording: None,
         pixel_noise: None,
+        camera_model: None,
     };
     let bar = ctx.progress_bar((settings.trajectories + a.tests) as u64, "trajectories");
     let data = koopman::generate_until(&stepper, &settings, bar.as_ref(), Some(&STOP));

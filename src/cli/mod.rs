@@ -124,6 +124,7 @@ pub fn context<'a>(
         progress: show_progress(quiet),
         recording,
         pixel_noise,
+        camera_model: None,
     }
 }
 

@@ -120,11 +120,9 @@ fn session_command(
             scene.name
         )));
     }
-    let mut outcome = compare::run(
-        &context(a.output.quiet, Some(&sinks), a.noise.noise()?),
-        &scene,
-        &settings,
-    )?;
+    let mut ctx = context(a.output.quiet, Some(&sinks), a.noise.noise()?);
+    ctx.camera_model = a.noise.camera_model();
+    let mut outcome = compare::run(&ctx, &scene, &settings)?;
     finish(&mut outcome, &a.output)
 }
 

@@ -115,7 +115,7 @@ pub fn run(
     scene: &Scene,
     settings: &SessionSettings,
 ) -> Result<SessionReport, ExperimentError> {
-    let scene = &ctx.scene(scene);
+    let scene = &ctx.scene(scene)?;
     let specs = plan(scene, settings)?;
     let mut meta = Meta::of(ctx);
     let seed = specs.first().map_or(scene.task.seed, |s| s.seed);

@@ -337,7 +337,7 @@ pub fn run(
     scene: &Scene,
     settings: &JacobianRmsdSettings,
 ) -> Result<JacobianRmsdOutcome, ExperimentError> {
-    let scene = &ctx.scene(scene);
+    let scene = &ctx.scene(scene)?;
     validate(scene, settings)?;
     let mut meta = Meta::of(ctx);
     let recorder = if settings.shard.is_none_or(|s| s.index == 0) {

@@ -53,6 +53,7 @@ use crate::control::ControlError;
 use crate::record::{RecordError, Recorder, SinkOptions};
 use crate::report::Results;
 use crate::scene::{Scene, SceneError};
+use crate::vision::{CameraModel, RenderedCamera};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -70,6 +71,9 @@ pub struct Context<'a> {
     /// Pixel noise of every run, replacing each scene's `camera.noise` (CLI `--pixel-noise`,
     /// `--pixel-noise-uniform`); `None`: each scene's own.
     pub pixel_noise: Option<PixelNoise>,
+    /// The camera model of every run, replacing each scene's `camera.model` (CLI
+    /// `--camera`); `None`: each scene's own.
+    pub camera_model: Option<CameraModel>,
 }
 
 impl<'a> Context<'a> {
@@ -80,31 +84,54 @@ impl<'a> Context<'a> {
             progress: false,
             recording: None,
             pixel_noise: None,
+            camera_model: None,
         }
     }
 
-    /// `scene` with this context's overrides applied (the pixel noise).
-    pub fn scene(&self, scene: &Scene) -> Scene {
+    /// `scene` with this context's overrides applied (the pixel noise, the camera model); a
+    /// rendered camera on an image too large to render is an error.
+    pub fn scene(&self, scene: &Scene) -> Result<Scene, ExperimentError> {
         let mut scene = scene.clone();
         if let Some(noise) = self.pixel_noise {
             scene.camera.noise = noise;
         }
-        scene
+        if let Some(model) = self.camera_model {
+            scene.camera.model = model;
+            if model == CameraModel::Rendered {
+                let sensor = &scene.camera.sensor;
+                RenderedCamera::check_frame_size(sensor.width_px, sensor.height_px).map_err(
+                    |e| {
+                        ExperimentError::Invalid(format!(
+                            "--camera rendered on `{}`: {e}",
+                            scene.name
+                        ))
+                    },
+                )?;
+            }
+        }
+        Ok(scene)
     }
 
     /// Loads a scene (path or bundled name) and applies this context's overrides.
     pub fn load_scene(&self, name: &str) -> Result<Scene, ExperimentError> {
-        Ok(self.scene(&crate::scene::load(name)?))
+        self.scene(&crate::scene::load(name)?)
     }
 
-    /// The note an outcome carries when the pixel noise was overridden.
-    pub fn noise_note(&self) -> Option<String> {
-        self.pixel_noise.map(|n| {
+    /// The notes an outcome carries when the pixel noise or the camera was overridden.
+    pub fn override_notes(&self) -> Vec<String> {
+        let noise = self.pixel_noise.map(|n| {
             format!(
                 "pixel noise {} in every run (replacing the scenes' own)",
                 n.label()
             )
-        })
+        });
+        let camera = self.camera_model.map(|m| {
+            format!(
+                "camera `{}` in every run (replacing the scenes' own)",
+                m.as_str()
+            )
+        });
+        noise.into_iter().chain(camera).collect()
     }
 
     /// True once a stop was requested.
@@ -182,6 +209,9 @@ pub struct Meta {
     /// The pixel noise that replaced the scenes' own (`--pixel-noise`); written to the
     /// results JSON as `pixel_noise`.
     pub pixel_noise: Option<PixelNoise>,
+    /// The camera model that replaced the scenes' own (`--camera`); written to the results
+    /// JSON as `camera`.
+    pub camera_model: Option<CameraModel>,
     /// Recordings still open: [`close_recordings`] writes the report into them and closes
     /// them (dropped unclosed, a file is still complete, without the report).
     pub open_recordings: OpenRecordings,
@@ -211,11 +241,13 @@ pub fn close_recordings(outcome: &mut dyn Outcome) {
 }
 
 impl Meta {
-    /// The meta of an experiment run in `ctx`: the pixel-noise override and its note.
+    /// The meta of an experiment run in `ctx`: the pixel-noise and camera overrides and
+    /// their notes.
     pub fn of(ctx: &Context) -> Self {
         Self {
-            notes: ctx.noise_note().into_iter().collect(),
+            notes: ctx.override_notes(),
             pixel_noise: ctx.pixel_noise,
+            camera_model: ctx.camera_model,
             ..Self::default()
         }
     }
@@ -274,8 +306,14 @@ pub trait Outcome {
 /// The results JSON of `outcome`: [`Outcome::results`] and the pixel-noise override.
 pub fn results_json<O: Outcome + ?Sized>(outcome: &O) -> serde_json::Value {
     let mut doc = serde_json::to_value(outcome.results()).unwrap_or_default();
-    if let (Some(noise), Some(map)) = (outcome.meta().pixel_noise, doc.as_object_mut()) {
-        map.insert("pixel_noise".into(), noise.to_json());
+    let meta = outcome.meta();
+    if let Some(map) = doc.as_object_mut() {
+        if let Some(noise) = meta.pixel_noise {
+            map.insert("pixel_noise".into(), noise.to_json());
+        }
+        if let Some(model) = meta.camera_model {
+            map.insert("camera".into(), model.as_str().into());
+        }
     }
     doc
 }

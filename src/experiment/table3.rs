@@ -221,7 +221,7 @@ pub fn run(
     scene: &Scene,
     settings: &Table3Settings,
 ) -> Result<Table3Outcome, ExperimentError> {
-    let scene = &ctx.scene(scene);
+    let scene = &ctx.scene(scene)?;
     validate(scene, settings)?;
     let started = std::time::Instant::now();
     let mut meta = Meta::of(ctx);

@@ -61,6 +61,9 @@ pub enum RecordError {
     /// The blueprint could not be sent.
     #[error("cannot send the viewer blueprint: {0}")]
     Blueprint(String),
+    /// A camera frame could not be encoded for the recording.
+    #[error("cannot encode a camera frame: {0}")]
+    Encode(String),
     /// A step or end message arrived for a run whose `Begin` was never seen.
     #[error("telemetry for run `{0}` arrived before its Begin message")]
     UnknownRun(String),

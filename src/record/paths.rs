@@ -11,6 +11,8 @@ pub(crate) mod leaf {
     pub const IMAGE: &str = "image";
     /// Desired pattern (static boxes).
     pub const IMAGE_DESIRED: &str = "image/desired";
+    /// The rendered camera's frame (a JPEG image under the features).
+    pub const IMAGE_FRAME: &str = "image/frame";
     /// Image border (static box).
     pub const IMAGE_BORDER: &str = "image/border";
     /// Measured features (points).

@@ -22,6 +22,7 @@ use super::RecordError;
 use crate::camera::ObstacleShape;
 use crate::math::{DMat, Iso3, Real, Vec2, Vec3};
 use crate::telemetry::{EndReason, Moment, RunHeader, StepTelemetry, Telemetry};
+use crate::vision::GreyImage;
 use rerun::{AsComponents, EntityPath, RecordingStream};
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -45,6 +46,9 @@ pub const MAX_ROWS_PER_CHUNK: usize = 2000;
 pub const BACKPRESSURE_AFTER_STEPS: u64 = 10_000;
 /// The longest a send waits for the sinks (a stalled live viewer must not stop the run).
 pub const BACKPRESSURE_WAIT: std::time::Duration = std::time::Duration::from_secs(5);
+/// JPEG quality of the rendered camera's frames in the recording (a 1024 × 1024 frame is
+/// then about 100 kB; see docs/camera.md).
+pub const FRAME_JPEG_QUALITY: u8 = 85;
 /// Ĵ, J and Ĵ − J are logged as numbers (a markdown table) every this many steps.
 pub const JACOBIAN_NUMBERS_EVERY_STEPS: u64 = 10;
 /// Half size of the squares marking the desired pattern, as a fraction of the image's
@@ -230,9 +234,15 @@ impl RunState {
         );
     }
 
-    /// The image plane: measured and true features, and the trail.
+    /// The image plane: the rendered camera's frame, measured and true features, and the
+    /// trail.
     fn push_image(&mut self, rec: &RecordingStream, d: &StepTelemetry) -> Result<(), RecordError> {
         let (step, t) = (d.step, d.sim_time_secs);
+        if let Some(image) = &d.camera_image {
+            rec.set_time_sequence("step", step as i64);
+            rec.set_duration_secs("sim_time", t);
+            put(rec, &(&self.root / leaf::IMAGE_FRAME), &jpeg(image)?)?;
+        }
         self.features.row(step, t).push(
             d.features_measured_px
                 .iter()
@@ -531,6 +541,20 @@ fn style(
             .with_colors([color])
             .with_widths([1.5f32]),
     )
+}
+
+/// A grey frame as a JPEG image (quality [`FRAME_JPEG_QUALITY`]).
+fn jpeg(image: &GreyImage) -> Result<rerun::EncodedImage, RecordError> {
+    let mut bytes = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, FRAME_JPEG_QUALITY)
+        .encode(
+            &image.data,
+            image.width,
+            image.height,
+            image::ExtendedColorType::L8,
+        )
+        .map_err(|e| RecordError::Encode(e.to_string()))?;
+    Ok(rerun::EncodedImage::from_file_contents(bytes).with_media_type(rerun::MediaType::JPEG))
 }
 
 fn text(message: impl Into<String>, level: &'static str) -> rerun::TextLog {

@@ -13,6 +13,7 @@ use super::paths::leaf;
 use crate::camera::Visibility;
 use crate::math::Real;
 use crate::telemetry::StepTelemetry;
+use crate::vision::detect::DetectionStatus;
 
 /// How many series a signal has, where they live and what the legend calls them (always
 /// after the run's name).
@@ -138,6 +139,32 @@ pub(crate) const SOLVER: Signal =
         }
     });
 
+/// Rendered camera: ‖detection − true projection‖ per feature, px (a gap when not detected).
+pub(crate) const DETECTION_ERROR: Signal = Signal::new(
+    "detection/error_px",
+    Components::PerFeature("det. error {i}"),
+    |d, out| out.extend_from_slice(&d.detection_error_px),
+);
+
+/// Rendered camera: the detector's status per feature, as a number (0 tracked,
+/// 1 re-detected, 2 lost, 3 merged, 4 rejected).
+pub(crate) const DETECTION_STATUS: Signal = Signal::new(
+    "detection/status",
+    Components::PerFeature("det. status {i}"),
+    |d, out| out.extend(d.detection_status.iter().map(|s| status_code(*s))),
+);
+
+/// The number a detector status is plotted as.
+fn status_code(status: DetectionStatus) -> Real {
+    match status {
+        DetectionStatus::Tracked => 0.0,
+        DetectionStatus::Redetected => 1.0,
+        DetectionStatus::Lost => 2.0,
+        DetectionStatus::Merged => 3.0,
+        DetectionStatus::Rejected => 4.0,
+    }
+}
+
 /// The controller's step time, µs.
 pub(crate) const STEP_TIME: Signal = Signal::new(
     "timing/step_time_us",
@@ -146,7 +173,7 @@ pub(crate) const STEP_TIME: Signal = Signal::new(
 );
 
 /// Every per-step scalar signal the recorder writes.
-pub(crate) const SIGNALS: [Signal; 9] = [
+pub(crate) const SIGNALS: [Signal; 11] = [
     JOINTS_Q,
     JOINTS_QD,
     JOINTS_TAU,
@@ -156,6 +183,8 @@ pub(crate) const SIGNALS: [Signal; 9] = [
     CAMERA_TWIST,
     SOLVER,
     STEP_TIME,
+    DETECTION_ERROR,
+    DETECTION_STATUS,
 ];
 
 /// The estimator internals plotted (name under `/runs/<run>/jacobian/`, title).
@@ -233,7 +262,7 @@ impl Panel {
 }
 
 /// The session layout's time-series panels, in order within each tab.
-pub(crate) const PANELS: [Panel; 12] = {
+pub(crate) const PANELS: [Panel; 14] = {
     use PanelLegend::{Components as Parts, RunColours};
     use Shows::{Below, Children, Leaf};
     [
@@ -259,6 +288,14 @@ pub(crate) const PANELS: [Panel; 12] = {
             &[Children(SOLVER.leaf, &SOLVER_STATS)],
         ),
         Panel::more("controller step time (µs)", &[Leaf(STEP_TIME.leaf)]),
+        Panel::more(
+            "detection error (px, rendered camera)",
+            &[Below(DETECTION_ERROR.leaf)],
+        ),
+        Panel::more(
+            "detector status (0 tracked, 1 re-detected, 2 lost, 3 merged, 4 rejected)",
+            &[Below(DETECTION_STATUS.leaf)],
+        ),
     ]
 };
 

@@ -57,6 +57,9 @@ pub struct RunSummary {
     pub jacobian_rmsd: Option<Real>,
     /// The controller's solver over the run, when it solves an optimisation each step.
     pub solver: Option<SolverSummary>,
+    /// The detector against the truth (rendered camera only; absent with the points camera).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub detection: Option<super::DetectionSummary>,
 }
 
 /// Solver statistics of a run (MPC controllers).
@@ -73,7 +76,7 @@ pub struct SolverSummary {
 }
 
 /// Percentile by nearest rank of sorted values (`q` in [0, 1]).
-fn percentile(sorted: &[Real], q: Real) -> Real {
+pub(super) fn percentile(sorted: &[Real], q: Real) -> Real {
     if sorted.is_empty() {
         return 0.0;
     }
@@ -179,5 +182,6 @@ pub fn summarize(trace: &RunTrace) -> RunSummary {
         end_detail: trace.end_detail.clone(),
         jacobian_rmsd,
         solver,
+        detection: super::detection::summarize(trace),
     }
 }

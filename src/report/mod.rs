@@ -2,12 +2,14 @@
 //! or more controllers on a scene in parallel threads feeding one recorder. The
 //! experiments built on them are in [`crate::experiment`].
 
+mod detection;
 mod json;
 mod metrics;
 mod moments;
 mod runner;
 mod table;
 
+pub use detection::{DetectionSummary, OUTLIER_PX};
 pub use json::{write_json, JsonError, Results};
 pub use metrics::{summarize, RunSummary, SolverSummary, StepTimeUs};
 pub use moments::{moments, render_moments, DIVERGENCE_FACTOR};

@@ -13,7 +13,8 @@ pub const DIVERGENCE_FACTOR: Real = 10.0;
 /// The moments of `trace`, in time order: the first feature loss, the first saturation, the
 /// first joint-limit hit, the estimator diverging (‖Ĵ − J‖_F up [`DIVERGENCE_FACTOR`]-fold
 /// from its first value, or not finite), the first step the solver did not solve, the
-/// settle time (or that the run never settled), and an early stop.
+/// settle time (or that the run never settled), an early stop, and with the rendered camera
+/// the detector's first loss, first outlier and first swap of two features.
 pub fn moments(trace: &RunTrace) -> Vec<Moment> {
     let mut out = Vec::new();
     out.extend(first_feature_loss(trace));
@@ -23,6 +24,16 @@ pub fn moments(trace: &RunTrace) -> Vec<Moment> {
     out.extend(first_not_solved(trace));
     out.push(settling(trace));
     out.extend(early_stop(trace));
+    for (i, text) in [
+        super::detection::first_loss(trace),
+        super::detection::first_outlier(trace),
+        super::detection::first_swap(trace),
+    ]
+    .into_iter()
+    .flatten()
+    {
+        out.push(at(trace, i, Level::Warn, text));
+    }
     out.sort_by_key(|m| m.step);
     out
 }
@@ -219,6 +230,9 @@ mod tests {
             step_time_us: 1.0,
             jacobian_error_fro: Some(1.0),
             solver: None,
+            detection_status: Vec::new(),
+            detection_error_px: Vec::new(),
+            detection_swaps: Vec::new(),
             camera_twist: None,
         }
     }

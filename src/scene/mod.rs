@@ -11,6 +11,7 @@ mod validate;
 use crate::camera::{Intrinsics, Obstacle, PixelNoise, Sensor};
 use crate::math::{DVec, Iso3, Real, Vec2, Vec3};
 use crate::robot::Robot;
+use crate::vision::{CameraModel, RenderedCamera};
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::Arc;
@@ -26,8 +27,13 @@ pub struct CameraSetup {
     pub sensor: Sensor,
     /// True mount of the camera on the end effector.
     pub ee_from_camera: Iso3,
-    /// Pixel noise added to every measurement.
+    /// Pixel noise added to every measurement of the points camera.
     pub noise: PixelNoise,
+    /// The camera model: true projections plus `noise`, or a rendered image and a detector.
+    pub model: CameraModel,
+    /// The rendered camera's settings (used when `model` is rendered; kept for
+    /// `--camera rendered` otherwise).
+    pub rendered: RenderedCamera,
 }
 
 /// What the controller is told about the camera: rough intrinsics, rough mount, assumed depth.

@@ -76,6 +76,12 @@ pub struct RawCamera {
     pub far_m: Option<f64>,
     #[serde(default)]
     pub noise: RawNoise,
+    #[serde(default)]
+    pub model: crate::vision::CameraModel,
+    #[serde(default)]
+    pub render: crate::vision::render::RenderSettings,
+    #[serde(default)]
+    pub detector: crate::vision::detect::DetectorSettings,
 }
 
 #[derive(Debug, Default, Deserialize)]

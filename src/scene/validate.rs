@@ -12,6 +12,7 @@ use crate::robot::{
     RobotKind,
 };
 use crate::settings::range;
+use crate::vision::{CameraModel, RenderedCamera};
 use std::sync::Arc;
 
 /// Default joint-velocity servo gain on torque-controlled arms, 1/s.
@@ -374,12 +375,36 @@ fn camera(cx: &Ctx, c: &RawCamera) -> Result<CameraSetup, SceneError> {
     };
     let ee_from_camera = cx.pose("camera.mount", &c.mount)?;
     let noise = noise(cx, &c.noise)?;
+    let rendered = RenderedCamera {
+        render: c.render.clone(),
+        detector: c.detector.clone(),
+    };
+    for (table, check) in [
+        ("camera.render", rendered.render.validate()),
+        ("camera.detector", rendered.detector.validate()),
+    ] {
+        check.map_err(|e| cx.err(&key_of(&e, table), e))?;
+    }
+    if c.model == CameraModel::Rendered {
+        RenderedCamera::check_frame_size(c.width_px, c.height_px)
+            .map_err(|e| cx.err("camera.width_px", e))?;
+    }
     Ok(CameraSetup {
         intrinsics: c.intrinsics,
         sensor,
         ee_from_camera,
         noise,
+        model: c.model,
+        rendered,
     })
+}
+
+/// The key a settings message is about (it leads with it, in backticks), else `table`.
+fn key_of(message: &str, table: &str) -> String {
+    message
+        .strip_prefix('`')
+        .and_then(|rest| rest.split_once('`'))
+        .map_or_else(|| table.to_string(), |(key, _)| key.to_string())
 }
 
 /// The controller's belief from `[belief]` (defaults: the true camera, i.e. a calibrated

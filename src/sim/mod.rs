@@ -3,6 +3,7 @@
 //! for a given seed: the only randomness is the plant's seeded noise stream.
 
 mod plant;
+mod rendered;
 mod step;
 
 pub use plant::{Actuated, Plant, Sensed};
@@ -209,6 +210,9 @@ pub fn run_observed(
     let dt = scene.task.dt_secs;
     let steps = step_count(spec.duration_secs, dt);
     let mut plant = Plant::new(scene, spec.seed);
+    if out_channel.is_live() {
+        plant.keep_images(((rendered::IMAGE_EVERY_SECS / dt).round() as u64).max(1));
+    }
     let mut state = LoopState::new(scene.target_points_world.len(), steps);
     let mut end: Stop = (EndReason::Completed, None);
     for step in 0..steps {

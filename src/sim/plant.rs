@@ -1,19 +1,28 @@
 //! The plant: robot state, the true camera, the target and obstacles, and the actuation
 //! layer. It is the only owner of ground truth during a run.
 
+use super::rendered::RenderedSensing;
 use crate::camera::{interaction_matrix, Frustum, LinkCapsule, Visibility};
 use crate::control::Command;
 use crate::math::{twist_transform, DMat, DVec, Iso3, Real, Vec2, Vec3};
 use crate::robot::{rk4_step, RobotKind};
 use crate::scene::Scene;
+use crate::vision::detect::{Detection, DetectionStatus};
+use crate::vision::{CameraModel, GreyImage};
 use rand_chacha::rand_core::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use std::sync::Arc;
 
 /// What the plant's sensors see at one instant, with the ground truth beside it.
 #[derive(Debug, Clone)]
 pub struct Sensed {
-    /// Noisy pixels handed to the controller; None when not visible.
+    /// The measurements handed to the controller: noisy pixels (points camera) or the
+    /// detections (rendered camera); None when not visible or not detected.
     pub measured_px: Vec<Option<Vec2>>,
+    /// The rendered camera's detections, one per feature (None with the points camera).
+    pub detections: Option<Vec<Detection>>,
+    /// The rendered camera's whole frame, on the steps a recorded run keeps it.
+    pub image: Option<Arc<GreyImage>>,
     /// Noise-free projections (None behind the camera).
     pub true_px: Vec<Option<Vec2>>,
     /// Visibility of each point.
@@ -27,6 +36,49 @@ pub struct Sensed {
 }
 
 impl Sensed {
+    /// The detector's status per feature (empty with the points camera).
+    pub fn detection_status(&self) -> Vec<DetectionStatus> {
+        self.detections.iter().flatten().map(|d| d.status).collect()
+    }
+
+    /// `(i, j)` for every feature i whose detection lies nearer the true projection of
+    /// another feature j than its own (empty with the points camera).
+    pub fn detection_swaps(&self) -> Vec<(usize, usize)> {
+        let Some(detections) = &self.detections else {
+            return Vec::new();
+        };
+        let distance = |a: Vec2, b: Option<Vec2>| b.map_or(Real::INFINITY, |b| (a - b).norm());
+        detections
+            .iter()
+            .enumerate()
+            .filter_map(|(i, d)| {
+                let px = d.px?;
+                let own = distance(px, self.true_px[i]);
+                let (j, nearest) = self
+                    .true_px
+                    .iter()
+                    .enumerate()
+                    .map(|(j, t)| (j, distance(px, *t)))
+                    .min_by(|a, b| a.1.total_cmp(&b.1))?;
+                (j != i && nearest < own).then_some((i, j))
+            })
+            .collect()
+    }
+
+    /// ‖detection − true projection‖ per feature, px: NaN when not detected (or behind the
+    /// camera); empty with the points camera.
+    pub fn detection_error_px(&self) -> Vec<Real> {
+        self.detections
+            .iter()
+            .flatten()
+            .zip(&self.true_px)
+            .map(|(d, truth)| match (d.px, truth) {
+                (Some(px), Some(truth)) => (px - truth).norm(),
+                _ => Real::NAN,
+            })
+            .collect()
+    }
+
     /// The true image Jacobian when every point is in front of the camera: pixel velocity
     /// per twist of the camera frame the controllers *believe in* (the believed mount),
     /// `L(s, Z; true intrinsics) · Ad(true camera ← believed camera)`. That is the map an
@@ -68,6 +120,8 @@ pub struct Plant<'s> {
     /// Joint velocities.
     pub qd: DVec,
     rng: ChaCha8Rng,
+    /// The rendered camera, when the scene's camera is rendered.
+    rendered: Option<RenderedSensing>,
 }
 
 impl<'s> Plant<'s> {
@@ -81,6 +135,16 @@ impl<'s> Plant<'s> {
             q: scene.task.q_init.clone(),
             qd: DVec::zeros(n),
             rng: ChaCha8Rng::seed_from_u64(seed),
+            rendered: (scene.camera.model == CameraModel::Rendered)
+                .then(|| RenderedSensing::new(scene, seed)),
+        }
+    }
+
+    /// With the rendered camera, keeps the whole frame every `every_steps` steps (for the
+    /// recording); nothing with the points camera.
+    pub fn keep_images(&mut self, every_steps: u64) {
+        if let Some(rendered) = &mut self.rendered {
+            rendered.keep_images(every_steps);
         }
     }
 
@@ -111,8 +175,9 @@ impl<'s> Plant<'s> {
             .collect()
     }
 
-    /// Takes an image: true projections, visibility, and noisy measurements. Draws one noise
-    /// sample per point whether or not it is visible (common random numbers).
+    /// Takes an image: true projections, visibility, and the measurements. The points camera
+    /// draws one noise sample per point whether or not it is visible (common random
+    /// numbers); the rendered camera draws the frame and detects the dots in it.
     pub fn sense(&mut self) -> Sensed {
         let scene = self.scene;
         let frames_world = scene.robot.frames(&self.q);
@@ -125,6 +190,31 @@ impl<'s> Plant<'s> {
             &scene.obstacles,
             &links,
         );
+        let mut sensed = self.project(world_from_camera, frames_world, visibility);
+        if let Some(rendered) = &mut self.rendered {
+            let clicks: Vec<Option<Vec2>> = sensed
+                .true_px
+                .iter()
+                .zip(&sensed.visibility)
+                .map(|(px, vis)| px.filter(|_| vis.is_visible()))
+                .collect();
+            let (detections, image) = rendered.sense(scene, &world_from_camera, links, &clicks);
+            sensed.measured_px = detections.iter().map(|d| d.px).collect();
+            sensed.detections = Some(detections);
+            sensed.image = image;
+        }
+        sensed
+    }
+
+    /// True projections and depths, and (points camera) the noisy measurements.
+    fn project(
+        &mut self,
+        world_from_camera: Iso3,
+        frames_world: Vec<Iso3>,
+        visibility: Vec<Visibility>,
+    ) -> Sensed {
+        let scene = self.scene;
+        let points_camera = self.rendered.is_none();
         let mut true_px = Vec::new();
         let mut depths_m = Vec::new();
         let mut measured_px = Vec::new();
@@ -133,16 +223,20 @@ impl<'s> Plant<'s> {
                 .inverse_transform_point(&(*p).into())
                 .coords;
             let px = scene.camera.intrinsics.project(&p_cam);
-            let noise = scene.camera.noise.sample(&mut self.rng);
             depths_m.push(p_cam.z);
             true_px.push(px);
-            measured_px.push(match (px, vis.is_visible()) {
-                (Some(px), true) => Some(px + noise),
-                _ => None,
-            });
+            if points_camera {
+                let noise = scene.camera.noise.sample(&mut self.rng);
+                measured_px.push(match (px, vis.is_visible()) {
+                    (Some(px), true) => Some(px + noise),
+                    _ => None,
+                });
+            }
         }
         Sensed {
             measured_px,
+            detections: None,
+            image: None,
             true_px,
             visibility,
             depths_m,

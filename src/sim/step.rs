@@ -48,6 +48,9 @@ pub fn step_telemetry(
         features_true_px: sensed.true_px.clone(),
         features_measured_px: sensed.measured_px.clone(),
         visibility: sensed.visibility.clone(),
+        camera_image: sensed.image.clone(),
+        detection_status: sensed.detection_status(),
+        detection_error_px: sensed.detection_error_px(),
         error_per_point_px,
         error_norm_px,
         jacobian_true,
@@ -312,5 +315,8 @@ fn trace_row(
             a.copy_from_slice(t.as_slice());
             a
         }),
+        detection_status: sensed.detection_status(),
+        detection_error_px: sensed.detection_error_px(),
+        detection_swaps: sensed.detection_swaps(),
     }
 }

@@ -15,7 +15,10 @@
 //! recording).
 
 pub mod detect;
+mod model;
 pub mod render;
+
+pub use model::{CameraModel, RenderedCamera, MAX_RENDERED_FRAME_PX};
 
 /// A rectangle of pixels `[x0, x0 + width) × [y0, y0 + height)`; pixel `(x, y)` covers
 /// `[x, x + 1) × [y, y + 1)` in image coordinates, so its centre is at `(x + 0.5, y + 0.5)`.
