@@ -83,6 +83,32 @@ impl ObstacleShape {
             ),
         }
     }
+
+    /// First hit time of the ray `origin_local + t · dir_local` (shape frame, `dir_local` not
+    /// necessarily unit: `t` is in its units), `t ≤ max_time_of_impact`; solid, so 0 when the
+    /// origin is inside. The cast goes through parry3d in f32.
+    pub(crate) fn time_of_impact_local(
+        &self,
+        origin_local: &Vec3,
+        dir_local: &Vec3,
+        max_time_of_impact: Real,
+    ) -> Option<Real> {
+        let ray = Ray::new(to_parry_vec(origin_local), to_parry_vec(dir_local));
+        self.cast_local_ray(&ray, max_time_of_impact as f32)
+            .map(Real::from)
+    }
+
+    /// Radius of a ball centred on the shape frame's origin that holds the shape, metres.
+    pub(crate) fn bounding_radius_m(&self) -> Real {
+        match self {
+            ObstacleShape::Cuboid { half_extents_m } => half_extents_m.norm(),
+            ObstacleShape::Ball { radius_m } => *radius_m,
+            ObstacleShape::Capsule {
+                half_height_m,
+                radius_m,
+            } => half_height_m + radius_m,
+        }
+    }
 }
 
 /// An obstacle that can hide features.
@@ -121,6 +147,27 @@ impl LinkCapsule {
             0.0
         };
         (ap - t * ab).norm() <= self.radius_m
+    }
+
+    /// First hit time of the world ray `origin_world + t · dir_world` (`dir_world` not
+    /// necessarily unit: `t` is in its units) on the solid capsule, `t ≤ max_time_of_impact`;
+    /// 0 when the origin is inside. The cast goes through parry3d in f32, in coordinates
+    /// centred on the ray's origin (so they stay small).
+    pub(crate) fn time_of_impact(
+        &self,
+        origin_world: &Vec3,
+        dir_world: &Vec3,
+        max_time_of_impact: Real,
+    ) -> Option<Real> {
+        let shape = Capsule::new(
+            to_parry_vec(&(self.a_world - origin_world)),
+            to_parry_vec(&(self.b_world - origin_world)),
+            self.radius_m as f32,
+        );
+        let ray = Ray::new(to_parry_vec(&Vec3::zeros()), to_parry_vec(dir_world));
+        shape
+            .cast_local_ray(&ray, max_time_of_impact as f32, true)
+            .map(Real::from)
     }
 }
 

@@ -1,1 +1,1115 @@
-//! Rendering (in progress).
+//! The rendered camera: the grey-level image of the target's dots, and of the obstacles and
+//! arm links in front of them, seen from the *true* camera pose with the *true* intrinsics.
+//!
+//! # Image model
+//!
+//! - **Pixels.** Pixel `(x, y)` covers `[x, x + 1) × [y, y + 1)` in the image coordinates of
+//!   [`Intrinsics::project`] (`u = fx x/z + cx`), so its centre is at `(x + 0.5, y + 0.5)`
+//!   and a dot centred on the projection `u` has its blob centroid at `u`.
+//! - **Ideal irradiance.** The ray through an image point `(u, v)` has the camera-frame
+//!   direction `d = ((u − cx)/fx, (v − cy)/fy, 1)`, so its time `t` along `d` is the depth
+//!   `z` of what it meets. The nearest surface hit (`t > 0`) decides the grey: an occluder
+//!   (an obstacle when [`RenderSettings::draw_obstacles`], an arm-link capsule when
+//!   [`RenderSettings::draw_links`]) gives [`RenderSettings::occluder_grey`], a disc whose
+//!   plane the ray meets inside its radius gives [`RenderSettings::dot_grey`], nothing gives
+//!   [`RenderSettings::background_grey`]. A disc's outline is thus exactly its perspective
+//!   projection (an ellipse). There is no target plane as a surface: an occluder behind the
+//!   target's plane is drawn too. Obstacles are solid (a camera inside one sees only it);
+//!   a link capsule that contains the camera centre is skipped, as in
+//!   [`crate::camera::visibility`].
+//! - **Anti-aliased coverage.** Each pixel evaluates the surface at its 4 corners (shared
+//!   with its neighbours) and its centre; when all five agree, the pixel takes that grey,
+//!   otherwise the mean over `supersampling × supersampling` sub-sample rays at
+//!   `(x + (i + ½)/n, y + (j + ½)/n)`. A sub-pixel move therefore changes the image.
+//! - **Optics.** A separable Gaussian blur of σ = [`RenderSettings::blur_sigma_px`] with a
+//!   kernel of radius `ceil(3σ)` (normalised taps). The ideal image is defined everywhere,
+//!   outside the image bounds too, so a window is blurred from the ideal image on the window
+//!   grown by the kernel radius, and its pixels equal the whole frame's exactly.
+//! - **Sensor.** Read noise `N(0, σ²)` (σ = [`RenderSettings::read_noise_grey`]) from a
+//!   counter-based hash of `(frame_seed, x, y)` (splitmix64 → two uniforms → Box–Muller;
+//!   the pair of pixels `(2k, y)`, `(2k + 1, y)` share one draw, cosine and sine), so a
+//!   pixel's noise does not depend on which window is read; then clipping to
+//!   `[0, saturation_grey]` and rounding to 8 bits.
+//!
+//! # Evaluation
+//!
+//! A [`RenderedFrame`] is lazy: [`Frame::read`] renders only the window asked for, tile by
+//! tile (at most [`TILE_PX`] pixels a side). Each disc and occluder carries a conservative
+//! bounding box of its projection; a tile's ray tests involve only those that overlap it
+//! (grown by the kernel radius), and a tile with none is the blurred background plus noise
+//! without any ray cast. The buffers live in the frame and are reused from read to read.
+
+use super::{Frame, Rect};
+use crate::camera::{Intrinsics, LinkCapsule, Obstacle, ObstacleShape};
+use crate::math::{Iso3, Vec3};
+use std::cell::RefCell;
+
+/// Side of the square tiles a window is rendered in, pixels.
+pub const TILE_PX: u32 = 64;
+
+/// Largest [`RenderSettings::blur_sigma_px`].
+const MAX_BLUR_SIGMA_PX: f64 = 20.0;
+/// Largest [`RenderSettings::read_noise_grey`].
+const MAX_READ_NOISE_GREY: f64 = 50.0;
+/// Largest [`RenderSettings::supersampling`].
+const MAX_SUPERSAMPLING: u32 = 16;
+/// Margin added on every side of a projected bounding box, pixels (covers the f32 ray casts).
+const BOX_MARGIN_PX: f64 = 1.0;
+/// Depth under which a bounding box is taken to reach the camera plane (then it covers the
+/// whole image), metres.
+const NEAR_DEPTH_M: f64 = 1e-9;
+
+/// `[camera.render]`: how the rendered camera draws what it sees.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RenderSettings {
+    /// Radius of each target point's dark disc, metres (> 0). Default 0.004 (≈ 13 px on
+    /// `han2024_2dof`: f = 1600 px, depth ≈ 0.5 m).
+    pub dot_radius_m: f64,
+    /// Grey level of the backdrop (the target plane and beyond), 0–255. Default 200.
+    pub background_grey: f64,
+    /// Grey level of a dot, 0–255, at least 1 away from the background. Default 40.
+    pub dot_grey: f64,
+    /// Grey level of obstacles and arm links, 0–255. Default 110.
+    pub occluder_grey: f64,
+    /// Gaussian blur σ of the optics, pixels, 0–20 (0: none). Default 0.7.
+    pub blur_sigma_px: f64,
+    /// Read-noise σ, grey levels, 0–50 (0: none). Default 1.5.
+    pub read_noise_grey: f64,
+    /// Level the sensor clips above (it clips below 0 too) before quantising to 8 bits,
+    /// 1–255. Default 255.
+    pub saturation_grey: f64,
+    /// Sub-samples per pixel side where a pixel straddles an edge, 1–16. Default 4.
+    pub supersampling: u32,
+    /// Whether obstacles are drawn. Default true.
+    pub draw_obstacles: bool,
+    /// Whether arm links are drawn. Default true.
+    pub draw_links: bool,
+}
+
+impl Default for RenderSettings {
+    fn default() -> Self {
+        Self {
+            dot_radius_m: 0.004,
+            background_grey: 200.0,
+            dot_grey: 40.0,
+            occluder_grey: 110.0,
+            blur_sigma_px: 0.7,
+            read_noise_grey: 1.5,
+            saturation_grey: 255.0,
+            supersampling: 4,
+            draw_obstacles: true,
+            draw_links: true,
+        }
+    }
+}
+
+/// `Err` naming `camera.render.<key>` unless `value` is finite and in `[min, max]`.
+fn check_range(key: &str, value: f64, min: f64, max: f64) -> Result<(), String> {
+    if value.is_finite() && (min..=max).contains(&value) {
+        Ok(())
+    } else {
+        Err(format!(
+            "`camera.render.{key}` must be finite and in [{min}, {max}], got {value}"
+        ))
+    }
+}
+
+impl RenderSettings {
+    /// Checks every value's range; the message names the key as `camera.render.<key>`.
+    pub fn validate(&self) -> Result<(), String> {
+        let r = self.dot_radius_m;
+        if !(r.is_finite() && r > 0.0) {
+            return Err(format!(
+                "`camera.render.dot_radius_m` must be finite and > 0, got {r}"
+            ));
+        }
+        check_range("background_grey", self.background_grey, 0.0, 255.0)?;
+        check_range("dot_grey", self.dot_grey, 0.0, 255.0)?;
+        check_range("occluder_grey", self.occluder_grey, 0.0, 255.0)?;
+        let contrast = self.background_grey - self.dot_grey;
+        if contrast.abs() < 1.0 {
+            return Err(format!(
+                "`camera.render.dot_grey` ({}) must differ from `camera.render.background_grey` \
+                 ({}) by at least 1 grey level (the dots would not show)",
+                self.dot_grey, self.background_grey
+            ));
+        }
+        check_range("blur_sigma_px", self.blur_sigma_px, 0.0, MAX_BLUR_SIGMA_PX)?;
+        check_range(
+            "read_noise_grey",
+            self.read_noise_grey,
+            0.0,
+            MAX_READ_NOISE_GREY,
+        )?;
+        check_range("saturation_grey", self.saturation_grey, 1.0, 255.0)?;
+        if !(1..=MAX_SUPERSAMPLING).contains(&self.supersampling) {
+            return Err(format!(
+                "`camera.render.supersampling` must be in [1, {MAX_SUPERSAMPLING}], got {}",
+                self.supersampling
+            ));
+        }
+        Ok(())
+    }
+
+    /// Radius of the blur kernel, pixels: `ceil(3σ)` (0 without blur).
+    pub fn blur_radius_px(&self) -> u32 {
+        (3.0 * self.blur_sigma_px.max(0.0)).ceil() as u32
+    }
+
+    /// The normalised Gaussian taps `w[−R..=R]` (`[1]` without blur).
+    fn blur_kernel(&self) -> Vec<f64> {
+        let radius = self.blur_radius_px() as i64;
+        if radius == 0 {
+            return vec![1.0];
+        }
+        let two_var = 2.0 * self.blur_sigma_px * self.blur_sigma_px;
+        let taps: Vec<f64> = (-radius..=radius)
+            .map(|k| (-((k * k) as f64) / two_var).exp())
+            .collect();
+        let sum: f64 = taps.iter().sum();
+        taps.iter().map(|w| w / sum).collect()
+    }
+}
+
+/// A disc on the target, in the camera frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Disc {
+    /// Centre, camera frame, metres.
+    pub centre_camera_m: Vec3,
+    /// Unit normal of the disc's plane, camera frame (either side).
+    pub normal_camera: Vec3,
+    /// Radius, metres.
+    pub radius_m: f64,
+}
+
+/// What one frame shows: everything seen by the TRUE camera with the true intrinsics.
+#[derive(Debug, Clone)]
+pub struct View<'a> {
+    /// True intrinsics.
+    pub intrinsics: Intrinsics,
+    /// Image width, pixels.
+    pub width_px: u32,
+    /// Image height, pixels.
+    pub height_px: u32,
+    /// True pose of the camera in the world.
+    pub world_from_camera: Iso3,
+    /// The target's dots, camera frame.
+    pub discs: Vec<Disc>,
+    /// Obstacles, world frame (drawn when [`RenderSettings::draw_obstacles`]).
+    pub obstacles: &'a [Obstacle],
+    /// Arm-link capsules, world frame (drawn when [`RenderSettings::draw_links`]; one that
+    /// contains the camera centre is skipped).
+    pub links: Vec<LinkCapsule>,
+}
+
+/// A conservative bounding box of a projection, image coordinates.
+#[derive(Debug, Clone, Copy)]
+struct PixelBox {
+    u_min: f64,
+    u_max: f64,
+    v_min: f64,
+    v_max: f64,
+}
+
+impl PixelBox {
+    const EVERYWHERE: PixelBox = PixelBox {
+        u_min: f64::NEG_INFINITY,
+        u_max: f64::INFINITY,
+        v_min: f64::NEG_INFINITY,
+        v_max: f64::INFINITY,
+    };
+
+    /// The box of the projection of the camera-frame box `[lo, hi]`; `None` when it lies
+    /// behind the camera (no ray with `t > 0` meets it).
+    fn of_camera_box(intrinsics: &Intrinsics, lo: &Vec3, hi: &Vec3) -> Option<Self> {
+        if !(hi.z > 0.0) {
+            return None;
+        }
+        if lo.z <= NEAR_DEPTH_M || !(lo.iter().chain(hi.iter())).all(|c| c.is_finite()) {
+            return Some(Self::EVERYWHERE);
+        }
+        // On a box with z > 0, x/z is extreme at the corners.
+        let ratio_range = |l: f64, h: f64| ((l / lo.z).min(l / hi.z), (h / lo.z).max(h / hi.z));
+        let (x_min, x_max) = ratio_range(lo.x, hi.x);
+        let (y_min, y_max) = ratio_range(lo.y, hi.y);
+        Some(Self {
+            u_min: intrinsics.fx_px * x_min + intrinsics.cx_px - BOX_MARGIN_PX,
+            u_max: intrinsics.fx_px * x_max + intrinsics.cx_px + BOX_MARGIN_PX,
+            v_min: intrinsics.fy_px * y_min + intrinsics.cy_px - BOX_MARGIN_PX,
+            v_max: intrinsics.fy_px * y_max + intrinsics.cy_px + BOX_MARGIN_PX,
+        })
+    }
+
+    /// Whether the box overlaps `[u0, u1] × [v0, v1]`.
+    fn overlaps(&self, (u0, u1): (f64, f64), (v0, v1): (f64, f64)) -> bool {
+        self.u_max >= u0 && self.u_min <= u1 && self.v_max >= v0 && self.v_min <= v1
+    }
+
+    fn contains(&self, u: f64, v: f64) -> bool {
+        u >= self.u_min && u <= self.u_max && v >= self.v_min && v <= self.v_max
+    }
+}
+
+/// A disc ready for ray tests.
+#[derive(Debug, Clone)]
+struct DiscGeometry {
+    centre_camera_m: Vec3,
+    normal_camera: Vec3,
+    /// `n · c`.
+    normal_dot_centre_m: f64,
+    radius_sq_m2: f64,
+    bounds: PixelBox,
+}
+
+impl DiscGeometry {
+    /// `None` for a degenerate disc or one behind the camera.
+    fn new(disc: &Disc, intrinsics: &Intrinsics) -> Option<Self> {
+        let norm = disc.normal_camera.norm();
+        let r = disc.radius_m;
+        if !(norm > 0.0 && norm.is_finite() && r > 0.0 && r.is_finite()) {
+            return None;
+        }
+        let normal_camera = disc.normal_camera / norm;
+        let c = disc.centre_camera_m;
+        // Half extents of the disc's axis-aligned box: r √(1 − n_i²).
+        let half = normal_camera.map(|n| r * (1.0 - n * n).max(0.0).sqrt());
+        let bounds = PixelBox::of_camera_box(intrinsics, &(c - half), &(c + half))?;
+        Some(Self {
+            centre_camera_m: c,
+            normal_camera,
+            normal_dot_centre_m: normal_camera.dot(&c),
+            radius_sq_m2: r * r,
+            bounds,
+        })
+    }
+
+    /// Time (depth) at which the ray `t d` meets the disc.
+    fn hit(&self, dir: &Vec3) -> Option<f64> {
+        let n_dot_d = self.normal_camera.dot(dir);
+        if n_dot_d.abs() < 1e-12 {
+            return None;
+        }
+        let t = self.normal_dot_centre_m / n_dot_d;
+        if !(t > 0.0) {
+            return None;
+        }
+        let offset = t * dir - self.centre_camera_m;
+        (offset.norm_squared() <= self.radius_sq_m2).then_some(t)
+    }
+}
+
+/// What an occluder is.
+#[derive(Debug, Clone)]
+enum OccluderShape<'a> {
+    /// An obstacle, with the camera's pose in its frame.
+    Obstacle {
+        shape: &'a ObstacleShape,
+        obstacle_from_camera: Iso3,
+    },
+    /// An arm link, world frame.
+    Link(LinkCapsule),
+}
+
+/// An occluder ready for ray tests.
+#[derive(Debug, Clone)]
+struct Occluder<'a> {
+    shape: OccluderShape<'a>,
+    bounds: PixelBox,
+}
+
+impl Occluder<'_> {
+    /// First hit time (depth) of the ray `t d` (camera frame), `t ≤ max_t`.
+    fn hit(&self, frame: &RenderedFrame, dir_camera: &Vec3, max_t: f64) -> Option<f64> {
+        match &self.shape {
+            OccluderShape::Obstacle {
+                shape,
+                obstacle_from_camera,
+            } => shape.time_of_impact_local(
+                &obstacle_from_camera.translation.vector,
+                &(obstacle_from_camera.rotation * dir_camera),
+                max_t,
+            ),
+            OccluderShape::Link(link) => link.time_of_impact(
+                &frame.world_from_camera.translation.vector,
+                &(frame.world_from_camera.rotation * dir_camera),
+                max_t,
+            ),
+        }
+    }
+}
+
+/// Surface labels of an evaluated point (index into the grey levels).
+const BACKGROUND: u8 = 0;
+const DOT: u8 = 1;
+const OCCLUDER: u8 = 2;
+
+/// The buffers of one tile, reused.
+#[derive(Debug, Default)]
+struct Scratch {
+    active_discs: Vec<usize>,
+    active_occluders: Vec<usize>,
+    /// Corner labels of the grown tile, `(gw + 1) × (gh + 1)`.
+    corner_labels: Vec<u8>,
+    /// Ideal image of the grown tile, `gw × gh`.
+    ideal: Vec<f64>,
+    /// Horizontally blurred, `tw × gh`.
+    horizontal: Vec<f64>,
+    /// Blurred, `tw × th`.
+    blurred: Vec<f64>,
+}
+
+/// A frame, evaluated lazily window by window: see the module documentation.
+#[derive(Debug)]
+pub struct RenderedFrame<'a> {
+    settings: &'a RenderSettings,
+    intrinsics: Intrinsics,
+    width_px: u32,
+    height_px: u32,
+    world_from_camera: Iso3,
+    discs: Vec<DiscGeometry>,
+    occluders: Vec<Occluder<'a>>,
+    frame_seed: u64,
+    /// Grey level per surface label.
+    greys: [f64; 3],
+    blur_kernel: Vec<f64>,
+    /// What the blur makes of a background-only neighbourhood (same sums, same order).
+    blurred_background: f64,
+    scratch: RefCell<Scratch>,
+}
+
+/// The frame that `view` shows, drawn with `settings` (which [`RenderSettings::validate`]
+/// accepts) and read noise seeded by `frame_seed`. Cheap: pixels are computed when read.
+pub fn render<'a>(
+    settings: &'a RenderSettings,
+    view: View<'a>,
+    frame_seed: u64,
+) -> RenderedFrame<'a> {
+    let intrinsics = view.intrinsics;
+    let discs = view
+        .discs
+        .iter()
+        .filter_map(|disc| DiscGeometry::new(disc, &intrinsics))
+        .collect();
+    let occluders = prepare_occluders(settings, &view);
+    let blur_kernel = settings.blur_kernel();
+    let blurred_background = blur_constant(&blur_kernel, settings.background_grey);
+    RenderedFrame {
+        settings,
+        intrinsics,
+        width_px: view.width_px,
+        height_px: view.height_px,
+        world_from_camera: view.world_from_camera,
+        discs,
+        occluders,
+        frame_seed,
+        greys: [
+            settings.background_grey,
+            settings.dot_grey,
+            settings.occluder_grey,
+        ],
+        blur_kernel,
+        blurred_background,
+        scratch: RefCell::new(Scratch::default()),
+    }
+}
+
+/// The drawn obstacles and links of `view`, with their projected bounds.
+fn prepare_occluders<'a>(settings: &RenderSettings, view: &View<'a>) -> Vec<Occluder<'a>> {
+    let camera_from_world = view.world_from_camera.inverse();
+    let centre_world = view.world_from_camera.translation.vector;
+    let mut occluders = Vec::new();
+    if settings.draw_obstacles {
+        for obstacle in view.obstacles {
+            let camera_from_obstacle = camera_from_world * obstacle.world_from_obstacle;
+            let centre = camera_from_obstacle.translation.vector;
+            let half = obstacle_half_extents_camera(&obstacle.shape, &camera_from_obstacle);
+            let lo = centre - half;
+            let hi = centre + half;
+            if let Some(bounds) = PixelBox::of_camera_box(&view.intrinsics, &lo, &hi) {
+                occluders.push(Occluder {
+                    shape: OccluderShape::Obstacle {
+                        shape: &obstacle.shape,
+                        obstacle_from_camera: camera_from_obstacle.inverse(),
+                    },
+                    bounds,
+                });
+            }
+        }
+    }
+    if settings.draw_links {
+        for link in &view.links {
+            if link.contains_point(&centre_world) {
+                continue;
+            }
+            let a = camera_from_world * nalgebra::Point3::from(link.a_world);
+            let b = camera_from_world * nalgebra::Point3::from(link.b_world);
+            let r = Vec3::repeat(link.radius_m);
+            let lo = a.coords.inf(&b.coords) - r;
+            let hi = a.coords.sup(&b.coords) + r;
+            if let Some(bounds) = PixelBox::of_camera_box(&view.intrinsics, &lo, &hi) {
+                occluders.push(Occluder {
+                    shape: OccluderShape::Link(link.clone()),
+                    bounds,
+                });
+            }
+        }
+    }
+    occluders
+}
+
+/// Half extents of a camera-frame axis-aligned box around an obstacle, metres.
+fn obstacle_half_extents_camera(shape: &ObstacleShape, camera_from_obstacle: &Iso3) -> Vec3 {
+    let rotation = camera_from_obstacle.rotation.to_rotation_matrix();
+    let abs_rotation = rotation.matrix().abs();
+    match shape {
+        ObstacleShape::Cuboid { half_extents_m } => abs_rotation * half_extents_m,
+        ObstacleShape::Capsule {
+            half_height_m,
+            radius_m,
+        } => abs_rotation.column(2) * *half_height_m + Vec3::repeat(*radius_m),
+        ObstacleShape::Ball { .. } => Vec3::repeat(shape.bounding_radius_m()),
+    }
+}
+
+/// The separable blur of a constant image of level `level`, with the blur's own sums.
+fn blur_constant(kernel: &[f64], level: f64) -> f64 {
+    let horizontal = kernel.iter().fold(0.0, |sum, w| sum + w * level);
+    kernel.iter().fold(0.0, |sum, w| sum + w * horizontal)
+}
+
+/// splitmix64's finaliser.
+fn splitmix64(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Two independent standard normal draws for the pixel pair `(2k, y)`, `(2k + 1, y)` with
+/// `k = x / 2`: `(even, odd)`.
+fn normal_pair(frame_seed: u64, x: u32, y: u32) -> (f64, f64) {
+    let key = (u64::from(y) << 32) | u64::from(x >> 1);
+    let h1 = splitmix64(frame_seed ^ splitmix64(key));
+    let h2 = splitmix64(h1);
+    const SCALE: f64 = 1.0 / (1u64 << 53) as f64;
+    let u1 = ((h1 >> 11) + 1) as f64 * SCALE; // (0, 1]
+    let u2 = (h2 >> 11) as f64 * SCALE; // [0, 1)
+    let radius = (-2.0 * u1.ln()).sqrt();
+    let (sin, cos) = (std::f64::consts::TAU * u2).sin_cos();
+    (radius * cos, radius * sin)
+}
+
+impl RenderedFrame<'_> {
+    /// The settings it is drawn with.
+    pub fn settings(&self) -> &RenderSettings {
+        self.settings
+    }
+
+    /// Surface label of the ray through image point `(u, v)`, among the active geometry.
+    fn surface_at(&self, u: f64, v: f64, discs: &[usize], occluders: &[usize]) -> u8 {
+        let intr = &self.intrinsics;
+        let dir = Vec3::new(
+            (u - intr.cx_px) / intr.fx_px,
+            (v - intr.cy_px) / intr.fy_px,
+            1.0,
+        );
+        let mut nearest_t = f64::INFINITY;
+        let mut label = BACKGROUND;
+        for disc in discs.iter().map(|&i| &self.discs[i]) {
+            if disc.bounds.contains(u, v) {
+                if let Some(t) = disc.hit(&dir) {
+                    if t < nearest_t {
+                        nearest_t = t;
+                        label = DOT;
+                    }
+                }
+            }
+        }
+        for occluder in occluders.iter().map(|&i| &self.occluders[i]) {
+            if occluder.bounds.contains(u, v) {
+                let max_t = nearest_t.min(f64::from(f32::MAX));
+                if let Some(t) = occluder.hit(self, &dir, max_t) {
+                    if t <= nearest_t {
+                        nearest_t = t;
+                        label = OCCLUDER;
+                    }
+                }
+            }
+        }
+        label
+    }
+
+    /// Mean grey over the `n × n` sub-samples of pixel `(x, y)`.
+    fn supersampled_grey(&self, x: i64, y: i64, scratch: &Scratch) -> f64 {
+        let n = self.settings.supersampling.max(1);
+        let step = 1.0 / f64::from(n);
+        let mut sum = 0.0;
+        for j in 0..n {
+            let v = y as f64 + (f64::from(j) + 0.5) * step;
+            for i in 0..n {
+                let u = x as f64 + (f64::from(i) + 0.5) * step;
+                let label = self.surface_at(u, v, &scratch.active_discs, &scratch.active_occluders);
+                sum += self.greys[label as usize];
+            }
+        }
+        sum / f64::from(n * n)
+    }
+
+    /// Fills `scratch.ideal` with the ideal image of the `gw × gh` pixels from `(gx0, gy0)`
+    /// (possibly outside the image).
+    fn ideal_image(&self, (gx0, gy0): (i64, i64), (gw, gh): (usize, usize), scratch: &mut Scratch) {
+        let stride = gw + 1;
+        let mut corners = std::mem::take(&mut scratch.corner_labels);
+        corners.clear();
+        for j in 0..=gh {
+            let v = (gy0 + j as i64) as f64;
+            for i in 0..=gw {
+                let u = (gx0 + i as i64) as f64;
+                corners.push(self.surface_at(
+                    u,
+                    v,
+                    &scratch.active_discs,
+                    &scratch.active_occluders,
+                ));
+            }
+        }
+        let mut ideal = std::mem::take(&mut scratch.ideal);
+        ideal.clear();
+        for j in 0..gh {
+            let y = gy0 + j as i64;
+            for i in 0..gw {
+                let x = gx0 + i as i64;
+                let c = j * stride + i;
+                let corner = corners[c];
+                let agree = corners[c + 1] == corner
+                    && corners[c + stride] == corner
+                    && corners[c + stride + 1] == corner
+                    && self.surface_at(
+                        x as f64 + 0.5,
+                        y as f64 + 0.5,
+                        &scratch.active_discs,
+                        &scratch.active_occluders,
+                    ) == corner;
+                ideal.push(if agree {
+                    self.greys[corner as usize]
+                } else {
+                    self.supersampled_grey(x, y, scratch)
+                });
+            }
+        }
+        scratch.corner_labels = corners;
+        scratch.ideal = ideal;
+    }
+
+    /// Blurs `scratch.ideal` (`(tw + 2R) × (th + 2R)`) into `scratch.blurred` (`tw × th`).
+    fn blur(&self, (tw, th): (usize, usize), scratch: &mut Scratch) {
+        let kernel = &self.blur_kernel;
+        let taps = kernel.len();
+        let gw = tw + taps - 1;
+        let gh = th + taps - 1;
+        let Scratch {
+            ideal,
+            horizontal,
+            blurred,
+            ..
+        } = scratch;
+        horizontal.clear();
+        for j in 0..gh {
+            let row = &ideal[j * gw..(j + 1) * gw];
+            for i in 0..tw {
+                let window = &row[i..i + taps];
+                horizontal.push(kernel.iter().zip(window).fold(0.0, |s, (w, p)| s + w * p));
+            }
+        }
+        blurred.clear();
+        for j in 0..th {
+            for i in 0..tw {
+                let column = (0..taps).map(|k| horizontal[(j + k) * tw + i]);
+                blurred.push(kernel.iter().zip(column).fold(0.0, |s, (w, p)| s + w * p));
+            }
+        }
+    }
+
+    /// Renders the pixels of `tile` into `out` (the pixels of `rect`, row by row).
+    fn render_tile(&self, tile: Rect, rect: Rect, scratch: &mut Scratch, out: &mut [u8]) {
+        let radius = self.settings.blur_radius_px() as i64;
+        let (tw, th) = (tile.width as usize, tile.height as usize);
+        let gx0 = i64::from(tile.x0) - radius;
+        let gy0 = i64::from(tile.y0) - radius;
+        let (gw, gh) = (tw + 2 * radius as usize, th + 2 * radius as usize);
+        let u_range = (gx0 as f64, (gx0 + gw as i64) as f64);
+        let v_range = (gy0 as f64, (gy0 + gh as i64) as f64);
+        scratch.active_discs.clear();
+        scratch.active_discs.extend(
+            (0..self.discs.len()).filter(|&i| self.discs[i].bounds.overlaps(u_range, v_range)),
+        );
+        scratch.active_occluders.clear();
+        scratch.active_occluders.extend(
+            (0..self.occluders.len())
+                .filter(|&i| self.occluders[i].bounds.overlaps(u_range, v_range)),
+        );
+        if scratch.active_discs.is_empty() && scratch.active_occluders.is_empty() {
+            scratch.blurred.clear();
+            scratch.blurred.resize(tw * th, self.blurred_background);
+        } else {
+            self.ideal_image((gx0, gy0), (gw, gh), scratch);
+            if radius == 0 {
+                std::mem::swap(&mut scratch.ideal, &mut scratch.blurred);
+            } else {
+                self.blur((tw, th), scratch);
+            }
+        }
+        self.expose(tile, rect, &scratch.blurred, out);
+    }
+
+    /// Sensor: adds read noise to the blurred irradiance of `tile`, clips and quantises into
+    /// `out` (the pixels of `rect`).
+    fn expose(&self, tile: Rect, rect: Rect, blurred: &[f64], out: &mut [u8]) {
+        let sigma = self.settings.read_noise_grey;
+        let saturation = self.settings.saturation_grey;
+        let tw = tile.width as usize;
+        for j in 0..tile.height {
+            let y = tile.y0 + j;
+            let row_out = (y - rect.y0) as usize * rect.width as usize;
+            let row_in = &blurred[j as usize * tw..(j as usize + 1) * tw];
+            let mut pair = (0.0, 0.0);
+            for (i, &irradiance) in row_in.iter().enumerate() {
+                let x = tile.x0 + i as u32;
+                let noise = if sigma > 0.0 {
+                    if i == 0 || x % 2 == 0 {
+                        pair = normal_pair(self.frame_seed, x, y);
+                    }
+                    sigma * if x % 2 == 0 { pair.0 } else { pair.1 }
+                } else {
+                    0.0
+                };
+                let level = (irradiance + noise).clamp(0.0, saturation).round();
+                out[row_out + (x - rect.x0) as usize] = level as u8;
+            }
+        }
+    }
+}
+
+impl Frame for RenderedFrame<'_> {
+    fn size_px(&self) -> (u32, u32) {
+        (self.width_px, self.height_px)
+    }
+
+    fn read(&self, rect: Rect, out: &mut Vec<u8>) {
+        out.clear();
+        out.resize(rect.area(), 0);
+        let mut scratch = self.scratch.borrow_mut();
+        let mut y0 = rect.y0;
+        while y0 < rect.y0 + rect.height {
+            let height = TILE_PX.min(rect.y0 + rect.height - y0);
+            let mut x0 = rect.x0;
+            while x0 < rect.x0 + rect.width {
+                let width = TILE_PX.min(rect.x0 + rect.width - x0);
+                let tile = Rect {
+                    x0,
+                    y0,
+                    width,
+                    height,
+                };
+                self.render_tile(tile, rect, &mut scratch, out);
+                x0 += width;
+            }
+            y0 += height;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::math::Vec2;
+    use crate::vision::GreyImage;
+    use std::time::Instant;
+
+    const DEPTH_M: f64 = 0.5;
+
+    fn intrinsics() -> Intrinsics {
+        Intrinsics {
+            fx_px: 1600.0,
+            fy_px: 1600.0,
+            cx_px: 64.3,
+            cy_px: 63.7,
+        }
+    }
+
+    fn clean() -> RenderSettings {
+        RenderSettings {
+            blur_sigma_px: 0.0,
+            read_noise_grey: 0.0,
+            ..RenderSettings::default()
+        }
+    }
+
+    fn fronto_disc(x_m: f64, y_m: f64) -> Disc {
+        Disc {
+            centre_camera_m: Vec3::new(x_m, y_m, DEPTH_M),
+            normal_camera: Vec3::z(),
+            radius_m: 0.004,
+        }
+    }
+
+    fn view(discs: Vec<Disc>, obstacles: &[Obstacle], links: Vec<LinkCapsule>) -> View<'_> {
+        View {
+            intrinsics: intrinsics(),
+            width_px: 128,
+            height_px: 128,
+            world_from_camera: Iso3::identity(),
+            discs,
+            obstacles,
+            links,
+        }
+    }
+
+    /// Grey-weighted moments (weights background − grey): (mass, centroid, second central
+    /// moments xx, yy).
+    fn moments(image: &GreyImage, background: f64) -> (f64, Vec2, f64, f64) {
+        let (mut m, mut mx, mut my, mut mxx, mut myy) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for y in 0..image.height {
+            for x in 0..image.width {
+                let w = background - f64::from(image.get(x, y));
+                let (u, v) = (f64::from(x) + 0.5, f64::from(y) + 0.5);
+                m += w;
+                mx += w * u;
+                my += w * v;
+                mxx += w * u * u;
+                myy += w * v * v;
+            }
+        }
+        let c = Vec2::new(mx / m, my / m);
+        (m, c, mxx / m - c.x * c.x, myy / m - c.y * c.y)
+    }
+
+    fn whole(settings: &RenderSettings, view: View<'_>, seed: u64) -> GreyImage {
+        GreyImage::from_frame(&render(settings, view, seed))
+    }
+
+    #[test]
+    fn fronto_parallel_disc_centroid_and_area() {
+        let settings = clean();
+        let disc = fronto_disc(0.0012, -0.0007);
+        let expected = intrinsics().project(&disc.centre_camera_m).unwrap();
+        let image = whole(&settings, view(vec![disc], &[], vec![]), 1);
+        let (mass, centroid, _, _) = moments(&image, settings.background_grey);
+        assert!(
+            (centroid - expected).norm() <= 0.02,
+            "{centroid} vs {expected}"
+        );
+        let area_px2 = mass / (settings.background_grey - settings.dot_grey);
+        let r_px = 0.004 * 1600.0 / DEPTH_M;
+        let ideal = std::f64::consts::PI * r_px * r_px;
+        assert!(
+            (area_px2 / ideal - 1.0).abs() < 0.005,
+            "{area_px2} vs {ideal}"
+        );
+    }
+
+    #[test]
+    fn sub_pixel_shift_moves_the_centroid() {
+        let settings = clean();
+        let shift_m = 0.3 * DEPTH_M / 1600.0;
+        let centroid = |x_m: f64| {
+            let image = whole(
+                &settings,
+                view(vec![fronto_disc(x_m, 0.0003)], &[], vec![]),
+                1,
+            );
+            moments(&image, settings.background_grey).1
+        };
+        let (a, b) = (centroid(0.0004), centroid(0.0004 + shift_m));
+        assert!(((b.x - a.x) - 0.3).abs() <= 0.02, "moved {}", b.x - a.x);
+        assert!((b.y - a.y).abs() <= 0.02);
+    }
+
+    #[test]
+    fn a_window_equals_the_whole_frame_with_blur_and_noise() {
+        let settings = RenderSettings {
+            blur_sigma_px: 1.3,
+            read_noise_grey: 3.0,
+            ..RenderSettings::default()
+        };
+        let obstacles = [Obstacle {
+            name: "ball".into(),
+            shape: ObstacleShape::Ball { radius_m: 0.002 },
+            world_from_obstacle: Iso3::translation(0.003, 0.0, 0.3),
+        }];
+        let discs = vec![fronto_disc(0.0, 0.0), fronto_disc(-0.012, 0.01)];
+        let frame = render(&settings, view(discs, &obstacles, vec![]), 7);
+        let image = GreyImage::from_frame(&frame);
+        let mut window = Vec::new();
+        for rect in [
+            Rect::around(64.3, 63.7, 20.0, 128, 128),
+            Rect {
+                x0: 0,
+                y0: 0,
+                width: 7,
+                height: 5,
+            },
+            Rect {
+                x0: 1,
+                y0: 77,
+                width: 90,
+                height: 51,
+            },
+            Rect {
+                x0: 121,
+                y0: 3,
+                width: 7,
+                height: 80,
+            },
+            Rect {
+                x0: 33,
+                y0: 40,
+                width: 1,
+                height: 1,
+            },
+        ] {
+            frame.read(rect, &mut window);
+            let expected: Vec<u8> = (rect.y0..rect.y0 + rect.height)
+                .flat_map(|y| (rect.x0..rect.x0 + rect.width).map(move |x| (x, y)))
+                .map(|(x, y)| image.get(x, y))
+                .collect();
+            assert_eq!(window, expected, "{rect:?}");
+        }
+    }
+
+    #[test]
+    fn the_seed_decides_the_noise() {
+        let settings = RenderSettings::default();
+        let frame = |seed| {
+            whole(
+                &settings,
+                view(vec![fronto_disc(0.0, 0.0)], &[], vec![]),
+                seed,
+            )
+        };
+        let (a, b, c) = (frame(3), frame(3), frame(4));
+        assert_eq!(a, b);
+        let differing = a.data.iter().zip(&c.data).filter(|(p, q)| p != q).count();
+        assert!(differing > a.data.len() / 4, "{differing}");
+        // The noise has the configured σ on the background.
+        let background: Vec<f64> = a.data[..128 * 10].iter().map(|&p| f64::from(p)).collect();
+        let mean = background.iter().sum::<f64>() / background.len() as f64;
+        let var =
+            background.iter().map(|p| (p - mean).powi(2)).sum::<f64>() / background.len() as f64;
+        assert!((mean - 200.0).abs() < 0.2, "{mean}");
+        // 1.5² plus the quantisation's 1/12.
+        assert!(
+            (var.sqrt() - (1.5f64.powi(2) + 1.0 / 12.0).sqrt()).abs() < 0.15,
+            "{var}"
+        );
+    }
+
+    /// Centroid of the dot at the image centre with `obstacles` and `links` in front, and
+    /// the dot's projection. The occluders are drawn in the background's grey, so the
+    /// moments are those of the dot's visible part.
+    fn occluded_centroid(obstacles: &[Obstacle], links: Vec<LinkCapsule>) -> (Vec2, Vec2) {
+        let settings = RenderSettings {
+            occluder_grey: 200.0,
+            ..clean()
+        };
+        let disc = fronto_disc(0.0, 0.0);
+        let expected = intrinsics().project(&disc.centre_camera_m).unwrap();
+        let image = whole(&settings, view(vec![disc], obstacles, links), 1);
+        (moments(&image, settings.background_grey).1, expected)
+    }
+
+    #[test]
+    fn an_obstacle_in_front_hides_half_the_dot() {
+        // A box covering x < 0 of the camera frame at depth 0.3 m.
+        let obstacles = [Obstacle {
+            name: "box".into(),
+            shape: ObstacleShape::Cuboid {
+                half_extents_m: Vec3::new(0.05, 0.05, 0.01),
+            },
+            world_from_obstacle: Iso3::translation(-0.05, 0.0, 0.3),
+        }];
+        let (centroid, expected) = occluded_centroid(&obstacles, vec![]);
+        // Half disc: centroid 4r/(3π) ≈ 5.4 px to the right.
+        let r_px = 0.004 * 1600.0 / DEPTH_M;
+        let shift = 4.0 * r_px / (3.0 * std::f64::consts::PI);
+        assert!(
+            (centroid.x - expected.x - shift).abs() < 0.05,
+            "{centroid} {expected}"
+        );
+        assert!((centroid.y - expected.y).abs() < 0.02);
+        // Not drawn: the whole dot is back.
+        let settings = RenderSettings {
+            draw_obstacles: false,
+            ..clean()
+        };
+        let image = whole(
+            &settings,
+            view(vec![fronto_disc(0.0, 0.0)], &obstacles, vec![]),
+            1,
+        );
+        let (_, c, _, _) = moments(&image, 200.0);
+        assert!((c - expected).norm() < 0.02);
+    }
+
+    #[test]
+    fn a_link_in_front_hides_the_top_of_the_dot() {
+        // A horizontal capsule covering y < 0 (image top) at depth 0.3 m.
+        let link = LinkCapsule {
+            name: "link".into(),
+            a_world: Vec3::new(-0.1, -0.02, 0.3),
+            b_world: Vec3::new(0.1, -0.02, 0.3),
+            radius_m: 0.02,
+        };
+        let (centroid, expected) = occluded_centroid(&[], vec![link.clone()]);
+        assert!(centroid.y - expected.y > 5.0, "{centroid} {expected}");
+        // A capsule around the camera centre is skipped.
+        let around = LinkCapsule {
+            a_world: Vec3::new(0.0, 0.0, -0.1),
+            b_world: Vec3::new(0.0, 0.0, 0.1),
+            ..link
+        };
+        let (centroid, expected) = occluded_centroid(&[], vec![around]);
+        assert!((centroid - expected).norm() < 0.02);
+    }
+
+    #[test]
+    fn a_tilted_disc_is_an_ellipse() {
+        let settings = clean();
+        let tilt = 60f64.to_radians();
+        let disc = Disc {
+            normal_camera: Vec3::new(tilt.sin(), 0.0, -tilt.cos()),
+            ..fronto_disc(0.0, 0.0)
+        };
+        let image = whole(&settings, view(vec![disc], &[], vec![]), 1);
+        let (_, _, var_u, var_v) = moments(&image, settings.background_grey);
+        // Foreshortened along u by cos 60° = ½: variances in ratio ≈ ¼.
+        assert!((var_u / var_v - 0.25).abs() < 0.03, "{var_u} {var_v}");
+    }
+
+    #[test]
+    fn validate_names_the_key() {
+        assert_eq!(RenderSettings::default().validate(), Ok(()));
+        let cases = [
+            (
+                RenderSettings {
+                    dot_radius_m: -1.0,
+                    ..Default::default()
+                },
+                "`camera.render.dot_radius_m` must be finite and > 0, got -1",
+            ),
+            (
+                RenderSettings {
+                    blur_sigma_px: 1e300,
+                    ..Default::default()
+                },
+                "`camera.render.blur_sigma_px`",
+            ),
+            (
+                RenderSettings {
+                    dot_grey: 200.5,
+                    ..Default::default()
+                },
+                "`camera.render.dot_grey`",
+            ),
+            (
+                RenderSettings {
+                    supersampling: 0,
+                    ..Default::default()
+                },
+                "`camera.render.supersampling`",
+            ),
+            (
+                RenderSettings {
+                    read_noise_grey: f64::NAN,
+                    ..Default::default()
+                },
+                "`camera.render.read_noise_grey`",
+            ),
+            (
+                RenderSettings {
+                    saturation_grey: 300.0,
+                    ..Default::default()
+                },
+                "`camera.render.saturation_grey`",
+            ),
+        ];
+        for (settings, message) in cases {
+            let err = settings.validate().unwrap_err();
+            assert!(err.starts_with(message), "{err}");
+        }
+    }
+
+    #[test]
+    fn settings_read_from_toml_with_defaults() {
+        let settings: RenderSettings = toml::from_str("dot_radius_m = 0.01").unwrap();
+        assert_eq!(
+            settings,
+            RenderSettings {
+                dot_radius_m: 0.01,
+                ..Default::default()
+            }
+        );
+        assert!(toml::from_str::<RenderSettings>("dot_radius = 0.01").is_err());
+        let text = toml::to_string(&RenderSettings::default()).unwrap();
+        assert_eq!(
+            toml::from_str::<RenderSettings>(&text).unwrap(),
+            RenderSettings::default()
+        );
+    }
+
+    /// Timing on the `han2024_2dof` geometry (1024², f = 1600 px, a dot at 0.5 m):
+    /// `cargo test --release --locked --lib vision::render -- --ignored --nocapture`.
+    #[test]
+    #[ignore]
+    fn timing() {
+        let settings = RenderSettings::default();
+        let intrinsics = Intrinsics {
+            fx_px: 1600.0,
+            fy_px: 1600.0,
+            cx_px: 512.0,
+            cy_px: 512.0,
+        };
+        let discs: Vec<Disc> = [(-0.03, -0.03), (0.03, -0.03), (0.03, 0.03), (-0.03, 0.03)]
+            .iter()
+            .map(|&(x, y)| fronto_disc(x, y))
+            .collect();
+        let view = View {
+            intrinsics,
+            width_px: 1024,
+            height_px: 1024,
+            discs: discs.clone(),
+            ..view(vec![], &[], vec![])
+        };
+        let frame = render(&settings, view, 1);
+        let p = intrinsics.project(&discs[0].centre_camera_m).unwrap();
+        let rect = Rect::around(p.x + 0.37, p.y - 0.21, 20.0, 1024, 1024);
+        let mut out = Vec::new();
+        let n = 2000;
+        let start = Instant::now();
+        for _ in 0..n {
+            frame.read(rect, &mut out);
+        }
+        let per_window = start.elapsed().as_secs_f64() / f64::from(n) * 1e6;
+        let empty = Rect {
+            x0: 700,
+            y0: 100,
+            ..rect
+        };
+        let start = Instant::now();
+        for _ in 0..n {
+            frame.read(empty, &mut out);
+        }
+        let per_empty = start.elapsed().as_secs_f64() / f64::from(n) * 1e6;
+        let start = Instant::now();
+        let image = GreyImage::from_frame(&frame);
+        let per_frame = start.elapsed().as_secs_f64() * 1e3;
+        println!(
+            "{}×{} window with a dot: {per_window:.1} µs; without: {per_empty:.1} µs; \
+             whole 1024² frame: {per_frame:.1} ms ({} px)",
+            rect.width,
+            rect.height,
+            image.data.len()
+        );
+    }
+}
