@@ -26,10 +26,11 @@
 //!   outside the image bounds too, so a window is blurred from the ideal image on the window
 //!   grown by the kernel radius, and its pixels equal the whole frame's exactly.
 //! - **Sensor.** Read noise `N(0, σ²)` (σ = [`RenderSettings::read_noise_grey`]) from a
-//!   counter-based hash of `(frame_seed, x, y)` (splitmix64 → two uniforms → Box–Muller;
-//!   the pair of pixels `(2k, y)`, `(2k + 1, y)` share one draw, cosine and sine), so a
-//!   pixel's noise does not depend on which window is read; then clipping to
-//!   `[0, saturation_grey]` and rounding to 8 bits.
+//!   counter-based hash of `(frame_seed, x, y)` (splitmix64), so a pixel's noise does not
+//!   depend on which window is read. The hash picks one of 2¹⁶ equiprobable normal
+//!   quantiles (scaled to unit variance; tails cut at ±4.3σ): a lookup instead of a
+//!   Box–Muller draw, which cost most of a window's time. Then clipping to
+//!   `[0, saturation_grey]` and rounding to 8 bits (half up).
 //!
 //! # Evaluation
 //!
@@ -284,18 +285,17 @@ impl DiscGeometry {
         })
     }
 
-    /// Time (depth) at which the ray `t d` meets the disc.
+    /// Time (depth) at which the ray `t d` meets the disc. With `t = (n·c)/(n·d)`, the test
+    /// `|t d − c|² ≤ r²` is done multiplied by `(n·d)²` (no division for a miss).
     fn hit(&self, dir: &Vec3) -> Option<f64> {
         let n_dot_d = self.normal_camera.dot(dir);
-        if n_dot_d.abs() < 1e-12 {
+        let n_dot_c = self.normal_dot_centre_m;
+        if n_dot_d.abs() < 1e-12 || !(n_dot_c * n_dot_d > 0.0) {
             return None;
         }
-        let t = self.normal_dot_centre_m / n_dot_d;
-        if !(t > 0.0) {
-            return None;
-        }
-        let offset = t * dir - self.centre_camera_m;
-        (offset.norm_squared() <= self.radius_sq_m2).then_some(t)
+        let scaled_offset = n_dot_c * dir - n_dot_d * self.centre_camera_m;
+        (scaled_offset.norm_squared() <= self.radius_sq_m2 * n_dot_d * n_dot_d)
+            .then(|| n_dot_c / n_dot_d)
     }
 }
 
@@ -364,6 +364,8 @@ struct Scratch {
 pub struct RenderedFrame<'a> {
     settings: &'a RenderSettings,
     intrinsics: Intrinsics,
+    /// `(1/fx, 1/fy)`, 1/px.
+    inv_focal_px: (f64, f64),
     width_px: u32,
     height_px: u32,
     world_from_camera: Iso3,
@@ -397,6 +399,7 @@ pub fn render<'a>(
     RenderedFrame {
         settings,
         intrinsics,
+        inv_focal_px: (1.0 / intrinsics.fx_px, 1.0 / intrinsics.fy_px),
         width_px: view.width_px,
         height_px: view.height_px,
         world_from_camera: view.world_from_camera,
@@ -486,18 +489,80 @@ fn splitmix64(mut z: u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// Two independent standard normal draws for the pixel pair `(2k, y)`, `(2k + 1, y)` with
-/// `k = x / 2`: `(even, odd)`.
-fn normal_pair(frame_seed: u64, x: u32, y: u32) -> (f64, f64) {
-    let key = (u64::from(y) << 32) | u64::from(x >> 1);
-    let h1 = splitmix64(frame_seed ^ splitmix64(key));
-    let h2 = splitmix64(h1);
-    const SCALE: f64 = 1.0 / (1u64 << 53) as f64;
-    let u1 = ((h1 >> 11) + 1) as f64 * SCALE; // (0, 1]
-    let u2 = (h2 >> 11) as f64 * SCALE; // [0, 1)
-    let radius = (-2.0 * u1.ln()).sqrt();
-    let (sin, cos) = (std::f64::consts::TAU * u2).sin_cos();
-    (radius * cos, radius * sin)
+/// log2 of the number of entries of the read-noise table.
+const NOISE_TABLE_BITS: u32 = 16;
+
+/// The standard normal quantiles `Φ⁻¹((k + ½)/N)`, `N = 2^16`, scaled to unit variance: a
+/// pixel's noise is the entry its hash picks, so it is exactly as likely as any other of
+/// these equiprobable levels (a normal law with tails cut at ±4.3σ), for the cost of a
+/// lookup.
+fn noise_table() -> &'static [f32] {
+    static TABLE: std::sync::OnceLock<Vec<f32>> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        let n = 1usize << NOISE_TABLE_BITS;
+        let quantiles: Vec<f64> = (0..n)
+            .map(|k| inverse_normal_cdf((k as f64 + 0.5) / n as f64))
+            .collect();
+        let variance = quantiles.iter().map(|q| q * q).sum::<f64>() / n as f64;
+        let scale = variance.sqrt().recip();
+        quantiles.iter().map(|q| (q * scale) as f32).collect()
+    })
+}
+
+/// Φ⁻¹(p) for `p ∈ (0, 1)`, Acklam's rational approximation (absolute error < 2e-5 over the
+/// table's quantiles: negligible against a grey level).
+fn inverse_normal_cdf(p: f64) -> f64 {
+    const A: [f64; 6] = [
+        -3.969683028665376e1,
+        2.209460984245205e2,
+        -2.759285104469687e2,
+        1.383577518672690e2,
+        -3.066479806614716e1,
+        2.506628277459239,
+    ];
+    const B: [f64; 5] = [
+        -5.447609879822406e1,
+        1.615858368580409e2,
+        -1.556989798598866e2,
+        6.680131188771972e1,
+        -1.328068155288572e1,
+    ];
+    const C: [f64; 6] = [
+        -7.784894002430293e-3,
+        -3.223964580411365e-1,
+        -2.400758277161838,
+        -2.549671010243700,
+        4.374664141464968,
+        2.938163982698783,
+    ];
+    const D: [f64; 4] = [
+        7.784695709041462e-3,
+        3.224671290700398e-1,
+        2.445134137142996,
+        3.754408661907416,
+    ];
+    const P_LOW: f64 = 0.02425;
+    let tail = |q: f64| {
+        (((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5])
+            / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0)
+    };
+    if p < P_LOW {
+        tail((-2.0 * p.ln()).sqrt())
+    } else if p > 1.0 - P_LOW {
+        -tail((-2.0 * (1.0 - p).ln()).sqrt())
+    } else {
+        let q = p - 0.5;
+        let r = q * q;
+        (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q
+            / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
+    }
+}
+
+/// The standard normal read-noise draw of pixel `(x, y)` in the frame of `frame_seed`.
+fn pixel_noise(table: &[f32], frame_seed: u64, x: u32, y: u32) -> f64 {
+    let key = (u64::from(y) << 32) | u64::from(x);
+    let hash = splitmix64(frame_seed ^ splitmix64(key));
+    f64::from(table[(hash >> (64 - NOISE_TABLE_BITS)) as usize])
 }
 
 impl RenderedFrame<'_> {
@@ -510,8 +575,8 @@ impl RenderedFrame<'_> {
     fn surface_at(&self, u: f64, v: f64, discs: &[usize], occluders: &[usize]) -> u8 {
         let intr = &self.intrinsics;
         let dir = Vec3::new(
-            (u - intr.cx_px) / intr.fx_px,
-            (v - intr.cy_px) / intr.fy_px,
+            (u - intr.cx_px) * self.inv_focal_px.0,
+            (v - intr.cy_px) * self.inv_focal_px.1,
             1.0,
         );
         let mut nearest_t = f64::INFINITY;
@@ -614,19 +679,24 @@ impl RenderedFrame<'_> {
             blurred,
             ..
         } = scratch;
+        // Row-wise multiply-adds, in tap order for each pixel (as `blur_constant`).
         horizontal.clear();
-        for j in 0..gh {
-            let row = &ideal[j * gw..(j + 1) * gw];
-            for i in 0..tw {
-                let window = &row[i..i + taps];
-                horizontal.push(kernel.iter().zip(window).fold(0.0, |s, (w, p)| s + w * p));
+        horizontal.resize(tw * gh, 0.0);
+        for (row_in, row_out) in ideal.chunks_exact(gw).zip(horizontal.chunks_exact_mut(tw)) {
+            for (k, w) in kernel.iter().enumerate() {
+                for (out, p) in row_out.iter_mut().zip(&row_in[k..k + tw]) {
+                    *out += w * p;
+                }
             }
         }
         blurred.clear();
-        for j in 0..th {
-            for i in 0..tw {
-                let column = (0..taps).map(|k| horizontal[(j + k) * tw + i]);
-                blurred.push(kernel.iter().zip(column).fold(0.0, |s, (w, p)| s + w * p));
+        blurred.resize(tw * th, 0.0);
+        for (j, row_out) in blurred.chunks_exact_mut(tw).enumerate() {
+            for (k, w) in kernel.iter().enumerate() {
+                let row_in = &horizontal[(j + k) * tw..(j + k + 1) * tw];
+                for (out, p) in row_out.iter_mut().zip(row_in) {
+                    *out += w * p;
+                }
             }
         }
     }
@@ -669,22 +739,20 @@ impl RenderedFrame<'_> {
         let sigma = self.settings.read_noise_grey;
         let saturation = self.settings.saturation_grey;
         let tw = tile.width as usize;
+        let table = noise_table();
         for j in 0..tile.height {
             let y = tile.y0 + j;
             let row_out = (y - rect.y0) as usize * rect.width as usize;
             let row_in = &blurred[j as usize * tw..(j as usize + 1) * tw];
-            let mut pair = (0.0, 0.0);
             for (i, &irradiance) in row_in.iter().enumerate() {
                 let x = tile.x0 + i as u32;
                 let noise = if sigma > 0.0 {
-                    if i == 0 || x % 2 == 0 {
-                        pair = normal_pair(self.frame_seed, x, y);
-                    }
-                    sigma * if x % 2 == 0 { pair.0 } else { pair.1 }
+                    sigma * pixel_noise(table, self.frame_seed, x, y)
                 } else {
                     0.0
                 };
-                let level = (irradiance + noise).clamp(0.0, saturation).round();
+                // ≥ 0, so truncating after + ½ rounds (half up); cheaper than `round`.
+                let level = (irradiance + noise).clamp(0.0, saturation) + 0.5;
                 out[row_out + (x - rect.x0) as usize] = level as u8;
             }
         }
@@ -988,6 +1056,23 @@ mod tests {
     }
 
     #[test]
+    fn the_noise_table_is_a_unit_normal() {
+        assert!((inverse_normal_cdf(0.975) - 1.959_963_985).abs() < 2e-5);
+        assert!((inverse_normal_cdf(0.001) + 3.090_232_306).abs() < 2e-5);
+        assert!((inverse_normal_cdf(0.841_344_746_068_543) - 1.0).abs() < 2e-5);
+        let table = noise_table();
+        let n = table.len() as f64;
+        let mean = table.iter().map(|&q| f64::from(q)).sum::<f64>() / n;
+        let var = table.iter().map(|&q| f64::from(q).powi(2)).sum::<f64>() / n;
+        let kurtosis = table.iter().map(|&q| f64::from(q).powi(4)).sum::<f64>() / n;
+        assert!(
+            mean.abs() < 1e-6 && (var - 1.0).abs() < 1e-6,
+            "{mean} {var}"
+        );
+        assert!((kurtosis - 3.0).abs() < 0.01, "{kurtosis}");
+    }
+
+    #[test]
     fn validate_names_the_key() {
         assert_eq!(RenderSettings::default().validate(), Ok(()));
         let cases = [
@@ -1063,7 +1148,19 @@ mod tests {
     #[test]
     #[ignore]
     fn timing() {
-        let settings = RenderSettings::default();
+        for (blur, noise) in [(0.7, 1.5), (0.0, 1.5), (0.7, 0.0), (0.0, 0.0)] {
+            let settings = RenderSettings {
+                blur_sigma_px: blur,
+                read_noise_grey: noise,
+                ..RenderSettings::default()
+            };
+            println!("blur {blur}, noise {noise}:");
+
+            time_han2024(&settings);
+        }
+    }
+
+    fn time_han2024(settings: &RenderSettings) {
         let intrinsics = Intrinsics {
             fx_px: 1600.0,
             fy_px: 1600.0,
@@ -1081,7 +1178,7 @@ mod tests {
             discs: discs.clone(),
             ..view(vec![], &[], vec![])
         };
-        let frame = render(&settings, view, 1);
+        let frame = render(settings, view, 1);
         let p = intrinsics.project(&discs[0].centre_camera_m).unwrap();
         let rect = Rect::around(p.x + 0.37, p.y - 0.21, 20.0, 1024, 1024);
         let mut out = Vec::new();
