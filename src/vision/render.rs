@@ -344,11 +344,39 @@ const BACKGROUND: u8 = 0;
 const DOT: u8 = 1;
 const OCCLUDER: u8 = 2;
 
+/// Indices of the discs and occluders a ray test involves.
+#[derive(Debug, Default)]
+struct Active {
+    discs: Vec<usize>,
+    occluders: Vec<usize>,
+}
+
+impl Active {
+    fn is_empty(&self) -> bool {
+        self.discs.is_empty() && self.occluders.is_empty()
+    }
+
+    /// The part of `from` whose bounds reach the row `v`.
+    fn fill_row(&mut self, from: &Active, frame: &RenderedFrame, v: f64) {
+        let on_row = |b: &PixelBox| b.v_min <= v && v <= b.v_max;
+        self.discs.clear();
+        let discs = from.discs.iter().copied();
+        self.discs
+            .extend(discs.filter(|&i| on_row(&frame.discs[i].bounds)));
+        self.occluders.clear();
+        let occluders = from.occluders.iter().copied();
+        self.occluders
+            .extend(occluders.filter(|&i| on_row(&frame.occluders[i].bounds)));
+    }
+}
+
 /// The buffers of one tile, reused.
 #[derive(Debug, Default)]
 struct Scratch {
-    active_discs: Vec<usize>,
-    active_occluders: Vec<usize>,
+    /// The geometry that may show in the tile.
+    active: Active,
+    /// Of which, the geometry that may show on the row being evaluated.
+    row: Active,
     /// Corner labels of the grown tile, `(gw + 1) × (gh + 1)`.
     corner_labels: Vec<u8>,
     /// Ideal image of the grown tile, `gw × gh`.
@@ -571,19 +599,24 @@ impl RenderedFrame<'_> {
         self.settings
     }
 
-    /// Surface label of the ray through image point `(u, v)`, among the active geometry.
-    fn surface_at(&self, u: f64, v: f64, discs: &[usize], occluders: &[usize]) -> u8 {
-        let intr = &self.intrinsics;
-        let dir = Vec3::new(
-            (u - intr.cx_px) * self.inv_focal_px.0,
-            (v - intr.cy_px) * self.inv_focal_px.1,
+    /// Camera-frame direction (z = 1) of the ray through image point `(u, v)`.
+    fn ray_direction(&self, u: f64, v: f64) -> Vec3 {
+        Vec3::new(
+            (u - self.intrinsics.cx_px) * self.inv_focal_px.0,
+            (v - self.intrinsics.cy_px) * self.inv_focal_px.1,
             1.0,
-        );
+        )
+    }
+
+    /// Surface label of the ray through image point `(u, v)`, among the `active` geometry.
+    fn surface_at(&self, u: f64, v: f64, active: &Active) -> u8 {
+        let mut dir = None;
         let mut nearest_t = f64::INFINITY;
         let mut label = BACKGROUND;
-        for disc in discs.iter().map(|&i| &self.discs[i]) {
+        for disc in active.discs.iter().map(|&i| &self.discs[i]) {
             if disc.bounds.contains(u, v) {
-                if let Some(t) = disc.hit(&dir) {
+                let dir = dir.get_or_insert_with(|| self.ray_direction(u, v));
+                if let Some(t) = disc.hit(dir) {
                     if t < nearest_t {
                         nearest_t = t;
                         label = DOT;
@@ -591,10 +624,11 @@ impl RenderedFrame<'_> {
                 }
             }
         }
-        for occluder in occluders.iter().map(|&i| &self.occluders[i]) {
+        for occluder in active.occluders.iter().map(|&i| &self.occluders[i]) {
             if occluder.bounds.contains(u, v) {
+                let dir = dir.get_or_insert_with(|| self.ray_direction(u, v));
                 let max_t = nearest_t.min(f64::from(f32::MAX));
-                if let Some(t) = occluder.hit(self, &dir, max_t) {
+                if let Some(t) = occluder.hit(self, dir, max_t) {
                     if t <= nearest_t {
                         nearest_t = t;
                         label = OCCLUDER;
@@ -614,7 +648,7 @@ impl RenderedFrame<'_> {
             let v = y as f64 + (f64::from(j) + 0.5) * step;
             for i in 0..n {
                 let u = x as f64 + (f64::from(i) + 0.5) * step;
-                let label = self.surface_at(u, v, &scratch.active_discs, &scratch.active_occluders);
+                let label = self.surface_at(u, v, &scratch.active);
                 sum += self.greys[label as usize];
             }
         }
@@ -625,24 +659,25 @@ impl RenderedFrame<'_> {
     /// (possibly outside the image).
     fn ideal_image(&self, (gx0, gy0): (i64, i64), (gw, gh): (usize, usize), scratch: &mut Scratch) {
         let stride = gw + 1;
+        let mut row = std::mem::take(&mut scratch.row);
         let mut corners = std::mem::take(&mut scratch.corner_labels);
         corners.clear();
         for j in 0..=gh {
             let v = (gy0 + j as i64) as f64;
+            row.fill_row(&scratch.active, self, v);
+            if row.is_empty() {
+                corners.resize(corners.len() + stride, BACKGROUND);
+                continue;
+            }
             for i in 0..=gw {
-                let u = (gx0 + i as i64) as f64;
-                corners.push(self.surface_at(
-                    u,
-                    v,
-                    &scratch.active_discs,
-                    &scratch.active_occluders,
-                ));
+                corners.push(self.surface_at((gx0 + i as i64) as f64, v, &row));
             }
         }
         let mut ideal = std::mem::take(&mut scratch.ideal);
         ideal.clear();
         for j in 0..gh {
             let y = gy0 + j as i64;
+            row.fill_row(&scratch.active, self, y as f64 + 0.5);
             for i in 0..gw {
                 let x = gx0 + i as i64;
                 let c = j * stride + i;
@@ -650,12 +685,7 @@ impl RenderedFrame<'_> {
                 let agree = corners[c + 1] == corner
                     && corners[c + stride] == corner
                     && corners[c + stride + 1] == corner
-                    && self.surface_at(
-                        x as f64 + 0.5,
-                        y as f64 + 0.5,
-                        &scratch.active_discs,
-                        &scratch.active_occluders,
-                    ) == corner;
+                    && self.surface_at(x as f64 + 0.5, y as f64 + 0.5, &row) == corner;
                 ideal.push(if agree {
                     self.greys[corner as usize]
                 } else {
@@ -663,6 +693,7 @@ impl RenderedFrame<'_> {
                 });
             }
         }
+        scratch.row = row;
         scratch.corner_labels = corners;
         scratch.ideal = ideal;
     }
@@ -710,16 +741,17 @@ impl RenderedFrame<'_> {
         let (gw, gh) = (tw + 2 * radius as usize, th + 2 * radius as usize);
         let u_range = (gx0 as f64, (gx0 + gw as i64) as f64);
         let v_range = (gy0 as f64, (gy0 + gh as i64) as f64);
-        scratch.active_discs.clear();
-        scratch.active_discs.extend(
+        let active = &mut scratch.active;
+        active.discs.clear();
+        active.discs.extend(
             (0..self.discs.len()).filter(|&i| self.discs[i].bounds.overlaps(u_range, v_range)),
         );
-        scratch.active_occluders.clear();
-        scratch.active_occluders.extend(
+        active.occluders.clear();
+        active.occluders.extend(
             (0..self.occluders.len())
                 .filter(|&i| self.occluders[i].bounds.overlaps(u_range, v_range)),
         );
-        if scratch.active_discs.is_empty() && scratch.active_occluders.is_empty() {
+        if active.is_empty() {
             scratch.blurred.clear();
             scratch.blurred.resize(tw * th, self.blurred_background);
         } else {
@@ -1182,25 +1214,27 @@ mod tests {
         let p = intrinsics.project(&discs[0].centre_camera_m).unwrap();
         let rect = Rect::around(p.x + 0.37, p.y - 0.21, 20.0, 1024, 1024);
         let mut out = Vec::new();
-        let n = 2000;
-        let start = Instant::now();
-        for _ in 0..n {
-            frame.read(rect, &mut out);
-        }
-        let per_window = start.elapsed().as_secs_f64() / f64::from(n) * 1e6;
+        // The fastest of 30 batches (the machine is shared): µs per read.
+        let mut time = |rect: Rect, reads: u32| {
+            (0..30)
+                .map(|_| {
+                    let start = Instant::now();
+                    for _ in 0..reads {
+                        frame.read(rect, &mut out);
+                    }
+                    start.elapsed().as_secs_f64() / f64::from(reads) * 1e6
+                })
+                .fold(f64::INFINITY, f64::min)
+        };
+        let per_window = time(rect, 100);
         let empty = Rect {
             x0: 700,
             y0: 100,
             ..rect
         };
-        let start = Instant::now();
-        for _ in 0..n {
-            frame.read(empty, &mut out);
-        }
-        let per_empty = start.elapsed().as_secs_f64() / f64::from(n) * 1e6;
-        let start = Instant::now();
+        let per_empty = time(empty, 100);
+        let per_frame = time(Rect::whole(1024, 1024), 1) * 1e-3;
         let image = GreyImage::from_frame(&frame);
-        let per_frame = start.elapsed().as_secs_f64() * 1e3;
         println!(
             "{}×{} window with a dot: {per_window:.1} µs; without: {per_empty:.1} µs; \
              whole 1024² frame: {per_frame:.1} ms ({} px)",
