@@ -259,8 +259,26 @@ struct DiscGeometry {
     normal_camera: Vec3,
     /// `n · c`.
     normal_dot_centre_m: f64,
-    radius_sq_m2: f64,
+    /// The cone of the rays through the disc, `[m00, 2m01, m11, 2m02, 2m12, m22]`.
+    cone: [f64; 6],
     bounds: PixelBox,
+}
+
+/// The cone of the rays `t d` that meet the disc of centre `c`, unit normal `n` and radius
+/// `r`: with `t = (n·c)/(n·d)`, `|t d − c|² ≤ r²` times `(n·d)²` is `dᵀ M d ≤ 0` with
+/// `A = (n·c) I − c nᵀ` and `M = AᵀA − r² n nᵀ`; returned as `[m00, 2m01, m11, 2m02, 2m12,
+/// m22]` (symmetric `M`, `d.z = 1`).
+fn disc_cone(centre: &Vec3, normal: &Vec3, radius_m: f64) -> [f64; 6] {
+    let a = nalgebra::Matrix3::identity() * normal.dot(centre) - centre * normal.transpose();
+    let m = a.transpose() * a - normal * normal.transpose() * (radius_m * radius_m);
+    [
+        m[(0, 0)],
+        2.0 * m[(0, 1)],
+        m[(1, 1)],
+        2.0 * m[(0, 2)],
+        2.0 * m[(1, 2)],
+        m[(2, 2)],
+    ]
 }
 
 impl DiscGeometry {
@@ -280,22 +298,29 @@ impl DiscGeometry {
             centre_camera_m: c,
             normal_camera,
             normal_dot_centre_m: normal_camera.dot(&c),
-            radius_sq_m2: r * r,
+            cone: disc_cone(&c, &normal_camera, r),
             bounds,
         })
     }
 
-    /// Time (depth) at which the ray `t d` meets the disc. With `t = (n·c)/(n·d)`, the test
-    /// `|t d − c|² ≤ r²` is done multiplied by `(n·d)²` (no division for a miss).
-    fn hit(&self, dir: &Vec3) -> Option<f64> {
+    /// `(n·c, n·d)` when the ray `t d` (`d.z = 1`) meets the disc, at `t = (n·c)/(n·d)`:
+    /// on the disc's side of the camera (`(n·c)(n·d) > 0`) and inside the cone
+    /// `dᵀ M d ≤ 0` (see [`disc_cone`]).
+    fn hit_fraction(&self, dir: &Vec3) -> Option<(f64, f64)> {
         let n_dot_d = self.normal_camera.dot(dir);
         let n_dot_c = self.normal_dot_centre_m;
-        if n_dot_d.abs() < 1e-12 || !(n_dot_c * n_dot_d > 0.0) {
+        if !(n_dot_c * n_dot_d > 0.0) {
             return None;
         }
-        let scaled_offset = n_dot_c * dir - n_dot_d * self.centre_camera_m;
-        (scaled_offset.norm_squared() <= self.radius_sq_m2 * n_dot_d * n_dot_d)
-            .then(|| n_dot_c / n_dot_d)
+        let [m00, m01_2, m11, m02_2, m12_2, m22] = self.cone;
+        let (x, y) = (dir.x, dir.y);
+        let q = x * (m00 * x + m01_2 * y + m02_2) + y * (m11 * y + m12_2) + m22;
+        (q <= 0.0).then_some((n_dot_c, n_dot_d))
+    }
+
+    /// Time (depth) at which the ray `t d` meets the disc.
+    fn hit(&self, dir: &Vec3) -> Option<f64> {
+        self.hit_fraction(dir).map(|(num, den)| num / den)
     }
 }
 
@@ -509,6 +534,31 @@ fn blur_constant(kernel: &[f64], level: f64) -> f64 {
     kernel.iter().fold(0.0, |sum, w| sum + w * horizontal)
 }
 
+/// `out[i] = Σ_k kernel[k] · input(k, i)`, summed from 0 in tap order for every pixel (as
+/// [`blur_constant`]), four pixels at a time in registers.
+#[inline(always)]
+fn convolve_row(kernel: &[f64], input: impl Fn(usize, usize) -> f64, out: &mut [f64]) {
+    const LANES: usize = 4;
+    let mut chunks = out.chunks_exact_mut(LANES);
+    let mut i0 = 0;
+    for chunk in &mut chunks {
+        let mut sums = [0.0; LANES];
+        for (k, w) in kernel.iter().enumerate() {
+            for (l, sum) in sums.iter_mut().enumerate() {
+                *sum += w * input(k, i0 + l);
+            }
+        }
+        chunk.copy_from_slice(&sums);
+        i0 += LANES;
+    }
+    for (l, out) in chunks.into_remainder().iter_mut().enumerate() {
+        *out = kernel
+            .iter()
+            .enumerate()
+            .fold(0.0, |sum, (k, w)| sum + w * input(k, i0 + l));
+    }
+}
+
 /// splitmix64's finaliser.
 fn splitmix64(mut z: u64) -> u64 {
     z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
@@ -610,6 +660,13 @@ impl RenderedFrame<'_> {
 
     /// Surface label of the ray through image point `(u, v)`, among the `active` geometry.
     fn surface_at(&self, u: f64, v: f64, active: &Active) -> u8 {
+        if let ([i], []) = (active.discs.as_slice(), active.occluders.as_slice()) {
+            // One candidate: no depth to compare.
+            let disc = &self.discs[*i];
+            let inside = disc.bounds.contains(u, v)
+                && disc.hit_fraction(&self.ray_direction(u, v)).is_some();
+            return if inside { DOT } else { BACKGROUND };
+        }
         let mut dir = None;
         let mut nearest_t = f64::INFINITY;
         let mut label = BACKGROUND;
@@ -710,25 +767,15 @@ impl RenderedFrame<'_> {
             blurred,
             ..
         } = scratch;
-        // Row-wise multiply-adds, in tap order for each pixel (as `blur_constant`).
         horizontal.clear();
         horizontal.resize(tw * gh, 0.0);
         for (row_in, row_out) in ideal.chunks_exact(gw).zip(horizontal.chunks_exact_mut(tw)) {
-            for (k, w) in kernel.iter().enumerate() {
-                for (out, p) in row_out.iter_mut().zip(&row_in[k..k + tw]) {
-                    *out += w * p;
-                }
-            }
+            convolve_row(kernel, |k, i| row_in[i + k], row_out);
         }
         blurred.clear();
         blurred.resize(tw * th, 0.0);
         for (j, row_out) in blurred.chunks_exact_mut(tw).enumerate() {
-            for (k, w) in kernel.iter().enumerate() {
-                let row_in = &horizontal[(j + k) * tw..(j + k + 1) * tw];
-                for (out, p) in row_out.iter_mut().zip(row_in) {
-                    *out += w * p;
-                }
-            }
+            convolve_row(kernel, |k, i| horizontal[(j + k) * tw + i], row_out);
         }
     }
 
