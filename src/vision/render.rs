@@ -27,9 +27,10 @@
 //!   grown by the kernel radius, and its pixels equal the whole frame's exactly.
 //! - **Sensor.** Read noise `N(0, σ²)` (σ = [`RenderSettings::read_noise_grey`]) from a
 //!   counter-based hash of `(frame_seed, x, y)` (splitmix64), so a pixel's noise does not
-//!   depend on which window is read. The hash picks one of 2¹⁶ equiprobable normal
-//!   quantiles (scaled to unit variance; tails cut at ±4.3σ): a lookup instead of a
-//!   Box–Muller draw, which cost most of a window's time. Then clipping to
+//!   depend on which window is read. The hash is a uniform `p` turned into `Φ⁻¹(p)` by a
+//!   16 KB table of 2¹² equiprobable bins (linear within a bin, exact in the two outer bins,
+//!   so the tails are whole): a lookup instead of a Box–Muller draw, which cost most of a
+//!   window's time. Then clipping to
 //!   `[0, saturation_grey]` and rounding to 8 bits (half up).
 //!
 //! # Evaluation
@@ -424,7 +425,8 @@ pub struct RenderedFrame<'a> {
     world_from_camera: Iso3,
     discs: Vec<DiscGeometry>,
     occluders: Vec<Occluder<'a>>,
-    frame_seed: u64,
+    /// splitmix64 of the frame's seed, the base of its pixels' noise hashes.
+    seed_hash: u64,
     /// Grey level per surface label.
     greys: [f64; 3],
     blur_kernel: Vec<f64>,
@@ -458,7 +460,7 @@ pub fn render<'a>(
         world_from_camera: view.world_from_camera,
         discs,
         occluders,
-        frame_seed,
+        seed_hash: splitmix64(frame_seed),
         greys: [
             settings.background_grey,
             settings.dot_grey,
@@ -567,23 +569,22 @@ fn splitmix64(mut z: u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// log2 of the number of entries of the read-noise table.
-const NOISE_TABLE_BITS: u32 = 16;
+/// log2 of the number of equiprobable bins of the read-noise table.
+const NOISE_TABLE_BITS: u32 = 12;
 
-/// The standard normal quantiles `Φ⁻¹((k + ½)/N)`, `N = 2^16`, scaled to unit variance: a
-/// pixel's noise is the entry its hash picks, so it is exactly as likely as any other of
-/// these equiprobable levels (a normal law with tails cut at ±4.3σ), for the cost of a
-/// lookup.
+/// `Φ⁻¹(k/N)` for `k = 1..N − 1`, `N = 2^12` (entries 0 and `N`, ±∞, unused): 16 KB, so
+/// it stays in the L1 cache.
 fn noise_table() -> &'static [f32] {
     static TABLE: std::sync::OnceLock<Vec<f32>> = std::sync::OnceLock::new();
     TABLE.get_or_init(|| {
         let n = 1usize << NOISE_TABLE_BITS;
-        let quantiles: Vec<f64> = (0..n)
-            .map(|k| inverse_normal_cdf((k as f64 + 0.5) / n as f64))
-            .collect();
-        let variance = quantiles.iter().map(|q| q * q).sum::<f64>() / n as f64;
-        let scale = variance.sqrt().recip();
-        quantiles.iter().map(|q| (q * scale) as f32).collect()
+        (0..=n)
+            .map(|k| match k {
+                0 => f32::NEG_INFINITY,
+                k if k == n => f32::INFINITY,
+                k => inverse_normal_cdf(k as f64 / n as f64) as f32,
+            })
+            .collect()
     })
 }
 
@@ -636,11 +637,23 @@ fn inverse_normal_cdf(p: f64) -> f64 {
     }
 }
 
-/// The standard normal read-noise draw of pixel `(x, y)` in the frame of `frame_seed`.
-fn pixel_noise(table: &[f32], frame_seed: u64, x: u32, y: u32) -> f64 {
+/// The standard normal read-noise draw of pixel `(x, y)` in the frame whose seed hashes to
+/// `seed_hash`: `Φ⁻¹(p)` of a uniform `p` from the pixel's hash (the inverse CDF linear
+/// within each of the table's 2¹² equiprobable bins, exact in the two outer bins, so the
+/// tails are whole).
+fn pixel_noise(table: &[f32], seed_hash: u64, x: u32, y: u32) -> f64 {
     let key = (u64::from(y) << 32) | u64::from(x);
-    let hash = splitmix64(frame_seed ^ splitmix64(key));
-    f64::from(table[(hash >> (64 - NOISE_TABLE_BITS)) as usize])
+    let hash = splitmix64(seed_hash ^ key);
+    let bin = (hash >> (64 - NOISE_TABLE_BITS)) as usize;
+    const FRACTION_BITS: u32 = 40;
+    let fraction =
+        ((hash & ((1 << FRACTION_BITS) - 1)) as f64 + 0.5) * (1.0 / (1u64 << FRACTION_BITS) as f64);
+    if bin == 0 || bin + 1 == 1 << NOISE_TABLE_BITS {
+        let p = (bin as f64 + fraction) / f64::from(1u32 << NOISE_TABLE_BITS);
+        return inverse_normal_cdf(p);
+    }
+    let (lo, hi) = (f64::from(table[bin]), f64::from(table[bin + 1]));
+    lo + fraction * (hi - lo)
 }
 
 impl RenderedFrame<'_> {
@@ -826,7 +839,7 @@ impl RenderedFrame<'_> {
             for (i, &irradiance) in row_in.iter().enumerate() {
                 let x = tile.x0 + i as u32;
                 let noise = if sigma > 0.0 {
-                    sigma * pixel_noise(table, self.frame_seed, x, y)
+                    sigma * pixel_noise(table, self.seed_hash, x, y)
                 } else {
                     0.0
                 };
@@ -1140,15 +1153,21 @@ mod tests {
         assert!((inverse_normal_cdf(0.001) + 3.090_232_306).abs() < 2e-5);
         assert!((inverse_normal_cdf(0.841_344_746_068_543) - 1.0).abs() < 2e-5);
         let table = noise_table();
-        let n = table.len() as f64;
-        let mean = table.iter().map(|&q| f64::from(q)).sum::<f64>() / n;
-        let var = table.iter().map(|&q| f64::from(q).powi(2)).sum::<f64>() / n;
-        let kurtosis = table.iter().map(|&q| f64::from(q).powi(4)).sum::<f64>() / n;
+        let draws: Vec<f64> = (0..1_000_000u32)
+            .map(|k| pixel_noise(table, splitmix64(5), k % 1000, k / 1000))
+            .collect();
+        let n = draws.len() as f64;
+        let mean = draws.iter().sum::<f64>() / n;
+        let var = draws.iter().map(|q| q * q).sum::<f64>() / n;
+        let kurtosis = draws.iter().map(|q| q.powi(4)).sum::<f64>() / n;
+        let beyond_3 = draws.iter().filter(|q| q.abs() > 3.0).count() as f64 / n;
         assert!(
-            mean.abs() < 1e-6 && (var - 1.0).abs() < 1e-6,
+            mean.abs() < 0.005 && (var - 1.0).abs() < 0.005,
             "{mean} {var}"
         );
-        assert!((kurtosis - 3.0).abs() < 0.01, "{kurtosis}");
+        assert!((kurtosis - 3.0).abs() < 0.03, "{kurtosis}");
+        // P(|N| > 3) = 0.0027.
+        assert!((beyond_3 - 0.0027).abs() < 0.0003, "{beyond_3}");
     }
 
     #[test]
