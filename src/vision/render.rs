@@ -256,12 +256,14 @@ impl PixelBox {
 /// A disc ready for ray tests.
 #[derive(Debug, Clone)]
 struct DiscGeometry {
-    centre_camera_m: Vec3,
     normal_camera: Vec3,
     /// `n · c`.
     normal_dot_centre_m: f64,
     /// The cone of the rays through the disc, `[m00, 2m01, m11, 2m02, 2m12, m22]`.
     cone: [f64; 6],
+    /// Whether the image is an ellipse, so that each row meets it in one chord
+    /// ([`DiscGeometry::chord`]); otherwise rays are tested one by one.
+    bounded: bool,
     bounds: PixelBox,
 }
 
@@ -295,11 +297,15 @@ impl DiscGeometry {
         // Half extents of the disc's axis-aligned box: r √(1 − n_i²).
         let half = normal_camera.map(|n| r * (1.0 - n * n).max(0.0).sqrt());
         let bounds = PixelBox::of_camera_box(intrinsics, &(c - half), &(c + half))?;
+        let cone = disc_cone(&c, &normal_camera, r);
+        // An ellipse: the disc wholly in front of the camera (then a ray in the cone meets
+        // the disc, not its mirror behind the camera) and a row's chord an interval.
+        let bounded = bounds.u_min.is_finite() && cone[0] > 0.0;
         Some(Self {
-            centre_camera_m: c,
             normal_camera,
+            bounded,
             normal_dot_centre_m: normal_camera.dot(&c),
-            cone: disc_cone(&c, &normal_camera, r),
+            cone,
             bounds,
         })
     }
@@ -319,9 +325,25 @@ impl DiscGeometry {
         (q <= 0.0).then_some((n_dot_c, n_dot_d))
     }
 
-    /// Time (depth) at which the ray `t d` meets the disc.
-    fn hit(&self, dir: &Vec3) -> Option<f64> {
-        self.hit_fraction(dir).map(|(num, den)| num / den)
+    /// For a bounded disc, the chord `[x_min, x_max]` of ray slopes `x = d.x` whose rays
+    /// meet it on the row of slope `y = d.y` (the roots of `dᵀ M d = 0` in `x`); `None`
+    /// when the row misses it.
+    fn chord(&self, y: f64) -> Option<(f64, f64)> {
+        let [m00, m01_2, m11, m02_2, m12_2, m22] = self.cone;
+        let b = m01_2 * y + m02_2;
+        let c = y * (m11 * y + m12_2) + m22;
+        let discriminant = b * b - 4.0 * m00 * c;
+        if !(discriminant >= 0.0) {
+            return None;
+        }
+        let root = discriminant.sqrt();
+        Some(((-b - root) / (2.0 * m00), (-b + root) / (2.0 * m00)))
+    }
+
+    /// Depth of the hit of the ray of slopes `(x, y)`.
+    fn depth(&self, x: f64, y: f64) -> f64 {
+        let n = &self.normal_camera;
+        self.normal_dot_centre_m / (n.x * x + n.y * y + n.z)
     }
 }
 
@@ -381,14 +403,50 @@ impl Active {
     fn is_empty(&self) -> bool {
         self.discs.is_empty() && self.occluders.is_empty()
     }
+}
 
-    /// The part of `from` whose bounds reach the row `v`.
-    fn fill_row(&mut self, from: &Active, frame: &RenderedFrame, v: f64) {
+/// A disc on a row: its chord there (bounded discs), or `None` to test rays one by one.
+#[derive(Debug, Clone, Copy)]
+struct RowDisc {
+    index: usize,
+    chord: Option<(f64, f64)>,
+}
+
+/// The geometry that may show on one row `v` of image points.
+#[derive(Debug, Default)]
+struct Row {
+    /// The row, image coordinates.
+    v: f64,
+    /// The row's ray slope `d.y`.
+    slope_y: f64,
+    discs: Vec<RowDisc>,
+    occluders: Vec<usize>,
+}
+
+impl Row {
+    fn is_empty(&self) -> bool {
+        self.discs.is_empty() && self.occluders.is_empty()
+    }
+
+    /// The part of `from` that may show on the row `v`, with the bounded discs' chords
+    /// (the discs the row misses dropped).
+    fn fill(&mut self, from: &Active, frame: &RenderedFrame, v: f64) {
         let on_row = |b: &PixelBox| b.v_min <= v && v <= b.v_max;
+        self.v = v;
+        self.slope_y = (v - frame.intrinsics.cy_px) * frame.inv_focal_px.1;
         self.discs.clear();
-        let discs = from.discs.iter().copied();
-        self.discs
-            .extend(discs.filter(|&i| on_row(&frame.discs[i].bounds)));
+        for &index in &from.discs {
+            let disc = &frame.discs[index];
+            if !on_row(&disc.bounds) {
+                continue;
+            }
+            if !disc.bounded {
+                self.discs.push(RowDisc { index, chord: None });
+            } else if let Some(chord) = disc.chord(self.slope_y) {
+                let chord = Some(chord);
+                self.discs.push(RowDisc { index, chord });
+            }
+        }
         self.occluders.clear();
         let occluders = from.occluders.iter().copied();
         self.occluders
@@ -402,7 +460,10 @@ struct Scratch {
     /// The geometry that may show in the tile.
     active: Active,
     /// Of which, the geometry that may show on the row being evaluated.
-    row: Active,
+    row: Row,
+    /// The sub-sample rows of the pixel row being evaluated (filled on its first pixel
+    /// that needs them).
+    sub_rows: Vec<Row>,
     /// Corner labels of the grown tile, `(gw + 1) × (gh + 1)`.
     corner_labels: Vec<u8>,
     /// Ideal image of the grown tile, `gw × gh`.
@@ -662,43 +723,35 @@ impl RenderedFrame<'_> {
         self.settings
     }
 
-    /// Camera-frame direction (z = 1) of the ray through image point `(u, v)`.
-    fn ray_direction(&self, u: f64, v: f64) -> Vec3 {
-        Vec3::new(
-            (u - self.intrinsics.cx_px) * self.inv_focal_px.0,
-            (v - self.intrinsics.cy_px) * self.inv_focal_px.1,
-            1.0,
-        )
-    }
-
-    /// Surface label of the ray through image point `(u, v)`, among the `active` geometry.
-    fn surface_at(&self, u: f64, v: f64, active: &Active) -> u8 {
-        if let ([i], []) = (active.discs.as_slice(), active.occluders.as_slice()) {
-            // One candidate: no depth to compare.
-            let disc = &self.discs[*i];
-            let inside = disc.bounds.contains(u, v)
-                && disc.hit_fraction(&self.ray_direction(u, v)).is_some();
-            return if inside { DOT } else { BACKGROUND };
-        }
-        let mut dir = None;
+    /// Surface label of the ray through image point `(u, row.v)`, among the geometry of
+    /// `row`.
+    fn surface_at(&self, u: f64, row: &Row) -> u8 {
+        let x = (u - self.intrinsics.cx_px) * self.inv_focal_px.0;
+        let dir = Vec3::new(x, row.slope_y, 1.0);
+        let alone = row.discs.len() + row.occluders.len() == 1;
         let mut nearest_t = f64::INFINITY;
         let mut label = BACKGROUND;
-        for disc in active.discs.iter().map(|&i| &self.discs[i]) {
-            if disc.bounds.contains(u, v) {
-                let dir = dir.get_or_insert_with(|| self.ray_direction(u, v));
-                if let Some(t) = disc.hit(dir) {
-                    if t < nearest_t {
-                        nearest_t = t;
-                        label = DOT;
-                    }
+        for row_disc in &row.discs {
+            let disc = &self.discs[row_disc.index];
+            let hit = match row_disc.chord {
+                Some((x_min, x_max)) => x >= x_min && x <= x_max,
+                None => disc.bounds.contains(u, row.v) && disc.hit_fraction(&dir).is_some(),
+            };
+            if hit {
+                if alone {
+                    return DOT;
+                }
+                let t = disc.depth(x, row.slope_y);
+                if t < nearest_t {
+                    nearest_t = t;
+                    label = DOT;
                 }
             }
         }
-        for occluder in active.occluders.iter().map(|&i| &self.occluders[i]) {
-            if occluder.bounds.contains(u, v) {
-                let dir = dir.get_or_insert_with(|| self.ray_direction(u, v));
+        for occluder in row.occluders.iter().map(|&i| &self.occluders[i]) {
+            if occluder.bounds.contains(u, row.v) {
                 let max_t = nearest_t.min(f64::from(f32::MAX));
-                if let Some(t) = occluder.hit(self, dir, max_t) {
+                if let Some(t) = occluder.hit(self, &dir, max_t) {
                     if t <= nearest_t {
                         nearest_t = t;
                         label = OCCLUDER;
@@ -709,45 +762,59 @@ impl RenderedFrame<'_> {
         label
     }
 
-    /// Mean grey over the `n × n` sub-samples of pixel `(x, y)`.
-    fn supersampled_grey(&self, x: i64, y: i64, scratch: &Scratch) -> f64 {
-        let n = self.settings.supersampling.max(1);
+    /// Mean grey over the `n × n` sub-samples of pixel `(x, y)`, with `sub_rows` its `n`
+    /// sub-sample rows.
+    fn supersampled_grey(&self, x: i64, sub_rows: &[Row]) -> f64 {
+        let n = sub_rows.len() as u32;
         let step = 1.0 / f64::from(n);
         let mut sum = 0.0;
-        for j in 0..n {
-            let v = y as f64 + (f64::from(j) + 0.5) * step;
+        for row in sub_rows {
             for i in 0..n {
                 let u = x as f64 + (f64::from(i) + 0.5) * step;
-                let label = self.surface_at(u, v, &scratch.active);
-                sum += self.greys[label as usize];
+                sum += self.greys[self.surface_at(u, row) as usize];
             }
         }
         sum / f64::from(n * n)
+    }
+
+    /// Fills `sub_rows` with the `n` sub-sample rows of pixel row `y`.
+    fn fill_sub_rows(&self, y: i64, active: &Active, sub_rows: &mut Vec<Row>) {
+        let n = self.settings.supersampling.max(1);
+        let step = 1.0 / f64::from(n);
+        sub_rows.resize_with(n as usize, Row::default);
+        for (j, row) in sub_rows.iter_mut().enumerate() {
+            row.fill(active, self, y as f64 + (j as f64 + 0.5) * step);
+        }
     }
 
     /// Fills `scratch.ideal` with the ideal image of the `gw × gh` pixels from `(gx0, gy0)`
     /// (possibly outside the image).
     fn ideal_image(&self, (gx0, gy0): (i64, i64), (gw, gh): (usize, usize), scratch: &mut Scratch) {
         let stride = gw + 1;
-        let mut row = std::mem::take(&mut scratch.row);
-        let mut corners = std::mem::take(&mut scratch.corner_labels);
+        let Scratch {
+            active,
+            row,
+            sub_rows,
+            corner_labels: corners,
+            ideal,
+            ..
+        } = scratch;
         corners.clear();
         for j in 0..=gh {
-            let v = (gy0 + j as i64) as f64;
-            row.fill_row(&scratch.active, self, v);
+            row.fill(active, self, (gy0 + j as i64) as f64);
             if row.is_empty() {
                 corners.resize(corners.len() + stride, BACKGROUND);
                 continue;
             }
             for i in 0..=gw {
-                corners.push(self.surface_at((gx0 + i as i64) as f64, v, &row));
+                corners.push(self.surface_at((gx0 + i as i64) as f64, row));
             }
         }
-        let mut ideal = std::mem::take(&mut scratch.ideal);
         ideal.clear();
         for j in 0..gh {
             let y = gy0 + j as i64;
-            row.fill_row(&scratch.active, self, y as f64 + 0.5);
+            row.fill(active, self, y as f64 + 0.5);
+            let mut sub_rows_filled = false;
             for i in 0..gw {
                 let x = gx0 + i as i64;
                 let c = j * stride + i;
@@ -755,17 +822,19 @@ impl RenderedFrame<'_> {
                 let agree = corners[c + 1] == corner
                     && corners[c + stride] == corner
                     && corners[c + stride + 1] == corner
-                    && self.surface_at(x as f64 + 0.5, y as f64 + 0.5, &row) == corner;
+                    && (row.is_empty() && corner == BACKGROUND
+                        || self.surface_at(x as f64 + 0.5, row) == corner);
                 ideal.push(if agree {
                     self.greys[corner as usize]
                 } else {
-                    self.supersampled_grey(x, y, scratch)
+                    if !sub_rows_filled {
+                        self.fill_sub_rows(y, active, sub_rows);
+                        sub_rows_filled = true;
+                    }
+                    self.supersampled_grey(x, sub_rows)
                 });
             }
         }
-        scratch.row = row;
-        scratch.corner_labels = corners;
-        scratch.ideal = ideal;
     }
 
     /// Blurs `scratch.ideal` (`(tw + 2R) × (th + 2R)`) into `scratch.blurred` (`tw × th`).
