@@ -225,7 +225,7 @@ impl PixelBox {
     /// The box of the projection of the camera-frame box `[lo, hi]`; `None` when it lies
     /// behind the camera (no ray with `t > 0` meets it).
     fn of_camera_box(intrinsics: &Intrinsics, lo: &Vec3, hi: &Vec3) -> Option<Self> {
-        if !(hi.z > 0.0) {
+        if hi.z.is_nan() || hi.z <= 0.0 {
             return None;
         }
         if lo.z <= NEAR_DEPTH_M || !(lo.iter().chain(hi.iter())).all(|c| c.is_finite()) {
@@ -316,7 +316,8 @@ impl DiscGeometry {
     fn hit_fraction(&self, dir: &Vec3) -> Option<(f64, f64)> {
         let n_dot_d = self.normal_camera.dot(dir);
         let n_dot_c = self.normal_dot_centre_m;
-        if !(n_dot_c * n_dot_d > 0.0) {
+        let same_side = n_dot_c * n_dot_d;
+        if same_side.is_nan() || same_side <= 0.0 {
             return None;
         }
         let [m00, m01_2, m11, m02_2, m12_2, m22] = self.cone;
@@ -333,7 +334,7 @@ impl DiscGeometry {
         let b = m01_2 * y + m02_2;
         let c = y * (m11 * y + m12_2) + m22;
         let discriminant = b * b - 4.0 * m00 * c;
-        if !(discriminant >= 0.0) {
+        if discriminant.is_nan() || discriminant < 0.0 {
             return None;
         }
         let root = discriminant.sqrt();
@@ -656,7 +657,7 @@ fn inverse_normal_cdf(p: f64) -> f64 {
         -3.969683028665376e1,
         2.209460984245205e2,
         -2.759285104469687e2,
-        1.383577518672690e2,
+        1.38357751867269e2,
         -3.066479806614716e1,
         2.506628277459239,
     ];
@@ -671,7 +672,7 @@ fn inverse_normal_cdf(p: f64) -> f64 {
         -7.784894002430293e-3,
         -3.223964580411365e-1,
         -2.400758277161838,
-        -2.549671010243700,
+        -2.5496710102437,
         4.374664141464968,
         2.938163982698783,
     ];
@@ -1055,6 +1056,40 @@ mod tests {
         assert!((b.y - a.y).abs() <= 0.02);
     }
 
+    /// Four discs (two fronto-parallel, a tilted one, a floor crossing the camera plane), a
+    /// ball in front of the central one and a link across the image.
+    fn busy_scene() -> (Vec<Disc>, [Obstacle; 1], Vec<LinkCapsule>) {
+        let obstacles = [Obstacle {
+            name: "ball".into(),
+            shape: ObstacleShape::Ball { radius_m: 0.002 },
+            world_from_obstacle: Iso3::translation(0.003, 0.0, 0.3),
+        }];
+        let tilted = Disc {
+            normal_camera: Vec3::new(0.6, 0.3, -0.74).normalize(),
+            ..fronto_disc(0.011, -0.013)
+        };
+        // Crosses the camera plane (a floor at the bottom of the image): tested ray by ray,
+        // not by chords.
+        let unbounded = Disc {
+            centre_camera_m: Vec3::new(0.0, 0.002, 0.03),
+            normal_camera: Vec3::y(),
+            radius_m: 0.05,
+        };
+        let discs = vec![
+            fronto_disc(0.0, 0.0),
+            fronto_disc(-0.012, 0.01),
+            tilted,
+            unbounded,
+        ];
+        let link = LinkCapsule {
+            name: "link".into(),
+            a_world: Vec3::new(-0.1, 0.008, 0.4),
+            b_world: Vec3::new(0.1, 0.01, 0.45),
+            radius_m: 0.003,
+        };
+        (discs, obstacles, vec![link])
+    }
+
     #[test]
     fn a_window_equals_the_whole_frame_with_blur_and_noise() {
         let settings = RenderSettings {
@@ -1062,14 +1097,12 @@ mod tests {
             read_noise_grey: 3.0,
             ..RenderSettings::default()
         };
-        let obstacles = [Obstacle {
-            name: "ball".into(),
-            shape: ObstacleShape::Ball { radius_m: 0.002 },
-            world_from_obstacle: Iso3::translation(0.003, 0.0, 0.3),
-        }];
-        let discs = vec![fronto_disc(0.0, 0.0), fronto_disc(-0.012, 0.01)];
-        let frame = render(&settings, view(discs, &obstacles, vec![]), 7);
+        let (discs, obstacles, links) = busy_scene();
+        let frame = render(&settings, view(discs, &obstacles, links), 7);
         let image = GreyImage::from_frame(&frame);
+        // The floor and the link show.
+        assert!((0..128).all(|x| image.get(x, 120) < 60));
+        assert!((0..128).all(|x| (90..100).any(|y| (90..130).contains(&image.get(x, y)))));
         let mut window = Vec::new();
         for rect in [
             Rect::around(64.3, 63.7, 20.0, 128, 128),
