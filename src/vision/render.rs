@@ -1371,14 +1371,14 @@ mod tests {
             .iter()
             .map(|&(x, y)| fronto_disc(x, y))
             .collect();
-        let view = View {
+        let clear = View {
             intrinsics,
             width_px: 1024,
             height_px: 1024,
             discs: discs.clone(),
             ..view(vec![], &[], vec![])
         };
-        let frame = render(settings, view, 1);
+        let frame = render(settings, clear, 1);
         let p = intrinsics.project(&discs[0].centre_camera_m).unwrap();
         let rect = Rect::around(p.x + 0.37, p.y - 0.21, 20.0, 1024, 1024);
         let mut out = Vec::new();
@@ -1410,5 +1410,31 @@ mod tests {
             rect.height,
             image.data.len()
         );
+        // The same window, half the dot behind a box edge (a parry cast per ray in it).
+        let obstacles = [Obstacle {
+            name: "box".into(),
+            shape: ObstacleShape::Cuboid {
+                half_extents_m: Vec3::new(0.05, 0.05, 0.01),
+            },
+            world_from_obstacle: Iso3::translation(-0.018 - 0.05, 0.0, 0.3),
+        }];
+        let occluded = View {
+            intrinsics,
+            width_px: 1024,
+            height_px: 1024,
+            discs,
+            ..view(vec![], &obstacles, vec![])
+        };
+        let frame = render(settings, occluded, 1);
+        let per_occluded = (0..30)
+            .map(|_| {
+                let start = Instant::now();
+                for _ in 0..20 {
+                    frame.read(rect, &mut out);
+                }
+                start.elapsed().as_secs_f64() / 20.0 * 1e6
+            })
+            .fold(f64::INFINITY, f64::min);
+        println!("the window, half the dot behind a box: {per_occluded:.1} µs");
     }
 }
