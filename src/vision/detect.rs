@@ -1,1 +1,846 @@
-//! Detection (in progress).
+//! A vpDot2-style dot tracker, one per feature, in the controller's world: it sees only
+//! frames (through [`Frame`]), never the scene.
+//!
+//! The method follows ViSP's `vpDot2` (initialise from a click, then track in a search
+//! window around the last position), with this crate's choices:
+//!
+//! 1. **Initialisation** (the first frame given to [`Detector::detect`]): around each click
+//!    a window is read (grown until the dot fits in it and the window shows contrast); its
+//!    darkest and high-percentile grey levels give a first threshold; the region nearest to
+//!    the click (within [`DetectorSettings::gate_px`]) is the dot. Its low-percentile grey
+//!    level and the window's high percentile are the *learnt* dot and background levels
+//!    ([`DotLevels`]), fixed from then on; the region found with the learnt threshold sets
+//!    the position and the reference area.
+//! 2. **Tracking**: the search window's half size is
+//!    `search_half_size_factor × radius + search_margin_px` (radius from the reference
+//!    area), clipped to the image. Pixels darker than the learnt threshold are labelled in
+//!    8-connected regions; regions of at least `min_area_px` pixels are candidates; the one
+//!    whose centroid is nearest to the last position within `gate_px` is picked. When the
+//!    picked region (or, with none picked, any candidate) touches an edge of the window that
+//!    is not the image's border, the window is doubled once and the search repeated, so a
+//!    large move or a large dot is not cut by the window.
+//! 3. **Association**: two trackers that picked regions sharing pixels are both
+//!    [`DetectionStatus::Merged`].
+//! 4. **Checks**: the fill ratio `area / (π a b)` of the region's moment ellipse must be at
+//!    least `min_fill_ratio`, and the area must be within a factor `1 + area_tolerance` of
+//!    the reference area (the last accepted area of a region that did not touch the image's
+//!    border). A region cut by the image's border is still reported (its centroid is biased
+//!    towards the inside: that is what a real detector does), and only the upper bound
+//!    applies to it (the border explains a smaller area, nothing explains a larger one); it
+//!    does not update the reference area. A failed check is [`DetectionStatus::Rejected`]
+//!    and the tracker keeps its last good state.
+//! 5. **Loss and re-detection**: no candidate within the gate is
+//!    [`DetectionStatus::Lost`]. From the next frame on, a lost tracker (with `redetect`)
+//!    labels the whole image with its learnt threshold, skips regions another tracker took
+//!    this frame, keeps those passing the area and shape checks against its reference area,
+//!    and takes the nearest to its last position: [`DetectionStatus::Redetected`], then
+//!    [`DetectionStatus::Tracked`] from the following frame.
+//!
+//! A feature whose click is `None`, or whose click found no dot, has nothing learnt: it is
+//! `Lost` in every frame (it has no levels, area or position to re-detect it with).
+//!
+//! Centroids are in image coordinates: pixel `(x, y)` covers `[x, x + 1) × [y, y + 1)`, so
+//! a one-pixel region at `(x, y)` has its centroid at `(x + 0.5, y + 0.5)`.
+//!
+//! After the first frames, a frame allocates nothing (every buffer is reused). Everything is
+//! sequential and in feature order, so the output is a pure function of the frames.
+
+use std::f64::consts::PI;
+
+use serde::{Deserialize, Serialize};
+
+use super::{Frame, Rect};
+use crate::math::Vec2;
+
+/// How a region's centroid is computed from its pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CentroidKind {
+    /// Each pixel of the region weighs `max(0, background − I)` (the learnt background
+    /// level): sub-pixel accurate on blurred dots. The default.
+    #[default]
+    GreyWeighted,
+    /// Each pixel of the region weighs 1.
+    Binary,
+}
+
+impl CentroidKind {
+    /// The name used in the settings (`"grey_weighted"`, `"binary"`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::GreyWeighted => "grey_weighted",
+            Self::Binary => "binary",
+        }
+    }
+}
+
+/// The dot detector's settings, `[camera.detector]`.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DetectorSettings {
+    /// Centroid from grey-weighted or binary moments. Default `grey_weighted`.
+    pub centroid: CentroidKind,
+    /// Where the threshold lies between the dot's and the background's grey levels learnt at
+    /// initialisation: `level = dot + fraction · (background − dot)`; pixels darker than the
+    /// level belong to dots. In (0, 1). Default 0.5.
+    pub threshold_fraction: f64,
+    /// Search window half size = this factor × the dot's radius (from its reference area)
+    /// + `search_margin_px`. At least 1. Default 2.5.
+    pub search_half_size_factor: f64,
+    /// Added to the search window's half size, px. Default 6.
+    pub search_margin_px: f64,
+    /// Largest accepted move of a dot's centroid between frames, px. Default 25.
+    pub gate_px: f64,
+    /// The area may change by this factor between frames: accepted if
+    /// `area / reference` is in `[1/(1+t), 1+t]`. Default 0.6.
+    pub area_tolerance: f64,
+    /// Smallest region kept, px. Default 4.
+    pub min_area_px: f64,
+    /// Shape check: smallest `area / (π a b)` of the region's moment ellipse (semi-axes
+    /// `a`, `b`); a filled disc or ellipse has about 1. In [0, 1]. Default 0.6.
+    pub min_fill_ratio: f64,
+    /// Re-detect a lost dot in the whole image. Default true.
+    pub redetect: bool,
+}
+
+impl Default for DetectorSettings {
+    fn default() -> Self {
+        Self {
+            centroid: CentroidKind::GreyWeighted,
+            threshold_fraction: 0.5,
+            search_half_size_factor: 2.5,
+            search_margin_px: 6.0,
+            gate_px: 25.0,
+            area_tolerance: 0.6,
+            min_area_px: 4.0,
+            min_fill_ratio: 0.6,
+            redetect: true,
+        }
+    }
+}
+
+/// Largest accepted window factor, margin and gate (px); beyond any image.
+const MAX_SETTING_PX: f64 = 65_536.0;
+
+impl DetectorSettings {
+    /// Rejects non-finite and out-of-range values; the message starts with the key,
+    /// `camera.detector.<key>`.
+    pub fn validate(&self) -> Result<(), String> {
+        let check = |key: &str, value: f64, ok: bool, range: &str| {
+            if value.is_finite() && ok {
+                Ok(())
+            } else {
+                Err(format!(
+                    "camera.detector.{key} = {value}: must be in {range}"
+                ))
+            }
+        };
+        let s = self;
+        let f = s.threshold_fraction;
+        check("threshold_fraction", f, f > 0.0 && f < 1.0, "(0, 1)")?;
+        let k = s.search_half_size_factor;
+        check(
+            "search_half_size_factor",
+            k,
+            (1.0..=1e3).contains(&k),
+            "[1, 1000]",
+        )?;
+        let m = s.search_margin_px;
+        check(
+            "search_margin_px",
+            m,
+            (0.0..=MAX_SETTING_PX).contains(&m),
+            "[0, 65536]",
+        )?;
+        let g = s.gate_px;
+        check("gate_px", g, g > 0.0 && g <= MAX_SETTING_PX, "(0, 65536]")?;
+        let t = s.area_tolerance;
+        check("area_tolerance", t, t > 0.0 && t <= 1e3, "(0, 1000]")?;
+        let a = s.min_area_px;
+        check("min_area_px", a, (1.0..=1e9).contains(&a), "[1, 1e9]")?;
+        let r = s.min_fill_ratio;
+        check("min_fill_ratio", r, (0.0..=1.0).contains(&r), "[0, 1]")
+    }
+}
+
+/// What a tracker made of one frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DetectionStatus {
+    /// Found in the search window and accepted.
+    Tracked,
+    /// Found again by the whole-image scan after being lost; `Tracked` from the next frame.
+    Redetected,
+    /// No region within the gate (or nothing learnt to look for).
+    Lost,
+    /// Another tracker picked the same region (both are `Merged`).
+    Merged,
+    /// A region was found but failed the area or shape check; the tracker keeps its last
+    /// good state.
+    Rejected,
+}
+
+impl DetectionStatus {
+    /// The snake-case name (as serialised).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Tracked => "tracked",
+            Self::Redetected => "redetected",
+            Self::Lost => "lost",
+            Self::Merged => "merged",
+            Self::Rejected => "rejected",
+        }
+    }
+
+    /// Whether a position is reported (`Tracked` or `Redetected`).
+    pub fn has_position(self) -> bool {
+        matches!(self, Self::Tracked | Self::Redetected)
+    }
+}
+
+/// One feature's detection in one frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Detection {
+    /// The centroid in image coordinates, px; `None` unless `Tracked` or `Redetected`.
+    pub px: Option<Vec2>,
+    /// What the tracker made of the frame.
+    pub status: DetectionStatus,
+    /// The area of the region found (also when `Merged` or `Rejected`), px; 0 when `Lost`.
+    pub area_px: f64,
+}
+
+impl Detection {
+    const LOST: Self = Self {
+        px: None,
+        status: DetectionStatus::Lost,
+        area_px: 0.0,
+    };
+}
+
+/// The grey levels a tracker learnt from its feature's first frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DotLevels {
+    /// The dot's grey level: a low percentile of its region's pixels.
+    pub dot_grey: f64,
+    /// The background's grey level: a high percentile of the initial window.
+    pub background_grey: f64,
+    /// Pixels darker than this belong to dots: `dot + threshold_fraction · (background − dot)`.
+    pub threshold_grey: f64,
+}
+
+impl DotLevels {
+    fn new(dot_grey: f64, background_grey: f64, fraction: f64) -> Self {
+        Self {
+            dot_grey,
+            background_grey,
+            threshold_grey: dot_grey + fraction * (background_grey - dot_grey),
+        }
+    }
+
+    /// `I < threshold_grey` as an integer comparison: `I < ceil(threshold_grey)`.
+    fn below(&self) -> u16 {
+        self.threshold_grey.ceil().clamp(0.0, 256.0) as u16
+    }
+}
+
+/// Initialisation: first window half size, px.
+const INIT_HALF_PX: f64 = 16.0;
+/// Initialisation: windows tried (doubling each time).
+const INIT_ATTEMPTS: usize = 8;
+/// Initialisation: the window must span at least this many grey levels (darkest to the
+/// high percentile) to hold a dot.
+const MIN_CONTRAST_GREY: f64 = 20.0;
+/// Percentile of the region's pixels taken as the dot's grey level.
+const DOT_PERCENTILE: f64 = 0.05;
+/// Percentile of the window's pixels taken as the background's grey level.
+const BACKGROUND_PERCENTILE: f64 = 0.95;
+
+/// Region touches the window's left, right, top, bottom column / row.
+const LEFT: u8 = 1;
+const RIGHT: u8 = 2;
+const TOP: u8 = 4;
+const BOTTOM: u8 = 8;
+
+/// Moments of one 8-connected region of a labelled window (coordinates local to it).
+#[derive(Debug, Clone, Copy, Default)]
+struct Region {
+    /// `Labeller::pixels[start..end]` are the region's pixels (window indices).
+    start: usize,
+    end: usize,
+    area: usize,
+    sum_x: f64,
+    sum_y: f64,
+    sum_xx: f64,
+    sum_yy: f64,
+    sum_xy: f64,
+    sum_w: f64,
+    sum_wx: f64,
+    sum_wy: f64,
+    /// `LEFT | RIGHT | TOP | BOTTOM`: the window edges the region touches.
+    edges: u8,
+}
+
+impl Region {
+    fn add(&mut self, x: usize, y: usize, weight: f64, (width, height): (usize, usize)) {
+        let (xf, yf) = (x as f64, y as f64);
+        self.area += 1;
+        self.sum_x += xf;
+        self.sum_y += yf;
+        self.sum_xx += xf * xf;
+        self.sum_yy += yf * yf;
+        self.sum_xy += xf * yf;
+        self.sum_w += weight;
+        self.sum_wx += weight * xf;
+        self.sum_wy += weight * yf;
+        let edge = |on: bool, bit: u8| if on { bit } else { 0 };
+        self.edges |= edge(x == 0, LEFT)
+            | edge(x + 1 == width, RIGHT)
+            | edge(y == 0, TOP)
+            | edge(y + 1 == height, BOTTOM);
+    }
+
+    /// `area / (π a b)` of the moment ellipse, each pixel a unit square (variance + 1/12).
+    fn fill_ratio(&self) -> f64 {
+        let n = self.area as f64;
+        let (mx, my) = (self.sum_x / n, self.sum_y / n);
+        let var_x = self.sum_xx / n - mx * mx + 1.0 / 12.0;
+        let var_y = self.sum_yy / n - my * my + 1.0 / 12.0;
+        let cov = self.sum_xy / n - mx * my;
+        let det = (var_x * var_y - cov * cov).max(1e-12);
+        n / (4.0 * PI * det.sqrt())
+    }
+
+    /// The region seen in the image: `rect` is the labelled window, `image` the image size.
+    fn blob(&self, rect: Rect, image: (u32, u32), kind: CentroidKind) -> Blob {
+        let n = self.area as f64;
+        let (cx, cy) = match kind {
+            CentroidKind::GreyWeighted if self.sum_w > 0.0 => {
+                (self.sum_wx / self.sum_w, self.sum_wy / self.sum_w)
+            }
+            _ => (self.sum_x / n, self.sum_y / n),
+        };
+        let at_left = rect.x0 == 0;
+        let at_right = rect.x0 + rect.width == image.0;
+        let at_top = rect.y0 == 0;
+        let at_bottom = rect.y0 + rect.height == image.1;
+        let border = |bit: u8, at_image: bool| self.edges & bit != 0 && at_image;
+        let inner = |bit: u8, at_image: bool| self.edges & bit != 0 && !at_image;
+        Blob {
+            centroid_px: Vec2::new(f64::from(rect.x0) + cx + 0.5, f64::from(rect.y0) + cy + 0.5),
+            area_px: n,
+            fill_ratio: self.fill_ratio(),
+            cut_by_window: inner(LEFT, at_left)
+                || inner(RIGHT, at_right)
+                || inner(TOP, at_top)
+                || inner(BOTTOM, at_bottom),
+            cut_by_image: border(LEFT, at_left)
+                || border(RIGHT, at_right)
+                || border(TOP, at_top)
+                || border(BOTTOM, at_bottom),
+        }
+    }
+}
+
+/// A region in image coordinates.
+#[derive(Debug, Clone, Copy)]
+struct Blob {
+    centroid_px: Vec2,
+    area_px: f64,
+    fill_ratio: f64,
+    /// Touches an edge of the search window that is not the image's border.
+    cut_by_window: bool,
+    /// Touches the image's border.
+    cut_by_image: bool,
+}
+
+/// Connected-component labelling of a thresholded window: 8-connectivity, breadth-first
+/// flood fill whose queue is also the region's pixel list.
+///
+/// Hand-written rather than `imageproc`'s `connected_components`: the windows are small
+/// (a few thousand pixels), the moments are accumulated during the fill, the buffers are
+/// reused from frame to frame (no allocation per frame), and it adds no dependency.
+#[derive(Debug, Default)]
+struct Labeller {
+    /// 0: background, 1: foreground not yet visited, 2: visited.
+    mask: Vec<u8>,
+    /// The pixels of every kept region, region after region (window indices).
+    pixels: Vec<u32>,
+    /// The regions of at least the minimum area.
+    regions: Vec<Region>,
+    size: (usize, usize),
+}
+
+const FOREGROUND: u8 = 1;
+const VISITED: u8 = 2;
+
+impl Labeller {
+    /// Labels the pixels of `grey` (`width × height`, row by row) darker than `below`
+    /// (`I < below`); keeps the regions of at least `min_area` pixels. Grey weights are
+    /// `max(0, background − I)`.
+    fn label(
+        &mut self,
+        grey: &[u8],
+        size: (usize, usize),
+        below: u16,
+        background: f64,
+        min_area: usize,
+    ) {
+        self.size = size;
+        self.mask.clear();
+        self.mask
+            .extend(grey.iter().map(|&g| u8::from(u16::from(g) < below)));
+        self.pixels.clear();
+        self.regions.clear();
+        for seed in 0..grey.len() {
+            if self.mask[seed] == FOREGROUND {
+                let region = self.flood(grey, seed, background);
+                if region.area >= min_area {
+                    self.regions.push(region);
+                } else {
+                    self.pixels.truncate(region.start);
+                }
+            }
+        }
+    }
+
+    fn flood(&mut self, grey: &[u8], seed: usize, background: f64) -> Region {
+        let (width, height) = self.size;
+        let start = self.pixels.len();
+        let mut region = Region {
+            start,
+            ..Region::default()
+        };
+        self.mask[seed] = VISITED;
+        self.pixels.push(seed as u32);
+        let mut head = start;
+        while head < self.pixels.len() {
+            let i = self.pixels[head] as usize;
+            head += 1;
+            let (x, y) = (i % width, i / width);
+            let weight = (background - f64::from(grey[i])).max(0.0);
+            region.add(x, y, weight, self.size);
+            for ny in y.saturating_sub(1)..=(y + 1).min(height - 1) {
+                for nx in x.saturating_sub(1)..=(x + 1).min(width - 1) {
+                    let j = ny * width + nx;
+                    if self.mask[j] == FOREGROUND {
+                        self.mask[j] = VISITED;
+                        self.pixels.push(j as u32);
+                    }
+                }
+            }
+        }
+        region.end = self.pixels.len();
+        region
+    }
+}
+
+/// A tracker's state.
+#[derive(Debug, Clone)]
+struct Track {
+    click_px: Option<Vec2>,
+    /// `None`: nothing learnt (no click, or no dot at it); `Lost` for good.
+    levels: Option<DotLevels>,
+    /// Last accepted centroid, px.
+    last_px: Vec2,
+    /// Reference area: the last accepted area of a region not cut by the image's border
+    /// (or, while there has been none, the last accepted area), px.
+    ref_area_px: f64,
+    /// Whether `ref_area_px` comes from a region not cut by the image's border.
+    ref_full: bool,
+    lost: bool,
+}
+
+/// The region a tracker picked this frame; its pixels are `Detector::taken_px[taken.0..taken.1]`.
+#[derive(Debug, Clone, Copy)]
+struct Pick {
+    blob: Blob,
+    taken: (usize, usize),
+}
+
+/// One vpDot2-style tracker per feature (see the [module documentation](self)).
+#[derive(Debug)]
+pub struct Detector {
+    settings: DetectorSettings,
+    tracks: Vec<Track>,
+    detections: Vec<Detection>,
+    started: bool,
+    image_size: (u32, u32),
+    /// The search window's grey levels.
+    window: Vec<u8>,
+    labeller: Labeller,
+    picks: Vec<Option<Pick>>,
+    merged: Vec<bool>,
+    was_lost: Vec<bool>,
+    /// Image indices of the pixels picked this frame (all trackers).
+    taken_px: Vec<u32>,
+    /// Per image pixel: 1 + the tracker that took it this frame, 0 if none.
+    owner: Vec<u32>,
+    /// The whole frame, read (once per frame) when a lost tracker scans it.
+    whole: Vec<u8>,
+    whole_read: bool,
+    whole_labeller: Labeller,
+    /// `(below, background)` the whole frame is labelled with this frame, if any.
+    whole_key: Option<(u16, u64)>,
+}
+
+impl Detector {
+    /// One tracker per click (image coordinates, px; the caller gives the first frame's
+    /// projections). A `None` click starts, and stays, `Lost`. The first frame given to
+    /// [`Detector::detect`] initialises the trackers.
+    pub fn new(settings: DetectorSettings, clicks_px: &[Option<Vec2>]) -> Self {
+        let tracks: Vec<Track> = clicks_px
+            .iter()
+            .map(|&click_px| Track {
+                click_px,
+                levels: None,
+                last_px: click_px.unwrap_or_else(Vec2::zeros),
+                ref_area_px: 0.0,
+                ref_full: false,
+                lost: true,
+            })
+            .collect();
+        let n = tracks.len();
+        Self {
+            settings,
+            tracks,
+            detections: vec![Detection::LOST; n],
+            started: false,
+            image_size: (0, 0),
+            window: Vec::new(),
+            labeller: Labeller::default(),
+            picks: vec![None; n],
+            merged: vec![false; n],
+            was_lost: vec![false; n],
+            taken_px: Vec::new(),
+            owner: Vec::new(),
+            whole: Vec::new(),
+            whole_read: false,
+            whole_labeller: Labeller::default(),
+            whole_key: None,
+        }
+    }
+
+    /// The settings.
+    pub fn settings(&self) -> &DetectorSettings {
+        &self.settings
+    }
+
+    /// The grey levels feature `feature` learnt at initialisation (`None` before the first
+    /// frame, or if nothing was learnt).
+    pub fn levels(&self, feature: usize) -> Option<DotLevels> {
+        self.tracks.get(feature).and_then(|t| t.levels)
+    }
+
+    /// Detects every feature in `frame`: one [`Detection`] per feature, in feature order.
+    /// The first call initialises the trackers from the clicks.
+    pub fn detect(&mut self, frame: &dyn Frame) -> &[Detection] {
+        self.begin_frame(frame);
+        let first = !self.started;
+        self.started = true;
+        for i in 0..self.tracks.len() {
+            self.picks[i] = if first {
+                self.initialise(frame, i)
+            } else if self.was_lost[i] {
+                None
+            } else {
+                self.search(frame, i)
+            };
+        }
+        self.mark_merges();
+        for i in 0..self.tracks.len() {
+            self.detections[i] = self.judge(i, first);
+        }
+        if self.settings.redetect && !first {
+            for i in 0..self.tracks.len() {
+                if self.was_lost[i] && self.tracks[i].levels.is_some() {
+                    self.detections[i] = self.redetect(frame, i);
+                }
+            }
+        }
+        for &px in &self.taken_px {
+            self.owner[px as usize] = 0;
+        }
+        &self.detections
+    }
+
+    fn begin_frame(&mut self, frame: &dyn Frame) {
+        let (width, height) = frame.size_px();
+        if self.image_size != (width, height) || self.owner.is_empty() {
+            self.image_size = (width, height);
+            self.owner.clear();
+            self.owner.resize(width as usize * height as usize, 0);
+        }
+        self.taken_px.clear();
+        self.whole_read = false;
+        self.whole_key = None;
+        for (i, track) in self.tracks.iter().enumerate() {
+            self.was_lost[i] = track.lost;
+            self.merged[i] = false;
+        }
+    }
+
+    /// Labels `rect` of `frame` with `levels` into `self.labeller`.
+    fn label_window(&mut self, frame: &dyn Frame, rect: Rect, levels: &DotLevels) {
+        frame.read(rect, &mut self.window);
+        let size = (rect.width as usize, rect.height as usize);
+        let min_area = self.settings.min_area_px.ceil() as usize;
+        self.labeller.label(
+            &self.window,
+            size,
+            levels.below(),
+            levels.background_grey,
+            min_area,
+        );
+    }
+
+    /// The labelled region (of `self.labeller`, window `rect`) whose centroid is nearest to
+    /// `to_px` within the gate.
+    fn nearest_in_window(&self, rect: Rect, to_px: Vec2) -> Option<(usize, Blob)> {
+        let mut best: Option<(usize, Blob, f64)> = None;
+        for (k, region) in self.labeller.regions.iter().enumerate() {
+            let blob = region.blob(rect, self.image_size, self.settings.centroid);
+            let distance_px = (blob.centroid_px - to_px).norm();
+            if distance_px <= self.settings.gate_px && best.is_none_or(|b| distance_px < b.2) {
+                best = Some((k, blob, distance_px));
+            }
+        }
+        best.map(|(k, blob, _)| (k, blob))
+    }
+
+    /// Copies region `k` of `self.labeller` (window `rect`) into `taken_px` as image indices.
+    fn take(&mut self, k: usize, rect: Rect, blob: Blob) -> Pick {
+        let region = self.labeller.regions[k];
+        let (image_width, window_width) = (self.image_size.0 as usize, rect.width as usize);
+        let start = self.taken_px.len();
+        for &i in &self.labeller.pixels[region.start..region.end] {
+            let (x, y) = (i as usize % window_width, i as usize / window_width);
+            let image_index = (rect.y0 as usize + y) * image_width + rect.x0 as usize + x;
+            self.taken_px.push(image_index as u32);
+        }
+        Pick {
+            blob,
+            taken: (start, self.taken_px.len()),
+        }
+    }
+
+    /// Tracking: the nearest region within the gate in the search window (grown once when
+    /// the window cuts a region).
+    fn search(&mut self, frame: &dyn Frame, i: usize) -> Option<Pick> {
+        let track = &self.tracks[i];
+        let levels = track.levels?;
+        let last_px = track.last_px;
+        let radius_px = (track.ref_area_px / PI).sqrt();
+        let (width, height) = self.image_size;
+        let mut half_px =
+            self.settings.search_half_size_factor * radius_px + self.settings.search_margin_px;
+        for attempt in 0..2 {
+            let rect = Rect::around(last_px.x, last_px.y, half_px, width, height);
+            if rect.area() == 0 {
+                return None;
+            }
+            self.label_window(frame, rect, &levels);
+            let best = self.nearest_in_window(rect, last_px);
+            let cut = match best {
+                Some((_, blob)) => blob.cut_by_window,
+                None => self.labeller.regions.iter().any(|r| {
+                    r.blob(rect, self.image_size, self.settings.centroid)
+                        .cut_by_window
+                }),
+            };
+            if cut && attempt == 0 {
+                half_px *= 2.0;
+                continue;
+            }
+            return best.map(|(k, blob)| self.take(k, rect, blob));
+        }
+        None
+    }
+
+    /// Marks the picked pixels' owners; trackers whose picks share pixels are merged.
+    fn mark_merges(&mut self) {
+        for i in 0..self.tracks.len() {
+            let Some(pick) = self.picks[i] else { continue };
+            let me = i as u32 + 1;
+            for &px in &self.taken_px[pick.taken.0..pick.taken.1] {
+                let owner = &mut self.owner[px as usize];
+                if *owner == 0 {
+                    *owner = me;
+                } else if *owner != me {
+                    self.merged[i] = true;
+                    self.merged[*owner as usize - 1] = true;
+                }
+            }
+        }
+    }
+
+    /// The area and shape checks of `blob` against track `i`'s reference.
+    fn passes_checks(&self, i: usize, blob: &Blob) -> bool {
+        let track = &self.tracks[i];
+        if blob.fill_ratio < self.settings.min_fill_ratio {
+            return false;
+        }
+        if !track.ref_full {
+            return true;
+        }
+        let grow = 1.0 + self.settings.area_tolerance;
+        let ratio = blob.area_px / track.ref_area_px;
+        ratio <= grow && (blob.cut_by_image || ratio * grow >= 1.0)
+    }
+
+    /// Accepts `blob` as track `i`'s new state.
+    fn accept(&mut self, i: usize, blob: &Blob) {
+        let track = &mut self.tracks[i];
+        track.last_px = blob.centroid_px;
+        track.lost = false;
+        if !blob.cut_by_image {
+            track.ref_area_px = blob.area_px;
+            track.ref_full = true;
+        } else if !track.ref_full {
+            track.ref_area_px = blob.area_px;
+        }
+    }
+
+    /// Track `i`'s status from its pick (initialisation accepts without checks).
+    fn judge(&mut self, i: usize, first: bool) -> Detection {
+        let Some(pick) = self.picks[i] else {
+            self.tracks[i].lost = true;
+            return Detection::LOST;
+        };
+        let blob = pick.blob;
+        if first {
+            self.accept(i, &blob);
+        }
+        let status = if self.merged[i] {
+            DetectionStatus::Merged
+        } else if first || self.passes_checks(i, &blob) {
+            self.accept(i, &blob);
+            DetectionStatus::Tracked
+        } else {
+            DetectionStatus::Rejected
+        };
+        Detection {
+            px: status.has_position().then_some(blob.centroid_px),
+            status,
+            area_px: blob.area_px,
+        }
+    }
+
+    /// Initialisation of track `i` from its click: learns the levels, picks the region.
+    fn initialise(&mut self, frame: &dyn Frame, i: usize) -> Option<Pick> {
+        let click_px = self.tracks[i].click_px?;
+        let (width, height) = self.image_size;
+        let mut half_px = INIT_HALF_PX;
+        for _ in 0..INIT_ATTEMPTS {
+            let rect = Rect::around(click_px.x, click_px.y, half_px, width, height);
+            if rect.area() == 0 {
+                return None;
+            }
+            let whole = rect == Rect::whole(width, height);
+            half_px *= 2.0;
+            frame.read(rect, &mut self.window);
+            let window_histogram = histogram(self.window.iter().copied());
+            let darkest = f64::from(percentile(&window_histogram, 0.0));
+            let background = f64::from(percentile(&window_histogram, BACKGROUND_PERCENTILE));
+            if background - darkest < MIN_CONTRAST_GREY {
+                if whole {
+                    return None;
+                }
+                continue;
+            }
+            let guess = DotLevels::new(darkest, background, self.settings.threshold_fraction);
+            self.label_window(frame, rect, &guess);
+            let (k, blob) = self.nearest_in_window(rect, click_px)?;
+            if blob.cut_by_window {
+                continue;
+            }
+            let region = self.labeller.regions[k];
+            let pixels = &self.labeller.pixels[region.start..region.end];
+            let dot_histogram = histogram(pixels.iter().map(|&p| self.window[p as usize]));
+            let dot = f64::from(percentile(&dot_histogram, DOT_PERCENTILE));
+            let levels = DotLevels::new(dot, background, self.settings.threshold_fraction);
+            self.tracks[i].levels = Some(levels);
+            self.label_window(frame, rect, &levels);
+            let (k, blob) = self.nearest_in_window(rect, click_px)?;
+            return Some(self.take(k, rect, blob));
+        }
+        None
+    }
+
+    /// Labels the whole frame with track `i`'s levels into `self.whole_labeller` (the frame
+    /// is read once per frame; the labelling is kept while the levels are the same).
+    fn label_whole(&mut self, frame: &dyn Frame, levels: &DotLevels) {
+        let (width, height) = self.image_size;
+        if !self.whole_read {
+            frame.read(Rect::whole(width, height), &mut self.whole);
+            self.whole_read = true;
+        }
+        let key = (levels.below(), levels.background_grey.to_bits());
+        if self.whole_key != Some(key) {
+            let min_area = self.settings.min_area_px.ceil() as usize;
+            let size = (width as usize, height as usize);
+            self.whole_labeller
+                .label(&self.whole, size, key.0, levels.background_grey, min_area);
+            self.whole_key = Some(key);
+        }
+    }
+
+    /// Re-detection of lost track `i` in the whole frame.
+    fn redetect(&mut self, frame: &dyn Frame, i: usize) -> Detection {
+        let Some(levels) = self.tracks[i].levels else {
+            return Detection::LOST;
+        };
+        self.label_whole(frame, &levels);
+        let (width, height) = self.image_size;
+        let rect = Rect::whole(width, height);
+        let last_px = self.tracks[i].last_px;
+        let mut best: Option<(usize, Blob, f64)> = None;
+        for (k, region) in self.whole_labeller.regions.iter().enumerate() {
+            let pixels = &self.whole_labeller.pixels[region.start..region.end];
+            if pixels.iter().any(|&p| self.owner[p as usize] != 0) {
+                continue;
+            }
+            let blob = region.blob(rect, self.image_size, self.settings.centroid);
+            let distance_px = (blob.centroid_px - last_px).norm();
+            if self.passes_checks(i, &blob) && best.is_none_or(|b| distance_px < b.2) {
+                best = Some((k, blob, distance_px));
+            }
+        }
+        let Some((k, blob, _)) = best else {
+            return Detection::LOST;
+        };
+        let region = self.whole_labeller.regions[k];
+        for &p in &self.whole_labeller.pixels[region.start..region.end] {
+            self.owner[p as usize] = i as u32 + 1;
+            self.taken_px.push(p);
+        }
+        self.accept(i, &blob);
+        Detection {
+            px: Some(blob.centroid_px),
+            status: DetectionStatus::Redetected,
+            area_px: blob.area_px,
+        }
+    }
+}
+
+/// The histogram of grey levels.
+fn histogram(levels: impl Iterator<Item = u8>) -> [u32; 256] {
+    let mut counts = [0u32; 256];
+    for level in levels {
+        counts[level as usize] += 1;
+    }
+    counts
+}
+
+/// The smallest grey level with at least `fraction` of the histogram at or below it.
+fn percentile(histogram: &[u32; 256], fraction: f64) -> u8 {
+    let total: u32 = histogram.iter().sum();
+    let wanted = ((fraction * f64::from(total)).ceil() as u32).max(1);
+    let mut cumulative = 0;
+    for (level, &count) in histogram.iter().enumerate() {
+        cumulative += count;
+        if cumulative >= wanted {
+            return level as u8;
+        }
+    }
+    u8::MAX
+}
