@@ -844,3 +844,458 @@ fn percentile(histogram: &[u32; 256], fraction: f64) -> u8 {
     }
     u8::MAX
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::vision::GreyImage;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+    use rand_distr::{Distribution, Normal};
+
+    const BACKGROUND: f64 = 200.0;
+    const DOT: f64 = 40.0;
+    const BLUR_SIGMA_PX: f64 = 0.7;
+    const NOISE_SIGMA: f64 = 1.5;
+
+    /// A dark disc: centre (image coordinates) and radius, px.
+    #[derive(Debug, Clone, Copy)]
+    struct Disc(f64, f64, f64);
+
+    /// The fraction of pixel `(x, y)` inside any disc (8 × 8 supersampling near edges).
+    fn coverage(x: u32, y: u32, discs: &[Disc]) -> f64 {
+        let (cx, cy) = (f64::from(x) + 0.5, f64::from(y) + 0.5);
+        let distance = |d: &Disc| ((cx - d.0).powi(2) + (cy - d.1).powi(2)).sqrt();
+        if discs.iter().any(|d| distance(d) < d.2 - 0.75) {
+            return 1.0;
+        }
+        if discs.iter().all(|d| distance(d) > d.2 + 0.75) {
+            return 0.0;
+        }
+        let mut inside = 0;
+        for sy in 0..8 {
+            for sx in 0..8 {
+                let px = f64::from(x) + (f64::from(sx) + 0.5) / 8.0;
+                let py = f64::from(y) + (f64::from(sy) + 0.5) / 8.0;
+                if discs
+                    .iter()
+                    .any(|d| (px - d.0).powi(2) + (py - d.1).powi(2) < d.2 * d.2)
+                {
+                    inside += 1;
+                }
+            }
+        }
+        f64::from(inside) / 64.0
+    }
+
+    /// A separable Gaussian blur (σ = `BLUR_SIGMA_PX`, radius 2, borders clamped).
+    fn blur(levels: &[f64], width: usize, height: usize) -> Vec<f64> {
+        let kernel: Vec<f64> = (-2..=2_i32)
+            .map(|k| (-f64::from(k * k) / (2.0 * BLUR_SIGMA_PX * BLUR_SIGMA_PX)).exp())
+            .collect();
+        let total: f64 = kernel.iter().sum();
+        let pass = |input: &[f64], step: (isize, isize)| {
+            let mut out = vec![0.0; input.len()];
+            for y in 0..height as isize {
+                for x in 0..width as isize {
+                    let mut sum = 0.0;
+                    for (k, weight) in kernel.iter().enumerate() {
+                        let o = k as isize - 2;
+                        let sx = (x + o * step.0).clamp(0, width as isize - 1);
+                        let sy = (y + o * step.1).clamp(0, height as isize - 1);
+                        sum += weight * input[sy as usize * width + sx as usize];
+                    }
+                    out[y as usize * width + x as usize] = sum / total;
+                }
+            }
+            out
+        };
+        pass(&pass(levels, (1, 0)), (0, 1))
+    }
+
+    /// Dark discs (grey 40) on a light background (200), anti-aliased, blurred, with read
+    /// noise of σ `noise` grey levels (seeded) and 8-bit quantisation.
+    fn draw(size: (u32, u32), discs: &[Disc], noise: f64, seed: u64) -> GreyImage {
+        let (width, height) = size;
+        let mut levels = Vec::with_capacity(width as usize * height as usize);
+        for y in 0..height {
+            for x in 0..width {
+                levels.push(BACKGROUND - (BACKGROUND - DOT) * coverage(x, y, discs));
+            }
+        }
+        let levels = blur(&levels, width as usize, height as usize);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let normal = Normal::new(0.0, noise.max(1e-12)).unwrap();
+        let data = levels
+            .iter()
+            .map(|&l| {
+                let n = if noise > 0.0 {
+                    normal.sample(&mut rng)
+                } else {
+                    0.0
+                };
+                (l + n).round().clamp(0.0, 255.0) as u8
+            })
+            .collect();
+        GreyImage {
+            width,
+            height,
+            data,
+        }
+    }
+
+    fn binary() -> DetectorSettings {
+        DetectorSettings {
+            centroid: CentroidKind::Binary,
+            ..DetectorSettings::default()
+        }
+    }
+
+    fn error_px(detection: &Detection, disc: Disc) -> f64 {
+        let px = detection.px.expect("a position");
+        (px - Vec2::new(disc.0, disc.1)).norm()
+    }
+
+    fn statuses(detections: &[Detection]) -> Vec<DetectionStatus> {
+        detections.iter().map(|d| d.status).collect()
+    }
+
+    #[test]
+    fn sub_pixel_accuracy_on_a_noisy_disc() {
+        for (kind, settings, bound_px) in [
+            ("grey", DetectorSettings::default(), 0.05),
+            ("binary", binary(), 0.3),
+        ] {
+            let mut worst_px: f64 = 0.0;
+            for k in 0..8_u32 {
+                let disc = Disc(
+                    50.0 + 0.137 * f64::from(k),
+                    49.5 + 0.291 * f64::from(k),
+                    12.0,
+                );
+                let click = Vec2::new(disc.0 + 1.3, disc.1 - 0.8);
+                let mut detector = Detector::new(settings.clone(), &[Some(click)]);
+                for frame in 0..2 {
+                    let image = draw((100, 100), &[disc], NOISE_SIGMA, 10 * u64::from(k) + frame);
+                    let detection = detector.detect(&image)[0];
+                    assert_eq!(detection.status, DetectionStatus::Tracked);
+                    worst_px = worst_px.max(error_px(&detection, disc));
+                }
+            }
+            println!("{kind}: worst centroid error {worst_px:.4} px");
+            assert!(
+                worst_px <= bound_px,
+                "{kind}: {worst_px} px > {bound_px} px"
+            );
+        }
+    }
+
+    #[test]
+    fn tracks_a_dot_moving_three_px_per_frame() {
+        let start = Vec2::new(40.0, 60.0);
+        let step = Vec2::new(3.0, 0.9);
+        let mut detector = Detector::new(DetectorSettings::default(), &[Some(start)]);
+        for frame in 0..30_u32 {
+            let centre = start + step * f64::from(frame);
+            let disc = Disc(centre.x, centre.y, 8.0);
+            let image = draw((200, 150), &[disc], NOISE_SIGMA, frame.into());
+            let detection = detector.detect(&image)[0];
+            assert_eq!(detection.status, DetectionStatus::Tracked, "frame {frame}");
+            assert!(error_px(&detection, disc) < 0.1, "frame {frame}");
+        }
+    }
+
+    #[test]
+    fn a_dot_leaving_the_image_is_lost_then_redetected_then_tracked() {
+        let mut detector =
+            Detector::new(DetectorSettings::default(), &[Some(Vec2::new(60.0, 50.0))]);
+        let path: Vec<f64> = (0..25)
+            .chain((0..25).rev())
+            .map(|k| 60.0 + 4.0 * f64::from(k))
+            .collect();
+        let mut seen = Vec::new();
+        for (frame, &x) in path.iter().enumerate() {
+            let disc = Disc(x, 50.0, 8.0);
+            let image = draw((120, 100), &[disc], NOISE_SIGMA, frame as u64);
+            let detection = detector.detect(&image)[0];
+            if x + 8.0 < 118.0
+                && detection.status == DetectionStatus::Tracked
+                && seen.last() != Some(&DetectionStatus::Lost)
+            {
+                assert!(error_px(&detection, disc) < 0.1, "frame {frame}");
+            }
+            if x + 9.0 < 120.0 {
+                assert!(detection.status.has_position(), "frame {frame}");
+            } else if let Some(px) = detection.px.filter(|_| x > 114.0) {
+                // Cut by the image's border: reported, biased towards the inside.
+                assert!(px.x < x && px.x < 120.0, "frame {frame}: {px} vs {x}");
+            }
+            seen.push(detection.status);
+        }
+        let first_lost = seen
+            .iter()
+            .position(|s| *s == DetectionStatus::Lost)
+            .expect("lost");
+        let last_lost = seen
+            .iter()
+            .rposition(|s| *s == DetectionStatus::Lost)
+            .unwrap();
+        assert!(
+            seen[..first_lost]
+                .iter()
+                .all(|s| *s == DetectionStatus::Tracked),
+            "{seen:?}"
+        );
+        assert!(
+            seen[first_lost..=last_lost]
+                .iter()
+                .all(|s| *s == DetectionStatus::Lost),
+            "{seen:?}"
+        );
+        assert_eq!(seen[last_lost + 1], DetectionStatus::Redetected, "{seen:?}");
+        assert!(
+            seen[last_lost + 2..]
+                .iter()
+                .all(|s| *s == DetectionStatus::Tracked),
+            "{seen:?}"
+        );
+        // Back in the middle of the image: accurate again.
+        let disc = Disc(60.0, 50.0, 8.0);
+        let detection = detector.detect(&draw((120, 100), &[disc], NOISE_SIGMA, 99))[0];
+        assert!(error_px(&detection, disc) < 0.1);
+    }
+
+    #[test]
+    fn two_dots_that_touch_are_merged_for_both() {
+        let clicks = [Some(Vec2::new(50.0, 50.0)), Some(Vec2::new(90.0, 50.0))];
+        let mut detector = Detector::new(DetectorSettings::default(), &clicks);
+        for frame in 0..14_u32 {
+            let offset = 2.0 * f64::from(frame);
+            let discs = [
+                Disc(50.0 + offset, 50.0, 8.0),
+                Disc(90.0 - offset, 50.0, 8.0),
+            ];
+            let gap_px = discs[1].0 - discs[0].0 - 16.0;
+            let image = draw((140, 100), &discs, NOISE_SIGMA, frame.into());
+            let got = statuses(detector.detect(&image));
+            if gap_px >= 4.0 {
+                assert_eq!(got, [DetectionStatus::Tracked; 2], "gap {gap_px}");
+            } else if gap_px <= 0.0 {
+                assert_eq!(got, [DetectionStatus::Merged; 2], "gap {gap_px}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_dot_shrinking_to_a_tenth_of_its_area_is_rejected() {
+        let mut detector =
+            Detector::new(DetectorSettings::default(), &[Some(Vec2::new(50.0, 50.0))]);
+        let big = Disc(50.3, 50.2, 12.0);
+        let small = Disc(50.3, 50.2, 12.0 / 10f64.sqrt());
+        assert_eq!(
+            detector.detect(&draw((100, 100), &[big], NOISE_SIGMA, 1))[0].status,
+            DetectionStatus::Tracked
+        );
+        let rejected = detector.detect(&draw((100, 100), &[small], NOISE_SIGMA, 2))[0];
+        assert_eq!(rejected.status, DetectionStatus::Rejected);
+        assert_eq!(rejected.px, None);
+        assert!(rejected.area_px < 0.2 * PI * 144.0);
+        let back = detector.detect(&draw((100, 100), &[big], NOISE_SIGMA, 3))[0];
+        assert_eq!(back.status, DetectionStatus::Tracked);
+    }
+
+    #[test]
+    fn four_dots_in_a_square_keep_their_association() {
+        let corners = [(60.0, 60.0), (100.0, 60.0), (100.0, 100.0), (60.0, 100.0)];
+        let clicks: Vec<Option<Vec2>> = corners
+            .iter()
+            .map(|&(x, y)| Some(Vec2::new(x, y)))
+            .collect();
+        let mut detector = Detector::new(DetectorSettings::default(), &clicks);
+        for frame in 0..20_u32 {
+            let (dx, dy) = (2.5 * f64::from(frame), 1.5 * f64::from(frame));
+            let discs: Vec<Disc> = corners
+                .iter()
+                .map(|&(x, y)| Disc(x + dx, y + dy, 7.0))
+                .collect();
+            let image = draw((220, 180), &discs, NOISE_SIGMA, frame.into());
+            let detections = detector.detect(&image);
+            for (detection, &disc) in detections.iter().zip(&discs) {
+                assert_eq!(detection.status, DetectionStatus::Tracked, "frame {frame}");
+                assert!(error_px(detection, disc) < 0.15, "frame {frame}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_jump_beyond_the_gate_is_lost_then_redetected_by_the_whole_image_scan() {
+        let clicks = [Some(Vec2::new(60.0, 60.0)), Some(Vec2::new(60.0, 95.0))];
+        let mut detector = Detector::new(DetectorSettings::default(), &clicks);
+        let still = Disc(60.0, 95.0, 8.0);
+        let before = [Disc(60.0, 60.0, 8.0), still];
+        let after = [Disc(140.0, 60.0, 8.0), still];
+        let size = (200, 150);
+        assert_eq!(
+            statuses(detector.detect(&draw(size, &before, NOISE_SIGMA, 1))),
+            [DetectionStatus::Tracked; 2]
+        );
+        let lost = statuses(detector.detect(&draw(size, &after, NOISE_SIGMA, 2)));
+        assert_eq!(lost, [DetectionStatus::Lost, DetectionStatus::Tracked]);
+        let again = detector
+            .detect(&draw(size, &after, NOISE_SIGMA, 3))
+            .to_vec();
+        assert_eq!(
+            statuses(&again),
+            [DetectionStatus::Redetected, DetectionStatus::Tracked]
+        );
+        assert!(error_px(&again[0], after[0]) < 0.1);
+        let next = detector
+            .detect(&draw(size, &after, NOISE_SIGMA, 4))
+            .to_vec();
+        assert_eq!(statuses(&next), [DetectionStatus::Tracked; 2]);
+    }
+
+    /// Plain moments over the whole frame of the pixels darker than the threshold.
+    fn whole_frame_centroid(image: &GreyImage, levels: &DotLevels, kind: CentroidKind) -> Vec2 {
+        let (mut sum_w, mut sum_wx, mut sum_wy) = (0.0, 0.0, 0.0);
+        for y in 0..image.height {
+            for x in 0..image.width {
+                let grey = f64::from(image.get(x, y));
+                if grey < levels.threshold_grey {
+                    let w = match kind {
+                        CentroidKind::Binary => 1.0,
+                        CentroidKind::GreyWeighted => levels.background_grey - grey,
+                    };
+                    sum_w += w;
+                    sum_wx += w * (f64::from(x) + 0.5);
+                    sum_wy += w * (f64::from(y) + 0.5);
+                }
+            }
+        }
+        Vec2::new(sum_wx / sum_w, sum_wy / sum_w)
+    }
+
+    #[test]
+    fn centroid_equals_plain_whole_frame_moments() {
+        let disc = Disc(41.7, 33.2, 10.0);
+        for settings in [DetectorSettings::default(), binary()] {
+            let mut detector = Detector::new(settings.clone(), &[Some(Vec2::new(42.0, 33.0))]);
+            for seed in 0..3 {
+                let image = draw((90, 70), &[disc], NOISE_SIGMA, seed);
+                let px = detector.detect(&image)[0].px.unwrap();
+                let levels = detector.levels(0).unwrap();
+                let expected = whole_frame_centroid(&image, &levels, settings.centroid);
+                assert!((px - expected).norm() < 0.01, "{px} vs {expected}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_missing_click_stays_lost() {
+        let mut detector = Detector::new(
+            DetectorSettings::default(),
+            &[None, Some(Vec2::new(50.0, 50.0))],
+        );
+        let image = draw((100, 100), &[Disc(50.0, 50.0, 6.0)], NOISE_SIGMA, 1);
+        for _ in 0..3 {
+            let got = statuses(detector.detect(&image));
+            assert_eq!(got, [DetectionStatus::Lost, DetectionStatus::Tracked]);
+        }
+        assert_eq!(detector.levels(0), None);
+    }
+
+    #[test]
+    fn validate_names_the_bad_key() {
+        assert_eq!(DetectorSettings::default().validate(), Ok(()));
+        type Spoil = fn(&mut DetectorSettings);
+        let bad: [(&str, Spoil); 9] = [
+            ("threshold_fraction", |s| s.threshold_fraction = 1.0),
+            ("threshold_fraction", |s| s.threshold_fraction = f64::NAN),
+            ("search_half_size_factor", |s| {
+                s.search_half_size_factor = 0.5
+            }),
+            ("search_margin_px", |s| s.search_margin_px = -1.0),
+            ("gate_px", |s| s.gate_px = 0.0),
+            ("area_tolerance", |s| s.area_tolerance = f64::INFINITY),
+            ("min_area_px", |s| s.min_area_px = 0.0),
+            ("min_fill_ratio", |s| s.min_fill_ratio = 1.5),
+            ("min_fill_ratio", |s| s.min_fill_ratio = -0.1),
+        ];
+        for (key, spoil) in bad {
+            let mut settings = DetectorSettings::default();
+            spoil(&mut settings);
+            let message = settings.validate().unwrap_err();
+            assert!(
+                message.starts_with(&format!("camera.detector.{key} = ")),
+                "{message}"
+            );
+        }
+    }
+
+    #[test]
+    fn settings_read_from_toml() {
+        let settings: DetectorSettings =
+            toml::from_str("centroid = \"binary\"\ngate_px = 12.0").unwrap();
+        assert_eq!(settings.centroid, CentroidKind::Binary);
+        assert_eq!(settings.gate_px, 12.0);
+        assert_eq!(
+            settings.min_area_px,
+            DetectorSettings::default().min_area_px
+        );
+        assert!(toml::from_str::<DetectorSettings>("gate = 12.0").is_err());
+        let round: DetectorSettings = toml::from_str(&toml::to_string(&settings).unwrap()).unwrap();
+        assert_eq!(round, settings);
+        assert_eq!(DetectionStatus::Redetected.as_str(), "redetected");
+        assert_eq!(
+            serde_json::to_string(&DetectionStatus::Merged).unwrap(),
+            "\"merged\""
+        );
+    }
+
+    /// `cargo test --release --locked --lib vision::detect -- --ignored --nocapture`
+    #[test]
+    #[ignore = "timing: run in release with --nocapture"]
+    fn timing_per_dot_per_frame() {
+        let corners = [
+            (200.0, 150.0),
+            (300.0, 150.0),
+            (300.0, 250.0),
+            (200.0, 250.0),
+        ];
+        let frames: Vec<GreyImage> = (0..40_u32)
+            .map(|k| {
+                let (dx, dy) = (2.0 * f64::from(k), 1.0 * f64::from(k));
+                let discs: Vec<Disc> = corners
+                    .iter()
+                    .map(|&(x, y)| Disc(x + dx, y + dy, 10.0))
+                    .collect();
+                draw((640, 480), &discs, NOISE_SIGMA, k.into())
+            })
+            .collect();
+        let clicks: Vec<Option<Vec2>> = corners
+            .iter()
+            .map(|&(x, y)| Some(Vec2::new(x, y)))
+            .collect();
+        for settings in [DetectorSettings::default(), binary()] {
+            let mut detector = Detector::new(settings.clone(), &clicks);
+            detector.detect(&frames[0]);
+            let rounds = 50;
+            let start = std::time::Instant::now();
+            let mut calls = 0;
+            for _ in 0..rounds {
+                for frame in frames.iter().skip(1).chain(frames.iter().rev().skip(1)) {
+                    let detections = detector.detect(frame);
+                    assert!(detections
+                        .iter()
+                        .all(|d| d.status == DetectionStatus::Tracked));
+                    calls += 1;
+                }
+            }
+            let per_dot_us = start.elapsed().as_secs_f64() * 1e6 / (calls * corners.len()) as f64;
+            println!(
+                "{}: {per_dot_us:.2} µs per dot per frame (radius 10 px, 640×480)",
+                settings.centroid.as_str()
+            );
+        }
+    }
+}
