@@ -30,11 +30,13 @@
 //!    does not update the reference area. A failed check is [`DetectionStatus::Rejected`]
 //!    and the tracker keeps its last good state.
 //! 5. **Loss and re-detection**: no candidate within the gate is
-//!    [`DetectionStatus::Lost`]. From the next frame on, a lost tracker (with `redetect`)
+//!    [`DetectionStatus::Lost`]. From the next frame on, a lost tracker still searches its
+//!    window around its last good position; if that finds nothing and `redetect` is on, it
 //!    labels the whole image with its learnt threshold, skips regions another tracker took
 //!    this frame, keeps those passing the area and shape checks against its reference area,
-//!    and takes the nearest to its last position: [`DetectionStatus::Redetected`], then
-//!    [`DetectionStatus::Tracked`] from the following frame.
+//!    and takes the nearest to its last position. Found either way, it is
+//!    [`DetectionStatus::Redetected`], then [`DetectionStatus::Tracked`] from the following
+//!    frame.
 //!
 //! A feature whose click is `None`, or whose click found no dot, has nothing learnt: it is
 //! `Lost` in every frame (it has no levels, area or position to re-detect it with).
@@ -169,7 +171,8 @@ impl DetectorSettings {
 pub enum DetectionStatus {
     /// Found in the search window and accepted.
     Tracked,
-    /// Found again by the whole-image scan after being lost; `Tracked` from the next frame.
+    /// Found again after being lost (in its search window or by the whole-image scan);
+    /// `Tracked` from the next frame.
     Redetected,
     /// No region within the gate (or nothing learnt to look for).
     Lost,
@@ -264,7 +267,7 @@ const BOTTOM: u8 = 8;
 /// Moments of one 8-connected region of a labelled window (coordinates local to it).
 #[derive(Debug, Clone, Copy, Default)]
 struct Region {
-    /// `Labeller::pixels[start..end]` are the region's pixels (window indices).
+    /// `Labeller::pixels[start..end]` are the region's pixels ([`pack`]ed window coordinates).
     start: usize,
     end: usize,
     area: usize,
@@ -370,6 +373,23 @@ struct Labeller {
     size: (usize, usize),
 }
 
+/// A pixel's window coordinates in one `u32` (`x` low, `y` high; a window side is at most
+/// 65 536 px).
+fn pack(x: usize, y: usize) -> u32 {
+    (y as u32) << 16 | x as u32
+}
+
+/// See [`pack`].
+fn unpack(p: u32) -> (usize, usize) {
+    ((p & 0xffff) as usize, (p >> 16) as usize)
+}
+
+/// The row-major index of a [`pack`]ed pixel of an image `width` wide.
+fn image_index(p: u32, width: usize) -> usize {
+    let (x, y) = unpack(p);
+    y * width + x
+}
+
 const FOREGROUND: u8 = 1;
 const VISITED: u8 = 2;
 
@@ -411,12 +431,12 @@ impl Labeller {
             ..Region::default()
         };
         self.mask[seed] = VISITED;
-        self.pixels.push(seed as u32);
+        self.pixels.push(pack(seed % width, seed / width));
         let mut head = start;
         while head < self.pixels.len() {
-            let i = self.pixels[head] as usize;
+            let (x, y) = unpack(self.pixels[head]);
             head += 1;
-            let (x, y) = (i % width, i / width);
+            let i = y * width + x;
             let weight = (background - f64::from(grey[i])).max(0.0);
             region.add(x, y, weight, self.size);
             for ny in y.saturating_sub(1)..=(y + 1).min(height - 1) {
@@ -424,7 +444,7 @@ impl Labeller {
                     let j = ny * width + nx;
                     if self.mask[j] == FOREGROUND {
                         self.mask[j] = VISITED;
-                        self.pixels.push(j as u32);
+                        self.pixels.push(pack(nx, ny));
                     }
                 }
             }
@@ -540,8 +560,6 @@ impl Detector {
         for i in 0..self.tracks.len() {
             self.picks[i] = if first {
                 self.initialise(frame, i)
-            } else if self.was_lost[i] {
-                None
             } else {
                 self.search(frame, i)
             };
@@ -552,7 +570,8 @@ impl Detector {
         }
         if self.settings.redetect && !first {
             for i in 0..self.tracks.len() {
-                if self.was_lost[i] && self.tracks[i].levels.is_some() {
+                let lost = self.detections[i].status == DetectionStatus::Lost;
+                if lost && self.was_lost[i] && self.tracks[i].levels.is_some() {
                     self.detections[i] = self.redetect(frame, i);
                 }
             }
@@ -610,10 +629,10 @@ impl Detector {
     /// Copies region `k` of `self.labeller` (window `rect`) into `taken_px` as image indices.
     fn take(&mut self, k: usize, rect: Rect, blob: Blob) -> Pick {
         let region = self.labeller.regions[k];
-        let (image_width, window_width) = (self.image_size.0 as usize, rect.width as usize);
+        let image_width = self.image_size.0 as usize;
         let start = self.taken_px.len();
-        for &i in &self.labeller.pixels[region.start..region.end] {
-            let (x, y) = (i as usize % window_width, i as usize / window_width);
+        for &p in &self.labeller.pixels[region.start..region.end] {
+            let (x, y) = unpack(p);
             let image_index = (rect.y0 as usize + y) * image_width + rect.x0 as usize + x;
             self.taken_px.push(image_index as u32);
         }
@@ -714,7 +733,11 @@ impl Detector {
             DetectionStatus::Merged
         } else if first || self.passes_checks(i, &blob) {
             self.accept(i, &blob);
-            DetectionStatus::Tracked
+            if self.was_lost[i] && !first {
+                DetectionStatus::Redetected
+            } else {
+                DetectionStatus::Tracked
+            }
         } else {
             DetectionStatus::Rejected
         };
@@ -755,7 +778,11 @@ impl Detector {
             }
             let region = self.labeller.regions[k];
             let pixels = &self.labeller.pixels[region.start..region.end];
-            let dot_histogram = histogram(pixels.iter().map(|&p| self.window[p as usize]));
+            let width = rect.width as usize;
+            let dot_histogram = histogram(pixels.iter().map(|&p| {
+                let (x, y) = unpack(p);
+                self.window[y * width + x]
+            }));
             let dot = f64::from(percentile(&dot_histogram, DOT_PERCENTILE));
             let levels = DotLevels::new(dot, background, self.settings.threshold_fraction);
             self.tracks[i].levels = Some(levels);
@@ -796,7 +823,10 @@ impl Detector {
         let mut best: Option<(usize, Blob, f64)> = None;
         for (k, region) in self.whole_labeller.regions.iter().enumerate() {
             let pixels = &self.whole_labeller.pixels[region.start..region.end];
-            if pixels.iter().any(|&p| self.owner[p as usize] != 0) {
+            if pixels
+                .iter()
+                .any(|&p| self.owner[image_index(p, width as usize)] != 0)
+            {
                 continue;
             }
             let blob = region.blob(rect, self.image_size, self.settings.centroid);
@@ -810,8 +840,9 @@ impl Detector {
         };
         let region = self.whole_labeller.regions[k];
         for &p in &self.whole_labeller.pixels[region.start..region.end] {
-            self.owner[p as usize] = i as u32 + 1;
-            self.taken_px.push(p);
+            let index = image_index(p, width as usize);
+            self.owner[index] = i as u32 + 1;
+            self.taken_px.push(index as u32);
         }
         self.accept(i, &blob);
         Detection {
@@ -1155,6 +1186,25 @@ mod tests {
         assert_eq!(statuses(&next), [DetectionStatus::Tracked; 2]);
     }
 
+    #[test]
+    fn without_redetect_a_lost_dot_is_found_only_near_its_last_position() {
+        let settings = DetectorSettings {
+            redetect: false,
+            ..DetectorSettings::default()
+        };
+        let mut detector = Detector::new(settings, &[Some(Vec2::new(60.0, 60.0))]);
+        let size = (200, 150);
+        let mut status = |x: f64, seed: u64| {
+            let image = draw(size, &[Disc(x, 60.0, 8.0)], NOISE_SIGMA, seed);
+            detector.detect(&image)[0].status
+        };
+        assert_eq!(status(60.0, 1), DetectionStatus::Tracked);
+        assert_eq!(status(140.0, 2), DetectionStatus::Lost);
+        assert_eq!(status(140.0, 3), DetectionStatus::Lost);
+        assert_eq!(status(62.0, 4), DetectionStatus::Redetected);
+        assert_eq!(status(64.0, 5), DetectionStatus::Tracked);
+    }
+
     /// Plain moments over the whole frame of the pixels darker than the threshold.
     fn whole_frame_centroid(image: &GreyImage, levels: &DotLevels, kind: CentroidKind) -> Vec2 {
         let (mut sum_w, mut sum_wx, mut sum_wy) = (0.0, 0.0, 0.0);
@@ -1297,5 +1347,16 @@ mod tests {
                 settings.centroid.as_str()
             );
         }
+        // A lost tracker scanning the whole 640×480 frame (its dot is gone) every frame.
+        let empty = draw((640, 480), &[], NOISE_SIGMA, 7);
+        let mut detector = Detector::new(DetectorSettings::default(), &clicks[..1]);
+        detector.detect(&frames[0]);
+        let scans = 100;
+        let start = std::time::Instant::now();
+        for _ in 0..scans {
+            assert_eq!(detector.detect(&empty)[0].status, DetectionStatus::Lost);
+        }
+        let per_scan_us = start.elapsed().as_secs_f64() * 1e6 / f64::from(scans);
+        println!("lost (whole-image scan): {per_scan_us:.0} µs per frame (640×480)");
     }
 }
