@@ -1187,6 +1187,21 @@ mod tests {
     }
 
     #[test]
+    fn a_dot_cut_by_the_search_window_grows_the_window() {
+        // Radius 4: the window's half size is 2.5 × 4 + 6 = 16 px; a 18 px move leaves the
+        // dot straddling the window's edge.
+        let mut detector =
+            Detector::new(DetectorSettings::default(), &[Some(Vec2::new(50.0, 50.0))]);
+        let size = (120, 100);
+        let first = Disc(50.2, 50.1, 4.0);
+        let moved = Disc(68.2, 50.1, 4.0);
+        detector.detect(&draw(size, &[first], NOISE_SIGMA, 1));
+        let detection = detector.detect(&draw(size, &[moved], NOISE_SIGMA, 2))[0];
+        assert_eq!(detection.status, DetectionStatus::Tracked);
+        assert!(error_px(&detection, moved) < 0.1, "{:?}", detection.px);
+    }
+
+    #[test]
     fn without_redetect_a_lost_dot_is_found_only_near_its_last_position() {
         let settings = DetectorSettings {
             redetect: false,
