@@ -364,7 +364,8 @@ struct Blob {
 /// reused from frame to frame (no allocation per frame), and it adds no dependency.
 #[derive(Debug, Default)]
 struct Labeller {
-    /// 0: background, 1: foreground not yet visited, 2: visited.
+    /// `(width + 2) × (height + 2)`, the window in a one-pixel frame of background:
+    /// 0 background, 1 foreground not yet visited, 2 visited.
     mask: Vec<u8>,
     /// The pixels of every kept region, region after region (window indices).
     pixels: Vec<u32>,
@@ -405,47 +406,69 @@ impl Labeller {
         background: f64,
         min_area: usize,
     ) {
+        let (width, height) = size;
         self.size = size;
+        // A one-pixel background frame around the window: no bounds checks in the fill.
+        let padded = width + 2;
         self.mask.clear();
-        self.mask
-            .extend(grey.iter().map(|&g| u8::from(u16::from(g) < below)));
+        self.mask.resize(padded * (height + 2), 0);
+        for (row, out) in grey
+            .chunks_exact(width.max(1))
+            .zip(self.mask.chunks_exact_mut(padded).skip(1))
+        {
+            for (m, &g) in out[1..=width].iter_mut().zip(row) {
+                *m = u8::from(u16::from(g) < below);
+            }
+        }
         self.pixels.clear();
         self.regions.clear();
-        for seed in 0..grey.len() {
-            if self.mask[seed] == FOREGROUND {
-                let region = self.flood(grey, seed, background);
-                if region.area >= min_area {
-                    self.regions.push(region);
-                } else {
-                    self.pixels.truncate(region.start);
-                }
+        let mut seed = 0;
+        while let Some(offset) = self.mask[seed..].iter().position(|&m| m == FOREGROUND) {
+            seed += offset;
+            let region = self.flood(grey, seed, background);
+            if region.area >= min_area {
+                self.regions.push(region);
+            } else {
+                self.pixels.truncate(region.start);
             }
+            seed += 1;
         }
     }
 
+    /// The 8-connected region of the foreground pixel at padded-mask index `seed`.
     fn flood(&mut self, grey: &[u8], seed: usize, background: f64) -> Region {
-        let (width, height) = self.size;
+        let (width, _) = self.size;
+        let padded = width + 2;
+        let neighbours: [(isize, isize); 8] = [
+            (-1, -1),
+            (0, -1),
+            (1, -1),
+            (-1, 0),
+            (1, 0),
+            (-1, 1),
+            (0, 1),
+            (1, 1),
+        ];
         let start = self.pixels.len();
         let mut region = Region {
             start,
             ..Region::default()
         };
         self.mask[seed] = VISITED;
-        self.pixels.push(pack(seed % width, seed / width));
+        self.pixels.push(pack(seed % padded - 1, seed / padded - 1));
         let mut head = start;
         while head < self.pixels.len() {
             let (x, y) = unpack(self.pixels[head]);
             head += 1;
-            let i = y * width + x;
-            let weight = (background - f64::from(grey[i])).max(0.0);
+            let weight = (background - f64::from(grey[y * width + x])).max(0.0);
             region.add(x, y, weight, self.size);
-            for ny in y.saturating_sub(1)..=(y + 1).min(height - 1) {
-                for nx in x.saturating_sub(1)..=(x + 1).min(width - 1) {
-                    let j = ny * width + nx;
-                    if self.mask[j] == FOREGROUND {
-                        self.mask[j] = VISITED;
-                        self.pixels.push(pack(nx, ny));
-                    }
+            let i = (y + 1) * padded + x + 1;
+            for (dx, dy) in neighbours {
+                let j = i.wrapping_add_signed(dy * padded as isize + dx);
+                if self.mask[j] == FOREGROUND {
+                    self.mask[j] = VISITED;
+                    let (nx, ny) = (x.wrapping_add_signed(dx), y.wrapping_add_signed(dy));
+                    self.pixels.push(pack(nx, ny));
                 }
             }
         }
@@ -1199,6 +1222,46 @@ mod tests {
         let detection = detector.detect(&draw(size, &[moved], NOISE_SIGMA, 2))[0];
         assert_eq!(detection.status, DetectionStatus::Tracked);
         assert!(error_px(&detection, moved) < 0.1, "{:?}", detection.px);
+    }
+
+    /// The capacities of the detector's buffers (unchanged: nothing was reallocated).
+    fn capacities(d: &Detector) -> [usize; 9] {
+        [
+            d.window.capacity(),
+            d.labeller.mask.capacity(),
+            d.labeller.pixels.capacity(),
+            d.labeller.regions.capacity(),
+            d.taken_px.capacity(),
+            d.owner.capacity(),
+            d.whole.capacity(),
+            d.whole_labeller.pixels.capacity(),
+            d.whole_labeller.regions.capacity(),
+        ]
+    }
+
+    #[test]
+    fn no_buffer_grows_after_warm_up() {
+        let corners = [(60.0, 60.0), (100.0, 60.0), (100.0, 100.0), (60.0, 100.0)];
+        let clicks: Vec<Option<Vec2>> = corners
+            .iter()
+            .map(|&(x, y)| Some(Vec2::new(x, y)))
+            .collect();
+        let mut detector = Detector::new(DetectorSettings::default(), &clicks);
+        let frame = |k: u32| {
+            let dx = 2.0 * f64::from(k % 10);
+            let discs: Vec<Disc> = corners.iter().map(|&(x, y)| Disc(x + dx, y, 7.0)).collect();
+            draw((200, 160), &discs, NOISE_SIGMA, k.into())
+        };
+        let frames: Vec<GreyImage> = (0..20).map(frame).collect();
+        let mut before = None;
+        for (k, image) in frames.iter().enumerate() {
+            let detections = detector.detect(image);
+            assert!(detections.iter().all(|d| d.status.has_position()));
+            if k == 10 {
+                before = Some(capacities(&detector));
+            }
+        }
+        assert_eq!(Some(capacities(&detector)), before);
     }
 
     #[test]
