@@ -20,7 +20,8 @@
 //!    is not the image's border, the window is doubled once and the search repeated, so a
 //!    large move or a large dot is not cut by the window.
 //! 3. **Association**: two trackers that picked regions sharing pixels are both
-//!    [`DetectionStatus::Merged`].
+//!    [`DetectionStatus::Merged`]. A lost tracker never takes (or merges with) a region
+//!    another tracker picked this frame.
 //! 4. **Checks**: the fill ratio `area / (π a b)` of the region's moment ellipse must be at
 //!    least `min_fill_ratio`, and the area must be within a factor `1 + area_tolerance` of
 //!    the reference area (the last accepted area of a region that did not touch the image's
@@ -698,18 +699,30 @@ impl Detector {
         None
     }
 
-    /// Marks the picked pixels' owners; trackers whose picks share pixels are merged.
+    /// Marks the picked pixels' owners: trackers (not lost) whose picks share pixels are
+    /// merged; then a lost tracker's pick is dropped if another tracker took any of its
+    /// pixels (a lost tracker must not steal, or merge with, another's dot).
     fn mark_merges(&mut self) {
-        for i in 0..self.tracks.len() {
-            let Some(pick) = self.picks[i] else { continue };
-            let me = i as u32 + 1;
-            for &px in &self.taken_px[pick.taken.0..pick.taken.1] {
-                let owner = &mut self.owner[px as usize];
-                if *owner == 0 {
-                    *owner = me;
-                } else if *owner != me {
-                    self.merged[i] = true;
-                    self.merged[*owner as usize - 1] = true;
+        for pass_lost in [false, true] {
+            for i in 0..self.tracks.len() {
+                if self.was_lost[i] != pass_lost {
+                    continue;
+                }
+                let Some(pick) = self.picks[i] else { continue };
+                let pixels = &self.taken_px[pick.taken.0..pick.taken.1];
+                if pass_lost && pixels.iter().any(|&px| self.owner[px as usize] != 0) {
+                    self.picks[i] = None;
+                    continue;
+                }
+                let me = i as u32 + 1;
+                for &px in pixels {
+                    let owner = &mut self.owner[px as usize];
+                    if *owner == 0 {
+                        *owner = me;
+                    } else if *owner != me {
+                        self.merged[i] = true;
+                        self.merged[*owner as usize - 1] = true;
+                    }
                 }
             }
         }
@@ -1281,6 +1294,28 @@ mod tests {
         assert_eq!(status(140.0, 3), DetectionStatus::Lost);
         assert_eq!(status(62.0, 4), DetectionStatus::Redetected);
         assert_eq!(status(64.0, 5), DetectionStatus::Tracked);
+    }
+
+    #[test]
+    fn a_lost_tracker_does_not_take_another_trackers_dot() {
+        let clicks = [Some(Vec2::new(30.0, 40.0)), Some(Vec2::new(120.0, 40.0))];
+        let mut detector = Detector::new(DetectorSettings::default(), &clicks);
+        let size = (200, 150);
+        let both = [Disc(30.0, 40.0, 6.0), Disc(120.0, 40.0, 6.0)];
+        let got = statuses(detector.detect(&draw(size, &both, NOISE_SIGMA, 1)));
+        assert_eq!(got, [DetectionStatus::Tracked; 2]);
+        // Dot 0 disappears (occluded); dot 1 then passes over its last position.
+        for frame in 0..21_u32 {
+            let disc = Disc(120.0 - 5.0 * f64::from(frame), 40.0, 6.0);
+            let detections = detector.detect(&draw(size, &[disc], NOISE_SIGMA, frame.into()));
+            let got = statuses(detections);
+            assert_eq!(
+                got,
+                [DetectionStatus::Lost, DetectionStatus::Tracked],
+                "frame {frame}"
+            );
+            assert!(error_px(&detections[1], disc) < 0.15, "frame {frame}");
+        }
     }
 
     /// Plain moments over the whole frame of the pixels darker than the threshold.
