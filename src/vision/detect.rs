@@ -1318,6 +1318,34 @@ mod tests {
         }
     }
 
+    #[test]
+    fn detection_is_deterministic() {
+        let frames: Vec<GreyImage> = (0..12_u32)
+            .map(|k| {
+                let x = 60.0 + 7.0 * f64::from(k);
+                draw(
+                    (120, 100),
+                    &[Disc(x, 50.0, 8.0), Disc(40.0, 30.0, 5.0)],
+                    NOISE_SIGMA,
+                    k.into(),
+                )
+            })
+            .collect();
+        let clicks = [
+            Some(Vec2::new(60.0, 50.0)),
+            Some(Vec2::new(40.0, 30.0)),
+            None,
+        ];
+        let run = || {
+            let mut detector = Detector::new(DetectorSettings::default(), &clicks);
+            frames
+                .iter()
+                .flat_map(|f| detector.detect(f).to_vec())
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(run(), run());
+    }
+
     /// Plain moments over the whole frame of the pixels darker than the threshold.
     fn whole_frame_centroid(image: &GreyImage, levels: &DotLevels, kind: CentroidKind) -> Vec2 {
         let (mut sum_w, mut sum_wx, mut sum_wy) = (0.0, 0.0, 0.0);
