@@ -6,7 +6,7 @@
 use crate::camera::{Intrinsics, Obstacle, Visibility};
 use crate::math::{DMat, Iso3, Real, Twist, Vec2, Vec3};
 use crate::vision::detect::DetectionStatus;
-use crate::vision::GreyImage;
+use crate::vision::{CameraModel, GreyImage};
 use std::sync::Arc;
 
 /// What the recorder and the report need to know about a run before its first step.
@@ -46,6 +46,8 @@ pub struct RunHeader {
     pub obstacles: Vec<Obstacle>,
     /// Convergence tolerance on ‖e‖₂, pixels.
     pub tolerance_px: Real,
+    /// The camera: points, or rendered (the recording then holds its frames).
+    pub camera_model: CameraModel,
 }
 
 /// Statistics of an optimisation solved by a controller in one step.

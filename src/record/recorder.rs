@@ -22,7 +22,7 @@ use super::RecordError;
 use crate::camera::ObstacleShape;
 use crate::math::{DMat, Iso3, Real, Vec2, Vec3};
 use crate::telemetry::{EndReason, Moment, RunHeader, StepTelemetry, Telemetry};
-use crate::vision::GreyImage;
+use crate::vision::{CameraModel, GreyImage};
 use rerun::{AsComponents, EntityPath, RecordingStream};
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -952,6 +952,12 @@ fn log_image_plane_styles(
     // Image plane: desired pattern (open squares), border, and the look of the per-step
     // entities. Radii in UI points keep the markers the same size on screen whatever the
     // panel's zoom; the squares are in pixels, a fixed fraction of the image.
+    // With the rendered camera, smaller markers leave the dots of the frame visible around
+    // them (a 13 px dot is about 5 screen px in a fitted 1024 px view).
+    let (measured_radius, true_radius) = match h.camera_model {
+        CameraModel::Points => (5.0, 2.0),
+        CameraModel::Rendered => (2.5, 1.2),
+    };
     let ui = rerun::components::Radius::new_ui_points;
     let half_px = DESIRED_HALF_SIZE * h.width_px.max(h.height_px) as f32;
     put_static(
@@ -980,14 +986,14 @@ fn log_image_plane_styles(
         rec,
         run.features.path(),
         &rerun::Points2D::update_fields()
-            .with_radii([ui(5.0)])
+            .with_radii([ui(measured_radius)])
             .with_draw_order(30.0),
     )?;
     put_static(
         rec,
         run.features_true.path(),
         &rerun::Points2D::update_fields()
-            .with_radii([ui(2.0)])
+            .with_radii([ui(true_radius)])
             .with_colors([TRUE_FEATURE_GREY])
             .with_draw_order(31.0),
     )?;

@@ -144,6 +144,7 @@ pub fn run_header_for(
         target_points_world: scene.target_points_world.clone(),
         obstacles: scene.obstacles.clone(),
         tolerance_px: scene.task.tolerance_px,
+        camera_model: scene.camera.model,
     }
 }
 
