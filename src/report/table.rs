@@ -2,6 +2,7 @@
 //! together); the run summary printed after `run` and `compare`.
 
 use super::metrics::RunSummary;
+use super::DetectionSummary;
 use crate::math::Real;
 
 /// One column of a table: its header and how it reads a row's cell, side by side so that the
@@ -79,30 +80,41 @@ fn num(x: Real, digits: usize) -> String {
     }
 }
 
-/// The summary table of runs, sorted by final error (best first).
+/// The summary table of runs, sorted by final error (best first). With the rendered camera
+/// (any run with a detector), two more columns before the timings: the detector's RMS error
+/// against the truth and its feature-steps without a detection.
 pub fn summary_table(runs: &[RunSummary]) -> String {
     let mut sorted: Vec<&RunSummary> = runs.iter().collect();
     sorted.sort_by(|a, b| a.final_error_px.total_cmp(&b.final_error_px));
-    render_columns(
-        &[
-            ("controller", &|r: &&RunSummary| r.controller.clone()),
-            ("converged", &|r| {
-                if r.converged { "yes" } else { "no" }.to_string()
-            }),
-            ("final px", &|r| num(r.final_error_px, 3)),
-            ("settle s", &|r| {
-                r.settle_time_secs.map_or("-".to_string(), |t| num(t, 2))
-            }),
-            ("max|τ| N·m", &|r| {
-                num(r.max_abs_torque.iter().copied().fold(0.0, Real::max), 2)
-            }),
-            ("saturations", &|r| r.saturation_count.to_string()),
-            ("violations", &|r| r.constraint_violations.to_string()),
-            ("vis. losses", &|r| r.visibility_losses.to_string()),
-            ("step µs med", &|r| num(r.step_time_us.median, 1)),
-            ("step µs p99", &|r| num(r.step_time_us.p99, 1)),
-            ("speed", &|r| format!("{}x", num(r.realtime_factor, 0))),
-        ],
-        &sorted,
-    )
+    let detection = |r: &&RunSummary, cell: fn(&DetectionSummary) -> String| {
+        r.detection.as_ref().map_or("-".to_string(), cell)
+    };
+    let mut columns: Vec<Column<&RunSummary>> = vec![
+        ("controller", &|r: &&RunSummary| r.controller.clone()),
+        ("converged", &|r| {
+            if r.converged { "yes" } else { "no" }.to_string()
+        }),
+        ("final px", &|r| num(r.final_error_px, 3)),
+        ("settle s", &|r| {
+            r.settle_time_secs.map_or("-".to_string(), |t| num(t, 2))
+        }),
+        ("max|τ| N·m", &|r| {
+            num(r.max_abs_torque.iter().copied().fold(0.0, Real::max), 2)
+        }),
+        ("saturations", &|r| r.saturation_count.to_string()),
+        ("violations", &|r| r.constraint_violations.to_string()),
+        ("vis. losses", &|r| r.visibility_losses.to_string()),
+    ];
+    let rms = |r: &&RunSummary| detection(r, |d| num(d.error_px_rms, 3));
+    let lost = |r: &&RunSummary| detection(r, |d| d.lost_steps.to_string());
+    if runs.iter().any(|r| r.detection.is_some()) {
+        columns.push(("det. RMS px", &rms));
+        columns.push(("det. lost", &lost));
+    }
+    columns.extend([
+        ("step µs med", &|r: &&RunSummary| num(r.step_time_us.median, 1)),
+        ("step µs p99", &|r: &&RunSummary| num(r.step_time_us.p99, 1)),
+        ("speed", &|r: &&RunSummary| format!("{}x", num(r.realtime_factor, 0))),
+    ] as [Column<&RunSummary>; 3]);
+    render_columns(&columns, &sorted)
 }
