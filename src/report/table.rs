@@ -112,9 +112,15 @@ pub fn summary_table(runs: &[RunSummary]) -> String {
         columns.push(("det. lost", &lost));
     }
     columns.extend([
-        ("step µs med", &|r: &&RunSummary| num(r.step_time_us.median, 1)),
-        ("step µs p99", &|r: &&RunSummary| num(r.step_time_us.p99, 1)),
-        ("speed", &|r: &&RunSummary| format!("{}x", num(r.realtime_factor, 0))),
+        ("step µs med", &|r: &&RunSummary| {
+            num(r.step_time_us.median, 1)
+        }),
+        ("step µs p99", &|r: &&RunSummary| {
+            num(r.step_time_us.p99, 1)
+        }),
+        ("speed", &|r: &&RunSummary| {
+            format!("{}x", num(r.realtime_factor, 0))
+        }),
     ] as [Column<&RunSummary>; 3]);
     render_columns(&columns, &sorted)
 }
