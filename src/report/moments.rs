@@ -253,6 +253,54 @@ mod tests {
     }
 
     #[test]
+    fn the_detectors_loss_outlier_and_swap_are_moments_and_summarised() {
+        use crate::vision::detect::DetectionStatus::{Lost, Redetected, Tracked};
+        let mut rows: Vec<TraceRow> = (0..5).map(|i| row(0.1 * i as Real, 10.0)).collect();
+        let statuses = [
+            [Tracked, Tracked],
+            [Tracked, Tracked],
+            [Lost, Tracked],
+            [Redetected, Tracked],
+            [Tracked, Tracked],
+        ];
+        let errors = [
+            [0.1, 0.2],
+            [0.1, 3.5],
+            [Real::NAN, 0.2],
+            [0.3, 0.2],
+            [0.1, 0.2],
+        ];
+        for (i, r) in rows.iter_mut().enumerate() {
+            r.detection_status = statuses[i].to_vec();
+            r.detection_error_px = errors[i].to_vec();
+        }
+        rows[4].detection_swaps = vec![(0, 1)];
+        let t = trace(rows);
+        let found: Vec<(u64, String)> = moments(&t)
+            .into_iter()
+            .filter(|m| m.text.starts_with("detector"))
+            .map(|m| (m.step, m.text))
+            .collect();
+        assert_eq!(found.len(), 3, "{found:?}");
+        assert_eq!(found[0].0, 1);
+        assert!(found[0].1.contains("feature 1 is 3.5 px"), "{found:?}");
+        assert_eq!(found[1].0, 2);
+        assert!(found[1].1.contains("feature 0 lost"), "{found:?}");
+        assert_eq!(found[2].0, 4);
+        assert!(found[2].1.contains("swapped"), "{found:?}");
+        let d = super::super::detection::summarize(&t).expect("a rendered run");
+        assert_eq!((d.outliers, d.lost_steps, d.redetections), (1, 1, 1));
+        assert_eq!(d.error_px_max, 3.5);
+        let sq: Real = [0.1, 0.2, 0.1, 3.5, 0.2, 0.3, 0.2, 0.1, 0.2]
+            .iter()
+            .map(|e| e * e)
+            .sum();
+        assert!((d.error_px_rms - (sq / 9.0).sqrt()).abs() < 1e-12);
+        // The points camera: no detector, no block.
+        assert!(super::super::detection::summarize(&trace(vec![row(0.0, 1.0)])).is_none());
+    }
+
+    #[test]
     fn each_moment_is_found_at_its_step() {
         let mut rows: Vec<TraceRow> = (0..10)
             .map(|k| row(k as Real * 0.1, 10.0 - k as Real))

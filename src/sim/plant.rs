@@ -348,3 +348,55 @@ impl<'s> Plant<'s> {
         self.q.iter().chain(self.qd.iter()).all(|x| x.is_finite())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn detected(px: Option<Vec2>) -> Detection {
+        Detection {
+            px,
+            status: if px.is_some() {
+                DetectionStatus::Tracked
+            } else {
+                DetectionStatus::Lost
+            },
+            area_px: 1.0,
+        }
+    }
+
+    #[test]
+    fn detections_on_each_others_dots_are_swaps_and_errors_are_against_the_truth() {
+        let (a, b, c) = (
+            Vec2::new(10.0, 10.0),
+            Vec2::new(50.0, 10.0),
+            Vec2::new(90.0, 10.0),
+        );
+        let sensed = Sensed {
+            measured_px: vec![],
+            detections: Some(vec![
+                detected(Some(b + Vec2::new(0.5, 0.0))),
+                detected(Some(a)),
+                detected(None),
+            ]),
+            image: None,
+            true_px: vec![Some(a), Some(b), Some(c)],
+            visibility: vec![Visibility::Visible; 3],
+            depths_m: vec![1.0; 3],
+            world_from_camera: Iso3::identity(),
+            frames_world: vec![],
+        };
+        assert_eq!(sensed.detection_swaps(), vec![(0, 1), (1, 0)]);
+        let errors = sensed.detection_error_px();
+        assert!((errors[0] - 40.5).abs() < 1e-12 && (errors[1] - 40.0).abs() < 1e-12);
+        assert!(errors[2].is_nan());
+        assert_eq!(
+            sensed.detection_status(),
+            vec![
+                DetectionStatus::Tracked,
+                DetectionStatus::Tracked,
+                DetectionStatus::Lost
+            ]
+        );
+    }
+}
