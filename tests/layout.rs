@@ -11,6 +11,7 @@ fn panels(names: &[&str]) -> Vec<RunPanel> {
         .map(|n| RunPanel {
             name: n.to_string(),
             image_size_px: (640, 480),
+            rendered: false,
         })
         .collect()
 }
@@ -127,6 +128,22 @@ fn one_run_has_one_page_and_legends_for_its_components() {
     titles.sort_unstable();
     titles.dedup();
     assert_eq!(titles.len(), n);
+}
+
+#[test]
+fn the_detectors_panels_appear_only_with_a_rendered_run() {
+    let title = "detection error (px, rendered camera)";
+    let points = Layout::session(&panels(&["ibvs", "kin_mpc"]));
+    assert!(points.view(title).is_none());
+    let mut mixed = panels(&["ibvs", "kin_mpc"]);
+    mixed[1].rendered = true;
+    let layout = Layout::session(&mixed);
+    let view = layout.view(title).expect("the detector's error panel");
+    assert!(view.shows("/runs/kin_mpc/detection/error_px"), "{view:?}");
+    assert!(layout
+        .views()
+        .iter()
+        .any(|v| v.title.starts_with("detector status")));
 }
 
 #[test]

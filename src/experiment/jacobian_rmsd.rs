@@ -314,6 +314,7 @@ fn record_run_0(
         .map(|n| RunPanel {
             name: n.to_string(),
             image_size_px: (scene.camera.sensor.width_px, scene.camera.sensor.height_px),
+            rendered: scene.camera.model == crate::vision::CameraModel::Rendered,
         })
         .collect();
     let mut sink_error = recorder.send_blueprint(&Layout::jacobian(&panels)).err();

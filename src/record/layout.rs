@@ -209,6 +209,8 @@ pub struct RunPanel {
     pub name: String,
     /// Image width and height, pixels.
     pub image_size_px: (u32, u32),
+    /// The run's camera is rendered (the layout then shows the detector's panels).
+    pub rendered: bool,
 }
 
 /// A viewer layout: a tree of containers and views.
@@ -274,7 +276,8 @@ impl Layout {
         // told apart.
         let components_legend = (runs.len() == 1).then_some(LegendCorner::TopRight);
         let plots = session_plots(&roots, components_legend);
-        let more = session_more_plots(&roots, components_legend);
+        let rendered = runs.iter().any(|r| r.rendered);
+        let more = session_more_plots(&roots, components_legend, rendered);
         let bottom = Node::horizontal(vec![
             Node::tabs(vec![plots, more]),
             session_side(runs, &roots),
@@ -404,13 +407,18 @@ fn session_pages(runs: &[RunPanel], roots: &[String]) -> Vec<Node> {
 
 /// The session's main plots: ‖e‖, τ, q and the Jacobian error ([`PANELS`]).
 fn session_plots(roots: &[String], components_legend: Option<LegendCorner>) -> Node {
-    Node::grid(panels(PlotTab::Main, roots, components_legend)).named("plots")
+    Node::grid(panels(PlotTab::Main, roots, components_legend, false)).named("plots")
 }
 
 /// The session's second tab of plots ([`PANELS`]: q̇, per-point error, visibility, twist,
 /// internals, solver and step time) and the solver's status.
-fn session_more_plots(roots: &[String], components_legend: Option<LegendCorner>) -> Node {
-    let mut views = panels(PlotTab::More, roots, components_legend);
+/// The detector's panels only when a run has the rendered camera.
+fn session_more_plots(
+    roots: &[String],
+    components_legend: Option<LegendCorner>,
+    rendered: bool,
+) -> Node {
+    let mut views = panels(PlotTab::More, roots, components_legend, rendered);
     views.push(Node::View(text_log(
         "solver status",
         roots,
@@ -419,11 +427,17 @@ fn session_more_plots(roots: &[String], components_legend: Option<LegendCorner>)
     Node::grid(views).named("more plots")
 }
 
-/// The time-series panels of one tab, in [`PANELS`] order.
-fn panels(tab: PlotTab, roots: &[String], components_legend: Option<LegendCorner>) -> Vec<Node> {
+/// The time-series panels of one tab, in [`PANELS`] order (the rendered camera's only with
+/// `rendered`).
+fn panels(
+    tab: PlotTab,
+    roots: &[String],
+    components_legend: Option<LegendCorner>,
+    rendered: bool,
+) -> Vec<Node> {
     PANELS
         .iter()
-        .filter(|p| p.tab == tab)
+        .filter(|p| p.tab == tab && (rendered || !p.rendered_only))
         .map(|p| {
             let legend = match p.legend {
                 PanelLegend::RunColours => Some(LegendCorner::TopRight),

@@ -237,6 +237,8 @@ pub(crate) struct Panel {
     pub legend: PanelLegend,
     /// What it shows of each run.
     pub shows: &'static [Shows],
+    /// Shown only when a run has the rendered camera (the detector's signals).
+    pub rendered_only: bool,
 }
 
 impl Panel {
@@ -247,6 +249,7 @@ impl Panel {
             tab: PlotTab::Main,
             legend,
             shows,
+            rendered_only: false,
         }
     }
 
@@ -257,6 +260,15 @@ impl Panel {
             tab: PlotTab::More,
             legend: PanelLegend::Components,
             shows,
+            rendered_only: false,
+        }
+    }
+
+    /// A panel of the "more plots" tab shown only with the rendered camera.
+    const fn rendered(title: &'static str, shows: &'static [Shows]) -> Self {
+        Self {
+            rendered_only: true,
+            ..Self::more(title, shows)
         }
     }
 }
@@ -288,11 +300,11 @@ pub(crate) const PANELS: [Panel; 14] = {
             &[Children(SOLVER.leaf, &SOLVER_STATS)],
         ),
         Panel::more("controller step time (µs)", &[Leaf(STEP_TIME.leaf)]),
-        Panel::more(
+        Panel::rendered(
             "detection error (px, rendered camera)",
             &[Below(DETECTION_ERROR.leaf)],
         ),
-        Panel::more(
+        Panel::rendered(
             "detector status (0 tracked, 1 re-detected, 2 lost, 3 merged, 4 rejected)",
             &[Below(DETECTION_STATUS.leaf)],
         ),

@@ -70,6 +70,7 @@ pub fn run_session_of_scenes(
             .map(|(scene, spec, _)| RunPanel {
                 name: spec.controller.name.clone(),
                 image_size_px: (scene.camera.sensor.width_px, scene.camera.sensor.height_px),
+                rendered: scene.camera.model == crate::vision::CameraModel::Rendered,
             })
             .collect();
         let mut record_error = recorder
