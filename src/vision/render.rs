@@ -478,6 +478,11 @@ struct Scratch {
     sub_rows: Vec<Row>,
     /// Corner labels of the grown tile, `(gw + 1) × (gh + 1)`.
     corner_labels: Vec<u8>,
+    /// Whether each corner row of the grown tile meets no geometry, `gh + 1`.
+    corner_row_empty: Vec<bool>,
+    /// Whether each row of the ideal image is background only, `gh` (its blur is then the
+    /// blurred background's, computed with the same sums: skipped, the result is the same).
+    background_rows: Vec<bool>,
     /// Ideal image of the grown tile, `gw × gh`.
     ideal: Vec<f64>,
     /// Horizontally blurred, `tw × gh`.
@@ -507,6 +512,8 @@ pub struct RenderedFrame<'a> {
     blur_kernel: Vec<f64>,
     /// What the blur makes of a background-only neighbourhood (same sums, same order).
     blurred_background: f64,
+    /// What the horizontal blur makes of a background-only row (same sums, same order).
+    horizontal_background: f64,
     scratch: RefCell<Scratch>,
 }
 
@@ -526,6 +533,9 @@ pub fn render<'a>(
     let occluders = prepare_occluders(settings, &view);
     let blur_kernel = settings.blur_kernel();
     let blurred_background = blur_constant(&blur_kernel, settings.background_grey);
+    let horizontal_background = blur_kernel
+        .iter()
+        .fold(0.0, |sum, w| sum + w * settings.background_grey);
     RenderedFrame {
         settings,
         intrinsics,
@@ -544,6 +554,7 @@ pub fn render<'a>(
         ],
         blur_kernel,
         blurred_background,
+        horizontal_background,
         scratch: RefCell::new(Scratch::default()),
     }
 }
@@ -820,12 +831,16 @@ impl RenderedFrame<'_> {
             row,
             sub_rows,
             corner_labels: corners,
+            corner_row_empty,
+            background_rows,
             ideal,
             ..
         } = scratch;
         corners.clear();
+        corner_row_empty.clear();
         for j in 0..=gh {
             row.fill(active, self, (gy0 + j as i64) as f64);
+            corner_row_empty.push(row.is_empty());
             if row.is_empty() {
                 corners.resize(corners.len() + stride, BACKGROUND);
                 continue;
@@ -835,9 +850,16 @@ impl RenderedFrame<'_> {
             }
         }
         ideal.clear();
+        background_rows.clear();
         for j in 0..gh {
             let y = gy0 + j as i64;
             row.fill(active, self, y as f64 + 0.5);
+            let background = row.is_empty() && corner_row_empty[j] && corner_row_empty[j + 1];
+            background_rows.push(background);
+            if background {
+                ideal.resize(ideal.len() + gw, self.greys[BACKGROUND as usize]);
+                continue;
+            }
             let mut sub_rows_filled = false;
             for i in 0..gw {
                 let x = gx0 + i as i64;
@@ -871,17 +893,27 @@ impl RenderedFrame<'_> {
             ideal,
             horizontal,
             blurred,
+            background_rows,
             ..
         } = scratch;
         horizontal.clear();
         horizontal.resize(tw * gh, 0.0);
-        for (row_in, row_out) in ideal.chunks_exact(gw).zip(horizontal.chunks_exact_mut(tw)) {
-            convolve_row(kernel, |k, i| row_in[i + k], row_out);
+        let rows = ideal.chunks_exact(gw).zip(horizontal.chunks_exact_mut(tw));
+        for ((row_in, row_out), &background) in rows.zip(background_rows.iter()) {
+            if background {
+                row_out.fill(self.horizontal_background);
+            } else {
+                convolve_row(kernel, |k, i| row_in[i + k], row_out);
+            }
         }
         blurred.clear();
         blurred.resize(tw * th, 0.0);
         for (j, row_out) in blurred.chunks_exact_mut(tw).enumerate() {
-            convolve_row(kernel, |k, i| horizontal[(j + k) * tw + i], row_out);
+            if background_rows[j..j + taps].iter().all(|&b| b) {
+                row_out.fill(self.blurred_background);
+            } else {
+                convolve_row(kernel, |k, i| horizontal[(j + k) * tw + i], row_out);
+            }
         }
     }
 
