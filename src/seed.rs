@@ -1,6 +1,5 @@
-//! Derived seeds: each Monte Carlo run's, each Koopman training trajectory's and each
-//! rendered frame's, from a base seed, so that their random numbers do not depend on which
-//! thread or shard draws them.
+//! Derived seeds: each Monte Carlo run's and each Koopman training trajectory's, from a base
+//! seed, so that their random numbers do not depend on which thread or shard draws them.
 
 /// The seed of run `index` of stream `stream` (SplitMix64 of the base seed, the stream and
 /// the index). Stream 0 is an experiment's only stream when it has one.

@@ -133,6 +133,8 @@ struct RunState {
 
     events: EntityPath,
     trail: EntityPath,
+    /// The rendered camera's frame.
+    frame: EntityPath,
     solver_status: EntityPath,
     arm_links: Series<Strips3DRows>,
     arm_joints: Series<Points3DRows>,
@@ -182,6 +184,7 @@ impl RunState {
             fro_count: 0,
             events: &root / leaf::EVENTS,
             trail: &root / leaf::IMAGE_TRAIL,
+            frame: &root / leaf::IMAGE_FRAME,
             solver_status: &root / leaf::SOLVER_STATUS,
             arm_links: Series::new(&root / leaf::ARM_LINKS),
             arm_joints: Series::new(&root / leaf::ARM_JOINTS),
@@ -241,7 +244,7 @@ impl RunState {
         if let Some(image) = &d.camera_image {
             rec.set_time_sequence("step", step as i64);
             rec.set_duration_secs("sim_time", t);
-            put(rec, &(&self.root / leaf::IMAGE_FRAME), &jpeg(image)?)?;
+            put(rec, &self.frame, &jpeg(image)?)?;
         }
         self.features.row(step, t).push(
             d.features_measured_px

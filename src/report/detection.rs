@@ -3,7 +3,7 @@
 //! wrong" it gives (the first loss, the first outlier, a swap of two features).
 
 use crate::math::Real;
-use crate::telemetry::{RunTrace, TraceRow};
+use crate::telemetry::RunTrace;
 use crate::vision::detect::DetectionStatus;
 use serde::{Deserialize, Serialize};
 
@@ -84,16 +84,12 @@ pub(super) fn first_outlier(trace: &RunTrace) -> Option<(usize, String)> {
 
 /// The first step at which a feature's detection lies on another feature, with its text.
 pub(super) fn first_swap(trace: &RunTrace) -> Option<(usize, String)> {
-    trace
-        .rows
-        .iter()
-        .enumerate()
-        .find_map(|(i, r): (usize, &TraceRow)| {
-            r.detection_swaps.first().map(|&(f, other)| {
-                (
-                    i,
-                    format!("detector: feature {f} was detected on feature {other} (swapped)"),
-                )
-            })
+    trace.rows.iter().enumerate().find_map(|(i, r)| {
+        r.detection_swaps.first().map(|&(f, other)| {
+            (
+                i,
+                format!("detector: feature {f} was detected on feature {other} (swapped)"),
+            )
         })
+    })
 }

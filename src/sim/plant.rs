@@ -192,13 +192,12 @@ impl<'s> Plant<'s> {
         );
         let mut sensed = self.project(world_from_camera, frames_world, visibility);
         if let Some(rendered) = &mut self.rendered {
-            let clicks: Vec<Option<Vec2>> = sensed
-                .true_px
-                .iter()
-                .zip(&sensed.visibility)
-                .map(|(px, vis)| px.filter(|_| vis.is_visible()))
-                .collect();
-            let (detections, image) = rendered.sense(scene, &world_from_camera, links, &clicks);
+            let (detections, image) = rendered.sense(
+                scene,
+                &world_from_camera,
+                links,
+                (&sensed.true_px, &sensed.visibility),
+            );
             sensed.measured_px = detections.iter().map(|d| d.px).collect();
             sensed.detections = Some(detections);
             sensed.image = image;

@@ -6,7 +6,7 @@
 //! then in view: the clicks a user gives vpDot2 to start tracking. From then on it sees only
 //! frames.
 
-use crate::camera::LinkCapsule;
+use crate::camera::{LinkCapsule, Visibility};
 use crate::math::{Iso3, Real, Vec2, Vec3};
 use crate::scene::Scene;
 use crate::vision::detect::{Detection, Detector};
@@ -48,14 +48,14 @@ impl RenderedSensing {
     }
 
     /// Draws this step's frame and detects the dots in it, with the whole frame when it is
-    /// one to keep; `clicks_px` (the true projections of the visible features) only
-    /// initialises the detector on the first frame.
+    /// one to keep. `truth` (the true projections and visibility) is read on the first
+    /// frame only: the projections of the visible features are the detector's clicks.
     pub(super) fn sense(
         &mut self,
         scene: &Scene,
         world_from_camera: &Iso3,
         links: Vec<LinkCapsule>,
-        clicks_px: &[Option<Vec2>],
+        (true_px, visibility): (&[Option<Vec2>], &[Visibility]),
     ) -> (Vec<Detection>, Option<Arc<GreyImage>>) {
         let settings = &scene.camera.rendered;
         let view = View {
@@ -74,9 +74,14 @@ impl RenderedSensing {
             .filter(|every| self.frames.is_multiple_of(*every))
             .map(|_| Arc::new(GreyImage::from_frame(&frame)));
         self.frames += 1;
-        let detector = self
-            .detector
-            .get_or_insert_with(|| Detector::new(settings.detector.clone(), clicks_px));
+        let detector = self.detector.get_or_insert_with(|| {
+            let clicks_px: Vec<Option<Vec2>> = true_px
+                .iter()
+                .zip(visibility)
+                .map(|(px, vis)| px.filter(|_| vis.is_visible()))
+                .collect();
+            Detector::new(settings.detector.clone(), &clicks_px)
+        });
         (detector.detect(&frame).to_vec(), image)
     }
 

@@ -58,12 +58,6 @@ pub struct RenderedCamera {
 }
 
 impl RenderedCamera {
-    /// Checks both tables (messages name `camera.render.<key>` or `camera.detector.<key>`).
-    pub fn validate(&self) -> Result<(), String> {
-        self.render.validate()?;
-        self.detector.validate()
-    }
-
     /// Checks that a `width × height` frame is small enough to render
     /// ([`MAX_RENDERED_FRAME_PX`]).
     pub fn check_frame_size(width_px: u32, height_px: u32) -> Result<(), String> {
