@@ -205,3 +205,36 @@ fn detector_centroids_agree_with_plain_moments_over_whole_rendered_frames() {
         }
     }
 }
+
+#[test]
+fn pixel_noise_adds_to_the_detections_and_not_to_the_detectors_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let base = [
+        "run",
+        "han2024_2dof",
+        "-c",
+        "ibvs",
+        "--camera",
+        "rendered",
+        "--duration",
+        "1",
+        "-q",
+    ];
+    let plain = [&base[..], &["--json", "a.json"]].concat();
+    let noisy = [&base[..], &["--pixel-noise", "1", "--json", "b.json"]].concat();
+    assert_exit(&servoscope(&plain, dir.path()), 0);
+    assert_exit(&servoscope(&noisy, dir.path()), 0);
+    let (a, b) = (
+        read_json(dir.path(), "a.json"),
+        read_json(dir.path(), "b.json"),
+    );
+    let (a, b) = (&a["runs"][0], &b["runs"][0]);
+    assert_ne!(
+        a["final_error_px"], b["final_error_px"],
+        "the noise reached the controller"
+    );
+    for run in [a, b] {
+        let rms = run["detection"]["error_px_rms"].as_f64().unwrap();
+        assert!(rms <= 0.25, "the detector's own error: {rms} px");
+    }
+}

@@ -307,3 +307,59 @@ fn three_koopman_rmsd_shards_merged_equal_the_unsharded_table() {
     assert_eq!(whole["table"].as_array().unwrap().len(), 3);
     assert_eq!(without_timings(merged), whole);
 }
+
+#[test]
+fn a_rendered_noise_study_merges_with_its_camera_and_refuses_mixed_cameras() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let rendered = ["--controllers", "ibvs", "--camera", "rendered"];
+    let whole = [&rendered[..], &["--json", "whole.json"]].concat();
+    assert!(noise(d, &whole).status.success());
+    for k in 0..2 {
+        let (shard, json) = (format!("{k}/2"), format!("r{k}.json"));
+        let args = [&rendered[..], &["--shard", &shard, "--json", &json]].concat();
+        let o = noise(d, &args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        assert_eq!(read_json(d, &json)["camera"], "rendered");
+    }
+    let whole = read_json(d, "whole.json");
+    assert_eq!(whole["camera"], "rendered");
+    let merged = merge(d, &["r0.json", "r1.json"]);
+    assert_eq!(without_wall_time(merged), without_wall_time(whole.clone()));
+    // The runs saw the rendered camera: at σ 0 the detector's own error moves the final
+    // error away from the points camera's.
+    let points = noise(d, &["--controllers", "ibvs", "--json", "points.json"]);
+    assert!(points.status.success());
+    let points = read_json(d, "points.json");
+    let final_px = |doc: &serde_json::Value| doc["table"][0]["final_error_px_median"].clone();
+    assert_eq!(whole["table"][0]["sigma_px"], 0.0);
+    assert_ne!(final_px(&whole), final_px(&points));
+
+    // A points-camera shard does not merge with a rendered one.
+    let o = noise(
+        d,
+        &[
+            "--controllers",
+            "ibvs",
+            "--shard",
+            "1/2",
+            "--json",
+            "p1.json",
+        ],
+    );
+    assert!(o.status.success());
+    let o = servoscope(
+        &[
+            "experiment",
+            "merge",
+            "r0.json",
+            "p1.json",
+            "--json",
+            "out.json",
+        ],
+        d,
+    );
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("camera overrides"), "{stderr}");
+}

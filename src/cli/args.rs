@@ -115,17 +115,32 @@ pub struct NoiseArgs {
     /// Uniform pixel noise in [−B, B) px per axis in every run (replacing the scene's).
     #[arg(long, value_name = "B_PX")]
     pub pixel_noise_uniform: Option<f64>,
+    #[command(flatten)]
+    pub camera: CameraArg,
+}
+
+/// `--camera`: the camera model of every run, replacing the scene's `camera.model`.
+#[derive(Args, Debug, Clone, Default)]
+pub struct CameraArg {
     /// The camera in every run (replacing the scene's `camera.model`): `points` (true
     /// projections plus the pixel noise) or `rendered` (an image drawn from the true camera,
-    /// `[camera.render]`, and a dot detector on it, `[camera.detector]`; docs/camera.md)
+    /// `[camera.render]`, and a dot detector on it, `[camera.detector]`, whose detections the
+    /// pixel noise adds to; docs/camera.md)
     #[arg(long, value_name = "MODEL", value_parser = ["points", "rendered"])]
     pub camera: Option<String>,
+}
+
+impl CameraArg {
+    /// The camera-model override; `None` when not given.
+    pub fn camera_model(&self) -> Option<CameraModel> {
+        self.camera.as_deref().and_then(|m| m.parse().ok())
+    }
 }
 
 impl NoiseArgs {
     /// The camera-model override; `None` when not given.
     pub fn camera_model(&self) -> Option<CameraModel> {
-        self.camera.as_deref().and_then(|m| m.parse().ok())
+        self.camera.camera_model()
     }
 
     /// The override, checked (finite, 0 ≤ value ≤ the scene limit); `None` when not given.

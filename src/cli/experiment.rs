@@ -2,8 +2,8 @@
 //! themselves are library modules ([`servoscope::experiment`]).
 
 use super::args::{
-    replace_if_given, ArmSceneArg, MonteCarloArgs, NliftArg, NoiseArgs, OutputArgs, SeedArg,
-    ShardArg, SinkArgs, SinksNoiseOutputArgs, ThreadsArg,
+    replace_if_given, ArmSceneArg, CameraArg, MonteCarloArgs, NliftArg, NoiseArgs, OutputArgs,
+    SeedArg, ShardArg, SinkArgs, SinksNoiseOutputArgs, ThreadsArg,
 };
 use super::{context, finish, Failure};
 use clap::{Args, Subcommand};
@@ -97,6 +97,9 @@ pub struct NoiseExperimentArgs {
     /// switched off in turn (`<name>-no_<technique>`) and as printed (`<name>-printed`).
     #[arg(long)]
     ablation: bool,
+    /// With `rendered`, σ adds to the detector's centroids (σ 0: the detector's own error).
+    #[command(flatten)]
+    camera: CameraArg,
     #[command(flatten)]
     shard: ShardArg,
     /// Base seed: seed index i uses base + i.
@@ -364,6 +367,7 @@ impl NoiseExperimentArgs {
         Common::new(&self.output)
             .shard(&self.shard)
             .sinks(&self.sinks)
+            .camera(&self.camera)
             .launch(|ctx| noise::run(ctx, &settings))
     }
 }
@@ -388,6 +392,7 @@ struct Common<'a> {
     shard: Option<&'a ShardArg>,
     sinks: Option<&'a SinkArgs>,
     noise: Option<&'a NoiseArgs>,
+    camera: Option<&'a CameraArg>,
 }
 
 impl<'a> Common<'a> {
@@ -405,6 +410,7 @@ impl<'a> Common<'a> {
             shard: None,
             sinks: None,
             noise: None,
+            camera: None,
         }
     }
 
@@ -428,6 +434,15 @@ impl<'a> Common<'a> {
     fn noise(self, noise: &'a NoiseArgs) -> Self {
         Self {
             noise: Some(noise),
+            camera: Some(&noise.camera),
+            ..self
+        }
+    }
+
+    /// With the camera-model override (`--camera`) alone.
+    fn camera(self, camera: &'a CameraArg) -> Self {
+        Self {
+            camera: Some(camera),
             ..self
         }
     }
@@ -448,7 +463,7 @@ impl<'a> Common<'a> {
             None => None,
         };
         let mut ctx = context(self.output.quiet, sinks.as_ref(), pixel_noise);
-        ctx.camera_model = self.noise.and_then(NoiseArgs::camera_model);
+        ctx.camera_model = self.camera.and_then(CameraArg::camera_model);
         finish(&mut run(&ctx)?, self.output)
     }
 }

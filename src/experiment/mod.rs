@@ -283,7 +283,7 @@ pub trait Outcome {
     /// results document, unless the command says otherwise.
     fn json(&self) -> serde_json::Value {
         match self.partial() {
-            Some(p) => p.document(&self.meta().notes),
+            Some(p) => p.document(self.meta()),
             None => results_json(self),
         }
     }

@@ -414,11 +414,11 @@ fn record(
 pub fn run(ctx: &Context, settings: &NoiseSettings) -> Result<NoiseOutcome, ExperimentError> {
     validate(settings)?;
     let started = std::time::Instant::now();
-    let mut meta = Meta::default();
+    let mut meta = Meta::of(ctx);
     // Every scene and controller is checked before the first run.
     let mut planned = Vec::new();
     for name in &settings.scenes {
-        let scene = crate::scene::load(name)?;
+        let scene = ctx.load_scene(name)?;
         let controllers = controllers_of(&scene, settings)?;
         planned.push((scene, controllers));
     }

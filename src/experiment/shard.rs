@@ -11,6 +11,8 @@
 //! unsharded run does.
 
 use super::{ExperimentError, Meta};
+use crate::camera::PixelNoise;
+use crate::vision::CameraModel;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -102,6 +104,14 @@ pub struct Partial<S, R> {
     /// (`koopman-rmsd`: the model fits); the merge takes shard 0's. Null for the others.
     #[serde(default)]
     pub shared: serde_json::Value,
+    /// The pixel noise that replaced the scenes' own in this shard (`--pixel-noise`); every
+    /// shard of one experiment has the same, and the merge writes it to the results JSON.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pixel_noise: Option<PixelNoise>,
+    /// The camera model that replaced the scenes' own in this shard (`--camera`); the same
+    /// in every shard, written to the merged results JSON.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera: Option<CameraModel>,
 }
 
 impl<S: Serialize, R: Serialize> Partial<S, R> {
@@ -126,6 +136,8 @@ impl<S: Serialize, R: Serialize> Partial<S, R> {
             runs,
             notes,
             shared: serde_json::Value::Null,
+            pixel_noise: None,
+            camera: None,
         }
     }
 
@@ -145,14 +157,14 @@ impl<S: Serialize, R: Serialize> Partial<S, R> {
 /// ([`super::Outcome::partial`]).
 pub trait PartialDocument {
     /// What `--json` writes, with the outcome's notes as they stand when it is written.
-    fn document(&self, notes: &[String]) -> serde_json::Value;
+    fn document(&self, meta: &Meta) -> serde_json::Value;
     /// The terminal line.
     fn render(&self) -> String;
 }
 
 impl<S: Serialize, R: Serialize> PartialDocument for Partial<S, R> {
-    fn document(&self, notes: &[String]) -> serde_json::Value {
-        Partial::document(self, notes)
+    fn document(&self, meta: &Meta) -> serde_json::Value {
+        Partial::document(self, meta)
     }
 
     fn render(&self) -> String {
@@ -162,10 +174,16 @@ impl<S: Serialize, R: Serialize> PartialDocument for Partial<S, R> {
 
 impl<S: Serialize, R: Serialize> Partial<S, R> {
     /// What `--json` writes, with the outcome's notes as they stand when it is written
-    /// (a recording's notes come last).
-    pub fn document(&self, notes: &[String]) -> serde_json::Value {
+    /// (a recording's notes come last) and its pixel-noise and camera overrides.
+    pub fn document(&self, meta: &Meta) -> serde_json::Value {
         let mut doc = self.to_json();
-        doc["notes"] = serde_json::json!(notes);
+        doc["notes"] = serde_json::json!(meta.notes);
+        if let Some(noise) = meta.pixel_noise {
+            doc["pixel_noise"] = noise.to_json();
+        }
+        if let Some(model) = meta.camera_model {
+            doc["camera"] = model.as_str().into();
+        }
         doc
     }
 
@@ -279,6 +297,7 @@ where
     check_one_experiment(&parsed)?;
     check_every_shard_once(&parsed)?;
     let (count, total) = (parsed[0].1.shard.count, parsed[0].1.total_runs);
+    let (pixel_noise, camera_model) = (parsed[0].1.pixel_noise, parsed[0].1.camera);
     let mut wall_secs = 0.0;
     let mut notes: Vec<String> = Vec::new();
     let mut slots: Vec<Option<R>> = (0..total).map(|_| None).collect();
@@ -321,6 +340,8 @@ where
         wall_secs,
         meta: Meta {
             notes,
+            pixel_noise,
+            camera_model,
             ..Meta::default()
         },
         shared,
@@ -377,6 +398,12 @@ fn check_one_experiment<S: PartialEq, R>(
         }
         if part.shard.count != first.shard.count || part.total_runs != first.total_runs {
             return Err(differs("shard counts"));
+        }
+        if part.pixel_noise != first.pixel_noise {
+            return Err(differs("pixel-noise overrides (--pixel-noise)"));
+        }
+        if part.camera != first.camera {
+            return Err(differs("camera overrides (--camera)"));
         }
     }
     Ok(())

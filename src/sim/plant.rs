@@ -16,8 +16,9 @@ use std::sync::Arc;
 /// What the plant's sensors see at one instant, with the ground truth beside it.
 #[derive(Debug, Clone)]
 pub struct Sensed {
-    /// The measurements handed to the controller: noisy pixels (points camera) or the
-    /// detections (rendered camera); None when not visible or not detected.
+    /// The measurements handed to the controller: the true projections (points camera) or
+    /// the detections (rendered camera), plus the scene's `camera.noise`; None when not
+    /// visible or not detected.
     pub measured_px: Vec<Option<Vec2>>,
     /// The rendered camera's detections, one per feature (None with the points camera).
     pub detections: Option<Vec<Detection>>,
@@ -176,8 +177,9 @@ impl<'s> Plant<'s> {
     }
 
     /// Takes an image: true projections, visibility, and the measurements. The points camera
-    /// draws one noise sample per point whether or not it is visible (common random
-    /// numbers); the rendered camera draws the frame and detects the dots in it.
+    /// measures the true projections, the rendered camera the detections of the dots in the
+    /// frame it draws; to either the scene's `camera.noise` adds one sample per point, drawn
+    /// whether or not the point is visible (common random numbers).
     pub fn sense(&mut self) -> Sensed {
         let scene = self.scene;
         let frames_world = scene.robot.frames(&self.q);
@@ -190,7 +192,7 @@ impl<'s> Plant<'s> {
             &scene.obstacles,
             &links,
         );
-        let mut sensed = self.project(world_from_camera, frames_world, visibility);
+        let (mut sensed, noise_px) = self.project(world_from_camera, frames_world, visibility);
         if let Some(rendered) = &mut self.rendered {
             let (detections, image) = rendered.sense(
                 scene,
@@ -198,25 +200,31 @@ impl<'s> Plant<'s> {
                 links,
                 (&sensed.true_px, &sensed.visibility),
             );
-            sensed.measured_px = detections.iter().map(|d| d.px).collect();
+            sensed.measured_px = detections
+                .iter()
+                .zip(&noise_px)
+                .map(|(d, noise)| d.px.map(|px| px + noise))
+                .collect();
             sensed.detections = Some(detections);
             sensed.image = image;
         }
         sensed
     }
 
-    /// True projections and depths, and (points camera) the noisy measurements.
+    /// True projections and depths, the noisy measurements of the points camera, and this
+    /// step's noise sample per point.
     fn project(
         &mut self,
         world_from_camera: Iso3,
         frames_world: Vec<Iso3>,
         visibility: Vec<Visibility>,
-    ) -> Sensed {
+    ) -> (Sensed, Vec<Vec2>) {
         let scene = self.scene;
         let points_camera = self.rendered.is_none();
         let mut true_px = Vec::new();
         let mut depths_m = Vec::new();
         let mut measured_px = Vec::new();
+        let mut noise_px = Vec::new();
         for (p, vis) in scene.target_points_world.iter().zip(&visibility) {
             let p_cam: Vec3 = world_from_camera
                 .inverse_transform_point(&(*p).into())
@@ -224,15 +232,16 @@ impl<'s> Plant<'s> {
             let px = scene.camera.intrinsics.project(&p_cam);
             depths_m.push(p_cam.z);
             true_px.push(px);
+            let noise = scene.camera.noise.sample(&mut self.rng);
+            noise_px.push(noise);
             if points_camera {
-                let noise = scene.camera.noise.sample(&mut self.rng);
                 measured_px.push(match (px, vis.is_visible()) {
                     (Some(px), true) => Some(px + noise),
                     _ => None,
                 });
             }
         }
-        Sensed {
+        let sensed = Sensed {
             measured_px,
             detections: None,
             image: None,
@@ -241,7 +250,8 @@ impl<'s> Plant<'s> {
             depths_m,
             world_from_camera,
             frames_world,
-        }
+        };
+        (sensed, noise_px)
     }
 
     /// Applies a command for one control period `dt_secs` in `substeps` RK4 substeps.
@@ -362,6 +372,54 @@ mod tests {
             },
             area_px: 1.0,
         }
+    }
+
+    #[test]
+    fn a_dot_out_of_view_on_the_first_frame_is_tracked_once_it_comes_into_view() {
+        let mut scene = crate::scene::load("free_camera_square").unwrap();
+        scene.camera.model = CameraModel::Rendered;
+        let points_scene = crate::scene::load("free_camera_square").unwrap();
+        let mut points = Plant::new(&points_scene, 1);
+        let mut plant = Plant::new(&scene, 1);
+        let q0 = plant.q.clone();
+        // Slide the camera along its first coordinate until some dots leave the view.
+        let sensed = (1..400)
+            .find_map(|k| {
+                points.q = q0.clone();
+                points.q[0] += 0.005 * f64::from(k);
+                let sensed = points.sense().visibility;
+                let out = sensed.iter().filter(|v| !v.is_visible()).count();
+                (out > 0 && out < sensed.len()).then_some(sensed)
+            })
+            .expect("a shift with some dots out of view");
+        plant.q = points.q.clone();
+        let first = plant.sense();
+        for (status, vis) in first.detection_status().iter().zip(&sensed) {
+            let expected = if vis.is_visible() {
+                DetectionStatus::Tracked
+            } else {
+                DetectionStatus::Lost
+            };
+            assert_eq!(*status, expected);
+        }
+        // Slide back in small steps (≈ 1 px per frame at the dots), as in a run.
+        let shift = plant.q[0] - q0[0];
+        let steps = (shift / 0.001).ceil() as usize;
+        for k in 1..steps {
+            plant.q[0] = q0[0] + shift * (1.0 - k as f64 / steps as f64);
+            plant.sense();
+        }
+        plant.q = q0;
+        let back = plant.sense();
+        assert!(back.visibility.iter().all(Visibility::is_visible));
+        assert!(
+            back.detection_status()
+                .iter()
+                .all(|s| matches!(s, DetectionStatus::Tracked | DetectionStatus::Redetected)),
+            "{:?}",
+            back.detection_status()
+        );
+        assert!(back.detection_error_px().iter().all(|e| *e < 0.5));
     }
 
     #[test]

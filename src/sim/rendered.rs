@@ -3,8 +3,9 @@
 //! (`vision::detect`), whose detections become the controller's measurements.
 //!
 //! The detector is initialised on the first frame with the true projections of the features
-//! then in view: the clicks a user gives vpDot2 to start tracking. From then on it sees only
-//! frames.
+//! then in view: the clicks a user gives vpDot2 to start tracking. A feature out of view on
+//! the first frame is clicked on the first frame it is in view (as a user would when it
+//! appears). Beyond these clicks it sees only frames.
 
 use crate::camera::{LinkCapsule, Visibility};
 use crate::math::{Iso3, Real, Vec2, Vec3};
@@ -48,8 +49,9 @@ impl RenderedSensing {
     }
 
     /// Draws this step's frame and detects the dots in it, with the whole frame when it is
-    /// one to keep. `truth` (the true projections and visibility) is read on the first
-    /// frame only: the projections of the visible features are the detector's clicks.
+    /// one to keep. `truth` (the true projections and visibility) gives the clicks only: on
+    /// the first frame, of the features in view; later, of a feature in view that has not
+    /// learnt its dot yet.
     pub(super) fn sense(
         &mut self,
         scene: &Scene,
@@ -74,14 +76,24 @@ impl RenderedSensing {
             .filter(|every| self.frames.is_multiple_of(*every))
             .map(|_| Arc::new(GreyImage::from_frame(&frame)));
         self.frames += 1;
-        let detector = self.detector.get_or_insert_with(|| {
-            let clicks_px: Vec<Option<Vec2>> = true_px
-                .iter()
-                .zip(visibility)
-                .map(|(px, vis)| px.filter(|_| vis.is_visible()))
-                .collect();
-            Detector::new(settings.detector.clone(), &clicks_px)
-        });
+        let clicks_px = true_px
+            .iter()
+            .zip(visibility)
+            .map(|(px, vis)| px.filter(|_| vis.is_visible()));
+        match &mut self.detector {
+            None => {
+                let clicks_px: Vec<Option<Vec2>> = clicks_px.collect();
+                self.detector = Some(Detector::new(settings.detector.clone(), &clicks_px));
+            }
+            Some(detector) => {
+                for (i, click_px) in clicks_px.enumerate() {
+                    if let Some(px) = click_px.filter(|_| !detector.has_learnt(i)) {
+                        detector.click(i, px);
+                    }
+                }
+            }
+        }
+        let detector = self.detector.as_mut().expect("created above");
         (detector.detect(&frame).to_vec(), image)
     }
 
@@ -139,13 +151,14 @@ fn plane_normal(points: &[Vec3]) -> Option<Vec3> {
     (spread > 0.0 && off_plane <= COPLANAR_TOLERANCE * spread).then_some(normal)
 }
 
-/// The seed of frame `frame` of a run seeded `seed` (splitmix64 of both): the read noise of
-/// a frame depends on the run's seed and the frame only.
+/// The stream of [`crate::seed::derive`] the frames' read noise is drawn from (ASCII
+/// "FRAM"; no other stream uses it).
+const FRAME_NOISE_STREAM: u64 = 0x4652_414D;
+
+/// The seed of frame `frame` of a run seeded `seed`: the read noise of a frame depends on
+/// the run's seed and the frame only.
 fn frame_seed(seed: u64, frame: u64) -> u64 {
-    let mut z = seed ^ frame.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
+    crate::seed::derive(seed, FRAME_NOISE_STREAM, frame as usize)
 }
 
 #[cfg(test)]

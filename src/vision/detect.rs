@@ -40,7 +40,8 @@
 //!    frame.
 //!
 //! A feature whose click is `None`, or whose click found no dot, has nothing learnt: it is
-//! `Lost` in every frame (it has no levels, area or position to re-detect it with).
+//! `Lost` (it has no levels, area or position to re-detect it with) until it is clicked
+//! again ([`Detector::click`]); the next frame initialises it as the first frame does.
 //!
 //! Centroids are in image coordinates: pixel `(x, y)` covers `[x, x + 1) × [y, y + 1)`, so
 //! a one-pixel region at `(x, y)` has its centroid at `(x + 0.5, y + 0.5)`.
@@ -482,6 +483,9 @@ impl Labeller {
 #[derive(Debug, Clone)]
 struct Track {
     click_px: Option<Vec2>,
+    /// Initialised from `click_px` on the next frame (the first frame, or after
+    /// [`Detector::click`]).
+    pending: bool,
     /// `None`: nothing learnt (no click, or no dot at it); `Lost` for good.
     levels: Option<DotLevels>,
     /// Last accepted centroid, px.
@@ -507,7 +511,8 @@ pub struct Detector {
     settings: DetectorSettings,
     tracks: Vec<Track>,
     detections: Vec<Detection>,
-    started: bool,
+    /// Per tracker: initialised (from its click) this frame.
+    initialising: Vec<bool>,
     image_size: (u32, u32),
     /// The search window's grey levels.
     window: Vec<u8>,
@@ -536,6 +541,7 @@ impl Detector {
             .iter()
             .map(|&click_px| Track {
                 click_px,
+                pending: true,
                 levels: None,
                 last_px: click_px.unwrap_or_else(Vec2::zeros),
                 ref_area_px: 0.0,
@@ -548,7 +554,7 @@ impl Detector {
             settings,
             tracks,
             detections: vec![Detection::LOST; n],
-            started: false,
+            initialising: vec![false; n],
             image_size: (0, 0),
             window: Vec::new(),
             labeller: Labeller::default(),
@@ -569,6 +575,27 @@ impl Detector {
         &self.settings
     }
 
+    /// Clicks feature `feature` again at `click_px` (image coordinates, px) when it has
+    /// nothing learnt (no click at the start, or no dot found at it): the next frame
+    /// initialises it from this click. Returns whether the click was taken (`false` for a
+    /// feature that has learnt its dot, or does not exist).
+    pub fn click(&mut self, feature: usize, click_px: Vec2) -> bool {
+        match self.tracks.get_mut(feature) {
+            Some(track) if track.levels.is_none() => {
+                track.click_px = Some(click_px);
+                track.last_px = click_px;
+                track.pending = true;
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// Whether feature `feature` has learnt its dot (its levels and reference area).
+    pub fn has_learnt(&self, feature: usize) -> bool {
+        self.levels(feature).is_some()
+    }
+
     /// The grey levels feature `feature` learnt at initialisation (`None` before the first
     /// frame, or if nothing was learnt).
     pub fn levels(&self, feature: usize) -> Option<DotLevels> {
@@ -576,13 +603,13 @@ impl Detector {
     }
 
     /// Detects every feature in `frame`: one [`Detection`] per feature, in feature order.
-    /// The first call initialises the trackers from the clicks.
+    /// The first call initialises the trackers from the clicks (a later call, those clicked
+    /// since).
     pub fn detect(&mut self, frame: &dyn Frame) -> &[Detection] {
         self.begin_frame(frame);
-        let first = !self.started;
-        self.started = true;
         for i in 0..self.tracks.len() {
-            self.picks[i] = if first {
+            self.initialising[i] = std::mem::take(&mut self.tracks[i].pending);
+            self.picks[i] = if self.initialising[i] {
                 self.initialise(frame, i)
             } else {
                 self.search(frame, i)
@@ -590,12 +617,13 @@ impl Detector {
         }
         self.mark_merges();
         for i in 0..self.tracks.len() {
-            self.detections[i] = self.judge(i, first);
+            self.detections[i] = self.judge(i, self.initialising[i]);
         }
-        if self.settings.redetect && !first {
+        if self.settings.redetect {
             for i in 0..self.tracks.len() {
                 let lost = self.detections[i].status == DetectionStatus::Lost;
-                if lost && self.was_lost[i] && self.tracks[i].levels.is_some() {
+                let learnt = self.tracks[i].levels.is_some();
+                if lost && self.was_lost[i] && learnt && !self.initialising[i] {
                     self.detections[i] = self.redetect(frame, i);
                 }
             }
@@ -1316,6 +1344,34 @@ mod tests {
             );
             assert!(error_px(&detections[1], disc) < 0.15, "frame {frame}");
         }
+    }
+
+    #[test]
+    fn a_feature_clicked_after_the_first_frame_is_initialised_on_the_next() {
+        let clicks = [Some(Vec2::new(30.0, 40.0)), None];
+        let mut detector = Detector::new(DetectorSettings::default(), &clicks);
+        let size = (200, 150);
+        let one = [Disc(30.0, 40.0, 6.0)];
+        let got = statuses(detector.detect(&draw(size, &one, NOISE_SIGMA, 1)));
+        assert_eq!(got, [DetectionStatus::Tracked, DetectionStatus::Lost]);
+        assert!(!detector.has_learnt(1));
+        // Dot 1 comes into view; it stays lost until it is clicked.
+        let both = [Disc(30.5, 40.0, 6.0), Disc(150.2, 90.7, 6.0)];
+        let got = statuses(detector.detect(&draw(size, &both, NOISE_SIGMA, 2)));
+        assert_eq!(got, [DetectionStatus::Tracked, DetectionStatus::Lost]);
+        assert!(detector.click(1, Vec2::new(151.0, 90.0)));
+        for frame in 3..8_u32 {
+            let moved = [
+                Disc(30.5, 40.0, 6.0),
+                Disc(150.2 - f64::from(frame), 90.7, 6.0),
+            ];
+            let detections = detector.detect(&draw(size, &moved, NOISE_SIGMA, frame.into()));
+            assert_eq!(statuses(detections), [DetectionStatus::Tracked; 2]);
+            assert!(error_px(&detections[1], moved[1]) < 0.15, "frame {frame}");
+        }
+        // A feature that has learnt its dot takes no second click.
+        assert!(!detector.click(0, Vec2::new(100.0, 100.0)));
+        assert!(!detector.click(5, Vec2::new(100.0, 100.0)));
     }
 
     #[test]
