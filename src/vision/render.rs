@@ -45,9 +45,10 @@ use super::{Frame, Rect};
 use crate::camera::{Intrinsics, LinkCapsule, Obstacle, ObstacleShape};
 use crate::math::{Iso3, Vec3};
 use std::cell::RefCell;
+use std::sync::Arc;
 
 /// Side of the square tiles a window is rendered in, pixels.
-pub const TILE_PX: u32 = 64;
+pub const TILE_PX: u32 = 128;
 
 /// Largest [`RenderSettings::blur_sigma_px`].
 const MAX_BLUR_SIGMA_PX: f64 = 20.0;
@@ -433,6 +434,9 @@ struct Row {
     slope_y: f64,
     discs: Vec<RowDisc>,
     occluders: Vec<usize>,
+    /// Whether the row's labels follow from the chords alone: no occluders and every disc
+    /// bounded (see [`RenderedFrame::push_labels`]).
+    chords_only: bool,
 }
 
 impl Row {
@@ -463,7 +467,20 @@ impl Row {
         let occluders = from.occluders.iter().copied();
         self.occluders
             .extend(occluders.filter(|&i| on_row(&frame.occluders[i].bounds)));
+        self.chords_only =
+            self.occluders.is_empty() && self.discs.iter().all(|disc| disc.chord.is_some());
     }
+}
+
+/// Columns `[start, end)` of a row (empty when `start ≥ end`).
+type Span = (usize, usize);
+
+/// The empty span, the neutral element of [`span_hull`].
+const EMPTY_SPAN: Span = (usize::MAX, 0);
+
+/// The smallest span holding `a` and `b`.
+fn span_hull(a: Span, b: Span) -> Span {
+    (a.0.min(b.0), a.1.max(b.1))
 }
 
 /// The buffers of one tile, reused.
@@ -480,11 +497,17 @@ struct Scratch {
     corner_labels: Vec<u8>,
     /// Whether each corner row of the grown tile meets no geometry, `gh + 1`.
     corner_row_empty: Vec<bool>,
-    /// Whether each row of the ideal image is background only, `gh` (its blur is then the
-    /// blurred background's, computed with the same sums: skipped, the result is the same).
-    background_rows: Vec<bool>,
+    /// Centre labels of the pixel row being evaluated, `gw` (rows with chords only).
+    centre_labels: Vec<u8>,
+    /// Per row of the ideal image, the columns that may differ from the background, `gh`
+    /// (outside them the blur is the blurred background's, computed with the same sums:
+    /// skipped, the result is the same).
+    ideal_spans: Vec<Span>,
     /// Ideal image of the grown tile, `gw × gh`.
     ideal: Vec<f64>,
+    /// Per row of `horizontal`, the columns that may differ from the horizontally blurred
+    /// background, `gh`.
+    horizontal_spans: Vec<Span>,
     /// Horizontally blurred, `tw × gh`.
     horizontal: Vec<f64>,
     /// Blurred, `tw × th`.
@@ -514,6 +537,9 @@ pub struct RenderedFrame<'a> {
     blurred_background: f64,
     /// What the horizontal blur makes of a background-only row (same sums, same order).
     horizontal_background: f64,
+    /// The sensor's levels of [`RenderedFrame::blurred_background`] per noise bin (`None`
+    /// without read noise).
+    background_levels: Option<Arc<ExposedLevels>>,
     scratch: RefCell<Scratch>,
 }
 
@@ -536,6 +562,13 @@ pub fn render<'a>(
     let horizontal_background = blur_kernel
         .iter()
         .fold(0.0, |sum, w| sum + w * settings.background_grey);
+    let background_levels = (settings.read_noise_grey > 0.0).then(|| {
+        ExposedLevels::cached(
+            blurred_background,
+            settings.read_noise_grey,
+            settings.saturation_grey,
+        )
+    });
     RenderedFrame {
         settings,
         intrinsics,
@@ -555,6 +588,7 @@ pub fn render<'a>(
         blur_kernel,
         blurred_background,
         horizontal_background,
+        background_levels,
         scratch: RefCell::new(Scratch::default()),
     }
 }
@@ -733,17 +767,30 @@ fn inverse_normal_cdf(p: f64) -> f64 {
     }
 }
 
-/// The standard normal read-noise draw of pixel `(x, y)` in the frame whose seed hashes to
-/// `seed_hash`: `Φ⁻¹(p)` of a uniform `p` from the pixel's hash (the inverse CDF linear
-/// within each of the table's 2¹² equiprobable bins, exact in the two outer bins, so the
-/// tails are whole).
-fn pixel_noise(table: &[f32], seed_hash: u64, x: u32, y: u32) -> f64 {
+/// The hash of pixel `(x, y)` in the frame whose seed hashes to `seed_hash`: its noise's
+/// source (see [`noise_of_hash`]).
+#[inline(always)]
+fn pixel_hash(seed_hash: u64, x: u32, y: u32) -> u64 {
     let key = (u64::from(y) << 32) | u64::from(x);
-    let hash = splitmix64(seed_hash ^ key);
-    let bin = (hash >> (64 - NOISE_TABLE_BITS)) as usize;
-    const FRACTION_BITS: u32 = 40;
-    let fraction =
-        ((hash & ((1 << FRACTION_BITS) - 1)) as f64 + 0.5) * (1.0 / (1u64 << FRACTION_BITS) as f64);
+    splitmix64(seed_hash ^ key)
+}
+
+/// Bits of a pixel hash that place the draw within its bin.
+const FRACTION_BITS: u32 = 40;
+
+/// The noise table's bin of a pixel hash (its top [`NOISE_TABLE_BITS`] bits).
+#[inline(always)]
+fn noise_bin(hash: u64) -> usize {
+    (hash >> (64 - NOISE_TABLE_BITS)) as usize
+}
+
+/// The standard normal draw of bin `bin` at the fraction bits `fraction_bits` (the low
+/// [`FRACTION_BITS`] bits of a pixel hash): `Φ⁻¹(p)` of the uniform `p`, linear within the
+/// bin, exact in the two outer bins. For a fixed inner bin it does not decrease as
+/// `fraction_bits` grows (every step is a monotone floating-point operation).
+#[inline(always)]
+fn bin_noise(table: &[f32], bin: usize, fraction_bits: u64) -> f64 {
+    let fraction = (fraction_bits as f64 + 0.5) * (1.0 / (1u64 << FRACTION_BITS) as f64);
     if bin == 0 || bin + 1 == 1 << NOISE_TABLE_BITS {
         let p = (bin as f64 + fraction) / f64::from(1u32 << NOISE_TABLE_BITS);
         return inverse_normal_cdf(p);
@@ -752,16 +799,157 @@ fn pixel_noise(table: &[f32], seed_hash: u64, x: u32, y: u32) -> f64 {
     lo + fraction * (hi - lo)
 }
 
+/// The standard normal draw of a pixel hash (see [`bin_noise`]).
+#[inline(always)]
+fn noise_of_hash(table: &[f32], hash: u64) -> f64 {
+    bin_noise(table, noise_bin(hash), hash & ((1 << FRACTION_BITS) - 1))
+}
+
+/// The standard normal read-noise draw of pixel `(x, y)` in the frame whose seed hashes to
+/// `seed_hash`: `Φ⁻¹(p)` of a uniform `p` from the pixel's hash (the inverse CDF linear
+/// within each of the table's 2¹² equiprobable bins, exact in the two outer bins, so the
+/// tails are whole).
+#[cfg(test)]
+fn pixel_noise(table: &[f32], seed_hash: u64, x: u32, y: u32) -> f64 {
+    noise_of_hash(table, pixel_hash(seed_hash, x, y))
+}
+
+/// The sensor's 8-bit level of `irradiance_grey` plus `noise_grey`: clipped to
+/// `[0, saturation_grey]`, rounded half up. Does not decrease as either input grows.
+#[inline(always)]
+fn quantise(irradiance_grey: f64, noise_grey: f64, saturation_grey: f64) -> u8 {
+    // ≥ 0, so truncating after + ½ rounds (half up); cheaper than `round`.
+    ((irradiance_grey + noise_grey).clamp(0.0, saturation_grey) + 0.5) as u8
+}
+
+/// Marks a bin of [`ExposedLevels`] whose draws give more than one level.
+const MIXED_BIN: u16 = u16::MAX;
+
+/// The sensor's level, per noise bin, of one irradiance: what [`quantise`] makes of it plus
+/// `σ ·` each draw of the bin, when every draw of the bin gives the same level (the bin's
+/// two extreme draws agree, and the level does not decrease with the draw); otherwise
+/// [`MIXED_BIN`]. The two outer bins are always mixed. For σ = 1.5 about 12 of the 4096
+/// bins are mixed, so a pixel at that irradiance takes its level from its hash's bin.
+#[derive(Debug)]
+struct ExposedLevels {
+    /// `(irradiance, σ, saturation)` as bits: what the levels were computed for.
+    key: [u64; 3],
+    levels: Vec<u16>,
+}
+
+impl ExposedLevels {
+    fn new(irradiance_grey: f64, sigma_grey: f64, saturation_grey: f64) -> Self {
+        let table = noise_table();
+        let bins = 1usize << NOISE_TABLE_BITS;
+        let levels = (0..bins)
+            .map(|bin| {
+                if bin == 0 || bin + 1 == bins {
+                    return MIXED_BIN;
+                }
+                let level = |fraction_bits| {
+                    let noise = sigma_grey * bin_noise(table, bin, fraction_bits);
+                    quantise(irradiance_grey, noise, saturation_grey)
+                };
+                let (lo, hi) = (level(0), level((1 << FRACTION_BITS) - 1));
+                if lo == hi {
+                    u16::from(lo)
+                } else {
+                    MIXED_BIN
+                }
+            })
+            .collect();
+        Self {
+            key: [
+                irradiance_grey.to_bits(),
+                sigma_grey.to_bits(),
+                saturation_grey.to_bits(),
+            ],
+            levels,
+        }
+    }
+
+    /// The levels of `irradiance_grey` with read noise `sigma_grey` (> 0), from a cache of
+    /// the last ones this thread computed (a run's frames share their settings).
+    fn cached(irradiance_grey: f64, sigma_grey: f64, saturation_grey: f64) -> Arc<Self> {
+        thread_local! {
+            static LAST: RefCell<Option<Arc<ExposedLevels>>> = const { RefCell::new(None) };
+        }
+        let key = [
+            irradiance_grey.to_bits(),
+            sigma_grey.to_bits(),
+            saturation_grey.to_bits(),
+        ];
+        LAST.with(|last| {
+            let mut last = last.borrow_mut();
+            match &*last {
+                Some(levels) if levels.key == key => levels.clone(),
+                _ => {
+                    let levels = Arc::new(Self::new(irradiance_grey, sigma_grey, saturation_grey));
+                    *last = Some(levels.clone());
+                    levels
+                }
+            }
+        })
+    }
+}
+
 impl RenderedFrame<'_> {
     /// The settings it is drawn with.
     pub fn settings(&self) -> &RenderSettings {
         self.settings
     }
 
+    /// The ray slope `d.x` of image abscissa `u`.
+    #[inline(always)]
+    fn slope_x(&self, u: f64) -> f64 {
+        (u - self.intrinsics.cx_px) * self.inv_focal_px.0
+    }
+
+    /// Appends to `labels` the surface labels of the `count` image points
+    /// `u = (gx0 + i) + offset` (`i = 0..count`) of `row`: the same as [`Self::surface_at`]
+    /// at each. A row with chords only is labelled by spans: `slope_x` does not decrease
+    /// with `u`, so the points whose slope lies in a chord are a run of `i`, found by
+    /// testing `slope_x` itself (the same comparisons as `surface_at`); with discs only, a
+    /// hit is a dot whichever disc is nearest.
+    fn push_labels(
+        &self,
+        row: &Row,
+        (gx0, offset): (i64, f64),
+        count: usize,
+        labels: &mut Vec<u8>,
+    ) {
+        let u = |i: usize| (gx0 + i as i64) as f64 + offset;
+        // With fx > 0 (which the scene checks), slope_x increases with u.
+        if !(row.chords_only && self.inv_focal_px.0 > 0.0) {
+            labels.extend((0..count).map(|i| self.surface_at(u(i), row)));
+            return;
+        }
+        let start = labels.len();
+        labels.resize(start + count, BACKGROUND);
+        for row_disc in &row.discs {
+            let Some((x_min, x_max)) = row_disc.chord else {
+                continue;
+            };
+            let first = |x_edge: f64, past: &dyn Fn(f64) -> bool| {
+                let guess = x_edge * self.intrinsics.fx_px + self.intrinsics.cx_px;
+                let guess = (guess - offset - gx0 as f64)
+                    .ceil()
+                    .max(0.0)
+                    .min(count as f64);
+                first_true(guess as usize, count, |i| past(self.slope_x(u(i))))
+            };
+            let lo = first(x_min, &|x| x >= x_min);
+            let hi = first(x_max, &|x| x > x_max);
+            if lo < hi {
+                labels[start + lo..start + hi].fill(DOT);
+            }
+        }
+    }
+
     /// Surface label of the ray through image point `(u, row.v)`, among the geometry of
     /// `row`.
     fn surface_at(&self, u: f64, row: &Row) -> u8 {
-        let x = (u - self.intrinsics.cx_px) * self.inv_focal_px.0;
+        let x = self.slope_x(u);
         let dir = Vec3::new(x, row.slope_y, 1.0);
         let alone = row.discs.len() + row.occluders.len() == 1;
         let mut nearest_t = f64::INFINITY;
@@ -823,16 +1011,19 @@ impl RenderedFrame<'_> {
     }
 
     /// Fills `scratch.ideal` with the ideal image of the `gw × gh` pixels from `(gx0, gy0)`
-    /// (possibly outside the image).
+    /// (possibly outside the image), and `scratch.ideal_spans` with each row's columns that
+    /// may differ from the background.
     fn ideal_image(&self, (gx0, gy0): (i64, i64), (gw, gh): (usize, usize), scratch: &mut Scratch) {
         let stride = gw + 1;
+        let background_grey = self.greys[BACKGROUND as usize];
         let Scratch {
             active,
             row,
             sub_rows,
             corner_labels: corners,
             corner_row_empty,
-            background_rows,
+            centre_labels,
+            ideal_spans,
             ideal,
             ..
         } = scratch;
@@ -843,23 +1034,25 @@ impl RenderedFrame<'_> {
             corner_row_empty.push(row.is_empty());
             if row.is_empty() {
                 corners.resize(corners.len() + stride, BACKGROUND);
-                continue;
-            }
-            for i in 0..=gw {
-                corners.push(self.surface_at((gx0 + i as i64) as f64, row));
+            } else {
+                self.push_labels(row, (gx0, 0.0), stride, corners);
             }
         }
         ideal.clear();
-        background_rows.clear();
+        ideal_spans.clear();
         for j in 0..gh {
             let y = gy0 + j as i64;
             row.fill(active, self, y as f64 + 0.5);
-            let background = row.is_empty() && corner_row_empty[j] && corner_row_empty[j + 1];
-            background_rows.push(background);
-            if background {
-                ideal.resize(ideal.len() + gw, self.greys[BACKGROUND as usize]);
+            if row.is_empty() && corner_row_empty[j] && corner_row_empty[j + 1] {
+                ideal.resize(ideal.len() + gw, background_grey);
+                ideal_spans.push(EMPTY_SPAN);
                 continue;
             }
+            centre_labels.clear();
+            if row.chords_only && self.inv_focal_px.0 > 0.0 {
+                self.push_labels(row, (gx0, 0.5), gw, centre_labels);
+            }
+            let mut span = EMPTY_SPAN;
             let mut sub_rows_filled = false;
             for i in 0..gw {
                 let x = gx0 + i as i64;
@@ -868,9 +1061,11 @@ impl RenderedFrame<'_> {
                 let agree = corners[c + 1] == corner
                     && corners[c + stride] == corner
                     && corners[c + stride + 1] == corner
-                    && (row.is_empty() && corner == BACKGROUND
-                        || self.surface_at(x as f64 + 0.5, row) == corner);
-                ideal.push(if agree {
+                    && match centre_labels.get(i) {
+                        Some(&centre) => centre == corner,
+                        None => self.surface_at(x as f64 + 0.5, row) == corner,
+                    };
+                let grey = if agree {
                     self.greys[corner as usize]
                 } else {
                     if !sub_rows_filled {
@@ -878,12 +1073,19 @@ impl RenderedFrame<'_> {
                         sub_rows_filled = true;
                     }
                     self.supersampled_grey(x, sub_rows)
-                });
+                };
+                if grey != background_grey {
+                    span = span_hull(span, (i, i + 1));
+                }
+                ideal.push(grey);
             }
+            ideal_spans.push(span);
         }
     }
 
     /// Blurs `scratch.ideal` (`(tw + 2R) × (th + 2R)`) into `scratch.blurred` (`tw × th`).
+    /// Only the outputs whose taps reach a column of `scratch.ideal_spans` are convolved;
+    /// the others are the blurred background's (the same sums in the same order).
     fn blur(&self, (tw, th): (usize, usize), scratch: &mut Scratch) {
         let kernel = &self.blur_kernel;
         let taps = kernel.len();
@@ -891,29 +1093,46 @@ impl RenderedFrame<'_> {
         let gh = th + taps - 1;
         let Scratch {
             ideal,
+            ideal_spans,
             horizontal,
+            horizontal_spans,
             blurred,
-            background_rows,
             ..
         } = scratch;
         horizontal.clear();
         horizontal.resize(tw * gh, 0.0);
+        horizontal_spans.clear();
         let rows = ideal.chunks_exact(gw).zip(horizontal.chunks_exact_mut(tw));
-        for ((row_in, row_out), &background) in rows.zip(background_rows.iter()) {
-            if background {
+        for ((row_in, row_out), &(a, b)) in rows.zip(ideal_spans.iter()) {
+            if a >= b {
                 row_out.fill(self.horizontal_background);
-            } else {
-                convolve_row(kernel, |k, i| row_in[i + k], row_out);
+                horizontal_spans.push(EMPTY_SPAN);
+                continue;
             }
+            // Output i reads inputs i..i + taps: those that reach [a, b).
+            let (s, e) = (a.saturating_sub(taps - 1), b.min(tw));
+            row_out[..s].fill(self.horizontal_background);
+            row_out[e..].fill(self.horizontal_background);
+            convolve_row(kernel, |k, i| row_in[s + i + k], &mut row_out[s..e]);
+            horizontal_spans.push((s, e));
         }
         blurred.clear();
         blurred.resize(tw * th, 0.0);
         for (j, row_out) in blurred.chunks_exact_mut(tw).enumerate() {
-            if background_rows[j..j + taps].iter().all(|&b| b) {
+            let (s, e) = horizontal_spans[j..j + taps]
+                .iter()
+                .fold(EMPTY_SPAN, |hull, &span| span_hull(hull, span));
+            if s >= e {
                 row_out.fill(self.blurred_background);
-            } else {
-                convolve_row(kernel, |k, i| horizontal[(j + k) * tw + i], row_out);
+                continue;
             }
+            row_out[..s].fill(self.blurred_background);
+            row_out[e..].fill(self.blurred_background);
+            convolve_row(
+                kernel,
+                |k, i| horizontal[(j + k) * tw + s + i],
+                &mut row_out[s..e],
+            );
         }
     }
 
@@ -951,29 +1170,55 @@ impl RenderedFrame<'_> {
     }
 
     /// Sensor: adds read noise to the blurred irradiance of `tile`, clips and quantises into
-    /// `out` (the pixels of `rect`).
+    /// `out` (the pixels of `rect`). A pixel at the blurred background's irradiance takes
+    /// its level from [`RenderedFrame::background_levels`] unless its bin is mixed: the
+    /// same level as the full computation.
     fn expose(&self, tile: Rect, rect: Rect, blurred: &[f64], out: &mut [u8]) {
         let sigma = self.settings.read_noise_grey;
         let saturation = self.settings.saturation_grey;
         let tw = tile.width as usize;
         let table = noise_table();
+        let background_levels = self.background_levels.as_deref();
         for j in 0..tile.height {
             let y = tile.y0 + j;
             let row_out = (y - rect.y0) as usize * rect.width as usize;
             let row_in = &blurred[j as usize * tw..(j as usize + 1) * tw];
-            for (i, &irradiance) in row_in.iter().enumerate() {
-                let x = tile.x0 + i as u32;
-                let noise = if sigma > 0.0 {
-                    sigma * pixel_noise(table, self.seed_hash, x, y)
+            let x0 = (tile.x0 - rect.x0) as usize;
+            let row_out = &mut out[row_out + x0..row_out + x0 + tw];
+            let Some(levels) = background_levels else {
+                for (level, &irradiance) in row_out.iter_mut().zip(row_in) {
+                    *level = quantise(irradiance, 0.0, saturation);
+                }
+                continue;
+            };
+            for (i, (level, &irradiance)) in row_out.iter_mut().zip(row_in).enumerate() {
+                let hash = pixel_hash(self.seed_hash, tile.x0 + i as u32, y);
+                let known = if irradiance == self.blurred_background {
+                    levels.levels[noise_bin(hash)]
                 } else {
-                    0.0
+                    MIXED_BIN
                 };
-                // ≥ 0, so truncating after + ½ rounds (half up); cheaper than `round`.
-                let level = (irradiance + noise).clamp(0.0, saturation) + 0.5;
-                out[row_out + (x - rect.x0) as usize] = level as u8;
+                *level = if known != MIXED_BIN {
+                    known as u8
+                } else {
+                    quantise(irradiance, sigma * noise_of_hash(table, hash), saturation)
+                };
             }
         }
     }
+}
+
+/// The smallest `i` in `[0, count)` where `past(i)` holds, `count` if none, for a `past`
+/// false then true; the search starts at `guess` (exact whatever the guess).
+fn first_true(guess: usize, count: usize, past: impl Fn(usize) -> bool) -> usize {
+    let mut i = guess.min(count);
+    while i > 0 && past(i - 1) {
+        i -= 1;
+    }
+    while i < count && !past(i) {
+        i += 1;
+    }
+    i
 }
 
 impl Frame for RenderedFrame<'_> {
