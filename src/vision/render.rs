@@ -400,6 +400,17 @@ impl Occluder<'_> {
     }
 }
 
+/// The label of the ray of slope `x` on a row whose only geometry is the chord
+/// `[x_min, x_max]` of one disc (what [`RenderedFrame::surface_at`] finds there).
+#[inline(always)]
+fn chord_label(x: f64, (x_min, x_max): (f64, f64)) -> u8 {
+    if x >= x_min && x <= x_max {
+        DOT
+    } else {
+        BACKGROUND
+    }
+}
+
 /// Surface labels of an evaluated point (index into the grey levels).
 const BACKGROUND: u8 = 0;
 const DOT: u8 = 1;
@@ -434,14 +445,23 @@ struct Row {
     slope_y: f64,
     discs: Vec<RowDisc>,
     occluders: Vec<usize>,
-    /// Whether the row's labels follow from the chords alone: no occluders and every disc
-    /// bounded (see [`RenderedFrame::push_labels`]).
-    chords_only: bool,
+    /// The chord, slopes `[x_min, x_max]`, when it is all the row holds: no occluder and
+    /// one bounded disc, so a point is a dot exactly when its slope lies in the chord (see
+    /// [`RenderedFrame::surface_at`]).
+    lone_chord: Option<(f64, f64)>,
+    /// Whether the row holds nothing.
+    empty: bool,
 }
 
 impl Row {
     fn is_empty(&self) -> bool {
-        self.discs.is_empty() && self.occluders.is_empty()
+        self.empty
+    }
+
+    /// Whether a point's label follows from its slope alone: the row holds nothing, or one
+    /// chord and nothing else.
+    fn is_simple(&self) -> bool {
+        self.empty || self.lone_chord.is_some()
     }
 
     /// The part of `from` that may show on the row `v`, with the bounded discs' chords
@@ -467,8 +487,11 @@ impl Row {
         let occluders = from.occluders.iter().copied();
         self.occluders
             .extend(occluders.filter(|&i| on_row(&frame.occluders[i].bounds)));
-        self.chords_only =
-            self.occluders.is_empty() && self.discs.iter().all(|disc| disc.chord.is_some());
+        self.empty = self.discs.is_empty() && self.occluders.is_empty();
+        self.lone_chord = match self.discs[..] {
+            [RowDisc { chord, .. }] if self.occluders.is_empty() => chord,
+            _ => None,
+        };
     }
 }
 
@@ -477,6 +500,14 @@ type Span = (usize, usize);
 
 /// The empty span, the neutral element of [`span_hull`].
 const EMPTY_SPAN: Span = (usize::MAX, 0);
+
+/// Grows `buffer` to at least `len` values (its old values stay: each use writes what it
+/// reads).
+fn ensure_len(buffer: &mut Vec<f64>, len: usize) {
+    if buffer.len() < len {
+        buffer.resize(len, 0.0);
+    }
+}
 
 /// The smallest span holding `a` and `b`.
 fn span_hull(a: Span, b: Span) -> Span {
@@ -503,14 +534,17 @@ struct Scratch {
     /// (outside them the blur is the blurred background's, computed with the same sums:
     /// skipped, the result is the same).
     ideal_spans: Vec<Span>,
-    /// Ideal image of the grown tile, `gw × gh`.
+    /// Ideal image of the grown tile, `gw × gh` (at least; a row with an empty span is not
+    /// written and not read).
     ideal: Vec<f64>,
     /// Per row of `horizontal`, the columns that may differ from the horizontally blurred
     /// background, `gh`.
     horizontal_spans: Vec<Span>,
-    /// Horizontally blurred, `tw × gh`.
+    /// Horizontally blurred, `tw × gh` (at least; written where the vertical pass reads).
     horizontal: Vec<f64>,
-    /// Blurred, `tw × th`.
+    /// Per row of `blurred`, the columns that may differ from the blurred background, `th`.
+    blurred_spans: Vec<Span>,
+    /// Blurred, `tw × th` (at least; only the spans are written and read).
     blurred: Vec<f64>,
 }
 
@@ -907,10 +941,10 @@ impl RenderedFrame<'_> {
 
     /// Appends to `labels` the surface labels of the `count` image points
     /// `u = (gx0 + i) + offset` (`i = 0..count`) of `row`: the same as [`Self::surface_at`]
-    /// at each. A row with chords only is labelled by spans: `slope_x` does not decrease
-    /// with `u`, so the points whose slope lies in a chord are a run of `i`, found by
-    /// testing `slope_x` itself (the same comparisons as `surface_at`); with discs only, a
-    /// hit is a dot whichever disc is nearest.
+    /// at each. A simple row ([`Row::is_simple`]) is labelled by spans: `slope_x` does not
+    /// decrease with `u` (fx > 0, which the scene checks), so the points whose slope lies in
+    /// the chord are a run of `i`, found by testing `slope_x` itself with the comparisons of
+    /// `surface_at`.
     fn push_labels(
         &self,
         row: &Row,
@@ -919,30 +953,28 @@ impl RenderedFrame<'_> {
         labels: &mut Vec<u8>,
     ) {
         let u = |i: usize| (gx0 + i as i64) as f64 + offset;
-        // With fx > 0 (which the scene checks), slope_x increases with u.
-        if !(row.chords_only && self.inv_focal_px.0 > 0.0) {
-            labels.extend((0..count).map(|i| self.surface_at(u(i), row)));
+        let start = labels.len();
+        if row.is_empty() {
+            labels.resize(start + count, BACKGROUND);
             return;
         }
-        let start = labels.len();
+        let Some((x_min, x_max)) = row.lone_chord.filter(|_| self.inv_focal_px.0 > 0.0) else {
+            labels.extend((0..count).map(|i| self.surface_at(u(i), row)));
+            return;
+        };
         labels.resize(start + count, BACKGROUND);
-        for row_disc in &row.discs {
-            let Some((x_min, x_max)) = row_disc.chord else {
-                continue;
-            };
-            let first = |x_edge: f64, past: &dyn Fn(f64) -> bool| {
-                let guess = x_edge * self.intrinsics.fx_px + self.intrinsics.cx_px;
-                let guess = (guess - offset - gx0 as f64)
-                    .ceil()
-                    .max(0.0)
-                    .min(count as f64);
-                first_true(guess as usize, count, |i| past(self.slope_x(u(i))))
-            };
-            let lo = first(x_min, &|x| x >= x_min);
-            let hi = first(x_max, &|x| x > x_max);
-            if lo < hi {
-                labels[start + lo..start + hi].fill(DOT);
-            }
+        let first = |x_edge: f64, past: &dyn Fn(f64) -> bool| {
+            let guess = x_edge * self.intrinsics.fx_px + self.intrinsics.cx_px;
+            let guess = (guess - offset - gx0 as f64)
+                .ceil()
+                .max(0.0)
+                .min(count as f64);
+            first_true(guess as usize, count, |i| past(self.slope_x(u(i))))
+        };
+        let lo = first(x_min, &|x| x >= x_min);
+        let hi = first(x_max, &|x| x > x_max);
+        if lo < hi {
+            labels[start + lo..start + hi].fill(DOT);
         }
     }
 
@@ -950,6 +982,10 @@ impl RenderedFrame<'_> {
     /// `row`.
     fn surface_at(&self, u: f64, row: &Row) -> u8 {
         let x = self.slope_x(u);
+        // One chord alone: the loop below returns a dot on a hit, the background otherwise.
+        if let Some(chord) = row.lone_chord {
+            return chord_label(x, chord);
+        }
         let dir = Vec3::new(x, row.slope_y, 1.0);
         let alone = row.discs.len() + row.occluders.len() == 1;
         let mut nearest_t = f64::INFINITY;
@@ -994,7 +1030,11 @@ impl RenderedFrame<'_> {
         for row in sub_rows {
             for i in 0..n {
                 let u = x as f64 + (f64::from(i) + 0.5) * step;
-                sum += self.greys[self.surface_at(u, row) as usize];
+                let label = match row.lone_chord {
+                    Some(chord) => chord_label(self.slope_x(u), chord),
+                    None => self.surface_at(u, row),
+                };
+                sum += self.greys[label as usize];
             }
         }
         sum / f64::from(n * n)
@@ -1038,23 +1078,22 @@ impl RenderedFrame<'_> {
                 self.push_labels(row, (gx0, 0.0), stride, corners);
             }
         }
-        ideal.clear();
+        ensure_len(ideal, gw * gh);
         ideal_spans.clear();
-        for j in 0..gh {
+        for (j, ideal_row) in ideal.chunks_exact_mut(gw).take(gh).enumerate() {
             let y = gy0 + j as i64;
             row.fill(active, self, y as f64 + 0.5);
             if row.is_empty() && corner_row_empty[j] && corner_row_empty[j + 1] {
-                ideal.resize(ideal.len() + gw, background_grey);
                 ideal_spans.push(EMPTY_SPAN);
                 continue;
             }
             centre_labels.clear();
-            if row.chords_only && self.inv_focal_px.0 > 0.0 {
+            if row.is_simple() {
                 self.push_labels(row, (gx0, 0.5), gw, centre_labels);
             }
             let mut span = EMPTY_SPAN;
             let mut sub_rows_filled = false;
-            for i in 0..gw {
+            for (i, ideal_grey) in ideal_row.iter_mut().enumerate() {
                 let x = gx0 + i as i64;
                 let c = j * stride + i;
                 let corner = corners[c];
@@ -1077,15 +1116,16 @@ impl RenderedFrame<'_> {
                 if grey != background_grey {
                     span = span_hull(span, (i, i + 1));
                 }
-                ideal.push(grey);
+                *ideal_grey = grey;
             }
             ideal_spans.push(span);
         }
     }
 
-    /// Blurs `scratch.ideal` (`(tw + 2R) × (th + 2R)`) into `scratch.blurred` (`tw × th`).
-    /// Only the outputs whose taps reach a column of `scratch.ideal_spans` are convolved;
-    /// the others are the blurred background's (the same sums in the same order).
+    /// Blurs `scratch.ideal` (`(tw + 2R) × (th + 2R)`) into `scratch.blurred` (`tw × th`),
+    /// with `scratch.blurred_spans`. Only the outputs whose taps reach a column of a span
+    /// are convolved; the others are the blurred background's (the same sums in the same
+    /// order), left to [`Self::expose`].
     fn blur(&self, (tw, th): (usize, usize), scratch: &mut Scratch) {
         let kernel = &self.blur_kernel;
         let taps = kernel.len();
@@ -1097,42 +1137,55 @@ impl RenderedFrame<'_> {
             horizontal,
             horizontal_spans,
             blurred,
+            blurred_spans,
             ..
         } = scratch;
-        horizontal.clear();
-        horizontal.resize(tw * gh, 0.0);
+        ensure_len(horizontal, tw * gh);
         horizontal_spans.clear();
-        let rows = ideal.chunks_exact(gw).zip(horizontal.chunks_exact_mut(tw));
-        for ((row_in, row_out), &(a, b)) in rows.zip(ideal_spans.iter()) {
+        for (r, &(a, b)) in ideal_spans.iter().enumerate() {
             if a >= b {
-                row_out.fill(self.horizontal_background);
                 horizontal_spans.push(EMPTY_SPAN);
                 continue;
             }
             // Output i reads inputs i..i + taps: those that reach [a, b).
             let (s, e) = (a.saturating_sub(taps - 1), b.min(tw));
-            row_out[..s].fill(self.horizontal_background);
-            row_out[e..].fill(self.horizontal_background);
-            convolve_row(kernel, |k, i| row_in[s + i + k], &mut row_out[s..e]);
+            let row_in = &ideal[r * gw..(r + 1) * gw];
+            let row_out = &mut horizontal[r * tw + s..r * tw + e];
+            convolve_row(kernel, |k, i| row_in[s + i + k], row_out);
             horizontal_spans.push((s, e));
         }
-        blurred.clear();
-        blurred.resize(tw * th, 0.0);
-        for (j, row_out) in blurred.chunks_exact_mut(tw).enumerate() {
-            let (s, e) = horizontal_spans[j..j + taps]
+        blurred_spans.clear();
+        blurred_spans.extend((0..th).map(|j| {
+            horizontal_spans[j..j + taps]
                 .iter()
-                .fold(EMPTY_SPAN, |hull, &span| span_hull(hull, span));
+                .fold(EMPTY_SPAN, |h, &s| span_hull(h, s))
+        }));
+        // The vertical pass reads row r over the spans of output rows r − taps + 1..=r:
+        // outside its own span, those columns are the horizontally blurred background.
+        for (r, &(s, e)) in horizontal_spans.iter().enumerate() {
+            let outputs = r.saturating_sub(taps - 1)..(r + 1).min(th);
+            let (n0, n1) = blurred_spans[outputs]
+                .iter()
+                .fold(EMPTY_SPAN, |h, &s| span_hull(h, s));
+            let row = &mut horizontal[r * tw..(r + 1) * tw];
             if s >= e {
-                row_out.fill(self.blurred_background);
-                continue;
+                if n0 < n1 {
+                    row[n0..n1].fill(self.horizontal_background);
+                }
+            } else {
+                row[n0..s].fill(self.horizontal_background);
+                row[e..n1].fill(self.horizontal_background);
             }
-            row_out[..s].fill(self.blurred_background);
-            row_out[e..].fill(self.blurred_background);
-            convolve_row(
-                kernel,
-                |k, i| horizontal[(j + k) * tw + s + i],
-                &mut row_out[s..e],
-            );
+        }
+        ensure_len(blurred, tw * th);
+        for (j, &(s, e)) in blurred_spans.iter().enumerate() {
+            if s < e {
+                convolve_row(
+                    kernel,
+                    |k, i| horizontal[(j + k) * tw + s + i],
+                    &mut blurred[j * tw + s..j * tw + e],
+                );
+            }
         }
     }
 
@@ -1156,54 +1209,89 @@ impl RenderedFrame<'_> {
                 .filter(|&i| self.occluders[i].bounds.overlaps(u_range, v_range)),
         );
         if active.is_empty() {
-            scratch.blurred.clear();
-            scratch.blurred.resize(tw * th, self.blurred_background);
+            scratch.blurred_spans.clear();
+            scratch.blurred_spans.resize(th, EMPTY_SPAN);
         } else {
             self.ideal_image((gx0, gy0), (gw, gh), scratch);
             if radius == 0 {
                 std::mem::swap(&mut scratch.ideal, &mut scratch.blurred);
+                std::mem::swap(&mut scratch.ideal_spans, &mut scratch.blurred_spans);
             } else {
                 self.blur((tw, th), scratch);
             }
         }
-        self.expose(tile, rect, &scratch.blurred, out);
+        self.expose(tile, rect, (&scratch.blurred, &scratch.blurred_spans), out);
     }
 
-    /// Sensor: adds read noise to the blurred irradiance of `tile`, clips and quantises into
-    /// `out` (the pixels of `rect`). A pixel at the blurred background's irradiance takes
-    /// its level from [`RenderedFrame::background_levels`] unless its bin is mixed: the
-    /// same level as the full computation.
-    fn expose(&self, tile: Rect, rect: Rect, blurred: &[f64], out: &mut [u8]) {
-        let sigma = self.settings.read_noise_grey;
-        let saturation = self.settings.saturation_grey;
+    /// Sensor: adds read noise to the blurred irradiance of `tile` (`blurred` over the
+    /// columns of each row's span, the blurred background elsewhere), clips and quantises
+    /// into `out` (the pixels of `rect`).
+    fn expose(&self, tile: Rect, rect: Rect, (blurred, spans): (&[f64], &[Span]), out: &mut [u8]) {
         let tw = tile.width as usize;
-        let table = noise_table();
-        let background_levels = self.background_levels.as_deref();
-        for j in 0..tile.height {
-            let y = tile.y0 + j;
-            let row_out = (y - rect.y0) as usize * rect.width as usize;
-            let row_in = &blurred[j as usize * tw..(j as usize + 1) * tw];
-            let x0 = (tile.x0 - rect.x0) as usize;
-            let row_out = &mut out[row_out + x0..row_out + x0 + tw];
-            let Some(levels) = background_levels else {
-                for (level, &irradiance) in row_out.iter_mut().zip(row_in) {
-                    *level = quantise(irradiance, 0.0, saturation);
-                }
+        let x0 = (tile.x0 - rect.x0) as usize;
+        for (j, &(s, e)) in spans.iter().enumerate() {
+            let y = tile.y0 + j as u32;
+            let start = (y - rect.y0) as usize * rect.width as usize + x0;
+            let row_out = &mut out[start..start + tw];
+            let (s, e) = (s.min(tw), e.min(tw));
+            if s >= e {
+                self.expose_background(tile.x0, y, row_out);
                 continue;
-            };
-            for (i, (level, &irradiance)) in row_out.iter_mut().zip(row_in).enumerate() {
-                let hash = pixel_hash(self.seed_hash, tile.x0 + i as u32, y);
-                let known = if irradiance == self.blurred_background {
-                    levels.levels[noise_bin(hash)]
-                } else {
-                    MIXED_BIN
-                };
-                *level = if known != MIXED_BIN {
-                    known as u8
-                } else {
-                    quantise(irradiance, sigma * noise_of_hash(table, hash), saturation)
-                };
             }
+            self.expose_background(tile.x0, y, &mut row_out[..s]);
+            let row_in = &blurred[j * tw + s..j * tw + e];
+            self.expose_span(tile.x0 + s as u32, y, row_in, &mut row_out[s..e]);
+            self.expose_background(tile.x0 + e as u32, y, &mut row_out[e..]);
+        }
+    }
+
+    /// The sensor's levels of the pixels `x0.., y` at the blurred background's irradiance:
+    /// from [`RenderedFrame::background_levels`] unless the pixel's bin is mixed (the same
+    /// level as [`Self::expose_span`] gives).
+    fn expose_background(&self, x0: u32, y: u32, out: &mut [u8]) {
+        let saturation = self.settings.saturation_grey;
+        let Some(levels) = self.background_levels.as_deref() else {
+            out.fill(quantise(self.blurred_background, 0.0, saturation));
+            return;
+        };
+        let sigma = self.settings.read_noise_grey;
+        let table = noise_table();
+        for (i, level) in out.iter_mut().enumerate() {
+            let hash = pixel_hash(self.seed_hash, x0 + i as u32, y);
+            let known = levels.levels[noise_bin(hash)];
+            *level = if known != MIXED_BIN {
+                known as u8
+            } else {
+                let noise = sigma * noise_of_hash(table, hash);
+                quantise(self.blurred_background, noise, saturation)
+            };
+        }
+    }
+
+    /// The sensor's levels of the pixels `x0.., y` of irradiance `irradiance` (pixels at the
+    /// blurred background's take the path of [`Self::expose_background`]).
+    fn expose_span(&self, x0: u32, y: u32, irradiance: &[f64], out: &mut [u8]) {
+        let saturation = self.settings.saturation_grey;
+        let Some(levels) = self.background_levels.as_deref() else {
+            for (level, &grey) in out.iter_mut().zip(irradiance) {
+                *level = quantise(grey, 0.0, saturation);
+            }
+            return;
+        };
+        let sigma = self.settings.read_noise_grey;
+        let table = noise_table();
+        for (i, (level, &grey)) in out.iter_mut().zip(irradiance).enumerate() {
+            let hash = pixel_hash(self.seed_hash, x0 + i as u32, y);
+            let known = if grey == self.blurred_background {
+                levels.levels[noise_bin(hash)]
+            } else {
+                MIXED_BIN
+            };
+            *level = if known != MIXED_BIN {
+                known as u8
+            } else {
+                quantise(grey, sigma * noise_of_hash(table, hash), saturation)
+            };
         }
     }
 }
