@@ -524,10 +524,12 @@ struct Scratch {
     /// The sub-sample rows of the pixel row being evaluated (filled on its first pixel
     /// that needs them).
     sub_rows: Vec<Row>,
-    /// Corner labels of the grown tile, `(gw + 1) × (gh + 1)`.
+    /// Corner labels of the grown tile: a row of background labels, then the rows that
+    /// meet geometry, `gw + 1` each.
     corner_labels: Vec<u8>,
-    /// Whether each corner row of the grown tile meets no geometry, `gh + 1`.
-    corner_row_empty: Vec<bool>,
+    /// Per corner row of the grown tile, `gh + 1`: where its labels start in
+    /// `corner_labels` (0, the background row, for a row that meets no geometry).
+    corner_rows: Vec<usize>,
     /// Centre labels of the pixel row being evaluated, `gw` (rows with chords only).
     centre_labels: Vec<u8>,
     /// Per row of the ideal image, the columns that may differ from the background, `gh`
@@ -868,7 +870,7 @@ const MIXED_BIN: u16 = u16::MAX;
 struct ExposedLevels {
     /// `(irradiance, σ, saturation)` as bits: what the levels were computed for.
     key: [u64; 3],
-    levels: Vec<u16>,
+    levels: Box<[u16; 1 << NOISE_TABLE_BITS]>,
 }
 
 impl ExposedLevels {
@@ -891,7 +893,9 @@ impl ExposedLevels {
                     MIXED_BIN
                 }
             })
-            .collect();
+            .collect::<Box<[u16]>>()
+            .try_into()
+            .expect("one level per bin");
         Self {
             key: [
                 irradiance_grey.to_bits(),
@@ -963,16 +967,14 @@ impl RenderedFrame<'_> {
             return;
         };
         labels.resize(start + count, BACKGROUND);
-        let first = |x_edge: f64, past: &dyn Fn(f64) -> bool| {
-            let guess = x_edge * self.intrinsics.fx_px + self.intrinsics.cx_px;
-            let guess = (guess - offset - gx0 as f64)
-                .ceil()
-                .max(0.0)
-                .min(count as f64);
-            first_true(guess as usize, count, |i| past(self.slope_x(u(i))))
+        // Where slope x_edge falls among the points (a guess: the search is exact).
+        let guess = |x_edge: f64| {
+            let u_edge = x_edge * self.intrinsics.fx_px + self.intrinsics.cx_px;
+            let i = (u_edge - offset - gx0 as f64).ceil();
+            i.max(0.0).min(count as f64) as usize
         };
-        let lo = first(x_min, &|x| x >= x_min);
-        let hi = first(x_max, &|x| x > x_max);
+        let lo = first_true(guess(x_min), count, |i| self.slope_x(u(i)) >= x_min);
+        let hi = first_true(guess(x_max), count, |i| self.slope_x(u(i)) > x_max);
         if lo < hi {
             labels[start + lo..start + hi].fill(DOT);
         }
@@ -1061,20 +1063,21 @@ impl RenderedFrame<'_> {
             row,
             sub_rows,
             corner_labels: corners,
-            corner_row_empty,
+            corner_rows,
             centre_labels,
             ideal_spans,
             ideal,
             ..
         } = scratch;
         corners.clear();
-        corner_row_empty.clear();
+        corners.resize(stride, BACKGROUND);
+        corner_rows.clear();
         for j in 0..=gh {
             row.fill(active, self, (gy0 + j as i64) as f64);
-            corner_row_empty.push(row.is_empty());
             if row.is_empty() {
-                corners.resize(corners.len() + stride, BACKGROUND);
+                corner_rows.push(0);
             } else {
+                corner_rows.push(corners.len());
                 self.push_labels(row, (gx0, 0.0), stride, corners);
             }
         }
@@ -1083,7 +1086,7 @@ impl RenderedFrame<'_> {
         for (j, ideal_row) in ideal.chunks_exact_mut(gw).take(gh).enumerate() {
             let y = gy0 + j as i64;
             row.fill(active, self, y as f64 + 0.5);
-            if row.is_empty() && corner_row_empty[j] && corner_row_empty[j + 1] {
+            if row.is_empty() && corner_rows[j] == 0 && corner_rows[j + 1] == 0 {
                 ideal_spans.push(EMPTY_SPAN);
                 continue;
             }
@@ -1091,15 +1094,16 @@ impl RenderedFrame<'_> {
             if row.is_simple() {
                 self.push_labels(row, (gx0, 0.5), gw, centre_labels);
             }
+            let top = &corners[corner_rows[j]..corner_rows[j] + stride];
+            let bottom = &corners[corner_rows[j + 1]..corner_rows[j + 1] + stride];
             let mut span = EMPTY_SPAN;
             let mut sub_rows_filled = false;
             for (i, ideal_grey) in ideal_row.iter_mut().enumerate() {
                 let x = gx0 + i as i64;
-                let c = j * stride + i;
-                let corner = corners[c];
-                let agree = corners[c + 1] == corner
-                    && corners[c + stride] == corner
-                    && corners[c + stride + 1] == corner
+                let corner = top[i];
+                let agree = top[i + 1] == corner
+                    && bottom[i] == corner
+                    && bottom[i + 1] == corner
                     && match centre_labels.get(i) {
                         Some(&centre) => centre == corner,
                         None => self.surface_at(x as f64 + 0.5, row) == corner,
