@@ -40,6 +40,18 @@
 //! bounding box of its projection; a tile's ray tests involve only those that overlap it
 //! (grown by the kernel radius), and a tile with none is the blurred background plus noise
 //! without any ray cast. The buffers live in the frame and are reused from read to read.
+//!
+//! Inside a tile, every shortcut gives the same bits as the direct computation:
+//! - **Rows.** A row whose only geometry is one bounded disc is labelled by spans: the
+//!   points whose ray slope lies in the disc's chord form one run, found with the same
+//!   comparisons as the ray test. Other rows are tested point by point.
+//! - **Blur.** Each row of the ideal image keeps the span of columns that differ from the
+//!   background. Outside the spans the blur is the blurred background's, computed with the
+//!   same sums in the same order; only the outputs whose taps reach a span are convolved.
+//! - **Sensor.** The 8-bit level does not decrease with the draw, so a noise bin whose two
+//!   extreme draws give one level gives it for every draw. A pixel at the blurred
+//!   background's irradiance takes its level from a 4096-entry table per bin (cached per
+//!   thread for the settings); a mixed bin (about 12 for σ = 1.5) takes the full path.
 
 use super::{Frame, Rect};
 use crate::camera::{Intrinsics, LinkCapsule, Obstacle, ObstacleShape};
