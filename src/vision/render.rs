@@ -40,14 +40,27 @@
 //! bounding box of its projection; a tile's ray tests involve only those that overlap it
 //! (grown by the kernel radius), and a tile with none is the blurred background plus noise
 //! without any ray cast. The buffers live in the frame and are reused from read to read.
+//!
+//! Inside a tile, every shortcut gives the same bits as the direct computation:
+//! - **Rows.** A row whose only geometry is one bounded disc is labelled by spans: the
+//!   points whose ray slope lies in the disc's chord form one run, found with the same
+//!   comparisons as the ray test. Other rows are tested point by point.
+//! - **Blur.** Each row of the ideal image keeps the span of columns that differ from the
+//!   background. Outside the spans the blur is the blurred background's, computed with the
+//!   same sums in the same order; only the outputs whose taps reach a span are convolved.
+//! - **Sensor.** The 8-bit level does not decrease with the draw, so a noise bin whose two
+//!   extreme draws give one level gives it for every draw. A pixel at the blurred
+//!   background's irradiance takes its level from a 4096-entry table per bin (cached per
+//!   thread for the settings); a mixed bin (about 12 for σ = 1.5) takes the full path.
 
 use super::{Frame, Rect};
 use crate::camera::{Intrinsics, LinkCapsule, Obstacle, ObstacleShape};
 use crate::math::{Iso3, Vec3};
 use std::cell::RefCell;
+use std::sync::Arc;
 
 /// Side of the square tiles a window is rendered in, pixels.
-pub const TILE_PX: u32 = 64;
+pub const TILE_PX: u32 = 128;
 
 /// Largest [`RenderSettings::blur_sigma_px`].
 const MAX_BLUR_SIGMA_PX: f64 = 20.0;
@@ -399,6 +412,17 @@ impl Occluder<'_> {
     }
 }
 
+/// The label of the ray of slope `x` on a row whose only geometry is the chord
+/// `[x_min, x_max]` of one disc (what [`RenderedFrame::surface_at`] finds there).
+#[inline(always)]
+fn chord_label(x: f64, (x_min, x_max): (f64, f64)) -> u8 {
+    if x >= x_min && x <= x_max {
+        DOT
+    } else {
+        BACKGROUND
+    }
+}
+
 /// Surface labels of an evaluated point (index into the grey levels).
 const BACKGROUND: u8 = 0;
 const DOT: u8 = 1;
@@ -433,11 +457,23 @@ struct Row {
     slope_y: f64,
     discs: Vec<RowDisc>,
     occluders: Vec<usize>,
+    /// The chord, slopes `[x_min, x_max]`, when it is all the row holds: no occluder and
+    /// one bounded disc, so a point is a dot exactly when its slope lies in the chord (see
+    /// [`RenderedFrame::surface_at`]).
+    lone_chord: Option<(f64, f64)>,
+    /// Whether the row holds nothing.
+    empty: bool,
 }
 
 impl Row {
     fn is_empty(&self) -> bool {
-        self.discs.is_empty() && self.occluders.is_empty()
+        self.empty
+    }
+
+    /// Whether a point's label follows from its slope alone: the row holds nothing, or one
+    /// chord and nothing else.
+    fn is_simple(&self) -> bool {
+        self.empty || self.lone_chord.is_some()
     }
 
     /// The part of `from` that may show on the row `v`, with the bounded discs' chords
@@ -463,7 +499,31 @@ impl Row {
         let occluders = from.occluders.iter().copied();
         self.occluders
             .extend(occluders.filter(|&i| on_row(&frame.occluders[i].bounds)));
+        self.empty = self.discs.is_empty() && self.occluders.is_empty();
+        self.lone_chord = match self.discs[..] {
+            [RowDisc { chord, .. }] if self.occluders.is_empty() => chord,
+            _ => None,
+        };
     }
+}
+
+/// Columns `[start, end)` of a row (empty when `start ≥ end`).
+type Span = (usize, usize);
+
+/// The empty span, the neutral element of [`span_hull`].
+const EMPTY_SPAN: Span = (usize::MAX, 0);
+
+/// Grows `buffer` to at least `len` values (its old values stay: each use writes what it
+/// reads).
+fn ensure_len(buffer: &mut Vec<f64>, len: usize) {
+    if buffer.len() < len {
+        buffer.resize(len, 0.0);
+    }
+}
+
+/// The smallest span holding `a` and `b`.
+fn span_hull(a: Span, b: Span) -> Span {
+    (a.0.min(b.0), a.1.max(b.1))
 }
 
 /// The buffers of one tile, reused.
@@ -476,18 +536,29 @@ struct Scratch {
     /// The sub-sample rows of the pixel row being evaluated (filled on its first pixel
     /// that needs them).
     sub_rows: Vec<Row>,
-    /// Corner labels of the grown tile, `(gw + 1) × (gh + 1)`.
+    /// Corner labels of the grown tile: a row of background labels, then the rows that
+    /// meet geometry, `gw + 1` each.
     corner_labels: Vec<u8>,
-    /// Whether each corner row of the grown tile meets no geometry, `gh + 1`.
-    corner_row_empty: Vec<bool>,
-    /// Whether each row of the ideal image is background only, `gh` (its blur is then the
-    /// blurred background's, computed with the same sums: skipped, the result is the same).
-    background_rows: Vec<bool>,
-    /// Ideal image of the grown tile, `gw × gh`.
+    /// Per corner row of the grown tile, `gh + 1`: where its labels start in
+    /// `corner_labels` (0, the background row, for a row that meets no geometry).
+    corner_rows: Vec<usize>,
+    /// Centre labels of the pixel row being evaluated, `gw` (rows with chords only).
+    centre_labels: Vec<u8>,
+    /// Per row of the ideal image, the columns that may differ from the background, `gh`
+    /// (outside them the blur is the blurred background's, computed with the same sums:
+    /// skipped, the result is the same).
+    ideal_spans: Vec<Span>,
+    /// Ideal image of the grown tile, `gw × gh` (at least; a row with an empty span is not
+    /// written and not read).
     ideal: Vec<f64>,
-    /// Horizontally blurred, `tw × gh`.
+    /// Per row of `horizontal`, the columns that may differ from the horizontally blurred
+    /// background, `gh`.
+    horizontal_spans: Vec<Span>,
+    /// Horizontally blurred, `tw × gh` (at least; written where the vertical pass reads).
     horizontal: Vec<f64>,
-    /// Blurred, `tw × th`.
+    /// Per row of `blurred`, the columns that may differ from the blurred background, `th`.
+    blurred_spans: Vec<Span>,
+    /// Blurred, `tw × th` (at least; only the spans are written and read).
     blurred: Vec<f64>,
 }
 
@@ -514,6 +585,9 @@ pub struct RenderedFrame<'a> {
     blurred_background: f64,
     /// What the horizontal blur makes of a background-only row (same sums, same order).
     horizontal_background: f64,
+    /// The sensor's levels of [`RenderedFrame::blurred_background`] per noise bin (`None`
+    /// without read noise).
+    background_levels: Option<Arc<ExposedLevels>>,
     scratch: RefCell<Scratch>,
 }
 
@@ -536,6 +610,13 @@ pub fn render<'a>(
     let horizontal_background = blur_kernel
         .iter()
         .fold(0.0, |sum, w| sum + w * settings.background_grey);
+    let background_levels = (settings.read_noise_grey > 0.0).then(|| {
+        ExposedLevels::cached(
+            blurred_background,
+            settings.read_noise_grey,
+            settings.saturation_grey,
+        )
+    });
     RenderedFrame {
         settings,
         intrinsics,
@@ -555,6 +636,7 @@ pub fn render<'a>(
         blur_kernel,
         blurred_background,
         horizontal_background,
+        background_levels,
         scratch: RefCell::new(Scratch::default()),
     }
 }
@@ -733,17 +815,30 @@ fn inverse_normal_cdf(p: f64) -> f64 {
     }
 }
 
-/// The standard normal read-noise draw of pixel `(x, y)` in the frame whose seed hashes to
-/// `seed_hash`: `Φ⁻¹(p)` of a uniform `p` from the pixel's hash (the inverse CDF linear
-/// within each of the table's 2¹² equiprobable bins, exact in the two outer bins, so the
-/// tails are whole).
-fn pixel_noise(table: &[f32], seed_hash: u64, x: u32, y: u32) -> f64 {
+/// The hash of pixel `(x, y)` in the frame whose seed hashes to `seed_hash`: its noise's
+/// source (see [`noise_of_hash`]).
+#[inline(always)]
+fn pixel_hash(seed_hash: u64, x: u32, y: u32) -> u64 {
     let key = (u64::from(y) << 32) | u64::from(x);
-    let hash = splitmix64(seed_hash ^ key);
-    let bin = (hash >> (64 - NOISE_TABLE_BITS)) as usize;
-    const FRACTION_BITS: u32 = 40;
-    let fraction =
-        ((hash & ((1 << FRACTION_BITS) - 1)) as f64 + 0.5) * (1.0 / (1u64 << FRACTION_BITS) as f64);
+    splitmix64(seed_hash ^ key)
+}
+
+/// Bits of a pixel hash that place the draw within its bin.
+const FRACTION_BITS: u32 = 40;
+
+/// The noise table's bin of a pixel hash (its top [`NOISE_TABLE_BITS`] bits).
+#[inline(always)]
+fn noise_bin(hash: u64) -> usize {
+    (hash >> (64 - NOISE_TABLE_BITS)) as usize
+}
+
+/// The standard normal draw of bin `bin` at the fraction bits `fraction_bits` (the low
+/// [`FRACTION_BITS`] bits of a pixel hash): `Φ⁻¹(p)` of the uniform `p`, linear within the
+/// bin, exact in the two outer bins. For a fixed inner bin it does not decrease as
+/// `fraction_bits` grows (every step is a monotone floating-point operation).
+#[inline(always)]
+fn bin_noise(table: &[f32], bin: usize, fraction_bits: u64) -> f64 {
+    let fraction = (fraction_bits as f64 + 0.5) * (1.0 / (1u64 << FRACTION_BITS) as f64);
     if bin == 0 || bin + 1 == 1 << NOISE_TABLE_BITS {
         let p = (bin as f64 + fraction) / f64::from(1u32 << NOISE_TABLE_BITS);
         return inverse_normal_cdf(p);
@@ -752,16 +847,159 @@ fn pixel_noise(table: &[f32], seed_hash: u64, x: u32, y: u32) -> f64 {
     lo + fraction * (hi - lo)
 }
 
+/// The standard normal draw of a pixel hash (see [`bin_noise`]).
+#[inline(always)]
+fn noise_of_hash(table: &[f32], hash: u64) -> f64 {
+    bin_noise(table, noise_bin(hash), hash & ((1 << FRACTION_BITS) - 1))
+}
+
+/// The standard normal read-noise draw of pixel `(x, y)` in the frame whose seed hashes to
+/// `seed_hash`: `Φ⁻¹(p)` of a uniform `p` from the pixel's hash (the inverse CDF linear
+/// within each of the table's 2¹² equiprobable bins, exact in the two outer bins, so the
+/// tails are whole).
+#[cfg(test)]
+fn pixel_noise(table: &[f32], seed_hash: u64, x: u32, y: u32) -> f64 {
+    noise_of_hash(table, pixel_hash(seed_hash, x, y))
+}
+
+/// The sensor's 8-bit level of `irradiance_grey` plus `noise_grey`: clipped to
+/// `[0, saturation_grey]`, rounded half up. Does not decrease as either input grows.
+#[inline(always)]
+fn quantise(irradiance_grey: f64, noise_grey: f64, saturation_grey: f64) -> u8 {
+    // ≥ 0, so truncating after + ½ rounds (half up); cheaper than `round`.
+    ((irradiance_grey + noise_grey).clamp(0.0, saturation_grey) + 0.5) as u8
+}
+
+/// Marks a bin of [`ExposedLevels`] whose draws give more than one level.
+const MIXED_BIN: u16 = u16::MAX;
+
+/// The sensor's level, per noise bin, of one irradiance: what [`quantise`] makes of it plus
+/// `σ ·` each draw of the bin, when every draw of the bin gives the same level (the bin's
+/// two extreme draws agree, and the level does not decrease with the draw); otherwise
+/// [`MIXED_BIN`]. The two outer bins are always mixed. For σ = 1.5 about 12 of the 4096
+/// bins are mixed, so a pixel at that irradiance takes its level from its hash's bin.
+#[derive(Debug)]
+struct ExposedLevels {
+    /// `(irradiance, σ, saturation)` as bits: what the levels were computed for.
+    key: [u64; 3],
+    levels: Box<[u16; 1 << NOISE_TABLE_BITS]>,
+}
+
+impl ExposedLevels {
+    fn new(irradiance_grey: f64, sigma_grey: f64, saturation_grey: f64) -> Self {
+        let table = noise_table();
+        let bins = 1usize << NOISE_TABLE_BITS;
+        let levels = (0..bins)
+            .map(|bin| {
+                if bin == 0 || bin + 1 == bins {
+                    return MIXED_BIN;
+                }
+                let level = |fraction_bits| {
+                    let noise = sigma_grey * bin_noise(table, bin, fraction_bits);
+                    quantise(irradiance_grey, noise, saturation_grey)
+                };
+                let (lo, hi) = (level(0), level((1 << FRACTION_BITS) - 1));
+                if lo == hi {
+                    u16::from(lo)
+                } else {
+                    MIXED_BIN
+                }
+            })
+            .collect::<Box<[u16]>>()
+            .try_into()
+            .expect("one level per bin");
+        Self {
+            key: [
+                irradiance_grey.to_bits(),
+                sigma_grey.to_bits(),
+                saturation_grey.to_bits(),
+            ],
+            levels,
+        }
+    }
+
+    /// The levels of `irradiance_grey` with read noise `sigma_grey` (> 0), from a cache of
+    /// the last ones this thread computed (a run's frames share their settings).
+    fn cached(irradiance_grey: f64, sigma_grey: f64, saturation_grey: f64) -> Arc<Self> {
+        thread_local! {
+            static LAST: RefCell<Option<Arc<ExposedLevels>>> = const { RefCell::new(None) };
+        }
+        let key = [
+            irradiance_grey.to_bits(),
+            sigma_grey.to_bits(),
+            saturation_grey.to_bits(),
+        ];
+        LAST.with(|last| {
+            let mut last = last.borrow_mut();
+            match &*last {
+                Some(levels) if levels.key == key => levels.clone(),
+                _ => {
+                    let levels = Arc::new(Self::new(irradiance_grey, sigma_grey, saturation_grey));
+                    *last = Some(levels.clone());
+                    levels
+                }
+            }
+        })
+    }
+}
+
 impl RenderedFrame<'_> {
     /// The settings it is drawn with.
     pub fn settings(&self) -> &RenderSettings {
         self.settings
     }
 
+    /// The ray slope `d.x` of image abscissa `u`.
+    #[inline(always)]
+    fn slope_x(&self, u: f64) -> f64 {
+        (u - self.intrinsics.cx_px) * self.inv_focal_px.0
+    }
+
+    /// Appends to `labels` the surface labels of the `count` image points
+    /// `u = (gx0 + i) + offset` (`i = 0..count`) of `row`: the same as [`Self::surface_at`]
+    /// at each. A simple row ([`Row::is_simple`]) is labelled by spans: `slope_x` does not
+    /// decrease with `u` (fx > 0, which the scene checks), so the points whose slope lies in
+    /// the chord are a run of `i`, found by testing `slope_x` itself with the comparisons of
+    /// `surface_at`.
+    fn push_labels(
+        &self,
+        row: &Row,
+        (gx0, offset): (i64, f64),
+        count: usize,
+        labels: &mut Vec<u8>,
+    ) {
+        let u = |i: usize| (gx0 + i as i64) as f64 + offset;
+        let start = labels.len();
+        if row.is_empty() {
+            labels.resize(start + count, BACKGROUND);
+            return;
+        }
+        let Some((x_min, x_max)) = row.lone_chord.filter(|_| self.inv_focal_px.0 > 0.0) else {
+            labels.extend((0..count).map(|i| self.surface_at(u(i), row)));
+            return;
+        };
+        labels.resize(start + count, BACKGROUND);
+        // Where slope x_edge falls among the points (a guess: the search is exact).
+        let guess = |x_edge: f64| {
+            let u_edge = x_edge * self.intrinsics.fx_px + self.intrinsics.cx_px;
+            let i = (u_edge - offset - gx0 as f64).ceil();
+            i.max(0.0).min(count as f64) as usize
+        };
+        let lo = first_true(guess(x_min), count, |i| self.slope_x(u(i)) >= x_min);
+        let hi = first_true(guess(x_max), count, |i| self.slope_x(u(i)) > x_max);
+        if lo < hi {
+            labels[start + lo..start + hi].fill(DOT);
+        }
+    }
+
     /// Surface label of the ray through image point `(u, row.v)`, among the geometry of
     /// `row`.
     fn surface_at(&self, u: f64, row: &Row) -> u8 {
-        let x = (u - self.intrinsics.cx_px) * self.inv_focal_px.0;
+        let x = self.slope_x(u);
+        // One chord alone: the loop below returns a dot on a hit, the background otherwise.
+        if let Some(chord) = row.lone_chord {
+            return chord_label(x, chord);
+        }
         let dir = Vec3::new(x, row.slope_y, 1.0);
         let alone = row.discs.len() + row.occluders.len() == 1;
         let mut nearest_t = f64::INFINITY;
@@ -806,7 +1044,11 @@ impl RenderedFrame<'_> {
         for row in sub_rows {
             for i in 0..n {
                 let u = x as f64 + (f64::from(i) + 0.5) * step;
-                sum += self.greys[self.surface_at(u, row) as usize];
+                let label = match row.lone_chord {
+                    Some(chord) => chord_label(self.slope_x(u), chord),
+                    None => self.surface_at(u, row),
+                };
+                sum += self.greys[label as usize];
             }
         }
         sum / f64::from(n * n)
@@ -823,54 +1065,62 @@ impl RenderedFrame<'_> {
     }
 
     /// Fills `scratch.ideal` with the ideal image of the `gw × gh` pixels from `(gx0, gy0)`
-    /// (possibly outside the image).
+    /// (possibly outside the image), and `scratch.ideal_spans` with each row's columns that
+    /// may differ from the background.
     fn ideal_image(&self, (gx0, gy0): (i64, i64), (gw, gh): (usize, usize), scratch: &mut Scratch) {
         let stride = gw + 1;
+        let background_grey = self.greys[BACKGROUND as usize];
         let Scratch {
             active,
             row,
             sub_rows,
             corner_labels: corners,
-            corner_row_empty,
-            background_rows,
+            corner_rows,
+            centre_labels,
+            ideal_spans,
             ideal,
             ..
         } = scratch;
         corners.clear();
-        corner_row_empty.clear();
+        corners.resize(stride, BACKGROUND);
+        corner_rows.clear();
         for j in 0..=gh {
             row.fill(active, self, (gy0 + j as i64) as f64);
-            corner_row_empty.push(row.is_empty());
             if row.is_empty() {
-                corners.resize(corners.len() + stride, BACKGROUND);
-                continue;
-            }
-            for i in 0..=gw {
-                corners.push(self.surface_at((gx0 + i as i64) as f64, row));
+                corner_rows.push(0);
+            } else {
+                corner_rows.push(corners.len());
+                self.push_labels(row, (gx0, 0.0), stride, corners);
             }
         }
-        ideal.clear();
-        background_rows.clear();
-        for j in 0..gh {
+        ensure_len(ideal, gw * gh);
+        ideal_spans.clear();
+        for (j, ideal_row) in ideal.chunks_exact_mut(gw).take(gh).enumerate() {
             let y = gy0 + j as i64;
             row.fill(active, self, y as f64 + 0.5);
-            let background = row.is_empty() && corner_row_empty[j] && corner_row_empty[j + 1];
-            background_rows.push(background);
-            if background {
-                ideal.resize(ideal.len() + gw, self.greys[BACKGROUND as usize]);
+            if row.is_empty() && corner_rows[j] == 0 && corner_rows[j + 1] == 0 {
+                ideal_spans.push(EMPTY_SPAN);
                 continue;
             }
+            centre_labels.clear();
+            if row.is_simple() {
+                self.push_labels(row, (gx0, 0.5), gw, centre_labels);
+            }
+            let top = &corners[corner_rows[j]..corner_rows[j] + stride];
+            let bottom = &corners[corner_rows[j + 1]..corner_rows[j + 1] + stride];
+            let mut span = EMPTY_SPAN;
             let mut sub_rows_filled = false;
-            for i in 0..gw {
+            for (i, ideal_grey) in ideal_row.iter_mut().enumerate() {
                 let x = gx0 + i as i64;
-                let c = j * stride + i;
-                let corner = corners[c];
-                let agree = corners[c + 1] == corner
-                    && corners[c + stride] == corner
-                    && corners[c + stride + 1] == corner
-                    && (row.is_empty() && corner == BACKGROUND
-                        || self.surface_at(x as f64 + 0.5, row) == corner);
-                ideal.push(if agree {
+                let corner = top[i];
+                let agree = top[i + 1] == corner
+                    && bottom[i] == corner
+                    && bottom[i + 1] == corner
+                    && match centre_labels.get(i) {
+                        Some(&centre) => centre == corner,
+                        None => self.surface_at(x as f64 + 0.5, row) == corner,
+                    };
+                let grey = if agree {
                     self.greys[corner as usize]
                 } else {
                     if !sub_rows_filled {
@@ -878,12 +1128,20 @@ impl RenderedFrame<'_> {
                         sub_rows_filled = true;
                     }
                     self.supersampled_grey(x, sub_rows)
-                });
+                };
+                if grey != background_grey {
+                    span = span_hull(span, (i, i + 1));
+                }
+                *ideal_grey = grey;
             }
+            ideal_spans.push(span);
         }
     }
 
-    /// Blurs `scratch.ideal` (`(tw + 2R) × (th + 2R)`) into `scratch.blurred` (`tw × th`).
+    /// Blurs `scratch.ideal` (`(tw + 2R) × (th + 2R)`) into `scratch.blurred` (`tw × th`),
+    /// with `scratch.blurred_spans`. Only the outputs whose taps reach a column of a span
+    /// are convolved; the others are the blurred background's (the same sums in the same
+    /// order), left to [`Self::expose`].
     fn blur(&self, (tw, th): (usize, usize), scratch: &mut Scratch) {
         let kernel = &self.blur_kernel;
         let taps = kernel.len();
@@ -891,28 +1149,58 @@ impl RenderedFrame<'_> {
         let gh = th + taps - 1;
         let Scratch {
             ideal,
+            ideal_spans,
             horizontal,
+            horizontal_spans,
             blurred,
-            background_rows,
+            blurred_spans,
             ..
         } = scratch;
-        horizontal.clear();
-        horizontal.resize(tw * gh, 0.0);
-        let rows = ideal.chunks_exact(gw).zip(horizontal.chunks_exact_mut(tw));
-        for ((row_in, row_out), &background) in rows.zip(background_rows.iter()) {
-            if background {
-                row_out.fill(self.horizontal_background);
+        ensure_len(horizontal, tw * gh);
+        horizontal_spans.clear();
+        for (r, &(a, b)) in ideal_spans.iter().enumerate() {
+            if a >= b {
+                horizontal_spans.push(EMPTY_SPAN);
+                continue;
+            }
+            // Output i reads inputs i..i + taps: those that reach [a, b).
+            let (s, e) = (a.saturating_sub(taps - 1), b.min(tw));
+            let row_in = &ideal[r * gw..(r + 1) * gw];
+            let row_out = &mut horizontal[r * tw + s..r * tw + e];
+            convolve_row(kernel, |k, i| row_in[s + i + k], row_out);
+            horizontal_spans.push((s, e));
+        }
+        blurred_spans.clear();
+        blurred_spans.extend((0..th).map(|j| {
+            horizontal_spans[j..j + taps]
+                .iter()
+                .fold(EMPTY_SPAN, |h, &s| span_hull(h, s))
+        }));
+        // The vertical pass reads row r over the spans of output rows r − taps + 1..=r:
+        // outside its own span, those columns are the horizontally blurred background.
+        for (r, &(s, e)) in horizontal_spans.iter().enumerate() {
+            let outputs = r.saturating_sub(taps - 1)..(r + 1).min(th);
+            let (n0, n1) = blurred_spans[outputs]
+                .iter()
+                .fold(EMPTY_SPAN, |h, &s| span_hull(h, s));
+            let row = &mut horizontal[r * tw..(r + 1) * tw];
+            if s >= e {
+                if n0 < n1 {
+                    row[n0..n1].fill(self.horizontal_background);
+                }
             } else {
-                convolve_row(kernel, |k, i| row_in[i + k], row_out);
+                row[n0..s].fill(self.horizontal_background);
+                row[e..n1].fill(self.horizontal_background);
             }
         }
-        blurred.clear();
-        blurred.resize(tw * th, 0.0);
-        for (j, row_out) in blurred.chunks_exact_mut(tw).enumerate() {
-            if background_rows[j..j + taps].iter().all(|&b| b) {
-                row_out.fill(self.blurred_background);
-            } else {
-                convolve_row(kernel, |k, i| horizontal[(j + k) * tw + i], row_out);
+        ensure_len(blurred, tw * th);
+        for (j, &(s, e)) in blurred_spans.iter().enumerate() {
+            if s < e {
+                convolve_row(
+                    kernel,
+                    |k, i| horizontal[(j + k) * tw + s + i],
+                    &mut blurred[j * tw + s..j * tw + e],
+                );
             }
         }
     }
@@ -937,43 +1225,104 @@ impl RenderedFrame<'_> {
                 .filter(|&i| self.occluders[i].bounds.overlaps(u_range, v_range)),
         );
         if active.is_empty() {
-            scratch.blurred.clear();
-            scratch.blurred.resize(tw * th, self.blurred_background);
+            scratch.blurred_spans.clear();
+            scratch.blurred_spans.resize(th, EMPTY_SPAN);
         } else {
             self.ideal_image((gx0, gy0), (gw, gh), scratch);
             if radius == 0 {
                 std::mem::swap(&mut scratch.ideal, &mut scratch.blurred);
+                std::mem::swap(&mut scratch.ideal_spans, &mut scratch.blurred_spans);
             } else {
                 self.blur((tw, th), scratch);
             }
         }
-        self.expose(tile, rect, &scratch.blurred, out);
+        self.expose(tile, rect, (&scratch.blurred, &scratch.blurred_spans), out);
     }
 
-    /// Sensor: adds read noise to the blurred irradiance of `tile`, clips and quantises into
-    /// `out` (the pixels of `rect`).
-    fn expose(&self, tile: Rect, rect: Rect, blurred: &[f64], out: &mut [u8]) {
-        let sigma = self.settings.read_noise_grey;
-        let saturation = self.settings.saturation_grey;
+    /// Sensor: adds read noise to the blurred irradiance of `tile` (`blurred` over the
+    /// columns of each row's span, the blurred background elsewhere), clips and quantises
+    /// into `out` (the pixels of `rect`).
+    fn expose(&self, tile: Rect, rect: Rect, (blurred, spans): (&[f64], &[Span]), out: &mut [u8]) {
         let tw = tile.width as usize;
-        let table = noise_table();
-        for j in 0..tile.height {
-            let y = tile.y0 + j;
-            let row_out = (y - rect.y0) as usize * rect.width as usize;
-            let row_in = &blurred[j as usize * tw..(j as usize + 1) * tw];
-            for (i, &irradiance) in row_in.iter().enumerate() {
-                let x = tile.x0 + i as u32;
-                let noise = if sigma > 0.0 {
-                    sigma * pixel_noise(table, self.seed_hash, x, y)
-                } else {
-                    0.0
-                };
-                // ≥ 0, so truncating after + ½ rounds (half up); cheaper than `round`.
-                let level = (irradiance + noise).clamp(0.0, saturation) + 0.5;
-                out[row_out + (x - rect.x0) as usize] = level as u8;
+        let x0 = (tile.x0 - rect.x0) as usize;
+        for (j, &(s, e)) in spans.iter().enumerate() {
+            let y = tile.y0 + j as u32;
+            let start = (y - rect.y0) as usize * rect.width as usize + x0;
+            let row_out = &mut out[start..start + tw];
+            let (s, e) = (s.min(tw), e.min(tw));
+            if s >= e {
+                self.expose_background(tile.x0, y, row_out);
+                continue;
             }
+            self.expose_background(tile.x0, y, &mut row_out[..s]);
+            let row_in = &blurred[j * tw + s..j * tw + e];
+            self.expose_span(tile.x0 + s as u32, y, row_in, &mut row_out[s..e]);
+            self.expose_background(tile.x0 + e as u32, y, &mut row_out[e..]);
         }
     }
+
+    /// The sensor's levels of the pixels `x0.., y` at the blurred background's irradiance:
+    /// from [`RenderedFrame::background_levels`] unless the pixel's bin is mixed (the same
+    /// level as [`Self::expose_span`] gives).
+    fn expose_background(&self, x0: u32, y: u32, out: &mut [u8]) {
+        let saturation = self.settings.saturation_grey;
+        let Some(levels) = self.background_levels.as_deref() else {
+            out.fill(quantise(self.blurred_background, 0.0, saturation));
+            return;
+        };
+        let sigma = self.settings.read_noise_grey;
+        let table = noise_table();
+        for (i, level) in out.iter_mut().enumerate() {
+            let hash = pixel_hash(self.seed_hash, x0 + i as u32, y);
+            let known = levels.levels[noise_bin(hash)];
+            *level = if known != MIXED_BIN {
+                known as u8
+            } else {
+                let noise = sigma * noise_of_hash(table, hash);
+                quantise(self.blurred_background, noise, saturation)
+            };
+        }
+    }
+
+    /// The sensor's levels of the pixels `x0.., y` of irradiance `irradiance` (pixels at the
+    /// blurred background's take the path of [`Self::expose_background`]).
+    fn expose_span(&self, x0: u32, y: u32, irradiance: &[f64], out: &mut [u8]) {
+        let saturation = self.settings.saturation_grey;
+        let Some(levels) = self.background_levels.as_deref() else {
+            for (level, &grey) in out.iter_mut().zip(irradiance) {
+                *level = quantise(grey, 0.0, saturation);
+            }
+            return;
+        };
+        let sigma = self.settings.read_noise_grey;
+        let table = noise_table();
+        for (i, (level, &grey)) in out.iter_mut().zip(irradiance).enumerate() {
+            let hash = pixel_hash(self.seed_hash, x0 + i as u32, y);
+            let known = if grey == self.blurred_background {
+                levels.levels[noise_bin(hash)]
+            } else {
+                MIXED_BIN
+            };
+            *level = if known != MIXED_BIN {
+                known as u8
+            } else {
+                quantise(grey, sigma * noise_of_hash(table, hash), saturation)
+            };
+        }
+    }
+}
+
+/// The smallest `i` in `[0, count)` where `past(i)` holds, `count` if none, for a `past`
+/// false then true; the search starts at `guess` (exact whatever the guess).
+fn first_true(guess: usize, count: usize, past: impl Fn(usize) -> bool) -> usize {
+    let mut i = guess.min(count);
+    while i > 0 && past(i - 1) {
+        i -= 1;
+    }
+    while i < count && !past(i) {
+        i += 1;
+    }
+    i
 }
 
 impl Frame for RenderedFrame<'_> {
