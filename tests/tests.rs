@@ -3,6 +3,7 @@
 mod camera;
 mod cli;
 mod compare;
+mod detector_study;
 mod docs;
 mod estimation;
 mod external;

@@ -9,9 +9,10 @@ use super::{context, finish, Failure};
 use clap::{Args, Subcommand};
 use servoscope::experiment::shard;
 use servoscope::experiment::{
-    he2022, jacobian_rmsd, koopman_rmsd, noise, table3, table4, wang, Context, ExperimentError,
-    Outcome,
+    detector, he2022, jacobian_rmsd, koopman_rmsd, noise, table3, table4, wang, Context,
+    ExperimentError, Outcome,
 };
+use servoscope::vision::detect::CentroidKind;
 use servoscope::{koopman, scene};
 use std::process::ExitCode;
 
@@ -54,6 +55,13 @@ pub enum Experiment {
     /// largest σ with ≥ 90 % of the runs converged at it and every smaller σ).
     #[command(name = noise::NAME)]
     Noise(NoiseExperimentArgs),
+    /// The rendered camera's dot detector against the truth, on static frames (256 × 256 px,
+    /// f = 1600 px, dots at 0.5 m): the error's bias, RMS, 99th percentile and maximum
+    /// against dot radius × blur × centroid kind; the outliers and losses near the image's
+    /// border and when two dots approach; the perspective bias of a tilted disc. Not
+    /// sharded (the default study takes seconds).
+    #[command(name = detector::NAME)]
+    Detector(DetectorArgs),
     /// Combine the partial results of every shard of one experiment (written with
     /// `--shard K/N --json PART.json`) into the results the unsharded experiment gives:
     /// the same tables and runs (the wall time is the sum of the shards'). Recordings of
@@ -234,6 +242,44 @@ pub struct WangArgs {
     closing: SinksNoiseOutputArgs,
 }
 
+#[derive(Args, Debug, Clone)]
+pub struct DetectorArgs {
+    /// Measured frames per case (a trial measures 4 after its lead-in).
+    #[arg(long, default_value_t = 1000)]
+    frames: usize,
+    /// Accuracy sweep: comma-separated dot radii, px.
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    radii: Option<Vec<f64>>,
+    /// Accuracy sweep: comma-separated blur σ, px.
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    blurs: Option<Vec<f64>>,
+    /// Accuracy sweep: comma-separated centroid kinds.
+    #[arg(long, value_delimiter = ',', value_parser = ["grey_weighted", "binary"])]
+    centroids: Option<Vec<String>>,
+    /// Border sweep: comma-separated distances of the dot's centre from the edge, radii.
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    border: Option<Vec<f64>>,
+    /// Approach sweep: comma-separated separations of the two dots' centres, radii.
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    separations: Option<Vec<f64>>,
+    /// Tilt sweep: comma-separated tilts of the disc's plane, degrees.
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    tilts: Option<Vec<f64>>,
+    /// Only these sweeps (comma-separated; default all).
+    #[arg(long, value_delimiter = ',', value_parser = ["accuracy", "border", "approach", "tilt"])]
+    sweeps: Option<Vec<String>>,
+    /// Dot radius of the border, approach and tilt sweeps, px.
+    #[arg(long, default_value_t = 13.0)]
+    radius_px: f64,
+    #[command(flatten)]
+    threads: ThreadsArg,
+    /// Seed of the positions, clicks and read noise.
+    #[command(flatten)]
+    seed: SeedArg,
+    #[command(flatten)]
+    output: OutputArgs,
+}
+
 /// Runs an experiment subcommand.
 pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
     match e {
@@ -243,6 +289,7 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
         Experiment::Table3(a) => a.run(),
         Experiment::He2022(a) => a.run(),
         Experiment::Noise(a) => a.run(),
+        Experiment::Detector(a) => a.run(),
         Experiment::Merge(a) => merge(a),
         Experiment::Wang(a) => a.run(),
     }
@@ -378,6 +425,56 @@ impl WangArgs {
         };
         replace_if_given(&mut settings.scenes, &self.scene);
         Common::closing(&self.closing).launch(|ctx| wang::run(ctx, &settings))
+    }
+}
+
+impl DetectorArgs {
+    /// `experiment detector`: the settings from the arguments, then the run.
+    fn run(&self) -> Result<ExitCode, Failure> {
+        let mut s = detector::DetectorStudySettings {
+            frames: self.frames,
+            dot_radius_px: self.radius_px,
+            seed: self.seed.seed,
+            threads: self.threads.threads,
+            ..Default::default()
+        };
+        let lists = [
+            (&mut s.radii_px, &self.radii),
+            (&mut s.blurs_px, &self.blurs),
+            (&mut s.border_radii, &self.border),
+            (&mut s.separations_radii, &self.separations),
+            (&mut s.tilts_deg, &self.tilts),
+        ];
+        for (setting, given) in lists {
+            if let Some(given) = given {
+                *setting = given.clone();
+            }
+        }
+        if let Some(kinds) = &self.centroids {
+            s.centroids = kinds
+                .iter()
+                .map(|k| match k.as_str() {
+                    "binary" => CentroidKind::Binary,
+                    _ => CentroidKind::GreyWeighted,
+                })
+                .collect();
+        }
+        if let Some(sweeps) = &self.sweeps {
+            let off = |name: &str| !sweeps.iter().any(|s| s == name);
+            if off("accuracy") {
+                s.radii_px.clear();
+            }
+            if off("border") {
+                s.border_radii.clear();
+            }
+            if off("approach") {
+                s.separations_radii.clear();
+            }
+            if off("tilt") {
+                s.tilts_deg.clear();
+            }
+        }
+        Common::new(&self.output).launch(|ctx| detector::run(ctx, &s))
     }
 }
 

@@ -10,7 +10,8 @@
 //! - [`jacobian_rmsd`]: Han 2024 Fig. 5, [`koopman_rmsd`]: Table 2, [`table3`], [`table4`],
 //! - [`he2022`]: He 2022 Figs. 8, 10–12, [`wang`]: Wang et al. §4,
 //! - [`noise`]: convergence against pixel noise, per scene, controller and σ,
-//! - [`tp_vertices`]: the TP model of Wang et al. (vertex counts, reconstruction).
+//! - [`tp_vertices`]: the TP model of Wang et al. (vertex counts, reconstruction),
+//! - [`detector`]: the rendered camera's dot detector against the truth, on static frames.
 
 /// Implements the [`Outcome`] methods that read a field, inside an `impl Outcome for …`
 /// block: `meta` gives [`Outcome::meta`] and [`Outcome::meta_mut`] from a field `meta`
@@ -38,6 +39,7 @@ macro_rules! outcome_fields {
 }
 
 pub mod compare;
+pub mod detector;
 pub mod he2022;
 pub mod jacobian_rmsd;
 pub mod koopman_rmsd;
