@@ -823,7 +823,7 @@ impl DetectorStudyOutcome {
                 .map_or(Real::NAN, |a| if own { a.own_share } else { a.other_share }))
         };
         let columns: &[Column<DetectorRow>] = &[
-            ("separation radii", &|r| apart(r).to_string()),
+            ("sep. radii", &|r| apart(r).to_string()),
             ("gap px", &|r| num((apart(r) - 2.0) * r.radius_px, 2)),
             ("merged", &|r| pct(r.merged_share)),
             ("rejected", &|r| pct(r.rejected_share)),
@@ -832,8 +832,8 @@ impl DetectorStudyOutcome {
             ("swaps", &|r| r.swaps.to_string()),
             ("RMS px", &|r| num(r.error_px_rms, 3)),
             ("99 % px", &|r| num(r.error_px_p99, 3)),
-            ("returned: own", &|r| after(&r.returned, true)),
-            ("returned: other", &|r| after(&r.returned, false)),
+            ("back: own", &|r| after(&r.returned, true)),
+            ("back: other", &|r| after(&r.returned, false)),
             ("passed: own", &|r| after(&r.passed, true)),
             ("passed: other", &|r| after(&r.passed, false)),
         ];
@@ -889,7 +889,7 @@ impl Outcome for DetectorStudyOutcome {
         let sweeps = [
             (Sweep::Accuracy, "1. accuracy: one fronto-parallel dot at a random sub-pixel position".to_string(), self.accuracy_table()),
             (Sweep::Border, format!("2. border: a {} px dot, its centre this far from the image's left edge (outliers: > {OUTLIER_PX} px off)", s.dot_radius_px), self.border_table()),
-            (Sweep::Approach, format!("3. approach: two {} px dots this far apart; then, {APPROACH_START_RADII} radii apart again, the trackers on their own dot or the other's, after the dots returned or passed each other", s.dot_radius_px), self.approach_table()),
+            (Sweep::Approach, format!("3. approach: two {} px dots this far apart; {APPROACH_START_RADII} radii apart again (back or passed), each tracker on its own dot or the other", s.dot_radius_px), self.approach_table()),
             (Sweep::Tilt, format!("4. tilt: a {} px disc turned about the camera's y axis; geometry = its outline's centroid − the projection of its centre", s.dot_radius_px), self.tilt_table()),
         ];
         for (sweep, title, table) in sweeps {
