@@ -1,9 +1,10 @@
 //! `experiment detector` — the rendered camera's dot detector against the truth, on static
 //! frames (no control loop, no robot).
 //!
-//! The camera is fronto-parallel: `han2024_2dof`'s focal length (1600 px) on a
-//! [`IMAGE_PX`] × [`IMAGE_PX`] image (principal point at its centre, so a lost dot's
-//! whole-image scan stays cheap), looking at dark discs on a plane at [`DEPTH_M`]. A disc's
+//! The camera has `han2024_2dof`'s focal length (1600 px) on a [`IMAGE_PX`] × [`IMAGE_PX`]
+//! image (principal point at its centre, so a lost dot's whole-image scan stays cheap) and
+//! looks at dark discs on a plane parallel to the image at [`DEPTH_M`] (tilted only in the
+//! tilt sweep). A disc's
 //! radius is set in pixels (`r_m = r_px · z / f`). Each case runs trials; a trial draws its
 //! positions at random (sub-pixel), starts a fresh [`Detector`] with a click one pixel or
 //! less off the true projection, moves the dots a little for a few frames (the lead-in, not
