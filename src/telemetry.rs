@@ -80,6 +80,9 @@ pub enum EventKind {
     Stopped,
     /// The error first dropped below the tolerance.
     Converged,
+    /// A scripted disturbance started (the scene's `[[disturbances]]`, `--disturb`): the
+    /// marker on the timeline.
+    Disturbance,
 }
 
 impl EventKind {
@@ -90,7 +93,8 @@ impl EventKind {
             EventKind::FeatureLost
             | EventKind::Saturation
             | EventKind::JointLimit
-            | EventKind::Controller => "WARN",
+            | EventKind::Controller
+            | EventKind::Disturbance => "WARN",
             EventKind::Stopped => "ERROR",
         }
     }
@@ -311,4 +315,18 @@ pub struct RunTrace {
     /// Wall time of the simulation loop, seconds (excluding recording back-pressure waits
     /// is not attempted: it is the loop's elapsed time).
     pub wall_time_secs: Real,
+    /// The scene's scripted disturbances (empty for a stationary scene), for the recovery
+    /// metrics.
+    pub disturbances: Vec<DisturbanceMark>,
+}
+
+/// A scripted disturbance as the report knows it: its kind, when it starts and what it does.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DisturbanceMark {
+    /// Its kind (`camera_bump`, `zoom`, `target_move`, `payload`, `outliers`, `dropout`).
+    pub kind: String,
+    /// When it starts, s (`at_secs`, or `from_secs` for a window).
+    pub at_secs: Real,
+    /// What it does, one line.
+    pub label: String,
 }

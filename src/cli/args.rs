@@ -7,7 +7,7 @@ use servoscope::camera::PixelNoise;
 use servoscope::experiment::shard::Shard;
 use servoscope::experiment::{check_writable, ExperimentError};
 use servoscope::record::SinkOptions;
-use servoscope::scene::{self, Scene};
+use servoscope::scene::{self, disturbance, Disturbance, Scene};
 use servoscope::settings::range::MAX_NOISE_PX;
 use servoscope::vision::CameraModel;
 use std::path::PathBuf;
@@ -161,6 +161,29 @@ impl NoiseArgs {
             (None, Some(bound_px)) => Some(PixelNoise::Uniform { bound_px }),
             (None, None) => None,
         })
+    }
+}
+
+/// `--disturb SPEC`: disturbances added to every scene a command runs, without editing the
+/// file (docs/disturbances.md).
+#[derive(Args, Debug, Clone, Default)]
+pub struct DisturbArgs {
+    /// Add a scripted disturbance (repeatable): the body of one inline TOML table, as a
+    /// `[[disturbances]]` table of a scene file, e.g. 'kind = "camera_bump", at_secs = 3,
+    /// rotation_deg = [0, 0, 5]'. Kinds: camera_bump, zoom, target_move, payload, outliers,
+    /// dropout (docs/disturbances.md). The controllers are not told.
+    #[arg(long, value_name = "SPEC")]
+    pub disturb: Vec<String>,
+}
+
+impl DisturbArgs {
+    /// The disturbances, parsed and checked (what depends on a scene is checked when it is
+    /// added to one, `Context::scene`); a bad one is the user's mistake (exit code 2).
+    pub fn disturbances(&self) -> Result<Vec<Disturbance>, ExperimentError> {
+        self.disturb
+            .iter()
+            .map(|spec| Ok(disturbance::parse_flag("--disturb", spec)?))
+            .collect()
     }
 }
 

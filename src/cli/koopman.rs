@@ -124,6 +124,7 @@ fn fit(a: &KoopmanFitArgs) -> Result<ExitCode, Failure> {
         recording: None,
         pixel_noise: None,
         camera_model: None,
+        disturbances: &[],
     };
     let bar = ctx.progress_bar(settings.trajectories as u64, "trajectories");
     let started = std::time::Instant::now();
@@ -200,6 +201,7 @@ fn dataset(a: &KoopmanDatasetArgs) -> Result<ExitCode, Failure> {
         recording: None,
         pixel_noise: None,
         camera_model: None,
+        disturbances: &[],
     };
     let bar = ctx.progress_bar((settings.trajectories + a.tests) as u64, "trajectories");
     let data = koopman::generate_until(&stepper, &settings, bar.as_ref(), Some(&STOP));

@@ -125,6 +125,7 @@ pub fn context<'a>(
         recording,
         pixel_noise,
         camera_model: None,
+        disturbances: &[],
     }
 }
 

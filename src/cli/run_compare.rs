@@ -1,6 +1,6 @@
 //! `servoscope run` and `servoscope compare`: arguments → [`SessionSettings`].
 
-use super::args::{NoiseArgs, OutputArgs, SinkArgs};
+use super::args::{DisturbArgs, NoiseArgs, OutputArgs, SinkArgs};
 use super::{context, finish, Failure, DEFAULT_SCENE};
 use clap::Args;
 use servoscope::experiment::compare::{self, Selection, SessionSettings};
@@ -68,6 +68,8 @@ pub struct SessionArgs {
     #[command(flatten)]
     pub noise: NoiseArgs,
     #[command(flatten)]
+    pub disturb: DisturbArgs,
+    #[command(flatten)]
     pub sinks: SinkArgs,
     #[command(flatten)]
     pub output: OutputArgs,
@@ -97,6 +99,7 @@ fn session_command(
     selection: Selection,
     a: &SessionArgs,
 ) -> Result<ExitCode, Failure> {
+    let disturbances = a.disturb.disturbances()?;
     let mut scene = scene::load(scene_arg).map_err(Failure::input)?;
     let selection = with_external_runs(&mut scene, selection, &a.external_cmd)?;
     let settings = SessionSettings {
@@ -122,6 +125,7 @@ fn session_command(
     }
     let mut ctx = context(a.output.quiet, Some(&sinks), a.noise.noise()?);
     ctx.camera_model = a.noise.camera_model();
+    ctx.disturbances = &disturbances;
     let mut outcome = compare::run(&ctx, &scene, &settings)?;
     finish(&mut outcome, &a.output)
 }

@@ -80,6 +80,7 @@ pub fn plan(scene: &Scene, settings: &SessionSettings) -> Result<Vec<RunSpec>, E
     let seed = settings.seed.unwrap_or(scene.task.seed);
     let duration_secs = settings.duration_secs.unwrap_or(scene.task.duration_secs);
     check_duration("--duration", duration_secs)?;
+    scene.check_disturbances_end(duration_secs)?;
     names
         .iter()
         .map(|name| -> Result<RunSpec, ExperimentError> {
@@ -171,6 +172,12 @@ impl Outcome for SessionReport {
         );
         out.push_str(&report::summary_table(&self.summaries));
         out.push_str(&report::render_moments(&self.moments));
+        let recoveries: Vec<(String, Vec<report::DisturbanceRecovery>)> = self
+            .summaries
+            .iter()
+            .map(|s| (s.controller.clone(), s.disturbances.clone()))
+            .collect();
+        out.push_str(&report::render_recoveries(&recoveries));
         for t in &self.traces {
             let sim_secs = t.rows.len() as f64 * t.dt_secs;
             out.push_str(&format!(

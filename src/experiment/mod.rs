@@ -52,7 +52,7 @@ use crate::camera::PixelNoise;
 use crate::control::ControlError;
 use crate::record::{RecordError, Recorder, SinkOptions};
 use crate::report::Results;
-use crate::scene::{Scene, SceneError};
+use crate::scene::{Disturbance, Scene, SceneError};
 use crate::vision::{CameraModel, RenderedCamera};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -74,6 +74,9 @@ pub struct Context<'a> {
     /// The camera model of every run, replacing each scene's `camera.model` (CLI
     /// `--camera`); `None`: each scene's own.
     pub camera_model: Option<CameraModel>,
+    /// Disturbances added to every scene (CLI `--disturb`, an experiment's own), after the
+    /// scene's `[[disturbances]]`; empty: none added.
+    pub disturbances: &'a [Disturbance],
 }
 
 impl<'a> Context<'a> {
@@ -85,13 +88,16 @@ impl<'a> Context<'a> {
             recording: None,
             pixel_noise: None,
             camera_model: None,
+            disturbances: &[],
         }
     }
 
-    /// `scene` with this context's overrides applied (the pixel noise, the camera model); a
-    /// rendered camera on an image too large to render is an error.
+    /// `scene` with this context's overrides applied (the pixel noise, the camera model, the
+    /// added disturbances); a rendered camera on an image too large to render, or a
+    /// disturbance that does not fit the scene, is an error.
     pub fn scene(&self, scene: &Scene) -> Result<Scene, ExperimentError> {
         let mut scene = scene.clone();
+        scene.add_disturbances(self.disturbances)?;
         if let Some(noise) = self.pixel_noise {
             scene.camera.noise = noise;
         }
@@ -131,7 +137,17 @@ impl<'a> Context<'a> {
                 m.as_str()
             )
         });
-        noise.into_iter().chain(camera).collect()
+        let disturbances = self.disturbances.iter().map(|d| {
+            format!(
+                "disturbance added to every run: {} (the controllers are not told)",
+                d.label()
+            )
+        });
+        noise
+            .into_iter()
+            .chain(camera)
+            .chain(disturbances)
+            .collect()
     }
 
     /// True once a stop was requested.
@@ -212,6 +228,9 @@ pub struct Meta {
     /// The camera model that replaced the scenes' own (`--camera`); written to the results
     /// JSON as `camera`.
     pub camera_model: Option<CameraModel>,
+    /// The disturbances added to the scenes (`--disturb`); written to the results JSON as
+    /// `disturbances` (absent when none).
+    pub disturbances: Vec<Disturbance>,
     /// Recordings still open: [`close_recordings`] writes the report into them and closes
     /// them (dropped unclosed, a file is still complete, without the report).
     pub open_recordings: OpenRecordings,
@@ -248,6 +267,7 @@ impl Meta {
             notes: ctx.override_notes(),
             pixel_noise: ctx.pixel_noise,
             camera_model: ctx.camera_model,
+            disturbances: ctx.disturbances.to_vec(),
             ..Self::default()
         }
     }
@@ -313,6 +333,12 @@ pub fn results_json<O: Outcome + ?Sized>(outcome: &O) -> serde_json::Value {
         }
         if let Some(model) = meta.camera_model {
             map.insert("camera".into(), model.as_str().into());
+        }
+        if !meta.disturbances.is_empty() {
+            map.insert(
+                "disturbances".into(),
+                serde_json::to_value(&meta.disturbances).unwrap_or_default(),
+            );
         }
     }
     doc

@@ -60,6 +60,10 @@ pub struct RunSummary {
     /// The detector against the truth (rendered camera only; absent with the points camera).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub detection: Option<super::DetectionSummary>,
+    /// The recovery from each scripted disturbance, in the scene's order (absent for a
+    /// stationary scene).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub disturbances: Vec<super::DisturbanceRecovery>,
 }
 
 /// Solver statistics of a run (MPC controllers).
@@ -183,5 +187,6 @@ pub fn summarize(trace: &RunTrace) -> RunSummary {
         jacobian_rmsd,
         solver,
         detection: super::detection::summarize(trace),
+        disturbances: super::disturbance::recoveries(trace),
     }
 }

@@ -3,6 +3,7 @@
 //! experiments built on them are in [`crate::experiment`].
 
 mod detection;
+mod disturbance;
 mod json;
 mod metrics;
 mod moments;
@@ -10,6 +11,7 @@ mod runner;
 mod table;
 
 pub use detection::{DetectionSummary, OUTLIER_PX};
+pub use disturbance::{recoveries, render_recoveries, DisturbanceRecovery, JACOBIAN_WINDOW_SECS};
 pub use json::{write_json, JsonError, Results};
 pub use metrics::{summarize, RunSummary, SolverSummary, StepTimeUs};
 pub use moments::{moments, render_moments, DIVERGENCE_FACTOR};

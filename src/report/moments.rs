@@ -13,8 +13,9 @@ pub const DIVERGENCE_FACTOR: Real = 10.0;
 /// The moments of `trace`, in time order: the first feature loss, the first saturation, the
 /// first joint-limit hit, the estimator diverging (‖Ĵ − J‖_F up [`DIVERGENCE_FACTOR`]-fold
 /// from its first value, or not finite), the first step the solver did not solve, the
-/// settle time (or that the run never settled), an early stop, and with the rendered camera
-/// the detector's first loss, first outlier and first swap of two features.
+/// settle time (or that the run never settled), an early stop, with the rendered camera
+/// the detector's first loss, first outlier and first swap of two features, and each
+/// scripted disturbance with its recovery or its absence.
 pub fn moments(trace: &RunTrace) -> Vec<Moment> {
     let mut out = Vec::new();
     out.extend(first_feature_loss(trace));
@@ -33,6 +34,9 @@ pub fn moments(trace: &RunTrace) -> Vec<Moment> {
     .flatten()
     {
         out.push(at(trace, i, Level::Warn, text));
+    }
+    for (i, level, text) in super::disturbance::moments(trace) {
+        out.push(at(trace, i, level, text));
     }
     out.sort_by_key(|m| m.step);
     out
@@ -249,6 +253,7 @@ mod tests {
             end_reason: EndReason::Completed,
             end_detail: None,
             wall_time_secs: 1.0,
+            disturbances: Vec::new(),
         }
     }
 

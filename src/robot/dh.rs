@@ -480,6 +480,35 @@ impl Robot for DhRobot {
             None
         }
     }
+
+    /// The last link with the point mass at the end effector's origin (`flange_from_ee`'s
+    /// translation in its frame): combined mass, centre of mass, and inertia about it by the
+    /// parallel-axis theorem. `None` for a kinematic arm.
+    fn with_payload(&self, mass_kg: Real) -> Option<std::sync::Arc<dyn Robot>> {
+        if !self.dynamic {
+            return None;
+        }
+        let mut arm = self.clone();
+        let link = arm.links.last_mut()?;
+        let point = self.flange_from_ee.translation.vector;
+        let mass = link.mass_kg + mass_kg;
+        let com = (link.com() * link.mass_kg + point * mass_kg) / mass;
+        let shift = |d: Vec3| Matrix3::identity() * d.norm_squared() - d * d.transpose();
+        let inertia = link.inertia_matrix()
+            + shift(link.com() - com) * link.mass_kg
+            + shift(point - com) * mass_kg;
+        link.mass_kg = mass;
+        link.com_m = [com.x, com.y, com.z];
+        link.inertia_kgm2 = [
+            inertia[(0, 0)],
+            inertia[(1, 1)],
+            inertia[(2, 2)],
+            inertia[(0, 1)],
+            inertia[(0, 2)],
+            inertia[(1, 2)],
+        ];
+        Some(std::sync::Arc::new(arm))
+    }
 }
 
 impl Dynamics for DhRobot {

@@ -10,6 +10,7 @@
 //! simulate the arm without depending on the simulation loop.
 
 use crate::math::{pinv, DMat, DVec, Iso3, Jac6, Real};
+use std::sync::Arc;
 
 mod dh;
 mod free_camera;
@@ -171,6 +172,15 @@ pub trait Robot: Send + Sync + std::fmt::Debug {
     /// The rigid-body dynamics, when the robot is torque-controlled; `None` for kinematic
     /// robots (joint velocities applied directly).
     fn dynamics(&self) -> Option<&dyn Dynamics>;
+
+    /// The same arm carrying a point mass of `mass_kg` at the end effector's origin, folded
+    /// into the last link's mass, centre of mass and inertia, so that its mass matrix,
+    /// Coriolis and gravity terms all include it (a payload picked up); `None` for a robot
+    /// without dynamics (the default).
+    fn with_payload(&self, mass_kg: Real) -> Option<Arc<dyn Robot>> {
+        let _ = mass_kg;
+        None
+    }
 
     /// Configuration after applying joint velocity `qd` for `dt_secs`. Default: `q + qd·dt`.
     /// [`FreeCamera`] overrides it (exact SE(3) exponential).

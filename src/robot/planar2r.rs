@@ -233,6 +233,26 @@ impl Robot for Planar2R {
     fn dynamics(&self) -> Option<&dyn Dynamics> {
         Some(self)
     }
+
+    /// Link 2 with the point mass at its end (`l2` from the elbow): mass `m2 + m`, centre of
+    /// mass `(m2 lc2 + m l2) / (m2 + m)`, inertia about it by the parallel-axis theorem.
+    fn with_payload(&self, mass_kg: Real) -> Option<std::sync::Arc<dyn Robot>> {
+        let p = &self.params;
+        let mass = p.m2_kg + mass_kg;
+        let lc2 = (p.m2_kg * p.lc2_m + mass_kg * p.l2_m) / mass;
+        let h2 = p.h2_kgm2 + p.m2_kg * (lc2 - p.lc2_m).powi(2) + mass_kg * (p.l2_m - lc2).powi(2);
+        let params = Planar2RParams {
+            m2_kg: mass,
+            lc2_m: lc2,
+            h2_kgm2: h2,
+            ..p.clone()
+        };
+        Some(std::sync::Arc::new(Self::new(
+            params,
+            self.limits.clone(),
+            self.world_from_base,
+        )))
+    }
 }
 
 impl Dynamics for Planar2R {

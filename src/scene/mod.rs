@@ -4,6 +4,7 @@
 //! run starts.
 
 mod bundled;
+pub mod disturbance;
 mod raw;
 pub mod solve;
 mod validate;
@@ -17,6 +18,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 pub use bundled::{bundled_scene_names, bundled_scene_source, BUNDLED_SCENES};
+pub use disturbance::{Disturbance, DisturbanceKind, PlantTruth};
 
 /// The true camera of the plant (ground truth: never given to a controller).
 #[derive(Debug, Clone)]
@@ -93,6 +95,28 @@ pub struct Scene {
     pub default_controller: String,
     /// Named controller presets: name → table holding `kind` and the settings.
     pub controller_presets: BTreeMap<String, toml::Table>,
+    /// Scripted disturbances of the plant's truth and measurements (`[[disturbances]]`,
+    /// [`disturbance`]); empty: the scene is stationary.
+    pub disturbances: Vec<Disturbance>,
+}
+
+impl Scene {
+    /// Adds disturbances given outside the file (`--disturb`, an experiment's), after
+    /// checking what depends on this scene ([`Disturbance::check_scene`]).
+    pub fn add_disturbances(&mut self, disturbances: &[Disturbance]) -> Result<(), SceneError> {
+        for d in disturbances {
+            d.check_scene(self.robot.as_ref(), self.target_points_world.len())?;
+            self.disturbances.push(d.clone());
+        }
+        Ok(())
+    }
+
+    /// Checks that every disturbance happens before the run's end, `end_secs`
+    /// ([`disturbance::check_run_end`]); every command that runs a disturbed scene calls it
+    /// with its duration before anything is written.
+    pub fn check_disturbances_end(&self, end_secs: Real) -> Result<(), SceneError> {
+        disturbance::check_run_end(self, end_secs)
+    }
 }
 
 /// Why a scene could not be loaded.
@@ -143,6 +167,27 @@ pub enum SceneError {
         /// What is wrong with it.
         message: String,
     },
+    /// A command-line flag's value (`--disturb`) is malformed or invalid.
+    #[error("{flag} `{spec}`{}: {message}", keyed(key, message))]
+    Flag {
+        /// The flag, e.g. `--disturb`.
+        flag: String,
+        /// Its value as given.
+        spec: String,
+        /// The key inside the value (empty when the value does not parse).
+        key: String,
+        /// What is wrong with it.
+        message: String,
+    },
+}
+
+/// `: \`key\`` unless the key is empty or the message already leads with it.
+fn keyed(key: &str, message: &str) -> String {
+    if key.is_empty() || message.starts_with(&format!("`{key}`")) {
+        String::new()
+    } else {
+        format!(": `{key}`")
+    }
 }
 
 fn location(line: Option<usize>, column: Option<usize>) -> String {
@@ -179,7 +224,7 @@ pub fn load(name_or_path: &str) -> Result<Scene, SceneError> {
 /// has no `name`.
 pub fn parse(text: &str, path: &str, default_name: &str) -> Result<Scene, SceneError> {
     let raw = parse_raw(text, path)?;
-    validate::validate(raw, path, default_name).map_err(|e| match e {
+    let mut scene = validate::validate(raw, path, default_name).map_err(|e| match e {
         SceneError::Invalid {
             path, key, message, ..
         } => {
@@ -193,7 +238,22 @@ pub fn parse(text: &str, path: &str, default_name: &str) -> Result<Scene, SceneE
             }
         }
         e => e,
-    })
+    })?;
+    // The run's end is known only when a run starts: keep where the times are written.
+    for d in &mut scene.disturbances {
+        if let disturbance::Origin::Scene {
+            index, locations, ..
+        } = &mut d.origin
+        {
+            for field in ["at_secs", "over_secs", "from_secs", "to_secs"] {
+                let key = format!("disturbances[{index}].{field}");
+                if let Some((line, column)) = locate(text, &key) {
+                    locations.push((key, line, column));
+                }
+            }
+        }
+    }
+    Ok(scene)
 }
 
 /// One step of a dotted key path: a table key or an array index.

@@ -32,6 +32,9 @@ pub struct RawScene {
     /// Named controller presets: name → table with `kind` and the controller's settings.
     #[serde(default)]
     pub controllers: BTreeMap<String, toml::Table>,
+    /// Scripted disturbances, `[[disturbances]]`.
+    #[serde(default)]
+    pub disturbances: Vec<super::disturbance::RawDisturbance>,
 }
 
 #[derive(Debug, Deserialize)]

@@ -155,6 +155,12 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
         .clone()
         .unwrap_or_else(|| "ibvs".to_string());
     controller_kinds(&cx, &raw.controllers)?;
+    let disturbances = disturbances(
+        path,
+        &raw.disturbances,
+        robot.as_ref(),
+        target_points_world.len(),
+    )?;
     Ok(Scene {
         name,
         description: raw.description.clone(),
@@ -176,7 +182,31 @@ pub(super) fn validate(raw: RawScene, path: &str, default_name: &str) -> Result<
         },
         default_controller,
         controller_presets: raw.controllers,
+        disturbances,
     })
+}
+
+/// The `[[disturbances]]`: each table's values, then what depends on the scene (the run's
+/// end is checked when a run starts, [`Scene::check_disturbances_end`]).
+fn disturbances(
+    path: &str,
+    raw: &[super::disturbance::RawDisturbance],
+    robot: &dyn Robot,
+    n_points: usize,
+) -> Result<Vec<super::Disturbance>, SceneError> {
+    raw.iter()
+        .enumerate()
+        .map(|(index, r)| {
+            let origin = super::disturbance::Origin::Scene {
+                path: path.to_string(),
+                index,
+                locations: Vec::new(),
+            };
+            let d = super::Disturbance::from_raw(r, origin)?;
+            d.check_scene(robot, n_points)?;
+            Ok(d)
+        })
+        .collect()
 }
 
 /// The task's timing: control period, integration substeps and duration.

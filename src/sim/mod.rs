@@ -244,6 +244,7 @@ pub fn run_observed(
     let final_error_px = if end_reason == EndReason::NonFinite {
         Real::NAN
     } else {
+        plant.advance_to(state.rows.len() as Real * dt);
         pixel_errors(&plant.sense(), &scene.task.desired_px).1
     };
     out_channel.send(Telemetry::End {
@@ -261,6 +262,15 @@ pub fn run_observed(
         end_reason,
         end_detail,
         wall_time_secs: wall.elapsed().as_secs_f64(),
+        disturbances: scene
+            .disturbances
+            .iter()
+            .map(|d| crate::telemetry::DisturbanceMark {
+                kind: d.kind_name().to_string(),
+                at_secs: d.start_secs(),
+                label: d.label(),
+            })
+            .collect(),
     }
 }
 

@@ -2,11 +2,12 @@
 //! layer. It is the only owner of ground truth during a run.
 
 use super::rendered::RenderedSensing;
-use crate::camera::{interaction_matrix, Frustum, LinkCapsule, Visibility};
+use crate::camera::{interaction_matrix, Frustum, Intrinsics, LinkCapsule, Visibility};
 use crate::control::Command;
 use crate::math::{twist_transform, DMat, DVec, Iso3, Real, Vec2, Vec3};
 use crate::robot::{rk4_step, RobotKind};
-use crate::scene::Scene;
+use crate::scene::disturbance::Schedule;
+use crate::scene::{PlantTruth, Scene};
 use crate::vision::detect::{Detection, DetectionStatus};
 use crate::vision::{CameraModel, GreyImage};
 use rand_chacha::rand_core::SeedableRng;
@@ -34,6 +35,10 @@ pub struct Sensed {
     pub world_from_camera: Iso3,
     /// Robot frames in the world, base first.
     pub frames_world: Vec<Iso3>,
+    /// The true intrinsics at this instant (a zoom changes them).
+    pub intrinsics: Intrinsics,
+    /// The true mount at this instant (a camera bump changes it).
+    pub ee_from_camera: Iso3,
 }
 
 impl Sensed {
@@ -84,16 +89,16 @@ impl Sensed {
     /// per twist of the camera frame the controllers *believe in* (the believed mount),
     /// `L(s, Z; true intrinsics) · Ad(true camera ← believed camera)`. That is the map an
     /// estimator fed with Δr from the kinematics and the believed mount can converge to;
-    /// with an exact mount belief it is the classic interaction matrix.
+    /// with an exact mount belief it is the classic interaction matrix. The true camera is
+    /// the one of this instant (after any bump or zoom); the belief is the scene's.
     pub fn true_interaction_matrix(&self, scene: &Scene) -> Option<DMat> {
         let px: Option<Vec<Vec2>> = self.true_px.iter().copied().collect();
         let px = px?;
         if self.depths_m.iter().any(|&z| z <= 0.0) {
             return None;
         }
-        let l_true_camera = interaction_matrix(&scene.camera.intrinsics, &px, &self.depths_m);
-        let true_from_believed =
-            scene.camera.ee_from_camera.inverse() * scene.belief.ee_from_camera;
+        let l_true_camera = interaction_matrix(&self.intrinsics, &px, &self.depths_m);
+        let true_from_believed = self.ee_from_camera.inverse() * scene.belief.ee_from_camera;
         let ad = twist_transform(&true_from_believed);
         Some(l_true_camera * DMat::from_column_slice(6, 6, ad.as_slice()))
     }
@@ -112,9 +117,16 @@ pub struct Actuated {
     pub mismatch: Option<String>,
 }
 
-/// The simulated robot, camera and world.
+/// The simulated robot, camera and world. It owns its truth ([`PlantTruth`]: camera mount,
+/// intrinsics, target points, the arm with any payload), which the scene's disturbances
+/// change as time goes on; the rest (image size, obstacles, the joint servo's gain and
+/// model) it reads from the scene.
 pub struct Plant<'s> {
     scene: &'s Scene,
+    truth: PlantTruth,
+    schedule: Schedule,
+    /// Time of the last [`Plant::advance_to`], seconds.
+    time_secs: Real,
     frustum: Frustum,
     /// Joint positions.
     pub q: DVec,
@@ -132,6 +144,9 @@ impl<'s> Plant<'s> {
         let n = scene.robot.dof();
         Self {
             scene,
+            truth: PlantTruth::of_scene(scene),
+            schedule: Schedule::new(scene, seed),
+            time_secs: 0.0,
             frustum: Frustum::new(&scene.camera.intrinsics, &scene.camera.sensor),
             q: scene.task.q_init.clone(),
             qd: DVec::zeros(n),
@@ -154,9 +169,35 @@ impl<'s> Plant<'s> {
         &self.frustum
     }
 
+    /// The plant's truth now (plant side only: for telemetry and tests, never a controller).
+    pub fn truth(&self) -> &PlantTruth {
+        &self.truth
+    }
+
+    /// Brings the truth to time `t_secs` (the start of a step, before it is sensed): the
+    /// scene's disturbances due by then act. Returns the label of each disturbance that
+    /// starts now (for the recording's events).
+    pub fn advance_to(&mut self, t_secs: Real) -> Vec<String> {
+        self.time_secs = t_secs;
+        if self.schedule.is_empty() {
+            return Vec::new();
+        }
+        let zoom_before = self.truth.intrinsics;
+        let started = self
+            .schedule
+            .advance(&mut self.truth, t_secs)
+            .into_iter()
+            .map(|d| d.label())
+            .collect();
+        if self.truth.intrinsics != zoom_before {
+            self.frustum = Frustum::new(&self.truth.intrinsics, &self.scene.camera.sensor);
+        }
+        started
+    }
+
     /// Link capsules of the arm at the current configuration (for occlusion).
     fn link_capsules(&self, frames: &[Iso3]) -> Vec<LinkCapsule> {
-        let r = self.scene.robot.link_radius_m();
+        let r = self.truth.robot.link_radius_m();
         if r <= 0.0 {
             return Vec::new();
         }
@@ -182,13 +223,14 @@ impl<'s> Plant<'s> {
     /// whether or not the point is visible (common random numbers).
     pub fn sense(&mut self) -> Sensed {
         let scene = self.scene;
-        let frames_world = scene.robot.frames(&self.q);
-        let world_from_camera = scene.robot.fk(&self.q) * scene.camera.ee_from_camera;
+        let robot = &self.truth.robot;
+        let frames_world = robot.frames(&self.q);
+        let world_from_camera = robot.fk(&self.q) * self.truth.ee_from_camera;
         let links = self.link_capsules(&frames_world);
         let visibility = crate::camera::visibility(
             &self.frustum,
             &world_from_camera,
-            &scene.target_points_world,
+            &self.truth.target_points_world,
             &scene.obstacles,
             &links,
         );
@@ -196,6 +238,7 @@ impl<'s> Plant<'s> {
         if let Some(rendered) = &mut self.rendered {
             let (detections, image) = rendered.sense(
                 scene,
+                &self.truth,
                 &world_from_camera,
                 links,
                 (&sensed.true_px, &sensed.visibility),
@@ -207,6 +250,10 @@ impl<'s> Plant<'s> {
                 .collect();
             sensed.detections = Some(detections);
             sensed.image = image;
+        }
+        if !self.schedule.is_empty() {
+            self.schedule
+                .corrupt(&mut sensed.measured_px, self.time_secs);
         }
         sensed
     }
@@ -220,16 +267,17 @@ impl<'s> Plant<'s> {
         visibility: Vec<Visibility>,
     ) -> (Sensed, Vec<Vec2>) {
         let scene = self.scene;
+        let truth = &self.truth;
         let points_camera = self.rendered.is_none();
         let mut true_px = Vec::new();
         let mut depths_m = Vec::new();
         let mut measured_px = Vec::new();
         let mut noise_px = Vec::new();
-        for (p, vis) in scene.target_points_world.iter().zip(&visibility) {
+        for (p, vis) in truth.target_points_world.iter().zip(&visibility) {
             let p_cam: Vec3 = world_from_camera
                 .inverse_transform_point(&(*p).into())
                 .coords;
-            let px = scene.camera.intrinsics.project(&p_cam);
+            let px = truth.intrinsics.project(&p_cam);
             depths_m.push(p_cam.z);
             true_px.push(px);
             let noise = scene.camera.noise.sample(&mut self.rng);
@@ -250,13 +298,20 @@ impl<'s> Plant<'s> {
             depths_m,
             world_from_camera,
             frames_world,
+            intrinsics: truth.intrinsics,
+            ee_from_camera: truth.ee_from_camera,
         };
         (sensed, noise_px)
     }
 
-    /// Applies a command for one control period `dt_secs` in `substeps` RK4 substeps.
+    /// Applies a command for one control period `dt_secs` in `substeps` RK4 substeps. The
+    /// arm moves by its true dynamics (with any payload); the joint servo of a
+    /// joint-velocity command computes its torque from the arm's model without the payload
+    /// (tuned before it was picked up), so a payload shows as a tracking error the visual
+    /// loop must correct.
     pub fn actuate(&mut self, command: &Command, dt_secs: Real, substeps: u32) -> Actuated {
-        let robot = &self.scene.robot;
+        let robot = &self.truth.robot.clone();
+        let servo_model = self.scene.robot.dynamics();
         let n = robot.dof();
         let limits = robot.limits().clone();
         let h = dt_secs / substeps as Real;
@@ -297,9 +352,10 @@ impl<'s> Plant<'s> {
                         (Some(qd_cmd), _) => {
                             // Joint servo of the robot itself (plant side, knows its own
                             // model): computed-torque velocity tracking.
-                            let m = dyn_model.mass_matrix(&self.q);
-                            let bias = dyn_model.coriolis_torque(&self.q, &self.qd)
-                                + dyn_model.gravity_torque(&self.q);
+                            let servo = servo_model.unwrap_or(dyn_model);
+                            let m = servo.mass_matrix(&self.q);
+                            let bias = servo.coriolis_torque(&self.q, &self.qd)
+                                + servo.gravity_torque(&self.q);
                             m * ((qd_cmd - &self.qd) * self.scene.velocity_servo_gain_per_s) + bias
                         }
                         _ => DVec::zeros(n),
@@ -442,6 +498,13 @@ mod tests {
             depths_m: vec![1.0; 3],
             world_from_camera: Iso3::identity(),
             frames_world: vec![],
+            intrinsics: Intrinsics {
+                fx_px: 1.0,
+                fy_px: 1.0,
+                cx_px: 0.0,
+                cy_px: 0.0,
+            },
+            ee_from_camera: Iso3::identity(),
         };
         assert_eq!(sensed.detection_swaps(), vec![(0, 1), (1, 0)]);
         let errors = sensed.detection_error_px();

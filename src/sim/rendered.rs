@@ -9,7 +9,7 @@
 
 use crate::camera::{LinkCapsule, Visibility};
 use crate::math::{Iso3, Real, Vec2, Vec3};
-use crate::scene::Scene;
+use crate::scene::{PlantTruth, Scene};
 use crate::vision::detect::{Detection, Detector};
 use crate::vision::render::{self, Disc, View};
 use crate::vision::GreyImage;
@@ -26,6 +26,8 @@ pub(super) struct RenderedSensing {
     /// The target's plane normal in the world when its points are coplanar (the dots lie on
     /// it); `None`: each dot faces the camera.
     plane_normal_world: Option<Vec3>,
+    /// The points the normal was found for (a target move changes them).
+    normal_of: Vec<Vec3>,
     seed: u64,
     frames: u64,
     /// Keep every this many frames whole (a recorded run); `None`: none.
@@ -37,6 +39,7 @@ impl RenderedSensing {
         Self {
             detector: None,
             plane_normal_world: plane_normal(&scene.target_points_world),
+            normal_of: scene.target_points_world.clone(),
             seed,
             frames: 0,
             image_every_frames: None,
@@ -55,18 +58,23 @@ impl RenderedSensing {
     pub(super) fn sense(
         &mut self,
         scene: &Scene,
+        truth: &PlantTruth,
         world_from_camera: &Iso3,
         links: Vec<LinkCapsule>,
         (true_px, visibility): (&[Option<Vec2>], &[Visibility]),
     ) -> (Vec<Detection>, Option<Arc<GreyImage>>) {
         let settings = &scene.camera.rendered;
+        if truth.target_points_world != self.normal_of {
+            self.plane_normal_world = plane_normal(&truth.target_points_world);
+            self.normal_of = truth.target_points_world.clone();
+        }
         let view = View {
-            intrinsics: scene.camera.intrinsics,
+            intrinsics: truth.intrinsics,
             width_px: scene.camera.sensor.width_px,
             height_px: scene.camera.sensor.height_px,
             world_from_camera: *world_from_camera,
             near_m: scene.camera.sensor.near_m,
-            discs: self.discs(scene, world_from_camera),
+            discs: self.discs(scene, truth, world_from_camera),
             obstacles: &scene.obstacles,
             links,
         };
@@ -97,10 +105,10 @@ impl RenderedSensing {
         (detector.detect(&frame).to_vec(), image)
     }
 
-    /// The target's dots in the camera frame.
-    fn discs(&self, scene: &Scene, world_from_camera: &Iso3) -> Vec<Disc> {
+    /// The target's dots (where they truly are) in the camera frame.
+    fn discs(&self, scene: &Scene, truth: &PlantTruth, world_from_camera: &Iso3) -> Vec<Disc> {
         let radius_m = scene.camera.rendered.render.dot_radius_m;
-        scene
+        truth
             .target_points_world
             .iter()
             .map(|p| {

@@ -149,8 +149,16 @@ pub(super) fn run_step<'o>(
 ) -> Option<Stop> {
     let dt = scene.task.dt_secs;
     let t = step as Real * dt;
+    let started = plant.advance_to(t);
     let sensed = plant.sense();
-    let mut events = state.visibility_events(&sensed);
+    let mut events: Vec<Event> = started
+        .into_iter()
+        .map(|label| Event {
+            kind: EventKind::Disturbance,
+            message: format!("disturbance: {label} (the controller is not told)"),
+        })
+        .collect();
+    events.extend(state.visibility_events(&sensed));
     let error_norm_px = pixel_errors(&sensed, &scene.task.desired_px).1;
 
     let q_obs = plant.q.clone();
