@@ -618,16 +618,22 @@ pub fn check_run_end(scene: &Scene, end_secs: Real) -> Result<(), SceneError> {
             (false, "", 0.0)
         };
         if bad {
-            let what = if key == "over_secs" {
-                format!("the ramp ends at {} s, ", range::num(value))
+            let ramp = if key == "over_secs" {
+                format!(" (the ramp ends at {} s)", range::num(value))
             } else {
-                format!("{} s: ", range::num(value))
+                String::new()
+            };
+            let shown = if key == "over_secs" {
+                end - start
+            } else {
+                value
             };
             return Err(d.origin.error(
                 key,
                 format!(
-                    "`{}`: {what}past the run's end at {} s (task.duration_secs, or --duration)",
+                    "`{}` = {}{ramp}: past the run's end at {} s (task.duration_secs, or --duration)",
                     d.origin.key(key),
+                    range::num(shown),
                     range::num(end_secs)
                 ),
             ));
@@ -683,6 +689,8 @@ pub struct Schedule {
     disturbances: Vec<(Disturbance, Option<ChaCha8Rng>)>,
     /// How far each has acted at the last [`Schedule::advance`] (0 before, 1 after).
     fractions: Vec<Real>,
+    /// Whether each has started by the last [`Schedule::advance`].
+    begun: Vec<bool>,
     epsilon_secs: Real,
 }
 
@@ -706,6 +714,7 @@ impl Schedule {
         Self {
             start: PlantTruth::of_scene(scene),
             fractions: vec![0.0; disturbances.len()],
+            begun: vec![false; disturbances.len()],
             disturbances,
             epsilon_secs: DUE_PERIODS * scene.task.dt_secs,
         }
@@ -725,7 +734,12 @@ impl Schedule {
                 at_secs,
                 over_secs: Some(over),
                 ..
-            } => ((t - at_secs) / over).clamp(0.0, 1.0),
+            } if t >= at_secs + over => 1.0,
+            DisturbanceKind::TargetMove {
+                at_secs,
+                over_secs: Some(over),
+                ..
+            } => ((t_secs - at_secs) / over).clamp(0.0, 1.0),
             DisturbanceKind::Outliers {
                 from_secs, to_secs, ..
             }
@@ -747,15 +761,18 @@ impl Schedule {
             .iter()
             .map(|(d, _)| self.fraction(d, t_secs))
             .collect();
-        if fractions == self.fractions {
-            return Vec::new();
-        }
         let started: Vec<usize> = (0..fractions.len())
-            .filter(|&i| self.fractions[i] == 0.0 && fractions[i] > 0.0)
-            .filter(|&i| self.disturbances[i].0.start_secs() <= t_secs + self.epsilon_secs)
+            .filter(|&i| {
+                !self.begun[i] && self.disturbances[i].0.start_secs() <= t_secs + self.epsilon_secs
+            })
             .collect();
-        self.rebuild(truth, &fractions);
-        self.fractions = fractions;
+        for &i in &started {
+            self.begun[i] = true;
+        }
+        if fractions != self.fractions {
+            self.rebuild(truth, &fractions);
+            self.fractions = fractions;
+        }
         started
             .into_iter()
             .map(|i| &self.disturbances[i].0)

@@ -89,7 +89,8 @@ pub fn prepare_controller(
         prior.koopman = Some(model);
     }
     if info.oracle {
-        // Oracle baselines (their names say so) see the plant's truth.
+        // Oracle baselines (their names say so) see the plant's truth: that of the start
+        // (scripted disturbances change only the plant's own copy).
         prior.oracle = Some(control::Oracle {
             robot: scene.robot.clone(),
             intrinsics: scene.camera.intrinsics,
