@@ -483,3 +483,32 @@ fn the_flag_equals_the_table_in_the_scene_file() {
     assert!(plain["runs"][0].get("disturbances").is_none());
     assert!(plain.get("disturbances").is_none());
 }
+
+#[test]
+fn the_rendered_camera_draws_the_disturbed_truth() {
+    let mut s = disturbed(
+        "free_camera_square",
+        r#"kind = "target_move", at_secs = 0.05, translation_m = [0.002, 0, 0]"#,
+    );
+    s.camera.model = servoscope::vision::CameraModel::Rendered;
+    let mut p = Plant::new(&s, 1);
+    let mut last = None;
+    for k in 0..12 {
+        p.advance_to(k as Real * s.task.dt_secs);
+        last = Some(p.sense());
+    }
+    let sensed = last.unwrap();
+    // The dots are drawn where the points now are: the detections follow the moved truth.
+    let plain = scene::load("free_camera_square").unwrap();
+    let before = Plant::new(&plain, 1).sense().true_px;
+    for (i, (d, t)) in sensed
+        .detection_error_px()
+        .iter()
+        .zip(&sensed.true_px)
+        .enumerate()
+    {
+        assert!(*d < 0.5, "feature {i}: detection {d} px from the truth");
+        let moved = (t.unwrap() - before[i].unwrap()).norm();
+        assert!(moved > 1.0, "feature {i} moved {moved} px");
+    }
+}

@@ -221,7 +221,7 @@ impl Origin {
                 message,
             },
             Origin::Code => SceneError::Flag {
-                flag: "disturbance".into(),
+                flag: "a disturbance built in code".into(),
                 spec: String::new(),
                 key,
                 message,
@@ -332,6 +332,15 @@ impl Disturbance {
                 Err(origin.error(&key, message))
             }
         }
+    }
+
+    /// A disturbance built in code (an experiment's, e.g. bumps of several magnitudes),
+    /// checked by the same code as a table: `kind`'s values go through [`Self::from_raw`].
+    pub fn from_kind(kind: DisturbanceKind) -> Result<Self, SceneError> {
+        let raw: RawDisturbance = serde_json::to_value(&kind)
+            .and_then(serde_json::from_value)
+            .map_err(|e| Origin::Code.error("", e.to_string()))?;
+        Self::from_raw(&raw, Origin::Code)
     }
 
     /// The kind's name, as in the scene file.
@@ -930,6 +939,23 @@ mod tests {
         assert!(e.to_string().contains("unknown field `mass`"), "{e}");
         let e = raw(r#"kind = "payload", at_secs = "x", mass_kg = 2"#).unwrap_err();
         assert!(e.to_string().contains("`at_secs`"), "{e}");
+    }
+
+    #[test]
+    fn a_disturbance_built_in_code_is_checked_like_a_table() {
+        let bump = DisturbanceKind::CameraBump {
+            at_secs: 3.0,
+            rotation_deg: [0.0, 0.0, 10.0],
+            translation_m: [0.0; 3],
+        };
+        let d = Disturbance::from_kind(bump.clone()).unwrap();
+        assert_eq!(d.kind, bump);
+        let e = Disturbance::from_kind(DisturbanceKind::Zoom {
+            at_secs: 1.0,
+            focal_scale: -2.0,
+        })
+        .unwrap_err();
+        assert!(e.to_string().contains("`focal_scale` = -2"), "{e}");
     }
 
     #[test]

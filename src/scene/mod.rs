@@ -168,7 +168,7 @@ pub enum SceneError {
         message: String,
     },
     /// A command-line flag's value (`--disturb`) is malformed or invalid.
-    #[error("{flag} `{spec}`{}: {message}", keyed(key, message))]
+    #[error("{flag}{}{}: {message}", quoted(spec), keyed(key, message))]
     Flag {
         /// The flag, e.g. `--disturb`.
         flag: String,
@@ -179,6 +179,15 @@ pub enum SceneError {
         /// What is wrong with it.
         message: String,
     },
+}
+
+/// ` \`spec\`` unless the spec is empty.
+fn quoted(spec: &str) -> String {
+    if spec.is_empty() {
+        String::new()
+    } else {
+        format!(" `{spec}`")
+    }
 }
 
 /// `: \`key\`` unless the key is empty or the message already leads with it.
