@@ -196,7 +196,8 @@ fn outliers_hit_about_rate_times_the_measurements_in_their_window_and_keep_the_n
     );
 }
 
-/// M and G of an arm with a payload `m` minus the arm's: m Jvᵀ Jv and −m Jvᵀ g.
+/// M, G and C q̇ of an arm with a payload `m` minus the arm's: m Jvᵀ Jv, −m Jvᵀ g and
+/// m Jvᵀ J̇v q̇ (a point mass at the end effector's origin).
 fn check_point_mass(robot: &dyn Robot, gravity_world: Vec3, q: &DVec) {
     let m = 1.7;
     let loaded = robot.with_payload(m).expect("a torque-controlled arm");
@@ -209,6 +210,14 @@ fn check_point_mass(robot: &dyn Robot, gravity_world: Vec3, q: &DVec) {
     let dg = d1.gravity_torque(q) - d0.gravity_torque(q);
     let expected_g = -(jv.transpose() * gravity_world) * m;
     assert!((&dg - &expected_g).norm() < 1e-9, "{dg} vs {expected_g}");
+    // Coriolis: m Jvᵀ (J̇v q̇), J̇v q̇ by central differences along q̇.
+    let qd = DVec::from_iterator(q.len(), (0..q.len()).map(|i| 0.7 - 0.3 * i as Real));
+    let h = 1e-6;
+    let jv_at = |q: &DVec| robot.jacobian_world(q).rows(0, 3).into_owned();
+    let jdot_qd = (jv_at(&(q + &qd * h)) - jv_at(&(q - &qd * h))) / (2.0 * h) * &qd;
+    let dc = d1.coriolis_torque(q, &qd) - d0.coriolis_torque(q, &qd);
+    let expected_c = jv.transpose() * jdot_qd * m;
+    assert!((&dc - &expected_c).norm() < 1e-6, "{dc} vs {expected_c}");
     assert_eq!(robot.fk(q), loaded.fk(q));
 }
 
