@@ -4,6 +4,7 @@ mod camera;
 mod cli;
 mod compare;
 mod detector_study;
+mod disturbance;
 mod docs;
 mod estimation;
 mod external;
