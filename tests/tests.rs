@@ -3,6 +3,7 @@
 mod camera;
 mod cli;
 mod compare;
+mod disturbance_study;
 mod docs;
 mod estimation;
 mod external;

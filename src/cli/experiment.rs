@@ -9,8 +9,8 @@ use super::{context, finish, Failure};
 use clap::{Args, Subcommand};
 use servoscope::experiment::shard;
 use servoscope::experiment::{
-    he2022, jacobian_rmsd, koopman_rmsd, noise, table3, table4, wang, Context, ExperimentError,
-    Outcome,
+    disturbance, he2022, jacobian_rmsd, koopman_rmsd, noise, table3, table4, wang, Context,
+    ExperimentError, Outcome,
 };
 use servoscope::{koopman, scene};
 use std::process::ExitCode;
@@ -54,6 +54,13 @@ pub enum Experiment {
     /// largest σ with ≥ 90 % of the runs converged at it and every smaller σ).
     #[command(name = noise::NAME)]
     Noise(NoiseExperimentArgs),
+    /// Recovery from a disturbance the controllers are not told of (a camera bump, a zoom,
+    /// a target move, a payload, outliers, a dropout): for every scene × controller ×
+    /// magnitude, Monte Carlo over seeds; recovered share, median recovery time, ‖Ĵ − J‖_F
+    /// RMSD over the second after it, and each ARKF controller beside its KF twin
+    /// (docs/disturbances.md).
+    #[command(name = disturbance::NAME)]
+    Disturbance(DisturbanceExperimentArgs),
     /// Combine the partial results of every shard of one experiment (written with
     /// `--shard K/N --json PART.json`) into the results the unsharded experiment gives:
     /// the same tables and runs (the wall time is the sum of the shards'). Recordings of
@@ -111,6 +118,49 @@ pub struct NoiseExperimentArgs {
     sinks: SinkArgs,
     #[command(flatten)]
     output: OutputArgs,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct DisturbanceExperimentArgs {
+    /// Scenes (repeatable; default: han2024_2dof, he2022_task1, he2022_task2).
+    #[arg(long, value_name = "NAME")]
+    scene: Vec<String>,
+    /// Comma-separated controllers or presets (default: ibvs, ibvs_kf, ibvs_arkf,
+    /// ibvs_broyden, kf_kmpc, arkf_kmpc, vsc, vsc_qn, vsc_dij — those each scene has).
+    #[arg(long, value_delimiter = ',')]
+    controllers: Vec<String>,
+    /// The kind: camera_bump (m = degrees of tilt about the camera's x axis), zoom (m = %
+    /// of focal length), target_move (m = mm along world x), payload (m = kg), outliers
+    /// (m = px, on 5 % of the measurements for 1 s), dropout (m = seconds without feature 0).
+    #[arg(long, default_value = "camera_bump", value_parser = ["camera_bump", "zoom", "target_move", "payload", "outliers", "dropout"])]
+    kind: String,
+    /// Comma-separated magnitudes, in the kind's unit (default: camera_bump 1,2,5,10; zoom
+    /// 1,2,5,10; target_move 5,10,20,50; payload 0.5,1,2,5; outliers 5,10,20,50; dropout
+    /// 0.1,0.5,1,2).
+    #[arg(long, value_delimiter = ',')]
+    magnitudes: Vec<f64>,
+    /// When the disturbance happens, s.
+    #[arg(long = "at", value_name = "SECS", default_value_t = 3.0)]
+    at_secs: f64,
+    /// Seeds per scene, controller and magnitude (seed index i is the same pixel noise for
+    /// every controller and magnitude).
+    #[arg(long, default_value_t = 5)]
+    seeds: usize,
+    /// Simulated seconds per run (default: each scene's `task.duration_secs`).
+    #[arg(long, value_name = "SECS")]
+    duration: Option<f64>,
+    #[command(flatten)]
+    threads: ThreadsArg,
+    #[command(flatten)]
+    shard: ShardArg,
+    /// Base seed: seed index i uses base + i.
+    #[command(flatten)]
+    seed: SeedArg,
+    /// The recordings: after the Monte Carlo, the base seed at every magnitude side by
+    /// side, one recording per scene and controller; `--save X.rrd` writes
+    /// `X-<scene>-<controller>.rrd`.
+    #[command(flatten)]
+    closing: SinksNoiseOutputArgs,
 }
 
 #[derive(Args, Debug, Clone)]
@@ -246,6 +296,7 @@ pub fn run(e: &Experiment) -> Result<ExitCode, Failure> {
         Experiment::Table3(a) => a.run(),
         Experiment::He2022(a) => a.run(),
         Experiment::Noise(a) => a.run(),
+        Experiment::Disturbance(a) => a.run(),
         Experiment::Merge(a) => merge(a),
         Experiment::Wang(a) => a.run(),
     }
@@ -346,6 +397,28 @@ impl He2022Args {
         Common::closing(&self.closing)
             .shard(&self.shard)
             .launch(|ctx| he2022::run(ctx, &settings))
+    }
+}
+
+impl DisturbanceExperimentArgs {
+    /// `experiment disturbance`: the settings from the arguments, then the run.
+    fn run(&self) -> Result<ExitCode, Failure> {
+        let mut settings = disturbance::DisturbanceSettings {
+            kind: self.kind.clone(),
+            magnitudes: (!self.magnitudes.is_empty()).then(|| self.magnitudes.clone()),
+            at_secs: self.at_secs,
+            seeds: self.seeds,
+            seed: self.seed.seed,
+            duration_secs: self.duration,
+            threads: self.threads.threads,
+            controllers: (!self.controllers.is_empty()).then(|| self.controllers.clone()),
+            shard: self.shard.shard,
+            ..Default::default()
+        };
+        replace_if_given(&mut settings.scenes, &self.scene);
+        Common::closing(&self.closing)
+            .shard(&self.shard)
+            .launch(|ctx| disturbance::run(ctx, &settings))
     }
 }
 
@@ -491,14 +564,16 @@ fn merge(a: &MergeArgs) -> Result<ExitCode, Failure> {
     }
     match experiment.as_str() {
         noise::NAME => finish(&mut noise::merge(&parts)?, &a.output),
+        disturbance::NAME => finish(&mut disturbance::merge(&parts)?, &a.output),
         table3::NAME => finish(&mut table3::merge(&parts)?, &a.output),
         jacobian_rmsd::NAME => finish(&mut jacobian_rmsd::merge(&parts)?, &a.output),
         he2022::NAME => finish(&mut he2022::merge(&parts)?, &a.output),
         koopman_rmsd::NAME => finish(&mut koopman_rmsd::merge(&parts)?, &a.output),
         other => Err(ExperimentError::Invalid(format!(
-            "{}: `{other}` shards cannot be merged by this servoscope (it merges: {}, {}, {}, {}, {})",
+            "{}: `{other}` shards cannot be merged by this servoscope (it merges: {}, {}, {}, {}, {}, {})",
             first_path.display(),
             noise::NAME,
+            disturbance::NAME,
             table3::NAME,
             jacobian_rmsd::NAME,
             he2022::NAME,

@@ -10,6 +10,7 @@
 //! - [`jacobian_rmsd`]: Han 2024 Fig. 5, [`koopman_rmsd`]: Table 2, [`table3`], [`table4`],
 //! - [`he2022`]: He 2022 Figs. 8, 10–12, [`wang`]: Wang et al. §4,
 //! - [`noise`]: convergence against pixel noise, per scene, controller and σ,
+//! - [`disturbance`]: recovery from a disturbance, per scene, controller and magnitude,
 //! - [`tp_vertices`]: the TP model of Wang et al. (vertex counts, reconstruction).
 
 /// Implements the [`Outcome`] methods that read a field, inside an `impl Outcome for …`
@@ -38,6 +39,7 @@ macro_rules! outcome_fields {
 }
 
 pub mod compare;
+pub mod disturbance;
 pub mod he2022;
 pub mod jacobian_rmsd;
 pub mod koopman_rmsd;
