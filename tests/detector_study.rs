@@ -17,6 +17,7 @@ fn nothing(frames: usize) -> DetectorStudySettings {
         border_radii: Vec::new(),
         separations_radii: Vec::new(),
         tilts_deg: Vec::new(),
+        phases_px: Vec::new(),
         frames,
         threads: Some(2),
         ..DetectorStudySettings::default()
@@ -143,6 +144,30 @@ fn a_tilted_discs_bias_follows_the_geometry() {
             "{r:?}: bias {} vs geometry {predicted}",
             r.bias_u_px
         );
+    }
+}
+
+#[test]
+fn a_still_dots_bias_is_mirror_symmetric_in_its_phase() {
+    let settings = DetectorStudySettings {
+        phases_px: vec![0.0, 0.1, 0.5, 0.9],
+        ..nothing(40)
+    };
+    let rows = rows(&settings);
+    let bias = |phase: f64| {
+        rows.iter()
+            .find(|r| r.phase_u_px == Some(phase))
+            .expect("row")
+            .bias_u_px
+    };
+    // A dot centred on a pixel's edge or centre is symmetric: no bias along u; at phases p
+    // and 1 − p the image is mirrored, and so is the bias.
+    for phase in [0.0, 0.5] {
+        assert!(bias(phase).abs() < 0.01, "{phase}: {}", bias(phase));
+    }
+    assert!((bias(0.1) + bias(0.9)).abs() < 0.01, "{rows:?}");
+    for r in &rows {
+        assert!(r.bias_v_px.abs() < 0.01, "{r:?}");
     }
 }
 

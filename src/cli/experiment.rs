@@ -58,8 +58,8 @@ pub enum Experiment {
     /// The rendered camera's dot detector against the truth, on static frames (256 × 256 px,
     /// f = 1600 px, dots at 0.5 m): the error's bias, RMS, 99th percentile and maximum
     /// against dot radius × blur × centroid kind; the outliers and losses near the image's
-    /// border and when two dots approach; the perspective bias of a tilted disc. Not
-    /// sharded (the default study takes seconds).
+    /// border and when two dots approach; the perspective bias of a tilted disc; the bias
+    /// of a still dot per sub-pixel phase. Not sharded (the default study takes seconds).
     #[command(name = detector::NAME)]
     Detector(DetectorArgs),
     /// Combine the partial results of every shard of one experiment (written with
@@ -268,10 +268,13 @@ pub struct DetectorArgs {
     /// Tilt sweep: comma-separated tilts of the disc's plane, degrees.
     #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
     tilts: Option<Vec<f64>>,
+    /// Phase sweep: comma-separated sub-pixel phases of a still dot's centre along u, px.
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    phases: Option<Vec<f64>>,
     /// Only these sweeps (comma-separated; default all).
-    #[arg(long, value_delimiter = ',', value_parser = ["accuracy", "border", "approach", "tilt"])]
+    #[arg(long, value_delimiter = ',', value_parser = ["accuracy", "border", "approach", "tilt", "phase"])]
     sweeps: Option<Vec<String>>,
-    /// Dot radius of the border, approach and tilt sweeps, px.
+    /// Dot radius of the border, approach, tilt and phase sweeps, px.
     #[arg(long, default_value_t = 13.0)]
     radius_px: f64,
     #[command(flatten)]
@@ -448,6 +451,7 @@ impl DetectorArgs {
             (&mut s.border_radii, &self.border),
             (&mut s.separations_radii, &self.separations),
             (&mut s.tilts_deg, &self.tilts),
+            (&mut s.phases_px, &self.phases),
         ];
         for (setting, given) in lists {
             if let Some(given) = given {
@@ -476,6 +480,9 @@ impl DetectorArgs {
             }
             if off("tilt") {
                 s.tilts_deg.clear();
+            }
+            if off("phase") {
+                s.phases_px.clear();
             }
         }
         Common::new(&self.output).launch(|ctx| detector::run(ctx, &s))

@@ -9,7 +9,7 @@
 //! positions at random (sub-pixel), starts a fresh [`Detector`] with a click one pixel or
 //! less off the true projection, moves the dots a little for a few frames (the lead-in, not
 //! measured) and then measures [`MEASURED_PER_TRIAL`] frames, comparing each detection with
-//! the true projection of its disc's centre. Four sweeps:
+//! the true projection of its disc's centre. Five sweeps:
 //!
 //! 1. **accuracy**: dot radius × blur σ × centroid kind;
 //! 2. **border**: the distance of the dot's centre from the image's left edge, in radii (the
@@ -23,7 +23,10 @@
 //!    is an ellipse whose centre is not the projection of the disc's centre: the row gives
 //!    that offset computed from the geometry beside the measured bias. Fronto-parallel
 //!    (tilt 0, sweeps 1–3) it is exactly 0: a plane parallel to the image maps to it by a
-//!    similarity, so a circle's centre projects to its image's centre.
+//!    similarity, so a circle's centre projects to its image's centre;
+//! 5. **phase**: a dot that stays still at a given sub-pixel phase of its centre (only the
+//!    read noise changes between frames): the bias a still dot has there, which the random
+//!    positions of sweep 1 average out.
 //!
 //! Every random number comes from the seed: case `k` of sweep `s` has the seed
 //! `seed::derive(seed, s, k)`, its trial `t` `seed::derive(case, 0, t)` and the read noise
@@ -84,10 +87,13 @@ pub struct DetectorStudySettings {
     /// Sweep 4: tilts of the disc's plane, degrees, each in [0, 80]. Default 0, 30, 45, 60,
     /// 75.
     pub tilts_deg: Vec<Real>,
-    /// Dot radius of sweeps 2–4, px, in [1, 40]. Default 13 (the default dot on
+    /// Sweep 5: sub-pixel phases of a still dot's centre along u, px, each in [0, 1) (its v
+    /// phase is 0.5). Default 0, 0.1, …, 0.9.
+    pub phases_px: Vec<Real>,
+    /// Dot radius of sweeps 2–5, px, in [1, 40]. Default 13 (the default dot on
     /// `han2024_2dof`: 4 mm at 0.5 m).
     pub dot_radius_px: Real,
-    /// Blur σ of sweeps 2–4, px. Default 0.7 (the renderer's default).
+    /// Blur σ of sweeps 2–5, px. Default 0.7 (the renderer's default).
     pub blur_sigma_px: Real,
     /// Measured frames per case (≥ 1). Default 1000.
     pub frames: usize,
@@ -109,6 +115,7 @@ impl Default for DetectorStudySettings {
             ],
             separations_radii: vec![4.0, 2.5, 2.2, 2.1, 2.05, 2.0, 1.8, 1.6, 1.5, 1.4, 1.2, 1.0],
             tilts_deg: vec![0.0, 30.0, 45.0, 60.0, 75.0],
+            phases_px: (0..10).map(|k| Real::from(k) / 10.0).collect(),
             dot_radius_px: 13.0,
             blur_sigma_px: RenderSettings::default().blur_sigma_px,
             frames: 1000,
@@ -145,12 +152,14 @@ impl DetectorStudySettings {
         check_all("--border", &self.border_radii, -1.0, 10.0)?;
         check_all("--separations", &self.separations_radii, 0.5, 10.0)?;
         check_all("--tilts", &self.tilts_deg, 0.0, 80.0)?;
+        check_all("--phases", &self.phases_px, 0.0, 0.999)?;
         check_all("--radius-px", &[self.dot_radius_px], 1.0, MAX_RADIUS_PX)?;
         check_all("--blur-px", &[self.blur_sigma_px], 0.0, MAX_BLUR_PX)?;
         if self.radii_px.is_empty()
             && self.border_radii.is_empty()
             && self.separations_radii.is_empty()
             && self.tilts_deg.is_empty()
+            && self.phases_px.is_empty()
         {
             return Err(ExperimentError::Invalid(
                 "every sweep is empty: nothing to measure".into(),
@@ -192,6 +201,8 @@ pub enum Sweep {
     Approach,
     /// The disc's plane tilted.
     Tilt,
+    /// A still dot at a given sub-pixel position.
+    Phase,
 }
 
 impl Sweep {
@@ -202,6 +213,7 @@ impl Sweep {
             Sweep::Border => 1,
             Sweep::Approach => 2,
             Sweep::Tilt => 3,
+            Sweep::Phase => 4,
         }
     }
 }
@@ -250,6 +262,9 @@ fn cases(s: &DetectorStudySettings) -> Vec<Case> {
     }
     for (k, &t) in s.tilts_deg.iter().enumerate() {
         push(Sweep::Tilt, k, r, b, c, t);
+    }
+    for (k, &phase) in s.phases_px.iter().enumerate() {
+        push(Sweep::Phase, k, r, b, c, phase);
     }
     out
 }
@@ -310,6 +325,14 @@ fn plan(case: &Case, measured: usize, passing: bool, rng: &mut ChaCha8Rng) -> Pl
             p.measured_from = 1;
             for _ in 0..measured {
                 p.frames.push(vec![p0 + jitter(rng, 1.0)]);
+            }
+        }
+        Sweep::Phase => {
+            let p0 = Vec2::new(centre.floor() + case.param, centre.floor() + 0.5);
+            p.frames.push(vec![p0]);
+            p.measured_from = 1;
+            for _ in 0..measured {
+                p.frames.push(vec![p0]);
             }
         }
         Sweep::Border => {
@@ -613,6 +636,9 @@ pub struct DetectorRow {
     /// Tilt sweep: the tilt of the disc's plane, degrees.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub tilt_deg: Option<Real>,
+    /// Phase sweep: the sub-pixel phase of the dot's centre along u, px.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub phase_u_px: Option<Real>,
     /// Tilt sweep: the offset of the outline's centroid from the projection of the centre
     /// along u ([`perspective_offset_px`]), px.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -682,6 +708,7 @@ fn row(case: &Case, frames: usize, t: &Tally) -> DetectorRow {
         border_distance_radii: param(Sweep::Border),
         separation_radii: param(Sweep::Approach),
         tilt_deg: param(Sweep::Tilt),
+        phase_u_px: param(Sweep::Phase),
         perspective_offset_u_px: param(Sweep::Tilt)
             .map(|tilt| perspective_offset_px(case.radius_px, tilt).x),
         frames,
@@ -857,6 +884,22 @@ impl DetectorStudyOutcome {
         ];
         report::render_columns(columns, &self.of(Sweep::Tilt))
     }
+
+    /// Sweep 5's table.
+    fn phase_table(&self) -> String {
+        let columns: &[Column<DetectorRow>] = &[
+            ("phase u px", &|r| {
+                r.phase_u_px.unwrap_or(Real::NAN).to_string()
+            }),
+            ("bias u px", &|r| num(r.bias_u_px, 3)),
+            ("bias v px", &|r| num(r.bias_v_px, 3)),
+            ("RMS px", &|r| num(r.error_px_rms, 3)),
+            ("99 % px", &|r| num(r.error_px_p99, 3)),
+            ("lost", &|r| pct(r.lost_share)),
+            ("rejected", &|r| pct(r.rejected_share)),
+        ];
+        report::render_columns(columns, &self.of(Sweep::Phase))
+    }
 }
 
 impl Outcome for DetectorStudyOutcome {
@@ -892,6 +935,7 @@ impl Outcome for DetectorStudyOutcome {
             (Sweep::Border, format!("2. border: a {} px dot, its centre this far from the image's left edge (outliers: > {OUTLIER_PX} px off)", s.dot_radius_px), self.border_table()),
             (Sweep::Approach, format!("3. approach: two {} px dots this far apart; {APPROACH_START_RADII} radii apart again (back or passed), each tracker on its own dot or the other", s.dot_radius_px), self.approach_table()),
             (Sweep::Tilt, format!("4. tilt: a {} px disc turned about the camera's y axis; geometry = its outline's centroid − the projection of its centre", s.dot_radius_px), self.tilt_table()),
+            (Sweep::Phase, format!("5. phase: a still {} px dot, its centre at this sub-pixel u (v at 0.5); only the read noise changes between frames", s.dot_radius_px), self.phase_table()),
         ];
         for (sweep, title, table) in sweeps {
             if self.rows.iter().any(|r| r.sweep == sweep) {
@@ -911,7 +955,7 @@ mod tests {
     #[test]
     fn every_case_has_its_own_seed() {
         let cases = cases(&DetectorStudySettings::default());
-        assert_eq!(cases.len(), 8 * 4 * 2 + 11 + 12 + 5);
+        assert_eq!(cases.len(), 8 * 4 * 2 + 11 + 12 + 5 + 10);
         let mut seeds: Vec<u64> = cases.iter().map(|c| c.seed).collect();
         seeds.sort_unstable();
         seeds.dedup();
