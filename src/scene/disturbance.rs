@@ -18,9 +18,9 @@
 //!
 //! | kind | keys (units, range; default) | what changes |
 //! |---|---|---|
-//! | `camera_bump` | `at_secs` (s, ≥ 0), `rotation_deg` ([3], roll-pitch-yaw about the camera's own axes, each in [−180, 180]; 0), `translation_m` ([3], along the camera's own axes, each within ±1000; 0) | the true `ee_from_camera` (mount ∘ bump) |
+//! | `camera_bump` | `at_secs` (s, ≥ 0), `rotation_deg` (3 values, roll-pitch-yaw about the camera's own axes, each in [−180, 180]; 0), `translation_m` (3 values, along the camera's own axes, each within ±1000; 0) | the true `ee_from_camera` (mount ∘ bump) |
 //! | `zoom` | `at_secs`, `focal_scale` ((0, 100]) | the true fx, fy (× scale; the principal point stays) |
-//! | `target_move` | `at_secs`, `translation_m` ([3], world axes; 0), `rotation_deg` ([3], roll-pitch-yaw in world axes about the points' centroid; 0), `over_secs` (s, > 0; none: a step) | the true target points (a linear ramp over `over_secs`) |
+//! | `target_move` | `at_secs`, `translation_m` (3 values, world axes; 0), `rotation_deg` (3 values, roll-pitch-yaw in world axes about the points' centroid; 0), `over_secs` (s, > 0; none: a step) | the true target points (a linear ramp over `over_secs`) |
 //! | `payload` | `at_secs`, `mass_kg` ((0, 10⁴]) | a point mass at the end effector in the arm's true dynamics (torque-controlled arms only) |
 //! | `outliers` | `from_secs`, `to_secs` (s, from ≤ to), `rate` ([0, 1]), `magnitude_px` ([0, 10⁴]) | each visible measurement, with probability `rate` per step in the window, off by `magnitude_px` in a random direction |
 //! | `dropout` | `features` (indices into `target.points_m`), `from_secs`, `to_secs` | those features are not measured in the window |
