@@ -521,3 +521,50 @@ fn the_rendered_camera_draws_the_disturbed_truth() {
         assert!(moved > 1.0, "feature {i} moved {moved} px");
     }
 }
+
+/// The bundled disturbed scenes: each loads, holds one disturbance of each kind that applies
+/// to its arm (no payload on he2022's kinematic arm), and a `run` of it with its default
+/// controller exits 0 with one recovery entry per disturbance. The run is the scene's own
+/// length (15 s and 18 s simulated, well under a second of wall time each): a shorter
+/// `--duration` would end before the last disturbance, which is refused.
+#[test]
+fn the_bundled_disturbed_scenes_hold_each_kind_and_run() {
+    let all = [
+        "camera_bump",
+        "zoom",
+        "target_move",
+        "payload",
+        "outliers",
+        "dropout",
+    ];
+    for (name, base, kinds) in [
+        ("han2024_2dof_disturbed", "han2024_2dof", &all[..]),
+        (
+            "he2022_task1_disturbed",
+            "he2022_task1",
+            &["camera_bump", "zoom", "target_move", "outliers", "dropout"][..],
+        ),
+    ] {
+        let s = scene::load(name).unwrap_or_else(|e| panic!("{name}: {e}"));
+        let plain = scene::load(base).unwrap();
+        assert!(plain.disturbances.is_empty(), "{base}");
+        let mut got: Vec<&str> = s.disturbances.iter().map(|d| d.kind_name()).collect();
+        got.sort_unstable();
+        let mut want = kinds.to_vec();
+        want.sort_unstable();
+        assert_eq!(got, want, "{name}: one disturbance of each kind");
+        // The same plant and task as the base scene, but for the longer run.
+        assert_eq!(s.target_points_world, plain.target_points_world, "{name}");
+        assert_eq!(s.task.desired_px, plain.task.desired_px, "{name}");
+        assert_eq!(s.task.q_init, plain.task.q_init, "{name}");
+        assert!(s.task.duration_secs > plain.task.duration_secs, "{name}");
+        let dir = tempfile::tempdir().unwrap();
+        let o = servoscope(&["run", name, "--json", "r.json", "-q"], dir.path());
+        assert_exit(&o, 0);
+        let doc = read_json(dir.path(), "r.json");
+        let runs = doc["runs"].as_array().unwrap();
+        assert_eq!(runs.len(), 1, "{name}");
+        let d = runs[0]["disturbances"].as_array().unwrap();
+        assert_eq!(d.len(), kinds.len(), "{name}");
+    }
+}

@@ -40,6 +40,14 @@ pub const BUNDLED_SCENES: &[(&str, &str)] = &[
         "wang_irb120_task3",
         include_str!("../../scenes/wang_irb120_task3.toml"),
     ),
+    (
+        "han2024_2dof_disturbed",
+        include_str!("../../scenes/han2024_2dof_disturbed.toml"),
+    ),
+    (
+        "he2022_task1_disturbed",
+        include_str!("../../scenes/he2022_task1_disturbed.toml"),
+    ),
 ];
 
 /// Names of the bundled scenes, in listing order.
