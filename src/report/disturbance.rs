@@ -20,13 +20,14 @@ pub struct DisturbanceRecovery {
     pub kind: String,
     /// When it started, s (`from_secs` for a window).
     pub at_secs: Real,
-    /// The largest ‖e‖ from the disturbance to the end (the rows from `at_secs` on and the
-    /// final error), px; null when the run ended before it.
+    /// The largest ‖e‖ over the disturbance's window (from `at_secs` to the next
+    /// disturbance's start; for the last one, to the end with the final error), px; null
+    /// when the run ended before it.
     pub peak_error_px: Option<Real>,
     /// From the disturbance until ‖e‖ is within the scene's tolerance and stays there to the
-    /// end (0 when it never leaves it), s; null if never.
+    /// window's end (0 when it never leaves it), s; null if never.
     pub recovery_secs: Option<Real>,
-    /// The largest ‖Ĵ − J‖_F from the disturbance to the end; null without a Jacobian.
+    /// The largest ‖Ĵ − J‖_F over the window; null without a Jacobian.
     pub jacobian_error_peak: Option<Real>,
     /// sqrt(mean ‖Ĵ − J‖_F²) over the rows in [at_secs, at_secs + 1 s); null without a
     /// Jacobian.
@@ -56,21 +57,42 @@ fn first_row_at(trace: &RunTrace, at_secs: Real) -> usize {
         .unwrap_or(trace.rows.len())
 }
 
-/// The recovery of `trace` from `d`.
+/// The start of the first disturbance of `trace` after `d`, s (`None`: `d` is the last).
+/// `d`'s window ends there: its peak and recovery are those of its own part of the run.
+fn next_start_secs(trace: &RunTrace, d: &DisturbanceMark) -> Option<Real> {
+    let eps = DUE_PERIODS * trace.dt_secs;
+    trace
+        .disturbances
+        .iter()
+        .map(|o| o.at_secs)
+        .filter(|&t| t > d.at_secs + eps)
+        .min_by(|a, b| a.total_cmp(b))
+}
+
+/// The recovery of `trace` from `d`, over `d`'s window: from it to the next disturbance's
+/// start, or to the end (with the final error) when it is the last.
 fn recovery(trace: &RunTrace, d: &DisturbanceMark) -> DisturbanceRecovery {
     let rows = &trace.rows;
     let k0 = first_row_at(trace, d.at_secs);
-    let after = &rows[k0..];
+    let next = next_start_secs(trace, d);
+    let k_end = next.map_or(rows.len(), |t| first_row_at(trace, t)).max(k0);
+    let after = &rows[k0..k_end];
     let tol = trace.tolerance_px;
     let reached = !after.is_empty();
+    // The error the window ends with: the final error for the last disturbance, else the
+    // last step before the next one.
+    let end_error_px = match next {
+        None => trace.final_error_px,
+        Some(_) => after.last().map_or(Real::NAN, |r| r.error_norm_px),
+    };
     let peak_error_px = reached.then(|| {
         after
             .iter()
             .map(|r| r.error_norm_px)
-            .chain([trace.final_error_px])
+            .chain([end_error_px])
             .fold(Real::NEG_INFINITY, nan_max)
     });
-    let final_ok = trace.final_error_px.is_finite() && trace.final_error_px <= tol;
+    let final_ok = end_error_px.is_finite() && end_error_px <= tol;
     let recovery_secs = (reached && final_ok).then(|| {
         let back = after
             .iter()
@@ -115,8 +137,9 @@ fn nan_max(a: Real, b: Real) -> Real {
 }
 
 /// The moments of "what went wrong" a disturbance gives: the disturbance itself (at its
-/// step), and its recovery (at the step ‖e‖ is back within tolerance for good) or its
-/// absence (at the end).
+/// step), and its recovery (at the step ‖e‖ is back within tolerance for the rest of its
+/// window) or its absence (at the window's last step: the end, or the step before the next
+/// disturbance).
 pub(super) fn moments(trace: &RunTrace) -> Vec<(usize, Level, String)> {
     let mut out = Vec::new();
     let last = trace.rows.len().saturating_sub(1);
@@ -139,14 +162,28 @@ pub(super) fn moments(trace: &RunTrace) -> Vec<(usize, Level, String)> {
                     ),
                 ));
             }
-            None => out.push((
-                last,
-                Level::Error,
-                format!(
-                    "not recovered from the {} at {} s: final ‖e‖ = {:.3} px, tolerance {} px (peak {peak:.2} px)",
-                    d.kind, d.at_secs, trace.final_error_px, trace.tolerance_px
-                ),
-            )),
+            None => match next_start_secs(trace, d) {
+                None => out.push((
+                    last,
+                    Level::Error,
+                    format!(
+                        "not recovered from the {} at {} s: final ‖e‖ = {:.3} px, tolerance {} px (peak {peak:.2} px)",
+                        d.kind, d.at_secs, trace.final_error_px, trace.tolerance_px
+                    ),
+                )),
+                Some(next_secs) => {
+                    let k = first_row_at(trace, next_secs).saturating_sub(1).max(k0);
+                    let e = trace.rows[k].error_norm_px;
+                    out.push((
+                        k,
+                        Level::Error,
+                        format!(
+                            "not recovered from the {} at {} s before the next disturbance at {next_secs} s: ‖e‖ = {e:.3} px, tolerance {} px (peak {peak:.2} px)",
+                            d.kind, d.at_secs, trace.tolerance_px
+                        ),
+                    ));
+                }
+            },
         }
     }
     out
@@ -255,6 +292,61 @@ mod tests {
         assert_eq!((m[0].0, m[0].1), (2, Level::Warn));
         assert_eq!((m[1].0, m[1].1), (6, Level::Info));
         assert!(m[1].2.contains("in 2.00 s"), "{}", m[1].2);
+    }
+
+    #[test]
+    fn each_disturbance_is_judged_until_the_next_one() {
+        // A second bump at 3.5 s (rows 7, 8, 9: 0.4, 0.2, 0.3) that is never recovered from
+        // (final error 1.2 px). The first one's window is [1.0, 3.5): 8, 3, 0.8, 1.5, 0.9
+        // — back within 1 px at t = 3.0 (row 6) and there until the next bump: 2.0 s.
+        let mut t = trace(1.2);
+        t.disturbances.push(DisturbanceMark {
+            kind: "zoom".into(),
+            at_secs: 3.5,
+            label: "zoom at 3.5 s".into(),
+        });
+        let r = recoveries(&t);
+        assert_eq!(r[0].peak_error_px, Some(8.0));
+        assert_eq!(r[0].recovery_secs, Some(2.0));
+        assert_eq!(r[0].jacobian_error_peak, Some(10.0));
+        // The second: rows 7–9 and the final error: peak 1.2, not recovered.
+        assert_eq!(r[1].peak_error_px, Some(1.2));
+        assert_eq!(r[1].recovery_secs, None);
+        assert_eq!(r[1].jacobian_error_peak, Some(2.0));
+        // Moments: both disturbances, the first's recovery at row 6, the second's absence
+        // at the end.
+        let m = moments(&t);
+        let levels: Vec<(usize, Level)> = m.iter().map(|x| (x.0, x.1)).collect();
+        assert_eq!(
+            levels,
+            [
+                (2, Level::Warn),
+                (6, Level::Info),
+                (7, Level::Warn),
+                (9, Level::Error)
+            ]
+        );
+        // A first bump still out of tolerance when the next comes is not recovered, and
+        // says so at the step before the next.
+        let mut t = trace(0.1);
+        t.disturbances.push(DisturbanceMark {
+            kind: "zoom".into(),
+            at_secs: 3.0,
+            label: "zoom at 3 s".into(),
+        });
+        let r = recoveries(&t);
+        assert_eq!(
+            r[0].recovery_secs, None,
+            "1.5 px at 2.5 s, the window's last step"
+        );
+        assert_eq!(r[1].recovery_secs, Some(0.0));
+        let m = moments(&t);
+        assert_eq!((m[1].0, m[1].1), (5, Level::Error));
+        assert!(
+            m[1].2.contains("before the next disturbance at 3 s"),
+            "{}",
+            m[1].2
+        );
     }
 
     #[test]
