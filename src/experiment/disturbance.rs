@@ -323,27 +323,13 @@ fn controllers_of(
     scene: &Scene,
     settings: &DisturbanceSettings,
 ) -> Result<Vec<control::ResolvedController>, ExperimentError> {
-    let duration_secs = settings.duration_secs.unwrap_or(scene.task.duration_secs);
-    let spec = |c: control::ResolvedController| RunSpec {
-        controller: c,
-        seed: settings.seed,
-        duration_secs,
-    };
-    match &settings.controllers {
-        Some(names) => names
-            .iter()
-            .map(|n| {
-                let c = control::resolve(n, &scene.controller_presets)?;
-                sim::prepare_controller(scene, &spec(c.clone()))?;
-                Ok(c)
-            })
-            .collect(),
-        None => Ok(DEFAULT_CONTROLLERS
-            .iter()
-            .filter_map(|n| control::resolve(n, &scene.controller_presets).ok())
-            .filter(|c| sim::prepare_controller(scene, &spec(c.clone())).is_ok())
-            .collect()),
-    }
+    super::scene_controllers(
+        scene,
+        settings.controllers.as_deref(),
+        DEFAULT_CONTROLLERS,
+        settings.seed,
+        settings.duration_secs.unwrap_or(scene.task.duration_secs),
+    )
 }
 
 /// The name of the recorded run of controller `name` at magnitude `m`.
@@ -358,35 +344,19 @@ fn record(
     planned: &[(Scene, Vec<control::ResolvedController>)],
     meta: &mut Meta,
 ) -> Result<(), ExperimentError> {
-    for (scene, controllers) in planned {
-        for c in controllers {
-            if ctx.stopped() {
-                return Ok(());
-            }
-            let part = ctx.part_file(&format!("{}-{}", scene.name, c.name));
-            let title = format!("{} · {} · {}", scene.name, c.name, settings.kind);
-            let Some(recorder) = ctx.open_recorder(&title, part, meta)? else {
-                return Ok(());
-            };
-            let mut runs = Vec::new();
-            for m in settings.magnitudes() {
-                let scene = disturbed(scene, settings, m)?;
+    let variants = |scene: &Scene, c: &control::ResolvedController| {
+        settings
+            .magnitudes()
+            .into_iter()
+            .map(|m| {
                 let mut controller = c.clone();
                 controller.name = recorded_run_name(&c.name, &settings.kind, m);
-                let spec = RunSpec {
-                    controller,
-                    seed: settings.seed,
-                    duration_secs: settings.duration_secs.unwrap_or(scene.task.duration_secs),
-                };
-                let built = sim::build_controller(&scene, &spec)?;
-                runs.push((scene, spec, built));
-            }
-            let mut outcome =
-                report::run_session_of_scenes(runs, Some(recorder), ctx.stop, ctx.progress);
-            meta.absorb(&mut outcome);
-        }
-    }
-    Ok(())
+                Ok((disturbed(scene, settings, m)?, controller))
+            })
+            .collect()
+    };
+    let run = (settings.seed, settings.duration_secs);
+    super::record_variants(ctx, planned, &settings.kind, run, variants, meta)
 }
 
 /// Runs the experiment (with `settings.shard`, that shard's runs only: the outcome is a
@@ -479,13 +449,10 @@ pub fn merge(
     Ok(aggregate(c.settings, &done, c.wall_secs, c.meta))
 }
 
-/// The median (nearest rank) of `v`, `None` when empty.
+/// The median (nearest rank, [`super::quantile`]) of `v`, `None` when empty.
 fn median(mut v: Vec<Real>) -> Option<Real> {
-    if v.is_empty() {
-        return None;
-    }
     v.sort_by(|a, b| a.total_cmp(b));
-    Some(v[(v.len() - 1) / 2])
+    (!v.is_empty()).then(|| super::quantile(&v, 0.5))
 }
 
 /// The row of the runs of one scene, controller and magnitude.

@@ -464,6 +464,90 @@ pub fn worker_threads(threads: Option<usize>) -> usize {
         .max(1)
 }
 
+/// The controllers a Monte Carlo experiment runs on `scene`: the named ones (each must
+/// resolve and build, else the error), or those of `defaults` the scene has (resolving and
+/// building). `seed` and `duration_secs` are those of the runs.
+pub fn scene_controllers(
+    scene: &Scene,
+    names: Option<&[String]>,
+    defaults: &[&str],
+    seed: u64,
+    duration_secs: f64,
+) -> Result<Vec<crate::control::ResolvedController>, ExperimentError> {
+    let spec = |c: crate::control::ResolvedController| crate::sim::RunSpec {
+        controller: c,
+        seed,
+        duration_secs,
+    };
+    match names {
+        Some(names) => names
+            .iter()
+            .map(|n| {
+                let c = crate::control::resolve(n, &scene.controller_presets)?;
+                crate::sim::prepare_controller(scene, &spec(c.clone()))?;
+                Ok(c)
+            })
+            .collect(),
+        None => Ok(defaults
+            .iter()
+            .filter_map(|n| crate::control::resolve(n, &scene.controller_presets).ok())
+            .filter(|c| crate::sim::prepare_controller(scene, &spec(c.clone())).is_ok())
+            .collect()),
+    }
+}
+
+/// With a recording: for every scene and controller of `planned`, one recording
+/// (`<save>-<scene>-<controller>.rrd`, titled `<scene> · <controller> · <what>`) holding the
+/// runs `variants` gives (each a scene and the controller under its run name), side by side,
+/// with the base seed `seed`. Stops at a stop request; without a sink, records nothing.
+pub fn record_variants(
+    ctx: &Context,
+    planned: &[(Scene, Vec<crate::control::ResolvedController>)],
+    what: &str,
+    (seed, duration_secs): (u64, Option<f64>),
+    variants: impl Fn(
+        &Scene,
+        &crate::control::ResolvedController,
+    ) -> Result<Vec<(Scene, crate::control::ResolvedController)>, ExperimentError>,
+    meta: &mut Meta,
+) -> Result<(), ExperimentError> {
+    for (scene, controllers) in planned {
+        for c in controllers {
+            if ctx.stopped() {
+                return Ok(());
+            }
+            let part = ctx.part_file(&format!("{}-{}", scene.name, c.name));
+            let title = format!("{} · {} · {what}", scene.name, c.name);
+            let Some(recorder) = ctx.open_recorder(&title, part, meta)? else {
+                return Ok(());
+            };
+            let mut runs = Vec::new();
+            for (scene, controller) in variants(scene, c)? {
+                let spec = crate::sim::RunSpec {
+                    controller,
+                    seed,
+                    duration_secs: duration_secs.unwrap_or(scene.task.duration_secs),
+                };
+                let built = crate::sim::build_controller(&scene, &spec)?;
+                runs.push((scene, spec, built));
+            }
+            let mut outcome =
+                crate::report::run_session_of_scenes(runs, Some(recorder), ctx.stop, ctx.progress);
+            meta.absorb(&mut outcome);
+        }
+    }
+    Ok(())
+}
+
+/// The value at quantile `q` (nearest rank) of sorted `v`; NaN when empty.
+pub fn quantile(v: &[f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let i = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1;
+    v[i]
+}
+
 /// Checks a duration in seconds: finite and > 0.
 pub fn check_duration(what: &str, secs: f64) -> Result<(), ExperimentError> {
     if secs.is_finite() && secs > 0.0 {

@@ -15,7 +15,7 @@
 //! of threads.
 
 use super::shard::{self, Partial, Shard};
-use super::{Context, ExperimentError, Meta, Outcome};
+use super::{quantile, Context, ExperimentError, Meta, Outcome};
 use crate::camera::PixelNoise;
 use crate::control;
 use crate::math::Real;
@@ -239,32 +239,19 @@ fn validate(settings: &NoiseSettings) -> Result<(), ExperimentError> {
 }
 
 /// The controllers of a scene: the named ones (each must resolve and build), or the
-/// defaults the scene has.
+/// defaults the scene has; with the ablation, each followed by its variants.
 fn controllers_of(
     scene: &Scene,
     settings: &NoiseSettings,
 ) -> Result<Vec<control::ResolvedController>, ExperimentError> {
     let duration_secs = settings.duration_secs.unwrap_or(scene.task.duration_secs);
-    let spec = |c: control::ResolvedController| RunSpec {
-        controller: c,
-        seed: settings.seed,
+    let base = super::scene_controllers(
+        scene,
+        settings.controllers.as_deref(),
+        DEFAULT_CONTROLLERS,
+        settings.seed,
         duration_secs,
-    };
-    let base: Vec<control::ResolvedController> = match &settings.controllers {
-        Some(names) => names
-            .iter()
-            .map(|n| {
-                let c = control::resolve(n, &scene.controller_presets)?;
-                sim::prepare_controller(scene, &spec(c.clone()))?;
-                Ok(c)
-            })
-            .collect::<Result<_, ExperimentError>>()?,
-        None => DEFAULT_CONTROLLERS
-            .iter()
-            .filter_map(|n| control::resolve(n, &scene.controller_presets).ok())
-            .filter(|c| sim::prepare_controller(scene, &spec(c.clone())).is_ok())
-            .collect(),
-    };
+    )?;
     if !settings.ablation {
         return Ok(base);
     }
@@ -346,15 +333,6 @@ fn ablation_variants(
         .collect()
 }
 
-/// The value at quantile `q` (nearest rank) of sorted `v`.
-fn quantile(v: &[Real], q: Real) -> Real {
-    if v.is_empty() {
-        return Real::NAN;
-    }
-    let i = ((q * v.len() as Real).ceil() as usize).clamp(1, v.len()) - 1;
-    v[i]
-}
-
 /// `scene` with Gaussian pixel noise σ (none at 0).
 fn with_sigma(scene: &Scene, sigma_px: Real) -> Scene {
     let mut scene = scene.clone();
@@ -378,35 +356,19 @@ fn record(
     planned: &[(Scene, Vec<control::ResolvedController>)],
     meta: &mut Meta,
 ) -> Result<(), ExperimentError> {
-    for (scene, controllers) in planned {
-        for c in controllers {
-            if ctx.stopped() {
-                return Ok(());
-            }
-            let part = ctx.part_file(&format!("{}-{}", scene.name, c.name));
-            let title = format!("{} · {} · pixel noise", scene.name, c.name);
-            let Some(recorder) = ctx.open_recorder(&title, part, meta)? else {
-                return Ok(());
-            };
-            let mut runs = Vec::new();
-            for &sigma_px in &settings.sigmas_px {
-                let scene = with_sigma(scene, sigma_px);
+    let variants = |scene: &Scene, c: &control::ResolvedController| {
+        Ok(settings
+            .sigmas_px
+            .iter()
+            .map(|&sigma_px| {
                 let mut controller = c.clone();
                 controller.name = recorded_run_name(&c.name, sigma_px);
-                let spec = RunSpec {
-                    controller,
-                    seed: settings.seed,
-                    duration_secs: settings.duration_secs.unwrap_or(scene.task.duration_secs),
-                };
-                let built = sim::build_controller(&scene, &spec)?;
-                runs.push((scene, spec, built));
-            }
-            let mut outcome =
-                report::run_session_of_scenes(runs, Some(recorder), ctx.stop, ctx.progress);
-            meta.absorb(&mut outcome);
-        }
-    }
-    Ok(())
+                (with_sigma(scene, sigma_px), controller)
+            })
+            .collect())
+    };
+    let run = (settings.seed, settings.duration_secs);
+    super::record_variants(ctx, planned, "pixel noise", run, variants, meta)
 }
 
 /// Runs the experiment (with `settings.shard`, that shard's runs only: the outcome is a
