@@ -255,7 +255,7 @@ pub enum Telemetry {
 }
 
 /// The compact per-step trace a run returns for metrics (no matrices, no poses).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct TraceRow {
     /// Simulated time at the start of the step, seconds.
     pub sim_time_secs: Real,

@@ -236,17 +236,9 @@ mod tests {
             sim_time_secs: t,
             error_norm_px: e,
             tau_nm: vec![0.0],
-            saturated_joints: 0,
-            features_missing: 0,
-            features_out_of_view: 0,
-            joint_limit_hit: false,
             step_time_us: 1.0,
             jacobian_error_fro: fro,
-            solver: None,
-            camera_twist: None,
-            detection_status: Vec::new(),
-            detection_error_px: Vec::new(),
-            detection_swaps: Vec::new(),
+            ..TraceRow::default()
         }
     }
 
