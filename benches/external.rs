@@ -40,6 +40,7 @@ fn protocol(c: &mut Criterion) {
         features_px: &px,
         q: &q,
         qd: &qd,
+        true_jacobian: None,
     };
     let exe = std::env::current_exe().unwrap().display().to_string();
     let settings = ExternalSettings {

@@ -58,6 +58,7 @@ fn a_bump_moves_the_measured_pixels_and_the_controllers_are_not_told() {
             features_px: &px,
             q: &q,
             qd: &qd,
+            true_jacobian: None,
         };
         assert_eq!(ca.step(&obs).command, cb.step(&obs).command, "{name}");
     }

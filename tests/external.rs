@@ -298,6 +298,7 @@ impl Readings {
             features_px: &self.px,
             q: &self.q,
             qd: &self.qd,
+            true_jacobian: None,
         }
     }
 }
@@ -405,6 +406,7 @@ fn the_messages_match_the_json_schema_in_the_docs() {
             features_px: &px,
             q: &q,
             qd: &qd,
+            true_jacobian: None,
         };
         let obs_msg = control::observation_message(&prior, &obs);
         assert_matches_schema(&schema, "observation", &obs_msg);

@@ -184,6 +184,7 @@ fn controllers_never_see_the_true_camera() {
             features_px: &px,
             q: &q,
             qd: &qd,
+            true_jacobian: None,
         };
         assert_eq!(ca.step(&obs).command, cb.step(&obs).command, "{name}");
     }

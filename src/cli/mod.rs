@@ -6,6 +6,7 @@
 
 mod args;
 mod catalog;
+mod diagnose;
 mod experiment;
 mod koopman;
 mod run_compare;
@@ -43,6 +44,9 @@ enum Command {
     Run(run_compare::RunArgs),
     /// Run several controllers on the same scene, seed and noise, side by side in one recording.
     Compare(run_compare::CompareArgs),
+    /// Why a run fails: the controller as given beside variants with one belief replaced by
+    /// the truth (the Jacobian, the depth, the camera, …), and a verdict naming the fix.
+    Diagnose(diagnose::DiagnoseArgs),
     /// Reproduce a paper's table or figure (see `servoscope experiment --help`).
     #[command(subcommand)]
     Experiment(experiment::Experiment),
@@ -99,6 +103,7 @@ pub fn run(args: &Args) -> Result<ExitCode, Failure> {
         None => run_compare::run(&run_compare::RunArgs::default_scene()),
         Some(Command::Run(a)) => run_compare::run(a),
         Some(Command::Compare(a)) => run_compare::compare(a),
+        Some(Command::Diagnose(a)) => diagnose::run(a),
         Some(Command::Experiment(e)) => experiment::run(e),
         Some(Command::Koopman(k)) => koopman::run(k),
         Some(Command::Tp(t)) => tp::run(t),

@@ -7,7 +7,7 @@ use crate::estimation::{
     self, pose_change, ArkfSettings, EstimatorInput, EstimatorKind, EstimatorReport,
     EstimatorSettings, JacobianEstimator, KfSettings,
 };
-use crate::math::{DMat, DVec, Iso3};
+use crate::math::{DMat, DVec, Iso3, Real};
 
 /// An estimator fed from observations: Δr comes from the known kinematics and the believed
 /// mount, never from the true camera. `E` is any estimator (by default a boxed one of the
@@ -71,6 +71,21 @@ impl<E: JacobianEstimator + ?Sized> JacobianFeed<E> {
     /// The estimator.
     pub fn estimator(&self) -> &E {
         &self.estimator
+    }
+}
+
+/// The image Jacobian a controller uses this step: `own` (its estimate, or its fixed
+/// matrix), unless the observation hands it the truth (`diagnose`'s `+true_jacobian`
+/// variants only, [`Observation::true_jacobian`]); then the truth, and beside it
+/// `("estimate_error_fro", ‖own − L‖_F)`, for the record: the estimator still runs, its
+/// output unused.
+pub fn jacobian_in_use(obs: &Observation, own: &DMat) -> (DMat, Option<(String, Real)>) {
+    match obs.true_jacobian {
+        Some(truth) if truth.shape() == own.shape() => (
+            truth.clone(),
+            Some(("estimate_error_fro".to_string(), (own - truth).norm())),
+        ),
+        _ => (own.clone(), None),
     }
 }
 

@@ -206,7 +206,7 @@ impl Controller for Ibvs {
         let n = self.prior.kinematics.dof();
         // Estimate L̂(k) from what was measured: pixels and the believed camera pose change.
         let report = self.feed.update(&self.prior, obs);
-        let l_hat = self.feed.estimate();
+        let (l_hat, estimate_error) = super::feed::jacobian_in_use(obs, self.feed.estimate());
         let visible = VisibleFeatures::of(&self.prior, obs);
         let zero = if self.prior.kinematics.is_free_camera() {
             Command::CameraTwist(Twist::zeros())
@@ -223,7 +223,7 @@ impl Controller for Ibvs {
         }
 
         // The stacked error and matrix of the visible features for the law.
-        let l_vis = visible.rows_of(l_hat);
+        let l_vis = visible.rows_of(&l_hat);
         let e_vis = &visible.measured_px - &visible.desired_px;
         let lambda = self.gain(e_vis.norm());
         let mut out;
@@ -252,9 +252,10 @@ impl Controller for Ibvs {
             out = ControlOutput::command(Command::JointVelocity(qd));
             out.camera_twist = Some(twist * scale);
         }
-        out.jacobian_used = Some(l_hat.clone());
+        out.jacobian_used = Some(l_hat);
         out.events.extend(report.events);
         out.estimator = report.scalars;
+        out.scalars.extend(estimate_error);
         out.scalars.push(("gain".to_string(), lambda));
         out.scalars.push((
             "visible_features".to_string(),

@@ -676,6 +676,7 @@ mod tests {
             features_px: &pixels,
             q: &q,
             qd: &qd,
+            true_jacobian: None,
         });
         assert!(
             out.events

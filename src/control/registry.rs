@@ -154,6 +154,11 @@ pub struct ControllerInfo {
     /// Whether it is an oracle baseline that sees the plant's truth ([`super::Oracle`]:
     /// dynamics, true camera, true target). Such kinds say so in their summary.
     pub oracle: bool,
+    /// Whether it uses an image Jacobian (L̂ or a fixed L) that `servoscope diagnose` can
+    /// replace by the truth ([`ResolvedController::with_true_jacobian`]): its step reads
+    /// [`super::Observation::true_jacobian`] and uses it in place of its own (the estimator
+    /// still runs, its output unused).
+    pub takes_true_jacobian: bool,
     /// Settings this kind defaults differently from its settings struct's `Default`.
     pub defaults: &'static [(&'static str, SettingDefault)],
     /// The constructor.
@@ -198,6 +203,7 @@ static CATALOG: [ControllerInfo; 17] = [
         takes_estimator: true,
         needs_koopman: false,
         oracle: false,
+        takes_true_jacobian: true,
         defaults: &[],
         build: |_, n, t, p| build_from(n, t, |s| Ibvs::new(n, s, p)),
     },
@@ -240,6 +246,7 @@ static CATALOG: [ControllerInfo; 17] = [
         takes_estimator: false,
         needs_koopman: false,
         oracle: true,
+        takes_true_jacobian: false,
         defaults: &[],
         build: |_, n, t, p| build_from(n, t, |s| NmpcTrueModel::new(n, s, p)),
     },
@@ -273,6 +280,7 @@ static CATALOG: [ControllerInfo; 17] = [
         takes_estimator: false,
         needs_koopman: false,
         oracle: false,
+        takes_true_jacobian: false,
         defaults: &[],
         build: |_, n, t, p| build_from(n, t, |_: EmptySettings| Ok(NoControl::new(p))),
     },
@@ -284,6 +292,7 @@ static CATALOG: [ControllerInfo; 17] = [
         takes_estimator: false,
         needs_koopman: false,
         oracle: false,
+        takes_true_jacobian: false,
         defaults: &[],
         build: |_, n, t, p| build_from(n, t, |s| External::new(n, s, p)),
     },
@@ -295,6 +304,7 @@ static CATALOG: [ControllerInfo; 17] = [
         takes_estimator: false,
         needs_koopman: false,
         oracle: false,
+        takes_true_jacobian: false,
         defaults: &[],
         build: build_custom,
     },
@@ -309,6 +319,7 @@ const ARKF_KMPC: ControllerInfo = ControllerInfo {
     takes_estimator: true,
     needs_koopman: true,
     oracle: false,
+    takes_true_jacobian: true,
     defaults: &[],
     build: |_, n, t, p| build_from(n, t, |s| Kmpc::new(n, s, p)),
 };
@@ -323,6 +334,7 @@ const KIN_MPC: ControllerInfo = ControllerInfo {
     takes_estimator: true,
     needs_koopman: false,
     oracle: false,
+    takes_true_jacobian: true,
     defaults: &[],
     build: |k, n, t, p| build_from(n, t, |s| KinMpc::new(n, s, inner_loop(k), p)),
 };
@@ -337,6 +349,7 @@ const VSC: ControllerInfo = ControllerInfo {
     takes_estimator: false,
     needs_koopman: false,
     oracle: false,
+    takes_true_jacobian: true,
     defaults: &[],
     build: |k, n, t, p| build_from(n, t, |s| Vsc::new(n, vsc_variant(k), s, p)),
 };
@@ -350,6 +363,7 @@ const QMM_MPC: ControllerInfo = ControllerInfo {
     takes_estimator: false,
     needs_koopman: false,
     oracle: false,
+    takes_true_jacobian: false,
     defaults: &[],
     build: |k, n, t, p| build_from(n, t, |s| QmmMpc::new(n, s, nominal(k), p)),
 };
@@ -402,6 +416,11 @@ pub struct ResolvedController {
     /// Settings table (without `kind`), the kind's [`ControllerInfo::defaults`] filled in
     /// for the keys the preset leaves out.
     pub settings: toml::Table,
+    /// `servoscope diagnose`'s `+true_jacobian` variant: the simulation hands the controller
+    /// the true image Jacobian with each observation ([`super::Observation::true_jacobian`]),
+    /// and the controller uses it in place of its own. False for every other run (an oracle
+    /// made explicit by the run's name, [`ResolvedController::with_true_jacobian`]).
+    pub true_jacobian: bool,
 }
 
 impl ResolvedController {
@@ -427,6 +446,7 @@ impl ResolvedController {
             name: name.to_string(),
             kind,
             settings,
+            true_jacobian: false,
         }
     }
 
@@ -461,6 +481,24 @@ impl ResolvedController {
             self.settings
                 .insert("estimator".into(), toml::Value::String(estimator.into()));
         }
+        Ok(self)
+    }
+
+    /// The same controller handed the true image Jacobian every step, in place of its own
+    /// (its estimator still runs and is recorded), named `<name>+true_jacobian`. Fails when
+    /// its kind uses no image Jacobian it can be handed ([`ControllerInfo::takes_true_jacobian`]).
+    pub fn with_true_jacobian(mut self) -> Result<Self, ControlError> {
+        if !self.info().takes_true_jacobian {
+            return Err(ControlError::invalid(
+                &self.name,
+                format!(
+                    "kind `{}` uses no image Jacobian that can be replaced",
+                    self.kind
+                ),
+            ));
+        }
+        self.name = format!("{}+true_jacobian", self.name);
+        self.true_jacobian = true;
         Ok(self)
     }
 

@@ -18,6 +18,12 @@ pub struct Observation<'a> {
     pub q: &'a DVec,
     /// Measured joint velocities.
     pub qd: &'a DVec,
+    /// The true image Jacobian (2m×6, in the believed camera frame, as
+    /// [`crate::sim::Sensed::true_interaction_matrix`]), handed in only for `servoscope
+    /// diagnose`'s `+true_jacobian` variants ([`super::ResolvedController::with_true_jacobian`]);
+    /// `None` for every other run, and when a point is behind the camera. A controller
+    /// whose catalogue entry says `takes_true_jacobian` uses it in place of its own.
+    pub true_jacobian: Option<&'a DMat>,
 }
 
 /// What a controller asks the actuation layer to do.

@@ -242,17 +242,17 @@ impl Controller for Vsc {
     fn step(&mut self, obs: &Observation) -> ControlOutput {
         let n = self.prior.kinematics.dof();
         let free = self.prior.kinematics.is_free_camera();
-        let (report, l_hat) = match (self.feed.as_mut(), self.depth.as_mut()) {
-            (Some(feed), _) => {
-                let r = feed.update(&self.prior, obs);
-                (Some(r), feed.estimate().clone())
-            }
-            (None, Some(depth)) => {
-                let r = depth.update(&self.prior, obs);
-                (Some(r), depth.estimate().clone())
-            }
-            (None, None) => (None, self.l_desired.clone()),
+        let report = match (self.feed.as_mut(), self.depth.as_mut()) {
+            (Some(feed), _) => Some(feed.update(&self.prior, obs)),
+            (None, Some(depth)) => Some(depth.update(&self.prior, obs)),
+            (None, None) => None,
         };
+        let own = match (&self.feed, &self.depth) {
+            (Some(feed), _) => feed.estimate(),
+            (None, Some(depth)) => depth.estimate(),
+            (None, None) => &self.l_desired,
+        };
+        let (l_hat, estimate_error) = super::feed::jacobian_in_use(obs, own);
         let visible = VisibleFeatures::of(&self.prior, obs);
         let all_visible = visible.indices.len() == self.prior.desired_px.len();
         let mut out;
@@ -294,6 +294,7 @@ impl Controller for Vsc {
             }
         }
         out.jacobian_used = Some(l_hat);
+        out.scalars.extend(estimate_error);
         if let Some(report) = report {
             out.events.extend(report.events);
             out.estimator = report.scalars;

@@ -41,6 +41,7 @@ macro_rules! outcome_fields {
 
 pub mod compare;
 pub mod detector;
+pub mod diagnose;
 pub mod disturbance;
 pub mod he2022;
 pub mod jacobian_rmsd;

@@ -200,6 +200,9 @@ pub enum Purpose {
     Jacobian,
     /// Koopman models' predictions against the truth (`experiment koopman-rmsd`).
     Koopman,
+    /// A run as given beside its variants with one belief replaced by the truth
+    /// (`diagnose`).
+    Diagnose,
 }
 
 /// A run as a layout needs it: its name and image size.
@@ -285,6 +288,41 @@ impl Layout {
         .shared(&[2.6, 1.4]);
         Layout {
             purpose: Purpose::Session,
+            runs: runs.iter().map(|r| r.name.clone()).collect(),
+            root: Node::vertical(vec![Node::tabs_or_single(pages), bottom]).shared(&[1.1, 1.0]),
+        }
+    }
+
+    /// The layout of a diagnosis: the session's image planes (the run as given first, then
+    /// its variants), and below them a large panel of the Jacobian error beside the
+    /// session's plots and side panels. The large panel shows ‖Ĵ − J‖_F of the Jacobian each
+    /// run used, and for the `+true_jacobian` variants the error of the estimate they ran but
+    /// did not use (`controller/estimate_error_fro`).
+    pub fn diagnose(runs: &[RunPanel]) -> Layout {
+        let roots = run_roots(runs);
+        let pages = session_pages(runs, &roots);
+        let components_legend = (runs.len() == 1).then_some(LegendCorner::TopRight);
+        let rendered = runs.iter().any(|r| r.rendered);
+        let jacobian = series(
+            "‖Ĵ − J‖_F of the Jacobian used, and of the unused estimate (+true_jacobian)",
+            &roots,
+            &[
+                one(leaf::JACOBIAN_ERROR_FRO),
+                format!("{}/estimate_error_fro", leaf::CONTROLLER),
+            ],
+            Some(LegendCorner::TopLeft),
+        );
+        let bottom = Node::horizontal(vec![
+            jacobian,
+            Node::tabs(vec![
+                session_plots(&roots, components_legend),
+                session_more_plots(&roots, components_legend, rendered),
+            ]),
+            session_side(runs, &roots),
+        ])
+        .shared(&[1.6, 1.8, 1.1]);
+        Layout {
+            purpose: Purpose::Diagnose,
             runs: runs.iter().map(|r| r.name.clone()).collect(),
             root: Node::vertical(vec![Node::tabs_or_single(pages), bottom]).shared(&[1.1, 1.0]),
         }

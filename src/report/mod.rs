@@ -15,5 +15,5 @@ pub use disturbance::{recoveries, render_recoveries, DisturbanceRecovery, JACOBI
 pub use json::{write_json, JsonError, Results};
 pub use metrics::{summarize, RunSummary, SolverSummary, StepTimeUs};
 pub use moments::{moments, render_moments, DIVERGENCE_FACTOR};
-pub use runner::{run_session, run_session_of_scenes, SessionOutcome};
+pub use runner::{run_session, run_session_laid_out, run_session_of_scenes, SessionOutcome};
 pub use table::{render, render_columns, summary_table, Column};

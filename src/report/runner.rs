@@ -61,6 +61,18 @@ pub fn run_session_of_scenes(
     stop: &AtomicBool,
     progress: bool,
 ) -> SessionOutcome {
+    run_session_laid_out(runs, Layout::session, recorder, stop, progress)
+}
+
+/// [`run_session_of_scenes`] with the recording's layout built by `layout` from its runs
+/// (`diagnose`: [`Layout::diagnose`]).
+pub fn run_session_laid_out(
+    runs: Vec<(Scene, RunSpec, Box<dyn Controller>)>,
+    layout: fn(&[RunPanel]) -> Layout,
+    recorder: Option<Recorder>,
+    stop: &AtomicBool,
+    progress: bool,
+) -> SessionOutcome {
     let steps_done = AtomicU64::new(0);
     let bar = progress.then(|| progress_bar(&runs));
     std::thread::scope(|s| {
@@ -75,7 +87,7 @@ pub fn run_session_of_scenes(
             .collect();
         let mut record_error = recorder
             .as_mut()
-            .and_then(|r| r.send_blueprint(&Layout::session(&panels)).err());
+            .and_then(|r| r.send_blueprint(&layout(&panels)).err());
         let steps_done = &steps_done;
         let mut logger_threads = Vec::new();
         let handles: Vec<_> = runs

@@ -169,6 +169,9 @@ pub trait Robot: Send + Sync + std::fmt::Debug {
     /// Joint limits, one entry per joint.
     fn limits(&self) -> &JointLimits;
 
+    /// The same robot with other joint limits (`servoscope diagnose`'s unlimited variants).
+    fn with_limits(&self, limits: JointLimits) -> Arc<dyn Robot>;
+
     /// The rigid-body dynamics, when the robot is torque-controlled; `None` for kinematic
     /// robots (joint velocities applied directly).
     fn dynamics(&self) -> Option<&dyn Dynamics>;

@@ -230,6 +230,12 @@ impl Robot for Planar2R {
         &self.limits
     }
 
+    fn with_limits(&self, limits: JointLimits) -> std::sync::Arc<dyn Robot> {
+        let mut robot = self.clone();
+        robot.limits = limits;
+        std::sync::Arc::new(robot)
+    }
+
     fn dynamics(&self) -> Option<&dyn Dynamics> {
         Some(self)
     }

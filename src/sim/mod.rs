@@ -215,7 +215,11 @@ pub fn run_observed(
     if out_channel.is_live() {
         plant.keep_images(((rendered::IMAGE_EVERY_SECS / dt).round() as u64).max(1));
     }
-    let mut state = LoopState::new(scene.target_points_world.len(), steps);
+    let mut state = LoopState::new(
+        scene.target_points_world.len(),
+        steps,
+        spec.controller.true_jacobian,
+    );
     let mut end: Stop = (EndReason::Completed, None);
     for step in 0..steps {
         if io.stop.load(Ordering::Relaxed) {

@@ -86,15 +86,19 @@ pub(super) struct LoopState {
     was_visible: Vec<bool>,
     pub(super) visibility_losses: u32,
     converged_logged: bool,
+    /// Hand the controller the true image Jacobian with each observation (`diagnose`'s
+    /// `+true_jacobian` variants, [`control::ResolvedController::true_jacobian`]).
+    hand_true_jacobian: bool,
 }
 
 impl LoopState {
-    pub(super) fn new(features: usize, steps: u64) -> Self {
+    pub(super) fn new(features: usize, steps: u64, hand_true_jacobian: bool) -> Self {
         Self {
             rows: Vec::with_capacity(steps as usize),
             was_visible: vec![true; features],
             visibility_losses: 0,
             converged_logged: false,
+            hand_true_jacobian,
         }
     }
 
@@ -163,12 +167,19 @@ pub(super) fn run_step<'o>(
 
     let q_obs = plant.q.clone();
     let qd_obs = plant.qd.clone();
+    // The truth a `+true_jacobian` variant is handed (computed once: the trace compares
+    // the Jacobian used with the same matrix).
+    let handed_jacobian = state
+        .hand_true_jacobian
+        .then(|| sensed.true_interaction_matrix(scene))
+        .flatten();
     let obs = Observation {
         step,
         time_secs: t,
         features_px: &sensed.measured_px,
         q: &q_obs,
         qd: &qd_obs,
+        true_jacobian: handed_jacobian.as_ref(),
     };
     let started = Instant::now();
     let mut out = controller.step(&obs);
@@ -211,9 +222,12 @@ pub(super) fn run_step<'o>(
         });
     }
 
-    let jacobian_true = (out.jacobian_used.is_some() || out_channel.is_live())
-        .then(|| sensed.true_interaction_matrix(scene))
-        .flatten();
+    let jacobian_true = match &handed_jacobian {
+        Some(l) => Some(l.clone()),
+        None => (out.jacobian_used.is_some() || out_channel.is_live())
+            .then(|| sensed.true_interaction_matrix(scene))
+            .flatten(),
+    };
     state.rows.push(trace_row(
         &view,
         scene,

@@ -471,7 +471,8 @@ impl Controller for KinMpc {
         let s = self.settings.clone();
         let n = self.prior.kinematics.dof();
         let report = self.feed.update(&self.prior, obs);
-        let l_hat = self.feed.estimate().clone();
+        let (l_hat, estimate_error) =
+            crate::control::feed::jacobian_in_use(obs, self.feed.estimate());
         let visible = VisibleFeatures::of(&self.prior, obs);
         let mut events = report.events;
         let OuterPlan {
@@ -500,6 +501,7 @@ impl Controller for KinMpc {
         };
         out.jacobian_used = Some(l_hat);
         out.estimator = report.scalars;
+        out.scalars.extend(estimate_error);
         events.append(&mut out.events);
         out.events = events;
         out.scalars

@@ -269,7 +269,8 @@ impl Controller for Kmpc {
     fn step(&mut self, obs: &Observation) -> ControlOutput {
         let s = self.settings.clone();
         let report = self.feed.update(&self.prior, obs);
-        let l_hat = self.feed.estimate().clone();
+        let (l_hat, estimate_error) =
+            crate::control::feed::jacobian_in_use(obs, self.feed.estimate());
         let visible = VisibleFeatures::of(&self.prior, obs);
         let mut events = report.events;
         let mut out = if visible.is_empty() {
@@ -286,6 +287,7 @@ impl Controller for Kmpc {
         };
         out.jacobian_used = Some(l_hat);
         out.estimator = report.scalars;
+        out.scalars.extend(estimate_error);
         out.events = events;
         out
     }
