@@ -4,6 +4,7 @@ mod camera;
 mod cli;
 mod compare;
 mod detector_study;
+mod diagnose;
 mod disturbance;
 mod disturbance_study;
 mod docs;
