@@ -359,6 +359,16 @@ fn the_verdict_names_what_fixes_what_helps_and_what_does_not() {
     );
     assert!(v.fixed_by.is_empty() && v.helped.is_empty());
     assert!(v.notes.contains("none helps"), "{}", v.notes);
+    // Every variant ends at the same error: the goal is out of reach, whatever is known.
+    let v = verdict(
+        &[
+            result(&[], false, 20.0),
+            result(&[TrueJacobian], false, 20.1),
+            result(&[TrueDepth], false, 19.95),
+        ],
+        4.0,
+    );
+    assert!(v.notes.contains("out of reach"), "{}", v.notes);
     // A run that ended non-finite as given: any finite variant helped.
     let v = verdict(
         &[

@@ -29,6 +29,10 @@ pub const PAIR_CANDIDATES: usize = 3;
 /// converging.
 pub const HELPED_CUT: Real = 0.5;
 
+/// When no variant fixes the run and every one ends within this share of the as-given final
+/// error, the verdict says the goal looks out of reach (the task, not a belief).
+pub const SAME_END: Real = 0.01;
+
 /// The unlimited variants raise the actuator limits by this factor (finite, so that the
 /// MPCs' quadratic programs keep a bounded box).
 pub const LIMIT_FACTOR: Real = 1000.0;
@@ -484,7 +488,13 @@ pub fn verdict(variants: &[VariantResult], tolerance_px: Real) -> Verdict {
         } else {
             "no single substitution fixes it"
         };
-        if helped.is_empty() {
+        let spread = tried
+            .iter()
+            .map(|v| (v.final_error_px - given.final_error_px).abs())
+            .fold(0.0, Real::max);
+        if !tried.is_empty() && spread <= SAME_END * given.final_error_px {
+            format!("{failing}; {how}: every variant ends within {:.0} % of the same error, so the goal looks out of reach for this arm whatever the controller is told (the task, not a belief)", 100.0 * SAME_END)
+        } else if helped.is_empty() {
             format!("{failing}; {how}, and none helps: the cause is not among the beliefs substituted (look at the controller's law and tuning, its model, or the task)")
         } else {
             format!(

@@ -310,7 +310,8 @@ impl Layout {
                 one(leaf::JACOBIAN_ERROR_FRO),
                 format!("{}/estimate_error_fro", leaf::CONTROLLER),
             ],
-            Some(LegendCorner::TopLeft),
+            // The errors fall from the prior's peak to a plateau: the top right is free.
+            Some(LegendCorner::TopRight),
         );
         let bottom = Node::horizontal(vec![
             jacobian,
