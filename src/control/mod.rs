@@ -31,7 +31,7 @@ pub use external::{
     observation_message, prior_message, split_command, External, ExternalSettings, INBOX_CAPACITY,
     MAX_LINE_BYTES_LIMIT, PROTOCOL_VERSION,
 };
-pub use feed::{JacobianFeed, VisibleFeatures};
+pub use feed::{jacobian_in_use, JacobianFeed, VisibleFeatures};
 pub use ibvs::{AdaptiveGain, Ibvs, IbvsSettings};
 pub use none::NoControl;
 pub(crate) use prior::joint_velocity_for_twist;
