@@ -809,6 +809,7 @@ pub fn run(
     // Pairs, on the seeds where no single fixes the failure.
     let plan_pairs: Vec<Planned> = results
         .iter()
+        .filter(|_| !ctx.stopped())
         .enumerate()
         .flat_map(|(k, r)| pairs_to_try(r).into_iter().map(move |p| (k, p)))
         .filter_map(|(k, pair)| {
@@ -849,7 +850,13 @@ pub fn run(
     } else {
         Vec::new()
     };
-    let verdict = if seeds.len() > 1 {
+    let verdict = if ctx.stopped() {
+        // Some variants never ran: no verdict on a part of the evidence.
+        Verdict {
+            notes: "interrupted before every variant ran: no verdict".into(),
+            ..Verdict::default()
+        }
+    } else if seeds.len() > 1 {
         verdict_across(&seed_diagnoses, &shares)
     } else {
         seed_diagnoses[0].verdict.clone()
@@ -859,7 +866,7 @@ pub fn run(
         .iter()
         .map(|v| v.substitutions.clone())
         .collect();
-    record(
+    let recorded = record(
         ctx,
         scene,
         &controller,
@@ -867,7 +874,7 @@ pub fn run(
         (first_seed, duration_secs),
         &mut meta,
     )?;
-    if seeds.len() > 1 && ctx.recording.is_some() {
+    if seeds.len() > 1 && recorded {
         meta.notes.push(format!(
             "the recording holds seed {first_seed}'s variants; the other seeds are in the report"
         ));
@@ -920,7 +927,7 @@ fn run_all(
 
 /// The first seed's variants side by side in one recording, when a sink is given (the run as
 /// given first, [`crate::record::Layout::diagnose`]): run again with telemetry (the runs are
-/// deterministic, so they are the diagnosis's runs).
+/// deterministic, so they are the diagnosis's runs). True when a recording was written.
 fn record(
     ctx: &Context,
     scene: &Scene,
@@ -928,13 +935,18 @@ fn record(
     variants: &[Vec<Substitution>],
     (seed, duration_secs): (u64, Real),
     meta: &mut Meta,
-) -> Result<(), ExperimentError> {
+) -> Result<bool, ExperimentError> {
     let title = format!(
         "{} · {} · diagnose (seed {seed})",
         scene.name, controller.name
     );
+    if ctx.stopped() {
+        meta.notes
+            .push("interrupted before the recording started: none written".into());
+        return Ok(false);
+    }
     let Some(recorder) = ctx.open_recorder(&title, None, meta)? else {
-        return Ok(());
+        return Ok(false);
     };
     let mut runs = Vec::new();
     for subs in variants {
@@ -956,7 +968,7 @@ fn record(
         ctx.progress,
     );
     meta.absorb(&mut outcome);
-    Ok(())
+    Ok(true)
 }
 
 impl DiagnoseReport {
