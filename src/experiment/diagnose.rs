@@ -721,8 +721,132 @@ pub struct DiagnoseReport {
     pub meta: Meta,
 }
 
-/// A planned run: the seed's index, its substitutions, the variant's scene and controller.
-type Planned = (usize, Vec<Substitution>, Scene, ResolvedController);
+/// What a diagnosis runs: the scene with the context's overrides, the controller, the
+/// substitutions that apply (and those that do not, with why), the seeds.
+struct Plan {
+    scene: Scene,
+    controller: ResolvedController,
+    singles: Vec<Substitution>,
+    skipped: Vec<Skipped>,
+    seeds: Vec<u64>,
+    duration_secs: Real,
+    threads: usize,
+}
+
+impl Plan {
+    /// Checks the input and builds every single variant's controller once, so that every
+    /// input error surfaces before anything runs.
+    fn new(
+        ctx: &Context,
+        scene: &Scene,
+        settings: &DiagnoseSettings,
+    ) -> Result<Self, ExperimentError> {
+        let scene = ctx.scene(scene)?;
+        if settings.seeds == 0 {
+            return Err(ExperimentError::Invalid(
+                "--seeds must be at least 1".into(),
+            ));
+        }
+        let duration_secs = settings.duration_secs.unwrap_or(scene.task.duration_secs);
+        check_duration("--duration", duration_secs)?;
+        scene.check_disturbances_end(duration_secs)?;
+        let controller = control::resolve(&settings.controller, &scene.controller_presets)?;
+        let info = controller.info();
+        if !(info.applies)(&control::Kinematics::new(scene.robot.clone())) {
+            return Err(ExperimentError::Invalid(format!(
+                "controller `{}` does not apply to this robot ({})",
+                controller.name, info.applies_to
+            )));
+        }
+        let (mut singles, mut skipped) = (Vec::new(), Vec::new());
+        for s in Substitution::ALL {
+            match s.apply(&scene, &controller) {
+                Ok(_) => singles.push(s),
+                Err(why) => skipped.push(Skipped {
+                    substitution: s,
+                    why,
+                }),
+            }
+        }
+        let first_seed = settings.seed.unwrap_or(scene.task.seed);
+        let plan = Self {
+            seeds: (0..settings.seeds as u64).map(|k| first_seed + k).collect(),
+            threads: super::worker_threads(settings.threads),
+            scene,
+            controller,
+            singles,
+            skipped,
+            duration_secs,
+        };
+        for subs in plan.first_round() {
+            let (scene, spec) = plan.run_of(&subs, first_seed)?;
+            sim::prepare_controller(&scene, &spec)?;
+        }
+        Ok(plan)
+    }
+
+    /// The run as given, then each single substitution.
+    fn first_round(&self) -> Vec<Vec<Substitution>> {
+        std::iter::once(Vec::new())
+            .chain(self.singles.iter().map(|s| vec![*s]))
+            .collect()
+    }
+
+    /// The scene and run spec of the variant `subs` on `seed`.
+    fn run_of(
+        &self,
+        subs: &[Substitution],
+        seed: u64,
+    ) -> Result<(Scene, RunSpec), ExperimentError> {
+        let (scene, controller) = variant(&self.scene, &self.controller, subs)
+            .map_err(|(_, why)| ExperimentError::Invalid(why))?;
+        Ok((
+            scene,
+            RunSpec {
+                controller,
+                seed,
+                duration_secs: self.duration_secs,
+            },
+        ))
+    }
+
+    /// Runs `(seed index, substitutions)` headless, in parallel; `(seed index, result,
+    /// summary)` in the order given.
+    fn run_variants(
+        &self,
+        ctx: &Context,
+        runs: &[(usize, Vec<Substitution>)],
+        bar: Option<&indicatif::ProgressBar>,
+    ) -> Result<Vec<(usize, VariantResult, RunSummary)>, ExperimentError> {
+        let indices: Vec<usize> = (0..runs.len()).collect();
+        let done = super::run_parallel(&indices, self.threads, ctx.stop, bar, |i| {
+            let (k, subs) = &runs[i];
+            let (scene, spec) = self.run_of(subs, self.seeds[*k])?;
+            let summary = report::summarize(&sim::run_headless(&scene, &spec)?);
+            Ok::<_, ExperimentError>((VariantResult::of(subs, &summary), summary))
+        });
+        done.into_iter()
+            .map(|(i, r)| {
+                let (v, summary) = r?;
+                Ok((runs[i].0, v, summary))
+            })
+            .collect()
+    }
+}
+
+/// Files finished runs by seed; the first seed's summaries go to `summaries` too.
+fn collect(
+    done: Vec<(usize, VariantResult, RunSummary)>,
+    results: &mut [Vec<VariantResult>],
+    summaries: &mut Vec<RunSummary>,
+) {
+    for (k, v, summary) in done {
+        results[k].push(v);
+        if k == 0 {
+            summaries.push(summary);
+        }
+    }
+}
 
 /// Runs the diagnosis: every seed's run as given and single variants, then the pairs where
 /// needed (all headless, in parallel), then, with a recording, the first seed's variants
@@ -733,120 +857,47 @@ pub fn run(
     settings: &DiagnoseSettings,
 ) -> Result<DiagnoseReport, ExperimentError> {
     let wall = std::time::Instant::now();
-    let scene = &ctx.scene(scene)?;
-    if settings.seeds == 0 {
-        return Err(ExperimentError::Invalid(
-            "--seeds must be at least 1".into(),
-        ));
-    }
-    let duration_secs = settings.duration_secs.unwrap_or(scene.task.duration_secs);
-    check_duration("--duration", duration_secs)?;
-    scene.check_disturbances_end(duration_secs)?;
-    let controller = control::resolve(&settings.controller, &scene.controller_presets)?;
-    if !(controller.info().applies)(&control::Kinematics::new(scene.robot.clone())) {
-        return Err(ExperimentError::Invalid(format!(
-            "controller `{}` does not apply to this robot ({})",
-            controller.name,
-            controller.info().applies_to
-        )));
-    }
-    let mut singles: Vec<Substitution> = Vec::new();
-    let mut skipped = Vec::new();
-    for s in Substitution::ALL {
-        match s.apply(scene, &controller) {
-            Ok(_) => singles.push(s),
-            Err(why) => skipped.push(Skipped {
-                substitution: s,
-                why,
-            }),
-        }
-    }
-    let first_seed = settings.seed.unwrap_or(scene.task.seed);
-    let seeds: Vec<u64> = (0..settings.seeds as u64).map(|k| first_seed + k).collect();
-    // Every input error surfaces here, before anything runs: each variant's controller is
-    // built once.
-    for subs in std::iter::once(Vec::new()).chain(singles.iter().map(|s| vec![*s])) {
-        let (vs, vc) =
-            variant(scene, &controller, &subs).map_err(|(_, why)| ExperimentError::Invalid(why))?;
-        let spec = RunSpec {
-            controller: vc,
-            seed: first_seed,
-            duration_secs,
-        };
-        sim::prepare_controller(&vs, &spec)?;
-    }
+    let plan = Plan::new(ctx, scene, settings)?;
     let mut meta = Meta::of(ctx);
-    let threads = super::worker_threads(settings.threads);
-    let plan_singles: Vec<Planned> = seeds
-        .iter()
-        .enumerate()
-        .flat_map(|(k, _)| {
-            std::iter::once(Vec::new())
-                .chain(singles.iter().map(|s| vec![*s]))
-                .map(move |subs| (k, subs))
-        })
-        .map(|(k, subs)| {
-            let (vs, vc) = variant(scene, &controller, &subs).expect("checked above");
-            (k, subs, vs, vc)
-        })
-        .collect();
-    let mut results: Vec<Vec<VariantResult>> = vec![Vec::new(); seeds.len()];
+    let mut results: Vec<Vec<VariantResult>> = vec![Vec::new(); plan.seeds.len()];
     let mut summaries: Vec<RunSummary> = Vec::new();
-    let bar = ctx.progress_bar(plan_singles.len() as u64, "diagnose");
-    for (k, v, summary) in run_all(
-        ctx,
-        &plan_singles,
-        &seeds,
-        duration_secs,
-        threads,
-        bar.as_ref(),
-    )? {
-        results[k].push(v);
-        if k == 0 {
-            summaries.push(summary);
-        }
-    }
-    // Pairs, on the seeds where no single fixes the failure.
-    let plan_pairs: Vec<Planned> = results
-        .iter()
-        .filter(|_| !ctx.stopped())
-        .enumerate()
-        .flat_map(|(k, r)| pairs_to_try(r).into_iter().map(move |p| (k, p)))
-        .filter_map(|(k, pair)| {
-            let (vs, vc) = variant(scene, &controller, &pair).ok()?;
-            Some((k, pair.to_vec(), vs, vc))
-        })
+    let first_round: Vec<(usize, Vec<Substitution>)> = (0..plan.seeds.len())
+        .flat_map(|k| plan.first_round().into_iter().map(move |subs| (k, subs)))
         .collect();
+    let bar = ctx.progress_bar(first_round.len() as u64, NAME);
+    let done = plan.run_variants(ctx, &first_round, bar.as_ref())?;
+    collect(done, &mut results, &mut summaries);
+    // Pairs, on the seeds where no single fixes the failure.
+    let pairs: Vec<(usize, Vec<Substitution>)> = if ctx.stopped() {
+        Vec::new()
+    } else {
+        results
+            .iter()
+            .enumerate()
+            .flat_map(|(k, r)| pairs_to_try(r).into_iter().map(move |p| (k, p.to_vec())))
+            .collect()
+    };
     if let Some(bar) = &bar {
-        bar.inc_length(plan_pairs.len() as u64);
+        bar.inc_length(pairs.len() as u64);
     }
-    for (k, v, summary) in run_all(
-        ctx,
-        &plan_pairs,
-        &seeds,
-        duration_secs,
-        threads,
-        bar.as_ref(),
-    )? {
-        results[k].push(v);
-        if k == 0 {
-            summaries.push(summary);
-        }
-    }
+    let done = plan.run_variants(ctx, &pairs, bar.as_ref())?;
+    collect(done, &mut results, &mut summaries);
     if let Some(bar) = bar {
         bar.finish_and_clear();
     }
-    let seed_diagnoses: Vec<SeedDiagnosis> = seeds
+    let tolerance_px = plan.scene.task.tolerance_px;
+    let seeds: Vec<SeedDiagnosis> = plan
+        .seeds
         .iter()
         .zip(results)
         .map(|(&seed, variants)| SeedDiagnosis {
             seed,
-            verdict: verdict(&variants, scene.task.tolerance_px),
+            verdict: verdict(&variants, tolerance_px),
             variants,
         })
         .collect();
     let shares = if seeds.len() > 1 {
-        seed_shares(&seed_diagnoses)
+        seed_shares(&seeds)
     } else {
         Vec::new()
     };
@@ -857,36 +908,29 @@ pub fn run(
             ..Verdict::default()
         }
     } else if seeds.len() > 1 {
-        verdict_across(&seed_diagnoses, &shares)
+        verdict_across(&seeds, &shares)
     } else {
-        seed_diagnoses[0].verdict.clone()
+        seeds[0].verdict.clone()
     };
-    let first: Vec<Vec<Substitution>> = seed_diagnoses[0]
+    let first: Vec<Vec<Substitution>> = seeds[0]
         .variants
         .iter()
         .map(|v| v.substitutions.clone())
         .collect();
-    let recorded = record(
-        ctx,
-        scene,
-        &controller,
-        &first,
-        (first_seed, duration_secs),
-        &mut meta,
-    )?;
-    if seeds.len() > 1 && recorded {
+    if record(ctx, &plan, &first, &mut meta)? && seeds.len() > 1 {
         meta.notes.push(format!(
-            "the recording holds seed {first_seed}'s variants; the other seeds are in the report"
+            "the recording holds seed {}'s variants; the other seeds are in the report",
+            plan.seeds[0]
         ));
     }
     meta.interrupted = ctx.stopped();
     Ok(DiagnoseReport {
-        scene: scene.name.clone(),
-        tolerance_px: scene.task.tolerance_px,
-        controller: controller.name.clone(),
+        scene: plan.scene.name.clone(),
+        tolerance_px,
+        controller: plan.controller.name.clone(),
         summaries,
-        skipped,
-        seeds: seed_diagnoses,
+        skipped: plan.skipped,
+        seeds,
         shares,
         verdict,
         wall_secs: wall.elapsed().as_secs_f64(),
@@ -894,51 +938,19 @@ pub fn run(
     })
 }
 
-/// Runs the planned variants headless, in parallel; `(seed index, result, summary)` in plan
-/// order.
-fn run_all(
-    ctx: &Context,
-    plan: &[Planned],
-    seeds: &[u64],
-    duration_secs: Real,
-    threads: usize,
-    bar: Option<&indicatif::ProgressBar>,
-) -> Result<Vec<(usize, VariantResult, RunSummary)>, ExperimentError> {
-    let indices: Vec<usize> = (0..plan.len()).collect();
-    let done = super::run_parallel(&indices, threads, ctx.stop, bar, |i| {
-        let (k, subs, scene, controller) = &plan[i];
-        let spec = RunSpec {
-            controller: controller.clone(),
-            seed: seeds[*k],
-            duration_secs,
-        };
-        sim::run_headless(scene, &spec).map(|t| {
-            let summary = report::summarize(&t);
-            (VariantResult::of(subs, &summary), summary)
-        })
-    });
-    done.into_iter()
-        .map(|(i, r)| {
-            let (v, summary) = r?;
-            Ok((plan[i].0, v, summary))
-        })
-        .collect()
-}
-
 /// The first seed's variants side by side in one recording, when a sink is given (the run as
 /// given first, [`crate::record::Layout::diagnose`]): run again with telemetry (the runs are
 /// deterministic, so they are the diagnosis's runs). True when a recording was written.
 fn record(
     ctx: &Context,
-    scene: &Scene,
-    controller: &ResolvedController,
+    plan: &Plan,
     variants: &[Vec<Substitution>],
-    (seed, duration_secs): (u64, Real),
     meta: &mut Meta,
 ) -> Result<bool, ExperimentError> {
+    let seed = plan.seeds[0];
     let title = format!(
         "{} · {} · diagnose (seed {seed})",
-        scene.name, controller.name
+        plan.scene.name, plan.controller.name
     );
     if ctx.stopped() {
         meta.notes
@@ -950,15 +962,9 @@ fn record(
     };
     let mut runs = Vec::new();
     for subs in variants {
-        let (vs, vc) =
-            variant(scene, controller, subs).map_err(|(_, why)| ExperimentError::Invalid(why))?;
-        let spec = RunSpec {
-            controller: vc,
-            seed,
-            duration_secs,
-        };
-        let built = sim::build_controller(&vs, &spec)?;
-        runs.push((vs, spec, built));
+        let (scene, spec) = plan.run_of(subs, seed)?;
+        let built = sim::build_controller(&scene, &spec)?;
+        runs.push((scene, spec, built));
     }
     let mut outcome = report::run_session_laid_out(
         runs,
