@@ -5,6 +5,7 @@ mod cli;
 mod compare;
 mod detector_study;
 mod diagnose;
+mod distribution;
 mod disturbance;
 mod disturbance_study;
 mod docs;
