@@ -893,3 +893,42 @@ fn robot_kinds_parse_and_print_as_in_scene_files() {
     assert!(err.to_string().contains("unknown variant"), "{err}");
     assert_eq!(FreeCamera::default().kind(), RobotKind::FreeCamera);
 }
+
+#[test]
+fn the_planar_arms_stack_dynamics_give_the_dense_bits() {
+    // The dense path as it was: M, C(q, q̇)·q̇ as a dense product, G, then Cholesky.
+    let arm = planar2r_at(Iso3::identity());
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    for _ in 0..10_000 {
+        let v = |rng: &mut ChaCha8Rng, s: f64| DVec::from_fn(2, |_, _| rng.random_range(-s..s));
+        let (q, qd, tau) = (v(&mut rng, 4.0), v(&mut rng, 20.0), v(&mut rng, 50.0));
+        let coriolis = arm.coriolis_matrix(&q, &qd) * &qd;
+        assert_eq!(arm.coriolis_torque(&q, &qd), coriolis);
+        let rhs = &tau - &coriolis - arm.gravity_torque(&q);
+        let dense = arm.mass_matrix(&q).cholesky().unwrap().solve(&rhs);
+        let stack = arm.forward_dynamics(&q, &qd, &tau);
+        assert_eq!(
+            stack
+                .as_slice()
+                .iter()
+                .map(|x| x.to_bits())
+                .collect::<Vec<_>>(),
+            dense
+                .as_slice()
+                .iter()
+                .map(|x| x.to_bits())
+                .collect::<Vec<_>>(),
+            "q {q} q̇ {qd} τ {tau}"
+        );
+        assert_eq!(
+            stack,
+            servoscope::robot::forward_dynamics_dense(&arm, &q, &qd, &tau)
+        );
+    }
+    // A diverged state gives NaN, not a panic.
+    let nan = DVec::from_element(2, f64::NAN);
+    assert!(arm
+        .forward_dynamics(&nan, &nan, &nan)
+        .iter()
+        .all(|x| x.is_nan()));
+}

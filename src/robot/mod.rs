@@ -206,11 +206,22 @@ pub trait Dynamics: Send + Sync {
     /// Kinetic plus potential energy, J (for conservation tests and telemetry).
     fn energy(&self, q: &DVec, qd: &DVec) -> Real;
 
-    /// `q̈ = M⁻¹(τ − C q̇ − G)` (Cholesky; default method).
+    /// `q̈ = M⁻¹(τ − C q̇ − G)` (Cholesky; default method: [`forward_dynamics_dense`]).
     fn forward_dynamics(&self, q: &DVec, qd: &DVec, tau: &DVec) -> DVec {
-        let rhs = tau - self.coriolis_torque(q, qd) - self.gravity_torque(q);
-        solve_mass(self.mass_matrix(q), rhs)
+        forward_dynamics_dense(self, q, qd, tau)
     }
+}
+
+/// `q̈ = M⁻¹(τ − C q̇ − G)` from the mass matrix, Coriolis and gravity torques of `dynamics`
+/// (the default [`Dynamics::forward_dynamics`]; an arm may compute the same on the stack).
+pub fn forward_dynamics_dense<D: Dynamics + ?Sized>(
+    dynamics: &D,
+    q: &DVec,
+    qd: &DVec,
+    tau: &DVec,
+) -> DVec {
+    let rhs = tau - dynamics.coriolis_torque(q, qd) - dynamics.gravity_torque(q);
+    solve_mass(dynamics.mass_matrix(q), rhs)
 }
 
 /// Solves `M x = rhs` for a mass matrix: Cholesky, falling back to the pseudo-inverse if `M`

@@ -261,8 +261,9 @@ impl Robot for Planar2R {
     }
 }
 
-impl Dynamics for Planar2R {
-    fn mass_matrix(&self, q: &DVec) -> DMat {
+impl Planar2R {
+    /// `M(q)` entries `(m11, m12, m22)`.
+    fn mass_entries(&self, q: &DVec) -> (Real, Real, Real) {
         let p = &self.params;
         let c2 = q[1].cos();
         let m22 = p.h2_kgm2 + p.m2_kg * p.lc2_m * p.lc2_m;
@@ -271,19 +272,59 @@ impl Dynamics for Planar2R {
             + p.h2_kgm2
             + p.m1_kg * p.lc1_m * p.lc1_m
             + p.m2_kg * (p.l1_m * p.l1_m + p.lc2_m * p.lc2_m + 2.0 * p.l1_m * p.lc2_m * c2);
-        DMat::from_row_slice(2, 2, &[m11, m12, m12, m22])
+        (m11, m12, m22)
     }
 
-    fn coriolis_torque(&self, q: &DVec, qd: &DVec) -> DVec {
-        self.coriolis_matrix(q, qd) * qd
+    /// `C(q, q̇) q̇`, summed as the dense product sums it (column 0 times q̇₀, plus column 1
+    /// times q̇₁).
+    fn coriolis_entries(&self, q: &DVec, qd: &DVec) -> [Real; 2] {
+        let h = self.h(q);
+        let (c00, c01, c10, c11) = (-h * qd[1], -h * (qd[0] + qd[1]), h * qd[0], 0.0);
+        [c00 * qd[0] + c01 * qd[1], c10 * qd[0] + c11 * qd[1]]
     }
 
-    fn gravity_torque(&self, q: &DVec) -> DVec {
+    /// `G(q)` entries.
+    fn gravity_entries(&self, q: &DVec) -> [Real; 2] {
         let p = &self.params;
         let g = p.gravity_m_s2;
         let g12 = g * p.m2_kg * p.lc2_m * (q[0] + q[1]).sin();
         let g1 = g * (p.m1_kg * p.lc1_m + p.m2_kg * p.l1_m) * q[0].sin() + g12;
-        DVec::from_column_slice(&[g1, g12])
+        [g1, g12]
+    }
+}
+
+impl Dynamics for Planar2R {
+    fn mass_matrix(&self, q: &DVec) -> DMat {
+        let (m11, m12, m22) = self.mass_entries(q);
+        DMat::from_row_slice(2, 2, &[m11, m12, m12, m22])
+    }
+
+    fn coriolis_torque(&self, q: &DVec, qd: &DVec) -> DVec {
+        DVec::from_column_slice(&self.coriolis_entries(q, qd))
+    }
+
+    fn gravity_torque(&self, q: &DVec) -> DVec {
+        DVec::from_column_slice(&self.gravity_entries(q))
+    }
+
+    /// [`super::forward_dynamics_dense`] on the stack (a 2×2 Cholesky): the same operations
+    /// in the same order, so the same bits (`tests/robot.rs` checks it on random states),
+    /// without its allocations. A mass matrix that is not positive definite, or a
+    /// non-finite state, takes the dense path.
+    fn forward_dynamics(&self, q: &DVec, qd: &DVec, tau: &DVec) -> DVec {
+        let (m11, m12, m22) = self.mass_entries(q);
+        let c = self.coriolis_entries(q, qd);
+        let g = self.gravity_entries(q);
+        let rhs = nalgebra::Vector2::new(tau[0] - c[0] - g[0], tau[1] - c[1] - g[1]);
+        let mass = nalgebra::Matrix2::new(m11, m12, m12, m22);
+        let finite = mass.iter().chain(rhs.iter()).all(|x| x.is_finite());
+        match mass.cholesky().filter(|_| finite) {
+            Some(chol) => {
+                let x = chol.solve(&rhs);
+                DVec::from_column_slice(x.as_slice())
+            }
+            None => super::forward_dynamics_dense(self, q, qd, tau),
+        }
     }
 
     fn energy(&self, q: &DVec, qd: &DVec) -> Real {
