@@ -5,6 +5,7 @@
 //! (`nmpc_true_model`).
 
 mod cost;
+pub mod daqp;
 pub mod dual_active_set;
 mod kin_mpc;
 mod kmpc;
