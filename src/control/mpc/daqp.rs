@@ -18,8 +18,9 @@
 //!   reaches zero and that row leaves W.
 //! - **Recursive LDLᵀ.** M_W M_Wᵀ = L D Lᵀ is never refactored: a row joining W adds a row
 //!   to L (one forward substitution), a row leaving W is a rank-one update of the trailing
-//!   part ([`Ldl::remove`]). The forward-substitution vector of λ* is kept for the rows that
-//!   did not change.
+//!   part (Gill, Golub, Murray and Saunders' method C1). The forward-substitution vector of
+//!   λ* is kept for the rows that did not change. When a row of W is violated at what would
+//!   be the solution (the factor has lost accuracy), λ gets iterative refinement.
 //! - **Dependent rows and infeasibility.** A row whose pivot in D is (relatively) zero
 //!   depends linearly on W; the dual is then linear along the null-space direction p of
 //!   M_Wᵀ (p_j = 1 for the new row) and decreases along it. λ steps along p until a
@@ -36,6 +37,9 @@
 
 use crate::math::{DMat, DVec, Real};
 
+/// Rounds of iterative refinement of λ when a row of the working set is violated at what
+/// would be the solution ([`Daqp::check_primal`]).
+const REFINEMENTS: usize = 2;
 /// Relative size (to the largest entry) below which an entry of a null-space direction
 /// counts as zero.
 const NULL_TOLERANCE: Real = 1e-12;
@@ -139,11 +143,11 @@ impl Ldl {
             let z = g[k] - dot(&done[k * s..k * s + k], &row[..k]);
             row[k] = z;
         }
-        for k in 0..q {
-            let z = row[k];
-            let l = z / self.d[k];
+        for (entry, d) in row.iter_mut().zip(&self.d[..q]) {
+            let z = *entry;
+            let l = z / d;
             pivot -= l * z;
-            row[k] = l;
+            *entry = l;
         }
         self.d[q] = pivot;
         self.len = q + 1;
@@ -207,11 +211,8 @@ impl Ldl {
     /// Solves Lᵀ out = D⁻¹ y (the second half of L D Lᵀ out = rhs, given L y = rhs).
     fn backward(&self, y: &[Real], out: &mut [Real]) {
         for k in (0..self.len).rev() {
-            let mut v = y[k] / self.d[k];
-            for r in k + 1..self.len {
-                v -= self.at(r, k) * out[r];
-            }
-            out[k] = v;
+            let later: Real = (k + 1..self.len).map(|r| self.at(r, k) * out[r]).sum();
+            out[k] = y[k] / self.d[k] - later;
         }
     }
 
@@ -221,11 +222,7 @@ impl Ldl {
         let q = self.len;
         p[q - 1] = 1.0;
         for k in (0..q - 1).rev() {
-            let mut v = 0.0;
-            for r in k + 1..q {
-                v -= self.at(r, k) * p[r];
-            }
-            p[k] = v;
+            p[k] = -(k + 1..q).map(|r| self.at(r, k) * p[r]).sum::<Real>();
         }
     }
 }
@@ -262,6 +259,10 @@ impl Rows {
         self.val.clear();
         self.b.clear();
         self.inv_norm.clear();
+        // Room for a dense A: the capacity then depends on the sizes only, not on the
+        // non-zeros (no allocation once a size has been seen).
+        self.col.reserve(m * n);
+        self.val.reserve(m * n);
         let data = a.as_slice();
         let mut finite = true;
         for i in 0..m {
@@ -331,6 +332,8 @@ pub struct Daqp {
     /// Whether the last primal point violates a rejected row, or a row of the working set
     /// (which holds as an equality unless the factor has lost its accuracy).
     rejected_violated: bool,
+    /// Whether it violates a row of the working set.
+    work_violated: bool,
     ldl: Ldl,
     /// λ of the working set, λ*, the forward-substitution vector of λ* (valid for the
     /// first `fwd_valid` rows) and −d_W.
@@ -426,18 +429,55 @@ impl Daqp {
                 continue;
             }
             self.accept_lambda_star();
-            let distance2 = self.primal_point();
-            if !distance2.is_finite() {
-                return DaqpStatus::Degenerate;
-            }
-            if 0.5 * distance2 > settings.objective_bound {
-                return DaqpStatus::Infeasible;
-            }
-            match self.most_violated(settings) {
+            let next = match self.check_primal(settings) {
+                Ok(next) => next,
+                Err(status) => return status,
+            };
+            match next {
                 None if self.rejected_violated => return DaqpStatus::Degenerate,
                 None => return DaqpStatus::Solved,
                 Some(j) => singular = !self.add(j, settings),
             }
+        }
+    }
+
+    /// The primal point of λ and the most violated row outside the working set. When no
+    /// row outside is violated but one of the working set is (its equality lost to the
+    /// conditioning of the factor), λ gets up to [`REFINEMENTS`] rounds of iterative
+    /// refinement first. Fails on non-finite iterates and past the objective bound.
+    fn check_primal(&mut self, settings: &DaqpSettings) -> Result<Option<usize>, DaqpStatus> {
+        for round in 0..=REFINEMENTS {
+            let distance2 = self.primal_point();
+            if !distance2.is_finite() {
+                return Err(DaqpStatus::Degenerate);
+            }
+            if 0.5 * distance2 > settings.objective_bound {
+                return Err(DaqpStatus::Infeasible);
+            }
+            let next = self.most_violated(settings);
+            if next.is_some() || !self.work_violated || round == REFINEMENTS {
+                return Ok(next);
+            }
+            self.refine_lambda();
+        }
+        unreachable!("the last round returns")
+    }
+
+    /// One round of iterative refinement of λ on the working set: with the residual
+    /// ρ = −d_W − M_W M_Wᵀ λ = −d_W + M_W u, λ += (M_W M_Wᵀ)⁻¹ ρ.
+    fn refine_lambda(&mut self) {
+        let (n, q) = (self.n, self.work.len());
+        for (k, &row) in self.work.iter().enumerate() {
+            let from = self.m_first[row];
+            let mu = dot(&self.m[row * n + from..(row + 1) * n], &self.u[from..n]);
+            self.null_rhs[k] = self.minus_d[k] + mu;
+        }
+        self.ldl
+            .forward(&self.null_rhs[..q], &mut self.null_fwd[..q], 0);
+        self.ldl
+            .backward(&self.null_fwd[..q], &mut self.null_rhs[..q]);
+        for k in 0..q {
+            self.lambda[k] += self.null_rhs[k];
         }
     }
 
@@ -475,6 +515,7 @@ impl Daqp {
         self.rejected.resize(m, false);
         grow(&mut self.slack, m);
         let stride = n.min(m) + 1;
+        self.work.reserve(stride);
         self.ldl.reset(stride);
         for v in [
             &mut self.lambda,
@@ -740,6 +781,7 @@ impl Daqp {
         let mut worst: Option<(usize, Real)> = None;
         let x = &self.x[..self.n];
         self.rejected_violated = false;
+        self.work_violated = false;
         for i in 0..self.rows.len() {
             let b = self.rows.b[i];
             let s = b - self.rows.times(i, x);
@@ -749,6 +791,7 @@ impl Daqp {
             }
             if self.in_work[i] || self.rejected[i] {
                 self.rejected_violated = true;
+                self.work_violated |= self.in_work[i];
                 continue;
             }
             let distance = -s * self.rows.inv_norm[i];
@@ -776,8 +819,8 @@ impl Daqp {
         // Entries at the rounding level of the largest are zeros.
         let floor = -NULL_TOLERANCE * p.iter().fold(1.0, |m: Real, v| m.max(v.abs()));
         let mut best: Option<(usize, Real)> = None;
-        for k in 0..q {
-            let v = sign * p[k];
+        for (k, &pk) in p.iter().enumerate() {
+            let v = sign * pk;
             if v < floor {
                 let t = self.lambda[k].max(0.0) / -v;
                 if best.is_none_or(|(_, bt)| t < bt) {

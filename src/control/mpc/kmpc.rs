@@ -22,7 +22,7 @@
 //! |τ| ≤ τ_max, |Δτ| ≤ Δτ_max.
 
 use super::cost;
-use super::qp::{DenseQp, QpMethod, QpSettings, QpSolution, QpSolver, QpStatus};
+use super::qp::{DenseQp, QpAlgorithm, QpMethod, QpSettings, QpSolution, QpSolver, QpStatus};
 use super::tracking::{self, InputBounds, Prediction, TrackingCost, VisibilityBounds};
 use crate::control::{
     Command, ControlError, ControlOutput, Controller, JacobianFeed, Observation, Prior,
@@ -83,6 +83,11 @@ pub struct KmpcSettings {
     /// Exact dual active set (Goldfarb–Idnani) before clarabel when the shortcuts above do
     /// not give the solution. Default true.
     pub qp_dual_active_set: bool,
+    /// The QP algorithm: `daqp` (the DAQP-class dual active set, warm-started from the
+    /// previous step's working set, clarabel only when it fails; the three keys above do
+    /// not apply) or `chain` (unconstrained minimiser, warm active set, Goldfarb–Idnani,
+    /// clarabel, as the three keys above allow). Default `chain`.
+    pub qp_algorithm: QpAlgorithm,
 }
 
 keys::deserialize_naming_keys!(KmpcSettings);
@@ -109,6 +114,7 @@ impl Default for KmpcSettings {
             qp_constraint_generation: true,
             qp_warm_active_set: true,
             qp_dual_active_set: true,
+            qp_algorithm: QpAlgorithm::Chain,
         }
     }
 }
@@ -318,8 +324,8 @@ impl Kmpc {
     ) -> StepSolve {
         let (tau_prev, tau_max) = (&self.tau_prev, &self.tau_max);
         let image_size_px = self.prior.image_size_px;
-        let qp_of = |slack_weight| {
-            build_qp(
+        let qp_of = |slack_weight: Option<Real>| {
+            let built = build_qp(
                 s,
                 pred,
                 s_des,
@@ -327,7 +333,32 @@ impl Kmpc {
                 tau_max,
                 image_size_px,
                 slack_weight,
-            )
+            );
+            super::qp::record(&built.0, || {
+                let column = |v: &DVec| DMat::from_column_slice(v.len(), 1, v.as_slice());
+                let scalars = [
+                    s.horizon_steps as Real,
+                    s.feature_weight,
+                    s.terminal_weight,
+                    s.torque_weight,
+                    Real::from(u8::from(s.torque_cost == TorqueCost::Increment)),
+                    s.tau_rate_max_nm,
+                    Real::from(u8::from(s.visibility)),
+                    s.visibility_margin_px,
+                    image_size_px.0 as Real,
+                    image_size_px.1 as Real,
+                    slack_weight.unwrap_or(Real::NAN),
+                ];
+                vec![
+                    ("phi", pred.phi.clone()),
+                    ("free", column(&pred.free)),
+                    ("s_des", column(s_des)),
+                    ("tau_prev", column(tau_prev)),
+                    ("tau_max", column(tau_max)),
+                    ("settings", DMat::from_row_slice(1, scalars.len(), &scalars)),
+                ]
+            });
+            built
         };
         let (qp, vis_rows) = qp_of(None);
         let settings = QpSettings {
@@ -335,6 +366,7 @@ impl Kmpc {
             constraint_generation: s.qp_constraint_generation,
             warm_active_set: s.qp_warm_active_set,
             dual_active_set: s.qp_dual_active_set,
+            algorithm: s.qp_algorithm,
             ..QpSettings::default()
         };
         let sol = self.solver.solve(&qp, &settings);
@@ -427,6 +459,7 @@ impl StepSolve {
                 QpMethod::WarmActiveSet => 1.0,
                 QpMethod::Clarabel => 2.0,
                 QpMethod::DualActiveSet => 3.0,
+                QpMethod::Daqp => 4.0,
             },
         ));
         if self.softened {

@@ -26,7 +26,15 @@
 //! active; if it reports the rows infeasible, dependent or runs out of iterations, clarabel
 //! solves the QP as before (and reports infeasibility itself). `dual_active_set = false`
 //! turns this off.
+//!
+//! All of the above is the [`QpAlgorithm::Chain`]. [`QpAlgorithm::Daqp`] instead solves every
+//! QP with the DAQP-class dual active-set solver of [`super::daqp`] (least-distance form,
+//! recursive LDLᵀ updates), warm-started from the previous solve's working set shifted by
+//! one horizon stage (through the [`RowKey`]s); it reports infeasibility itself, and
+//! clarabel solves the QP only when it ends any other way (iteration limit, H not positive
+//! definite, non-finite data, numerical trouble).
 
+use super::daqp::{Daqp, DaqpSettings, DaqpStatus};
 use crate::math::{DMat, DVec, Real};
 use crate::settings::range;
 use clarabel::algebra::CscMatrix;
@@ -77,6 +85,20 @@ pub enum QpMethod {
     Clarabel,
     /// Goldfarb–Idnani's dual active-set method.
     DualActiveSet,
+    /// The DAQP-class dual active-set solver ([`QpAlgorithm::Daqp`]).
+    Daqp,
+}
+
+/// Which algorithm solves the QP.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum QpAlgorithm {
+    /// The unconstrained minimiser, the warm active set, Goldfarb–Idnani and clarabel, each
+    /// as its setting allows (module docs).
+    Chain,
+    /// The DAQP-class dual active set ([`super::daqp`]), warm-started; clarabel when it
+    /// neither solves the QP nor proves it infeasible.
+    Daqp,
 }
 
 /// How a solve ended.
@@ -145,6 +167,12 @@ pub struct QpSettings {
     pub warm_active_set: bool,
     /// Goldfarb–Idnani's dual active-set method before clarabel (module docs). Default on.
     pub dual_active_set: bool,
+    /// The algorithm. Default [`QpAlgorithm::Chain`] (the settings above apply to it only,
+    /// except `tolerance`, `max_iter` and `iterative_refinement`, which clarabel uses in
+    /// both).
+    pub algorithm: QpAlgorithm,
+    /// Settings of [`QpAlgorithm::Daqp`]. Defaults: see [`DaqpSettings`].
+    pub daqp: DaqpSettings,
 }
 
 impl Default for QpSettings {
@@ -156,6 +184,8 @@ impl Default for QpSettings {
             constraint_generation: true,
             warm_active_set: true,
             dual_active_set: true,
+            algorithm: QpAlgorithm::Chain,
+            daqp: DaqpSettings::default(),
         }
     }
 }
@@ -235,6 +265,12 @@ pub struct QpSolver {
     pub reused: u64,
     /// Keys of the rows active at the previous solution.
     active_keys: Vec<RowKey>,
+    /// The DAQP-class solver and its workspace.
+    daqp: Daqp,
+    /// Keys of its working set at the previous solution.
+    daqp_keys: Vec<RowKey>,
+    /// Its warm start for the current QP (row indices).
+    daqp_warm: Vec<usize>,
 }
 
 /// Rows violated by `x` beyond the feasibility tolerance.
@@ -340,6 +376,9 @@ impl QpSolver {
     /// Solves `qp` (warm active set and constraint generation unless the settings turn
     /// them off).
     pub fn solve(&mut self, qp: &DenseQp, settings: &QpSettings) -> QpSolution {
+        if settings.algorithm == QpAlgorithm::Daqp {
+            return self.solve_daqp(qp, settings);
+        }
         let out = self.solve_uncached(qp, settings);
         if out.status.usable() && !qp.keys.is_empty() {
             let slack = &qp.b - &qp.a * &out.x;
@@ -351,6 +390,76 @@ impl QpSolver {
             self.active_keys.clear();
         }
         out
+    }
+
+    /// [`QpAlgorithm::Daqp`]: the dual active set from the previous working set shifted one
+    /// stage earlier; clarabel when it neither solves the QP nor proves it infeasible.
+    fn solve_daqp(&mut self, qp: &DenseQp, settings: &QpSettings) -> QpSolution {
+        let started = Instant::now();
+        self.shifted_working_set(qp);
+        let status = self.daqp.solve(
+            &qp.hessian,
+            &qp.gradient,
+            &qp.a,
+            &qp.b,
+            &self.daqp_warm,
+            &settings.daqp,
+        );
+        self.daqp_keys.clear();
+        let n = qp.gradient.len();
+        let iterations = self.daqp.iterations();
+        let (x, status, active) = match status {
+            DaqpStatus::Solved => {
+                if qp.keys.len() == qp.b.len() {
+                    let keys = self.daqp.active_rows().iter().map(|&r| qp.keys[r]);
+                    self.daqp_keys.extend(keys);
+                }
+                let active = self
+                    .daqp
+                    .slacks()
+                    .iter()
+                    .zip(qp.b.iter())
+                    .filter(|(s, b)| **s <= 1e-6 * (1.0 + b.abs()))
+                    .count() as u32;
+                let x = DVec::from_column_slice(self.daqp.x());
+                (x, QpStatus::Solved, active)
+            }
+            DaqpStatus::Infeasible => (DVec::zeros(n), QpStatus::Infeasible, 0),
+            _ => {
+                let mut out = self.solve_all_rows(qp, settings);
+                out.time_us = started.elapsed().as_secs_f64() * 1e6;
+                return out;
+            }
+        };
+        QpSolution {
+            x,
+            status,
+            iterations,
+            time_us: started.elapsed().as_secs_f64() * 1e6,
+            active,
+            solves: 0,
+            method: QpMethod::Daqp,
+        }
+    }
+
+    /// The rows of `qp` whose keys were in the previous working set one stage later (the
+    /// receding horizon moves each constraint one step earlier), into `daqp_warm`.
+    fn shifted_working_set(&mut self, qp: &DenseQp) {
+        self.daqp_warm.clear();
+        if qp.keys.len() != qp.b.len() {
+            return;
+        }
+        for (r, k) in qp.keys.iter().enumerate() {
+            let was_active = self.daqp_keys.iter().any(|a| {
+                a.family == k.family
+                    && a.index == k.index
+                    && a.upper == k.upper
+                    && a.step == k.step + 1
+            });
+            if was_active {
+                self.daqp_warm.push(r);
+            }
+        }
     }
 
     /// The warm active set: the previous active rows as they are, then shifted one step
@@ -594,6 +703,45 @@ fn finish(
         solves: 0,
         method: QpMethod::Clarabel,
     }
+}
+
+/// A QP recorded by [`record_qps`], with the inputs it was built from (named by its builder;
+/// the KMPC's: `phi`, `free`, `s_des`, `tau_prev`, `tau_max`, `settings`).
+#[derive(Debug, Clone)]
+pub struct RecordedQp {
+    /// The QP as it went to the solver.
+    pub qp: DenseQp,
+    /// What it was built from.
+    pub inputs: Vec<(&'static str, DMat)>,
+}
+
+thread_local! {
+    /// The QPs recorded on this thread, while [`record_qps`] runs.
+    static RECORDED: std::cell::RefCell<Option<Vec<RecordedQp>>> =
+        const { std::cell::RefCell::new(None) };
+}
+
+/// Runs `run` and returns, with its result, every QP a builder on this thread recorded
+/// meanwhile (the KMPC records each QP it solves): a hook for test data such as
+/// `tests/data/kmpc_qps.txt`. Outside it nothing is recorded, and the builders pay one
+/// thread-local check per QP.
+pub fn record_qps<R>(run: impl FnOnce() -> R) -> (R, Vec<RecordedQp>) {
+    RECORDED.with(|r| *r.borrow_mut() = Some(Vec::new()));
+    let out = run();
+    let recorded = RECORDED.with(|r| r.borrow_mut().take()).unwrap_or_default();
+    (out, recorded)
+}
+
+/// Records `qp` and the inputs `inputs()` gives, when [`record_qps`] runs on this thread.
+pub(crate) fn record(qp: &DenseQp, inputs: impl FnOnce() -> Vec<(&'static str, DMat)>) {
+    RECORDED.with(|r| {
+        if let Some(list) = r.borrow_mut().as_mut() {
+            list.push(RecordedQp {
+                qp: qp.clone(),
+                inputs: inputs(),
+            });
+        }
+    });
 }
 
 /// Solves `qp` once, with a fresh setup.
