@@ -3,6 +3,7 @@
 mod camera;
 mod cli;
 mod compare;
+mod daqp;
 mod detector_study;
 mod diagnose;
 mod disturbance;
