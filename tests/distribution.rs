@@ -202,7 +202,6 @@ fn study(scene: &Scene, kind: ControllerKind, algorithm: &str, sigma_px: f64) ->
 }
 
 #[test]
-#[ignore = "needs the `qp_algorithm` setting of issue 31, which lands next"]
 fn the_qp_algorithms_give_the_same_noisy_kmpc_distributions() {
     let scene = scene::load("han2024_2dof").unwrap();
     let mut report = String::new();
