@@ -86,7 +86,7 @@ pub struct KmpcSettings {
     /// The QP algorithm: `daqp` (the DAQP-class dual active set, warm-started from the
     /// previous step's working set, clarabel only when it fails; the three keys above do
     /// not apply) or `chain` (unconstrained minimiser, warm active set, Goldfarb–Idnani,
-    /// clarabel, as the three keys above allow). Default `chain`.
+    /// clarabel, as the three keys above allow). Default `daqp`.
     pub qp_algorithm: QpAlgorithm,
 }
 
@@ -114,7 +114,7 @@ impl Default for KmpcSettings {
             qp_constraint_generation: true,
             qp_warm_active_set: true,
             qp_dual_active_set: true,
-            qp_algorithm: QpAlgorithm::Chain,
+            qp_algorithm: QpAlgorithm::Daqp,
         }
     }
 }
