@@ -262,12 +262,12 @@ fn interpretation(fixes: &[Vec<Substitution>]) -> Option<&'static str> {
     }
 }
 
-/// `a`, `a and b`, `a, b and c`.
-fn join_and(items: &[String]) -> String {
+/// `a`, `a and b`, `a, b and c` (or `or` for `and`).
+fn join(items: &[String], and: &str) -> String {
     match items {
         [] => String::new(),
         [one] => one.clone(),
-        [init @ .., last] => format!("{} and {last}", init.join(", ")),
+        [init @ .., last] => format!("{} {and} {last}", init.join(", ")),
     }
 }
 
@@ -499,18 +499,19 @@ pub fn verdict(variants: &[VariantResult], tolerance_px: Real) -> Verdict {
         } else {
             format!(
                 "{failing}; {how}; {} cut the error by ≥ {:.0} %",
-                join_or(
+                join(
                     &helped
                         .iter()
                         .map(|v| phrase(&v.substitutions))
-                        .collect::<Vec<_>>()
+                        .collect::<Vec<_>>(),
+                    "or"
                 ),
                 100.0 * HELPED_CUT
             )
         }
     } else {
         let parts: Vec<String> = fixed.iter().map(|v| fix_clause(&v.substitutions)).collect();
-        let mut notes = format!("{failing}; fixed by {}", join_and(&parts));
+        let mut notes = format!("{failing}; fixed by {}", join(&parts, "and"));
         let fixes: Vec<Vec<Substitution>> = fixed.iter().map(|v| v.substitutions.clone()).collect();
         if let Some(meaning) = interpretation(&fixes) {
             notes.push_str(&format!(": {meaning}"));
@@ -520,21 +521,12 @@ pub fn verdict(variants: &[VariantResult], tolerance_px: Real) -> Verdict {
     if !useless.is_empty() && !fixed.is_empty() {
         let alone: Vec<String> = useless.iter().map(|s| s.phrase().to_string()).collect();
         let verb = if alone.len() == 1 { "does" } else { "do" };
-        notes.push_str(&format!("; {} {verb} not help alone", join_and(&alone)));
+        notes.push_str(&format!("; {} {verb} not help alone", join(&alone, "and")));
     }
     Verdict {
         fixed_by: fixed.iter().map(|v| v.label()).collect(),
         helped: helped.iter().map(|v| v.label()).collect(),
         notes,
-    }
-}
-
-/// `a`, `a or b`, `a, b or c`.
-fn join_or(items: &[String]) -> String {
-    match items {
-        [] => String::new(),
-        [one] => one.clone(),
-        [init @ .., last] => format!("{} or {last}", init.join(", ")),
     }
 }
 
@@ -666,7 +658,7 @@ pub fn verdict_across(seeds: &[SeedDiagnosis], shares: &[SeedShare]) -> Verdict 
         notes.push_str("; nothing fixes every failing seed");
     } else {
         let parts: Vec<String> = fixed_by.iter().map(|s| fix_clause(&subs(&s.fix))).collect();
-        notes.push_str(&format!("; fixed on every one by {}", join_and(&parts)));
+        notes.push_str(&format!("; fixed on every one by {}", join(&parts, "and")));
         let fixes: Vec<Vec<Substitution>> = fixed_by.iter().map(|s| subs(&s.fix)).collect();
         if let Some(meaning) = interpretation(&fixes) {
             notes.push_str(&format!(": {meaning}"));
@@ -686,7 +678,7 @@ pub fn verdict_across(seeds: &[SeedDiagnosis], shares: &[SeedShare]) -> Verdict 
             .collect();
         notes.push_str(&format!(
             "; fixed on some only (luck of the seed, or a partial cause) by {}",
-            join_and(&parts)
+            join(&parts, "and")
         ));
     }
     Verdict {
