@@ -1448,3 +1448,26 @@ fn the_kmpc_solves_its_qps_with_daqp_when_asked() {
         .expect("an error");
     assert!(err.to_string().contains("qp_algorithm"), "{err}");
 }
+
+/// A fixed workload for instruction counts (`valgrind --tool=callgrind` on this test): the
+/// recorded QPs along their runs through `QpSolver` with `QpAlgorithm::Daqp`, as the KMPC
+/// solves them (warm-started), five times over.
+#[test]
+#[ignore]
+fn solve_the_recorded_qps_for_a_profile() {
+    let qps: Vec<DenseQp> = dumped_qps().iter().map(DumpedQp::qp).collect();
+    let settings = QpSettings {
+        algorithm: QpAlgorithm::Daqp,
+        ..QpSettings::default()
+    };
+    let mut iterations = 0;
+    for _ in 0..5 {
+        let mut solver = QpSolver::default();
+        for qp in &qps {
+            let out = solver.solve(qp, &settings);
+            assert_eq!(out.status, QpStatus::Solved);
+            iterations += out.iterations;
+        }
+    }
+    println!("{} solves, {iterations} iterations", 5 * qps.len());
+}

@@ -6,16 +6,19 @@
 //! The method:
 //! - **Least-distance form.** With H = RᵀR (Cholesky, once per solve) and u = R x + R⁻ᵀ f the
 //!   QP becomes `min ½‖u‖² s.t. M u ≤ d`, M = A R⁻¹, d = b + A H⁻¹ f = b − A x₀ (x₀ = −H⁻¹f,
-//!   the unconstrained minimiser). A row with a single non-zero a_ik (a box bound on x_k) has
-//!   M row a_ik · (row k of R⁻¹): a scaled copy, no product. Every M row is a combination of
-//!   the rows of R⁻¹ over the row's non-zeros, computed only when the row first enters the
-//!   working set; feasibility is checked in x, on the sparse rows of A.
+//!   the unconstrained minimiser). A row of M is formed only when its row first joins the
+//!   working set, m_iᵀ = R⁻ᵀ a_iᵀ by a forward substitution that starts at the row's first
+//!   non-zero. A simple bound a_ik x_k ≤ b_i (one non-zero: the torque box) is handled as
+//!   such: its M row is a_ik · (row k of R⁻¹), zero before k, so its substitution covers
+//!   only columns k..n and no product with A is formed; its feasibility check reads one
+//!   entry of x. Feasibility is checked in x, on the sparse rows of A (one or two
+//!   non-zeros for bounds and rate rows).
 //! - **Dual active set.** The dual `min ½ λᵀ M Mᵀ λ + dᵀλ, λ ≥ 0` is solved by a primal
 //!   active-set method on the working set W: λ* solves M_W M_Wᵀ λ* = −d_W; if λ* ≥ 0 the
-//!   primal point is u = −M_Wᵀ λ*, and the most violated row (by distance a_i x − b_i over
-//!   ‖a_i‖) joins W, or, when none is violated, x = x₀ + R⁻¹ u is optimal (every KKT
-//!   condition holds). If some λ*_i < 0, λ steps towards λ* until the first multiplier
-//!   reaches zero and that row leaves W.
+//!   primal point is u = −M_Wᵀ λ*, x = x₀ + R⁻¹ u (a back substitution), and the most
+//!   violated row (by distance, (a_i x − b_i) / ‖a_i‖) joins W; when none is violated, x is
+//!   optimal (every KKT condition holds). If some λ*_i < 0, λ steps towards λ* until the
+//!   first multiplier reaches zero and that row leaves W.
 //! - **Recursive LDLᵀ.** M_W M_Wᵀ = L D Lᵀ is never refactored: a row joining W adds a row
 //!   to L (one forward substitution), a row leaving W is a rank-one update of the trailing
 //!   part (Gill, Golub, Murray and Saunders' method C1). The forward-substitution vector of
@@ -23,17 +26,23 @@
 //!   be the solution (the factor has lost accuracy), λ gets iterative refinement.
 //! - **Dependent rows and infeasibility.** A row whose pivot in D is (relatively) zero
 //!   depends linearly on W; the dual is then linear along the null-space direction p of
-//!   M_Wᵀ (p_j = 1 for the new row) and decreases along it. λ steps along p until a
-//!   multiplier reaches zero, and that row leaves W. When no multiplier decreases (p ≥ 0)
-//!   the dual is unbounded: p is a Farkas certificate (p ≥ 0, A_Wᵀ p = 0, b_Wᵀ p < 0) that
-//!   no x satisfies the rows, checked in x before [`DaqpStatus::Infeasible`] is reported.
+//!   M_Wᵀ (p_j = 1 for the new row, refined iteratively), with slope dᵀp. λ steps along
+//!   ±p, downhill, until a multiplier reaches zero, and that row leaves W. When the slope
+//!   is negative and no multiplier decreases along p (p ≥ 0), the dual is unbounded: p is a
+//!   Farkas certificate (p ≥ 0, A_Wᵀ p = 0, b_Wᵀ p < 0) that no x satisfies the rows,
+//!   checked in x before [`DaqpStatus::Infeasible`] is reported. In an infeasible QP the
+//!   iterates can also grow without the certificate's rows ever meeting; as in DAQP, an
+//!   objective past [`DaqpSettings::objective_bound`] is reported infeasible too, and a
+//!   factor that has lost its accuracy is reported as [`DaqpStatus::Degenerate`] (the
+//!   caller then asks another solver).
 //! - **Warm start.** [`Daqp::solve`] takes a starting working set (an MPC passes the
 //!   previous step's, shifted by one stage); the start is λ = 0, which is dual feasible for
-//!   any W, and rows of it with λ* < 0 leave one per iteration. A start whose rows are
-//!   linearly dependent is dropped (cold start).
+//!   any W, and rows of it with λ* < 0 leave one per iteration (zero steps). A start whose
+//!   rows are linearly dependent is dropped (cold start). The unconstrained minimiser is
+//!   checked first: when it is feasible no row is added.
 //!
 //! The solver keeps its workspace between solves ([`Daqp`]): after the first solve of a size
-//! no solve allocates.
+//! no solve allocates (`tests/daqp.rs` counts).
 
 use crate::math::{DMat, DVec, Real};
 
@@ -194,7 +203,7 @@ impl Ldl {
     }
 
     /// L[r][c] (c < r).
-    #[inline]
+    #[cfg(test)]
     fn at(&self, r: usize, c: usize) -> Real {
         self.l[r * self.stride + c]
     }
@@ -208,21 +217,34 @@ impl Ldl {
         }
     }
 
-    /// Solves Lᵀ out = D⁻¹ y (the second half of L D Lᵀ out = rhs, given L y = rhs).
+    /// Solves Lᵀ out = D⁻¹ y (the second half of L D Lᵀ out = rhs, given L y = rhs), row
+    /// by row of L from the last (each row contiguous).
     fn backward(&self, y: &[Real], out: &mut [Real]) {
-        for k in (0..self.len).rev() {
-            let later: Real = (k + 1..self.len).map(|r| self.at(r, k) * out[r]).sum();
-            out[k] = y[k] / self.d[k] - later;
+        let q = self.len;
+        for ((o, yk), dk) in out[..q].iter_mut().zip(y).zip(&self.d) {
+            *o = yk / dk;
         }
+        self.back_substitute(out);
     }
 
     /// The null-space direction of a factor whose last pivot is zero: Lᵀ p = e_last with
     /// p_last = 1, so that M_Wᵀ p = 0.
     fn null_direction(&self, p: &mut [Real]) {
         let q = self.len;
+        p[..q].fill(0.0);
         p[q - 1] = 1.0;
-        for k in (0..q - 1).rev() {
-            p[k] = -(k + 1..q).map(|r| self.at(r, k) * p[r]).sum::<Real>();
+        self.back_substitute(p);
+    }
+
+    /// Lᵀ out = t in place (t in `out`): row r of L, once out_r is final, is subtracted
+    /// from the earlier entries.
+    fn back_substitute(&self, out: &mut [Real]) {
+        let s = self.stride;
+        for r in (1..self.len).rev() {
+            let v = out[r];
+            if v != 0.0 {
+                axpy(-v, &self.l[r * s..r * s + r], &mut out[..r]);
+            }
         }
     }
 }
@@ -234,55 +256,123 @@ fn grow(v: &mut Vec<Real>, len: usize) {
     }
 }
 
+/// a · b over the shorter length.
 #[inline]
 fn dot(a: &[Real], b: &[Real]) -> Real {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+    let len = a.len().min(b.len());
+    let (a, b) = (&a[..len], &b[..len]);
+    let (mut s0, mut s1) = (0.0, 0.0);
+    let mut i = 0;
+    while i + 1 < len {
+        s0 += a[i] * b[i];
+        s1 += a[i + 1] * b[i + 1];
+        i += 2;
+    }
+    if i < len {
+        s0 += a[i] * b[i];
+    }
+    s0 + s1
 }
 
-/// The rows of A in compressed sparse-row form, with b and each row's norm.
+/// y += alpha · x over the shorter length.
+#[inline]
+fn axpy(alpha: Real, x: &[Real], y: &mut [Real]) {
+    let len = x.len().min(y.len());
+    let (x, y) = (&x[..len], &mut y[..len]);
+    for i in 0..len {
+        y[i] += alpha * x[i];
+    }
+}
+
+/// The rows of A as lists of non-zeros (row i's in slots i·n.., in column order), with b,
+/// each row's norm and feasibility threshold.
 #[derive(Debug, Default)]
 struct Rows {
-    start: Vec<usize>,
+    /// Columns (n).
+    n: usize,
+    /// Non-zeros of each row.
+    count: Vec<usize>,
     col: Vec<usize>,
     val: Vec<Real>,
     b: Vec<Real>,
     /// 1 / ‖a_i‖ (0 for a zero row).
     inv_norm: Vec<Real>,
+    /// The feasibility threshold of each row, tolerance · (1 + |b_i|).
+    threshold: Vec<Real>,
+    /// Rows with at most two non-zeros as (columns, values), padded with a zero value
+    /// (dense rows: empty values).
+    pair_col: Vec<[usize; 2]>,
+    pair_val: Vec<[Real; 2]>,
 }
 
 impl Rows {
-    /// Reads A and b; false on a non-finite entry.
-    fn load(&mut self, a: &DMat, b: &DVec) -> bool {
+    /// Reads A in one pass, column by column (contiguous in its storage), and b; false on a
+    /// non-finite entry. `tolerance` gives each row its feasibility threshold
+    /// tolerance · (1 + |b_i|).
+    fn load(&mut self, a: &DMat, b: &DVec, tolerance: Real) -> bool {
         let (m, n) = a.shape();
-        self.start.clear();
-        self.col.clear();
-        self.val.clear();
-        self.b.clear();
-        self.inv_norm.clear();
-        // Room for a dense A: the capacity then depends on the sizes only, not on the
-        // non-zeros (no allocation once a size has been seen).
-        self.col.reserve(m * n);
-        self.val.reserve(m * n);
-        let data = a.as_slice();
+        self.n = n;
+        self.count.clear();
+        self.count.resize(m, 0);
+        if self.col.len() < m * n {
+            self.col.resize(m * n, 0);
+            self.val.resize(m * n, 0.0);
+        }
         let mut finite = true;
-        for i in 0..m {
-            self.start.push(self.col.len());
-            let mut norm2 = 0.0;
-            for c in 0..n {
-                let v = data[c * m + i];
+        let data = a.as_slice();
+        let count = &mut self.count[..m];
+        for c in 0..n {
+            let column = &data[c * m..(c + 1) * m];
+            for i in 0..m {
+                let v = column[i];
                 if v != 0.0 {
                     finite &= v.is_finite();
-                    self.col.push(c);
-                    self.val.push(v);
-                    norm2 += v * v;
+                    let k = i * n + count[i];
+                    self.col[k] = c;
+                    self.val[k] = v;
+                    count[i] += 1;
                 }
             }
+        }
+        self.b.clear();
+        self.b.extend_from_slice(b.as_slice());
+        finite &= self.b.iter().all(|v| v.is_finite());
+        self.inv_norm.clear();
+        self.threshold.clear();
+        self.pair_col.clear();
+        self.pair_val.clear();
+        for i in 0..m {
+            let base = i * n;
+            let (cols, vals) = (
+                &self.col[base..base + 2.min(n)],
+                &self.val[base..base + 2.min(n)],
+            );
+            match self.count[i] {
+                0 => {
+                    self.pair_col.push([0, 0]);
+                    self.pair_val.push([0.0, 0.0]);
+                }
+                1 => {
+                    self.pair_col.push([cols[0], cols[0]]);
+                    self.pair_val.push([vals[0], 0.0]);
+                }
+                2 => {
+                    self.pair_col.push([cols[0], cols[1]]);
+                    self.pair_val.push([vals[0], vals[1]]);
+                }
+                _ => {
+                    self.pair_col.push([0, 0]);
+                    self.pair_val.push([Real::NAN, Real::NAN]);
+                }
+            }
+            let norm2: Real = self.val[i * n..i * n + self.count[i]]
+                .iter()
+                .map(|v| v * v)
+                .sum();
             self.inv_norm
                 .push(if norm2 > 0.0 { 1.0 / norm2.sqrt() } else { 0.0 });
-            finite &= b[i].is_finite();
-            self.b.push(b[i]);
+            self.threshold.push(tolerance * (1.0 + self.b[i].abs()));
         }
-        self.start.push(self.col.len());
         finite
     }
 
@@ -293,7 +383,8 @@ impl Rows {
     /// (columns, values) of row i.
     #[inline]
     fn row(&self, i: usize) -> (&[usize], &[Real]) {
-        let (s, e) = (self.start[i], self.start[i + 1]);
+        let s = i * self.n;
+        let e = s + self.count[i];
         (&self.col[s..e], &self.val[s..e])
     }
 
@@ -301,7 +392,10 @@ impl Rows {
     #[inline]
     fn times(&self, i: usize, x: &[Real]) -> Real {
         let (cols, vals) = self.row(i);
-        cols.iter().zip(vals).map(|(&c, v)| v * x[c]).sum()
+        match (cols, vals) {
+            ([c], [v]) => v * x[*c],
+            _ => cols.iter().zip(vals).map(|(&c, v)| v * x[c]).sum(),
+        }
     }
 }
 
@@ -310,9 +404,8 @@ impl Rows {
 #[derive(Debug, Default)]
 pub struct Daqp {
     n: usize,
-    /// R⁻¹ (H = RᵀR), row-major n × n, upper triangular; first R itself during the
-    /// factorisation.
-    rinv: Vec<Real>,
+    /// L = Rᵀ, row-major lower triangular (row j of L is column j of R).
+    l: Vec<Real>,
     /// R, row-major upper triangular.
     r: Vec<Real>,
     /// x₀ = −H⁻¹ f.
@@ -381,7 +474,7 @@ impl Daqp {
     }
 
     /// Solves `min ½ xᵀHx + fᵀx s.t. A x ≤ b` from the working set `warm` (row indices of
-    /// A; empty for a cold start). H must be symmetric (only its upper triangle is read).
+    /// A; empty for a cold start). H must be symmetric (its lower triangle is read).
     pub fn solve(
         &mut self,
         h: &DMat,
@@ -398,7 +491,7 @@ impl Daqp {
         }
         // The unconstrained minimiser first: the cold start's first iterate.
         self.x[..self.n].copy_from_slice(&self.x_free[..self.n]);
-        if self.most_violated(settings).is_none() {
+        if self.most_violated().is_none() {
             return DaqpStatus::Solved;
         }
         let mut singular = false;
@@ -454,7 +547,7 @@ impl Daqp {
             if 0.5 * distance2 > settings.objective_bound {
                 return Err(DaqpStatus::Infeasible);
             }
-            let next = self.most_violated(settings);
+            let next = self.most_violated();
             if next.is_some() || !self.work_violated || round == REFINEMENTS {
                 return Ok(next);
             }
@@ -493,11 +586,11 @@ impl Daqp {
         let n = f.len();
         assert!(h.nrows() == n && h.ncols() == n && a.ncols() == n && a.nrows() == b.len());
         self.n = n;
-        if !self.rows.load(a, b) || f.iter().any(|v| !v.is_finite()) {
+        if !self.rows.load(a, b, settings.primal_tolerance) || f.iter().any(|v| !v.is_finite()) {
             return Err(DaqpStatus::NonFinite);
         }
         let m = self.rows.len();
-        grow(&mut self.rinv, n * n);
+        grow(&mut self.l, n * n);
         grow(&mut self.r, n * n);
         for v in [&mut self.x_free, &mut self.u, &mut self.x] {
             grow(v, n);
@@ -529,7 +622,7 @@ impl Daqp {
         }
         self.fwd_valid = 0;
         self.factor(h, settings)?;
-        self.invert_r();
+        self.transpose_r();
         self.unconstrained(f);
         Ok(())
     }
@@ -538,12 +631,13 @@ impl Daqp {
     fn factor(&mut self, h: &DMat, settings: &DaqpSettings) -> Result<(), DaqpStatus> {
         let n = self.n;
         let r = &mut self.r;
+        // Row i of the upper triangle from column i of H's lower one (H is symmetric, and
+        // a column is contiguous in its storage).
+        let hs = h.as_slice();
         let mut max_diag: Real = 0.0;
         for i in 0..n {
-            for j in i..n {
-                r[i * n + j] = h[(i, j)];
-            }
-            max_diag = max_diag.max(h[(i, i)].abs());
+            r[i * n + i..(i + 1) * n].copy_from_slice(&hs[i * n + i..(i + 1) * n]);
+            max_diag = max_diag.max(hs[i * n + i].abs());
         }
         let floor = settings.definite_tolerance * max_diag;
         for k in 0..n {
@@ -560,43 +654,41 @@ impl Daqp {
             }
             let (head, tail) = r.split_at_mut((k + 1) * n);
             let row_k = &head[k * n..];
-            for i in k + 1..n {
+            let rows_below = tail[..(n - k - 1) * n].chunks_exact_mut(n);
+            for (i, row_i) in rows_below.enumerate().map(|(d, row)| (k + 1 + d, row)) {
                 let rki = row_k[i];
-                if rki == 0.0 {
-                    continue;
-                }
-                let row_i = &mut tail[(i - k - 1) * n..(i - k) * n];
-                for j in i..n {
-                    row_i[j] -= rki * row_k[j];
+                if rki != 0.0 {
+                    axpy(-rki, &row_k[i..], &mut row_i[i..]);
                 }
             }
         }
         Ok(())
     }
 
-    /// R⁻¹ row by row from the last: row k = (e_k − Σ_{l>k} R_kl · row l) / R_kk.
-    fn invert_r(&mut self) {
+    /// L = Rᵀ (for the forward substitutions, whose rows are R's columns).
+    fn transpose_r(&mut self) {
         let n = self.n;
-        let (r, rinv) = (&self.r, &mut self.rinv);
+        for i in 0..n {
+            for j in i..n {
+                self.l[j * n + i] = self.r[i * n + j];
+            }
+        }
+    }
+
+    /// y = R⁻ᵀ y in place (forward substitution with L = Rᵀ from row `from`; the entries
+    /// before it are zero).
+    fn solve_rt(l: &[Real], n: usize, from: usize, y: &mut [Real]) {
+        for j in from..n {
+            let row = &l[j * n..(j + 1) * n];
+            y[j] = (y[j] - dot(&row[from..j], &y[from..j])) / row[j];
+        }
+    }
+
+    /// x = R⁻¹ u by back substitution with the rows of R.
+    fn solve_r(r: &[Real], n: usize, u: &[Real], x: &mut [Real]) {
         for k in (0..n).rev() {
-            let (head, tail) = rinv.split_at_mut((k + 1) * n);
-            let row_k = &mut head[k * n..];
-            row_k.fill(0.0);
-            row_k[k] = 1.0;
-            for l in k + 1..n {
-                let rkl = r[k * n + l];
-                if rkl == 0.0 {
-                    continue;
-                }
-                let row_l = &tail[(l - k - 1) * n..(l - k) * n];
-                for j in l..n {
-                    row_k[j] -= rkl * row_l[j];
-                }
-            }
-            let inv = 1.0 / r[k * n + k];
-            for v in &mut row_k[k..] {
-                *v *= inv;
-            }
+            let row = &r[k * n..(k + 1) * n];
+            x[k] = (u[k] - dot(&row[k + 1..], &x[k + 1..n])) / row[k];
         }
     }
 
@@ -604,24 +696,17 @@ impl Daqp {
     fn unconstrained(&mut self, f: &DVec) {
         let n = self.n;
         let v = &mut self.scratch[..n];
-        v.fill(0.0);
-        // v = R⁻ᵀ f = Σ_k f_k (row k of R⁻¹).
-        for k in 0..n {
-            let fk = f[k];
-            if fk != 0.0 {
-                let row = &self.rinv[k * n..(k + 1) * n];
-                for j in k..n {
-                    v[j] += fk * row[j];
-                }
-            }
+        v.copy_from_slice(f.as_slice());
+        Self::solve_rt(&self.l, n, 0, v);
+        for e in v.iter_mut() {
+            *e = -*e;
         }
-        for k in 0..n {
-            self.x_free[k] = -dot(&self.rinv[k * n + k..(k + 1) * n], &v[k..]);
-        }
+        Self::solve_r(&self.r, n, v, &mut self.x_free[..n]);
     }
 
-    /// Computes row i of M = A R⁻¹ if it is not yet: Σ over the row's non-zeros a_ik · (row
-    /// k of R⁻¹) (for a bound, a scaled copy of one row).
+    /// Computes row i of M = A R⁻¹ if it is not yet: m_iᵀ = R⁻ᵀ a_iᵀ by forward substitution
+    /// from the row's first non-zero (before it m_i is zero; for a bound on x_k, a scaled
+    /// row k of R⁻¹).
     fn ensure_m_row(&mut self, i: usize) {
         if self.m_ready[i] {
             return;
@@ -629,22 +714,12 @@ impl Daqp {
         let n = self.n;
         let (cols, vals) = self.rows.row(i);
         let out = &mut self.m[i * n..(i + 1) * n];
+        out.fill(0.0);
         let first = cols.first().copied().unwrap_or(n);
-        out[..first].fill(0.0);
-        if let ([k], [v]) = (cols, vals) {
-            let row = &self.rinv[k * n..(k + 1) * n];
-            for j in *k..n {
-                out[j] = v * row[j];
-            }
-        } else {
-            out[first..].fill(0.0);
-            for (&k, &v) in cols.iter().zip(vals) {
-                let row = &self.rinv[k * n..(k + 1) * n];
-                for j in k..n {
-                    out[j] += v * row[j];
-                }
-            }
+        for (&k, &v) in cols.iter().zip(vals) {
+            out[k] = v;
         }
+        Self::solve_rt(&self.l, n, first, out);
         self.m_first[i] = first;
         self.m_ready[i] = true;
     }
@@ -759,17 +834,15 @@ impl Daqp {
         u.fill(0.0);
         for (k, &row) in self.work.iter().enumerate() {
             let l = self.lambda[k];
-            if l == 0.0 {
-                continue;
-            }
-            let from = self.m_first[row];
-            let m = &self.m[row * n..(row + 1) * n];
-            for j in from..n {
-                u[j] -= l * m[j];
+            if l != 0.0 {
+                let from = self.m_first[row];
+                axpy(-l, &self.m[row * n + from..(row + 1) * n], &mut u[from..]);
             }
         }
-        for k in 0..n {
-            self.x[k] = self.x_free[k] + dot(&self.rinv[k * n + k..(k + 1) * n], &u[k..]);
+        let x = &mut self.x[..n];
+        Self::solve_r(&self.r, n, u, x);
+        for (xi, x0) in x.iter_mut().zip(&self.x_free) {
+            *xi += x0;
         }
         dot(u, u)
     }
@@ -777,29 +850,40 @@ impl Daqp {
     /// Records every row's slack at x and returns the row outside the working set that x
     /// violates most (by distance, (a_i x − b_i) / ‖a_i‖), if any beyond the tolerance
     /// (rejected rows and rows of the working set only set `rejected_violated`).
-    fn most_violated(&mut self, settings: &DaqpSettings) -> Option<usize> {
-        let mut worst: Option<(usize, Real)> = None;
+    fn most_violated(&mut self) -> Option<usize> {
+        let rows = &self.rows;
+        let (m, stride) = (rows.len(), rows.n);
         let x = &self.x[..self.n];
-        self.rejected_violated = false;
-        self.work_violated = false;
-        for i in 0..self.rows.len() {
-            let b = self.rows.b[i];
-            let s = b - self.rows.times(i, x);
+        let (mut worst, mut worst_distance) = (None, 0.0);
+        let (mut rejected, mut work) = (false, false);
+        for i in 0..m {
+            let ([c0, c1], [v0, v1]) = (rows.pair_col[i], rows.pair_val[i]);
+            let ax = if rows.count[i] <= 2 {
+                v0 * x[c0] + v1 * x[c1]
+            } else {
+                let base = i * stride;
+                (base..base + rows.count[i])
+                    .map(|k| rows.val[k] * x[rows.col[k]])
+                    .sum()
+            };
+            let s = rows.b[i] - ax;
             self.slack[i] = s;
-            if -s <= settings.primal_tolerance * (1.0 + b.abs()) {
+            if -s <= rows.threshold[i] {
                 continue;
             }
             if self.in_work[i] || self.rejected[i] {
-                self.rejected_violated = true;
-                self.work_violated |= self.in_work[i];
+                rejected = true;
+                work |= self.in_work[i];
                 continue;
             }
-            let distance = -s * self.rows.inv_norm[i];
-            if worst.is_none_or(|(_, w)| distance > w) {
-                worst = Some((i, distance));
+            let distance = -s * rows.inv_norm[i];
+            if worst.is_none() || distance > worst_distance {
+                (worst, worst_distance) = (Some(i), distance);
             }
         }
-        worst.map(|(i, _)| i)
+        self.rejected_violated = rejected;
+        self.work_violated = work;
+        worst
     }
 
     /// The dependent case. The dual objective is linear along the null-space direction p
@@ -1049,7 +1133,7 @@ mod tests {
         );
     }
 
-    /// The factorisation pieces: R⁻¹ R = I, RᵀR = H and x₀ = −H⁻¹ f.
+    /// The factorisation pieces: RᵀR = H, L = Rᵀ and x₀ = −H⁻¹ f.
     #[test]
     fn the_hessian_factor_and_the_unconstrained_minimiser() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
@@ -1065,9 +1149,9 @@ mod tests {
             DaqpStatus::Solved
         );
         let r = DMat::from_fn(n, n, |i, j| if j >= i { s.r[i * n + j] } else { 0.0 });
-        let rinv = DMat::from_fn(n, n, |i, j| if j >= i { s.rinv[i * n + j] } else { 0.0 });
+        let l = DMat::from_fn(n, n, |i, j| if j <= i { s.l[i * n + j] } else { 0.0 });
         assert!((r.transpose() * &r - &h).amax() < 1e-12 * h.amax());
-        assert!((&rinv * &r - DMat::identity(n, n)).amax() < 1e-10);
+        assert_eq!(l, r.transpose());
         let x = DVec::from_column_slice(s.x());
         assert!((&h * x + &f).amax() < 1e-10);
     }

@@ -271,6 +271,8 @@ pub struct QpSolver {
     daqp_keys: Vec<RowKey>,
     /// Its warm start for the current QP (row indices).
     daqp_warm: Vec<usize>,
+    /// The previous keys, encoded and sorted.
+    daqp_codes: Vec<u64>,
 }
 
 /// Rows violated by `x` beyond the feasibility tolerance.
@@ -446,17 +448,21 @@ impl QpSolver {
     /// receding horizon moves each constraint one step earlier), into `daqp_warm`.
     fn shifted_working_set(&mut self, qp: &DenseQp) {
         self.daqp_warm.clear();
-        if qp.keys.len() != qp.b.len() {
+        if qp.keys.len() != qp.b.len() || self.daqp_keys.is_empty() {
             return;
         }
+        let code = |k: &RowKey, shift: u32| {
+            (u64::from(k.family) << 56)
+                | (u64::from(k.step + shift) << 32)
+                | (u64::from(k.index) << 1)
+                | u64::from(k.upper)
+        };
+        self.daqp_codes.clear();
+        self.daqp_codes
+            .extend(self.daqp_keys.iter().map(|k| code(k, 0)));
+        self.daqp_codes.sort_unstable();
         for (r, k) in qp.keys.iter().enumerate() {
-            let was_active = self.daqp_keys.iter().any(|a| {
-                a.family == k.family
-                    && a.index == k.index
-                    && a.upper == k.upper
-                    && a.step == k.step + 1
-            });
-            if was_active {
+            if self.daqp_codes.binary_search(&code(k, 1)).is_ok() {
                 self.daqp_warm.push(r);
             }
         }
