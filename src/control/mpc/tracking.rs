@@ -148,19 +148,51 @@ fn cost_terms(
             blk -= s_des.rows(i * p, p);
         }
     }
-    let qphi = DMat::from_fn(n * p, nu, |r, c| q_diag[r] * phi[(r, c)]);
+    let qphi = weighted_rows(&q_diag, phi);
     let mut h = DMat::zeros(nv, nv);
     let mut f = DVec::zeros(nv);
     let hu = phi.transpose() * &qphi * 2.0;
     h.view_mut((0, 0), (nu, nu)).copy_from(&hu);
-    let fu = qphi.transpose() * &target * 2.0;
-    f.rows_mut(0, nu).copy_from(&fu);
+    transposed_times(&qphi, &target, f.rows_mut(0, nu).as_mut_slice());
+    for v in f.rows_mut(0, nu).iter_mut() {
+        *v *= 2.0;
+    }
     add_input_cost(&mut h, &mut f, cost, tau_prev);
     if let Some(w) = slack_weight {
         h[(nu, nu)] = 2.0 * w;
         f[nu] = w;
     }
     (h, f)
+}
+
+/// diag(q) Φ, column by column (the products q_r Φ_rc of `DMat::from_fn`, each column a
+/// contiguous slice).
+fn weighted_rows(q: &DVec, phi: &DMat) -> DMat {
+    let mut out = phi.clone();
+    let rows = phi.nrows().max(1);
+    let q = q.as_slice();
+    for column in out.as_mut_slice().chunks_exact_mut(rows) {
+        for (v, w) in column.iter_mut().zip(q) {
+            *v *= w;
+        }
+    }
+    out
+}
+
+/// out = Mᵀ t with the arithmetic of nalgebra's `m.transpose() * t` (for one column:
+/// out_c = M_0c t_0, then out_c = M_rc t_r + out_c for r = 1, 2, …), reading each column
+/// of M as a contiguous slice instead of copying the transpose.
+fn transposed_times(m: &DMat, t: &DVec, out: &mut [Real]) {
+    let rows = m.nrows();
+    assert!(rows > 0 && t.len() == rows && out.len() == m.ncols());
+    let t = t.as_slice();
+    for (o, column) in out.iter_mut().zip(m.as_slice().chunks_exact(rows)) {
+        let mut acc = column[0] * t[0];
+        for (v, tr) in column[1..].iter().zip(&t[1..]) {
+            acc += v * tr;
+        }
+        *o = acc;
+    }
 }
 
 /// Adds the input term of the cost to H and f.
@@ -264,11 +296,11 @@ fn visibility_rows(
             (0.5 * (lo + hi), 0.5 * (hi - lo).max(0.0))
         })
         .unzip();
+    let (centres, reaches) = interval_sums(phi, &mid, &half);
     for r in 0..n * p {
         let upper = if r % 2 == 0 { w } else { hgt } - margin;
         let lower = margin;
-        let centre: Real = (0..nu).map(|c| phi[(r, c)] * mid[c]).sum();
-        let reach: Real = (0..nu).map(|c| phi[(r, c)].abs() * half[c]).sum();
+        let (centre, reach) = (centres[r], reaches[r]);
         let free = pred.free[r] + centre;
         let free_raw = pred.free[r];
         for (violable, bound, upper, sign) in [
@@ -289,6 +321,22 @@ fn visibility_rows(
         }
     }
     vis_rows
+}
+
+/// For every row r of Φ: Σ_c Φ_rc mid_c and Σ_c |Φ_rc| half_c, each summed over c in order
+/// from the neutral element of `Iterator::sum` (the same sums, to the last bit, as summing
+/// row r alone), column by column so that each column is a contiguous slice.
+fn interval_sums(phi: &DMat, mid: &[Real], half: &[Real]) -> (Vec<Real>, Vec<Real>) {
+    let rows = phi.nrows();
+    let zero: Real = std::iter::empty::<Real>().sum();
+    let (mut centre, mut reach) = (vec![zero; rows], vec![zero; rows]);
+    for ((column, &m), &h) in phi.as_slice().chunks_exact(rows.max(1)).zip(mid).zip(half) {
+        for ((c, r), &v) in centre.iter_mut().zip(reach.iter_mut()).zip(column) {
+            *c += v * m;
+            *r += v.abs() * h;
+        }
+    }
+    (centre, reach)
 }
 
 /// The constraint rows of a QP as they are built: A row after row in one buffer, b and the
@@ -332,5 +380,65 @@ impl Rows {
             DVec::from_vec(self.b),
             self.keys,
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// A Φ-like matrix with zero blocks, signed zeros and a spread of magnitudes.
+    fn random_phi(rng: &mut rand_chacha::ChaCha8Rng, rows: usize, cols: usize) -> DMat {
+        DMat::from_fn(rows, cols, |r, c| match rng.random_range(0..8) {
+            0 => 0.0,
+            1 => -0.0,
+            2 => rng.random_range(-1e-12..1e-12),
+            _ if r < c => 0.0,
+            _ => rng.random_range(-50.0..50.0),
+        })
+    }
+
+    /// The QP data's faster products give the values of the expressions they replace, to
+    /// the last bit: diag(q) Φ of `DMat::from_fn`, (qΦ)ᵀ t and nalgebra's product, and the
+    /// interval sums and their row-by-row iterator sums.
+    #[test]
+    fn the_qp_data_products_are_the_replaced_expressions_to_the_last_bit() {
+        let bits = |m: &[Real]| m.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(23);
+        for case in 0..30 {
+            let (rows, cols) = ([120, 96, 8, 7][case % 4], [30, 31, 6, 2][case % 4]);
+            let phi = random_phi(&mut rng, rows, cols);
+            let q = DVec::from_fn(rows, |r, _| if r + 8 >= rows { 100.0 } else { 1.0 });
+            let t = DVec::from_fn(rows, |_, _| rng.random_range(-300.0..300.0));
+            let qphi = weighted_rows(&q, &phi);
+            let reference = DMat::from_fn(rows, cols, |r, c| q[r] * phi[(r, c)]);
+            assert_eq!(
+                bits(qphi.as_slice()),
+                bits(reference.as_slice()),
+                "case {case}: qΦ"
+            );
+            let mut f = vec![0.0; cols];
+            transposed_times(&qphi, &t, &mut f);
+            let f_ref = qphi.transpose() * &t;
+            assert_eq!(bits(&f), bits(f_ref.as_slice()), "case {case}: f");
+            let mid: Vec<Real> = (0..cols).map(|_| rng.random_range(-10.0..10.0)).collect();
+            let half: Vec<Real> = (0..cols).map(|_| rng.random_range(0.0..5.0)).collect();
+            let (centre, reach) = interval_sums(&phi, &mid, &half);
+            for r in 0..rows {
+                let c_ref: Real = (0..cols).map(|c| phi[(r, c)] * mid[c]).sum();
+                let r_ref: Real = (0..cols).map(|c| phi[(r, c)].abs() * half[c]).sum();
+                assert_eq!(
+                    centre[r].to_bits(),
+                    c_ref.to_bits(),
+                    "case {case}: centre {r}"
+                );
+                assert_eq!(
+                    reach[r].to_bits(),
+                    r_ref.to_bits(),
+                    "case {case}: reach {r}"
+                );
+            }
+        }
     }
 }
