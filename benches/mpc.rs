@@ -4,7 +4,11 @@
 //! Goals: `arkf_kmpc` step median ≤ 100 µs, and its 6 s run ≤ 3× the wall time of the
 //! `ibvs` run of the same scene, measured in the same group. The oracle NMPCs (goal ≤ 50 ms
 //! per step) on 2 s runs. Also `experiment table3` (700 runs, goal ≤ 30 s on 2 cores), timed
-//! once and printed, and one of its runs measured.
+//! once and printed, and one of its runs measured. The QP solvers on their own (group
+//! `qp`): the QPs of a 2 s `arkf_kmpc` run (recorded through `qp::record_qps`), solved along
+//! the run by `QpSolver` with `qp_algorithm` `daqp` and `chain`, and one by one, cold, by the
+//! DAQP-class dual active set (`control::mpc::daqp`); the time per QP is the printed time
+//! over the number of QPs.
 
 mod common;
 
@@ -58,5 +62,57 @@ fn nonlinear(c: &mut Criterion) {
     common::closed_loop_runs(c, "nmpc_2s", &scene, &kinds, 2.0, (10, 20), false);
 }
 
-criterion_group!(benches, closed_loop, nonlinear, table_3);
+/// The QP solvers on the QPs of one `arkf_kmpc` run on `han2024_2dof` (group `qp`, module
+/// docs).
+fn qp_solvers(c: &mut Criterion) {
+    use servoscope::control::mpc::daqp::{Daqp, DaqpSettings};
+    use servoscope::control::mpc::qp::{self, QpAlgorithm, QpSettings, QpSolver};
+    let scene = servoscope::scene::load("han2024_2dof").unwrap();
+    let spec = servoscope::sim::RunSpec {
+        controller: servoscope::control::resolve("arkf_kmpc", &scene.controller_presets).unwrap(),
+        seed: 1,
+        duration_secs: 2.0,
+    };
+    let (_, recorded) = qp::record_qps(|| servoscope::sim::run_headless(&scene, &spec).unwrap());
+    let qps: Vec<qp::DenseQp> = recorded.into_iter().map(|r| r.qp).collect();
+    println!("qp: {} QPs of a 2 s arkf_kmpc run", qps.len());
+    let mut g = c.benchmark_group("qp");
+    g.sample_size(20).measurement_time(Duration::from_secs(10));
+    for (name, algorithm) in [
+        ("daqp_along_the_run", QpAlgorithm::Daqp),
+        ("chain_along_the_run", QpAlgorithm::Chain),
+    ] {
+        let settings = QpSettings {
+            algorithm,
+            ..QpSettings::default()
+        };
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                let mut solver = QpSolver::default();
+                for q in &qps {
+                    std::hint::black_box(solver.solve(q, &settings));
+                }
+            })
+        });
+    }
+    let settings = DaqpSettings::default();
+    let mut solver = Daqp::default();
+    g.bench_function("daqp_cold_each", |b| {
+        b.iter(|| {
+            for q in &qps {
+                std::hint::black_box(solver.solve(
+                    &q.hessian,
+                    &q.gradient,
+                    &q.a,
+                    &q.b,
+                    &[],
+                    &settings,
+                ));
+            }
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, closed_loop, nonlinear, table_3, qp_solvers);
 criterion_main!(benches);
