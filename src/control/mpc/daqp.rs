@@ -574,7 +574,7 @@ impl Daqp {
         }
     }
 
-    /// Sizes the workspace, reads the rows, factors H and computes R⁻¹ and x₀.
+    /// Sizes the workspace, reads the rows, factors H (R and L = Rᵀ) and computes x₀.
     fn setup(
         &mut self,
         h: &DMat,

@@ -711,8 +711,11 @@ fn finish(
     }
 }
 
-/// A QP recorded by [`record_qps`], with the inputs it was built from (named by its builder;
-/// the KMPC's: `phi`, `free`, `s_des`, `tau_prev`, `tau_max`, `settings`).
+/// A QP recorded by [`record_qps`], with the inputs it was built from, named by its builder.
+/// The KMPC's: `phi` (Φ), `free` (s̄), `s_des`, `tau_prev`, `tau_max` (columns) and
+/// `settings`, one row: horizon N, feature weight, terminal weight, torque weight, 1 for the
+/// `increment` torque cost, Δτ_max, 1 with visibility, its margin px, image width and height
+/// px, and the slack weight (NaN when the QP has no slack).
 #[derive(Debug, Clone)]
 pub struct RecordedQp {
     /// The QP as it went to the solver.
