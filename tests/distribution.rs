@@ -232,3 +232,80 @@ fn the_qp_algorithms_give_the_same_noisy_kmpc_distributions() {
         failures.concat()
     );
 }
+
+/// One study's final errors and convergence, by (scene, controller, σ), from the `details`
+/// of `experiment noise --json`.
+type Samples = std::collections::BTreeMap<(String, String, String), (Vec<f64>, usize)>;
+
+fn study_file(var: &str) -> Samples {
+    let path = std::env::var(var).unwrap_or_else(|_| panic!("set {var} to a noise study's JSON"));
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
+    let doc: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let mut out = Samples::new();
+    for run in doc["details"]["runs"].as_array().expect("details.runs") {
+        let key = (
+            run["scene"].as_str().unwrap().to_string(),
+            run["controller"].as_str().unwrap().to_string(),
+            run["sigma_px"].to_string(),
+        );
+        let entry = out.entry(key).or_default();
+        entry
+            .0
+            .push(run["final_error_px"].as_f64().unwrap_or(f64::NAN));
+        entry.1 += usize::from(run["converged"].as_bool().unwrap());
+    }
+    out
+}
+
+/// Two builds judged by the same criteria as the QP algorithms above: the same
+/// `experiment noise --json` run with each build (SERVOSCOPE_STUDY_BEFORE, _AFTER), then
+/// every (scene, controller, σ) with σ > 0 must pass both tests at α and agree on
+/// convergence within one run, and every σ = 0 run must give the same final error to the
+/// printed digits (docs/PERFORMANCE.md, "Results by distribution").
+#[test]
+#[ignore = "compares two study files: set SERVOSCOPE_STUDY_BEFORE and SERVOSCOPE_STUDY_AFTER"]
+fn two_builds_give_the_same_noise_study_distributions() {
+    let (before, after) = (
+        study_file("SERVOSCOPE_STUDY_BEFORE"),
+        study_file("SERVOSCOPE_STUDY_AFTER"),
+    );
+    assert_eq!(
+        before.keys().collect::<Vec<_>>(),
+        after.keys().collect::<Vec<_>>(),
+        "the two studies have different cells"
+    );
+    let mut failures = Vec::new();
+    for (key, (a, a_conv)) in &before {
+        let (b, b_conv) = &after[key];
+        let (scene, controller, sigma) = key;
+        let line = if sigma.parse::<f64>().unwrap() == 0.0 {
+            let same = a
+                .iter()
+                .zip(b)
+                .all(|(x, y)| format!("{x:.3e}") == format!("{y:.3e}"));
+            let line = format!("{scene} {controller} σ 0: printed digits the same: {same}\n");
+            if !same {
+                failures.push(line.clone());
+            }
+            line
+        } else {
+            let mw = mann_whitney_p(a, b);
+            let (d, ks) = kolmogorov_smirnov(a, b);
+            let line = format!(
+                "{scene} {controller} σ {sigma}: converged {a_conv}/{} vs {b_conv}/{}, Mann–Whitney p = {mw:.3}, KS D = {d:.3} p = {ks:.3}\n",
+                a.len(),
+                b.len()
+            );
+            if mw < ALPHA || ks < ALPHA || a_conv.abs_diff(*b_conv) > 1 {
+                failures.push(line.clone());
+            }
+            line
+        };
+        eprint!("{line}");
+    }
+    assert!(
+        failures.is_empty(),
+        "the builds differ:\n{}",
+        failures.concat()
+    );
+}

@@ -387,7 +387,11 @@ fn kinematic_prediction(g: &DMat, s0: &DVec, h: usize) -> Prediction {
             phi.view_mut(((i - 1) * p, j * n), (p, n)).copy_from(g);
         }
     }
-    Prediction { free, phi }
+    Prediction {
+        free,
+        phi,
+        toeplitz: None,
+    }
 }
 
 impl KinMpc {

@@ -1,8 +1,9 @@
 //! Koopman MPC for uncalibrated IBVS (Han 2024 §4.3, Algorithm 3): each step the image
 //! Jacobian estimate L̂ (ARKF or KF) and the Koopman model give the linear prediction
 //! (36)–(37) over N_p steps — z(i+1) = A z(i) + B τ(i), s(i+1) = s(i) + L̂ Ĵc(q) Δt q̇(i) with
-//! q̇(i) read from z(i) — and a condensed QP in the torques is solved by clarabel under the
-//! visibility (38), torque (39a) and torque-rate (39b) constraints.
+//! q̇(i) read from z(i) — and a condensed QP in the torques is solved under the visibility
+//! (38), torque (39a) and torque-rate (39b) constraints (by the DAQP-class dual active set
+//! unless `qp_algorithm` says otherwise; clarabel takes over when it fails).
 //!
 //! Three kinds share this file, differing in defaults only:
 //! - `arkf_kmpc`: the paper's cost (40), Σ‖s_d − s‖²_F + ‖s_d − s(N)‖²_R + Σ‖τ‖²_G;
@@ -23,7 +24,9 @@
 
 use super::cost;
 use super::qp::{DenseQp, QpAlgorithm, QpMethod, QpSettings, QpSolution, QpSolver, QpStatus};
-use super::tracking::{self, InputBounds, Prediction, TrackingCost, VisibilityBounds};
+use super::tracking::{
+    self, InputBounds, Prediction, ToeplitzFactors, TrackingCost, VisibilityBounds,
+};
 use crate::control::{
     Command, ControlError, ControlOutput, Controller, JacobianFeed, Observation, Prior,
     VisibleFeatures,
@@ -214,60 +217,78 @@ impl Kmpc {
 /// The parts of the condensed prediction (36)–(37) that depend only on the Koopman model
 /// and the horizon, computed once per controller. With E reading q̇ out of the lifted state
 /// (rows dof..2·dof of z, the state being [q; q̇] first), the feature map of a step is
-/// M = L̂ Ĵc Δt E, so every product M X is (L̂ Ĵc Δt)(E X): only the q̇ rows of Aʳ B are
-/// kept, and block (i, j) of Φ is Σ_{r<i−1−j} L̂ Ĵc Δt (E Aʳ B).
-///
-/// The free response still steps z(l + 1) = A z(l) (N products with A): summing the
-/// precomputed E Aˡ instead would round differently, and the results are kept to the last
-/// bit (a noisy closed loop amplifies a change in the last bit into a different run).
+/// M = L̂ Ĵc Δt E, so every product M X is (L̂ Ĵc Δt)(E X): only the q̇ rows of the model's
+/// powers are kept. Per step only the products with L = L̂ Ĵc Δt remain:
+/// - the free response s̄(i) = s0 + L (E Σ_{l≤i} Aˡ) z0, from precomputed dof × N_lift sums
+///   (instead of stepping z(l + 1) = A z(l) N times);
+/// - block (i, j) of Φ is L D_{i−j} with D_t = Σ_{r<t} E Aʳ B (dof × m), also precomputed;
+///   the QP's cost is formed from L and the D_t (see [`ToeplitzFactors`]).
 struct ModelPowers {
-    /// E Aʳ B (dof × m), r = 0..N−1.
-    input_rows: Vec<DMat>,
+    /// [D_0 … D_{N−1}] with D_t = Σ_{r<t} E Aʳ B (dof × N·m; D_0 = 0: τ(i) moves s first
+    /// at step i + 2).
+    input_sums: DMat,
+    /// (E Σ_{l≤i} Aˡ)ᵀ (N_lift × dof, so that each of its rows is a contiguous column),
+    /// i = 0..N−1.
+    free_rows: Vec<DMat>,
 }
 
 impl ModelPowers {
     fn new(model: &KoopmanModel, dof: usize, horizon: usize) -> Self {
+        let (nz, m) = model.b.shape();
         let mut a_pow_b = model.b.clone(); // Aʳ B
-        let mut input_rows = Vec::with_capacity(horizon);
-        for _ in 0..horizon {
-            input_rows.push(a_pow_b.rows(dof, dof).into_owned());
+        let mut input_sums = DMat::zeros(dof, horizon * m);
+        for t in 1..horizon {
+            let previous = input_sums.columns((t - 1) * m, m) + a_pow_b.rows(dof, dof);
+            input_sums.columns_mut(t * m, m).copy_from(&previous);
             a_pow_b = &model.a * &a_pow_b;
         }
-        Self { input_rows }
+        let mut e_pow = DMat::from_fn(dof, nz, |r, c| Real::from(u8::from(c == dof + r))); // E Aˡ
+        let mut free_rows = Vec::with_capacity(horizon);
+        let mut sum = DMat::zeros(dof, nz);
+        for _ in 0..horizon {
+            sum += &e_pow;
+            free_rows.push(sum.transpose());
+            e_pow = &e_pow * &model.a;
+        }
+        Self {
+            input_sums,
+            free_rows,
+        }
     }
 
-    /// The prediction of the visible feature rows from `s0` and the lifted state `z0`
-    /// under `model`, with `ljc` = L̂ Ĵc Δt of those rows (p × dof).
-    fn condense(&self, model: &KoopmanModel, ljc: &DMat, s0: &DVec, z0: &DVec) -> Prediction {
-        let (p, n) = (ljc.nrows(), self.input_rows.len());
-        let (dof, m) = self.input_rows[0].shape();
-        // The free sums Σ_{l<i} Aˡ z0, of which M reads the q̇ rows.
-        let mut z = z0.clone();
-        let mut z_sum = DVec::zeros(z0.len());
+    /// The prediction of the visible feature rows from `s0` and the lifted state `z0`,
+    /// with `ljc` = L̂ Ĵc Δt of those rows (p × dof).
+    fn condense(&self, ljc: &DMat, s0: &DVec, z0: &DVec) -> Prediction {
+        let (p, n) = (ljc.nrows(), self.free_rows.len());
+        let (dof, m) = (ljc.ncols(), self.input_sums.ncols() / n);
         let mut free = DVec::zeros(n * p);
-        for i in 0..n {
-            z_sum += &z;
-            let s_i = s0 + ljc * z_sum.rows(dof, dof);
-            free.rows_mut(i * p, p).copy_from(&s_i);
-            if i + 1 < n {
-                z = &model.a * &z;
+        let mut qd_sum = vec![0.0; dof];
+        for (i, w) in self.free_rows.iter().enumerate() {
+            // E Σ_{l≤i} Aˡ z0.
+            for (v, column) in qd_sum.iter_mut().zip(w.column_iter()) {
+                *v = column.dot(z0);
+            }
+            for r in 0..p {
+                let moved: Real = (0..dof).map(|d| ljc[(r, d)] * qd_sum[d]).sum();
+                free[i * p + r] = s0[r] + moved;
             }
         }
-        // Γ_r = M Aʳ B; C_t = Σ_{r<t} Γ_r; block (i, j) of Φ is C_{i−1−j} (row block
-        // i = 1..N, column block j = 0..N−1).
-        let mut cum = vec![DMat::zeros(p, m)];
-        for t in 1..n {
-            let next = &cum[t - 1] + ljc * &self.input_rows[t - 1];
-            cum.push(next);
-        }
+        let blocks = ljc * &self.input_sums; // [L D_0 … L D_{N−1}]
         let mut phi = DMat::zeros(n * p, n * m);
-        for i in 1..=n {
-            for j in 0..i.saturating_sub(1) {
-                phi.view_mut(((i - 1) * p, j * m), (p, m))
-                    .copy_from(&cum[i - 1 - j]);
+        for i in 0..n {
+            for j in 0..i {
+                phi.view_mut((i * p, j * m), (p, m))
+                    .copy_from(&blocks.columns((i - j) * m, m));
             }
         }
-        Prediction { free, phi }
+        Prediction {
+            free,
+            phi,
+            toeplitz: Some(ToeplitzFactors {
+                left: ljc.clone(),
+                right: self.input_sums.clone(),
+            }),
+        }
     }
 }
 
@@ -309,8 +330,7 @@ impl Kmpc {
         let ljc = visible.rows_of(l_hat) * &jc * self.prior.dt_secs; // p × dof
         let x: Vec<Real> = obs.q.iter().chain(obs.qd.iter()).copied().collect();
         let z0 = self.model.lift(&x);
-        self.powers
-            .condense(&self.model, &ljc, &visible.measured_px, &z0)
+        self.powers.condense(&ljc, &visible.measured_px, &z0)
     }
 
     /// Solves the step's QP; when it is infeasible with visibility rows, solves it again
@@ -591,7 +611,7 @@ mod tests {
     fn condensed_prediction_equals_stepping_the_model() {
         let (model, m_rows, s0, z0, _) = setup();
         let n = 15;
-        let pred = powers(&model, &m_rows, n).condense(&model, &ljc(&m_rows), &s0, &z0);
+        let pred = powers(&model, &m_rows, n).condense(&ljc(&m_rows), &s0, &z0);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let u = DVec::from_fn(2 * n, |_, _| rng.random_range(-5.0..5.0));
         let condensed = &pred.free + &pred.phi * &u;
@@ -654,7 +674,7 @@ mod tests {
             let n = s.horizon_steps;
             let tau_prev = DVec::from_vec(vec![0.3, -0.2]);
             let tau_max = DVec::from_element(2, 1e6);
-            let pred = powers(&model, &m_rows, n).condense(&model, &ljc(&m_rows), &s0, &z0);
+            let pred = powers(&model, &m_rows, n).condense(&ljc(&m_rows), &s0, &z0);
             let (qp, vis) = build_qp(&s, &pred, &s_des, &tau_prev, &tau_max, (1024, 1024), None);
             assert_eq!(vis, 0);
             let sol = crate::control::mpc::qp::solve(&qp, &QpSettings::default());
@@ -699,8 +719,7 @@ mod tests {
         };
         let tau_prev = DVec::from_vec(vec![9.8, -9.9]);
         let tau_max = DVec::from_element(2, 10.0);
-        let pred =
-            powers(&model, &m_rows, s.horizon_steps).condense(&model, &ljc(&m_rows), &s0, &z0);
+        let pred = powers(&model, &m_rows, s.horizon_steps).condense(&ljc(&m_rows), &s0, &z0);
         let (qp, _) = build_qp(&s, &pred, &s_des, &tau_prev, &tau_max, (1024, 1024), None);
         let sol = crate::control::mpc::qp::solve(&qp, &QpSettings::default());
         assert!(sol.status.usable());

@@ -456,6 +456,7 @@ impl Sqp {
                 Prediction {
                     free: &nominal.0 - &jac * &u,
                     phi: jac,
+                    toeplitz: None,
                 }
             });
             let sol = subproblem(

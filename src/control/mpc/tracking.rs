@@ -60,6 +60,19 @@ pub(crate) struct Prediction {
     pub free: DVec,
     /// Φ (N·p × N·m).
     pub phi: DMat,
+    /// When Φ is block lower-triangular Toeplitz with factored blocks, the factors; the
+    /// cost is then formed from them instead of from Φ's N·p rows (the same H and f up to
+    /// rounding).
+    pub toeplitz: Option<ToeplitzFactors>,
+}
+
+/// The factors of a block lower-triangular Toeplitz Φ: block (i, j) is L D_{i−j} for
+/// j ≤ i and zero above (the KMPC: L = L̂ Ĵc Δt of the visible rows, D_t = Σ_{r<t} E Aʳ B).
+pub(crate) struct ToeplitzFactors {
+    /// L (p × k).
+    pub left: DMat,
+    /// [D_0 D_1 … D_{N−1}] (k × N·m).
+    pub right: DMat,
 }
 
 /// The condensed QP for the target `s_des`: one vector of p outputs for every step, or
@@ -84,7 +97,8 @@ pub(crate) fn build_qp(
     let nu = n * m;
     let nv = nu + usize::from(slack_weight.is_some());
     let (h, f) = cost_terms(cost, pred, s_des, &bounds.prev, slack_weight, nv);
-    let mut rows = Rows::new(nv);
+    // The input rows (box and rate, both sides), some visibility rows and the slack's.
+    let mut rows = Rows::new(nv, 4 * nu + p + 1);
     input_rows(&mut rows, bounds, n);
     let lazy_start = rows.len();
     let vis_rows = if vis.enabled {
@@ -136,8 +150,6 @@ fn cost_terms(
     let m = tau_prev.len();
     let p = pred.free.len() / n;
     let nu = n * m;
-    let mut q_diag = DVec::from_element(n * p, cost.feature_weight);
-    q_diag.rows_mut((n - 1) * p, p).fill(cost.terminal_weight);
     let phi = &pred.phi;
     let mut target = pred.free.clone();
     for i in 0..n {
@@ -148,12 +160,19 @@ fn cost_terms(
             blk -= s_des.rows(i * p, p);
         }
     }
-    let qphi = weighted_rows(&q_diag, phi);
     let mut h = DMat::zeros(nv, nv);
     let mut f = DVec::zeros(nv);
-    let hu = phi.transpose() * &qphi * 2.0;
-    h.view_mut((0, 0), (nu, nu)).copy_from(&hu);
-    transposed_times(&qphi, &target, f.rows_mut(0, nu).as_mut_slice());
+    if let Some(factors) = &pred.toeplitz {
+        let weights = (cost.feature_weight, cost.terminal_weight);
+        toeplitz_products(factors, weights, &target, &mut h, &mut f);
+    } else {
+        let mut q_diag = DVec::from_element(n * p, cost.feature_weight);
+        q_diag.rows_mut((n - 1) * p, p).fill(cost.terminal_weight);
+        let qphi = weighted_rows(&q_diag, phi);
+        let hu = phi.transpose() * &qphi * 2.0;
+        h.view_mut((0, 0), (nu, nu)).copy_from(&hu);
+        transposed_times(&qphi, &target, f.rows_mut(0, nu).as_mut_slice());
+    }
     for v in f.rows_mut(0, nu).iter_mut() {
         *v *= 2.0;
     }
@@ -163,6 +182,74 @@ fn cost_terms(
         f[nu] = w;
     }
     (h, f)
+}
+
+/// 2 ΦᵀQΦ into the leading N·m × N·m block of `h` and ΦᵀQt into the leading N·m entries
+/// of `f`, for Φ block lower-triangular Toeplitz with blocks L D_t (see
+/// [`ToeplitzFactors`]) and Q = diag(q_i I_p) with q_i = w for i < N − 1 and w_T for the
+/// terminal step (`weights` = (w, w_T)).
+///
+/// With the m × m blocks G_{a,b} = D_aᵀ (LᵀL) D_b, block (j, k ≥ j) of ΦᵀQΦ is
+/// Σ_{i ≥ k} q_i G_{i−j, i−k} = w Σ_{t ≤ N−2−k} G_{t+d, t} + w_T G_{N−1−j, N−1−k} with
+/// d = k − j (a running sum along each block diagonal), and block j of ΦᵀQt is
+/// Σ_{i ≥ j} q_i D_{i−j}ᵀ (Lᵀ t_i). For the KMPC (N = 15, p = 8 coordinates, k = m = 2)
+/// that is ≈ 3 k multiply-adds, whatever the number of features, instead of ≈ 108 k for
+/// ΦᵀQΦ from Φ's rows.
+fn toeplitz_products(
+    factors: &ToeplitzFactors,
+    weights: (Real, Real),
+    t: &DVec,
+    h: &mut DMat,
+    f: &mut DVec,
+) {
+    let (w, w_terminal) = weights;
+    let (left, right) = (&factors.left, &factors.right);
+    let (p, k_dim, nm) = (left.nrows(), left.ncols(), right.ncols());
+    let n = t.len() / p;
+    let m = nm / n;
+    let kd = left.tr_mul(left) * right; // (LᵀL) [D_0 … D_{N−1}]
+    let (d_all, kd_all) = (right.as_slice(), kd.as_slice());
+    let dot = |x: &[Real], y: &[Real]| x.iter().zip(y).map(|(a, b)| a * b).sum::<Real>();
+    // G_{a,b}[u][v]: column a·m + u of D against column b·m + v of K D.
+    let g = |a: usize, b: usize, u: usize, v: usize| {
+        dot(
+            &d_all[(a * m + u) * k_dim..][..k_dim],
+            &kd_all[(b * m + v) * k_dim..][..k_dim],
+        )
+    };
+    let rows = h.nrows();
+    let h_all = h.as_mut_slice(); // column-major
+    let mut diagonal = vec![0.0; m * m]; // Σ_{t ≤ N−2−k} G_{t+d, t}, row-major
+    for d in 0..n {
+        diagonal.fill(0.0);
+        for k in (d..n).rev() {
+            let j = k - d;
+            for u in 0..m {
+                for v in 0..m {
+                    let sum = &mut diagonal[u * m + v];
+                    if k + 2 <= n {
+                        let t = n - 2 - k;
+                        *sum += g(t + d, t, u, v);
+                    }
+                    let terminal = g(n - 1 - j, n - 1 - k, u, v);
+                    let value = 2.0 * (w * *sum + w_terminal * terminal);
+                    let (r, c) = (j * m + u, k * m + v);
+                    h_all[c * rows + r] = value;
+                    h_all[r * rows + c] = value;
+                }
+            }
+        }
+    }
+    // Block j of ΦᵀQt: w Σ_{j ≤ i ≤ N−2} D_{i−j}ᵀ y_i + w_T D_{N−1−j}ᵀ y_{N−1} with
+    // y_i = Lᵀ t_i; entry (t·m + u, i) of Dᵀ Y is D_t[:, u] · y_i.
+    let targets = DMat::from_column_slice(p, n, t.as_slice());
+    let dy = right.tr_mul(&left.tr_mul(&targets));
+    for j in 0..n {
+        for u in 0..m {
+            let stages: Real = (j..n - 1).map(|i| dy[((i - j) * m + u, i)]).sum();
+            f[j * m + u] = w * stages + w_terminal * dy[((n - 1 - j) * m + u, n - 1)];
+        }
+    }
 }
 
 /// diag(q) Φ, column by column (the products q_r Φ_rc of `DMat::from_fn`, each column a
@@ -351,12 +438,13 @@ struct Rows {
 }
 
 impl Rows {
-    fn new(nv: usize) -> Self {
+    /// Room for `rows` rows before the buffers grow.
+    fn new(nv: usize, rows: usize) -> Self {
         Self {
             nv,
-            a: Vec::new(),
-            b: Vec::new(),
-            keys: Vec::new(),
+            a: Vec::with_capacity(rows * nv),
+            b: Vec::with_capacity(rows),
+            keys: Vec::with_capacity(rows),
         }
     }
 
@@ -439,6 +527,70 @@ mod tests {
                     "case {case}: reach {r}"
                 );
             }
+        }
+    }
+
+    /// The cost from the Toeplitz factors equals the cost from Φ's rows (to rounding), for
+    /// horizons, feature counts, joint counts and weights of several sizes, N = 1 included.
+    #[test]
+    fn the_cost_from_the_toeplitz_factors_is_the_cost_from_phi() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(41);
+        for case in 0..40 {
+            let n = [15, 1, 2, 7][case % 4];
+            let (p, k, m) = (
+                [8, 2, 12, 6][case / 4 % 4],
+                [2, 6, 3][case % 3],
+                [2, 6, 1][case % 3],
+            );
+            let left = DMat::from_fn(p, k, |_, _| rng.random_range(-200.0..200.0));
+            let mut right = DMat::from_fn(k, n * m, |_, _| rng.random_range(-0.02..0.02));
+            if case % 2 == 0 {
+                right.columns_mut(0, m).fill(0.0); // the KMPC's D_0 = 0
+            }
+            let blocks = &left * &right;
+            let mut phi = DMat::zeros(n * p, n * m);
+            for i in 0..n {
+                for j in 0..=i {
+                    phi.view_mut((i * p, j * m), (p, m))
+                        .copy_from(&blocks.columns((i - j) * m, m));
+                }
+            }
+            let cost = TrackingCost {
+                horizon: n,
+                feature_weight: rng.random_range(0.1..3.0),
+                terminal_weight: rng.random_range(1.0..200.0),
+                input_weight: 0.1,
+                input_cost: [InputCost::Absolute, InputCost::Increment][case % 2],
+            };
+            let free = DVec::from_fn(n * p, |_, _| rng.random_range(0.0..1000.0));
+            let s_des = DVec::from_fn(p, |_, _| rng.random_range(0.0..1000.0));
+            let tau_prev = DVec::from_fn(m, |_, _| rng.random_range(-1.0..1.0));
+            let nv = n * m + case % 2;
+            let dense = Prediction {
+                free: free.clone(),
+                phi: phi.clone(),
+                toeplitz: None,
+            };
+            let factored = Prediction {
+                free,
+                phi,
+                toeplitz: Some(ToeplitzFactors { left, right }),
+            };
+            let slack = (case % 2 == 1).then_some(1e4);
+            let (h_ref, f_ref) = cost_terms(&cost, &dense, &s_des, &tau_prev, slack, nv);
+            let (h, f) = cost_terms(&cost, &factored, &s_des, &tau_prev, slack, nv);
+            let close = |a: &[Real], b: &[Real], what: &str| {
+                let scale = b.iter().fold(0.0, |s: Real, v| s.max(v.abs()));
+                for (i, (x, y)) in a.iter().zip(b).enumerate() {
+                    assert!(
+                        (x - y).abs() <= 1e-12 * scale,
+                        "case {case} (N {n}, p {p}, k {k}, m {m}): {what}[{i}] {x} vs {y}"
+                    );
+                }
+            };
+            close(h.as_slice(), h_ref.as_slice(), "H");
+            close(f.as_slice(), f_ref.as_slice(), "f");
+            assert_eq!(h, h.transpose(), "case {case}: H symmetric");
         }
     }
 }
