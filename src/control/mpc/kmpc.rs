@@ -181,7 +181,8 @@ impl Kmpc {
         }
         // The KMPC moves faster than IBVS: its estimator starts from the looser prior p0
         // unless the scene says otherwise (measured in docs/noise.md: `arkf_kmpc` at
-        // σ = 0.5 px converges in 5 of 5 seeds with it, 3 of 5 with the rough model's).
+        // σ = 1 px converges in 5 of 5 seeds with it, 4 of 5 with the rough model's, which
+        // also settles 0.7 s later at σ = 0).
         let (mut kf, mut arkf) = (settings.kf.clone(), settings.arkf.clone());
         kf.robust = kf.robust.with_prior_default(0.0);
         arkf.robust = arkf.robust.with_prior_default(0.0);
