@@ -210,30 +210,45 @@ fn toeplitz_products(
     let kd = left.tr_mul(left) * right; // (LᵀL) [D_0 … D_{N−1}]
     let (d_all, kd_all) = (right.as_slice(), kd.as_slice());
     let dot = |x: &[Real], y: &[Real]| x.iter().zip(y).map(|(a, b)| a * b).sum::<Real>();
-    // G_{a,b}[u][v]: column a·m + u of D against column b·m + v of K D.
-    let g = |a: usize, b: usize, u: usize, v: usize| {
-        dot(
-            &d_all[(a * m + u) * k_dim..][..k_dim],
-            &kd_all[(b * m + v) * k_dim..][..k_dim],
-        )
-    };
+    // G_{a,b}[u][v] for a ≥ b (column a·m + u of D against column b·m + v of K D),
+    // row-major m × m at (a(a+1)/2 + b)·m².
+    let mm = m * m;
+    let at = |a: usize, b: usize| (a * (a + 1) / 2 + b) * mm;
+    let mut gram = vec![0.0; at(n, 0)];
+    for a in 0..n {
+        let d_a = &d_all[a * m * k_dim..(a + 1) * m * k_dim];
+        for b in 0..=a {
+            let kd_b = &kd_all[b * m * k_dim..(b + 1) * m * k_dim];
+            let g = &mut gram[at(a, b)..at(a, b) + mm];
+            for (u, x) in d_a.chunks_exact(k_dim).enumerate() {
+                for (v, y) in kd_b.chunks_exact(k_dim).enumerate() {
+                    g[u * m + v] = dot(x, y);
+                }
+            }
+        }
+    }
     let rows = h.nrows();
     let h_all = h.as_mut_slice(); // column-major
-    let mut diagonal = vec![0.0; m * m]; // Σ_{t ≤ N−2−k} G_{t+d, t}, row-major
+    let mut diagonal = vec![0.0; mm]; // Σ_{t ≤ N−2−k} G_{t+d, t}, row-major
     for d in 0..n {
         diagonal.fill(0.0);
         for k in (d..n).rev() {
             let j = k - d;
+            if k + 2 <= n {
+                let t = n - 2 - k;
+                for (sum, g) in diagonal
+                    .iter_mut()
+                    .zip(&gram[at(t + d, t)..at(t + d, t) + mm])
+                {
+                    *sum += g;
+                }
+            }
+            let terminal = &gram[at(n - 1 - j, n - 1 - k)..at(n - 1 - j, n - 1 - k) + mm];
             for u in 0..m {
-                for v in 0..m {
-                    let sum = &mut diagonal[u * m + v];
-                    if k + 2 <= n {
-                        let t = n - 2 - k;
-                        *sum += g(t + d, t, u, v);
-                    }
-                    let terminal = g(n - 1 - j, n - 1 - k, u, v);
-                    let value = 2.0 * (w * *sum + w_terminal * terminal);
-                    let (r, c) = (j * m + u, k * m + v);
+                let (r, sums, ends) = (j * m + u, &diagonal[u * m..][..m], &terminal[u * m..][..m]);
+                for (v, (sum, end)) in sums.iter().zip(ends).enumerate() {
+                    let value = 2.0 * (w * sum + w_terminal * end);
+                    let c = k * m + v;
                     h_all[c * rows + r] = value;
                     h_all[r * rows + c] = value;
                 }
