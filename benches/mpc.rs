@@ -1,10 +1,11 @@
 //! MPC speed on `han2024_2dof` (single thread): a whole 6 s closed-loop run per iteration;
 //! the controller's step time (estimator + prediction + QP build + solve) is taken from the
 //! run's own timing (`step_time_us`, median and p99), printed once per kind.
-//! Goals: `arkf_kmpc` step median ≤ 100 µs, and its 6 s run ≤ 3× the wall time of the
-//! `ibvs` run of the same scene, measured in the same group. The oracle NMPCs (goal ≤ 50 ms
-//! per step) on 2 s runs. Also `experiment table3` (700 runs, goal ≤ 30 s on 2 cores), timed
-//! once and printed, and one of its runs measured. The QP solvers on their own (group
+//! Goals (issue 31, docs/PERFORMANCE.md): `arkf_kmpc` step median ≤ 40 µs (earlier
+//! ≤ 100 µs, and its 6 s run ≤ 3× the wall time of the `ibvs` run of the same scene,
+//! measured in the same group). The oracle NMPCs (goal ≤ 50 ms per step) on 2 s runs. Also
+//! `experiment table3` (700 runs, goal ≤ 15 s on 2 cores), timed once and printed, and one
+//! of its runs measured. The QP solvers on their own (group
 //! `qp`): the QPs of a 2 s `arkf_kmpc` run (recorded through `qp::record_qps`), solved along
 //! the run by `QpSolver` with `qp_algorithm` `daqp` and `chain`, and one by one, cold, by the
 //! DAQP-class dual active set (`control::mpc::daqp`); the time per QP is the printed time
