@@ -141,6 +141,7 @@ qp_tolerance = 1e-7
 qp_constraint_generation = true
 qp_warm_active_set = true
 qp_dual_active_set = true
+qp_algorithm = "daqp"
 
 [controllers.fuzz_nmpc_true_model]
 kind = "nmpc_true_model"
