@@ -72,8 +72,11 @@ pub struct KmpcSettings {
     pub kf: KfSettings,
     /// ARKF settings. Defaults: see [`ArkfSettings`].
     pub arkf: ArkfSettings,
-    /// QP tolerance (gap and feasibility). Default 1e-7 (1e-6 measured slower here: 369 vs
-    /// 255 ms per 6 s run).
+    /// QP tolerance (gap and feasibility) of clarabel and the `chain` path. The `daqp`
+    /// algorithm keeps its own, tighter tolerances (each row satisfied to 1e-9 · (1 + |b_i|),
+    /// see [`super::daqp::DaqpSettings`]) and hands a QP it cannot solve to clarabel at this
+    /// one. Default 1e-7 (1e-6 measured slower here with the chain: 369 vs 255 ms per 6 s
+    /// run).
     pub qp_tolerance: Real,
     /// Exact constraint generation in the QP (skip clarabel when the unconstrained
     /// minimiser is feasible; add the dense visibility rows only when violated). Default
