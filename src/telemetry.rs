@@ -50,6 +50,15 @@ pub struct RunHeader {
     pub camera_model: CameraModel,
 }
 
+/// The true camera's intrinsics and the frustum they give (for drawing the pinhole).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrueCamera {
+    /// The true intrinsics.
+    pub intrinsics: Intrinsics,
+    /// Frustum corners in the camera frame (near plane first).
+    pub frustum_corners_camera: [Vec3; 8],
+}
+
 /// Statistics of an optimisation solved by a controller in one step.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SolverStats {
@@ -202,6 +211,12 @@ pub struct StepTelemetry {
     pub step_time_us: Real,
     /// Events of this step.
     pub events: Vec<Event>,
+    /// The true target points (world, m) at a step where a disturbance moved them; `None`
+    /// at every other step (the run header's, or the last ones given, hold).
+    pub target_points_world: Option<Vec<Vec3>>,
+    /// The true camera at a step where a disturbance changed its intrinsics (a zoom);
+    /// `None` at every other step (the run header's, or the last one given, holds).
+    pub true_camera: Option<TrueCamera>,
 }
 
 /// Why a run ended.

@@ -569,3 +569,121 @@ fn the_bundled_disturbed_scenes_hold_each_kind_and_run() {
         assert_eq!(d.len(), kinds.len(), "{name}");
     }
 }
+
+/// The telemetry of a run of `scene` with `controller` for `duration_secs`.
+fn telemetry_of(scene: &Scene, controller: &str, duration_secs: Real) -> Vec<Telemetry> {
+    let spec = RunSpec {
+        controller: control::resolve(controller, &scene.controller_presets).unwrap(),
+        seed: 1,
+        duration_secs,
+    };
+    let c = sim::build_controller(scene, &spec).unwrap();
+    let stop = AtomicBool::new(false);
+    let (tx, rx) = crossbeam_channel::unbounded();
+    let io = RunIo {
+        telemetry: Some(&tx),
+        stop: &stop,
+        steps_done: None,
+    };
+    sim::run(scene, &spec, c, io);
+    drop(tx);
+    rx.iter().collect()
+}
+
+/// What the recording draws of the truth follows the disturbances: the telemetry carries
+/// the moved target points at each step of a ramped move (and only then), and the zoomed
+/// intrinsics and their frustum at the zoom's step; the saved recording logs the world's
+/// target and the camera's projection at those steps.
+#[test]
+fn the_recording_draws_the_moved_target_and_the_zoomed_camera() {
+    let mut s = disturbed(
+        "han2024_2dof",
+        r#"kind = "target_move", at_secs = 0.5, over_secs = 0.05, translation_m = [0.01, 0, 0]"#,
+    );
+    s.add_disturbances(&[disturbance::parse_flag(
+        "--disturb",
+        r#"kind = "zoom", at_secs = 1, focal_scale = 1.1"#,
+    )
+    .unwrap()])
+        .unwrap();
+    let (mut moved, mut zoomed) = (Vec::new(), Vec::new());
+    for m in telemetry_of(&s, "ibvs", 1.5) {
+        if let Telemetry::Step { data, .. } = m {
+            if let Some(points) = &data.target_points_world {
+                moved.push((data.step, points[0] - s.target_points_world[0]));
+            }
+            if let Some(camera) = &data.true_camera {
+                zoomed.push((data.step, *camera));
+            }
+        }
+    }
+    // The ramp from 0.5 s to 0.55 s: steps 51–55 move it (step 50 is its start, at 0).
+    let steps: Vec<u64> = moved.iter().map(|m| m.0).collect();
+    assert_eq!(steps, vec![51, 52, 53, 54, 55], "{moved:?}");
+    for (step, shift) in &moved {
+        let expected = 0.01 * ((*step as Real - 50.0) / 5.0);
+        assert!(
+            (shift - Vec3::new(expected, 0.0, 0.0)).norm() < 1e-12,
+            "step {step}: {shift}"
+        );
+    }
+    assert_eq!(zoomed.len(), 1, "{zoomed:?}");
+    let (step, camera) = zoomed[0];
+    assert_eq!(step, 100);
+    let k = &s.camera.intrinsics;
+    assert_eq!(camera.intrinsics.fx_px, k.fx_px * 1.1);
+    assert_eq!(camera.intrinsics.cx_px, k.cx_px);
+    let plant = {
+        let mut p = Plant::new(&s, 1);
+        p.advance_to(1.0);
+        p.frustum().corners_in_camera()
+    };
+    assert_eq!(camera.frustum_corners_camera, plant);
+
+    // The saved recording.
+    let dir = tempfile::tempdir().unwrap();
+    let path = scene_file(
+        dir.path(),
+        r#"
+[[disturbances]]
+kind = "target_move"
+at_secs = 0.5
+over_secs = 0.05
+translation_m = [0.01, 0, 0]
+
+[[disturbances]]
+kind = "zoom"
+at_secs = 1
+focal_scale = 1.1
+"#,
+    );
+    let o = servoscope(
+        &[
+            "run",
+            &path,
+            "-c",
+            "ibvs",
+            "--duration",
+            "1.5",
+            "--save",
+            "r.rrd",
+            "-q",
+        ],
+        dir.path(),
+    );
+    assert_exit(&o, 0);
+    let contents = servoscope::record::read_rrd(&dir.path().join("r.rrd")).unwrap();
+    let steps_of = |entity: &str| -> Vec<i64> {
+        contents
+            .steps
+            .get(entity)
+            .map(|s| s.iter().copied().collect())
+            .unwrap_or_default()
+    };
+    assert_eq!(steps_of("/world/target"), vec![0, 51, 52, 53, 54, 55]);
+    let camera = steps_of("/runs/ibvs/camera");
+    assert!(
+        camera.contains(&0) && camera.contains(&100),
+        "the camera's projection at 0 and at the zoom: {camera:?}"
+    );
+}

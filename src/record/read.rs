@@ -4,7 +4,7 @@
 use super::RecordError;
 use rerun::external::re_log_encoding::DecoderApp;
 use rerun::log::{Chunk, LogMsg};
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
 /// What a saved `.rrd` holds.
@@ -20,6 +20,9 @@ pub struct RrdContents {
     pub blueprint_entity_paths: BTreeSet<String>,
     /// Largest value on the `step` timeline, if any data is on it.
     pub max_step: Option<i64>,
+    /// The `step` times at which each entity (recording store) has data, e.g. the steps at
+    /// which `/world/target` was logged.
+    pub steps: BTreeMap<String, BTreeSet<i64>>,
     /// Number of decoded messages (store infos, chunks, blueprint activations).
     pub messages: usize,
     /// Whether the file ends with the footer the file sink writes when it is closed (false
@@ -63,6 +66,10 @@ pub fn read_rrd(path: &Path) -> Result<RrdContents, RecordError> {
                 if timeline.as_str() == "step" && column.num_rows() > 0 {
                     let max = column.time_range().max().as_i64();
                     out.max_step = Some(out.max_step.map_or(max, |m| m.max(max)));
+                    out.steps
+                        .entry(chunk.entity_path().to_string())
+                        .or_default()
+                        .extend(column.times_raw());
                 }
             }
         }

@@ -19,7 +19,7 @@ use super::signals::{Components, Signal, SIGNALS, TWIST_NAMES};
 use super::sinks::{open_stream, SinkOptions};
 use super::style::{feature_color, run_color, shade, TRUE_FEATURE_GREY};
 use super::RecordError;
-use crate::camera::ObstacleShape;
+use crate::camera::{Intrinsics, ObstacleShape};
 use crate::math::{DMat, Iso3, Real, Vec2, Vec3};
 use crate::telemetry::{EndReason, Moment, RunHeader, StepTelemetry, Telemetry};
 use crate::vision::{CameraModel, GreyImage};
@@ -165,12 +165,7 @@ impl RunState {
     fn new(h: &RunHeader, color: [u8; 3]) -> Self {
         let root = run_root(&h.run_name);
         let m = h.target_points_world.len();
-        let mut frustum_camera = h.frustum_corners_camera;
-        for c in frustum_camera.iter_mut().skip(4) {
-            if c.z > FRUSTUM_DRAW_FAR_M {
-                *c *= FRUSTUM_DRAW_FAR_M / c.z;
-            }
-        }
+        let frustum_camera = drawn_frustum(&h.frustum_corners_camera);
         Self {
             color,
             label: h.run_name.clone(),
@@ -206,6 +201,32 @@ impl RunState {
             estimator: Vec::new(),
             root,
         }
+    }
+
+    /// What a disturbance changed of the drawn truth at this step: the target points, the
+    /// camera's projection and its frustum.
+    fn push_world_changes(
+        &mut self,
+        rec: &RecordingStream,
+        d: &StepTelemetry,
+    ) -> Result<(), RecordError> {
+        if d.target_points_world.is_none() && d.true_camera.is_none() {
+            return Ok(());
+        }
+        rec.set_time_sequence("step", d.step as i64);
+        rec.set_duration_secs("sim_time", d.sim_time_secs);
+        if let Some(points) = &d.target_points_world {
+            put(rec, &paths::world_target(), &target_points(points))?;
+        }
+        if let Some(camera) = &d.true_camera {
+            put(
+                rec,
+                self.camera.path(),
+                &pinhole_projection(&camera.intrinsics),
+            )?;
+            self.frustum_camera = drawn_frustum(&camera.frustum_corners_camera);
+        }
+        Ok(())
     }
 
     /// The arm, the camera and its frustum in 3D.
@@ -729,16 +750,14 @@ impl RunLogger {
             return Ok(());
         }
         let rec = &self.rec;
-        let target: Vec<[f32; 3]> = h.target_points_world.iter().map(v3).collect();
-        let labels: Vec<String> = (0..target.len()).map(|i| i.to_string()).collect();
-        let colors: Vec<[u8; 3]> = (0..target.len()).map(feature_color).collect();
-        put_static(
+        // On the timeline (from step 0), so that a disturbance that moves the target can
+        // move it in the recording too.
+        rec.set_time_sequence("step", 0);
+        rec.set_duration_secs("sim_time", 0.0);
+        put(
             rec,
             &paths::world_target(),
-            &rerun::Points3D::new(target)
-                .with_radii([0.006f32])
-                .with_colors(colors)
-                .with_labels(labels),
+            &target_points(&h.target_points_world),
         )?;
         let obstacle_color = [200u8, 90, 60, 140];
         for o in &h.obstacles {
@@ -816,6 +835,7 @@ impl RunLogger {
         run.last_time_secs = t;
         run.steps += 1;
 
+        run.push_world_changes(rec, d)?;
         run.push_3d(d);
         run.push_image(rec, d)?;
         run.push_signals(rec, d)?;
@@ -1011,22 +1031,54 @@ fn log_image_plane_styles(
     Ok(())
 }
 
-/// The 3D entities of a run: the camera with the true intrinsics, the arm, the frustum.
+/// The true target points in the world, numbered and coloured per feature.
+fn target_points(points: &[Vec3]) -> rerun::Points3D {
+    let labels: Vec<String> = (0..points.len()).map(|i| i.to_string()).collect();
+    let colors: Vec<[u8; 3]> = (0..points.len()).map(feature_color).collect();
+    rerun::Points3D::new(points.iter().map(v3))
+        .with_radii([0.006f32])
+        .with_colors(colors)
+        .with_labels(labels)
+}
+
+/// The pinhole's projection for the true intrinsics `k` (on the timeline: a zoom changes it).
+fn pinhole_projection(k: &Intrinsics) -> rerun::Pinhole {
+    rerun::Pinhole::update_fields().with_image_from_camera(
+        rerun::components::PinholeProjection::from_focal_length_and_principal_point(
+            [k.fx_px as f32, k.fy_px as f32],
+            [k.cx_px as f32, k.cy_px as f32],
+        ),
+    )
+}
+
+/// The drawn frustum's corners: the far plane pulled in to [`FRUSTUM_DRAW_FAR_M`].
+fn drawn_frustum(corners_camera: &[Vec3; 8]) -> [Vec3; 8] {
+    let mut drawn = *corners_camera;
+    for c in drawn.iter_mut().skip(4) {
+        if c.z > FRUSTUM_DRAW_FAR_M {
+            *c *= FRUSTUM_DRAW_FAR_M / c.z;
+        }
+    }
+    drawn
+}
+
+/// The 3D entities of a run: the camera with the true intrinsics (its projection on the
+/// timeline from step 0), the arm, the frustum.
 fn log_3d_styles(rec: &RecordingStream, run: &RunState, h: &RunHeader) -> Result<(), RecordError> {
     let color = run.color;
-    // 3D: camera with the true intrinsics, arm, frustum.
-    let k = &h.true_intrinsics;
     put_static(
         rec,
         run.camera.path(),
-        &rerun::Pinhole::new(
-            rerun::components::PinholeProjection::from_focal_length_and_principal_point(
-                [k.fx_px as f32, k.fy_px as f32],
-                [k.cx_px as f32, k.cy_px as f32],
-            ),
-        )
-        .with_resolution([h.width_px as f32, h.height_px as f32])
-        .with_image_plane_distance(IMAGE_PLANE_DISTANCE_M),
+        &rerun::Pinhole::update_fields()
+            .with_resolution([h.width_px as f32, h.height_px as f32])
+            .with_image_plane_distance(IMAGE_PLANE_DISTANCE_M),
+    )?;
+    rec.set_time_sequence("step", 0);
+    rec.set_duration_secs("sim_time", 0.0);
+    put(
+        rec,
+        run.camera.path(),
+        &pinhole_projection(&h.true_intrinsics),
     )?;
     put_static(
         rec,

@@ -6,7 +6,7 @@ mod plant;
 mod rendered;
 mod step;
 
-pub use plant::{Actuated, Plant, Sensed};
+pub use plant::{Actuated, Advanced, Plant, Sensed};
 pub use step::{pixel_errors, step_telemetry};
 use step::{run_step, LoopState, Stop, TelemetryOut};
 

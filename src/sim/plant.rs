@@ -117,6 +117,17 @@ pub struct Actuated {
     pub mismatch: Option<String>,
 }
 
+/// What [`Plant::advance_to`] changed.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Advanced {
+    /// The label of each disturbance that starts now (for the recording's events).
+    pub started: Vec<String>,
+    /// Whether the true target points moved.
+    pub target_moved: bool,
+    /// Whether the true intrinsics changed (a zoom).
+    pub intrinsics_changed: bool,
+}
+
 /// The simulated robot, camera and world. It owns its truth ([`PlantTruth`]: camera mount,
 /// intrinsics, target points, the arm with any payload), which the scene's disturbances
 /// change as time goes on; the rest (image size, obstacles, the joint servo's gain and
@@ -175,24 +186,30 @@ impl<'s> Plant<'s> {
     }
 
     /// Brings the truth to time `t_secs` (the start of a step, before it is sensed): the
-    /// scene's disturbances due by then act. Returns the label of each disturbance that
-    /// starts now (for the recording's events).
-    pub fn advance_to(&mut self, t_secs: Real) -> Vec<String> {
+    /// scene's disturbances due by then act. Says which disturbances start now and what of
+    /// the truth the recording draws changed.
+    pub fn advance_to(&mut self, t_secs: Real) -> Advanced {
         self.time_secs = t_secs;
         if self.schedule.is_empty() {
-            return Vec::new();
+            return Advanced::default();
         }
-        let zoom_before = self.truth.intrinsics;
+        let intrinsics_before = self.truth.intrinsics;
+        let target_before = self.truth.target_points_world.clone();
         let started = self
             .schedule
             .advance(&mut self.truth, t_secs)
             .into_iter()
             .map(|d| d.label())
             .collect();
-        if self.truth.intrinsics != zoom_before {
+        let intrinsics_changed = self.truth.intrinsics != intrinsics_before;
+        if intrinsics_changed {
             self.frustum = Frustum::new(&self.truth.intrinsics, &self.scene.camera.sensor);
         }
-        started
+        Advanced {
+            started,
+            target_moved: self.truth.target_points_world != target_before,
+            intrinsics_changed,
+        }
     }
 
     /// Link capsules of the arm at the current configuration (for occlusion).

@@ -8,7 +8,9 @@ use super::{Actuated, Plant, Sensed, StepObserver, StepView};
 use crate::control::{self, ControlOutput, Controller, Observation};
 use crate::math::{DMat, Real, Vec2};
 use crate::scene::Scene;
-use crate::telemetry::{EndReason, Event, EventKind, StepTelemetry, Telemetry, TraceRow};
+use crate::telemetry::{
+    EndReason, Event, EventKind, StepTelemetry, Telemetry, TraceRow, TrueCamera,
+};
 use std::time::Instant;
 
 /// Per-point and total pixel error of the noise-free projection (NaN behind the camera).
@@ -153,10 +155,11 @@ pub(super) fn run_step<'o>(
 ) -> Option<Stop> {
     let dt = scene.task.dt_secs;
     let t = step as Real * dt;
-    let started = plant.advance_to(t);
+    let advanced = plant.advance_to(t);
     let sensed = plant.sense();
-    let mut events: Vec<Event> = started
-        .into_iter()
+    let mut events: Vec<Event> = advanced
+        .started
+        .iter()
         .map(|label| Event {
             kind: EventKind::Disturbance,
             message: format!("disturbance: {label} (the controller is not told)"),
@@ -249,6 +252,15 @@ pub(super) fn run_step<'o>(
         data.solver = out.solver;
         data.step_time_us = step_time_us;
         data.events = events;
+        if advanced.target_moved {
+            data.target_points_world = Some(plant.truth().target_points_world.clone());
+        }
+        if advanced.intrinsics_changed {
+            data.true_camera = Some(TrueCamera {
+                intrinsics: plant.truth().intrinsics,
+                frustum_corners_camera: plant.frustum().corners_in_camera(),
+            });
+        }
         let run_name = out_channel.run_name.clone();
         out_channel.send(Telemetry::Step {
             run_name,
