@@ -180,10 +180,16 @@ fn ctrl_c_with_a_stuck_client_exits_at_once_with_a_valid_recording() {
         stderr.contains("the recording r.rrd is valid and holds everything up to it"),
         "{stderr}"
     );
-    assert!(assert_valid_rrd(&d.join("r.rrd")).max_step.unwrap() > 100);
+    // The recording holds every step the run did before the signal (how many depends on
+    // the machine's load: the count of 1 ms steps in 2 s is not fixed).
+    let run = &read_json(d, "r.json")["runs"][0];
+    assert_eq!(run["end_reason"], "interrupted");
+    let steps = run["steps"].as_i64().unwrap();
+    assert!(steps > 0, "{run}");
     assert_eq!(
-        read_json(d, "r.json")["runs"][0]["end_reason"],
-        "interrupted"
+        assert_valid_rrd(&d.join("r.rrd")).max_step,
+        Some(steps - 1),
+        "{run}"
     );
     assert_gone(&tag);
 }
