@@ -4,7 +4,7 @@
 //! its controller said, experiments that watch the loop (the Jacobian experiment) what their
 //! estimators said.
 
-use super::{Actuated, Plant, Sensed, StepObserver, StepView};
+use super::{Actuated, Advanced, Plant, Sensed, StepObserver, StepView};
 use crate::control::{self, ControlOutput, Controller, Observation};
 use crate::math::{DMat, Real, Vec2};
 use crate::scene::Scene;
@@ -58,6 +58,39 @@ pub fn step_telemetry(
         jacobian_true,
         saturated_joints,
         ..StepTelemetry::default()
+    }
+}
+
+/// What the controller said at this step, with its time and the step's events.
+fn add_controller_output(
+    data: &mut StepTelemetry,
+    out: ControlOutput,
+    step_time_us: Real,
+    events: Vec<Event>,
+) {
+    data.jacobian_used = out.jacobian_used;
+    data.camera_twist_cmd = out.camera_twist;
+    data.controller_scalars = out.scalars;
+    data.estimator_scalars = out
+        .estimator
+        .into_iter()
+        .map(|(n, v)| (n.to_string(), v))
+        .collect();
+    data.solver = out.solver;
+    data.step_time_us = step_time_us;
+    data.events = events;
+}
+
+/// The truth the recording draws, where a disturbance changed it at this step.
+fn add_world_changes(data: &mut StepTelemetry, plant: &Plant<'_>, advanced: &Advanced) {
+    if advanced.target_moved {
+        data.target_points_world = Some(plant.truth().target_points_world.clone());
+    }
+    if advanced.intrinsics_changed {
+        data.true_camera = Some(TrueCamera {
+            intrinsics: plant.truth().intrinsics,
+            frustum_corners_camera: plant.frustum().corners_in_camera(),
+        });
     }
 }
 
@@ -241,26 +274,8 @@ pub(super) fn run_step<'o>(
     ));
     if out_channel.is_live() {
         let mut data = step_telemetry(scene, &view, jacobian_true);
-        data.jacobian_used = out.jacobian_used;
-        data.camera_twist_cmd = out.camera_twist;
-        data.controller_scalars = out.scalars;
-        data.estimator_scalars = out
-            .estimator
-            .into_iter()
-            .map(|(n, v)| (n.to_string(), v))
-            .collect();
-        data.solver = out.solver;
-        data.step_time_us = step_time_us;
-        data.events = events;
-        if advanced.target_moved {
-            data.target_points_world = Some(plant.truth().target_points_world.clone());
-        }
-        if advanced.intrinsics_changed {
-            data.true_camera = Some(TrueCamera {
-                intrinsics: plant.truth().intrinsics,
-                frustum_corners_camera: plant.frustum().corners_in_camera(),
-            });
-        }
+        add_controller_output(&mut data, out, step_time_us, events);
+        add_world_changes(&mut data, plant, &advanced);
         let run_name = out_channel.run_name.clone();
         out_channel.send(Telemetry::Step {
             run_name,
