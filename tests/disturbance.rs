@@ -267,23 +267,9 @@ fn the_disturbance_is_an_event_at_its_step_and_the_metrics_are_in_the_summary() 
         "han2024_2dof",
         r#"kind = "camera_bump", at_secs = 1, translation_m = [0.01, 0, 0]"#,
     );
-    let spec = RunSpec {
-        controller: control::resolve("ibvs", &s.controller_presets).unwrap(),
-        seed: 1,
-        duration_secs: 2.5,
-    };
-    let c = sim::build_controller(&s, &spec).unwrap();
-    let stop = AtomicBool::new(false);
-    let (tx, rx) = crossbeam_channel::unbounded();
-    let io = RunIo {
-        telemetry: Some(&tx),
-        stop: &stop,
-        steps_done: None,
-    };
-    let trace = sim::run(&s, &spec, c, io);
-    drop(tx);
-    let marks: Vec<u64> = rx
-        .iter()
+    let (trace, telemetry) = run_with_telemetry(&s, "ibvs", 2.5);
+    let marks: Vec<u64> = telemetry
+        .into_iter()
         .filter_map(|m| match m {
             Telemetry::Step { data, .. } => Some((data.step, data.events)),
             _ => None,
@@ -570,8 +556,12 @@ fn the_bundled_disturbed_scenes_hold_each_kind_and_run() {
     }
 }
 
-/// The telemetry of a run of `scene` with `controller` for `duration_secs`.
-fn telemetry_of(scene: &Scene, controller: &str, duration_secs: Real) -> Vec<Telemetry> {
+/// A run of `scene` with `controller` for `duration_secs` (seed 1): its trace and telemetry.
+fn run_with_telemetry(
+    scene: &Scene,
+    controller: &str,
+    duration_secs: Real,
+) -> (servoscope::telemetry::RunTrace, Vec<Telemetry>) {
     let spec = RunSpec {
         controller: control::resolve(controller, &scene.controller_presets).unwrap(),
         seed: 1,
@@ -585,9 +575,9 @@ fn telemetry_of(scene: &Scene, controller: &str, duration_secs: Real) -> Vec<Tel
         stop: &stop,
         steps_done: None,
     };
-    sim::run(scene, &spec, c, io);
+    let trace = sim::run(scene, &spec, c, io);
     drop(tx);
-    rx.iter().collect()
+    (trace, rx.iter().collect())
 }
 
 /// What the recording draws of the truth follows the disturbances: the telemetry carries
@@ -607,7 +597,7 @@ fn the_recording_draws_the_moved_target_and_the_zoomed_camera() {
     .unwrap()])
         .unwrap();
     let (mut moved, mut zoomed) = (Vec::new(), Vec::new());
-    for m in telemetry_of(&s, "ibvs", 1.5) {
+    for m in run_with_telemetry(&s, "ibvs", 1.5).1 {
         if let Telemetry::Step { data, .. } = m {
             if let Some(points) = &data.target_points_world {
                 moved.push((data.step, points[0] - s.target_points_world[0]));
