@@ -1,6 +1,7 @@
 //! The [`Recorder`]: turns [`Telemetry`] into Rerun entities on the `step` and `sim_time`
 //! timelines, following the recording layout of docs/ARCHITECTURE.md. Per-step data is buffered per entity and
-//! sent in column chunks every [`FLUSH_EVERY_STEPS`] steps of a run at first, up to
+//! sent in column chunks every [`FLUSH_EVERY_STEPS`] steps of a run at first while a viewer
+//! watches live ([`FILE_FLUSH_EVERY_STEPS`] when only a file is written), up to
 //! [`MAX_ROWS_PER_CHUNK`] in a long run (and when it ends); styling that does not change
 //! (names, colours, radii) is logged once as static.
 //!
@@ -36,8 +37,15 @@ pub const FRUSTUM_DRAW_FAR_M: Real = 0.6;
 pub const TRAIL_EVERY_STEPS: u64 = 5;
 /// At most this many points per feature in a logged trail.
 pub const TRAIL_MAX_POINTS: usize = 200;
-/// Buffered per-step rows of a run are sent every this many steps (and at its end)...
+/// Buffered per-step rows of a run are sent every this many steps (and at its end) while a
+/// viewer watches live, so that it sees a slow run (a controller of milliseconds a step)
+/// move about every 100 steps...
 pub const FLUSH_EVERY_STEPS: usize = 100;
+/// ...or every this many when the recording only goes to a file: each send is a chunk per
+/// entity, and encoding a chunk costs about the same whatever its rows (500 instead of 100
+/// took a recorded 6 s `han2024_2dof` run from 317 chunks to 177: 17 % fewer instructions
+/// for the whole `ibvs` process, 11 % for `arkf_kmpc`, an 11 % smaller file)...
+pub const FILE_FLUSH_EVERY_STEPS: usize = 500;
 /// ...or every tenth of the steps so far, up to this many rows per chunk (long runs).
 pub const MAX_ROWS_PER_CHUNK: usize = 2000;
 /// From this many steps of a run on, each send of its rows waits (up to
@@ -87,9 +95,21 @@ struct Shared {
     color_order: Mutex<Vec<String>>,
     /// The static `/world` entities are logged by the first run that begins.
     world_logged: Mutex<bool>,
+    /// Whether a viewer watches live (the rows are then sent more often).
+    live: bool,
 }
 
 impl Shared {
+    /// The fewest steps of rows per send: [`FLUSH_EVERY_STEPS`] live, else
+    /// [`FILE_FLUSH_EVERY_STEPS`].
+    fn flush_every_steps(&self) -> usize {
+        if self.live {
+            FLUSH_EVERY_STEPS
+        } else {
+            FILE_FLUSH_EVERY_STEPS
+        }
+    }
+
     fn color_index(&self, name: &str) -> usize {
         let mut order = self
             .color_order
@@ -600,8 +620,11 @@ impl Recorder {
             rec: opened.rec,
             notes: opened.notes,
             save: opened.save,
+            shared: Arc::new(Shared {
+                live: opened.live.is_some(),
+                ..Shared::default()
+            }),
             live: opened.live,
-            shared: Arc::default(),
             loggers: HashMap::new(),
         })
     }
@@ -843,7 +866,7 @@ impl RunLogger {
         run.push_internals(rec, d)?;
         run.push_events(rec, d)?;
         run.pending_rows += 1;
-        if run.pending_rows >= rows_per_chunk(d.step) {
+        if run.pending_rows >= rows_per_chunk(d.step, self.shared.flush_every_steps()) {
             run.flush(rec)?;
             if d.step >= BACKPRESSURE_AFTER_STEPS {
                 // Errors and timeouts surface when the recording is finished.
@@ -1209,12 +1232,12 @@ fn log_run_started(
     Ok(())
 }
 
-/// Rows per chunk at `step` of a run: [`FLUSH_EVERY_STEPS`], growing with the run to
+/// Rows per chunk at `step` of a run: `fewest`, growing with the run to
 /// [`MAX_ROWS_PER_CHUNK`].
-fn rows_per_chunk(step: u64) -> usize {
+fn rows_per_chunk(step: u64, fewest: usize) -> usize {
     usize::try_from(step / 10)
         .unwrap_or(usize::MAX)
-        .clamp(FLUSH_EVERY_STEPS, MAX_ROWS_PER_CHUNK)
+        .clamp(fewest, MAX_ROWS_PER_CHUNK)
 }
 
 /// How often the trail is re-logged: [`TRAIL_EVERY_STEPS`], or a quarter of the spacing of
