@@ -18,7 +18,9 @@
 use super::cost;
 use super::nmpc::{ArmDynamics, ArmState, JointVelocityOutput, NmpcProblem, Sqp, SqpSettings};
 use super::qp::{QpSettings, QpSolver};
-use super::tracking::{self, InputBounds, InputCost, Prediction, TrackingCost, VisibilityBounds};
+use super::tracking::{
+    self, InputBounds, InputCost, Phi, Prediction, TrackingCost, VisibilityBounds,
+};
 use crate::control::{
     Command, ControlError, ControlOutput, Controller, JacobianFeed, Observation, Prior,
     VisibleFeatures,
@@ -389,8 +391,7 @@ fn kinematic_prediction(g: &DMat, s0: &DVec, h: usize) -> Prediction {
     }
     Prediction {
         free,
-        phi,
-        toeplitz: None,
+        phi: Phi::Dense(phi),
     }
 }
 

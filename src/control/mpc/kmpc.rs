@@ -25,7 +25,7 @@
 use super::cost;
 use super::qp::{DenseQp, QpAlgorithm, QpMethod, QpSettings, QpSolution, QpSolver, QpStatus};
 use super::tracking::{
-    self, InputBounds, Prediction, ToeplitzFactors, TrackingCost, VisibilityBounds,
+    self, InputBounds, Phi, Prediction, ToeplitzFactors, TrackingCost, VisibilityBounds,
 };
 use crate::control::{
     Command, ControlError, ControlOutput, Controller, JacobianFeed, Observation, Prior,
@@ -277,21 +277,13 @@ impl ModelPowers {
                 free[i * p + r] = s0[r] + moved;
             }
         }
-        let blocks = ljc * &self.input_sums; // [L D_0 … L D_{N−1}]
-        let mut phi = DMat::zeros(n * p, n * m);
-        for i in 0..n {
-            for j in 0..i {
-                phi.view_mut((i * p, j * m), (p, m))
-                    .copy_from(&blocks.columns((i - j) * m, m));
-            }
-        }
         Prediction {
             free,
-            phi,
-            toeplitz: Some(ToeplitzFactors {
-                left: ljc.clone(),
-                right: self.input_sums.clone(),
-            }),
+            phi: Phi::Toeplitz(ToeplitzFactors::new(
+                ljc.clone(),
+                self.input_sums.clone(),
+                m,
+            )),
         }
     }
 }
@@ -374,7 +366,7 @@ impl Kmpc {
                     slack_weight.unwrap_or(Real::NAN),
                 ];
                 vec![
-                    ("phi", pred.phi.clone()),
+                    ("phi", pred.phi.to_dense()),
                     ("free", column(&pred.free)),
                     ("s_des", column(s_des)),
                     ("tau_prev", column(tau_prev)),
@@ -618,7 +610,7 @@ mod tests {
         let pred = powers(&model, &m_rows, n).condense(&ljc(&m_rows), &s0, &z0);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let u = DVec::from_fn(2 * n, |_, _| rng.random_range(-5.0..5.0));
-        let condensed = &pred.free + &pred.phi * &u;
+        let condensed = &pred.free + pred.phi.apply(&u);
         for (i, s) in simulate(&model, &m_rows, &s0, &z0, &u).iter().enumerate() {
             let c = condensed.rows(8 * i, 8);
             assert!((c - s).amax() < 1e-9, "step {i}");

@@ -26,7 +26,9 @@
 //! solution.
 
 use super::qp::{DenseQp, QpSettings, QpSolution, QpSolver};
-use super::tracking::{self, InputBounds, InputCost, Prediction, TrackingCost, VisibilityBounds};
+use super::tracking::{
+    self, InputBounds, InputCost, Phi, Prediction, TrackingCost, VisibilityBounds,
+};
 use crate::math::{DMat, DVec, Real};
 use crate::robot::{rk4_step, Dynamics};
 use crate::settings::range;
@@ -455,8 +457,7 @@ impl Sqp {
                     output_jacobian(arm, model, &u, &nominal, m, n, settings.difference_step_nm);
                 Prediction {
                     free: &nominal.0 - &jac * &u,
-                    phi: jac,
-                    toeplitz: None,
+                    phi: Phi::Dense(jac),
                 }
             });
             let sol = subproblem(
@@ -473,7 +474,7 @@ impl Sqp {
                 break;
             }
             let candidate = project_feasible(&sol.x.rows(0, nu).into_owned(), &problem.bounds);
-            let y_model = &lin.free + &lin.phi * &candidate;
+            let y_model = &lin.free + lin.phi.apply(&candidate);
             let predicted = phi_k - merit(&y_model, &candidate);
             if predicted <= settings.tolerance * (1.0 + phi_k.abs()) {
                 out.status = "solved".into();

@@ -59,20 +59,153 @@ pub(crate) struct Prediction {
     /// Free response s̄ (N·p).
     pub free: DVec,
     /// Φ (N·p × N·m).
-    pub phi: DMat,
-    /// When Φ is block lower-triangular Toeplitz with factored blocks, the factors; the
-    /// cost is then formed from them instead of from Φ's N·p rows (the same H and f up to
-    /// rounding).
-    pub toeplitz: Option<ToeplitzFactors>,
+    pub phi: Phi,
 }
 
-/// The factors of a block lower-triangular Toeplitz Φ: block (i, j) is L D_{i−j} for
-/// j ≤ i and zero above (the KMPC: L = L̂ Ĵc Δt of the visible rows, D_t = Σ_{r<t} E Aʳ B).
+/// Φ of a [`Prediction`]: a dense matrix, or block lower-triangular Toeplitz by its
+/// factors. The QP's cost is then formed from the factors instead of from Φ's N·p rows
+/// (the same H and f up to rounding), and Φ itself is never formed: its rows and interval
+/// sums come from the blocks (the same numbers as the dense matrix's).
+pub(crate) enum Phi {
+    /// Φ as it is.
+    Dense(DMat),
+    /// Φ by its Toeplitz factors.
+    Toeplitz(ToeplitzFactors),
+}
+
+/// The factors of a block lower-triangular Toeplitz Φ: block (i, j) is C_{i−j} = L D_{i−j}
+/// for j ≤ i and zero above (the KMPC: L = L̂ Ĵc Δt of the visible rows,
+/// D_t = Σ_{r<t} E Aʳ B).
 pub(crate) struct ToeplitzFactors {
     /// L (p × k).
     pub left: DMat,
     /// [D_0 D_1 … D_{N−1}] (k × N·m).
     pub right: DMat,
+    /// [C_0 C_1 … C_{N−1}] = L [D_0 … D_{N−1}] (p × N·m).
+    blocks: DMat,
+    /// m, the columns of a block.
+    inputs: usize,
+}
+
+impl ToeplitzFactors {
+    /// The factors L (p × k) and [D_0 … D_{N−1}] (k × N·m) of blocks of m = `inputs`
+    /// columns.
+    pub fn new(left: DMat, right: DMat, inputs: usize) -> Self {
+        assert!(
+            inputs > 0 && right.ncols().is_multiple_of(inputs) && left.ncols() == right.nrows()
+        );
+        let blocks = &left * &right;
+        Self {
+            left,
+            right,
+            blocks,
+            inputs,
+        }
+    }
+
+    /// Horizon N, the blocks' rows p and columns m.
+    fn shape(&self) -> (usize, usize, usize) {
+        let (p, nm) = self.blocks.shape();
+        (nm / self.inputs, p, self.inputs)
+    }
+}
+
+impl Phi {
+    /// Φ as a dense matrix (for the QP dump and tests).
+    pub fn to_dense(&self) -> DMat {
+        match self {
+            Phi::Dense(phi) => phi.clone(),
+            Phi::Toeplitz(t) => {
+                let (n, p, m) = t.shape();
+                let mut phi = DMat::zeros(n * p, n * m);
+                for i in 0..n {
+                    for j in 0..=i {
+                        phi.view_mut((i * p, j * m), (p, m))
+                            .copy_from(&t.blocks.columns((i - j) * m, m));
+                    }
+                }
+                phi
+            }
+        }
+    }
+
+    /// Φ u.
+    pub fn apply(&self, u: &DVec) -> DVec {
+        match self {
+            Phi::Dense(phi) => phi * u,
+            Phi::Toeplitz(_) => self.to_dense() * u,
+        }
+    }
+
+    /// `sign` × row r of Φ into `out` (N·m entries, every one written).
+    fn signed_row(&self, r: usize, sign: Real, out: &mut [Real]) {
+        match self {
+            Phi::Dense(phi) => {
+                for (c, v) in out.iter_mut().enumerate() {
+                    *v = sign * phi[(r, c)];
+                }
+            }
+            Phi::Toeplitz(t) => {
+                let (_, p, m) = t.shape();
+                let (i, coordinate) = (r / p, r % p);
+                let blocks = t.blocks.as_slice(); // column-major, p rows
+                for (j, out_block) in out.chunks_exact_mut(m).enumerate() {
+                    if j <= i {
+                        let base = (i - j) * m * p + coordinate;
+                        for (u, v) in out_block.iter_mut().enumerate() {
+                            *v = sign * blocks[base + u * p];
+                        }
+                    } else {
+                        out_block.fill(sign * 0.0);
+                    }
+                }
+            }
+        }
+    }
+
+    /// For every row r of Φ: Σ_c Φ_rc mid_c and Σ_c |Φ_rc| half_c, each summed over c in
+    /// order from the neutral element of `Iterator::sum` (the same sums, to the last bit,
+    /// as summing row r alone). The Toeplitz form skips the zero blocks above the diagonal,
+    /// which changes at most the sign of a zero sum.
+    fn interval_sums(&self, mid: &[Real], half: &[Real]) -> (Vec<Real>, Vec<Real>) {
+        let zero: Real = std::iter::empty::<Real>().sum();
+        match self {
+            Phi::Dense(phi) => {
+                let rows = phi.nrows();
+                let (mut centre, mut reach) = (vec![zero; rows], vec![zero; rows]);
+                for ((column, &m), &h) in
+                    phi.as_slice().chunks_exact(rows.max(1)).zip(mid).zip(half)
+                {
+                    for ((c, r), &v) in centre.iter_mut().zip(reach.iter_mut()).zip(column) {
+                        *c += v * m;
+                        *r += v.abs() * h;
+                    }
+                }
+                (centre, reach)
+            }
+            Phi::Toeplitz(t) => {
+                let (n, p, m) = t.shape();
+                let (mut centre, mut reach) = (vec![zero; n * p], vec![zero; n * p]);
+                let blocks = t.blocks.as_slice(); // column-major, p rows
+                for i in 0..n {
+                    let (c_out, r_out) = (
+                        &mut centre[i * p..(i + 1) * p],
+                        &mut reach[i * p..(i + 1) * p],
+                    );
+                    for col in 0..(i + 1) * m {
+                        let (j, u) = (col / m, col % m);
+                        let block_col = &blocks[((i - j) * m + u) * p..][..p];
+                        let (mc, hc) = (mid[col], half[col]);
+                        for ((c, r), &v) in c_out.iter_mut().zip(r_out.iter_mut()).zip(block_col) {
+                            *c += v * mc;
+                            *r += v.abs() * hc;
+                        }
+                    }
+                }
+                (centre, reach)
+            }
+        }
+    }
 }
 
 /// The condensed QP for the target `s_des`: one vector of p outputs for every step, or
@@ -150,7 +283,6 @@ fn cost_terms(
     let m = tau_prev.len();
     let p = pred.free.len() / n;
     let nu = n * m;
-    let phi = &pred.phi;
     let mut target = pred.free.clone();
     for i in 0..n {
         let mut blk = target.rows_mut(i * p, p);
@@ -162,16 +294,19 @@ fn cost_terms(
     }
     let mut h = DMat::zeros(nv, nv);
     let mut f = DVec::zeros(nv);
-    if let Some(factors) = &pred.toeplitz {
-        let weights = (cost.feature_weight, cost.terminal_weight);
-        toeplitz_products(factors, weights, &target, &mut h, &mut f);
-    } else {
-        let mut q_diag = DVec::from_element(n * p, cost.feature_weight);
-        q_diag.rows_mut((n - 1) * p, p).fill(cost.terminal_weight);
-        let qphi = weighted_rows(&q_diag, phi);
-        let hu = phi.transpose() * &qphi * 2.0;
-        h.view_mut((0, 0), (nu, nu)).copy_from(&hu);
-        transposed_times(&qphi, &target, f.rows_mut(0, nu).as_mut_slice());
+    match &pred.phi {
+        Phi::Toeplitz(factors) => {
+            let weights = (cost.feature_weight, cost.terminal_weight);
+            toeplitz_products(factors, weights, &target, &mut h, &mut f);
+        }
+        Phi::Dense(phi) => {
+            let mut q_diag = DVec::from_element(n * p, cost.feature_weight);
+            q_diag.rows_mut((n - 1) * p, p).fill(cost.terminal_weight);
+            let qphi = weighted_rows(&q_diag, phi);
+            let hu = phi.transpose() * &qphi * 2.0;
+            h.view_mut((0, 0), (nu, nu)).copy_from(&hu);
+            transposed_times(&qphi, &target, f.rows_mut(0, nu).as_mut_slice());
+        }
     }
     for v in f.rows_mut(0, nu).iter_mut() {
         *v *= 2.0;
@@ -384,7 +519,6 @@ fn visibility_rows(
     let (tau_prev, tau_max) = (&bounds.prev, &bounds.max);
     let m = tau_prev.len();
     let (p, nu) = (pred.free.len() / n, n * m);
-    let phi = &pred.phi;
     let rate = bounds.rate.unwrap_or(Real::INFINITY);
     let mut vis_rows = 0;
     let (w, hgt) = (vis.image_size_px.0 as Real, vis.image_size_px.1 as Real);
@@ -398,7 +532,7 @@ fn visibility_rows(
             (0.5 * (lo + hi), 0.5 * (hi - lo).max(0.0))
         })
         .unzip();
-    let (centres, reaches) = interval_sums(phi, &mid, &half);
+    let (centres, reaches) = pred.phi.interval_sums(&mid, &half);
     for r in 0..n * p {
         let upper = if r % 2 == 0 { w } else { hgt } - margin;
         let lower = margin;
@@ -413,9 +547,7 @@ fn visibility_rows(
                 continue;
             }
             let row = rows.push(bound, key(2, r / p, r % p, upper));
-            for (c, v) in row[..nu].iter_mut().enumerate() {
-                *v = sign * phi[(r, c)];
-            }
+            pred.phi.signed_row(r, sign, &mut row[..nu]);
             if slacked {
                 row[nu] = -1.0;
             }
@@ -423,22 +555,6 @@ fn visibility_rows(
         }
     }
     vis_rows
-}
-
-/// For every row r of Φ: Σ_c Φ_rc mid_c and Σ_c |Φ_rc| half_c, each summed over c in order
-/// from the neutral element of `Iterator::sum` (the same sums, to the last bit, as summing
-/// row r alone), column by column so that each column is a contiguous slice.
-fn interval_sums(phi: &DMat, mid: &[Real], half: &[Real]) -> (Vec<Real>, Vec<Real>) {
-    let rows = phi.nrows();
-    let zero: Real = std::iter::empty::<Real>().sum();
-    let (mut centre, mut reach) = (vec![zero; rows], vec![zero; rows]);
-    for ((column, &m), &h) in phi.as_slice().chunks_exact(rows.max(1)).zip(mid).zip(half) {
-        for ((c, r), &v) in centre.iter_mut().zip(reach.iter_mut()).zip(column) {
-            *c += v * m;
-            *r += v.abs() * h;
-        }
-    }
-    (centre, reach)
 }
 
 /// The constraint rows of a QP as they are built: A row after row in one buffer, b and the
@@ -527,7 +643,7 @@ mod tests {
             assert_eq!(bits(&f), bits(f_ref.as_slice()), "case {case}: f");
             let mid: Vec<Real> = (0..cols).map(|_| rng.random_range(-10.0..10.0)).collect();
             let half: Vec<Real> = (0..cols).map(|_| rng.random_range(0.0..5.0)).collect();
-            let (centre, reach) = interval_sums(&phi, &mid, &half);
+            let (centre, reach) = Phi::Dense(phi.clone()).interval_sums(&mid, &half);
             for r in 0..rows {
                 let c_ref: Real = (0..cols).map(|c| phi[(r, c)] * mid[c]).sum();
                 let r_ref: Real = (0..cols).map(|c| phi[(r, c)].abs() * half[c]).sum();
@@ -583,14 +699,27 @@ mod tests {
             let nv = n * m + case % 2;
             let dense = Prediction {
                 free: free.clone(),
-                phi: phi.clone(),
-                toeplitz: None,
+                phi: Phi::Dense(phi.clone()),
             };
             let factored = Prediction {
                 free,
-                phi,
-                toeplitz: Some(ToeplitzFactors { left, right }),
+                phi: Phi::Toeplitz(ToeplitzFactors::new(left, right, m)),
             };
+            // Φ from the factors: the same matrix, rows and interval sums.
+            assert_eq!(factored.phi.to_dense(), phi, "case {case}: Φ");
+            let mid: Vec<Real> = (0..n * m).map(|_| rng.random_range(-10.0..10.0)).collect();
+            let half: Vec<Real> = (0..n * m).map(|_| rng.random_range(0.0..5.0)).collect();
+            assert_eq!(
+                factored.phi.interval_sums(&mid, &half),
+                dense.phi.interval_sums(&mid, &half),
+                "case {case}: interval sums"
+            );
+            for r in 0..n * p {
+                let (mut a, mut b) = (vec![1.0; n * m], vec![2.0; n * m]);
+                factored.phi.signed_row(r, -1.0, &mut a);
+                dense.phi.signed_row(r, -1.0, &mut b);
+                assert_eq!(a, b, "case {case}: row {r}");
+            }
             let slack = (case % 2 == 1).then_some(1e4);
             let (h_ref, f_ref) = cost_terms(&cost, &dense, &s_des, &tau_prev, slack, nv);
             let (h, f) = cost_terms(&cost, &factored, &s_des, &tau_prev, slack, nv);
