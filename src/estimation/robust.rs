@@ -572,13 +572,13 @@ pub(crate) fn bound_block(p: &mut na::Matrix6<Real>, bound: Real) {
     let scale = p.norm();
     if let Some(e) = na::SymmetricEigen::try_new(*p, Real::EPSILON, 200) {
         let v = &e.eigenvectors;
-        let rebuilt = v * na::Matrix6::from_diagonal(&e.eigenvalues) * v.transpose();
+        let rebuilt = scaled_columns(v, &e.eigenvalues) * v.transpose();
         if (rebuilt - *p).norm() <= 1e-10 * scale {
             if e.eigenvalues.iter().all(|&l| l <= bound) {
                 return;
             }
             let clipped = e.eigenvalues.map(|l| l.min(bound));
-            let out = v * na::Matrix6::from_diagonal(&clipped) * v.transpose();
+            let out = scaled_columns(v, &clipped) * v.transpose();
             *p = (out + out.transpose()) * 0.5;
             return;
         }
@@ -587,6 +587,16 @@ pub(crate) fn bound_block(p: &mut na::Matrix6<Real>, bound: Real) {
     if let Some(clipped) = clip_eigenvalues(&dense, bound) {
         *p = na::Matrix6::from_fn(|i, j| clipped[(i, j)]);
     }
+}
+
+/// V diag(λ), column j of V times λ_j: the entries of the product with the diagonal matrix
+/// (each v_ij λ_j plus exact zeros) without its 216 multiply-adds.
+fn scaled_columns(v: &na::Matrix6<Real>, lambda: &na::Vector6<Real>) -> na::Matrix6<Real> {
+    let mut out = *v;
+    for (mut column, l) in out.column_iter_mut().zip(lambda.iter()) {
+        column *= *l;
+    }
+    out
 }
 
 /// The prior of one row of L: its variance per entry P₀ = `variance` · I, or the structured
