@@ -187,18 +187,18 @@ impl Phi {
                 let (n, p, m) = t.shape();
                 let (mut centre, mut reach) = (vec![zero; n * p], vec![zero; n * p]);
                 let blocks = t.blocks.as_slice(); // column-major, p rows
-                for i in 0..n {
-                    let (c_out, r_out) = (
-                        &mut centre[i * p..(i + 1) * p],
-                        &mut reach[i * p..(i + 1) * p],
-                    );
-                    for col in 0..(i + 1) * m {
-                        let (j, u) = (col / m, col % m);
-                        let block_col = &blocks[((i - j) * m + u) * p..][..p];
-                        let (mc, hc) = (mid[col], half[col]);
-                        for ((c, r), &v) in c_out.iter_mut().zip(r_out.iter_mut()).zip(block_col) {
-                            *c += v * mc;
-                            *r += v.abs() * hc;
+                let rows = centre.chunks_exact_mut(p).zip(reach.chunks_exact_mut(p));
+                for (i, (c_out, r_out)) in rows.enumerate() {
+                    // Columns in order: block j = 0..=i of row block i is C_{i−j}.
+                    for j in 0..=i {
+                        let block = &blocks[(i - j) * m * p..][..m * p];
+                        let (mids, halves) = (&mid[j * m..][..m], &half[j * m..][..m]);
+                        for ((column, &mc), &hc) in block.chunks_exact(p).zip(mids).zip(halves) {
+                            let out = c_out.iter_mut().zip(r_out.iter_mut());
+                            for ((c, r), &v) in out.zip(column) {
+                                *c += v * mc;
+                                *r += v.abs() * hc;
+                            }
                         }
                     }
                 }
