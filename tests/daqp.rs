@@ -822,7 +822,7 @@ const DUMP_SECS: Real = 1.5;
 /// the previous one is the KMPC's): the saturated transient and a stretch near the goal.
 const DUMP_WINDOWS: [std::ops::Range<usize>; 2] = [0..50, 110..140];
 
-/// One recorded KMPC QP as the dump holds it: what `tracking::build_qp` built it from.
+/// One recorded KMPC QP as the dump holds it: what the KMPC built it from.
 #[derive(Debug, Clone, PartialEq)]
 struct DumpedQp {
     /// `sigma=… seed=… index=…`.
@@ -837,140 +837,39 @@ struct DumpedQp {
     s_des: DVec,
     /// The free response s̄ (N·p).
     free: DVec,
-    /// Outputs per stage.
-    outputs: usize,
-    /// Φ's blocks by lag 1..N−1 (p × m each; Φ is block lower-triangular Toeplitz with
-    /// zero diagonal blocks).
-    blocks: Vec<DMat>,
+    /// Φ's Toeplitz factors: L (p × k) and [D_0 … D_{N−1}] (k × N·m).
+    left: DMat,
+    right: DMat,
     /// The rows' keys, in order.
     keys: Vec<RowKey>,
 }
 
 impl DumpedQp {
-    fn horizon(&self) -> usize {
-        self.settings[0] as usize
+    /// The inputs as [`qp::RecordedQp`] names them.
+    fn inputs(&self) -> Vec<(&'static str, DMat)> {
+        let column = |v: &DVec| DMat::from_column_slice(v.len(), 1, v.as_slice());
+        vec![
+            ("left", self.left.clone()),
+            ("right", self.right.clone()),
+            ("free", column(&self.free)),
+            ("s_des", column(&self.s_des)),
+            ("tau_prev", column(&self.tau_prev)),
+            ("tau_max", column(&self.tau_max)),
+            (
+                "settings",
+                DMat::from_row_slice(1, self.settings.len(), &self.settings),
+            ),
+        ]
     }
 
-    fn phi(&self) -> DMat {
-        let (n, p, m) = (self.horizon(), self.outputs, self.tau_prev.len());
-        let mut phi = DMat::zeros(n * p, n * m);
-        for i in 0..n {
-            for j in 0..i {
-                phi.view_mut((i * p, j * m), (p, m))
-                    .copy_from(&self.blocks[i - j - 1]);
-            }
-        }
-        phi
-    }
-
-    /// The QP, built as `tracking::build_qp` builds it (the same operations in the same
-    /// order), its rows those of `keys`.
+    /// The QP, rebuilt by the KMPC's own builder (its rows' keys checked against the dump's).
     fn qp(&self) -> DenseQp {
-        let (n, p, m) = (self.horizon(), self.outputs, self.tau_prev.len());
-        let st = &self.settings;
-        let (feature, terminal, torque, increment) = (st[1], st[2], st[3], st[4] == 1.0);
-        let (rate, margin, width, height, slack_weight) = (st[5], st[7], st[8], st[9], st[10]);
-        let slack = !slack_weight.is_nan();
-        let nu = n * m;
-        let nv = nu + usize::from(slack);
-        let phi = self.phi();
-        let mut q_diag = DVec::from_element(n * p, feature);
-        q_diag.rows_mut((n - 1) * p, p).fill(terminal);
-        let mut target = self.free.clone();
-        for i in 0..n {
-            let mut blk = target.rows_mut(i * p, p);
-            if self.s_des.len() == p {
-                blk -= &self.s_des;
-            } else {
-                blk -= self.s_des.rows(i * p, p);
-            }
-        }
-        let qphi = DMat::from_fn(n * p, nu, |r, c| q_diag[r] * phi[(r, c)]);
-        let mut h = DMat::zeros(nv, nv);
-        let mut f = DVec::zeros(nv);
-        let hu = phi.transpose() * &qphi * 2.0;
-        h.view_mut((0, 0), (nu, nu)).copy_from(&hu);
-        let fu = qphi.transpose() * &target * 2.0;
-        f.rows_mut(0, nu).copy_from(&fu);
-        if increment {
-            for i in 0..n {
-                for j in 0..m {
-                    let k = i * m + j;
-                    h[(k, k)] += 2.0 * torque * if i + 1 < n { 2.0 } else { 1.0 };
-                    if i + 1 < n {
-                        h[(k, k + m)] -= 2.0 * torque;
-                        h[(k + m, k)] -= 2.0 * torque;
-                    }
-                }
-            }
-            for j in 0..m {
-                f[j] -= 2.0 * torque * self.tau_prev[j];
-            }
-        } else {
-            for k in 0..nu {
-                h[(k, k)] += 2.0 * torque;
-            }
-        }
-        if slack {
-            h[(nu, nu)] = 2.0 * slack_weight;
-            f[nu] = slack_weight;
-        }
-        let rows = self.keys.len();
-        let mut a = DMat::zeros(rows, nv);
-        let mut b = DVec::zeros(rows);
-        // (The visibility rows follow the input rows.)
-        let inputs = self.keys.iter().filter(|k| k.family < 2).count();
-        let visibility = self.keys.iter().filter(|k| k.family == 2).count();
-        for (r, k) in self.keys.iter().enumerate() {
-            let (i, j) = (k.step as usize, k.index as usize);
-            let sign = if k.upper { 1.0 } else { -1.0 };
-            match k.family {
-                0 => {
-                    a[(r, i * m + j)] = sign;
-                    b[r] = self.tau_max[j];
-                }
-                1 => {
-                    a[(r, i * m + j)] = sign;
-                    b[r] = if i == 0 {
-                        if k.upper {
-                            rate + self.tau_prev[j]
-                        } else {
-                            rate - self.tau_prev[j]
-                        }
-                    } else {
-                        a[(r, (i - 1) * m + j)] = -sign;
-                        rate
-                    };
-                }
-                2 => {
-                    let row = i * p + j;
-                    let upper = if row % 2 == 0 { width } else { height } - margin;
-                    b[r] = if k.upper {
-                        upper - self.free[row]
-                    } else {
-                        self.free[row] - margin
-                    };
-                    for c in 0..nu {
-                        a[(r, c)] = sign * phi[(row, c)];
-                    }
-                    if slack {
-                        a[(r, nu)] = -1.0;
-                    }
-                }
-                _ => a[(r, nu)] = -1.0,
-            }
-        }
-        DenseQp {
-            hessian: h,
-            gradient: f,
-            a,
-            b,
-            lazy_rows: inputs..inputs + visibility,
-            keys: self.keys.clone(),
-        }
+        let qp = servoscope::control::mpc::rebuild_recorded_qp(&self.inputs());
+        assert_eq!(qp.keys, self.keys, "{}: the rows", self.label);
+        qp
     }
 
-    /// From a recorded QP; panics unless Φ has the block structure the dump assumes.
+    /// From a recorded QP.
     fn from_recorded(label: String, rec: &qp::RecordedQp) -> Self {
         let input = |name: &str| {
             rec.inputs
@@ -980,36 +879,16 @@ impl DumpedQp {
                 .1
                 .clone()
         };
-        let column = |name: &str| {
-            let m = input(name);
-            DVec::from_column_slice(m.as_slice())
-        };
-        let settings = input("settings").as_slice().to_vec();
-        let phi = input("phi");
-        let tau_prev = column("tau_prev");
-        let (n, m) = (settings[0] as usize, tau_prev.len());
-        let p = phi.nrows() / n;
-        let block = |i: usize, j: usize| phi.view((i * p, j * m), (p, m)).into_owned();
-        let blocks: Vec<DMat> = (1..n).map(|lag| block(lag, 0)).collect();
-        for i in 0..n {
-            for j in 0..n {
-                let expected = if j < i {
-                    blocks[i - j - 1].clone()
-                } else {
-                    DMat::zeros(p, m)
-                };
-                assert_eq!(block(i, j), expected, "{label}: Φ block ({i}, {j})");
-            }
-        }
+        let column = |name: &str| DVec::from_column_slice(input(name).as_slice());
         DumpedQp {
             label,
-            settings,
-            tau_prev,
+            settings: input("settings").as_slice().to_vec(),
+            tau_prev: column("tau_prev"),
             tau_max: column("tau_max"),
             s_des: column("s_des"),
             free: column("free"),
-            outputs: p,
-            blocks,
+            left: input("left"),
+            right: input("right"),
             keys: rec.qp.keys.clone(),
         }
     }
@@ -1035,8 +914,9 @@ fn key_token(k: &RowKey) -> String {
 }
 
 /// The dump's text: a header, then per QP the lines `qp <label>`, `settings …`,
-/// `tau_prev …`, `tau_max …`, `s_des …`, `free …`, `phi <p> <m> …` (the blocks by lag,
-/// each column-major) and `rows …` (keys `family.step.index` + `u`/`l`).
+/// `tau_prev …`, `tau_max …`, `s_des …`, `free …`, `left <rows> <cols> …` and
+/// `right <rows> <cols> …` (Φ's Toeplitz factors, column-major) and `rows …` (keys
+/// `family.step.index` + `u`/`l`).
 fn dump_text(qps: &[DumpedQp]) -> String {
     let mut out = String::new();
     writeln!(
@@ -1061,13 +941,10 @@ fn dump_text(qps: &[DumpedQp]) -> String {
         writeln!(out, "tau_max {}", nums(q.tau_max.as_slice())).unwrap();
         writeln!(out, "s_des {}", nums(q.s_des.as_slice())).unwrap();
         writeln!(out, "free {}", nums(q.free.as_slice())).unwrap();
-        let m = q.tau_prev.len();
-        let blocks: Vec<Real> = q
-            .blocks
-            .iter()
-            .flat_map(|b| b.as_slice().to_vec())
-            .collect();
-        writeln!(out, "phi {} {m} {}", q.outputs, nums(&blocks)).unwrap();
+        for (tag, f) in [("left", &q.left), ("right", &q.right)] {
+            let (r, c) = f.shape();
+            writeln!(out, "{tag} {r} {c} {}", nums(f.as_slice())).unwrap();
+        }
         let keys: Vec<String> = q.keys.iter().map(key_token).collect();
         writeln!(out, "rows {}", keys.join(" ")).unwrap();
     }
@@ -1094,8 +971,8 @@ fn parse_dump(text: &str) -> Vec<DumpedQp> {
                 tau_max: DVec::zeros(0),
                 s_des: DVec::zeros(0),
                 free: DVec::zeros(0),
-                outputs: 0,
-                blocks: Vec::new(),
+                left: DMat::zeros(0, 0),
+                right: DMat::zeros(0, 0),
                 keys: Vec::new(),
             });
             continue;
@@ -1107,14 +984,14 @@ fn parse_dump(text: &str) -> Vec<DumpedQp> {
             "tau_max" => q.tau_max = DVec::from_vec(floats(rest)),
             "s_des" => q.s_des = DVec::from_vec(floats(rest)),
             "free" => q.free = DVec::from_vec(floats(rest)),
-            "phi" => {
+            "left" | "right" => {
                 let v = floats(rest);
-                let (p, m) = (v[0] as usize, v[1] as usize);
-                q.outputs = p;
-                q.blocks = v[2..]
-                    .chunks(p * m)
-                    .map(|c| DMat::from_column_slice(p, m, c))
-                    .collect();
+                let f = DMat::from_column_slice(v[0] as usize, v[1] as usize, &v[2..]);
+                if tag == "left" {
+                    q.left = f;
+                } else {
+                    q.right = f;
+                }
             }
             "rows" => {
                 q.keys = rest
@@ -1179,6 +1056,7 @@ fn regenerate_kmpc_qp_dump() {
                 assert_eq!(rebuilt.a, rec.a, "{}: A", d.label);
                 assert_eq!(rebuilt.b, rec.b, "{}: b", d.label);
                 assert_eq!(rebuilt.lazy_rows, rec.lazy_rows, "{}: lazy rows", d.label);
+                assert_eq!(rebuilt.keys, rec.keys, "{}: keys", d.label);
                 dumped.push(d);
             }
         }

@@ -21,7 +21,8 @@ pub struct RrdContents {
     /// Largest value on the `step` timeline, if any data is on it.
     pub max_step: Option<i64>,
     /// The `step` times at which each entity (recording store) has data, e.g. the steps at
-    /// which `/world/target` was logged.
+    /// which `/world/target` was logged (every step of every per-step entity: memory grows
+    /// with the recording, which suits tests, not hour-long files).
     pub steps: BTreeMap<String, BTreeSet<i64>>,
     /// Number of decoded messages (store infos, chunks, blueprint activations).
     pub messages: usize,

@@ -365,8 +365,12 @@ impl Kmpc {
                     image_size_px.1 as Real,
                     slack_weight.unwrap_or(Real::NAN),
                 ];
+                let Phi::Toeplitz(factors) = &pred.phi else {
+                    unreachable!("the KMPC's Φ is Toeplitz")
+                };
                 vec![
-                    ("phi", pred.phi.to_dense()),
+                    ("left", factors.left.clone()),
+                    ("right", factors.right.clone()),
                     ("free", column(&pred.free)),
                     ("s_des", column(s_des)),
                     ("tau_prev", column(tau_prev)),
@@ -485,6 +489,59 @@ impl StepSolve {
         }
         out
     }
+}
+
+/// The KMPC's QP rebuilt from what [`super::qp::record_qps`] recorded of it (the inputs of
+/// [`super::qp::RecordedQp`]) by the function that built it, so the same QP to the last
+/// bit: for test data. Panics when an input is missing.
+pub fn rebuild_recorded_qp(inputs: &[(&str, DMat)]) -> DenseQp {
+    let input = |name: &str| {
+        inputs
+            .iter()
+            .find(|(n, _)| *n == name)
+            .unwrap_or_else(|| panic!("the recording has no `{name}`"))
+            .1
+            .clone()
+    };
+    let column = |name: &str| DVec::from_column_slice(input(name).as_slice());
+    let row = input("settings");
+    let v = row.as_slice();
+    let s = KmpcSettings {
+        horizon_steps: v[0] as usize,
+        feature_weight: v[1],
+        terminal_weight: v[2],
+        torque_weight: v[3],
+        torque_cost: if v[4] == 1.0 {
+            TorqueCost::Increment
+        } else {
+            TorqueCost::Absolute
+        },
+        tau_rate_max_nm: v[5],
+        visibility: v[6] == 1.0,
+        visibility_margin_px: v[7],
+        ..KmpcSettings::default()
+    };
+    let tau_prev = column("tau_prev");
+    let pred = Prediction {
+        free: column("free"),
+        phi: Phi::Toeplitz(ToeplitzFactors::new(
+            input("left"),
+            input("right"),
+            tau_prev.len(),
+        )),
+    };
+    let image_size_px = (v[8] as u32, v[9] as u32);
+    let slack_weight = (!v[10].is_nan()).then_some(v[10]);
+    let (qp, _) = build_qp(
+        &s,
+        &pred,
+        &column("s_des"),
+        &tau_prev,
+        &column("tau_max"),
+        image_size_px,
+        slack_weight,
+    );
+    qp
 }
 
 /// The condensed QP of these settings (see [`tracking::build_qp`]).

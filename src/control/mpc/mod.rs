@@ -16,7 +16,7 @@ pub mod qp;
 mod tracking;
 
 pub use kin_mpc::{InnerLoop, InnerNmpcSettings, KinMpc, KinMpcSettings, PidGains};
-pub use kmpc::{Kmpc, KmpcSettings, TorqueCost};
+pub use kmpc::{rebuild_recorded_qp, Kmpc, KmpcSettings, TorqueCost};
 pub use nmpc::SqpSettings;
 pub use nmpc_true_model::{NmpcSettings, NmpcTrueModel};
 pub use tracking::InputCost;

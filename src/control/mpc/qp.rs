@@ -712,7 +712,9 @@ fn finish(
 }
 
 /// A QP recorded by [`record_qps`], with the inputs it was built from, named by its builder.
-/// The KMPC's: `phi` (Φ), `free` (s̄), `s_des`, `tau_prev`, `tau_max` (columns) and
+/// The KMPC's (rebuilt by [`super::rebuild_recorded_qp`]): `left` (L = L̂ Ĵc Δt of the
+/// visible rows) and `right` ([D_0 … D_{N−1}]), Φ's Toeplitz factors, `free` (s̄), `s_des`,
+/// `tau_prev`, `tau_max` (columns) and
 /// `settings`, one row: horizon N, feature weight, terminal weight, torque weight, 1 for the
 /// `increment` torque cost, Δτ_max, 1 with visibility, its margin px, image width and height
 /// px, and the slack weight (NaN when the QP has no slack).
